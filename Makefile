@@ -1,0 +1,29 @@
+# SPADE: one command each for the demo and the test suite on a fresh machine.
+SHELL := /bin/bash
+DEPS := $(or $(SPADE_DEPS),$(HOME)/.cache/spade)
+# A stable absolute libtorch path (cargo's [env] fallback is relative to the checkout), so a
+# shared target folder is not rebuilt for every clone.
+export LIBTORCH := $(DEPS)/libtorch
+CARGO ?= cargo
+JOBS ?= 2
+
+.PHONY: demo test lint bootstrap-infer bootstrap-full build
+
+bootstrap-infer:
+	scripts/bootstrap.sh infer
+
+bootstrap-full:
+	scripts/bootstrap.sh full
+
+## make demo: install ffmpeg + ONNX Runtime, build spade-infer (release), run it on the demo clip.
+demo: bootstrap-infer
+	$(CARGO) build --release -j $(JOBS) -p spade-infer
+	scripts/demo.sh
+
+## make test: install everything the tests need, run the whole suite.
+test: bootstrap-full
+	$(CARGO) test --workspace --all-targets -j $(JOBS)
+
+lint: bootstrap-full
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets -j $(JOBS) -- -D warnings

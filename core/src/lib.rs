@@ -1,0 +1,21 @@
+//! spade-core: the types and I/O every SPADE tool shares.
+//!
+//! - [`Frame`]: one RGB f32 image (layout in [`frame`]);
+//! - [`image_io`]: PNG 8/16-bit, JPEG, OpenEXR half/float;
+//! - [`folder`]: numbered image folders, read in order with gaps and mixed sizes refused;
+//! - [`video`]: any video through the `ffmpeg` program, streamed;
+//! - [`sequence`]: one entry point choosing among them by path;
+//! - [`dataset`]: `manifest.json` / `meta.json` of a SPADE dataset, validated on load;
+//! - [`atomic`]: outputs that appear under their final name only when complete.
+pub mod atomic;
+pub mod dataset;
+pub mod error;
+pub mod folder;
+pub mod frame;
+pub mod image_io;
+pub mod sequence;
+pub mod video;
+
+pub use error::{Error, Result};
+pub use frame::Frame;
+pub use sequence::{FrameSink, FrameSource};

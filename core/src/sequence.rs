@@ -1,0 +1,187 @@
+//! One entry point for "frames from somewhere" and "frames to somewhere": a video file, a
+//! numbered image folder, or a single image, chosen from the path.
+
+use crate::error::{Error, Result};
+use crate::folder::{FolderFormat, FolderWriter, ImageFolder};
+use crate::frame::Frame;
+use crate::image_io::{self, ExrPrecision, ImageKind, PngDepth};
+use crate::video::{Rational, VideoReader, VideoWriter, VideoWriterOptions};
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SourceKind {
+    Video,
+    Folder,
+    Image,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct SourceInfo {
+    pub kind: SourceKind,
+    pub width: usize,
+    pub height: usize,
+    /// Frame rate for videos; None for folders and images.
+    pub fps: Option<Rational>,
+    /// Number of frames when known in advance.
+    pub frames: Option<u64>,
+    pub has_audio: bool,
+}
+
+/// A stream of frames, read one at a time.
+pub struct FrameSource {
+    info: SourceInfo,
+    iter: Box<dyn Iterator<Item = Result<Frame>> + Send>,
+}
+
+impl FrameSource {
+    pub fn open(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        if path.is_dir() {
+            let folder = ImageFolder::open(path)?;
+            let (width, height) = folder.dims();
+            let n = folder.len();
+            let info = SourceInfo {
+                kind: SourceKind::Folder,
+                width,
+                height,
+                fps: None,
+                frames: Some(n as u64),
+                has_audio: false,
+            };
+            return Ok(FrameSource {
+                info,
+                iter: Box::new((0..n).map(move |i| folder.read(i))),
+            });
+        }
+        if !path.exists() {
+            return Err(Error::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
+            ));
+        }
+        if ImageKind::of(path).is_some() {
+            let (width, height) = image_io::image_dims(path)?;
+            let info = SourceInfo {
+                kind: SourceKind::Image,
+                width,
+                height,
+                fps: None,
+                frames: Some(1),
+                has_audio: false,
+            };
+            let p = path.to_path_buf();
+            return Ok(FrameSource {
+                info,
+                iter: Box::new(std::iter::once_with(move || image_io::read_image(&p))),
+            });
+        }
+        let reader = VideoReader::open(path)?;
+        let v = reader.info().clone();
+        let info = SourceInfo {
+            kind: SourceKind::Video,
+            width: v.width,
+            height: v.height,
+            fps: Some(v.fps),
+            frames: v.frames,
+            has_audio: v.has_audio,
+        };
+        Ok(FrameSource {
+            info,
+            iter: Box::new(reader),
+        })
+    }
+
+    pub fn info(&self) -> &SourceInfo {
+        &self.info
+    }
+}
+
+impl Iterator for FrameSource {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        self.iter.next()
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SinkKind {
+    Video,
+    Folder,
+    Image,
+}
+
+/// What a path names as an output: by extension, a video or an image; no extension, a folder.
+pub fn sink_kind(path: &Path) -> SinkKind {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .as_deref()
+    {
+        Some("mp4" | "mkv" | "mov" | "avi" | "webm") => SinkKind::Video,
+        Some("png" | "exr" | "jpg" | "jpeg") => SinkKind::Image,
+        _ => SinkKind::Folder,
+    }
+}
+
+/// Where frames go. Everything is written under a temporary name and appears at `finish`.
+pub enum FrameSink {
+    Video(VideoWriter),
+    Folder(FolderWriter),
+    Image { path: PathBuf, written: bool },
+}
+
+impl FrameSink {
+    pub fn create(
+        path: impl AsRef<Path>,
+        width: usize,
+        height: usize,
+        video: &VideoWriterOptions,
+        folder_format: FolderFormat,
+    ) -> Result<Self> {
+        let path = path.as_ref();
+        Ok(match sink_kind(path) {
+            SinkKind::Video => FrameSink::Video(VideoWriter::create(path, width, height, video)?),
+            SinkKind::Folder => FrameSink::Folder(FolderWriter::create(path, folder_format)?),
+            SinkKind::Image => FrameSink::Image {
+                path: path.to_path_buf(),
+                written: false,
+            },
+        })
+    }
+
+    pub fn write(&mut self, frame: &Frame) -> Result<()> {
+        match self {
+            FrameSink::Video(v) => v.write(frame),
+            FrameSink::Folder(f) => f.write(frame),
+            FrameSink::Image { path, written } => {
+                if *written {
+                    return Err(Error::format(
+                        &*path,
+                        "an image output holds one frame; name a folder or a video for more",
+                    ));
+                }
+                *written = true;
+                match ImageKind::of(path) {
+                    Some(ImageKind::Exr) => image_io::write_exr(&*path, frame, ExrPrecision::Float),
+                    Some(ImageKind::Png) => image_io::write_png(&*path, frame, PngDepth::Eight),
+                    _ => Err(Error::format(&*path, "images are written as .png or .exr")),
+                }
+            }
+        }
+    }
+
+    pub fn finish(self) -> Result<PathBuf> {
+        match self {
+            FrameSink::Video(v) => v.finish(),
+            FrameSink::Folder(f) => f.finish(),
+            FrameSink::Image { path, written } => {
+                if written {
+                    Ok(path)
+                } else {
+                    Err(Error::format(path, "no frame written"))
+                }
+            }
+        }
+    }
+}

@@ -2,6 +2,7 @@
 //!
 //! - [`Frame`]: one RGB f32 image (layout in [`frame`]);
 //! - [`image_io`]: PNG 8/16-bit, JPEG, OpenEXR half/float;
+//! - [`flow`]: optical flow between frames (convention documented there);
 //! - [`folder`]: numbered image folders, read in order with gaps and mixed sizes refused;
 //! - [`video`]: any video through the `ffmpeg` program, streamed;
 //! - [`sequence`]: one entry point choosing among them by path;
@@ -10,6 +11,7 @@
 pub mod atomic;
 pub mod dataset;
 pub mod error;
+pub mod flow;
 pub mod folder;
 pub mod frame;
 pub mod image_io;

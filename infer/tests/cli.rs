@@ -134,11 +134,21 @@ fn a_frame_folder_goes_to_a_frame_folder() {
 
 #[test]
 fn the_product_binary_does_not_link_libtorch() {
-    let out = Command::new("readelf").arg("-d").arg(env!("CARGO_BIN_EXE_spade-infer")).output().unwrap();
+    let out = Command::new("readelf")
+        .arg("-d")
+        .arg(env!("CARGO_BIN_EXE_spade-infer"))
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let dynamic = String::from_utf8_lossy(&out.stdout);
-    assert!(dynamic.contains("NEEDED"), "readelf printed the dynamic section");
-    assert!(!dynamic.contains("torch") && !dynamic.contains("c10"), "{dynamic}");
+    assert!(
+        dynamic.contains("NEEDED"),
+        "readelf printed the dynamic section"
+    );
+    assert!(
+        !dynamic.contains("torch") && !dynamic.contains("c10"),
+        "{dynamic}"
+    );
     // ONNX Runtime is loaded at run time, not linked.
     assert!(!dynamic.contains("onnxruntime"), "{dynamic}");
 }

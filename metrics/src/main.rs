@@ -1,0 +1,162 @@
+//! spade-report: score predictions against ground truth and report the thesis tables.
+
+use clap::{Parser, Subcommand};
+use spade_core::FrameSource;
+use spade_core::flow::Flow;
+use spade_core::folder::ImageFolder;
+use spade_metrics::SsimKind;
+use spade_metrics::score::SequenceScorer;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "spade-report", version, about = "SPADE metrics and reports")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Score one sequence: per-frame and per-sequence metrics.
+    Score {
+        /// Predicted frames: a folder of numbered frames or a video.
+        #[arg(long)]
+        pred: PathBuf,
+        /// Ground-truth (diffuse) frames.
+        #[arg(long)]
+        target: PathBuf,
+        /// Input (specular) frames: enables the highlight error.
+        #[arg(long)]
+        input: Option<PathBuf>,
+        /// Folder of flow EXRs (spade-core flow convention): enables the warping error.
+        #[arg(long)]
+        flow: Option<PathBuf>,
+        /// Use the Gaussian 11x11 SSIM of Wang et al. instead of scikit-image's default.
+        #[arg(long)]
+        gaussian_ssim: bool,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "-".into())
+}
+
+fn score(
+    pred: PathBuf,
+    target: PathBuf,
+    input: Option<PathBuf>,
+    flow: Option<PathBuf>,
+    gaussian: bool,
+    json: bool,
+) -> anyhow::Result<()> {
+    let mut preds = FrameSource::open(&pred)?;
+    let mut targets = FrameSource::open(&target)?;
+    let mut inputs = input.as_ref().map(FrameSource::open).transpose()?;
+    let flows = flow.as_ref().map(ImageFolder::open).transpose()?;
+    let kind = if gaussian {
+        SsimKind::Gaussian11
+    } else {
+        SsimKind::Uniform7
+    };
+    let mut scorer = SequenceScorer::new(kind);
+    let mut i = 0usize;
+    loop {
+        let (p, g) = match (preds.next(), targets.next()) {
+            (None, None) => break,
+            (Some(p), Some(g)) => (p?, g?),
+            (p, _) => anyhow::bail!(
+                "{} has {} frames, {} has more",
+                if p.is_none() {
+                    pred.display()
+                } else {
+                    target.display()
+                },
+                i,
+                if p.is_none() {
+                    target.display()
+                } else {
+                    pred.display()
+                }
+            ),
+        };
+        let inp = match inputs.as_mut() {
+            Some(s) => Some(s.next().ok_or_else(|| {
+                anyhow::anyhow!("{}: ends at frame {i}", input.as_ref().unwrap().display())
+            })??),
+            None => None,
+        };
+        let fl = match &flows {
+            Some(f) => {
+                let path = f.files().get(i).ok_or_else(|| {
+                    anyhow::anyhow!("{}: no flow for frame {i}", f.dir().display())
+                })?;
+                Some(Flow::read(path)?)
+            }
+            None => None,
+        };
+        scorer
+            .push(p, g, inp.as_ref(), fl)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", pred.display()))?;
+        i += 1;
+    }
+    anyhow::ensure!(i > 0, "{}: no frames", pred.display());
+    let seq = scorer.finish();
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"frames": scorer.frames(), "sequence": seq})
+        );
+    } else {
+        println!("{:>6} {:>9} {:>7} {:>9}", "frame", "PSNR", "SSIM", "HL err");
+        for f in scorer.frames() {
+            println!(
+                "{:>6} {:>9.3} {:>7.4} {:>9}",
+                f.index,
+                f.psnr,
+                f.ssim,
+                fmt_opt(f.highlight_error)
+            );
+        }
+        println!(
+            "sequence: {} frames, PSNR {:.3} dB{}, SSIM {:.4} ({:?}), TC {}, TC vs target {}, warping {}, highlight {}",
+            seq.frames,
+            seq.psnr,
+            if seq.psnr_infinite_frames > 0 {
+                format!(" ({} identical frames left out)", seq.psnr_infinite_frames)
+            } else {
+                String::new()
+            },
+            seq.ssim,
+            seq.ssim_kind,
+            fmt_opt(seq.temporal_consistency),
+            fmt_opt(seq.temporal_consistency_vs_target),
+            fmt_opt(seq.warping_error),
+            fmt_opt(seq.highlight_error),
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Score {
+            pred,
+            target,
+            input,
+            flow,
+            gaussian_ssim,
+            json,
+        } => score(pred, target, input, flow, gaussian_ssim, json),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("spade-report: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,1 +1,5 @@
+//! spade-infer: remove specular highlights from video with ONNX Runtime (library half; the CLI
+//! in `main.rs` is a thin layer over it).
+pub mod baselines;
+pub mod methods;
 pub mod runtime;

@@ -1,14 +1,15 @@
 //! spade-infer: remove specular highlights from a video, a folder of frames or an image.
 //!
-//! This build runs the `identity` baseline through the full decode/encode path. The trained
-//! `frame` and `temporal` models are not shipped yet (models/ holds no ONNX files): asking for
-//! them is a clear error, never a silent stand-in.
+//! This build runs the classical baselines (`yang2010`, `identity`) through the full
+//! decode/encode path. The trained `frame` and `temporal` models are not shipped yet (models/
+//! holds no ONNX files): asking for them is a clear error, never a silent stand-in.
 
 use clap::Parser;
 use spade_core::folder::FolderFormat;
 use spade_core::image_io::PngDepth;
 use spade_core::sequence::{FrameSink, FrameSource, SinkKind, sink_kind};
 use spade_core::video::{Rational, VideoCodec, VideoWriterOptions};
+use spade_infer::methods::{MethodKind, check_input, open_method};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -58,24 +59,13 @@ fn default_output(input: &Path) -> PathBuf {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    let method = if cli.temporal {
-        "temporal".to_string()
+    let kind: MethodKind = if cli.temporal {
+        MethodKind::Temporal
     } else {
-        cli.method.clone()
+        cli.method.parse()?
     };
-    match method.as_str() {
-        "identity" => {}
-        "frame" | "temporal" => anyhow::bail!(
-            "no trained {method} model is embedded in this build yet (models/{method}.onnx does not exist; \
-             training lands with issues 5 and 7). Available now: --method identity"
-        ),
-        "yang2010" => anyhow::bail!(
-            "the yang2010 baseline is not implemented yet (issue 6). Available now: --method identity"
-        ),
-        other => anyhow::bail!(
-            "unknown method `{other}` (expected frame, temporal, yang2010 or identity)"
-        ),
-    }
+    let mut remover = open_method(kind)?;
+    let method = kind.name();
     let output = cli
         .output
         .clone()
@@ -113,7 +103,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let mut n = 0u64;
     for frame in source.by_ref() {
         let frame = frame?;
-        sink.write(&frame)?;
+        check_input(n, &frame).map_err(|e| anyhow::anyhow!("{}: {e}", cli.input.display()))?;
+        for out in remover.process(std::slice::from_ref(&frame))? {
+            sink.write(&out)?;
+        }
         n += 1;
         if !cli.quiet && !cli.json && n.is_multiple_of(30) {
             eprint!("\rspade-infer: {n} frames");

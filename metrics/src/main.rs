@@ -5,19 +5,57 @@ use spade_core::FrameSource;
 use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 use spade_metrics::SsimKind;
+use spade_metrics::eval::{EvalOptions, eval_method};
+use spade_metrics::report::{Format, GroupBy, build, load_results};
 use spade_metrics::score::SequenceScorer;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "spade-report", version, about = "SPADE metrics and reports")]
+#[command(
+    name = "spade-report",
+    version,
+    about = "SPADE metrics and reports",
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     #[command(subcommand)]
-    cmd: Cmd,
+    cmd: Option<Cmd>,
+    #[command(flatten)]
+    report: ReportArgs,
+}
+
+/// `spade-report [--results R] [--data D] --by ...`: tables from cached results.
+#[derive(clap::Args)]
+struct ReportArgs {
+    /// Results folder written by `spade-report eval`.
+    #[arg(long, default_value = "results")]
+    results: PathBuf,
+    /// Only the results of this dataset (its manifest's dataset_id).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "none")]
+    by: GroupBy,
+    #[arg(long, value_enum, default_value = "table")]
+    format: Format,
 }
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Run methods over a dataset split and cache per-frame results (resumes if interrupted).
+    Eval {
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// Comma-separated: identity, yang2010, frame, temporal.
+        #[arg(long, default_value = "identity,yang2010")]
+        methods: String,
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Score one sequence: per-frame and per-sequence metrics.
     Score {
         /// Predicted frames: a folder of numbered frames or a video.
@@ -140,17 +178,59 @@ fn score(
     Ok(())
 }
 
+fn eval(
+    data: PathBuf,
+    split: String,
+    methods: String,
+    out: PathBuf,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let opts = EvalOptions {
+        split: split.parse()?,
+        ssim: SsimKind::Uniform7,
+        quiet,
+    };
+    for name in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let mut m = spade_infer::methods::open_method(name.parse()?)?;
+        let file = eval_method(&data, &out, m.as_mut(), &opts)?;
+        if !quiet {
+            eprintln!("eval {name}: results in {}", file.display());
+        }
+    }
+    Ok(())
+}
+
+fn report(args: ReportArgs) -> anyhow::Result<()> {
+    let id = args
+        .data
+        .as_ref()
+        .map(spade_core::dataset::Manifest::load)
+        .transpose()?
+        .map(|m| m.dataset_id);
+    let records = load_results(&args.results, id.as_deref())?;
+    print!("{}", build(&records, args.by).render(args.format));
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
-        Cmd::Score {
+        None => report(cli.report),
+        Some(Cmd::Eval {
+            data,
+            split,
+            methods,
+            out,
+            quiet,
+        }) => eval(data, split, methods, out, quiet),
+        Some(Cmd::Score {
             pred,
             target,
             input,
             flow,
             gaussian_ssim,
             json,
-        } => score(pred, target, input, flow, gaussian_ssim, json),
+        }) => score(pred, target, input, flow, gaussian_ssim, json),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

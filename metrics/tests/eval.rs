@@ -1,0 +1,240 @@
+//! eval -> results JSONL -> report, on a small synthetic dataset written by the test: a
+//! coloured textured surface under a moving white highlight, with exact flow.
+
+use spade_core::Frame;
+use spade_core::dataset::{Manifest, MaterialClass, SequenceEntry, Split};
+use spade_core::flow::Flow;
+use spade_core::image_io::{PngDepth, write_png};
+use spade_infer::methods::{MethodKind, open_method};
+use spade_metrics::SsimKind;
+use spade_metrics::eval::{EvalOptions, Record, eval_method, read_records};
+use spade_metrics::report::{Format, GroupBy, build, load_results};
+use std::path::Path;
+
+const W: usize = 32;
+const H: usize = 24;
+
+fn frames(seq: usize, t: usize, colour: [f32; 3]) -> (Frame, Frame) {
+    let mut diffuse = Frame::new(W, H);
+    let mut spec = Frame::new(W, H);
+    for y in 0..H {
+        for x in 0..W {
+            // texture moves left 1 px per frame, the highlight moves right
+            let k = ((x + t) / 4 + y / 4) % 2;
+            let d = [
+                colour[0] * (0.8 + 0.2 * k as f32),
+                colour[1],
+                colour[2] * (1.0 - 0.2 * k as f32),
+            ];
+            let cx = 8.0 + 3.0 * t as f32 + seq as f32;
+            let s = 0.6 * (-((x as f32 - cx).powi(2) + (y as f32 - 12.0).powi(2)) / 12.0).exp();
+            diffuse.set_pixel(x, y, d);
+            spec.set_pixel(x, y, [d[0] + s, d[1] + s, d[2] + s]);
+        }
+    }
+    (spec, diffuse)
+}
+
+pub fn make_dataset(root: &Path) {
+    let mut seqs = Vec::new();
+    let specs = [
+        (
+            "seq_a",
+            "obj_a",
+            MaterialClass::Plastic,
+            10.0,
+            [0.7, 0.2, 0.1],
+        ),
+        (
+            "seq_b",
+            "obj_b",
+            MaterialClass::Plastic,
+            20.0,
+            [0.1, 0.5, 0.2],
+        ),
+        (
+            "seq_c",
+            "obj_c",
+            MaterialClass::CeramicStone,
+            50.0,
+            [0.2, 0.2, 0.6],
+        ),
+    ];
+    for (i, (id, obj, mat, motion, colour)) in specs.iter().enumerate() {
+        let dir = root.join(id);
+        for sub in ["specular", "diffuse", "flow"] {
+            std::fs::create_dir_all(dir.join(sub)).unwrap();
+        }
+        for t in 0..4 {
+            let (s, d) = frames(i, t, *colour);
+            write_png(
+                dir.join(format!("specular/{:04}.png", t + 1)),
+                &s,
+                PngDepth::Eight,
+            )
+            .unwrap();
+            write_png(
+                dir.join(format!("diffuse/{:04}.png", t + 1)),
+                &d,
+                PngDepth::Eight,
+            )
+            .unwrap();
+            let mut f = Flow::zeros(W, H);
+            for p in f.data.iter_mut() {
+                *p = [1.0, 0.0, -1.0, 0.0];
+            }
+            f.write(dir.join(format!("flow/{:04}.exr", t + 1))).unwrap();
+        }
+        seqs.push(SequenceEntry {
+            id: id.to_string(),
+            path: id.to_string(),
+            split: Split::Test,
+            frames: 4,
+            width: W,
+            height: H,
+            object_id: obj.to_string(),
+            material: *mat,
+            motion_deg: *motion,
+        });
+    }
+    let m = Manifest {
+        version: 1,
+        dataset_id: "synthetic-3".into(),
+        blender_version: None,
+        generator: serde_json::json!({"by": "metrics/tests/eval.rs"}),
+        sequences: seqs,
+    };
+    m.save(root).unwrap();
+    m.check_files(root).unwrap();
+}
+
+#[test]
+fn eval_caches_resumes_and_reports() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    let results = d.path().join("results");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let opts = EvalOptions {
+        split: Split::Test,
+        ssim: SsimKind::Uniform7,
+        quiet: true,
+    };
+    for kind in [MethodKind::Identity, MethodKind::Yang2010] {
+        let mut m = open_method(kind).unwrap();
+        let file = eval_method(&data, &results, m.as_mut(), &opts).unwrap();
+        let recs = read_records(&file).unwrap();
+        assert_eq!(
+            recs.iter()
+                .filter(|r| matches!(r, Record::Frame(_)))
+                .count(),
+            12
+        );
+        assert_eq!(
+            recs.iter()
+                .filter(|r| matches!(r, Record::Sequence(_)))
+                .count(),
+            3
+        );
+        // A second run finds every sequence done and appends nothing.
+        let before = std::fs::read_to_string(&file).unwrap();
+        eval_method(&data, &results, m.as_mut(), &opts).unwrap();
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), before);
+    }
+    // Regenerate the committed fixture: SPADE_WRITE_FIXTURE=1 cargo test -p spade-metrics --test eval
+    if std::env::var_os("SPADE_WRITE_FIXTURE").is_some() {
+        let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results/synthetic-3");
+        std::fs::create_dir_all(&fx).unwrap();
+        for m in ["identity", "yang2010"] {
+            std::fs::copy(
+                results.join(format!("synthetic-3/{m}.jsonl")),
+                fx.join(format!("{m}.jsonl")),
+            )
+            .unwrap();
+        }
+    }
+    let recs = load_results(&results, Some("synthetic-3")).unwrap();
+    assert_eq!(recs.len(), 6);
+    for r in &recs {
+        assert!(
+            r.warping_error.is_some()
+                && r.temporal_consistency_vs_target.is_some()
+                && r.highlight_error.is_some()
+        );
+    }
+    let mean = |m: &str, f: fn(&spade_metrics::eval::SequenceRecord) -> f64| {
+        let v: Vec<f64> = recs.iter().filter(|r| r.method == m).map(f).collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    // On white highlights over coloured surfaces the classical method must beat doing nothing.
+    assert!(mean("yang2010", |r| r.psnr) > mean("identity", |r| r.psnr) + 1.0);
+    assert!(
+        mean("yang2010", |r| r.highlight_error.unwrap())
+            < mean("identity", |r| r.highlight_error.unwrap())
+    );
+    let by_mat = build(&recs, GroupBy::Material);
+    assert_eq!(
+        by_mat.groups,
+        vec![("ceramic/stone".to_string(), 1), ("plastic".to_string(), 2)]
+    );
+    let text = build(&recs, GroupBy::None).render(Format::Table);
+    assert!(
+        text.contains("All test sequences (3)")
+            && text.contains("thesis temporal")
+            && text.contains("27.08"),
+        "{text}"
+    );
+    let by_motion = build(&recs, GroupBy::Motion);
+    assert_eq!(
+        by_motion
+            .groups
+            .iter()
+            .map(|g| g.0.as_str())
+            .collect::<Vec<_>>(),
+        ["<15", "15-30", ">=45"]
+    );
+}
+
+#[test]
+fn a_results_file_of_another_method_version_is_not_mixed_in() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let results = d.path().join("results");
+    let opts = EvalOptions {
+        split: Split::Test,
+        ssim: SsimKind::Uniform7,
+        quiet: true,
+    };
+    let mut y = spade_infer::baselines::Yang2010::default();
+    eval_method(&data, &results, &mut y, &opts).unwrap();
+    let mut other = spade_infer::baselines::Yang2010 {
+        sigma_range: 0.2,
+        ..Default::default()
+    };
+    let err = eval_method(&data, &results, &mut other, &opts)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("yang2010.jsonl") && err.contains("move it away"),
+        "{err}"
+    );
+}
+
+#[test]
+fn report_of_the_committed_results_fixture_matches_expected_text() {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let recs = load_results(&fx.join("results"), None).unwrap();
+    for (by, name) in [
+        (GroupBy::None, "report_none.txt"),
+        (GroupBy::Material, "report_material.txt"),
+    ] {
+        let got = build(&recs, by).render(Format::Table);
+        let want = std::fs::read_to_string(fx.join(name)).unwrap();
+        assert_eq!(got, want, "{name}");
+    }
+    let csv = build(&recs, GroupBy::None).render(Format::Csv);
+    assert!(csv.starts_with("group,metric,method,mean,ci_lo,ci_hi,n,change_pct\n"));
+    assert_eq!(csv.lines().count(), 1 + 7 * 2);
+}

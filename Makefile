@@ -7,7 +7,7 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: demo test lint bootstrap-infer bootstrap-full build
+.PHONY: demo test lint bootstrap-infer bootstrap-full build bench report
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -27,3 +27,12 @@ test: bootstrap-full
 lint: bootstrap-full
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets -j $(JOBS) -- -D warnings
+
+## make bench: criterion benchmarks (metrics at 256x256 and 512x512; more as they land).
+bench: bootstrap-full
+	$(CARGO) bench -j $(JOBS) --workspace
+
+## make report: tables and charts from cached results (RESULTS=results, DATA=dataset to filter on).
+RESULTS ?= results
+report:
+	$(CARGO) run --release -j $(JOBS) -p spade-metrics --bin spade-report -- --results $(RESULTS) --by none --format markdown --plots docs/plots

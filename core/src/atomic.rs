@@ -22,10 +22,7 @@ impl AtomicPath {
             .ok_or_else(|| Error::format(&final_path, "output path has no file name"))?
             .to_string_lossy()
             .into_owned();
-        let dir = final_path
-            .parent()
-            .filter(|p| !p.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
+        let dir = final_path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
         if !dir.is_dir() {
             return Err(Error::format(
                 &final_path,
@@ -57,11 +54,9 @@ impl AtomicPath {
     /// Move the finished temporary to the final name (replacing a folder too).
     pub fn commit(mut self) -> Result<PathBuf> {
         if self.temp_path.is_dir() && self.final_path.is_dir() {
-            std::fs::remove_dir_all(&self.final_path)
-                .map_err(|e| Error::io(&self.final_path, e))?;
+            std::fs::remove_dir_all(&self.final_path).map_err(|e| Error::io(&self.final_path, e))?;
         }
-        std::fs::rename(&self.temp_path, &self.final_path)
-            .map_err(|e| Error::io(&self.final_path, e))?;
+        std::fs::rename(&self.temp_path, &self.final_path).map_err(|e| Error::io(&self.final_path, e))?;
         self.committed = true;
         Ok(self.final_path.clone())
     }

@@ -29,9 +29,7 @@ impl std::str::FromStr for Split {
             "train" => Ok(Split::Train),
             "val" => Ok(Split::Val),
             "test" => Ok(Split::Test),
-            _ => Err(Error::Invalid(format!(
-                "unknown split `{s}` (expected train, val or test)"
-            ))),
+            _ => Err(Error::Invalid(format!("unknown split `{s}` (expected train, val or test)"))),
         }
     }
 }
@@ -80,12 +78,7 @@ pub enum MotionBin {
 }
 
 impl MotionBin {
-    pub const ALL: [MotionBin; 4] = [
-        MotionBin::Below15,
-        MotionBin::From15To30,
-        MotionBin::From30To45,
-        MotionBin::From45,
-    ];
+    pub const ALL: [MotionBin; 4] = [MotionBin::Below15, MotionBin::From15To30, MotionBin::From30To45, MotionBin::From45];
 
     /// Bin of a displacement; NaN or negative displacements are an error, not a bin.
     pub fn of_degrees(deg: f64) -> Result<MotionBin> {
@@ -172,9 +165,7 @@ pub fn check_relative(path: &str) -> std::result::Result<PathBuf, String> {
                 return Err(format!("path `{path}` leaves the dataset folder (`..`)"));
             }
             Component::RootDir | Component::Prefix(_) => {
-                return Err(format!(
-                    "path `{path}` is absolute; paths must be relative to the dataset"
-                ));
+                return Err(format!("path `{path}` is absolute; paths must be relative to the dataset"));
             }
         }
     }
@@ -186,8 +177,7 @@ impl Manifest {
     pub fn load(dataset: impl AsRef<Path>) -> Result<Manifest> {
         let path = dataset.as_ref().join(MANIFEST_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let m: Manifest = serde_json::from_str(&text)
-            .map_err(|e| Error::format(&path, format!("invalid manifest: {e}")))?;
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| Error::format(&path, format!("invalid manifest: {e}")))?;
         m.validate().map_err(|msg| Error::format(&path, msg))?;
         Ok(m)
     }
@@ -216,8 +206,7 @@ impl Manifest {
             if s.frames == 0 || s.width == 0 || s.height == 0 {
                 return Err(format!("sequence `{}`: zero frames or zero size", s.id));
             }
-            s.motion_bin()
-                .map_err(|e| format!("sequence `{}`: {e}", s.id))?;
+            s.motion_bin().map_err(|e| format!("sequence `{}`: {e}", s.id))?;
             if let Some(prev) = object_split.insert(&s.object_id, s.split)
                 && prev != s.split
             {
@@ -244,10 +233,7 @@ impl Manifest {
                 let d = dir.join(sub);
                 if !d.exists() {
                     if required {
-                        return Err(Error::format(
-                            &d,
-                            format!("sequence `{}`: missing {sub}/ folder", s.id),
-                        ));
+                        return Err(Error::format(&d, format!("sequence `{}`: missing {sub}/ folder", s.id)));
                     }
                     continue;
                 }
@@ -255,12 +241,7 @@ impl Manifest {
                 if f.len() != s.frames {
                     return Err(Error::format(
                         &d,
-                        format!(
-                            "sequence `{}`: {} frames on disk, manifest says {}",
-                            s.id,
-                            f.len(),
-                            s.frames
-                        ),
+                        format!("sequence `{}`: {} frames on disk, manifest says {}", s.id, f.len(), s.frames),
                     ));
                 }
                 if f.dims() != (s.width, s.height) {
@@ -341,10 +322,8 @@ impl SequenceMeta {
     pub fn load(seq_dir: impl AsRef<Path>) -> Result<SequenceMeta> {
         let path = seq_dir.as_ref().join(META_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let m: SequenceMeta = serde_json::from_str(&text)
-            .map_err(|e| Error::format(&path, format!("invalid meta.json: {e}")))?;
-        MotionBin::of_degrees(m.camera.angular_displacement_deg)
-            .map_err(|e| Error::format(&path, e.to_string()))?;
+        let m: SequenceMeta = serde_json::from_str(&text).map_err(|e| Error::format(&path, format!("invalid meta.json: {e}")))?;
+        MotionBin::of_degrees(m.camera.angular_displacement_deg).map_err(|e| Error::format(&path, e.to_string()))?;
         Ok(m)
     }
 
@@ -385,19 +364,11 @@ mod tests {
     #[test]
     fn parent_dir_in_a_path_is_refused_naming_the_sequence() {
         let d = tempfile::tempdir().unwrap();
-        let text = serde_json::to_string(&manifest(vec![entry(
-            "s1",
-            "../elsewhere",
-            Split::Train,
-            "o1",
-        )]))
-        .unwrap();
+        let text = serde_json::to_string(&manifest(vec![entry("s1", "../elsewhere", Split::Train, "o1")])).unwrap();
         std::fs::write(d.path().join(MANIFEST_FILE), text).unwrap();
         let err = Manifest::load(d.path()).unwrap_err().to_string();
         assert!(
-            err.contains("manifest.json")
-                && err.contains("s1")
-                && err.contains("leaves the dataset folder"),
+            err.contains("manifest.json") && err.contains("s1") && err.contains("leaves the dataset folder"),
             "{err}"
         );
     }
@@ -419,18 +390,12 @@ mod tests {
             .replace("\"train\"", "\"holdout\"");
         std::fs::write(d.path().join(MANIFEST_FILE), text).unwrap();
         let err = Manifest::load(d.path()).unwrap_err().to_string();
-        assert!(
-            err.contains("holdout") && err.contains("manifest.json"),
-            "{err}"
-        );
+        assert!(err.contains("holdout") && err.contains("manifest.json"), "{err}");
     }
 
     #[test]
     fn an_object_in_two_splits_is_refused() {
-        let m = manifest(vec![
-            entry("a", "a", Split::Train, "obj"),
-            entry("b", "b", Split::Test, "obj"),
-        ]);
+        let m = manifest(vec![entry("a", "a", Split::Train, "obj"), entry("b", "b", Split::Test, "obj")]);
         assert!(m.validate().unwrap_err().contains("two splits"));
     }
 
@@ -443,12 +408,7 @@ mod tests {
             let dir = d.path().join("s1").join(sub);
             std::fs::create_dir_all(&dir).unwrap();
             for i in 1..=2 {
-                image_io::write_png(
-                    dir.join(format!("{i:04}.png")),
-                    &Frame::new(4, 4),
-                    image_io::PngDepth::Eight,
-                )
-                .unwrap();
+                image_io::write_png(dir.join(format!("{i:04}.png")), &Frame::new(4, 4), image_io::PngDepth::Eight).unwrap();
             }
         }
         m.save(d.path()).unwrap();

@@ -4,10 +4,7 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("{}: {msg}", path.display())]
     Format { path: PathBuf, msg: String },
     #[error("{}: non-finite value {value} at x={x}, y={y}, channel {channel}", path.display())]
@@ -18,9 +15,7 @@ pub enum Error {
         channel: usize,
         value: f32,
     },
-    #[error(
-        "`{tool}` not found ({why}); run `scripts/bootstrap.sh infer` (or `make demo`) to install it"
-    )]
+    #[error("`{tool}` not found ({why}); run `scripts/bootstrap.sh infer` (or `make demo`) to install it")]
     MissingTool { tool: String, why: String },
     #[error("{0}")]
     Invalid(String),

@@ -42,11 +42,7 @@ impl Flow {
         )
         .map_err(|e| Error::format(path, format!("not a readable flow OpenEXR file: {e}")))?;
         let flow = img.layer_data.channel_data.pixels;
-        if let Some(i) = flow
-            .data
-            .iter()
-            .position(|p| p.iter().any(|v| !v.is_finite()))
-        {
+        if let Some(i) = flow.data.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
             let channel = flow.data[i].iter().position(|v| !v.is_finite()).unwrap();
             let value = flow.data[i][channel];
             return Err(Error::NonFinite {

@@ -21,11 +21,7 @@ pub struct ImageFolder {
 /// The frame number of a file name: trailing digits of its stem.
 pub fn frame_number(path: &Path) -> Option<u64> {
     let stem = path.file_stem()?.to_str()?;
-    let digits: String = stem
-        .chars()
-        .rev()
-        .take_while(|c| c.is_ascii_digit())
-        .collect();
+    let digits: String = stem.chars().rev().take_while(|c| c.is_ascii_digit()).collect();
     if digits.is_empty() {
         return None;
     }
@@ -48,18 +44,12 @@ impl ImageFolder {
                 continue;
             };
             let Some(n) = frame_number(&p) else {
-                return Err(Error::format(
-                    &p,
-                    "image without a frame number in a frame folder",
-                ));
+                return Err(Error::format(&p, "image without a frame number in a frame folder"));
             };
             numbered.push((n, kind, p));
         }
         if numbered.is_empty() {
-            return Err(Error::format(
-                dir,
-                "folder holds no numbered frames (.png, .jpg or .exr)",
-            ));
+            return Err(Error::format(dir, "folder holds no numbered frames (.png, .jpg or .exr)"));
         }
         numbered.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.2.cmp(&b.2)));
         let kind0 = numbered[0].1;
@@ -86,11 +76,7 @@ impl ImageFolder {
             if *kb != kind0 {
                 return Err(Error::format(
                     dir,
-                    format!(
-                        "mixed image types: {} and {}",
-                        name(&numbered[0].2),
-                        name(pb)
-                    ),
+                    format!("mixed image types: {} and {}", name(&numbered[0].2), name(pb)),
                 ));
             }
         }
@@ -145,13 +131,7 @@ impl ImageFolder {
         if f.dims() != (self.width, self.height) {
             return Err(Error::format(
                 p,
-                format!(
-                    "frame is {}x{}, expected {}x{}",
-                    f.width(),
-                    f.height(),
-                    self.width,
-                    self.height
-                ),
+                format!("frame is {}x{}, expected {}x{}", f.width(), f.height(), self.width, self.height),
             ));
         }
         Ok(f)
@@ -164,9 +144,7 @@ impl ImageFolder {
 }
 
 fn name(p: &Path) -> String {
-    p.file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default()
+    p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -187,26 +165,14 @@ impl FolderWriter {
     pub fn create(dir: impl AsRef<Path>, format: FolderFormat) -> Result<Self> {
         let out = AtomicPath::new(dir.as_ref())?;
         std::fs::create_dir_all(out.temp()).map_err(|e| Error::io(out.temp(), e))?;
-        Ok(FolderWriter {
-            out,
-            format,
-            count: 0,
-        })
+        Ok(FolderWriter { out, format, count: 0 })
     }
 
     pub fn write(&mut self, frame: &Frame) -> Result<()> {
         self.count += 1;
         match self.format {
-            FolderFormat::Png(d) => image_io::write_png(
-                self.out.temp().join(format!("{:04}.png", self.count)),
-                frame,
-                d,
-            ),
-            FolderFormat::Exr(p) => image_io::write_exr(
-                self.out.temp().join(format!("{:04}.exr", self.count)),
-                frame,
-                p,
-            ),
+            FolderFormat::Png(d) => image_io::write_png(self.out.temp().join(format!("{:04}.png", self.count)), frame, d),
+            FolderFormat::Exr(p) => image_io::write_exr(self.out.temp().join(format!("{:04}.exr", self.count)), frame, p),
         }
     }
 
@@ -224,12 +190,7 @@ mod tests {
     use super::*;
 
     fn put(dir: &Path, name: &str, w: usize, h: usize) {
-        image_io::write_png(
-            dir.join(name),
-            &Frame::filled(w, h, [0.2, 0.4, 0.6]),
-            PngDepth::Eight,
-        )
-        .unwrap();
+        image_io::write_png(dir.join(name), &Frame::filled(w, h, [0.2, 0.4, 0.6]), PngDepth::Eight).unwrap();
     }
 
     #[test]
@@ -263,10 +224,7 @@ mod tests {
         }
         let err = ImageFolder::open(d.path()).unwrap_err().to_string();
         assert!(
-            err.contains("gap")
-                && err.contains("0002.png")
-                && err.contains("0005.png")
-                && err.contains("3..4"),
+            err.contains("gap") && err.contains("0002.png") && err.contains("0005.png") && err.contains("3..4"),
             "{err}"
         );
     }
@@ -278,10 +236,7 @@ mod tests {
         put(d.path(), "0002.png", 4, 3);
         put(d.path(), "0003.png", 5, 3);
         let err = ImageFolder::open(d.path()).unwrap_err().to_string();
-        assert!(
-            err.contains("0003.png") && err.contains("5x3") && err.contains("4x3"),
-            "{err}"
-        );
+        assert!(err.contains("0003.png") && err.contains("5x3") && err.contains("4x3"), "{err}");
     }
 
     #[test]
@@ -308,11 +263,7 @@ mod tests {
             // dropped without finish
         }
         assert!(!target.exists());
-        assert_eq!(
-            std::fs::read_dir(d.path()).unwrap().count(),
-            0,
-            "temporary removed"
-        );
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0, "temporary removed");
         let mut w = FolderWriter::create(&target, FolderFormat::Png(PngDepth::Eight)).unwrap();
         w.write(&Frame::new(2, 2)).unwrap();
         w.write(&Frame::new(2, 2)).unwrap();

@@ -29,11 +29,7 @@ impl Frame {
         for _ in 0..width * height {
             data.extend_from_slice(&rgb);
         }
-        Frame {
-            width,
-            height,
-            data,
-        }
+        Frame { width, height, data }
     }
 
     pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Result<Self> {
@@ -44,11 +40,7 @@ impl Frame {
                 data.len()
             )));
         }
-        Ok(Frame {
-            width,
-            height,
-            data,
-        })
+        Ok(Frame { width, height, data })
     }
 
     pub fn width(&self) -> usize {
@@ -82,36 +74,22 @@ impl Frame {
 
     /// From 8-bit interleaved RGB: v / 255.
     pub fn from_rgb8(width: usize, height: usize, bytes: &[u8]) -> Result<Self> {
-        Self::from_vec(
-            width,
-            height,
-            bytes.iter().map(|&b| b as f32 / 255.0).collect(),
-        )
+        Self::from_vec(width, height, bytes.iter().map(|&b| b as f32 / 255.0).collect())
     }
 
     /// To 8-bit: clamp to [0, 1], round to nearest; NaN becomes 0. Exact inverse of `from_rgb8`.
     pub fn to_rgb8(&self) -> Vec<u8> {
-        self.data
-            .iter()
-            .map(|&v| quantize(v, 255.0) as u8)
-            .collect()
+        self.data.iter().map(|&v| quantize(v, 255.0) as u8).collect()
     }
 
     /// From 16-bit interleaved RGB: v / 65535.
     pub fn from_rgb16(width: usize, height: usize, words: &[u16]) -> Result<Self> {
-        Self::from_vec(
-            width,
-            height,
-            words.iter().map(|&w| w as f32 / 65535.0).collect(),
-        )
+        Self::from_vec(width, height, words.iter().map(|&w| w as f32 / 65535.0).collect())
     }
 
     /// To 16-bit: clamp, round to nearest; NaN becomes 0. Exact inverse of `from_rgb16`.
     pub fn to_rgb16(&self) -> Vec<u16> {
-        self.data
-            .iter()
-            .map(|&v| quantize(v, 65535.0) as u16)
-            .collect()
+        self.data.iter().map(|&v| quantize(v, 65535.0) as u16).collect()
     }
 
     /// sRGB-encoded to linear light, per sample (IEC 61966-2-1). Values above 1 follow the power
@@ -166,29 +144,17 @@ impl Frame {
         for p in 0..n {
             data.extend_from_slice(&[planar[p], planar[n + p], planar[2 * n + p]]);
         }
-        Ok(Frame {
-            width,
-            height,
-            data,
-        })
+        Ok(Frame { width, height, data })
     }
 }
 
 fn quantize(v: f32, max: f32) -> f32 {
-    if v.is_nan() {
-        0.0
-    } else {
-        (v.clamp(0.0, 1.0) * max).round()
-    }
+    if v.is_nan() { 0.0 } else { (v.clamp(0.0, 1.0) * max).round() }
 }
 
 pub fn srgb_to_linear(v: f32) -> f32 {
     let a = v.abs();
-    let l = if a <= 0.04045 {
-        a / 12.92
-    } else {
-        ((a + 0.055) / 1.055).powf(2.4)
-    };
+    let l = if a <= 0.04045 { a / 12.92 } else { ((a + 0.055) / 1.055).powf(2.4) };
     l.copysign(v)
 }
 
@@ -215,21 +181,14 @@ mod tests {
 
     #[test]
     fn u16_round_trip_is_exact() {
-        let words: Vec<u16> = (0..3 * 64)
-            .map(|i| (i as u32 * 65535 / 191) as u16)
-            .collect();
+        let words: Vec<u16> = (0..3 * 64).map(|i| (i as u32 * 65535 / 191) as u16).collect();
         let f = Frame::from_rgb16(8, 8, &words).unwrap();
         assert_eq!(f.to_rgb16(), words);
     }
 
     #[test]
     fn integer_conversion_clamps_hdr_and_zeroes_nan() {
-        let f = Frame::from_vec(
-            2,
-            1,
-            vec![20.0, -3.0, f32::NAN, 0.5, f32::INFINITY, f32::NEG_INFINITY],
-        )
-        .unwrap();
+        let f = Frame::from_vec(2, 1, vec![20.0, -3.0, f32::NAN, 0.5, f32::INFINITY, f32::NEG_INFINITY]).unwrap();
         assert_eq!(f.to_rgb8(), vec![255, 0, 0, 128, 255, 0]);
     }
 

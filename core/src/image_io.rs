@@ -43,10 +43,7 @@ pub fn read_image(path: impl AsRef<Path>) -> Result<Frame> {
     match ImageKind::of(path) {
         Some(ImageKind::Exr) => read_exr(path),
         Some(_) => read_raster(path),
-        None => Err(Error::format(
-            path,
-            "unknown image extension (expected .png, .jpg, .jpeg or .exr)",
-        )),
+        None => Err(Error::format(path, "unknown image extension (expected .png, .jpg, .jpeg or .exr)")),
     }
 }
 
@@ -64,8 +61,7 @@ pub fn image_dims(path: impl AsRef<Path>) -> Result<(usize, usize)> {
             Ok((h.layer_size.width(), h.layer_size.height()))
         }
         _ => {
-            let (w, h) = image::image_dimensions(path)
-                .map_err(|e| Error::format(path, format!("not a readable image: {e}")))?;
+            let (w, h) = image::image_dimensions(path).map_err(|e| Error::format(path, format!("not a readable image: {e}")))?;
             Ok((w as usize, h as usize))
         }
     }
@@ -81,10 +77,7 @@ fn read_raster(path: &Path) -> Result<Frame> {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let is16 = matches!(
         img.color(),
-        image::ColorType::L16
-            | image::ColorType::La16
-            | image::ColorType::Rgb16
-            | image::ColorType::Rgba16
+        image::ColorType::L16 | image::ColorType::La16 | image::ColorType::Rgb16 | image::ColorType::Rgba16
     );
     if is16 {
         Frame::from_rgb16(w, h, img.to_rgb16().as_raw())
@@ -99,12 +92,11 @@ pub fn write_png(path: impl AsRef<Path>, frame: &Frame, depth: PngDepth) -> Resu
     let out = AtomicPath::new(path)?;
     let (w, h) = (frame.width() as u32, frame.height() as u32);
     let res = match depth {
-        PngDepth::Eight => image::RgbImage::from_raw(w, h, frame.to_rgb8())
-            .map(|i| i.save_with_format(out.temp(), image::ImageFormat::Png)),
-        PngDepth::Sixteen => {
-            image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(w, h, frame.to_rgb16())
-                .map(|i| i.save_with_format(out.temp(), image::ImageFormat::Png))
+        PngDepth::Eight => {
+            image::RgbImage::from_raw(w, h, frame.to_rgb8()).map(|i| i.save_with_format(out.temp(), image::ImageFormat::Png))
         }
+        PngDepth::Sixteen => image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(w, h, frame.to_rgb16())
+            .map(|i| i.save_with_format(out.temp(), image::ImageFormat::Png)),
     };
     match res {
         Some(Ok(())) => out.commit().map(|_| ()),
@@ -121,9 +113,7 @@ pub fn read_exr(path: impl AsRef<Path>) -> Result<Frame> {
     let image = read_first_rgba_layer_from_file(
         path,
         |res, _| Frame::new(res.width(), res.height()),
-        |f: &mut Frame, pos, (r, g, b, _a): (f32, f32, f32, f32)| {
-            f.set_pixel(pos.x(), pos.y(), [r, g, b])
-        },
+        |f: &mut Frame, pos, (r, g, b, _a): (f32, f32, f32, f32)| f.set_pixel(pos.x(), pos.y(), [r, g, b]),
     )
     .map_err(|e| Error::format(path, format!("not a readable RGB OpenEXR file: {e}")))?;
     let frame = image.layer_data.channel_data.pixels;
@@ -152,11 +142,7 @@ pub fn write_exr(path: impl AsRef<Path>, frame: &Frame, precision: ExrPrecision)
         }),
         ExrPrecision::Half => write_rgb_file(out.temp(), w, h, |x, y| {
             let p = frame.pixel(x, y);
-            (
-                f16::from_f32(p[0]),
-                f16::from_f32(p[1]),
-                f16::from_f32(p[2]),
-            )
+            (f16::from_f32(p[0]), f16::from_f32(p[1]), f16::from_f32(p[2]))
         }),
     };
     res.map_err(|e| Error::format(path, format!("cannot write OpenEXR: {e}")))?;
@@ -186,11 +172,7 @@ mod tests {
     }
 
     fn max_abs(a: &Frame, b: &Frame) -> f32 {
-        a.data()
-            .iter()
-            .zip(b.data())
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
+        a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
     }
 
     #[test]
@@ -249,9 +231,7 @@ mod tests {
         write_exr(&p, &f, ExrPrecision::Float).unwrap();
         let err = read_image(&p).unwrap_err().to_string();
         assert!(
-            err.contains("nan.exr")
-                && err.contains("non-finite")
-                && err.contains("x=5, y=3, channel 1"),
+            err.contains("nan.exr") && err.contains("non-finite") && err.contains("x=5, y=3, channel 1"),
             "{err}"
         );
     }
@@ -262,25 +242,14 @@ mod tests {
         let p = d.path().join("bad.png");
         std::fs::write(&p, b"not a png at all").unwrap();
         let err = read_image(&p).unwrap_err().to_string();
-        assert!(
-            err.contains("bad.png") && err.contains("cannot decode"),
-            "{err}"
-        );
+        assert!(err.contains("bad.png") && err.contains("cannot decode"), "{err}");
     }
 
     #[test]
     fn write_leaves_no_temporary_behind() {
         let d = tempfile::tempdir().unwrap();
-        write_png(
-            d.path().join("x.png"),
-            &gradient(4, 4, 1.0),
-            PngDepth::Eight,
-        )
-        .unwrap();
-        let names: Vec<_> = std::fs::read_dir(d.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
+        write_png(d.path().join("x.png"), &gradient(4, 4, 1.0), PngDepth::Eight).unwrap();
+        let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names, vec![std::ffi::OsString::from("x.png")]);
     }
 }

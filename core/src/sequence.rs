@@ -112,12 +112,7 @@ pub enum SinkKind {
 
 /// What a path names as an output: by extension, a video or an image; no extension, a folder.
 pub fn sink_kind(path: &Path) -> SinkKind {
-    match path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(|e| e.to_ascii_lowercase())
-        .as_deref()
-    {
+    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
         Some("mp4" | "mkv" | "mov" | "avi" | "webm") => SinkKind::Video,
         Some("png" | "exr" | "jpg" | "jpeg") => SinkKind::Image,
         _ => SinkKind::Folder,

@@ -91,32 +91,17 @@ pub fn ffprobe() -> Result<PathBuf> {
 }
 
 fn last_line(s: &str) -> String {
-    s.lines()
-        .rev()
-        .find(|l| !l.trim().is_empty())
-        .unwrap_or("")
-        .trim()
-        .to_string()
+    s.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim().to_string()
 }
 
 /// Read a video's stream properties with ffprobe.
 pub fn probe(path: impl AsRef<Path>) -> Result<VideoInfo> {
     let path = path.as_ref();
     if !path.exists() {
-        return Err(Error::io(
-            path,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
-        ));
+        return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file")));
     }
     let out = Command::new(ffprobe()?)
-        .args([
-            "-v",
-            "error",
-            "-print_format",
-            "json",
-            "-show_streams",
-            "-show_format",
-        ])
+        .args(["-v", "error", "-print_format", "json", "-show_streams", "-show_format"])
         .arg(path)
         .stdin(Stdio::null())
         .output()
@@ -126,13 +111,10 @@ pub fn probe(path: impl AsRef<Path>) -> Result<VideoInfo> {
         })?;
     let stderr = String::from_utf8_lossy(&out.stderr);
     if !out.status.success() {
-        return Err(Error::format(
-            path,
-            format!("not a video ffmpeg can read: {}", last_line(&stderr)),
-        ));
+        return Err(Error::format(path, format!("not a video ffmpeg can read: {}", last_line(&stderr))));
     }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .map_err(|e| Error::format(path, format!("unreadable ffprobe output: {e}")))?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).map_err(|e| Error::format(path, format!("unreadable ffprobe output: {e}")))?;
     let streams = v["streams"].as_array().cloned().unwrap_or_default();
     let is_pic = |s: &serde_json::Value| s["disposition"]["attached_pic"].as_i64() == Some(1);
     let video = streams
@@ -143,10 +125,7 @@ pub fn probe(path: impl AsRef<Path>) -> Result<VideoInfo> {
     let sw = video["width"].as_u64().unwrap_or(0) as usize;
     let sh = video["height"].as_u64().unwrap_or(0) as usize;
     if sw == 0 || sh == 0 {
-        return Err(Error::format(
-            path,
-            "video stream has no size (damaged file?)",
-        ));
+        return Err(Error::format(path, "video stream has no size (damaged file?)"));
     }
     let mut rotation = 0i32;
     if let Some(list) = video["side_data_list"].as_array() {
@@ -157,27 +136,16 @@ pub fn probe(path: impl AsRef<Path>) -> Result<VideoInfo> {
         }
     }
     if rotation == 0
-        && let Some(r) = video["tags"]["rotate"]
-            .as_str()
-            .and_then(|s| s.parse::<i32>().ok())
+        && let Some(r) = video["tags"]["rotate"].as_str().and_then(|s| s.parse::<i32>().ok())
     {
         rotation = r;
     }
-    let (width, height) = if rotation.rem_euclid(180) == 90 {
-        (sh, sw)
-    } else {
-        (sw, sh)
-    };
+    let (width, height) = if rotation.rem_euclid(180) == 90 { (sh, sw) } else { (sw, sh) };
     let base = video["r_frame_rate"].as_str().and_then(Rational::parse);
     let avg = video["avg_frame_rate"].as_str().and_then(Rational::parse);
-    let fps = avg
-        .or(base)
-        .ok_or_else(|| Error::format(path, "video stream has no frame rate"))?;
+    let fps = avg.or(base).ok_or_else(|| Error::format(path, "video stream has no frame rate"))?;
     let variable_frame_rate = matches!((base, avg), (Some(b), Some(a)) if (b.as_f64() - a.as_f64()).abs() > 1e-3 * a.as_f64());
-    let frames = video["nb_frames"]
-        .as_str()
-        .and_then(|s| s.parse().ok())
-        .filter(|&n: &u64| n > 0);
+    let frames = video["nb_frames"].as_str().and_then(|s| s.parse().ok()).filter(|&n: &u64| n > 0);
     let pix_fmt = video["pix_fmt"].as_str().unwrap_or("").to_string();
     let high_bit_depth = ["10", "12", "14", "16", "48", "64", "f32", "f16"]
         .iter()
@@ -211,9 +179,7 @@ fn drain_stderr(child: &mut Child) -> Arc<Mutex<String>> {
                 s.push_str(&String::from_utf8_lossy(&chunk[..n]));
                 if s.len() > 16_384 {
                     let cut = s.len() - 8192;
-                    let cut = (cut..s.len())
-                        .find(|&i| s.is_char_boundary(i))
-                        .unwrap_or(s.len());
+                    let cut = (cut..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(s.len());
                     s.drain(..cut);
                 }
             }
@@ -238,11 +204,7 @@ impl VideoReader {
     pub fn open(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         let info = probe(&path)?;
-        let pix = if info.high_bit_depth {
-            "rgb48le"
-        } else {
-            "rgb24"
-        };
+        let pix = if info.high_bit_depth { "rgb48le" } else { "rgb24" };
         let mut child = Command::new(ffmpeg()?)
             .args(["-v", "error", "-nostdin", "-xerror", "-i"])
             .arg(&path)
@@ -266,10 +228,7 @@ impl VideoReader {
                 why: e.to_string(),
             })?;
         let stderr = drain_stderr(&mut child);
-        let stdout = child
-            .stdout
-            .take()
-            .map(|s| BufReader::with_capacity(1 << 20, s));
+        let stdout = child.stdout.take().map(|s| BufReader::with_capacity(1 << 20, s));
         let bytes = info.width * info.height * 3 * if info.high_bit_depth { 2 } else { 1 };
         Ok(VideoReader {
             path,
@@ -309,17 +268,10 @@ impl VideoReader {
         let err = self.stderr.lock().unwrap().clone();
         let n = self.decoded;
         if !status.is_some_and(|s| s.success()) {
-            let of = self
-                .info
-                .frames
-                .map(|m| format!(" of {m}"))
-                .unwrap_or_default();
+            let of = self.info.frames.map(|m| format!(" of {m}")).unwrap_or_default();
             return Some(Err(Error::format(
                 &self.path,
-                format!(
-                    "stream breaks after frame {n}{of} (truncated or damaged): {}",
-                    last_line(&err)
-                ),
+                format!("stream breaks after frame {n}{of} (truncated or damaged): {}", last_line(&err)),
             )));
         }
         if n == 0 {
@@ -365,19 +317,12 @@ impl Iterator for VideoReader {
         }
         if filled < self.buf.len() {
             let n = self.decoded;
-            return self.fail(format!(
-                "stream breaks inside frame {} (after {n} whole frames)",
-                n + 1
-            ));
+            return self.fail(format!("stream breaks inside frame {} (after {n} whole frames)", n + 1));
         }
         self.decoded += 1;
         let (w, h) = (self.info.width, self.info.height);
         let frame = if self.info.high_bit_depth {
-            let words: Vec<u16> = self
-                .buf
-                .chunks_exact(2)
-                .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                .collect();
+            let words: Vec<u16> = self.buf.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
             Frame::from_rgb16(w, h, &words)
         } else {
             Frame::from_rgb8(w, h, &self.buf)
@@ -433,39 +378,23 @@ pub struct VideoWriter {
 }
 
 impl VideoWriter {
-    pub fn create(
-        path: impl AsRef<Path>,
-        width: usize,
-        height: usize,
-        opts: &VideoWriterOptions,
-    ) -> Result<Self> {
+    pub fn create(path: impl AsRef<Path>, width: usize, height: usize, opts: &VideoWriterOptions) -> Result<Self> {
         let path = path.as_ref();
         if width == 0 || height == 0 {
             return Err(Error::format(path, "cannot encode frames of zero size"));
         }
         let out = AtomicPath::new(path)?;
         let mut cmd = Command::new(ffmpeg()?);
-        cmd.args([
-            "-v", "error", "-nostdin", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s",
-        ])
-        .arg(format!("{width}x{height}"))
-        .arg("-framerate")
-        .arg(opts.fps.to_string())
-        .args(["-i", "pipe:0"]);
-        let audio = opts
-            .audio_from
-            .as_ref()
-            .filter(|a| probe(a).map(|i| i.has_audio).unwrap_or(false));
+        cmd.args(["-v", "error", "-nostdin", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s"])
+            .arg(format!("{width}x{height}"))
+            .arg("-framerate")
+            .arg(opts.fps.to_string())
+            .args(["-i", "pipe:0"]);
+        let audio = opts.audio_from.as_ref().filter(|a| probe(a).map(|i| i.has_audio).unwrap_or(false));
         if let Some(a) = audio {
-            cmd.arg("-i").arg(a).args([
-                "-map",
-                "0:v:0",
-                "-map",
-                "1:a?",
-                "-c:a",
-                "copy",
-                "-shortest",
-            ]);
+            cmd.arg("-i")
+                .arg(a)
+                .args(["-map", "0:v:0", "-map", "1:a?", "-c:a", "copy", "-shortest"]);
         }
         match opts.codec {
             VideoCodec::H264 { crf } => {
@@ -491,23 +420,10 @@ impl VideoWriter {
                     ]);
             }
             VideoCodec::Lossless => {
-                cmd.args([
-                    "-c:v",
-                    "libx264rgb",
-                    "-qp",
-                    "0",
-                    "-preset",
-                    "veryfast",
-                    "-pix_fmt",
-                    "rgb24",
-                ]);
+                cmd.args(["-c:v", "libx264rgb", "-qp", "0", "-preset", "veryfast", "-pix_fmt", "rgb24"]);
             }
         }
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .unwrap_or("")
-            .to_ascii_lowercase();
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
         if ext == "mp4" || ext == "mov" {
             cmd.args(["-movflags", "+faststart"]);
         }
@@ -535,10 +451,7 @@ impl VideoWriter {
     }
 
     fn path(&self) -> PathBuf {
-        self.out
-            .as_ref()
-            .map(|o| o.final_path().to_path_buf())
-            .unwrap_or_default()
+        self.out.as_ref().map(|o| o.final_path().to_path_buf()).unwrap_or_default()
     }
 
     pub fn write(&mut self, frame: &Frame) -> Result<()> {
@@ -561,11 +474,7 @@ impl VideoWriter {
             let err = self.stderr.lock().unwrap().clone();
             return Err(Error::format(
                 self.path(),
-                format!(
-                    "encoder stopped at frame {}: {e} {}",
-                    self.written + 1,
-                    last_line(&err)
-                ),
+                format!("encoder stopped at frame {}: {e} {}", self.written + 1, last_line(&err)),
             ));
         }
         self.written += 1;
@@ -584,10 +493,7 @@ impl VideoWriter {
             return Err(Error::format(self.path(), "no frames to encode"));
         }
         if !status.is_some_and(|s| s.success()) {
-            return Err(Error::format(
-                self.path(),
-                format!("encoding failed: {}", last_line(&err)),
-            ));
+            return Err(Error::format(self.path(), format!("encoding failed: {}", last_line(&err))));
         }
         self.out.take().unwrap().commit()
     }

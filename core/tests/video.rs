@@ -13,11 +13,7 @@ fn ffmpeg(args: &[&str]) {
         .args(args)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "ffmpeg {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "ffmpeg {args:?}: {}", String::from_utf8_lossy(&out.stderr));
 }
 
 /// A frame with structure in every channel (and per-frame change).
@@ -67,9 +63,7 @@ fn lossless_round_trip_is_exact_in_mp4_and_mkv() {
 fn h264_keeps_frame_rate_count_and_odd_sizes_close() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("c.mp4");
-    let frames: Vec<Frame> = (0..6)
-        .map(|t| Frame::filled(33, 17, [0.2 + 0.1 * t as f32, 0.5, 0.7]))
-        .collect();
+    let frames: Vec<Frame> = (0..6).map(|t| Frame::filled(33, 17, [0.2 + 0.1 * t as f32, 0.5, 0.7])).collect();
     let opts = VideoWriterOptions {
         fps: Rational::new(30000, 1001),
         codec: VideoCodec::H264 { crf: 18 },
@@ -172,11 +166,7 @@ fn rotated_clip_decodes_upright_with_displayed_size() {
     ]);
     let info = video::probe(&r).unwrap();
     assert_eq!(info.rotation.rem_euclid(180), 90);
-    assert_eq!(
-        (info.width, info.height),
-        (32, 64),
-        "displayed size, not stored size"
-    );
+    assert_eq!((info.width, info.height), (32, 64), "displayed size, not stored size");
     let frames: Vec<Frame> = VideoReader::open(&r).unwrap().map(|f| f.unwrap()).collect();
     assert_eq!(frames.len(), 5);
     assert!(frames.iter().all(|f| f.dims() == (32, 64)));
@@ -204,14 +194,7 @@ fn variable_frame_rate_clip_gives_each_frame_once() {
     ]);
     let info = video::probe(&v).unwrap();
     assert!(info.variable_frame_rate);
-    assert_eq!(
-        VideoReader::open(&v)
-            .unwrap()
-            .collect::<Result<Vec<_>, _>>()
-            .unwrap()
-            .len(),
-        20
-    );
+    assert_eq!(VideoReader::open(&v).unwrap().collect::<Result<Vec<_>, _>>().unwrap().len(), 20);
 }
 
 #[test]
@@ -246,10 +229,7 @@ fn truncated_mp4_is_a_clear_error_naming_the_file() {
             Ok(r) => {
                 let results: Vec<_> = r.collect();
                 let last = results.last().unwrap();
-                assert!(
-                    last.is_err(),
-                    "{name}: a truncated stream must end in an error"
-                );
+                assert!(last.is_err(), "{name}: a truncated stream must end in an error");
                 let good = results.iter().filter(|r| r.is_ok()).count();
                 assert!(good < 60);
                 last.as_ref().unwrap_err().to_string()
@@ -257,10 +237,7 @@ fn truncated_mp4_is_a_clear_error_naming_the_file() {
         };
         assert!(err.contains(&format!("cut_{name}")), "{err}");
         if faststart {
-            assert!(
-                err.contains("stream breaks after frame") && err.contains("of 60"),
-                "{err}"
-            );
+            assert!(err.contains("stream breaks after frame") && err.contains("of 60"), "{err}");
         } else {
             assert!(err.contains("not a video"), "{err}");
         }
@@ -273,18 +250,9 @@ fn not_a_video_and_missing_file_are_clear_errors() {
     let p = d.path().join("notes.mp4");
     std::fs::write(&p, "this is text").unwrap();
     let err = FrameSource::open(&p).err().unwrap().to_string();
-    assert!(
-        err.contains("notes.mp4") && err.contains("not a video"),
-        "{err}"
-    );
-    let err = FrameSource::open(d.path().join("missing.mp4"))
-        .err()
-        .unwrap()
-        .to_string();
-    assert!(
-        err.contains("missing.mp4") && err.contains("no such file"),
-        "{err}"
-    );
+    assert!(err.contains("notes.mp4") && err.contains("not a video"), "{err}");
+    let err = FrameSource::open(d.path().join("missing.mp4")).err().unwrap().to_string();
+    assert!(err.contains("missing.mp4") && err.contains("no such file"), "{err}");
 }
 
 #[test]
@@ -295,19 +263,10 @@ fn unfinished_video_leaves_nothing_under_the_final_name() {
         let mut w = VideoWriter::create(&p, 16, 16, &VideoWriterOptions::default()).unwrap();
         w.write(&Frame::new(16, 16)).unwrap();
         // a wrong-size frame is refused without killing the file
-        assert!(
-            w.write(&Frame::new(8, 8))
-                .unwrap_err()
-                .to_string()
-                .contains("8x8")
-        );
+        assert!(w.write(&Frame::new(8, 8)).unwrap_err().to_string().contains("8x8"));
     }
     assert!(!p.exists());
-    assert_eq!(
-        std::fs::read_dir(d.path()).unwrap().count(),
-        0,
-        "temporary removed"
-    );
+    assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0, "temporary removed");
 }
 
 #[test]

@@ -9,11 +9,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(
-    name = "spade-datagen",
-    version,
-    about = "Paired specular/diffuse video datasets"
-)]
+#[command(name = "spade-datagen", version, about = "Paired specular/diffuse video datasets")]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -32,18 +28,14 @@ enum Cmd {
 fn check(dir: PathBuf, json: bool) -> anyhow::Result<()> {
     let m = Manifest::load(&dir)?;
     m.check_files(&dir)?;
-    let mut by_material: BTreeMap<&str, usize> =
-        MaterialClass::ALL.iter().map(|c| (c.label(), 0)).collect();
-    let mut by_motion: BTreeMap<&str, usize> =
-        MotionBin::ALL.iter().map(|b| (b.label(), 0)).collect();
+    let mut by_material: BTreeMap<&str, usize> = MaterialClass::ALL.iter().map(|c| (c.label(), 0)).collect();
+    let mut by_motion: BTreeMap<&str, usize> = MotionBin::ALL.iter().map(|b| (b.label(), 0)).collect();
     let mut by_split: BTreeMap<String, usize> = BTreeMap::new();
     let mut frames = 0;
     for s in &m.sequences {
         *by_material.get_mut(s.material.label()).unwrap() += 1;
         *by_motion.get_mut(s.motion_bin()?.label()).unwrap() += 1;
-        *by_split
-            .entry(format!("{:?}", s.split).to_lowercase())
-            .or_default() += 1;
+        *by_split.entry(format!("{:?}", s.split).to_lowercase()).or_default() += 1;
         frames += s.frames;
     }
     if json {

@@ -40,11 +40,7 @@ impl Yang2010 {
     /// input samples are left to the caller to refuse (the CLI checks frames before this).
     pub fn apply(&self, frame: &Frame) -> Frame {
         let (w, h) = frame.dims();
-        let px: Vec<[f32; 3]> = frame
-            .data()
-            .chunks_exact(3)
-            .map(|p| [p[0], p[1], p[2]])
-            .collect();
+        let px: Vec<[f32; 3]> = frame.data().chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
         // Maximum chromaticity sigma_max and the approximate diffuse chromaticity lambda_max.
         let mut sigma = vec![1.0 / 3.0f32; w * h];
         let mut lambda = vec![1.0 / 3.0f32; w * h];
@@ -151,12 +147,7 @@ mod tests {
     }
 
     fn mse(a: &Frame, b: &Frame) -> f32 {
-        a.data()
-            .iter()
-            .zip(b.data())
-            .map(|(x, y)| (x - y).powi(2))
-            .sum::<f32>()
-            / a.data().len() as f32
+        a.data().iter().zip(b.data()).map(|(x, y)| (x - y).powi(2)).sum::<f32>() / a.data().len() as f32
     }
 
     #[test]
@@ -188,11 +179,6 @@ mod tests {
         let hdr = input.map(|v| v * 50.0);
         let out = Yang2010::default().apply(&hdr);
         assert!(out.first_non_finite().is_none());
-        assert!(
-            out.data()
-                .iter()
-                .zip(hdr.data())
-                .all(|(o, i)| *o >= 0.0 && *o <= *i + 1e-3)
-        );
+        assert!(out.data().iter().zip(hdr.data()).all(|(o, i)| *o >= 0.0 && *o <= *i + 1e-3));
     }
 }

@@ -15,11 +15,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 #[derive(Parser, Debug)]
-#[command(
-    name = "spade-infer",
-    version,
-    about = "Remove specular highlights from video"
-)]
+#[command(name = "spade-infer", version, about = "Remove specular highlights from video")]
 struct Cli {
     /// A video ffmpeg can decode, a folder of numbered frames, or one image.
     input: PathBuf,
@@ -59,30 +55,17 @@ fn default_output(input: &Path) -> PathBuf {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    let kind: MethodKind = if cli.temporal {
-        MethodKind::Temporal
-    } else {
-        cli.method.parse()?
-    };
+    let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
     let mut remover = open_method(kind)?;
     let method = kind.name();
-    let output = cli
-        .output
-        .clone()
-        .unwrap_or_else(|| default_output(&cli.input));
+    let output = cli.output.clone().unwrap_or_else(|| default_output(&cli.input));
     if let (Ok(a), Ok(b)) = (cli.input.canonicalize(), output.canonicalize())
         && a == b
     {
-        anyhow::bail!(
-            "{}: output would overwrite the input; choose another -o",
-            output.display()
-        );
+        anyhow::bail!("{}: output would overwrite the input; choose another -o", output.display());
     }
     if output.exists() && !cli.force {
-        anyhow::bail!(
-            "{}: output exists; pass --force to replace it",
-            output.display()
-        );
+        anyhow::bail!("{}: output exists; pass --force to replace it", output.display());
     }
     let t0 = Instant::now();
     let mut source = FrameSource::open(&cli.input)?;
@@ -90,16 +73,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let vopts = VideoWriterOptions {
         fps: info.fps.unwrap_or(Rational::new(30, 1)),
         codec: VideoCodec::H264 { crf: 18 },
-        audio_from: (info.has_audio && sink_kind(&output) == SinkKind::Video)
-            .then(|| cli.input.clone()),
+        audio_from: (info.has_audio && sink_kind(&output) == SinkKind::Video).then(|| cli.input.clone()),
     };
-    let mut sink = FrameSink::create(
-        &output,
-        info.width,
-        info.height,
-        &vopts,
-        FolderFormat::Png(PngDepth::Eight),
-    )?;
+    let mut sink = FrameSink::create(&output, info.width, info.height, &vopts, FolderFormat::Png(PngDepth::Eight))?;
     let mut n = 0u64;
     for frame in source.by_ref() {
         let frame = frame?;
@@ -121,10 +97,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             serde_json::json!({"input": cli.input, "output": out, "method": method, "frames": n, "ms_per_frame": ms, "seconds": secs})
         );
     } else if !cli.quiet {
-        eprintln!(
-            "\rspade-infer: {n} frames, {ms:.1} ms/frame, method {method} -> {}",
-            out.display()
-        );
+        eprintln!("\rspade-infer: {n} frames, {ms:.1} ms/frame, method {method} -> {}", out.display());
     }
     Ok(())
 }

@@ -81,10 +81,7 @@ impl Method for Yang2010 {
         MethodKind::Yang2010
     }
     fn id(&self) -> String {
-        format!(
-            "yang2010(t={},ss={},sr={})",
-            self.threshold, self.sigma_spatial, self.sigma_range
-        )
+        format!("yang2010(t={},ss={},sr={})", self.threshold, self.sigma_spatial, self.sigma_range)
     }
     fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
         Ok(frames.iter().map(|f| self.apply(f)).collect())
@@ -103,13 +100,7 @@ pub fn open_method(kind: MethodKind) -> Result<Box<dyn Method>, MethodError> {
 /// Refuse NaN/Inf input before any method sees it.
 pub fn check_input(index: u64, frame: &Frame) -> Result<(), MethodError> {
     match frame.first_non_finite() {
-        Some((x, y, c, value)) => Err(MethodError::NonFinite {
-            index,
-            x,
-            y,
-            c,
-            value,
-        }),
+        Some((x, y, c, value)) => Err(MethodError::NonFinite { index, x, y, c, value }),
         None => Ok(()),
     }
 }

@@ -13,9 +13,7 @@ pub const BUILD_TIME_PATH: &str = env!("SPADE_ORT_BUILD_PATH");
 
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
-    #[error(
-        "ONNX Runtime library not found (looked at {tried}); run `scripts/bootstrap.sh infer` or set ORT_DYLIB_PATH"
-    )]
+    #[error("ONNX Runtime library not found (looked at {tried}); run `scripts/bootstrap.sh infer` or set ORT_DYLIB_PATH")]
     NotFound { tried: String },
     #[error("ORT_DYLIB_PATH={}: no such file; unset it or point it at libonnxruntime.so.{ORT_VERSION}", .0.display())]
     BadEnv(PathBuf),
@@ -24,11 +22,7 @@ pub enum RuntimeError {
 }
 
 /// Resolve the library path. `env_value` is `ORT_DYLIB_PATH`, `exe_dir` the executable's folder.
-pub fn locate(
-    env_value: Option<&Path>,
-    build_time: &Path,
-    exe_dir: Option<&Path>,
-) -> Result<PathBuf, RuntimeError> {
+pub fn locate(env_value: Option<&Path>, build_time: &Path, exe_dir: Option<&Path>) -> Result<PathBuf, RuntimeError> {
     if let Some(p) = env_value {
         return if p.is_file() {
             Ok(p.to_path_buf())
@@ -49,21 +43,13 @@ pub fn locate(
             }
         }
     }
-    Err(RuntimeError::NotFound {
-        tried: tried.join(", "),
-    })
+    Err(RuntimeError::NotFound { tried: tried.join(", ") })
 }
 
 pub fn locate_from_environment() -> Result<PathBuf, RuntimeError> {
-    let env = std::env::var_os("ORT_DYLIB_PATH")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from);
+    let env = std::env::var_os("ORT_DYLIB_PATH").filter(|v| !v.is_empty()).map(PathBuf::from);
     let exe = std::env::current_exe().ok();
-    locate(
-        env.as_deref(),
-        Path::new(BUILD_TIME_PATH),
-        exe.as_deref().and_then(Path::parent),
-    )
+    locate(env.as_deref(), Path::new(BUILD_TIME_PATH), exe.as_deref().and_then(Path::parent))
 }
 
 static ENV: OnceLock<Result<(PathBuf, ort::environment::Environment), String>> = OnceLock::new();
@@ -72,8 +58,7 @@ static ENV: OnceLock<Result<(PathBuf, ort::environment::Environment), String>> =
 pub fn environment() -> Result<&'static ort::environment::Environment, RuntimeError> {
     let r = ENV.get_or_init(|| {
         let path = locate_from_environment().map_err(|e| e.to_string())?;
-        let builder = ort::init_from(&path)
-            .map_err(|e| format!("{}: cannot load ONNX Runtime: {e}", path.display()))?;
+        let builder = ort::init_from(&path).map_err(|e| format!("{}: cannot load ONNX Runtime: {e}", path.display()))?;
         let env = builder
             .with_name("spade")
             .build()
@@ -91,9 +76,7 @@ pub fn environment() -> Result<&'static ort::environment::Environment, RuntimeEr
 
 /// The library path in use, once `environment()` succeeded.
 pub fn loaded_library() -> Option<&'static Path> {
-    ENV.get()
-        .and_then(|r| r.as_ref().ok())
-        .map(|(p, _)| p.as_path())
+    ENV.get().and_then(|r| r.as_ref().ok()).map(|(p, _)| p.as_path())
 }
 
 #[cfg(test)]
@@ -105,13 +88,8 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let lib = d.path().join("libonnxruntime.so");
         std::fs::write(&lib, b"x").unwrap();
-        assert_eq!(
-            locate(Some(&lib), Path::new("/nonexistent"), None).unwrap(),
-            lib
-        );
-        let err = locate(Some(Path::new("/no/such/lib.so")), &lib, None)
-            .unwrap_err()
-            .to_string();
+        assert_eq!(locate(Some(&lib), Path::new("/nonexistent"), None).unwrap(), lib);
+        let err = locate(Some(Path::new("/no/such/lib.so")), &lib, None).unwrap_err().to_string();
         assert!(err.contains("ORT_DYLIB_PATH=/no/such/lib.so"), "{err}");
     }
 
@@ -122,23 +100,16 @@ mod tests {
         let exe_dir = d.path().join("bin");
         std::fs::create_dir(&exe_dir).unwrap();
         std::fs::write(exe_dir.join(ORT_LIB_NAME), b"x").unwrap();
-        assert_eq!(
-            locate(None, &build, Some(&exe_dir)).unwrap(),
-            exe_dir.join(ORT_LIB_NAME)
-        );
+        assert_eq!(locate(None, &build, Some(&exe_dir)).unwrap(), exe_dir.join(ORT_LIB_NAME));
         std::fs::write(&build, b"x").unwrap();
         assert_eq!(locate(None, &build, Some(&exe_dir)).unwrap(), build);
     }
 
     #[test]
     fn nothing_found_names_the_bootstrap_command() {
-        let err = locate(
-            None,
-            Path::new("/nonexistent/lib.so"),
-            Some(Path::new("/nonexistent")),
-        )
-        .unwrap_err()
-        .to_string();
+        let err = locate(None, Path::new("/nonexistent/lib.so"), Some(Path::new("/nonexistent")))
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("scripts/bootstrap.sh infer") && err.contains("/nonexistent/lib.so"),
             "{err}"
@@ -150,11 +121,6 @@ mod tests {
         // The test tier bootstraps ONNX Runtime; this pins that the build finds it unaided.
         let env = environment().expect("ONNX Runtime loads");
         let _ = env;
-        assert!(
-            loaded_library()
-                .unwrap()
-                .to_string_lossy()
-                .contains("libonnxruntime")
-        );
+        assert!(loaded_library().unwrap().to_string_lossy().contains("libonnxruntime"));
     }
 }

@@ -33,16 +33,8 @@ fn identity_runs_end_to_end_with_default_output_name() {
     let d = tempfile::tempdir().unwrap();
     let clip = d.path().join("clip.mp4");
     make_clip(&clip, 12);
-    let out = bin()
-        .arg(&clip)
-        .args(["--method", "identity", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = bin().arg(&clip).args(["--method", "identity", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["frames"], 12);
     let produced = d.path().join("clip_diffuse.mp4");
@@ -50,11 +42,7 @@ fn identity_runs_end_to_end_with_default_output_name() {
     assert_eq!(info.frames, Some(12));
     assert_eq!(info.fps, spade_core::video::Rational::new(25, 1));
     // An existing output is kept unless --force.
-    let again = bin()
-        .arg(&clip)
-        .args(["--method", "identity"])
-        .output()
-        .unwrap();
+    let again = bin().arg(&clip).args(["--method", "identity"]).output().unwrap();
     assert_eq!(again.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&again.stderr).contains("pass --force"));
 }
@@ -83,21 +71,11 @@ fn missing_input_and_non_video_exit_2_naming_the_file() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("nope.mp4"));
     let txt = d.path().join("text.mov");
     std::fs::write(&txt, "hello").unwrap();
-    let out = bin()
-        .arg(&txt)
-        .args(["--method", "identity"])
-        .output()
-        .unwrap();
+    let out = bin().arg(&txt).args(["--method", "identity"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("text.mov") && err.contains("not a video"),
-        "{err}"
-    );
-    let names: Vec<_> = std::fs::read_dir(d.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name())
-        .collect();
+    assert!(err.contains("text.mov") && err.contains("not a video"), "{err}");
+    let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(names.len(), 1, "nothing written: {names:?}");
 }
 
@@ -114,16 +92,8 @@ fn a_frame_folder_goes_to_a_frame_folder() {
         )
         .unwrap();
     }
-    let out = bin()
-        .arg(&frames)
-        .args(["--method", "identity", "-q"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = bin().arg(&frames).args(["--method", "identity", "-q"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let f = spade_core::folder::ImageFolder::open(d.path().join("frames_diffuse")).unwrap();
     assert_eq!(f.len(), 3);
     assert_eq!(
@@ -141,14 +111,8 @@ fn the_product_binary_does_not_link_libtorch() {
         .unwrap();
     assert!(out.status.success());
     let dynamic = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        dynamic.contains("NEEDED"),
-        "readelf printed the dynamic section"
-    );
-    assert!(
-        !dynamic.contains("torch") && !dynamic.contains("c10"),
-        "{dynamic}"
-    );
+    assert!(dynamic.contains("NEEDED"), "readelf printed the dynamic section");
+    assert!(!dynamic.contains("torch") && !dynamic.contains("c10"), "{dynamic}");
     // ONNX Runtime is loaded at run time, not linked.
     assert!(!dynamic.contains("onnxruntime"), "{dynamic}");
 }

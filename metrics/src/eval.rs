@@ -41,6 +41,10 @@ pub struct FrameRecord {
     pub ssim: f64,
     pub highlight_error: Option<f64>,
     pub highlight_pixels: Option<usize>,
+    pub mae: f64,
+    pub diff_prev: Option<f64>,
+    pub target_diff_prev: Option<f64>,
+    pub diff_vs_target: Option<f64>,
     /// Milliseconds the method took for this frame (decode and scoring excluded).
     pub ms: f64,
 }
@@ -80,8 +84,7 @@ pub fn results_file(results: &Path, dataset_id: &str, method: &str) -> PathBuf {
 /// Read every record of a results file; a torn last line (interrupted write) is ignored,
 /// anything else malformed is an error naming the line.
 pub fn read_records(path: &Path) -> anyhow::Result<Vec<Record>> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let lines: Vec<&str> = text.lines().collect();
     let mut out = Vec::new();
     for (i, line) in lines.iter().enumerate() {
@@ -105,17 +108,11 @@ pub struct EvalOptions {
 
 /// Evaluate one method over a split; returns the results file. Sequences already in the file are
 /// skipped (resume).
-pub fn eval_method(
-    data: &Path,
-    results: &Path,
-    method: &mut dyn Method,
-    opts: &EvalOptions,
-) -> anyhow::Result<PathBuf> {
+pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &EvalOptions) -> anyhow::Result<PathBuf> {
     let manifest = Manifest::load(data)?;
     let name = method.kind().name();
     let file = results_file(results, &manifest.dataset_id, name);
-    std::fs::create_dir_all(file.parent().unwrap())
-        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    std::fs::create_dir_all(file.parent().unwrap()).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     let mut done = HashSet::new();
     if file.exists() {
         for r in read_records(&file)? {
@@ -131,20 +128,12 @@ pub fn eval_method(
             }
         }
     }
-    let seqs: Vec<_> = manifest
-        .split(opts.split)
-        .filter(|s| !done.contains(&s.id))
-        .cloned()
-        .collect();
+    let seqs: Vec<_> = manifest.split(opts.split).filter(|s| !done.contains(&s.id)).cloned().collect();
     for (k, seq) in seqs.iter().enumerate() {
         let dir = data.join(&seq.path);
         let inputs = ImageFolder::open(dir.join("specular"))?;
         let targets = ImageFolder::open(dir.join("diffuse"))?;
-        let flows = dir
-            .join("flow")
-            .exists()
-            .then(|| ImageFolder::open(dir.join("flow")))
-            .transpose()?;
+        let flows = dir.join("flow").exists().then(|| ImageFolder::open(dir.join("flow"))).transpose()?;
         anyhow::ensure!(
             inputs.len() == targets.len(),
             "{}: specular and diffuse frame counts differ",
@@ -155,20 +144,14 @@ pub fn eval_method(
         let mut total_ms = 0.0;
         for i in 0..inputs.len() {
             let input = inputs.read(i)?;
-            check_input(i as u64, &input)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", inputs.files()[i].display()))?;
+            check_input(i as u64, &input).map_err(|e| anyhow::anyhow!("{}: {e}", inputs.files()[i].display()))?;
             let t0 = Instant::now();
             let mut out = method.process(std::slice::from_ref(&input))?;
             let ms = t0.elapsed().as_secs_f64() * 1e3;
             total_ms += ms;
-            let pred = out
-                .pop()
-                .ok_or_else(|| anyhow::anyhow!("method {name} returned no frame"))?;
+            let pred = out.pop().ok_or_else(|| anyhow::anyhow!("method {name} returned no frame"))?;
             let target = targets.read(i)?;
-            let flow = flows
-                .as_ref()
-                .map(|f| Flow::read(&f.files()[i]))
-                .transpose()?;
+            let flow = flows.as_ref().map(|f| Flow::read(&f.files()[i])).transpose()?;
             let fs = scorer
                 .push(pred, target, Some(&input), flow)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
@@ -180,6 +163,10 @@ pub fn eval_method(
                 ssim: fs.ssim,
                 highlight_error: fs.highlight_error,
                 highlight_pixels: fs.highlight_pixels,
+                mae: fs.mae,
+                diff_prev: fs.diff_prev,
+                target_diff_prev: fs.target_diff_prev,
+                diff_vs_target: fs.diff_vs_target,
                 ms,
             });
             block.push_str(&serde_json::to_string(&rec)?);

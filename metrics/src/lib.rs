@@ -14,6 +14,7 @@
 //! - [`highlight_error`]: the thesis's highlight-region error (sum over mask pixels *and channels*).
 //! - [`score`]: a streaming scorer for whole sequences.
 pub mod eval;
+pub mod plots;
 pub mod report;
 pub mod score;
 pub mod ssim;
@@ -54,12 +55,7 @@ pub(crate) fn check_pair(pred: &Frame, target: &Frame) -> Result<()> {
     same_size("prediction", pred, "target", target)
 }
 
-pub(crate) fn same_size(
-    what: &'static str,
-    a: &Frame,
-    other: &'static str,
-    b: &Frame,
-) -> Result<()> {
+pub(crate) fn same_size(what: &'static str, a: &Frame, other: &'static str, b: &Frame) -> Result<()> {
     if a.dims() != b.dims() {
         return Err(MetricError::SizeMismatch {
             what,
@@ -75,13 +71,7 @@ pub(crate) fn same_size(
 
 pub(crate) fn check_finite(what: &'static str, f: &Frame) -> Result<()> {
     match f.first_non_finite() {
-        Some((x, y, c, value)) => Err(MetricError::NonFinite {
-            what,
-            x,
-            y,
-            c,
-            value,
-        }),
+        Some((x, y, c, value)) => Err(MetricError::NonFinite { what, x, y, c, value }),
         None => Ok(()),
     }
 }
@@ -103,11 +93,7 @@ pub fn mse(pred: &Frame, target: &Frame) -> Result<f64> {
 /// (never NaN).
 pub fn psnr(pred: &Frame, target: &Frame) -> Result<f64> {
     let m = mse(pred, target)?;
-    Ok(if m == 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (1.0 / m).log10()
-    })
+    Ok(if m == 0.0 { f64::INFINITY } else { 10.0 * (1.0 / m).log10() })
 }
 
 /// Threshold on the input's channel mean above which a pixel counts as highlight.
@@ -175,20 +161,14 @@ mod tests {
         let mut b = Frame::new(4, 4);
         b.set_pixel(2, 1, [0.0, f32::INFINITY, 0.0]);
         let e = psnr(&b, &a).unwrap_err().to_string();
-        assert!(
-            e.contains("prediction") && e.contains("x=2, y=1, channel 1"),
-            "{e}"
-        );
+        assert!(e.contains("prediction") && e.contains("x=2, y=1, channel 1"), "{e}");
     }
 
     #[test]
     fn values_outside_unit_range_are_used_unclamped() {
         let a = Frame::filled(4, 4, [2.0; 3]);
         let b = Frame::filled(4, 4, [1.0; 3]);
-        assert!(
-            (psnr(&a, &b).unwrap() - 0.0).abs() < 1e-12,
-            "mse 1 -> 0 dB, no clamping"
-        );
+        assert!((psnr(&a, &b).unwrap() - 0.0).abs() < 1e-12, "mse 1 -> 0 dB, no clamping");
     }
 
     #[test]
@@ -199,11 +179,7 @@ mod tests {
         let pred = Frame::filled(2, 1, [0.3; 3]);
         let h = highlight_error(&pred, &target, &input).unwrap();
         assert_eq!(h.pixels, 1);
-        assert!(
-            (h.value - 0.3).abs() < 1e-6,
-            "3 channels x 0.1 over 1 pixel: {}",
-            h.value
-        );
+        assert!((h.value - 0.3).abs() < 1e-6, "3 channels x 0.1 over 1 pixel: {}", h.value);
         let none = highlight_error(&pred, &target, &Frame::new(2, 1)).unwrap();
         assert_eq!((none.value, none.pixels), (0.0, 0));
     }

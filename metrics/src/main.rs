@@ -6,7 +6,7 @@ use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 use spade_metrics::SsimKind;
 use spade_metrics::eval::{EvalOptions, eval_method};
-use spade_metrics::report::{Format, GroupBy, build, load_results};
+use spade_metrics::report::{Format, GroupBy, build, load_all};
 use spade_metrics::score::SequenceScorer;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,6 +38,9 @@ struct ReportArgs {
     by: GroupBy,
     #[arg(long, value_enum, default_value = "table")]
     format: Format,
+    /// Also write PNG charts into this folder.
+    #[arg(long)]
+    plots: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -82,23 +85,12 @@ fn fmt_opt(v: Option<f64>) -> String {
     v.map(|v| format!("{v:.4}")).unwrap_or_else(|| "-".into())
 }
 
-fn score(
-    pred: PathBuf,
-    target: PathBuf,
-    input: Option<PathBuf>,
-    flow: Option<PathBuf>,
-    gaussian: bool,
-    json: bool,
-) -> anyhow::Result<()> {
+fn score(pred: PathBuf, target: PathBuf, input: Option<PathBuf>, flow: Option<PathBuf>, gaussian: bool, json: bool) -> anyhow::Result<()> {
     let mut preds = FrameSource::open(&pred)?;
     let mut targets = FrameSource::open(&target)?;
     let mut inputs = input.as_ref().map(FrameSource::open).transpose()?;
     let flows = flow.as_ref().map(ImageFolder::open).transpose()?;
-    let kind = if gaussian {
-        SsimKind::Gaussian11
-    } else {
-        SsimKind::Uniform7
-    };
+    let kind = if gaussian { SsimKind::Gaussian11 } else { SsimKind::Uniform7 };
     let mut scorer = SequenceScorer::new(kind);
     let mut i = 0usize;
     loop {
@@ -107,30 +99,24 @@ fn score(
             (Some(p), Some(g)) => (p?, g?),
             (p, _) => anyhow::bail!(
                 "{} has {} frames, {} has more",
-                if p.is_none() {
-                    pred.display()
-                } else {
-                    target.display()
-                },
+                if p.is_none() { pred.display() } else { target.display() },
                 i,
-                if p.is_none() {
-                    target.display()
-                } else {
-                    pred.display()
-                }
+                if p.is_none() { target.display() } else { pred.display() }
             ),
         };
         let inp = match inputs.as_mut() {
-            Some(s) => Some(s.next().ok_or_else(|| {
-                anyhow::anyhow!("{}: ends at frame {i}", input.as_ref().unwrap().display())
-            })??),
+            Some(s) => Some(
+                s.next()
+                    .ok_or_else(|| anyhow::anyhow!("{}: ends at frame {i}", input.as_ref().unwrap().display()))??,
+            ),
             None => None,
         };
         let fl = match &flows {
             Some(f) => {
-                let path = f.files().get(i).ok_or_else(|| {
-                    anyhow::anyhow!("{}: no flow for frame {i}", f.dir().display())
-                })?;
+                let path = f
+                    .files()
+                    .get(i)
+                    .ok_or_else(|| anyhow::anyhow!("{}: no flow for frame {i}", f.dir().display()))?;
                 Some(Flow::read(path)?)
             }
             None => None,
@@ -143,20 +129,11 @@ fn score(
     anyhow::ensure!(i > 0, "{}: no frames", pred.display());
     let seq = scorer.finish();
     if json {
-        println!(
-            "{}",
-            serde_json::json!({"frames": scorer.frames(), "sequence": seq})
-        );
+        println!("{}", serde_json::json!({"frames": scorer.frames(), "sequence": seq}));
     } else {
         println!("{:>6} {:>9} {:>7} {:>9}", "frame", "PSNR", "SSIM", "HL err");
         for f in scorer.frames() {
-            println!(
-                "{:>6} {:>9.3} {:>7.4} {:>9}",
-                f.index,
-                f.psnr,
-                f.ssim,
-                fmt_opt(f.highlight_error)
-            );
+            println!("{:>6} {:>9.3} {:>7.4} {:>9}", f.index, f.psnr, f.ssim, fmt_opt(f.highlight_error));
         }
         println!(
             "sequence: {} frames, PSNR {:.3} dB{}, SSIM {:.4} ({:?}), TC {}, TC vs target {}, warping {}, highlight {}",
@@ -178,13 +155,7 @@ fn score(
     Ok(())
 }
 
-fn eval(
-    data: PathBuf,
-    split: String,
-    methods: String,
-    out: PathBuf,
-    quiet: bool,
-) -> anyhow::Result<()> {
+fn eval(data: PathBuf, split: String, methods: String, out: PathBuf, quiet: bool) -> anyhow::Result<()> {
     let opts = EvalOptions {
         split: split.parse()?,
         ssim: SsimKind::Uniform7,
@@ -207,8 +178,13 @@ fn report(args: ReportArgs) -> anyhow::Result<()> {
         .map(spade_core::dataset::Manifest::load)
         .transpose()?
         .map(|m| m.dataset_id);
-    let records = load_results(&args.results, id.as_deref())?;
+    let (records, frames) = load_all(&args.results, id.as_deref())?;
     print!("{}", build(&records, args.by).render(args.format));
+    if let Some(dir) = &args.plots {
+        for p in spade_metrics::plots::write_plots(dir, &records, &frames)? {
+            eprintln!("plot: {}", p.display());
+        }
+    }
     Ok(())
 }
 

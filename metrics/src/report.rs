@@ -2,7 +2,7 @@
 //! as rows, 95% bootstrap confidence intervals over sequences, relative change against the first
 //! method, and the thesis's own figures beside ours for reference.
 
-use crate::eval::{Record, SequenceRecord, read_records};
+use crate::eval::{FrameRecord, Record, SequenceRecord, read_records};
 use spade_core::dataset::MotionBin;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -86,13 +86,7 @@ pub const METRICS: [MetricDef; 7] = [
 ];
 
 /// Methods in the order the report shows them; unknown methods follow alphabetically.
-const ORDER: [&str; 5] = [
-    "identity",
-    "yang2010",
-    "frame",
-    "temporal-nolstm",
-    "temporal",
-];
+pub const ORDER: [&str; 5] = ["identity", "yang2010", "frame", "temporal-nolstm", "temporal"];
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Stat {
@@ -119,12 +113,7 @@ pub fn bootstrap_mean(values: &[f64]) -> Option<Stat> {
         z ^ (z >> 31)
     };
     let mut means: Vec<f64> = (0..2000)
-        .map(|_| {
-            (0..n)
-                .map(|_| values[(next() % n as u64) as usize])
-                .sum::<f64>()
-                / n as f64
-        })
+        .map(|_| (0..n).map(|_| values[(next() % n as u64) as usize]).sum::<f64>() / n as f64)
         .collect();
     means.sort_by(|a, b| a.total_cmp(b));
     Some(Stat {
@@ -135,13 +124,17 @@ pub fn bootstrap_mean(values: &[f64]) -> Option<Stat> {
     })
 }
 
-pub fn load_results(
-    results: &Path,
-    dataset_id: Option<&str>,
-) -> anyhow::Result<Vec<SequenceRecord>> {
+pub fn load_results(results: &Path, dataset_id: Option<&str>) -> anyhow::Result<Vec<SequenceRecord>> {
+    Ok(load_all(results, dataset_id)?.0)
+}
+
+/// Sequence records and (method, frame record) pairs of every results file.
+/// Sequence records, and every frame record with the method that produced it.
+pub type AllRecords = (Vec<SequenceRecord>, Vec<(String, FrameRecord)>);
+
+pub fn load_all(results: &Path, dataset_id: Option<&str>) -> anyhow::Result<AllRecords> {
     let mut files = Vec::new();
-    let entries =
-        std::fs::read_dir(results).map_err(|e| anyhow::anyhow!("{}: {e}", results.display()))?;
+    let entries = std::fs::read_dir(results).map_err(|e| anyhow::anyhow!("{}: {e}", results.display()))?;
     for e in entries {
         let p = e?.path();
         if p.is_dir() {
@@ -158,10 +151,13 @@ pub fn load_results(
     }
     files.sort();
     let mut out = Vec::new();
+    let mut frames = Vec::new();
     for f in files {
+        let method = f.file_stem().unwrap().to_string_lossy().into_owned();
         for r in read_records(&f)? {
-            if let Record::Sequence(s) = r {
-                out.push(s);
+            match r {
+                Record::Sequence(s) => out.push(s),
+                Record::Frame(fr) => frames.push((method.clone(), fr)),
             }
         }
     }
@@ -170,7 +166,7 @@ pub fn load_results(
         "{}: no results found (run `spade-report eval` first)",
         results.display()
     );
-    Ok(out)
+    Ok((out, frames))
 }
 
 fn group_key(r: &SequenceRecord, by: GroupBy) -> String {
@@ -184,11 +180,8 @@ fn group_key(r: &SequenceRecord, by: GroupBy) -> String {
     }
 }
 
-fn method_rank(m: &str) -> (usize, String) {
-    (
-        ORDER.iter().position(|o| *o == m).unwrap_or(ORDER.len()),
-        m.to_string(),
-    )
+pub fn method_rank(m: &str) -> (usize, String) {
+    (ORDER.iter().position(|o| *o == m).unwrap_or(ORDER.len()), m.to_string())
 }
 
 #[derive(Clone, Debug, serde::Serialize)]
@@ -227,17 +220,12 @@ pub fn build(records: &[SequenceRecord], by: GroupBy) -> Report {
     let mut cells = Vec::new();
     let mut group_list = Vec::new();
     for ((_, g), rs) in &groups {
-        let seqs: std::collections::BTreeSet<&str> =
-            rs.iter().map(|r| r.sequence.as_str()).collect();
+        let seqs: std::collections::BTreeSet<&str> = rs.iter().map(|r| r.sequence.as_str()).collect();
         group_list.push((g.clone(), seqs.len()));
         for m in &METRICS {
             let mut base: Option<f64> = None;
             for (k, method) in methods.iter().enumerate() {
-                let vals: Vec<f64> = rs
-                    .iter()
-                    .filter(|r| &r.method == method)
-                    .filter_map(|r| (m.get)(r))
-                    .collect();
+                let vals: Vec<f64> = rs.iter().filter(|r| &r.method == method).filter_map(|r| (m.get)(r)).collect();
                 if let Some(stat) = bootstrap_mean(&vals) {
                     if k == 0 {
                         base = Some(stat.mean);
@@ -246,8 +234,7 @@ pub fn build(records: &[SequenceRecord], by: GroupBy) -> Report {
                     let change_pct = if k == 0 || m.key == "ms" {
                         None
                     } else {
-                        base.filter(|b| *b != 0.0)
-                            .map(|b| (stat.mean - b) / b.abs() * 100.0)
+                        base.filter(|b| *b != 0.0).map(|b| (stat.mean - b) / b.abs() * 100.0)
                     };
                     cells.push(Cell {
                         group: g.clone(),
@@ -349,14 +336,7 @@ impl Report {
                     let pct = c.change_pct.map(|p| format!("{p:.3}")).unwrap_or_default();
                     out.push_str(&format!(
                         "{},{},{},{},{},{},{},{}\n",
-                        c.group,
-                        c.metric,
-                        c.method,
-                        c.stat.mean,
-                        c.stat.lo,
-                        c.stat.hi,
-                        c.stat.n,
-                        pct
+                        c.group, c.metric, c.method, c.stat.mean, c.stat.lo, c.stat.hi, c.stat.n, pct
                     ));
                 }
             }

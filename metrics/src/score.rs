@@ -26,6 +26,14 @@ pub struct FrameScore {
     /// None without an input frame (the highlight mask comes from the input).
     pub highlight_error: Option<f64>,
     pub highlight_pixels: Option<usize>,
+    /// Mean |P - G| over all pixels and channels.
+    pub mae: f64,
+    /// mean |P_t - P_{t-1}| (None for the first frame).
+    pub diff_prev: Option<f64>,
+    /// mean |G_t - G_{t-1}|: how much the target itself changes.
+    pub target_diff_prev: Option<f64>,
+    /// mean |(P_t - P_{t-1}) - (G_t - G_{t-1})|.
+    pub diff_vs_target: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -92,12 +100,17 @@ impl SequenceScorer {
         let r: Result<FrameScore> = (|| {
             let p = psnr(&pred, &target)?;
             let s = ssim(&pred, &target, self.kind)?;
-            let h = input
-                .map(|i| highlight_error(&pred, &target, i))
-                .transpose()?;
+            let h = input.map(|i| highlight_error(&pred, &target, i)).transpose()?;
+            let mae = frame_difference(&target, &pred)?;
+            let (mut dp, mut dg, mut dv) = (None, None, None);
             if let Some((pp, pg, pflow)) = &self.prev {
-                self.tc.push(frame_difference(pp, &pred)?);
-                self.tcv.push(diff_vs_target(pp, &pred, pg, &target)?);
+                let d = frame_difference(pp, &pred)?;
+                let v = diff_vs_target(pp, &pred, pg, &target)?;
+                dp = Some(d);
+                dg = Some(frame_difference(pg, &target)?);
+                dv = Some(v);
+                self.tc.push(d);
+                self.tcv.push(v);
                 if let (Some(fp), Some(fc)) = (pflow, &flow)
                     && let Some(w) = warping_error(pp, &pred, fp, fc)?
                 {
@@ -110,6 +123,10 @@ impl SequenceScorer {
                 ssim: s,
                 highlight_error: h.map(|h| h.value),
                 highlight_pixels: h.map(|h| h.pixels),
+                mae,
+                diff_prev: dp,
+                target_diff_prev: dg,
+                diff_vs_target: dv,
             })
         })();
         let score = r.map_err(|source| FrameError { index, source })?;
@@ -124,12 +141,7 @@ impl SequenceScorer {
 
     pub fn finish(&self) -> SequenceScore {
         let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
-        let finite: Vec<f64> = self
-            .frames
-            .iter()
-            .map(|f| f.psnr)
-            .filter(|p| p.is_finite())
-            .collect();
+        let finite: Vec<f64> = self.frames.iter().map(|f| f.psnr).filter(|p| p.is_finite()).collect();
         let inf = self.frames.len() - finite.len();
         let psnr = if finite.is_empty() && inf > 0 {
             f64::INFINITY
@@ -137,11 +149,7 @@ impl SequenceScorer {
             mean(&finite).unwrap_or(f64::NAN)
         };
         let ssims: Vec<f64> = self.frames.iter().map(|f| f.ssim).collect();
-        let hl: Vec<f64> = self
-            .frames
-            .iter()
-            .filter_map(|f| f.highlight_error)
-            .collect();
+        let hl: Vec<f64> = self.frames.iter().filter_map(|f| f.highlight_error).collect();
         let hl_masked: Vec<f64> = self
             .frames
             .iter()
@@ -188,13 +196,8 @@ mod tests {
     #[test]
     fn errors_name_the_frame() {
         let mut s = SequenceScorer::new(SsimKind::Uniform7);
-        s.push(Frame::new(8, 8), Frame::new(8, 8), None, None)
-            .unwrap();
-        let e = s
-            .push(Frame::new(8, 8), Frame::new(9, 8), None, None)
-            .err()
-            .unwrap()
-            .to_string();
+        s.push(Frame::new(8, 8), Frame::new(8, 8), None, None).unwrap();
+        let e = s.push(Frame::new(8, 8), Frame::new(9, 8), None, None).err().unwrap().to_string();
         assert!(e.starts_with("frame 1:") && e.contains("9x8"), "{e}");
     }
 }

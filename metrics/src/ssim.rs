@@ -31,9 +31,7 @@ impl SsimKind {
             SsimKind::Gaussian11 => {
                 // scipy's gaussian_filter, sigma 1.5, truncate 3.5 -> radius 5.
                 let sigma = 1.5f64;
-                let w: Vec<f64> = (-5..=5)
-                    .map(|i| (-0.5 * (i as f64 / sigma).powi(2)).exp())
-                    .collect();
+                let w: Vec<f64> = (-5..=5).map(|i| (-0.5 * (i as f64 / sigma).powi(2)).exp()).collect();
                 let s: f64 = w.iter().sum();
                 w.into_iter().map(|v| v / s).collect()
             }
@@ -69,20 +67,8 @@ fn channel_ssim(pred: &Frame, target: &Frame, c: usize, wts: &[f64], cov_norm: f
     let (w, h) = pred.dims();
     let win = wts.len();
     let (ow, oh) = (w - win + 1, h - win + 1);
-    let x: Vec<f64> = pred
-        .data()
-        .iter()
-        .skip(c)
-        .step_by(3)
-        .map(|&v| v as f64)
-        .collect();
-    let y: Vec<f64> = target
-        .data()
-        .iter()
-        .skip(c)
-        .step_by(3)
-        .map(|&v| v as f64)
-        .collect();
+    let x: Vec<f64> = pred.data().iter().skip(c).step_by(3).map(|&v| v as f64).collect();
+    let y: Vec<f64> = target.data().iter().skip(c).step_by(3).map(|&v| v as f64).collect();
     // Horizontal pass: for each row, window sums of x, y, xx, yy, xy at the ow valid positions.
     let rows: Vec<[Vec<f64>; 5]> = (0..h)
         .into_par_iter()
@@ -174,13 +160,6 @@ mod tests {
         let e = ssim(&f, &f, SsimKind::Uniform7).unwrap_err().to_string();
         assert!(e.contains("6x20") && e.contains("7x7"), "{e}");
         assert!(ssim(&Frame::new(7, 7), &Frame::new(7, 7), SsimKind::Uniform7).is_ok());
-        assert!(
-            ssim(
-                &Frame::new(10, 10),
-                &Frame::new(10, 10),
-                SsimKind::Gaussian11
-            )
-            .is_err()
-        );
+        assert!(ssim(&Frame::new(10, 10), &Frame::new(10, 10), SsimKind::Gaussian11).is_err());
     }
 }

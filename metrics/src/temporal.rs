@@ -20,12 +20,7 @@ pub fn frame_difference(prev: &Frame, cur: &Frame) -> Result<f64> {
 
 /// Temporal consistency against the target: mean |(P_t - P_{t-1}) - (G_t - G_{t-1})|. Zero when
 /// the prediction changes exactly as the target does (in particular when it equals the target).
-pub fn diff_vs_target(
-    pred_prev: &Frame,
-    pred: &Frame,
-    target_prev: &Frame,
-    target: &Frame,
-) -> Result<f64> {
+pub fn diff_vs_target(pred_prev: &Frame, pred: &Frame, target_prev: &Frame, target: &Frame) -> Result<f64> {
     check_pair(pred, target)?;
     check_pair(pred_prev, target_prev)?;
     same_size("prediction", pred, "previous prediction", pred_prev)?;
@@ -47,12 +42,7 @@ fn bilinear_rgb(f: &Frame, x: f32, y: f32) -> [f64; 3] {
     let y1 = (y0 + 1).min(h - 1);
     let fx = (x - x0 as f32).clamp(0.0, 1.0) as f64;
     let fy = (y - y0 as f32).clamp(0.0, 1.0) as f64;
-    let (a, b, c, d) = (
-        f.pixel(x0, y0),
-        f.pixel(x1, y0),
-        f.pixel(x0, y1),
-        f.pixel(x1, y1),
-    );
+    let (a, b, c, d) = (f.pixel(x0, y0), f.pixel(x1, y0), f.pixel(x0, y1), f.pixel(x1, y1));
     std::array::from_fn(|k| {
         let top = a[k] as f64 * (1.0 - fx) + b[k] as f64 * fx;
         let bot = c[k] as f64 * (1.0 - fx) + d[k] as f64 * fx;
@@ -73,9 +63,7 @@ fn bilinear_forward(f: &Flow, x: f32, y: f32) -> [f32; 2] {
         [p[2], p[3]]
     };
     let (a, b, c, d) = (g(x0, y0), g(x1, y0), g(x0, y1), g(x1, y1));
-    std::array::from_fn(|k| {
-        (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
-    })
+    std::array::from_fn(|k| (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy)
 }
 
 /// Result of one warping-error pair.
@@ -91,12 +79,7 @@ pub struct WarpPair {
 /// to t along `flow_cur`'s backward flow; pixels whose backward flow is not undone by the forward
 /// flow of t-1 (`flow_prev`), within `0.01 (|b|^2 + |f|^2) + 0.5` (Sundaram et al. 2010), or that
 /// leave the frame, are occluded and excluded. `None` when no pixel is visible.
-pub fn warping_error(
-    pred_prev: &Frame,
-    pred: &Frame,
-    flow_prev: &Flow,
-    flow_cur: &Flow,
-) -> Result<Option<WarpPair>> {
+pub fn warping_error(pred_prev: &Frame, pred: &Frame, flow_prev: &Flow, flow_cur: &Flow) -> Result<Option<WarpPair>> {
     check_finite("prediction", pred)?;
     check_finite("previous prediction", pred_prev)?;
     same_size("prediction", pred, "previous prediction", pred_prev)?;
@@ -129,9 +112,7 @@ pub fn warping_error(
             }
             let warped = bilinear_rgb(pred_prev, qx, qy);
             let p = pred.pixel(x, y);
-            sum += (0..3)
-                .map(|k| (p[k] as f64 - warped[k]).powi(2))
-                .sum::<f64>();
+            sum += (0..3).map(|k| (p[k] as f64 - warped[k]).powi(2)).sum::<f64>();
             visible += 1;
         }
     }

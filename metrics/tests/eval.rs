@@ -21,11 +21,7 @@ fn frames(seq: usize, t: usize, colour: [f32; 3]) -> (Frame, Frame) {
         for x in 0..W {
             // texture moves left 1 px per frame, the highlight moves right
             let k = ((x + t) / 4 + y / 4) % 2;
-            let d = [
-                colour[0] * (0.8 + 0.2 * k as f32),
-                colour[1],
-                colour[2] * (1.0 - 0.2 * k as f32),
-            ];
+            let d = [colour[0] * (0.8 + 0.2 * k as f32), colour[1], colour[2] * (1.0 - 0.2 * k as f32)];
             let cx = 8.0 + 3.0 * t as f32 + seq as f32;
             let s = 0.6 * (-((x as f32 - cx).powi(2) + (y as f32 - 12.0).powi(2)) / 12.0).exp();
             diffuse.set_pixel(x, y, d);
@@ -38,27 +34,9 @@ fn frames(seq: usize, t: usize, colour: [f32; 3]) -> (Frame, Frame) {
 pub fn make_dataset(root: &Path) {
     let mut seqs = Vec::new();
     let specs = [
-        (
-            "seq_a",
-            "obj_a",
-            MaterialClass::Plastic,
-            10.0,
-            [0.7, 0.2, 0.1],
-        ),
-        (
-            "seq_b",
-            "obj_b",
-            MaterialClass::Plastic,
-            20.0,
-            [0.1, 0.5, 0.2],
-        ),
-        (
-            "seq_c",
-            "obj_c",
-            MaterialClass::CeramicStone,
-            50.0,
-            [0.2, 0.2, 0.6],
-        ),
+        ("seq_a", "obj_a", MaterialClass::Plastic, 10.0, [0.7, 0.2, 0.1]),
+        ("seq_b", "obj_b", MaterialClass::Plastic, 20.0, [0.1, 0.5, 0.2]),
+        ("seq_c", "obj_c", MaterialClass::CeramicStone, 50.0, [0.2, 0.2, 0.6]),
     ];
     for (i, (id, obj, mat, motion, colour)) in specs.iter().enumerate() {
         let dir = root.join(id);
@@ -67,18 +45,8 @@ pub fn make_dataset(root: &Path) {
         }
         for t in 0..4 {
             let (s, d) = frames(i, t, *colour);
-            write_png(
-                dir.join(format!("specular/{:04}.png", t + 1)),
-                &s,
-                PngDepth::Eight,
-            )
-            .unwrap();
-            write_png(
-                dir.join(format!("diffuse/{:04}.png", t + 1)),
-                &d,
-                PngDepth::Eight,
-            )
-            .unwrap();
+            write_png(dir.join(format!("specular/{:04}.png", t + 1)), &s, PngDepth::Eight).unwrap();
+            write_png(dir.join(format!("diffuse/{:04}.png", t + 1)), &d, PngDepth::Eight).unwrap();
             let mut f = Flow::zeros(W, H);
             for p in f.data.iter_mut() {
                 *p = [1.0, 0.0, -1.0, 0.0];
@@ -124,18 +92,8 @@ fn eval_caches_resumes_and_reports() {
         let mut m = open_method(kind).unwrap();
         let file = eval_method(&data, &results, m.as_mut(), &opts).unwrap();
         let recs = read_records(&file).unwrap();
-        assert_eq!(
-            recs.iter()
-                .filter(|r| matches!(r, Record::Frame(_)))
-                .count(),
-            12
-        );
-        assert_eq!(
-            recs.iter()
-                .filter(|r| matches!(r, Record::Sequence(_)))
-                .count(),
-            3
-        );
+        assert_eq!(recs.iter().filter(|r| matches!(r, Record::Frame(_))).count(), 12);
+        assert_eq!(recs.iter().filter(|r| matches!(r, Record::Sequence(_))).count(), 3);
         // A second run finds every sequence done and appends nothing.
         let before = std::fs::read_to_string(&file).unwrap();
         eval_method(&data, &results, m.as_mut(), &opts).unwrap();
@@ -146,21 +104,13 @@ fn eval_caches_resumes_and_reports() {
         let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results/synthetic-3");
         std::fs::create_dir_all(&fx).unwrap();
         for m in ["identity", "yang2010"] {
-            std::fs::copy(
-                results.join(format!("synthetic-3/{m}.jsonl")),
-                fx.join(format!("{m}.jsonl")),
-            )
-            .unwrap();
+            std::fs::copy(results.join(format!("synthetic-3/{m}.jsonl")), fx.join(format!("{m}.jsonl"))).unwrap();
         }
     }
     let recs = load_results(&results, Some("synthetic-3")).unwrap();
     assert_eq!(recs.len(), 6);
     for r in &recs {
-        assert!(
-            r.warping_error.is_some()
-                && r.temporal_consistency_vs_target.is_some()
-                && r.highlight_error.is_some()
-        );
+        assert!(r.warping_error.is_some() && r.temporal_consistency_vs_target.is_some() && r.highlight_error.is_some());
     }
     let mean = |m: &str, f: fn(&spade_metrics::eval::SequenceRecord) -> f64| {
         let v: Vec<f64> = recs.iter().filter(|r| r.method == m).map(f).collect();
@@ -168,29 +118,17 @@ fn eval_caches_resumes_and_reports() {
     };
     // On white highlights over coloured surfaces the classical method must beat doing nothing.
     assert!(mean("yang2010", |r| r.psnr) > mean("identity", |r| r.psnr) + 1.0);
-    assert!(
-        mean("yang2010", |r| r.highlight_error.unwrap())
-            < mean("identity", |r| r.highlight_error.unwrap())
-    );
+    assert!(mean("yang2010", |r| r.highlight_error.unwrap()) < mean("identity", |r| r.highlight_error.unwrap()));
     let by_mat = build(&recs, GroupBy::Material);
-    assert_eq!(
-        by_mat.groups,
-        vec![("ceramic/stone".to_string(), 1), ("plastic".to_string(), 2)]
-    );
+    assert_eq!(by_mat.groups, vec![("ceramic/stone".to_string(), 1), ("plastic".to_string(), 2)]);
     let text = build(&recs, GroupBy::None).render(Format::Table);
     assert!(
-        text.contains("All test sequences (3)")
-            && text.contains("thesis temporal")
-            && text.contains("27.08"),
+        text.contains("All test sequences (3)") && text.contains("thesis temporal") && text.contains("27.08"),
         "{text}"
     );
     let by_motion = build(&recs, GroupBy::Motion);
     assert_eq!(
-        by_motion
-            .groups
-            .iter()
-            .map(|g| g.0.as_str())
-            .collect::<Vec<_>>(),
+        by_motion.groups.iter().map(|g| g.0.as_str()).collect::<Vec<_>>(),
         ["<15", "15-30", ">=45"]
     );
 }
@@ -213,23 +151,15 @@ fn a_results_file_of_another_method_version_is_not_mixed_in() {
         sigma_range: 0.2,
         ..Default::default()
     };
-    let err = eval_method(&data, &results, &mut other, &opts)
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("yang2010.jsonl") && err.contains("move it away"),
-        "{err}"
-    );
+    let err = eval_method(&data, &results, &mut other, &opts).unwrap_err().to_string();
+    assert!(err.contains("yang2010.jsonl") && err.contains("move it away"), "{err}");
 }
 
 #[test]
 fn report_of_the_committed_results_fixture_matches_expected_text() {
     let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
     let recs = load_results(&fx.join("results"), None).unwrap();
-    for (by, name) in [
-        (GroupBy::None, "report_none.txt"),
-        (GroupBy::Material, "report_material.txt"),
-    ] {
+    for (by, name) in [(GroupBy::None, "report_none.txt"), (GroupBy::Material, "report_material.txt")] {
         let got = build(&recs, by).render(Format::Table);
         let want = std::fs::read_to_string(fx.join(name)).unwrap();
         assert_eq!(got, want, "{name}");
@@ -237,4 +167,57 @@ fn report_of_the_committed_results_fixture_matches_expected_text() {
     let csv = build(&recs, GroupBy::None).render(Format::Csv);
     assert!(csv.starts_with("group,metric,method,mean,ci_lo,ci_hi,n,change_pct\n"));
     assert_eq!(csv.lines().count(), 1 + 7 * 2);
+}
+
+#[test]
+fn plots_are_written_as_readable_non_blank_pngs() {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results");
+    let (seqs, frames) = spade_metrics::report::load_all(&fx, None).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    let files = spade_metrics::plots::write_plots(d.path(), &seqs, &frames).unwrap();
+    assert_eq!(files.len(), 5);
+    for f in files {
+        let img = spade_core::image_io::read_image(&f).unwrap();
+        assert_eq!(img.dims(), (900, 520));
+        let ink = img.data().iter().filter(|v| **v < 0.5).count();
+        assert!(ink > 2000, "{}: only {ink} dark samples", f.display());
+    }
+}
+
+#[test]
+fn score_json_follows_the_contract() {
+    let d = tempfile::tempdir().unwrap();
+    make_dataset(d.path());
+    let seq = d.path().join("seq_a");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+        .args(["score", "--json", "--pred"])
+        .arg(seq.join("specular"))
+        .arg("--target")
+        .arg(seq.join("diffuse"))
+        .arg("--input")
+        .arg(seq.join("specular"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["frames"].as_array().unwrap().len(), 4);
+    for k in ["index", "psnr", "ssim", "highlight_error"] {
+        assert!(!v["frames"][0][k].is_null(), "{k}");
+    }
+    let s = &v["sequence"];
+    assert!(s["psnr"].as_f64().unwrap() > 10.0);
+    assert!(s["temporal_consistency"].is_number() && s["temporal_consistency_vs_target"].is_number());
+    assert!(s["warping_error"].is_null(), "no --flow given");
+    // Scoring the target against itself: infinite PSNR, reported as "inf".
+    let same = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+        .args(["score", "--json", "--pred"])
+        .arg(seq.join("diffuse"))
+        .arg("--target")
+        .arg(seq.join("diffuse"))
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&same.stdout).unwrap();
+    assert_eq!(v["sequence"]["psnr"], "inf");
+    assert_eq!(v["sequence"]["psnr_infinite_frames"], 4);
+    assert_eq!(v["sequence"]["temporal_consistency_vs_target"], 0.0);
 }

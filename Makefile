@@ -7,7 +7,7 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: demo test lint bootstrap-infer bootstrap-full build bench report
+.PHONY: demo test lint bootstrap-infer bootstrap-full build bench report dataset fixture
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -36,3 +36,17 @@ bench: bootstrap-full
 RESULTS ?= results
 report:
 	$(CARGO) run --release -j $(JOBS) -p spade-metrics --bin spade-report -- --results $(RESULTS) --by none --format markdown --plots docs/plots
+
+## make dataset: render SPADE-mini (DATASET=data/spade-mini) in the background-friendly, resumable way.
+DATASET ?= data/spade-mini
+dataset: bootstrap-full
+	$(CARGO) build --release -j $(JOBS) -p spade-datagen
+	mkdir -p $(dir $(DATASET))
+	$(or $(CARGO_TARGET_DIR),target)/release/spade-datagen render --out $(DATASET) --sequences 60 --frames 24 --res 128 --samples 16 --seed 0 --flow
+	$(or $(CARGO_TARGET_DIR),target)/release/spade-datagen check $(DATASET)
+
+## make fixture: re-render the committed tiny fixture (4 sequences, 8 frames, 64x64, 16 samples, flow).
+fixture: bootstrap-full
+	$(CARGO) build -j $(JOBS) -p spade-datagen
+	rm -rf fixtures/tiny
+	$(or $(CARGO_TARGET_DIR),target)/debug/spade-datagen render --out fixtures/tiny --sequences 4 --frames 8 --res 64 --samples 16 --seed 1 --flow -q

@@ -150,6 +150,16 @@ pub struct Manifest {
     #[serde(default)]
     pub generator: serde_json::Value,
     pub sequences: Vec<SequenceEntry>,
+    /// Sequences that could not be made, with the reason (rejected plans, failed renders).
+    #[serde(default)]
+    pub failures: Vec<Failure>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Failure {
+    pub index: u64,
+    pub id: String,
+    pub reason: String,
 }
 
 /// A relative path that stays inside its root: no absolute paths, no `..`, not empty.
@@ -316,6 +326,9 @@ pub struct SequenceMeta {
     pub blender_version: Option<String>,
     #[serde(default)]
     pub timings: serde_json::Value,
+    /// The complete scene plan the sequence was rendered from (reproducible from it alone).
+    #[serde(default)]
+    pub plan: serde_json::Value,
 }
 
 impl SequenceMeta {
@@ -357,6 +370,7 @@ mod tests {
             dataset_id: "t".into(),
             blender_version: None,
             generator: serde_json::Value::Null,
+            failures: vec![],
             sequences: seqs,
         }
     }

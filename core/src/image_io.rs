@@ -149,6 +149,38 @@ pub fn write_exr(path: impl AsRef<Path>, frame: &Frame, precision: ExrPrecision)
     out.commit().map(|_| ())
 }
 
+/// Every channel of every layer of an OpenEXR file as f32, keyed by its full name (layer name
+/// and channel name joined by '.', as Blender's multilayer files spell them:
+/// `ViewLayer.Combined.R`). Returns (width, height, channels).
+pub fn read_exr_channels(path: impl AsRef<Path>) -> Result<(usize, usize, std::collections::BTreeMap<String, Vec<f32>>)> {
+    use exr::prelude::{FlatSamples, ReadChannels, ReadLayers, read};
+    let path = path.as_ref();
+    let img = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .all_layers()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| Error::format(path, format!("not a readable OpenEXR file: {e}")))?;
+    let mut out = std::collections::BTreeMap::new();
+    let (mut w, mut h) = (0, 0);
+    for layer in &img.layer_data {
+        w = layer.size.width();
+        h = layer.size.height();
+        let prefix = layer.attributes.layer_name.as_ref().map(|n| format!("{n}.")).unwrap_or_default();
+        for ch in &layer.channel_data.list {
+            let v: Vec<f32> = match &ch.sample_data {
+                FlatSamples::F32(v) => v.clone(),
+                FlatSamples::F16(v) => v.iter().map(|x| x.to_f32()).collect(),
+                FlatSamples::U32(v) => v.iter().map(|&x| x as f32).collect(),
+            };
+            out.insert(format!("{prefix}{}", ch.name), v);
+        }
+    }
+    Ok((w, h, out))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

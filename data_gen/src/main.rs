@@ -2,6 +2,10 @@
 //!
 //! In this build only `check` exists (dataset validation); `render` and `merge` land with issue 3.
 
+mod plan;
+mod render;
+mod rng;
+
 use clap::{Parser, Subcommand};
 use spade_core::dataset::{Manifest, MaterialClass, MotionBin};
 use std::collections::BTreeMap;
@@ -17,6 +21,32 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Render paired specular/diffuse sequences with Blender (resumes; shardable).
+    Render {
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        settings: SettingsArgs,
+        /// I/N, or N with I from SLURM_ARRAY_TASK_ID / JOB_COMPLETION_INDEX.
+        #[arg(long)]
+        shard: Option<String>,
+        #[arg(long, default_value = "blender")]
+        blender: PathBuf,
+        /// Seconds one sequence may take in Blender before it is killed and recorded as failed.
+        #[arg(long, default_value_t = 1800)]
+        timeout: u64,
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Merge shard manifests (and shard folders) into the first folder's manifest.json.
+    Merge { dirs: Vec<PathBuf> },
+    /// Print the scene plan of one sequence as JSON (what `render` hands to Blender).
+    Plan {
+        #[arg(long, default_value_t = 0)]
+        index: usize,
+        #[command(flatten)]
+        settings: SettingsArgs,
+    },
     /// Validate a dataset and print counts by material and camera-motion bin.
     Check {
         dir: PathBuf,
@@ -58,10 +88,95 @@ fn check(dir: PathBuf, json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+#[derive(clap::Args, Clone)]
+struct SettingsArgs {
+    #[arg(long, default_value_t = 60)]
+    sequences: usize,
+    #[arg(long, default_value_t = 24)]
+    frames: usize,
+    #[arg(long, default_value_t = 128)]
+    res: usize,
+    #[arg(long, default_value_t = 16)]
+    samples: u32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value = "same-roughness", value_parser = parse_gt)]
+    gt: spade_core::dataset::GtMode,
+    #[arg(long, value_enum, default_value = "cycles")]
+    engine: plan::Engine,
+    #[arg(long)]
+    flow: bool,
+    #[arg(long)]
+    exr: bool,
+}
+
+fn parse_gt(s: &str) -> Result<spade_core::dataset::GtMode, String> {
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("unknown ground-truth mode `{s}` (same-roughness, thesis or passes)"))
+}
+
+impl SettingsArgs {
+    fn settings(&self) -> plan::Settings {
+        plan::Settings {
+            sequences: self.sequences,
+            frames: self.frames,
+            res: self.res,
+            samples: self.samples,
+            seed: self.seed,
+            gt: self.gt,
+            engine: self.engine,
+            flow: self.flow,
+            exr: self.exr,
+            fps: 30,
+            keyframes: 16,
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Check { dir, json } => check(dir, json),
+        Cmd::Render {
+            out,
+            settings,
+            shard,
+            blender,
+            timeout,
+            quiet,
+        } => (|| {
+            let shard = shard
+                .as_deref()
+                .map(render::parse_shard)
+                .transpose()
+                .map_err(anyhow::Error::msg)?
+                .unwrap_or((0, 1));
+            let job = render::RenderJob {
+                out,
+                settings: settings.settings(),
+                shard,
+                blender,
+                timeout: std::time::Duration::from_secs(timeout),
+                quiet,
+            };
+            let s = render::render(&job)?;
+            eprintln!(
+                "spade-datagen: {} rendered, {} skipped (already done), {} failed; {} frames in {:.0} s ({:.2} s/frame)",
+                s.rendered,
+                s.skipped,
+                s.failed,
+                s.frames,
+                s.seconds,
+                s.seconds / s.frames.max(1) as f64
+            );
+            Ok(())
+        })(),
+        Cmd::Merge { dirs } => {
+            render::merge(&dirs).map(|m| eprintln!("spade-datagen: merged {} sequences into {}", m.sequences.len(), dirs[0].display()))
+        }
+        Cmd::Plan { index, settings } => plan::plan(&settings.settings(), index)
+            .map_err(anyhow::Error::msg)
+            .map(|p| println!("{}", serde_json::to_string_pretty(&p).unwrap())),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

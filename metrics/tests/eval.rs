@@ -71,6 +71,7 @@ pub fn make_dataset(root: &Path) {
         blender_version: None,
         generator: serde_json::json!({"by": "metrics/tests/eval.rs"}),
         sequences: seqs,
+        failures: vec![],
     };
     m.save(root).unwrap();
     m.check_files(root).unwrap();

@@ -1,0 +1,483 @@
+//! Running Blender on plans and turning its EXRs into the dataset layout.
+//!
+//! One Blender process per sequence, with a timeout. A sequence is built in a hidden temporary
+//! folder and renamed into place when complete; the manifest is rewritten atomically after each
+//! one, so an interrupted run leaves a valid dataset and a rerun skips what is done.
+
+use crate::plan::{self, ScenePlan, Settings};
+use spade_core::Frame;
+use spade_core::dataset::{CameraKey, CameraMeta, Failure, GtMode, Manifest, MaterialMeta, ObjectMeta, SequenceEntry, SequenceMeta};
+use spade_core::flow::Flow;
+use spade_core::image_io::{ExrPrecision, PngDepth, read_exr_channels, write_exr, write_png};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub const SCENE_SCRIPT: &str = include_str!("../blender/render_scene.py");
+
+#[derive(Clone, Debug)]
+pub struct RenderJob {
+    pub out: PathBuf,
+    pub settings: Settings,
+    /// (I, N): this process renders the indices i with i % N == I.
+    pub shard: (usize, usize),
+    pub blender: PathBuf,
+    pub timeout: Duration,
+    pub quiet: bool,
+}
+
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Summary {
+    pub rendered: usize,
+    pub skipped: usize,
+    pub failed: usize,
+    pub frames: usize,
+    pub seconds: f64,
+}
+
+pub fn manifest_name(shard: (usize, usize)) -> String {
+    if shard.1 <= 1 {
+        "manifest.json".into()
+    } else {
+        format!("manifest.shard-{}-of-{}.json", shard.0, shard.1)
+    }
+}
+
+/// Shard from `--shard`: `I/N`, or `N` alone with I from SLURM_ARRAY_TASK_ID or
+/// JOB_COMPLETION_INDEX (Slurm arrays and Kubernetes Indexed Jobs).
+pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (i, n) = match s.split_once('/') {
+        Some((i, n)) => (i.trim().to_string(), n.trim().to_string()),
+        None => {
+            let i = std::env::var("SLURM_ARRAY_TASK_ID")
+                .or_else(|_| std::env::var("JOB_COMPLETION_INDEX"))
+                .map_err(|_| format!("--shard {s}: give I/N, or set SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX"))?;
+            (i, s.trim().to_string())
+        }
+    };
+    let i: usize = i.parse().map_err(|_| format!("--shard: `{i}` is not a shard index"))?;
+    let n: usize = n.parse().map_err(|_| format!("--shard: `{n}` is not a shard count"))?;
+    if n == 0 || i >= n {
+        return Err(format!("--shard {i}/{n}: the index must be below the count"));
+    }
+    Ok((i, n))
+}
+
+fn dataset_id(s: &Settings) -> String {
+    format!(
+        "spade-s{}-n{}-f{}-r{}-spp{}-{}",
+        s.seed,
+        s.sequences,
+        s.frames,
+        s.res,
+        s.samples,
+        serde_json::to_value(s.gt).unwrap().as_str().unwrap()
+    )
+}
+
+fn blender_version(blender: &Path) -> Result<String, String> {
+    let out = Command::new(blender).arg("--version").output().map_err(|e| {
+        format!(
+            "{}: cannot run Blender ({e}); run `scripts/bootstrap.sh full` or pass --blender PATH",
+            blender.display()
+        )
+    })?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    Ok(text.lines().next().unwrap_or("").trim().to_string())
+}
+
+/// Run Blender on one plan, killing it after `timeout`.
+fn run_blender(job: &RenderJob, script: &Path, plan_path: &Path, raw: &Path) -> Result<serde_json::Value, String> {
+    let mut child = Command::new(&job.blender)
+        .args(["--background", "--factory-startup", "--python-exit-code", "3", "--python"])
+        .arg(script)
+        .arg("--")
+        .arg(plan_path)
+        .arg(raw)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("{}: cannot start Blender: {e}", job.blender.display()))?;
+    let stdout = child.stdout.take().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let out_t = std::thread::spawn(move || std::io::read_to_string(stdout).unwrap_or_default());
+    let err_t = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().map_err(|e| e.to_string())? {
+            break s;
+        }
+        if t0.elapsed() > job.timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!("Blender timed out after {} s", job.timeout.as_secs()));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let (out, err) = (out_t.join().unwrap_or_default(), err_t.join().unwrap_or_default());
+    if !status.success() {
+        let tail: Vec<&str> = out.lines().chain(err.lines()).filter(|l| !l.starts_with("Fra:")).collect();
+        let tail = tail[tail.len().saturating_sub(6)..].join(" | ");
+        return Err(format!("Blender failed ({status}): {tail}"));
+    }
+    let info = std::fs::read_to_string(raw.join("blender.json")).map_err(|e| format!("Blender wrote no blender.json: {e}"))?;
+    serde_json::from_str(&info).map_err(|e| e.to_string())
+}
+
+fn channel<'a>(chs: &'a BTreeMap<String, Vec<f32>>, suffix: &str, file: &Path) -> Result<&'a [f32], String> {
+    chs.iter()
+        .find(|(k, _)| k.ends_with(suffix))
+        .map(|(_, v)| v.as_slice())
+        .ok_or_else(|| format!("{}: no `{suffix}` channel", file.display()))
+}
+
+fn rgb(chs: &BTreeMap<String, Vec<f32>>, pass: &str, w: usize, h: usize, file: &Path) -> Result<Frame, String> {
+    let (r, g, b) = (
+        channel(chs, &format!("{pass}.R"), file)?,
+        channel(chs, &format!("{pass}.G"), file)?,
+        channel(chs, &format!("{pass}.B"), file)?,
+    );
+    let mut data = Vec::with_capacity(w * h * 3);
+    for i in 0..w * h {
+        data.extend_from_slice(&[r[i], g[i], b[i]]);
+    }
+    Frame::from_vec(w, h, data).map_err(|e| e.to_string())
+}
+
+/// Linear light to the 8-bit sRGB the dataset stores (Blender's "Standard" view transform).
+fn to_display(linear: &Frame) -> Frame {
+    linear.map(|v| spade_core::frame::linear_to_srgb(v.clamp(0.0, 1.0)))
+}
+
+/// Blender's Vector pass to the spade-core flow convention (image y down): the previous-frame
+/// position is (x + X, y - Y), the next-frame position (x - Z, y + W).
+pub fn vector_to_flow(x: &[f32], y: &[f32], z: &[f32], w_: &[f32], w: usize, h: usize) -> Flow {
+    let mut f = Flow::zeros(w, h);
+    for i in 0..w * h {
+        f.data[i] = [x[i], -y[i], -z[i], w_[i]];
+    }
+    f
+}
+
+fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<(), String> {
+    let io = |e: std::io::Error| e.to_string();
+    let core = |e: spade_core::Error| e.to_string();
+    for sub in ["specular", "diffuse", "mask"] {
+        std::fs::create_dir_all(dst.join(sub)).map_err(io)?;
+    }
+    if plan.render.flow {
+        std::fs::create_dir_all(dst.join("flow")).map_err(io)?;
+    }
+    if plan.render.exr {
+        std::fs::create_dir_all(dst.join("linear/specular")).map_err(io)?;
+        std::fs::create_dir_all(dst.join("linear/diffuse")).map_err(io)?;
+    }
+    for f in 1..=plan.frames {
+        let sp = raw.join(format!("specular_{f:04}.exr"));
+        let (w, h, chs) = read_exr_channels(&sp).map_err(core)?;
+        let spec = rgb(&chs, "Combined", w, h, &sp)?;
+        let diff = if plan.render.gt == GtMode::Passes {
+            let gd = rgb(&chs, "GlossDir", w, h, &sp)?;
+            let gi = rgb(&chs, "GlossInd", w, h, &sp)?;
+            let d: Vec<f32> = spec
+                .data()
+                .iter()
+                .zip(gd.data())
+                .zip(gi.data())
+                .map(|((c, a), b)| (c - a - b).max(0.0))
+                .collect();
+            Frame::from_vec(w, h, d).map_err(core)?
+        } else {
+            let dp = raw.join(format!("diffuse_{f:04}.exr"));
+            let (_, _, dchs) = read_exr_channels(&dp).map_err(core)?;
+            rgb(&dchs, "Combined", w, h, &dp)?
+        };
+        if let Some((x, y, c, v)) = spec.first_non_finite().or(diff.first_non_finite()) {
+            return Err(format!(
+                "frame {f}: Blender produced a non-finite value {v} at x={x}, y={y}, channel {c}"
+            ));
+        }
+        write_png(dst.join(format!("specular/{f:04}.png")), &to_display(&spec), PngDepth::Eight).map_err(core)?;
+        write_png(dst.join(format!("diffuse/{f:04}.png")), &to_display(&diff), PngDepth::Eight).map_err(core)?;
+        let idx = channel(&chs, "IndexOB.X", &sp)?;
+        let mask: Vec<f32> = idx.iter().flat_map(|&v| [if v > 0.5 { 1.0 } else { 0.0 }; 3]).collect();
+        write_png(
+            dst.join(format!("mask/{f:04}.png")),
+            &Frame::from_vec(w, h, mask).map_err(core)?,
+            PngDepth::Eight,
+        )
+        .map_err(core)?;
+        if plan.render.flow {
+            let v = |c: &str| channel(&chs, &format!("Vector.{c}"), &sp);
+            vector_to_flow(v("X")?, v("Y")?, v("Z")?, v("W")?, w, h)
+                .write(dst.join(format!("flow/{f:04}.exr")))
+                .map_err(core)?;
+        }
+        if plan.render.exr {
+            write_exr(dst.join(format!("linear/specular/{f:04}.exr")), &spec, ExrPrecision::Half).map_err(core)?;
+            write_exr(dst.join(format!("linear/diffuse/{f:04}.exr")), &diff, ExrPrecision::Half).map_err(core)?;
+        }
+    }
+    Ok(())
+}
+
+fn meta(plan: &ScenePlan, blender: &serde_json::Value, post_s: f64) -> SequenceMeta {
+    let v = |x: &dyn erased::Ser| x.value();
+    let mut timings = blender["timings"].clone();
+    timings["convert_s"] = serde_json::json!(post_s);
+    SequenceMeta {
+        id: plan.id.clone(),
+        seed: plan.seed,
+        frames: plan.frames,
+        fps: plan.render.fps as f64,
+        width: plan.render.width,
+        height: plan.render.height,
+        object: ObjectMeta {
+            family: v(&plan.object.family).as_str().unwrap_or("").to_string(),
+            params: v(&plan.object),
+        },
+        material: MaterialMeta {
+            class: plan.material.class,
+            params: v(&plan.material),
+        },
+        world: v(&plan.world),
+        lights: v(&plan.lights),
+        camera: CameraMeta {
+            keys: plan
+                .camera
+                .keys
+                .iter()
+                .map(|k| CameraKey {
+                    frame: k.time.round() as u32 + 1,
+                    azimuth_deg: k.azimuth_deg,
+                    elevation_deg: 90.0 - k.polar_deg,
+                    distance: plan.camera.distance,
+                })
+                .collect(),
+            angular_displacement_deg: plan.camera.angular_displacement_deg,
+            lens_mm: Some(plan.camera.lens_mm),
+        },
+        render: v(&plan.render),
+        gt_mode: plan.render.gt,
+        blender_version: blender["blender_version"].as_str().map(String::from),
+        timings,
+        plan: v(plan),
+    }
+}
+
+mod erased {
+    pub trait Ser {
+        fn value(&self) -> serde_json::Value;
+    }
+    impl<T: serde::Serialize> Ser for T {
+        fn value(&self) -> serde_json::Value {
+            serde_json::to_value(self).expect("plan serializes")
+        }
+    }
+}
+
+fn entry(plan: &ScenePlan) -> SequenceEntry {
+    SequenceEntry {
+        id: plan.id.clone(),
+        path: plan.id.clone(),
+        split: plan.split,
+        frames: plan.frames,
+        width: plan.render.width,
+        height: plan.render.height,
+        object_id: format!("obj_{:05}", plan.index),
+        material: plan.material.class,
+        motion_deg: plan.camera.angular_displacement_deg,
+    }
+}
+
+pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
+    let t_run = Instant::now();
+    let s = &job.settings;
+    anyhow::ensure!(
+        s.engine == plan::Engine::Cycles,
+        "--engine eevee is not supported yet: Eevee has no object-index pass for masks (and needs EGL); use cycles"
+    );
+    anyhow::ensure!(
+        s.frames >= 1 && s.res >= 8 && s.sequences >= 1 && s.samples >= 1,
+        "need at least 1 sequence, 1 frame, 1 sample and 8x8 pixels"
+    );
+    std::fs::create_dir_all(&job.out).map_err(|e| anyhow::anyhow!("{}: {e}", job.out.display()))?;
+    let version = blender_version(&job.blender).map_err(anyhow::Error::msg)?;
+    let mpath = job.out.join(manifest_name(job.shard));
+    let generator = serde_json::json!({"settings": s, "tool": format!("spade-datagen {}", env!("CARGO_PKG_VERSION"))});
+    let mut manifest = if mpath.exists() {
+        let text = std::fs::read_to_string(&mpath)?;
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", mpath.display()))?;
+        anyhow::ensure!(
+            m.generator["settings"] == generator["settings"],
+            "{}: this folder holds a dataset made with other settings; use another --out or the same settings to resume",
+            mpath.display()
+        );
+        m
+    } else {
+        Manifest {
+            version: 1,
+            dataset_id: dataset_id(s),
+            blender_version: Some(version.clone()),
+            generator,
+            sequences: vec![],
+            failures: vec![],
+        }
+    };
+    let save = |m: &Manifest| -> anyhow::Result<()> {
+        let text = serde_json::to_string_pretty(m)?;
+        spade_core::atomic::write_atomic(&mpath, text.as_bytes())?;
+        Ok(())
+    };
+    let work = job.out.join(".spade-work");
+    std::fs::create_dir_all(&work)?;
+    let script = work.join(format!("render_scene-{}.py", std::process::id()));
+    std::fs::write(&script, SCENE_SCRIPT)?;
+    let indices: Vec<usize> = (0..s.sequences).filter(|i| i % job.shard.1 == job.shard.0).collect();
+    let mut summary = Summary::default();
+    let mut done_frames_time = (0usize, 0.0f64);
+    for (k, &index) in indices.iter().enumerate() {
+        let id = format!("seq_{index:05}");
+        let final_dir = job.out.join(&id);
+        if manifest.sequences.iter().any(|e| e.id == id) && final_dir.join("meta.json").exists() {
+            summary.skipped += 1;
+            continue;
+        }
+        if manifest.failures.iter().any(|f| f.id == id) {
+            summary.skipped += 1;
+            continue;
+        }
+        let plan = match plan::plan(s, index) {
+            Ok(p) => p,
+            Err(reason) => {
+                manifest.failures.push(Failure {
+                    index: index as u64,
+                    id: id.clone(),
+                    reason: format!("plan rejected: {reason}"),
+                });
+                save(&manifest)?;
+                summary.failed += 1;
+                continue;
+            }
+        };
+        let tmp = job.out.join(format!(".{id}.part-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        let raw = tmp.join("raw");
+        std::fs::create_dir_all(&raw)?;
+        let plan_path = tmp.join("plan.json");
+        std::fs::write(&plan_path, serde_json::to_string_pretty(&plan)?)?;
+        let t0 = Instant::now();
+        let result = run_blender(job, &script, &plan_path, &raw).and_then(|info| {
+            let tp = Instant::now();
+            convert(&plan, &raw, &tmp)?;
+            meta(&plan, &info, tp.elapsed().as_secs_f64()).save(&tmp).map_err(|e| e.to_string())
+        });
+        match result {
+            Ok(()) => {
+                let _ = std::fs::remove_dir_all(&raw);
+                let _ = std::fs::remove_file(&plan_path);
+                if final_dir.exists() {
+                    std::fs::remove_dir_all(&final_dir)?; // a stale folder the manifest did not list
+                }
+                std::fs::rename(&tmp, &final_dir)?;
+                manifest.sequences.retain(|e| e.id != id);
+                manifest.sequences.push(entry(&plan));
+                manifest.sequences.sort_by(|a, b| a.id.cmp(&b.id));
+                save(&manifest)?;
+                summary.rendered += 1;
+                summary.frames += plan.frames;
+                done_frames_time.0 += plan.frames;
+                done_frames_time.1 += t0.elapsed().as_secs_f64();
+            }
+            Err(reason) => {
+                let _ = std::fs::remove_dir_all(&tmp);
+                manifest.failures.push(Failure {
+                    index: index as u64,
+                    id: id.clone(),
+                    reason,
+                });
+                save(&manifest)?;
+                summary.failed += 1;
+            }
+        }
+        if !job.quiet {
+            let spf = done_frames_time.1 / done_frames_time.0.max(1) as f64;
+            let left = (indices.len() - k - 1) * s.frames;
+            eprintln!(
+                "spade-datagen: {}/{} {id} ({} rendered, {} failed, {} skipped) {:.2} s/frame, ETA {:.0} s",
+                k + 1,
+                indices.len(),
+                summary.rendered,
+                summary.failed,
+                summary.skipped,
+                spf,
+                spf * left as f64
+            );
+        }
+    }
+    let _ = std::fs::remove_file(&script);
+    let _ = std::fs::remove_dir(&work);
+    save(&manifest)?;
+    summary.seconds = t_run.elapsed().as_secs_f64();
+    Ok(summary)
+}
+
+/// Merge shard manifests (and whole shard folders) into the first folder's manifest.json.
+/// Order independent: sequences are sorted by id; settings must agree.
+pub fn merge(dirs: &[PathBuf]) -> anyhow::Result<Manifest> {
+    anyhow::ensure!(!dirs.is_empty(), "merge: name at least one folder");
+    let root = &dirs[0];
+    let mut merged: Option<Manifest> = None;
+    for dir in dirs {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".json"))
+            })
+            .collect();
+        files.sort();
+        anyhow::ensure!(!files.is_empty(), "{}: no manifest.json or manifest.shard-*.json", dir.display());
+        for f in files {
+            let m: Manifest = serde_json::from_str(&std::fs::read_to_string(&f)?).map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+            for e in &m.sequences {
+                if dir != root {
+                    let (src, dst) = (dir.join(&e.path), root.join(&e.path));
+                    if !dst.exists() {
+                        std::fs::rename(&src, &dst).map_err(|err| anyhow::anyhow!("{} -> {}: {err}", src.display(), dst.display()))?;
+                    }
+                }
+            }
+            match &mut merged {
+                None => merged = Some(m),
+                Some(acc) => {
+                    anyhow::ensure!(
+                        acc.generator["settings"] == m.generator["settings"],
+                        "{}: made with other settings than the rest",
+                        f.display()
+                    );
+                    for e in m.sequences {
+                        if !acc.sequences.iter().any(|x| x.id == e.id) {
+                            acc.sequences.push(e);
+                        }
+                    }
+                    for fl in m.failures {
+                        if !acc.failures.iter().any(|x| x.id == fl.id) {
+                            acc.failures.push(fl);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let mut m = merged.unwrap();
+    m.sequences.sort_by(|a, b| a.id.cmp(&b.id));
+    m.failures.sort_by_key(|f| f.index);
+    m.failures.retain(|f| !m.sequences.iter().any(|s| s.id == f.id));
+    m.save(root)?;
+    Ok(m)
+}

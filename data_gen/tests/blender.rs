@@ -1,0 +1,218 @@
+//! spade-datagen against the real Blender (the full bootstrap tier installs it): tiny renders,
+//! 32x32, 4 frames, 4 samples.
+
+use spade_core::Frame;
+use spade_core::dataset::Manifest;
+use spade_core::flow::Flow;
+use spade_core::folder::ImageFolder;
+use std::path::Path;
+use std::process::Command;
+
+fn datagen() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_spade-datagen"))
+}
+
+const TINY: [&str; 10] = ["--frames", "4", "--res", "32", "--samples", "4", "--seed", "11", "--flow", "-q"];
+
+fn render(out: &Path, sequences: usize, extra: &[&str]) {
+    let st = datagen()
+        .arg("render")
+        .arg("--out")
+        .arg(out)
+        .args(["--sequences", &sequences.to_string()])
+        .args(TINY)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+}
+
+fn frames(dir: &Path) -> Vec<Frame> {
+    let f = ImageFolder::open(dir).unwrap();
+    f.frames().map(|x| x.unwrap()).collect()
+}
+
+#[test]
+fn pairs_share_everything_but_the_highlights() {
+    let d = tempfile::tempdir().unwrap();
+    render(d.path(), 2, &[]);
+    let m = Manifest::load(d.path()).unwrap();
+    m.check_files(d.path()).unwrap();
+    assert_eq!(m.sequences.len(), 2);
+    let mut brighter = 0.0f64;
+    let mut max_gain = 0.0f32;
+    let mut highlights = 0usize;
+    for s in &m.sequences {
+        let dir = d.path().join(&s.path);
+        let (sp, df, mk) = (
+            frames(&dir.join("specular")),
+            frames(&dir.join("diffuse")),
+            frames(&dir.join("mask")),
+        );
+        for ((a, b), m) in sp.iter().zip(&df).zip(&mk) {
+            let (w, h) = a.dims();
+            for y in 0..h {
+                for x in 0..w {
+                    // Pixels whose whole 3x3 neighbourhood is background see only the world.
+                    let near_object = (y.saturating_sub(1)..(y + 2).min(h))
+                        .any(|yy| (x.saturating_sub(1)..(x + 2).min(w)).any(|xx| m.pixel(xx, yy)[0] > 0.5));
+                    let (pa, pb) = (a.pixel(x, y), b.pixel(x, y));
+                    if !near_object {
+                        assert_eq!(pa, pb, "{}: background differs at {x},{y}", s.id);
+                    } else if m.pixel(x, y)[0] > 0.5 {
+                        let g = (0..3).map(|c| pa[c] - pb[c]).sum::<f32>() / 3.0;
+                        brighter += g as f64;
+                        max_gain = max_gain.max(g);
+                        if g > 0.1 && (pa[0] + pa[1] + pa[2]) / 3.0 > 0.4 {
+                            highlights += 1;
+                        }
+                    }
+                }
+            }
+        }
+        // The camera is the same for both variants: it is one plan, and meta.json records it.
+        let meta = spade_core::dataset::SequenceMeta::load(&dir).unwrap();
+        assert_eq!(meta.camera.keys.len(), 16);
+        assert_eq!(meta.plan["camera"]["positions"].as_array().unwrap().len(), 4);
+    }
+    // Where the specular variant is much brighter than the target there is a highlight: those
+    // pixels exist and are bright in the input. (The mean over the object may be either sign:
+    // a dielectric's specular lobe takes energy from its diffuse lobe.)
+    eprintln!("mean gain over object pixels {brighter:.3} (sum), max gain {max_gain:.3}, highlight pixels {highlights}");
+    assert!(max_gain > 0.15, "somewhere there is a real highlight: max gain {max_gain}");
+    assert!(highlights > 3, "{highlights} highlight pixels");
+}
+
+#[test]
+fn two_runs_give_identical_pixels_and_shards_merge_to_one_run() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("a"), d.path().join("b"));
+    render(&a, 3, &[]);
+    render(&b, 3, &["--shard", "1/2"]);
+    render(&b, 3, &["--shard", "0/2"]);
+    assert!(!b.join("manifest.json").exists(), "shards write shard manifests");
+    let st = datagen().arg("merge").arg(&b).output().unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let (ma, mb) = (Manifest::load(&a).unwrap(), Manifest::load(&b).unwrap());
+    assert_eq!(ma.sequences, mb.sequences);
+    for s in &ma.sequences {
+        for sub in ["specular", "diffuse", "mask"] {
+            assert_eq!(
+                frames(&a.join(&s.path).join(sub)),
+                frames(&b.join(&s.path).join(sub)),
+                "{} {sub}",
+                s.id
+            );
+        }
+    }
+}
+
+#[test]
+fn an_interrupted_run_resumes_without_redoing_finished_sequences() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ds");
+    let mut child = datagen()
+        .arg("render")
+        .arg("--out")
+        .arg(&out)
+        .args(["--sequences", "3"])
+        .args(TINY)
+        .spawn()
+        .unwrap();
+    // Kill it once the first sequence is in place.
+    let t0 = std::time::Instant::now();
+    while !out.join("seq_00000/meta.json").exists() {
+        assert!(t0.elapsed().as_secs() < 120, "first sequence never appeared");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let m = Manifest::load(&out).unwrap(); // valid after the kill
+    assert!(!m.sequences.is_empty() && m.sequences.len() < 3 || m.sequences.len() == 3);
+    let first = std::fs::metadata(out.join("seq_00000/meta.json")).unwrap().modified().unwrap();
+    render(&out, 3, &[]);
+    let m = Manifest::load(&out).unwrap();
+    assert_eq!(m.sequences.len(), 3);
+    m.check_files(&out).unwrap();
+    assert_eq!(
+        std::fs::metadata(out.join("seq_00000/meta.json")).unwrap().modified().unwrap(),
+        first,
+        "not re-rendered"
+    );
+    let stray: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(stray.iter().all(|n| !n.ends_with(".part")), "{stray:?}");
+}
+
+/// Warp frame t-1 onto t with the backward flow (bilinear) and compare on object pixels.
+fn warp_error(prev: &Frame, cur: &Frame, flow: &Flow, mask: &Frame, use_flow: bool) -> f64 {
+    let (w, h) = cur.dims();
+    let (mut s, mut n) = (0.0, 0);
+    for y in 0..h {
+        for x in 0..w {
+            if mask.pixel(x, y)[0] < 0.5 {
+                continue;
+            }
+            let [u, v, _, _] = if use_flow { flow.at(x, y) } else { [0.0; 4] };
+            let (qx, qy) = (x as f32 + u, y as f32 + v);
+            if qx < 0.0 || qy < 0.0 || qx > (w - 1) as f32 || qy > (h - 1) as f32 {
+                continue;
+            }
+            let (x0, y0) = (qx.floor() as usize, qy.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = (qx - x0 as f32, qy - y0 as f32);
+            let c = cur.pixel(x, y);
+            for (k, ck) in c.iter().enumerate() {
+                let top = prev.pixel(x0, y0)[k] * (1.0 - fx) + prev.pixel(x1, y0)[k] * fx;
+                let bot = prev.pixel(x0, y1)[k] * (1.0 - fx) + prev.pixel(x1, y1)[k] * fx;
+                s += ((top * (1.0 - fy) + bot * fy) - ck).abs() as f64;
+            }
+            n += 1;
+        }
+    }
+    s / n.max(1) as f64
+}
+
+#[test]
+fn flow_warps_the_previous_frame_onto_the_next() {
+    let d = tempfile::tempdir().unwrap();
+    // More pixels and samples so that texture, not noise, dominates the comparison.
+    let st = datagen()
+        .arg("render")
+        .arg("--out")
+        .arg(d.path())
+        .args([
+            "--sequences",
+            "2",
+            "--frames",
+            "3",
+            "--res",
+            "64",
+            "--samples",
+            "16",
+            "--seed",
+            "5",
+            "--flow",
+            "-q",
+        ])
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let m = Manifest::load(d.path()).unwrap();
+    let (mut with, mut without) = (0.0, 0.0);
+    for s in &m.sequences {
+        let dir = d.path().join(&s.path);
+        let diff = frames(&dir.join("diffuse"));
+        let masks = frames(&dir.join("mask"));
+        let flows = ImageFolder::open(dir.join("flow")).unwrap();
+        for t in 1..diff.len() {
+            let fl = Flow::read(&flows.files()[t]).unwrap();
+            with += warp_error(&diff[t - 1], &diff[t], &fl, &masks[t], true);
+            without += warp_error(&diff[t - 1], &diff[t], &fl, &masks[t], false);
+        }
+    }
+    assert!(with < 0.8 * without, "warping with the flow: {with:.4} vs without: {without:.4}");
+}

@@ -37,12 +37,13 @@ RESULTS ?= results
 report:
 	$(CARGO) run --release -j $(JOBS) -p spade-metrics --bin spade-report -- --results $(RESULTS) --by none --format markdown --plots docs/plots
 
-## make dataset: render SPADE-mini (DATASET=data/spade-mini) in the background-friendly, resumable way.
+## make dataset: render SPADE-mini (DATASET=data/spade-mini): 250 objects x 32 frames, 128x128, 16 spp, with flow.
+## Measured 0.25 s per frame pair here (idle 2 cores), about 35 minutes; resumable (rerun to continue).
 DATASET ?= data/spade-mini
 dataset: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-datagen
 	mkdir -p $(dir $(DATASET))
-	$(or $(CARGO_TARGET_DIR),target)/release/spade-datagen render --out $(DATASET) --sequences 60 --frames 24 --res 128 --samples 16 --seed 0 --flow
+	$(or $(CARGO_TARGET_DIR),target)/release/spade-datagen render --out $(DATASET) --sequences 250 --frames 32 --res 128 --samples 16 --seed 0 --flow
 	$(or $(CARGO_TARGET_DIR),target)/release/spade-datagen check $(DATASET)
 
 ## make fixture: re-render the committed tiny fixture (4 sequences, 8 frames, 64x64, 16 samples, flow).

@@ -24,6 +24,9 @@ fn the_fixture_dataset_is_complete_and_valid() {
         assert_eq!(flows.len(), 8);
         let f = Flow::read(&flows.files()[3]).unwrap();
         assert_eq!((f.width, f.height), (64, 64));
-        assert!(f.data.iter().any(|p| p[0] != 0.0 || p[1] != 0.0), "the camera moves, so the flow is not all zero");
+        assert!(
+            f.data.iter().any(|p| p[0] != 0.0 || p[1] != 0.0),
+            "the camera moves, so the flow is not all zero"
+        );
     }
 }

@@ -33,18 +33,24 @@ def select_only(objs):
     bpy.context.view_layer.objects.active = objs[0]
 
 
-def finish_parts(parts):
-    """Apply modifiers, join, centre on the bounding box, scale to the planned dimensions."""
+def finish_parts(parts, uniform=False):
+    """Apply modifiers, join, centre on the bounding box, scale to the planned dimensions
+    (or, for user assets, uniformly to a largest side of 2)."""
     select_only(parts)
     bpy.ops.object.convert(target="MESH")
     if len(parts) > 1:
         bpy.ops.object.join()
     obj = bpy.context.view_layer.objects.active
+    obj.parent = None
+    bpy.ops.object.transform_apply(location=False, rotation=True, scale=True)
     bpy.ops.object.origin_set(type="ORIGIN_GEOMETRY", center="BOUNDS")
     obj.location = (0, 0, 0)
     bpy.context.view_layer.update()
-    dims = plan["object"]["dims"]
-    obj.dimensions = dims
+    if uniform:
+        k = 2.0 / max(max(obj.dimensions), 1e-9)
+        obj.scale = (k, k, k)
+    else:
+        obj.dimensions = plan["object"]["dims"]
     bpy.ops.object.transform_apply(location=True, rotation=True, scale=True)
     bpy.ops.object.shade_smooth()
     return obj
@@ -74,10 +80,41 @@ def add(op, **kw):
     return bpy.context.view_layer.objects.active
 
 
+def import_asset(path):
+    """Geometry of a user's file; its own materials are replaced by the planned one."""
+    before = set(bpy.data.objects)
+    low = path.lower()
+    if low.endswith(".obj"):
+        bpy.ops.wm.obj_import(filepath=path)
+    elif low.endswith((".glb", ".gltf")):
+        bpy.ops.import_scene.gltf(filepath=path)
+    elif low.endswith(".fbx"):
+        bpy.ops.import_scene.fbx(filepath=path)
+    elif low.endswith(".blend"):
+        with bpy.data.libraries.load(path) as (src, dst):
+            dst.objects = [n for n in src.objects]
+        for o in dst.objects:
+            if o is not None:
+                coll.objects.link(o)
+    else:
+        raise SystemExit(f"unsupported asset type: {path}")
+    meshes = [o for o in set(bpy.data.objects) - before if o.type == "MESH"]
+    if not meshes:
+        raise SystemExit(f"{path}: no mesh objects in the file")
+    for o in set(bpy.data.objects) - before:
+        if o.type != "MESH":
+            bpy.data.objects.remove(o, do_unlink=True)
+    for o in meshes:
+        o.data.materials.clear()
+    return finish_parts(meshes, uniform=True)
+
+
 def build_object():
     fam = plan["object"]["family"]
     p = plan["object"]["params"]
     M = bpy.ops.mesh
+    if fam == "asset":
+        return import_asset(p["file"])
     if fam in ("vessel", "cup"):
         radii = p["profile_radii"]
         prof = [(0.0, 0.0)] + [(r, i / (len(radii) - 1)) for i, r in enumerate(radii)]
@@ -216,7 +253,16 @@ world.use_nodes = True
 wn = world.node_tree
 bg = wn.nodes["Background"]
 bg.inputs["Strength"].default_value = wp["strength"]
-if wp["kind"] == "sky":
+if wp["kind"].startswith("hdri:"):
+    env = wn.nodes.new("ShaderNodeTexEnvironment")
+    env.image = bpy.data.images.load(wp["kind"][len("hdri:"):])
+    tc = wn.nodes.new("ShaderNodeTexCoord")
+    mp_ = wn.nodes.new("ShaderNodeMapping")
+    mp_.inputs["Rotation"].default_value = (0.0, 0.0, math.radians(wp["sun_rotation_deg"]))
+    wn.links.new(tc.outputs["Generated"], mp_.inputs["Vector"])
+    wn.links.new(mp_.outputs["Vector"], env.inputs["Vector"])
+    wn.links.new(env.outputs["Color"], bg.inputs["Color"])
+elif wp["kind"] == "sky":
     sky = wn.nodes.new("ShaderNodeTexSky")
     sky.sky_type = "NISHITA"
     sky.sun_disc = False

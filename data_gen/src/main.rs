@@ -108,6 +108,31 @@ struct SettingsArgs {
     flow: bool,
     #[arg(long)]
     exr: bool,
+    /// Folder of object files (.blend, .obj, .glb, .gltf, .fbx) to use instead of the procedural library.
+    #[arg(long)]
+    assets: Option<PathBuf>,
+    /// Folder of environment maps (.hdr, .exr) to light scenes with instead of procedural skies.
+    #[arg(long)]
+    hdri: Option<PathBuf>,
+}
+
+/// Sorted absolute paths of the files in `dir` with one of `exts`; an empty result is an error.
+fn list_files(dir: &std::path::Path, exts: &[&str], what: &str) -> anyhow::Result<Vec<String>> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))? {
+        let p = e?.path();
+        let ext = p
+            .extension()
+            .and_then(|x| x.to_str())
+            .map(|x| x.to_ascii_lowercase())
+            .unwrap_or_default();
+        if exts.contains(&ext.as_str()) {
+            out.push(std::fs::canonicalize(&p)?.to_string_lossy().into_owned());
+        }
+    }
+    out.sort();
+    anyhow::ensure!(!out.is_empty(), "{}: no {what} files ({})", dir.display(), exts.join(", "));
+    Ok(out)
 }
 
 fn parse_gt(s: &str) -> Result<spade_core::dataset::GtMode, String> {
@@ -116,8 +141,20 @@ fn parse_gt(s: &str) -> Result<spade_core::dataset::GtMode, String> {
 }
 
 impl SettingsArgs {
-    fn settings(&self) -> plan::Settings {
-        plan::Settings {
+    fn settings(&self) -> anyhow::Result<plan::Settings> {
+        let assets = self
+            .assets
+            .as_deref()
+            .map(|d| list_files(d, &["blend", "obj", "glb", "gltf", "fbx"], "object"))
+            .transpose()?
+            .unwrap_or_default();
+        let hdris = self
+            .hdri
+            .as_deref()
+            .map(|d| list_files(d, &["hdr", "exr"], "environment map"))
+            .transpose()?
+            .unwrap_or_default();
+        Ok(plan::Settings {
             sequences: self.sequences,
             frames: self.frames,
             res: self.res,
@@ -129,7 +166,9 @@ impl SettingsArgs {
             exr: self.exr,
             fps: 30,
             keyframes: 16,
-        }
+            assets,
+            hdris,
+        })
     }
 }
 
@@ -153,7 +192,7 @@ fn main() -> ExitCode {
                 .unwrap_or((0, 1));
             let job = render::RenderJob {
                 out,
-                settings: settings.settings(),
+                settings: settings.settings()?,
                 shard,
                 blender,
                 timeout: std::time::Duration::from_secs(timeout),
@@ -174,8 +213,9 @@ fn main() -> ExitCode {
         Cmd::Merge { dirs } => {
             render::merge(&dirs).map(|m| eprintln!("spade-datagen: merged {} sequences into {}", m.sequences.len(), dirs[0].display()))
         }
-        Cmd::Plan { index, settings } => plan::plan(&settings.settings(), index)
-            .map_err(anyhow::Error::msg)
+        Cmd::Plan { index, settings } => settings
+            .settings()
+            .and_then(|s| plan::plan(&s, index).map_err(anyhow::Error::msg))
             .map(|p| println!("{}", serde_json::to_string_pretty(&p).unwrap())),
     };
     match r {

@@ -20,6 +20,12 @@ pub struct Settings {
     pub fps: u32,
     /// Camera keyframes of the random walk (the thesis: 16).
     pub keyframes: usize,
+    /// User object files (--assets), sorted; empty: the procedural library.
+    #[serde(default)]
+    pub assets: Vec<String>,
+    /// User environment maps (--hdri), sorted; empty: procedural skies and studio gradients.
+    #[serde(default)]
+    pub hdris: Vec<String>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -42,6 +48,8 @@ pub enum Family {
     Furniture,
     Can,
     Teapot,
+    /// A user's file from --assets (geometry only; SPADE's materials replace its own).
+    Asset,
 }
 
 impl Family {
@@ -65,6 +73,7 @@ impl Family {
             Family::Furniture | Family::BevelBox => "furniture",
             Family::Blob | Family::Suzanne => "organic",
             Family::Torus => "geometric",
+            Family::Asset => "asset",
         }
     }
 
@@ -81,6 +90,7 @@ impl Family {
             Family::Furniture => [1.4, 0.9, 1.0],
             Family::Can => [0.9, 0.9, 1.2],
             Family::Teapot => [1.6, 1.0, 1.1],
+            Family::Asset => [2.0, 2.0, 2.0],
         }
     }
 }
@@ -201,6 +211,8 @@ pub struct ScenePlan {
     pub seed: u64,
     pub frames: usize,
     pub split: Split,
+    /// Splits are by object: sequences of one object share its id and its split.
+    pub object_id: String,
     pub object: ObjectPlan,
     pub material: MaterialPlan,
     pub world: WorldPlan,
@@ -521,6 +533,7 @@ fn plan_object(rng: &mut Rng) -> ObjectPlan {
         Family::Furniture => serde_json::json!({"kind": rng.pick(&["table", "stool", "shelf"]), "leg": rng.range(0.06, 0.14)}),
         Family::Can => serde_json::json!({"bevel": rng.range(0.02, 0.1), "rim": rng.range(0.0, 1.0) > 0.5}),
         Family::Teapot => serde_json::json!({"spout": rng.range(0.5, 0.8), "lid": rng.range(0.2, 0.35)}),
+        Family::Asset => unreachable!("assets are planned by plan_asset"),
     };
     ObjectPlan {
         family,
@@ -530,7 +543,28 @@ fn plan_object(rng: &mut Rng) -> ObjectPlan {
     }
 }
 
-fn plan_world(rng: &mut Rng) -> WorldPlan {
+/// A user asset: scaled uniformly so its largest side is 2 and centred, so it fits the bounding
+/// cube the framing uses (framing is then conservative: the real fill can only be smaller).
+fn plan_asset(file: &str) -> ObjectPlan {
+    ObjectPlan {
+        family: Family::Asset,
+        category: "asset".into(),
+        dims: [2.0, 2.0, 2.0],
+        params: serde_json::json!({"file": file}),
+    }
+}
+
+fn plan_world(rng: &mut Rng, hdris: &[String]) -> WorldPlan {
+    if !hdris.is_empty() {
+        return WorldPlan {
+            kind: format!("hdri:{}", rng.pick(hdris)),
+            strength: rng.range(0.5, 1.5),
+            sun_elevation_deg: 0.0,
+            sun_rotation_deg: rng.range(0.0, 360.0),
+            top: [0.0; 3],
+            bottom: [0.0; 3],
+        };
+    }
     if rng.f64() < 0.5 {
         WorldPlan {
             kind: "sky".into(),
@@ -595,9 +629,21 @@ pub const SENSOR_MM: f64 = 36.0;
 /// The complete plan of sequence `index`, or why it was rejected.
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, String> {
     let mut rng = Rng::for_sequence(settings.seed, index as u64);
-    let object = plan_object(&mut rng);
+    let mut object = plan_object(&mut rng);
+    let (object_id, split) = if settings.assets.is_empty() {
+        (format!("obj_{index:05}"), split_of(settings.seed, settings.sequences, index))
+    } else {
+        // Each asset is one object: it cycles through the sequences and stays in one split.
+        let a = index % settings.assets.len();
+        object = plan_asset(&settings.assets[a]);
+        let stem = std::path::Path::new(&settings.assets[a])
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        (format!("asset_{a:04}_{stem}"), split_of(settings.seed, settings.assets.len(), a))
+    };
     let material = plan_material(&mut rng, settings.gt);
-    let world = plan_world(&mut rng);
+    let world = plan_world(&mut rng, &settings.hdris);
     let keys = random_walk(&mut rng, settings.keyframes.max(1));
     let frames = interpolate(&keys, settings.frames.max(1));
     let half_fov_tan = SENSOR_MM / 2.0 / LENS_MM;
@@ -658,7 +704,8 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, String> {
         index: index as u64,
         seed: settings.seed,
         frames: settings.frames,
-        split: split_of(settings.seed, settings.sequences, index),
+        split,
+        object_id,
         object,
         material,
         world,
@@ -685,7 +732,25 @@ mod tests {
             exr: false,
             fps: 30,
             keyframes: 16,
+            assets: vec![],
+            hdris: vec![],
         }
+    }
+
+    #[test]
+    fn assets_cycle_through_sequences_and_keep_one_split_per_asset() {
+        let mut s = settings();
+        s.assets = (0..10).map(|i| format!("/a/obj{i}.glb")).collect();
+        let plans: Vec<ScenePlan> = (0..40).filter_map(|i| plan(&s, i).ok()).collect();
+        for p in &plans {
+            assert_eq!(p.object.family, Family::Asset);
+            for q in &plans {
+                if p.object_id == q.object_id {
+                    assert_eq!(p.split, q.split, "{}", p.object_id);
+                }
+            }
+        }
+        assert_eq!(plans[3].object.params["file"], "/a/obj3.glb");
     }
 
     #[test]

@@ -286,7 +286,7 @@ fn entry(plan: &ScenePlan) -> SequenceEntry {
         frames: plan.frames,
         width: plan.render.width,
         height: plan.render.height,
-        object_id: format!("obj_{:05}", plan.index),
+        object_id: plan.object_id.clone(),
         material: plan.material.class,
         motion_deg: plan.camera.angular_displacement_deg,
     }

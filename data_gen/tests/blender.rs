@@ -216,3 +216,46 @@ fn flow_warps_the_previous_frame_onto_the_next() {
     }
     assert!(with < 0.8 * without, "warping with the flow: {with:.4} vs without: {without:.4}");
 }
+
+#[test]
+fn user_assets_are_imported_centred_and_split_by_asset() {
+    let d = tempfile::tempdir().unwrap();
+    let assets = d.path().join("assets");
+    std::fs::create_dir(&assets).unwrap();
+    std::fs::write(
+        assets.join("pyramid.obj"),
+        "v 0 0 0\nv 3 0 0\nv 3 3 0\nv 0 3 0\nv 1.5 1.5 4\nf 1 2 3 4\nf 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n",
+    )
+    .unwrap();
+    let out = d.path().join("ds");
+    let st = datagen()
+        .arg("render")
+        .arg("--out")
+        .arg(&out)
+        .args([
+            "--sequences",
+            "2",
+            "--frames",
+            "2",
+            "--res",
+            "32",
+            "--samples",
+            "4",
+            "-q",
+            "--assets",
+        ])
+        .arg(&assets)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let m = Manifest::load(&out).unwrap();
+    assert_eq!(m.sequences.len(), 2, "{:?}", m.failures);
+    assert!(
+        m.sequences
+            .iter()
+            .all(|s| s.object_id == "asset_0000_pyramid" && s.split == m.sequences[0].split)
+    );
+    let mask = frames(&out.join("seq_00000/mask"));
+    let covered = mask[0].data().iter().filter(|v| **v > 0.5).count() / 3;
+    assert!(covered > 32 * 32 / 10, "the asset is in view: {covered} pixels");
+}

@@ -2,4 +2,5 @@
 //! in `main.rs` is a thin layer over it).
 pub mod baselines;
 pub mod methods;
+pub mod model;
 pub mod runtime;

@@ -1,0 +1,122 @@
+//! An ONNX highlight-removal model in ONNX Runtime, checked against the contract of DESIGN.md:
+//! input `specular` [N,3,H,W] (frame) or [N,T,3,H,W] (temporal); outputs `diffuse` and
+//! `highlight` of the same layout with 3 and 1 channels.
+
+use crate::runtime;
+use ort::session::Session;
+use ort::value::TensorRef;
+use std::collections::HashMap;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error(transparent)]
+    Runtime(#[from] runtime::RuntimeError),
+    #[error("{what}: not a usable ONNX model: {msg}")]
+    Load { what: String, msg: String },
+    #[error(
+        "{what}: does not fit the SPADE model contract: {msg} (expected input `specular` [N,3,H,W] or [N,T,3,H,W], outputs `diffuse` and `highlight`)"
+    )]
+    Contract { what: String, msg: String },
+    #[error("{what}: inference failed: {msg}")]
+    Run { what: String, msg: String },
+}
+
+pub struct OnnxModel {
+    what: String,
+    session: Session,
+    /// True when the input has a time axis (rank 5).
+    pub temporal: bool,
+    pub metadata: HashMap<String, String>,
+    pub stride: usize,
+}
+
+pub struct ModelOutput {
+    pub shape: Vec<i64>,
+    pub diffuse: Vec<f32>,
+    pub highlight: Vec<f32>,
+}
+
+impl OnnxModel {
+    /// Load from bytes; `what` names the model in errors (a path, or "embedded frame model").
+    pub fn from_bytes(bytes: &[u8], what: &str, threads: usize) -> Result<OnnxModel, ModelError> {
+        let env = runtime::environment()?;
+        let load = |e: ort::Error| ModelError::Load {
+            what: what.into(),
+            msg: e.to_string(),
+        };
+        let session = Session::builder(env)
+            .map_err(load)?
+            .with_intra_threads(threads)
+            .map_err(|e| ModelError::Load {
+                what: what.into(),
+                msg: e.to_string(),
+            })?
+            .commit_from_memory(bytes)
+            .map_err(load)?;
+        let contract = |msg: String| ModelError::Contract { what: what.into(), msg };
+        let inputs = session.inputs();
+        if inputs.len() != 1 || inputs[0].name() != "specular" {
+            return Err(contract(format!(
+                "inputs are {:?}",
+                inputs.iter().map(|i| i.name().to_string()).collect::<Vec<_>>()
+            )));
+        }
+        let rank = inputs[0].dtype().tensor_shape().map(|s| s.len()).unwrap_or(0);
+        let temporal = match rank {
+            4 => false,
+            5 => true,
+            r => return Err(contract(format!("input `specular` has rank {r}"))),
+        };
+        let names: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
+        for want in ["diffuse", "highlight"] {
+            if !names.iter().any(|n| n == want) {
+                return Err(contract(format!("no output `{want}` (outputs: {names:?})")));
+            }
+        }
+        let mut metadata = HashMap::new();
+        if let Ok(m) = session.metadata()
+            && let Ok(keys) = m.custom_keys()
+        {
+            for k in keys {
+                if let Some(v) = m.custom(&k) {
+                    metadata.insert(k, v);
+                }
+            }
+        }
+        let stride = metadata.get("stride").and_then(|s| s.parse().ok()).unwrap_or(1);
+        Ok(OnnxModel {
+            what: what.into(),
+            session,
+            temporal,
+            metadata,
+            stride,
+        })
+    }
+
+    /// Run on a planar f32 tensor of the given shape.
+    pub fn run(&mut self, shape: &[i64], data: &[f32]) -> Result<ModelOutput, ModelError> {
+        let err = |e: ort::Error| ModelError::Run {
+            what: self.what.clone(),
+            msg: e.to_string(),
+        };
+        let t = TensorRef::from_array_view((shape.to_vec(), data)).map_err(err)?;
+        let what = self.what.clone();
+        let outs = self.session.run(ort::inputs!["specular" => t]).map_err(|e| ModelError::Run {
+            what: what.clone(),
+            msg: e.to_string(),
+        })?;
+        let (dshape, d) = outs["diffuse"].try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
+            what: what.clone(),
+            msg: e.to_string(),
+        })?;
+        let (_, h) = outs["highlight"].try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
+            what: what.clone(),
+            msg: e.to_string(),
+        })?;
+        Ok(ModelOutput {
+            shape: dshape.to_vec(),
+            diffuse: d.to_vec(),
+            highlight: h.to_vec(),
+        })
+    }
+}

@@ -1,0 +1,268 @@
+//! spade-onnx: writes ONNX files from Rust. The protobuf messages are declared by hand
+//! ([`proto`], no protoc), and [`Graph`] builds a graph node by node with generated names.
+//! Used by spade-train to export trained models, and by spade-infer's tests to make small models.
+
+pub mod proto;
+
+use proto::*;
+
+pub const OPSET: i64 = 17;
+pub const IR_VERSION: i64 = 8;
+
+/// A dimension of a graph input or output: fixed, or named and dynamic.
+#[derive(Clone, Debug)]
+pub enum Dim {
+    Fixed(i64),
+    Param(&'static str),
+}
+
+fn value_info(name: &str, dims: &[Dim]) -> ValueInfoProto {
+    ValueInfoProto {
+        name: name.into(),
+        r#type: Some(TypeProto {
+            tensor_type: Some(TypeProtoTensor {
+                elem_type: data_type::FLOAT,
+                shape: Some(TensorShapeProto {
+                    dim: dims
+                        .iter()
+                        .map(|d| Dimension {
+                            value: Some(match d {
+                                Dim::Fixed(v) => dimension::Value::DimValue(*v),
+                                Dim::Param(p) => dimension::Value::DimParam(p.to_string()),
+                            }),
+                        })
+                        .collect(),
+                }),
+            }),
+        }),
+    }
+}
+
+pub fn attr_int(name: &str, v: i64) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        i: v,
+        r#type: attribute_type::INT,
+        ..Default::default()
+    }
+}
+pub fn attr_ints(name: &str, v: &[i64]) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        ints: v.to_vec(),
+        r#type: attribute_type::INTS,
+        ..Default::default()
+    }
+}
+pub fn attr_float(name: &str, v: f32) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        f: v,
+        r#type: attribute_type::FLOAT,
+        ..Default::default()
+    }
+}
+pub fn attr_floats(name: &str, v: &[f32]) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        floats: v.to_vec(),
+        r#type: attribute_type::FLOATS,
+        ..Default::default()
+    }
+}
+pub fn attr_string(name: &str, v: &str) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        s: v.as_bytes().to_vec(),
+        r#type: attribute_type::STRING,
+        ..Default::default()
+    }
+}
+
+#[derive(Default)]
+pub struct Graph {
+    name: String,
+    nodes: Vec<NodeProto>,
+    inits: Vec<TensorProto>,
+    inputs: Vec<ValueInfoProto>,
+    outputs: Vec<ValueInfoProto>,
+    counter: usize,
+}
+
+impl Graph {
+    pub fn new(name: &str) -> Self {
+        Graph {
+            name: name.into(),
+            ..Default::default()
+        }
+    }
+
+    fn fresh(&mut self, prefix: &str) -> String {
+        self.counter += 1;
+        format!("{prefix}_{}", self.counter)
+    }
+
+    pub fn input(&mut self, name: &str, dims: &[Dim]) -> String {
+        self.inputs.push(value_info(name, dims));
+        name.to_string()
+    }
+
+    /// Declare `value` as the graph output `name` (through an Identity node).
+    pub fn output(&mut self, value: &str, name: &str, dims: &[Dim]) {
+        self.nodes.push(NodeProto {
+            op_type: "Identity".into(),
+            input: vec![value.into()],
+            output: vec![name.into()],
+            name: format!("out_{name}"),
+            ..Default::default()
+        });
+        self.outputs.push(value_info(name, dims));
+    }
+
+    /// A float initializer; `name` is used as given (it names the weight in the file).
+    pub fn init(&mut self, name: &str, dims: &[i64], data: &[f32]) -> String {
+        assert_eq!(
+            dims.iter().product::<i64>() as usize,
+            data.len(),
+            "initializer {name}: dims do not match data"
+        );
+        let raw = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.inits.push(TensorProto {
+            dims: dims.to_vec(),
+            data_type: data_type::FLOAT,
+            name: name.into(),
+            raw_data: raw,
+        });
+        name.to_string()
+    }
+
+    pub fn init_i64(&mut self, prefix: &str, data: &[i64]) -> String {
+        let name = self.fresh(prefix);
+        let raw = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.inits.push(TensorProto {
+            dims: vec![data.len() as i64],
+            data_type: data_type::INT64,
+            name: name.clone(),
+            raw_data: raw,
+        });
+        name
+    }
+
+    pub fn node_n(&mut self, op: &str, inputs: &[&str], outputs: usize, attrs: Vec<AttributeProto>) -> Vec<String> {
+        let outs: Vec<String> = (0..outputs).map(|_| self.fresh(&op.to_ascii_lowercase())).collect();
+        let name = self.fresh(&format!("n_{op}"));
+        self.nodes.push(NodeProto {
+            op_type: op.into(),
+            input: inputs.iter().map(|s| s.to_string()).collect(),
+            output: outs.clone(),
+            name,
+            attribute: attrs,
+            ..Default::default()
+        });
+        outs
+    }
+
+    pub fn node(&mut self, op: &str, inputs: &[&str], attrs: Vec<AttributeProto>) -> String {
+        self.node_n(op, inputs, 1, attrs).pop().unwrap()
+    }
+
+    /// 2-D convolution with a square kernel, `pad` on every side.
+    pub fn conv(&mut self, x: &str, w: &str, b: &str, kernel: i64, stride: i64, pad: i64) -> String {
+        self.node(
+            "Conv",
+            &[x, w, b],
+            vec![
+                attr_ints("kernel_shape", &[kernel, kernel]),
+                attr_ints("strides", &[stride, stride]),
+                attr_ints("pads", &[pad, pad, pad, pad]),
+            ],
+        )
+    }
+
+    pub fn unary(&mut self, op: &str, x: &str) -> String {
+        self.node(op, &[x], vec![])
+    }
+
+    pub fn binary(&mut self, op: &str, a: &str, b: &str) -> String {
+        self.node(op, &[a, b], vec![])
+    }
+
+    pub fn concat(&mut self, xs: &[&str], axis: i64) -> String {
+        self.node("Concat", xs, vec![attr_int("axis", axis)])
+    }
+
+    /// Nearest-neighbour 2x upsampling of NCHW, matching PyTorch's `upsample_nearest2d`.
+    pub fn upsample2x(&mut self, x: &str) -> String {
+        let scales = self.fresh("scales");
+        let raw = [1.0f32, 1.0, 2.0, 2.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.inits.push(TensorProto {
+            dims: vec![4],
+            data_type: data_type::FLOAT,
+            name: scales.clone(),
+            raw_data: raw,
+        });
+        self.node(
+            "Resize",
+            &[x, "", &scales],
+            vec![
+                attr_string("mode", "nearest"),
+                attr_string("coordinate_transformation_mode", "asymmetric"),
+                attr_string("nearest_mode", "floor"),
+            ],
+        )
+    }
+
+    pub fn transpose(&mut self, x: &str, perm: &[i64]) -> String {
+        self.node("Transpose", &[x], vec![attr_ints("perm", perm)])
+    }
+
+    pub fn reshape(&mut self, x: &str, shape: &str) -> String {
+        self.node("Reshape", &[x, shape], vec![])
+    }
+
+    /// Shape of `x` as an int64 vector.
+    pub fn shape(&mut self, x: &str) -> String {
+        self.node("Shape", &[x], vec![])
+    }
+
+    /// Elements `indices` of the int64 vector `v`, as a vector.
+    pub fn gather(&mut self, v: &str, indices: &[i64]) -> String {
+        let idx = self.init_i64("idx", indices);
+        self.node("Gather", &[v, &idx], vec![attr_int("axis", 0)])
+    }
+
+    pub fn constant_i64(&mut self, values: &[i64]) -> String {
+        self.init_i64("const", values)
+    }
+
+    /// Serialize with opset 17 and the given metadata_props.
+    pub fn to_bytes(&self, metadata: &[(String, String)]) -> Vec<u8> {
+        use prost::Message;
+        let model = ModelProto {
+            ir_version: IR_VERSION,
+            producer_name: "spade".into(),
+            producer_version: env!("CARGO_PKG_VERSION").into(),
+            graph: Some(GraphProto {
+                node: self.nodes.clone(),
+                name: self.name.clone(),
+                initializer: self.inits.clone(),
+                input: self.inputs.clone(),
+                output: self.outputs.clone(),
+                ..Default::default()
+            }),
+            opset_import: vec![OperatorSetIdProto {
+                domain: String::new(),
+                version: OPSET,
+            }],
+            metadata_props: metadata
+                .iter()
+                .map(|(k, v)| StringStringEntryProto {
+                    key: k.clone(),
+                    value: v.clone(),
+                })
+                .collect(),
+            ..Default::default()
+        };
+        model.encode_to_vec()
+    }
+}

@@ -1,0 +1,269 @@
+//! The frame model (M2-Net-like) and the temporal model (the same family with a bidirectional
+//! LSTM across frames at the bottleneck), and `temporal-nolstm`, the temporal network with the LSTM
+//! replaced by identity. Widths are configuration; the exporter in `export.rs` mirrors `forward`.
+//!
+//! Frame network, per frame x (sRGB in [0, 1]):
+//! - HFE: a small encoder-decoder to a sigmoid highlight map `h` (supervised by the pair's mask);
+//! - coarse encoder-decoder with skips on [x, h], predicting a coarse residual image;
+//! - gate generator: two gated convolutions (feature * sigmoid(gate)) over [x, h, coarse], then
+//!   a correction `delta`; the output is `x + h * delta`, so where no highlight is detected the
+//!   input passes through untouched.
+
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Arch {
+    Frame,
+    Temporal,
+    TemporalNolstm,
+}
+
+impl Arch {
+    pub fn name(self) -> &'static str {
+        match self {
+            Arch::Frame => "frame",
+            Arch::Temporal => "temporal",
+            Arch::TemporalNolstm => "temporal-nolstm",
+        }
+    }
+    pub fn is_temporal(self) -> bool {
+        self != Arch::Frame
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub arch: Arch,
+    /// Base width of the coarse network and the gate generator (bottleneck is 4x).
+    pub width: i64,
+    /// Base width of the highlight feature extractor.
+    pub hfe_width: i64,
+}
+
+impl ModelConfig {
+    pub fn new(arch: Arch) -> Self {
+        ModelConfig {
+            arch,
+            width: 24,
+            hfe_width: 12,
+        }
+    }
+    /// Height and width must be multiples of this (two stride-2 stages).
+    pub const STRIDE: i64 = 4;
+}
+
+/// A 3x3 convolution with its geometry kept for export.
+#[derive(Debug)]
+pub struct Conv {
+    pub name: String,
+    pub conv: nn::Conv2D,
+    pub stride: i64,
+    pub cin: i64,
+    pub cout: i64,
+}
+
+impl Conv {
+    fn new(vs: &nn::Path, name: &str, cin: i64, cout: i64, stride: i64) -> Conv {
+        let cfg = nn::ConvConfig {
+            stride,
+            padding: 1,
+            ..Default::default()
+        };
+        Conv {
+            name: name.into(),
+            conv: nn::conv2d(vs / name, cin, cout, 3, cfg),
+            stride,
+            cin,
+            cout,
+        }
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.conv.forward(x)
+    }
+}
+
+/// Bidirectional single-layer LSTM, parameters laid out as PyTorch's (gates i, f, g, o).
+#[derive(Debug)]
+pub struct BiLstm {
+    pub input: i64,
+    pub hidden: i64,
+    /// [w_ih, w_hh, b_ih, b_hh] forward, then reverse.
+    pub weights: Vec<Tensor>,
+}
+
+impl BiLstm {
+    fn new(vs: &nn::Path, input: i64, hidden: i64) -> BiLstm {
+        let vs = vs / "lstm";
+        let k = 1.0 / (hidden as f64).sqrt();
+        let init = nn::Init::Uniform { lo: -k, up: k };
+        let mut weights = Vec::new();
+        for suffix in ["", "_reverse"] {
+            weights.push(vs.var(&format!("weight_ih{suffix}"), &[4 * hidden, input], init));
+            weights.push(vs.var(&format!("weight_hh{suffix}"), &[4 * hidden, hidden], init));
+            weights.push(vs.var(&format!("bias_ih{suffix}"), &[4 * hidden], init));
+            weights.push(vs.var(&format!("bias_hh{suffix}"), &[4 * hidden], init));
+        }
+        BiLstm { input, hidden, weights }
+    }
+
+    /// x: [T, B, input] -> [T, B, 2 * hidden]
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let b = x.size()[1];
+        let zeros = Tensor::zeros([2, b, self.hidden], (Kind::Float, x.device()));
+        let w: Vec<&Tensor> = self.weights.iter().collect();
+        let (out, _, _) = x.lstm(&[&zeros, &zeros], &w, true, 1, 0.0, false, true, false);
+        out
+    }
+}
+
+#[derive(Debug)]
+pub struct Remover {
+    pub config: ModelConfig,
+    pub hfe: [Conv; 5],
+    pub enc: [Conv; 3],
+    pub lstm: Option<BiLstm>,
+    pub dec: [Conv; 3],
+    pub gate_feat: [Conv; 2],
+    pub gate_gate: [Conv; 2],
+    pub out: Conv,
+}
+
+pub struct Output {
+    pub diffuse: Tensor,
+    pub highlight: Tensor,
+}
+
+fn up(x: &Tensor) -> Tensor {
+    let s = x.size();
+    x.upsample_nearest2d([s[2] * 2, s[3] * 2], None, None)
+}
+
+impl Remover {
+    pub fn new(vs: &nn::Path, config: &ModelConfig) -> Remover {
+        let (c, ch) = (config.width, config.hfe_width);
+        let hfe = [
+            Conv::new(vs, "hfe1", 3, ch, 1),
+            Conv::new(vs, "hfe2", ch, 2 * ch, 2),
+            Conv::new(vs, "hfe3", 2 * ch, 2 * ch, 1),
+            Conv::new(vs, "hfe4", 3 * ch, ch, 1),
+            Conv::new(vs, "hfe5", ch, 1, 1),
+        ];
+        let enc = [
+            Conv::new(vs, "enc1", 4, c, 1),
+            Conv::new(vs, "enc2", c, 2 * c, 2),
+            Conv::new(vs, "enc3", 2 * c, 4 * c, 2),
+        ];
+        let lstm = (config.arch == Arch::Temporal).then(|| BiLstm::new(vs, 4 * c, 2 * c));
+        let dec = [
+            Conv::new(vs, "dec2", 6 * c, 2 * c, 1),
+            Conv::new(vs, "dec1", 3 * c, c, 1),
+            Conv::new(vs, "dec0", c, 3, 1),
+        ];
+        let gate_feat = [Conv::new(vs, "gate1_feat", 7, c, 1), Conv::new(vs, "gate2_feat", c, c, 1)];
+        let gate_gate = [Conv::new(vs, "gate1_gate", 7, c, 1), Conv::new(vs, "gate2_gate", c, c, 1)];
+        let out = Conv::new(vs, "out", c, 3, 1);
+        Remover {
+            config: config.clone(),
+            hfe,
+            enc,
+            lstm,
+            dec,
+            gate_feat,
+            gate_gate,
+            out,
+        }
+    }
+
+    /// Frame model: x [B, 3, H, W]. Temporal models: x [N, T, 3, H, W].
+    pub fn forward(&self, x: &Tensor) -> Output {
+        let s = x.size();
+        let (n, t, frames) = if self.config.arch.is_temporal() {
+            assert_eq!(s.len(), 5, "temporal models take [N, T, 3, H, W]");
+            (s[0], s[1], x.reshape([s[0] * s[1], s[2], s[3], s[4]]))
+        } else {
+            assert_eq!(s.len(), 4, "the frame model takes [N, 3, H, W]");
+            (s[0], 1, x.shallow_clone())
+        };
+        let o = self.forward_frames(&frames, n, t);
+        if self.config.arch.is_temporal() {
+            let (h, w) = (s[3], s[4]);
+            Output {
+                diffuse: o.diffuse.reshape([n, t, 3, h, w]),
+                highlight: o.highlight.reshape([n, t, 1, h, w]),
+            }
+        } else {
+            o
+        }
+    }
+
+    fn forward_frames(&self, x: &Tensor, n: i64, t: i64) -> Output {
+        let h1 = self.hfe[0].forward(x).relu();
+        let h2 = self.hfe[1].forward(&h1).relu();
+        let h3 = self.hfe[2].forward(&h2).relu();
+        let h4 = self.hfe[3].forward(&Tensor::cat(&[up(&h3), h1], 1)).relu();
+        let hmap = self.hfe[4].forward(&h4).sigmoid();
+        let e1 = self.enc[0].forward(&Tensor::cat(&[x, &hmap], 1)).relu();
+        let e2 = self.enc[1].forward(&e1).relu();
+        let e3 = self.enc[2].forward(&e2).relu();
+        let z = match &self.lstm {
+            Some(lstm) => {
+                // Per-location BiLSTM: every bottleneck position is a sequence over T.
+                let s = e3.size();
+                let (c, hh, ww) = (s[1], s[2], s[3]);
+                let seq = e3.reshape([n, t, c, hh * ww]).permute([1, 0, 3, 2]).reshape([t, n * hh * ww, c]);
+                let y = lstm.forward(&seq); // [T, N*h*w, 2*hidden] with 2*hidden == c
+                let y = y.reshape([t, n, hh * ww, c]).permute([1, 0, 3, 2]).reshape([n * t, c, hh, ww]);
+                &e3 + y
+            }
+            None => e3,
+        };
+        let d2 = self.dec[0].forward(&Tensor::cat(&[up(&z), e2], 1)).relu();
+        let d1 = self.dec[1].forward(&Tensor::cat(&[up(&d2), e1], 1)).relu();
+        let coarse = x + self.dec[2].forward(&d1);
+        let g_in = Tensor::cat(&[x, &hmap, &coarse], 1);
+        let g1 = self.gate_feat[0].forward(&g_in).relu() * self.gate_gate[0].forward(&g_in).sigmoid();
+        let g2 = self.gate_feat[1].forward(&g1).relu() * self.gate_gate[1].forward(&g1).sigmoid();
+        let delta = self.out.forward(&g2);
+        Output {
+            diffuse: x + &hmap * delta,
+            highlight: hmap,
+        }
+    }
+
+    pub fn convs(&self) -> Vec<&Conv> {
+        let mut v: Vec<&Conv> = self
+            .hfe
+            .iter()
+            .chain(&self.enc)
+            .chain(&self.dec)
+            .chain(&self.gate_feat)
+            .chain(&self.gate_gate)
+            .collect();
+        v.push(&self.out);
+        v
+    }
+
+    /// Parameters and multiply-adds per frame at H x W.
+    pub fn cost(&self, h: i64, w: i64) -> (i64, i64) {
+        let mut params = 0;
+        let mut macs = 0;
+        for c in self.convs() {
+            params += c.cin * c.cout * 9 + c.cout;
+            // Output resolution of each conv: the stride-2 convs are the 2nd of hfe and enc.
+            let scale = match c.name.as_str() {
+                "hfe2" | "hfe3" | "enc2" | "dec2" => 2,
+                "enc3" => 4,
+                _ => 1,
+            };
+            macs += c.cin * c.cout * 9 * (h / scale) * (w / scale);
+        }
+        if let Some(l) = &self.lstm {
+            params += 2 * (4 * l.hidden * (l.input + l.hidden) + 8 * l.hidden);
+            macs += 2 * 4 * l.hidden * (l.input + l.hidden) * (h / 4) * (w / 4);
+        }
+        (params, macs)
+    }
+}

@@ -1,0 +1,89 @@
+//! The exported ONNX graph is the trained graph: ONNX Runtime's outputs equal tch's, at two
+//! resolutions (and two window lengths for the temporal models); and the temporal model uses time.
+
+use spade_infer::model::OnnxModel;
+use spade_train::export::{Metadata, export};
+use spade_train::model::{Arch, ModelConfig, Remover};
+use tch::{Device, Kind, Tensor, nn};
+
+fn small(arch: Arch) -> (nn::VarStore, Remover) {
+    tch::manual_seed(3);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = ModelConfig {
+        arch,
+        width: 8,
+        hfe_width: 4,
+    };
+    let m = Remover::new(&vs.root(), &cfg);
+    (vs, m)
+}
+
+fn meta() -> Metadata {
+    Metadata {
+        training_data: "test".into(),
+        epochs: 0,
+        window: 4,
+        commit: "test".into(),
+    }
+}
+
+fn to_vec(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.flatten(0, -1)).unwrap()
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn onnx_runtime_matches_tch_for_every_architecture() {
+    for arch in [Arch::Frame, Arch::Temporal, Arch::TemporalNolstm] {
+        let (_vs, m) = small(arch);
+        let bytes = export(&m, &meta());
+        let mut onnx = OnnxModel::from_bytes(&bytes, arch.name(), 1).unwrap();
+        assert_eq!(onnx.temporal, arch.is_temporal());
+        assert_eq!(onnx.metadata["architecture"], arch.name());
+        assert_eq!(onnx.stride, 4);
+        let shapes: Vec<Vec<i64>> = if arch.is_temporal() {
+            vec![vec![1, 3, 3, 16, 16], vec![2, 5, 3, 8, 12]]
+        } else {
+            vec![vec![2, 3, 16, 24], vec![1, 3, 32, 32]]
+        };
+        for shape in shapes {
+            let x = Tensor::rand(shape.as_slice(), (Kind::Float, Device::Cpu));
+            let y = tch::no_grad(|| m.forward(&x));
+            let o = onnx.run(&shape, &to_vec(&x)).unwrap();
+            assert_eq!(o.shape, shape);
+            let dd = max_diff(&o.diffuse, &to_vec(&y.diffuse));
+            let dh = max_diff(&o.highlight, &to_vec(&y.highlight));
+            assert!(dd < 1e-4 && dh < 1e-4, "{}: {shape:?}: diffuse {dd}, highlight {dh}", arch.name());
+        }
+    }
+}
+
+#[test]
+fn the_temporal_model_uses_time_and_the_others_do_not() {
+    let (n, t, h, w) = (1, 6, 16, 16);
+    let x = Tensor::rand([n, t, 3, h, w], (Kind::Float, Device::Cpu));
+    let x2 = x.copy();
+    // Change only frame t+2 = 3; look at frame t = 1.
+    let _ = x2.narrow(1, 3, 1).fill_(0.9);
+    for arch in [Arch::Temporal, Arch::TemporalNolstm] {
+        let (_vs, m) = small(arch);
+        let (a, b) = tch::no_grad(|| (m.forward(&x).diffuse, m.forward(&x2).diffuse));
+        let d = (a.narrow(1, 1, 1) - b.narrow(1, 1, 1)).abs().max().double_value(&[]);
+        if arch == Arch::Temporal {
+            assert!(d > 1e-4, "the temporal model's frame 1 must depend on frame 3: {d}");
+        } else {
+            assert_eq!(d, 0.0, "temporal-nolstm must not mix frames");
+        }
+    }
+    let (_vs, f) = small(Arch::Frame);
+    let (a, b) = tch::no_grad(|| (f.forward(&x.select(0, 0)).diffuse, f.forward(&x2.select(0, 0)).diffuse));
+    assert_eq!(
+        (a.get(1) - b.get(1)).abs().max().double_value(&[]),
+        0.0,
+        "the frame model sees one frame"
+    );
+}

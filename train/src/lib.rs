@@ -1,7 +1,9 @@
 //! spade-train: trains the frame and temporal models with tch (libtorch) and exports them to ONNX.
 //!
 //! This crate is the only one in the workspace that links libtorch; `spade-infer` never does.
+pub mod data;
 pub mod export;
+pub mod fit;
 pub mod model;
 
 /// Threads libtorch uses for intra-op work. On 2 shared cores one thread was faster than two and

@@ -165,6 +165,14 @@ impl Remover {
         let gate_feat = [Conv::new(vs, "gate1_feat", 7, c, 1), Conv::new(vs, "gate2_feat", c, c, 1)];
         let gate_gate = [Conv::new(vs, "gate1_gate", 7, c, 1), Conv::new(vs, "gate2_gate", c, c, 1)];
         let out = Conv::new(vs, "out", c, 3, 1);
+        // Start near the identity, which is a strong baseline (highlights cover few pixels): the
+        // highlight map begins almost off (sigmoid(-3) = 0.05) and the correction small.
+        tch::no_grad(|| {
+            if let Some(b) = &hfe[4].conv.bs {
+                let _ = b.shallow_clone().fill_(-3.0);
+            }
+            let _ = out.conv.ws.shallow_clone().g_mul_scalar_(0.1);
+        });
         Remover {
             config: config.clone(),
             hfe,

@@ -1,0 +1,141 @@
+//! Training data: sequences of a SPADE dataset held as 8-bit frames in memory, and batches of
+//! frames (frame model) or windows of frames (temporal models) with random crop, horizontal flip
+//! and colour jitter applied identically to every frame of a window and to its target.
+
+use spade_core::dataset::{Manifest, Split};
+use spade_core::folder::ImageFolder;
+use std::path::Path;
+
+pub struct Sequence {
+    pub id: String,
+    pub frames: usize,
+    pub width: usize,
+    pub height: usize,
+    /// frames * height * width * 3, interleaved RGB
+    pub specular: Vec<u8>,
+    pub diffuse: Vec<u8>,
+}
+
+pub struct Data {
+    pub dataset_id: String,
+    pub train: Vec<Sequence>,
+    pub val: Vec<Sequence>,
+}
+
+fn load_split(root: &Path, m: &Manifest, split: Split) -> anyhow::Result<Vec<Sequence>> {
+    let mut out = Vec::new();
+    for e in m.split(split) {
+        let dir = root.join(&e.path);
+        let (sp, df) = (ImageFolder::open(dir.join("specular"))?, ImageFolder::open(dir.join("diffuse"))?);
+        let mut specular = Vec::with_capacity(e.frames * e.width * e.height * 3);
+        let mut diffuse = Vec::with_capacity(specular.capacity());
+        for i in 0..sp.len() {
+            specular.extend(sp.read(i)?.to_rgb8());
+            diffuse.extend(df.read(i)?.to_rgb8());
+        }
+        out.push(Sequence {
+            id: e.id.clone(),
+            frames: sp.len(),
+            width: e.width,
+            height: e.height,
+            specular,
+            diffuse,
+        });
+    }
+    Ok(out)
+}
+
+impl Data {
+    pub fn load(root: &Path) -> anyhow::Result<Data> {
+        let m = Manifest::load(root)?;
+        m.check_files(root)?;
+        let train = load_split(root, &m, Split::Train)?;
+        let val = load_split(root, &m, Split::Val)?;
+        anyhow::ensure!(!train.is_empty(), "{}: no training sequences", root.display());
+        Ok(Data {
+            dataset_id: m.dataset_id,
+            train,
+            val,
+        })
+    }
+}
+
+/// SplitMix64, seeded per epoch so that a resumed run samples what the uninterrupted one would.
+pub struct Rng(u64);
+impl Rng {
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0xdead_beef_cafe_f00d)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n.max(1) as u64) as usize
+    }
+    pub fn f32(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+/// A batch in planar f32: `shape` is [B, 3, R, R] (frame) or [B, T, 3, R, R] (temporal).
+pub struct Batch {
+    pub shape: Vec<i64>,
+    pub specular: Vec<f32>,
+    pub diffuse: Vec<f32>,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct Augment {
+    pub crop: usize,
+    pub flip: bool,
+    pub jitter: bool,
+}
+
+/// `count` windows of `window` frames (window 1 and `temporal` false: a frame batch).
+pub fn sample(seqs: &[Sequence], rng: &mut Rng, count: usize, window: usize, temporal: bool, aug: Augment) -> Batch {
+    let min_side = seqs.iter().map(|s| s.width.min(s.height)).min().unwrap();
+    let crop = (aug.crop.min(min_side) / 4 * 4).max(4);
+    let t = seqs.iter().map(|s| s.frames).min().unwrap().min(window).max(1);
+    let n = crop * crop;
+    let mut specular = Vec::with_capacity(count * t * 3 * n);
+    let mut diffuse = Vec::with_capacity(specular.capacity());
+    for _ in 0..count {
+        let s = &seqs[rng.below(seqs.len())];
+        let start = rng.below(s.frames - t + 1);
+        let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
+        let flip = aug.flip && rng.below(2) == 1;
+        let (gain, tint) = if aug.jitter {
+            (
+                0.9 + 0.2 * rng.f32(),
+                [0.95 + 0.1 * rng.f32(), 0.95 + 0.1 * rng.f32(), 0.95 + 0.1 * rng.f32()],
+            )
+        } else {
+            (1.0, [1.0; 3])
+        };
+        for f in start..start + t {
+            for (src, dst) in [(&s.specular, &mut specular), (&s.diffuse, &mut diffuse)] {
+                let base = f * s.width * s.height * 3;
+                for c in 0..3 {
+                    let k = gain * tint[c] / 255.0;
+                    for y in 0..crop {
+                        let row = base + ((y0 + y) * s.width + x0) * 3;
+                        for x in 0..crop {
+                            let xx = if flip { crop - 1 - x } else { x };
+                            dst.push(src[row + xx * 3 + c] as f32 * k);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let shape = if temporal {
+        vec![count as i64, t as i64, 3, crop as i64, crop as i64]
+    } else {
+        vec![(count * t) as i64, 3, crop as i64, crop as i64]
+    };
+    Batch { shape, specular, diffuse }
+}

@@ -1,0 +1,412 @@
+//! The training loop: the thesis's recipe (Adam 2e-4, betas 0.9/0.999, weight decay 1e-6, cosine
+//! annealing, early stopping with patience 10 on validation PSNR, best checkpoint kept), every
+//! setting recorded in RUN_DIR/config.json, one CSV row per epoch, resumable.
+
+use crate::data::{Augment, Batch, Data, Rng, sample};
+use crate::model::{Arch, ModelConfig, Remover};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LossWeights {
+    pub l1: f64,
+    pub highlight_l1: f64,
+    pub mask_bce: f64,
+    /// Temporal models only (temporal and temporal-nolstm alike, so the LSTM is the only difference).
+    pub temporal: f64,
+    /// VGG16 perceptual term; 0 without --vgg-weights.
+    pub perceptual: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        LossWeights {
+            l1: 1.0,
+            highlight_l1: 0.5,
+            mask_bce: 0.2,
+            temporal: 0.5,
+            perceptual: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitConfig {
+    pub model: ModelConfig,
+    pub data: PathBuf,
+    pub dataset_id: String,
+    pub epochs: usize,
+    /// Optimiser steps per epoch; 0: one pass over the training frames.
+    pub steps_per_epoch: usize,
+    pub window: usize,
+    pub crop: usize,
+    /// Frames per batch: the frame model takes `batch` frames, temporal models batch / window windows.
+    pub batch: usize,
+    pub threads: i32,
+    pub seed: u64,
+    pub lr: f64,
+    pub weight_decay: f64,
+    pub patience: usize,
+    pub clip_grad_norm: Option<f64>,
+    pub loss: LossWeights,
+    /// Luminance of (specular - diffuse) above which a pixel is highlight (mask supervision).
+    pub mask_threshold: f64,
+}
+
+impl FitConfig {
+    pub fn new(arch: Arch, data: &Path) -> FitConfig {
+        FitConfig {
+            model: ModelConfig::new(arch),
+            data: data.to_path_buf(),
+            dataset_id: String::new(),
+            epochs: 40,
+            steps_per_epoch: 0,
+            window: 8,
+            crop: 96,
+            batch: 16,
+            threads: 1,
+            seed: 0,
+            lr: 2e-4,
+            weight_decay: 1e-6,
+            patience: 10,
+            clip_grad_norm: None,
+            loss: LossWeights::default(),
+            mask_threshold: 0.1,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    pub epoch: usize,
+    pub best_val_psnr: f64,
+    pub best_epoch: usize,
+    pub bad_epochs: usize,
+    pub stopped_early: bool,
+    pub seconds: f64,
+}
+
+pub struct Losses {
+    pub total: Tensor,
+    pub parts: [f64; 4],
+}
+
+fn to_tensor(shape: &[i64], data: &[f32]) -> Tensor {
+    Tensor::from_slice(data).reshape(shape)
+}
+
+/// Luminance of (specular - diffuse) above the threshold: the pair's own highlight mask.
+pub fn pair_mask(spec: &Tensor, diff: &Tensor, threshold: f64, channel_dim: i64) -> Tensor {
+    let d = spec - diff;
+    let ch = d.chunk(3, channel_dim);
+    let lum = &ch[0] * 0.2126 + &ch[1] * 0.7152 + &ch[2] * 0.0722;
+    lum.gt(threshold).to_kind(Kind::Float)
+}
+
+pub fn losses(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tensor) -> Losses {
+    let out = model.forward(spec);
+    let temporal = cfg.model.arch.is_temporal();
+    let cdim = if temporal { 2 } else { 1 };
+    let mask = pair_mask(spec, diff, cfg.mask_threshold, cdim);
+    let err = (&out.diffuse - diff).abs();
+    let l1 = err.mean(Kind::Float);
+    let hw = out.highlight.detach();
+    let hl = (&err * &hw).sum(Kind::Float) / (hw.sum(Kind::Float) * 3.0 + 1e-6);
+    // BCE written out: libtorch's kernel aborts on NaN input, this propagates it to the loss check.
+    let h = out.highlight.clamp(1e-6, 1.0 - 1e-6);
+    let (pos, neg): (Tensor, Tensor) = (h.log(), (h.ones_like() - &h).log());
+    let bce: Tensor = -(&mask * pos + (mask.ones_like() - &mask) * neg).mean(Kind::Float);
+    let w = &cfg.loss;
+    let mut total = &l1 * w.l1 + &hl * w.highlight_l1 + &bce * w.mask_bce;
+    let mut tc_v = 0.0;
+    if temporal && w.temporal > 0.0 && out.diffuse.size()[1] > 1 {
+        let t = out.diffuse.size()[1];
+        let dp = out.diffuse.narrow(1, 1, t - 1) - out.diffuse.narrow(1, 0, t - 1);
+        let dg = diff.narrow(1, 1, t - 1) - diff.narrow(1, 0, t - 1);
+        let tc = (dp - dg).abs().mean(Kind::Float);
+        tc_v = tc.double_value(&[]);
+        total += tc * w.temporal;
+    }
+    Losses {
+        parts: [l1.double_value(&[]), hl.double_value(&[]), bce.double_value(&[]), tc_v],
+        total,
+    }
+}
+
+fn psnr(a: &Tensor, b: &Tensor) -> f64 {
+    let mse = (a - b).square().mean(Kind::Float).double_value(&[]);
+    if mse == 0.0 { f64::INFINITY } else { 10.0 * (1.0 / mse).log10() }
+}
+
+/// Mean PSNR over the validation frames (whole frames cropped to the stride; temporal models run
+/// non-overlapping windows of `window` frames).
+pub fn validate(model: &Remover, cfg: &FitConfig, data: &Data) -> Option<f64> {
+    if data.val.is_empty() {
+        return None;
+    }
+    let mut psnrs = Vec::new();
+    tch::no_grad(|| {
+        for s in &data.val {
+            let (w, h) = (s.width / 4 * 4, s.height / 4 * 4);
+            let frame = |buf: &[u8], f: usize| -> Vec<f32> {
+                let mut v = Vec::with_capacity(3 * w * h);
+                for c in 0..3 {
+                    for y in 0..h {
+                        for x in 0..w {
+                            v.push(buf[((f * s.height + y) * s.width + x) * 3 + c] as f32 / 255.0);
+                        }
+                    }
+                }
+                v
+            };
+            let step = if cfg.model.arch.is_temporal() { cfg.window } else { 1 };
+            let mut f0 = 0;
+            while f0 < s.frames {
+                let t = step.min(s.frames - f0);
+                let (mut sp, mut df) = (Vec::new(), Vec::new());
+                for f in f0..f0 + t {
+                    sp.extend(frame(&s.specular, f));
+                    df.extend(frame(&s.diffuse, f));
+                }
+                let shape: Vec<i64> = if cfg.model.arch.is_temporal() {
+                    vec![1, t as i64, 3, h as i64, w as i64]
+                } else {
+                    vec![t as i64, 3, h as i64, w as i64]
+                };
+                let out = model
+                    .forward(&to_tensor(&shape, &sp))
+                    .diffuse
+                    .reshape([t as i64, 3, h as i64, w as i64]);
+                let tgt = to_tensor(&[t as i64, 3, h as i64, w as i64], &df);
+                for k in 0..t as i64 {
+                    let p = psnr(&out.get(k), &tgt.get(k));
+                    if p.is_finite() {
+                        psnrs.push(p);
+                    }
+                }
+                f0 += t;
+            }
+        }
+    });
+    (!psnrs.is_empty()).then(|| psnrs.iter().sum::<f64>() / psnrs.len() as f64)
+}
+
+/// A NaN or infinite loss stops the run; the checkpoints of the last finished epoch stay intact.
+pub fn check_loss(v: f64, epoch: usize, step: usize, dir: &Path) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        v.is_finite(),
+        "epoch {epoch} step {step}: the loss is {v}; stopping with the last good checkpoint ({}) intact",
+        dir.join("last.safetensors").display()
+    );
+    Ok(())
+}
+
+/// A batch producer on its own thread, so that batch assembly overlaps the optimiser step.
+fn prefetch(data: std::sync::Arc<Data>, cfg: &FitConfig, seed: u64, steps: usize) -> std::sync::mpsc::Receiver<(Batch, f64)> {
+    let (tx, rx) = std::sync::mpsc::sync_channel(2);
+    let temporal = cfg.model.arch.is_temporal();
+    let (count, window) = if temporal {
+        ((cfg.batch / cfg.window).max(1), cfg.window)
+    } else {
+        (cfg.batch, 1)
+    };
+    let aug = Augment {
+        crop: cfg.crop,
+        flip: true,
+        jitter: true,
+    };
+    std::thread::spawn(move || {
+        let mut rng = Rng::new(seed);
+        for _ in 0..steps {
+            let t0 = Instant::now();
+            let b = sample(&data.train, &mut rng, count, window, temporal, aug);
+            if tx.send((b, t0.elapsed().as_secs_f64() * 1e3)).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+pub struct Run {
+    pub dir: PathBuf,
+    pub config: FitConfig,
+}
+
+fn write_json(path: &Path, v: &impl Serialize) -> anyhow::Result<()> {
+    spade_core::atomic::write_atomic(path, serde_json::to_string_pretty(v)?.as_bytes())?;
+    Ok(())
+}
+
+fn save_vs(vs: &nn::VarStore, path: &Path) -> anyhow::Result<()> {
+    let tmp = path.with_extension("part.safetensors");
+    vs.save(&tmp)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+/// Train (or, with `resume`, continue) a run. Returns the final state.
+pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow::Result<State> {
+    tch::set_num_threads(cfg.threads);
+    let data = std::sync::Arc::new(Data::load(&cfg.data)?);
+    cfg.dataset_id = data.dataset_id.clone();
+    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    let cfg_path = dir.join("config.json");
+    let mut state = State::default();
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    tch::manual_seed(cfg.seed as i64);
+    let model = Remover::new(&vs.root(), &cfg.model);
+    if resume {
+        let saved: FitConfig = serde_json::from_str(
+            &std::fs::read_to_string(&cfg_path).map_err(|e| anyhow::anyhow!("{}: {e} (nothing to resume)", cfg_path.display()))?,
+        )?;
+        let mut a = saved.clone();
+        a.epochs = cfg.epochs;
+        anyhow::ensure!(
+            a == cfg,
+            "{}: --resume needs the same settings as the run (only --epochs may change)",
+            cfg_path.display()
+        );
+        state = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+        vs.load(dir.join("last.safetensors"))?;
+        state.stopped_early = false;
+    } else {
+        anyhow::ensure!(
+            !cfg_path.exists(),
+            "{}: a run already exists here; pass --resume to continue it or choose another RUN_DIR",
+            dir.display()
+        );
+        if cfg.loss.perceptual == 0.0 {
+            eprintln!("spade-train: no --vgg-weights given: the perceptual loss is off for this run");
+        }
+        write_json(&cfg_path, &cfg)?;
+        let mut csv = std::fs::File::create(dir.join("epochs.csv"))?;
+        writeln!(
+            csv,
+            "epoch,lr,train_loss,l1,highlight_l1,mask_bce,temporal,val_psnr,seconds,data_ms_per_step,step_ms"
+        )?;
+    }
+    let mut opt = nn::Adam {
+        beta1: 0.9,
+        beta2: 0.999,
+        wd: cfg.weight_decay,
+        ..Default::default()
+    }
+    .build(&vs, cfg.lr)?;
+    let train_frames: usize = data.train.iter().map(|s| s.frames).sum();
+    let steps = if cfg.steps_per_epoch > 0 {
+        cfg.steps_per_epoch
+    } else {
+        train_frames.div_ceil(cfg.batch)
+    };
+    let t_run = Instant::now();
+    while state.epoch < cfg.epochs {
+        let e = state.epoch; // 0-based epoch being trained
+        let lr = cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * e as f64 / cfg.epochs as f64).cos());
+        opt.set_lr(lr);
+        let t0 = Instant::now();
+        let rx = prefetch(data.clone(), &cfg, cfg.seed.wrapping_mul(1000).wrapping_add(e as u64), steps);
+        let (mut sum, mut parts, mut data_ms, mut step_ms) = (0.0, [0.0f64; 4], 0.0, 0.0);
+        for step in 0..steps {
+            let tw = Instant::now();
+            let (b, _) = rx.recv()?;
+            data_ms += tw.elapsed().as_secs_f64() * 1e3; // time the optimiser waited for data
+            let ts = Instant::now();
+            let (sp, df) = (to_tensor(&b.shape, &b.specular), to_tensor(&b.shape, &b.diffuse));
+            let l = losses(&model, &cfg, &sp, &df);
+            let v = l.total.double_value(&[]);
+            check_loss(v, e + 1, step + 1, dir)?;
+            match cfg.clip_grad_norm {
+                Some(c) => opt.backward_step_clip_norm(&l.total, c),
+                None => opt.backward_step(&l.total),
+            }
+            step_ms += ts.elapsed().as_secs_f64() * 1e3;
+            sum += v;
+            for (acc, p) in parts.iter_mut().zip(l.parts) {
+                *acc += p;
+            }
+            if !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+                eprint!(
+                    "\r{} epoch {}/{} step {}/{} loss {:.4}   ",
+                    cfg.model.arch.name(),
+                    e + 1,
+                    cfg.epochs,
+                    step + 1,
+                    steps,
+                    sum / (step + 1) as f64
+                );
+            }
+        }
+        let val = validate(&model, &cfg, &data);
+        let secs = t0.elapsed().as_secs_f64();
+        let n = steps as f64;
+        state.epoch = e + 1;
+        state.seconds += secs;
+        save_vs(&vs, &dir.join("last.safetensors"))?;
+        let score = val.unwrap_or(-sum / n); // without a val split: lower training loss is better
+        if state.best_epoch == 0 || score > state.best_val_psnr {
+            state.best_val_psnr = score;
+            state.best_epoch = e + 1;
+            state.bad_epochs = 0;
+            save_vs(&vs, &dir.join("best.safetensors"))?;
+        } else {
+            state.bad_epochs += 1;
+        }
+        let mut csv = std::fs::OpenOptions::new().append(true).open(dir.join("epochs.csv"))?;
+        writeln!(
+            csv,
+            "{},{lr:.3e},{:.6},{:.6},{:.6},{:.6},{:.6},{},{secs:.2},{:.2},{:.2}",
+            e + 1,
+            sum / n,
+            parts[0] / n,
+            parts[1] / n,
+            parts[2] / n,
+            parts[3] / n,
+            val.map(|v| format!("{v:.4}")).unwrap_or_default(),
+            data_ms / n,
+            step_ms / n
+        )?;
+        write_json(&dir.join("state.json"), &state)?;
+        if !quiet {
+            eprintln!(
+                "\r{} epoch {}/{}: loss {:.4}, val PSNR {}, {secs:.1} s ({:.1} ms/step waiting for data, {:.1} ms/step computing)",
+                cfg.model.arch.name(),
+                e + 1,
+                cfg.epochs,
+                sum / n,
+                val.map(|v| format!("{v:.2} dB")).unwrap_or("-".into()),
+                data_ms / n,
+                step_ms / n
+            );
+        }
+        if state.bad_epochs >= cfg.patience {
+            state.stopped_early = true;
+            write_json(&dir.join("state.json"), &state)?;
+            if !quiet {
+                eprintln!(
+                    "early stop: no validation gain for {} epochs; best epoch {}",
+                    cfg.patience, state.best_epoch
+                );
+            }
+            break;
+        }
+    }
+    let _ = t_run;
+    Ok(state)
+}
+
+/// Load a run's model from its best (else last) checkpoint.
+pub fn load_run(dir: &Path) -> anyhow::Result<(nn::VarStore, Remover, FitConfig, State)> {
+    let cfg: FitConfig = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("config.json")).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("config.json").display()))?,
+    )?;
+    let state: State = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let model = Remover::new(&vs.root(), &cfg.model);
+    let best = dir.join("best.safetensors");
+    vs.load(if best.exists() { best } else { dir.join("last.safetensors") })?;
+    Ok((vs, model, cfg, state))
+}

@@ -1,0 +1,146 @@
+//! spade-train: fit the frame and temporal models, export them to ONNX.
+
+use clap::{Parser, Subcommand};
+use spade_train::fit::{FitConfig, fit, load_run};
+use spade_train::model::Arch;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "spade-train", version, about = "Train SPADE highlight-removal models")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Train a model on a dataset's train split (validation on its val split).
+    Fit {
+        #[arg(long, value_enum)]
+        arch: Arch,
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 40)]
+        epochs: usize,
+        /// Optimiser steps per epoch (default: one pass over the training frames).
+        #[arg(long, default_value_t = 0)]
+        steps: usize,
+        #[arg(long, default_value_t = 8)]
+        window: usize,
+        #[arg(long, default_value_t = 96)]
+        crop: usize,
+        /// Frames per batch (temporal: batch / window windows).
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: i32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 24)]
+        width: i64,
+        #[arg(long, default_value_t = 2e-4)]
+        lr: f64,
+        #[arg(long)]
+        clip_grad_norm: Option<f64>,
+        /// VGG16 weights (safetensors) for the perceptual loss; without it the term is off.
+        #[arg(long)]
+        vgg_weights: Option<PathBuf>,
+        #[arg(long)]
+        resume: bool,
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Export a run's best checkpoint to ONNX.
+    Export {
+        run: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let r = match Cli::parse().cmd {
+        Cmd::Fit {
+            arch,
+            data,
+            out,
+            epochs,
+            steps,
+            window,
+            crop,
+            batch,
+            threads,
+            seed,
+            width,
+            lr,
+            clip_grad_norm,
+            vgg_weights,
+            resume,
+            quiet,
+        } => (|| {
+            anyhow::ensure!(
+                vgg_weights.is_none(),
+                "--vgg-weights: the VGG16 perceptual loss is not implemented in this build; run without it (the term is then off)"
+            );
+            let mut cfg = FitConfig::new(arch, &data);
+            cfg.epochs = epochs;
+            cfg.steps_per_epoch = steps;
+            cfg.window = window;
+            cfg.crop = crop;
+            cfg.batch = batch;
+            cfg.threads = threads;
+            cfg.seed = seed;
+            cfg.model.width = width;
+            cfg.model.hfe_width = (width / 2).max(2);
+            cfg.lr = lr;
+            cfg.clip_grad_norm = clip_grad_norm;
+            let s = fit(&out, cfg, resume, quiet)?;
+            eprintln!(
+                "spade-train: {} epochs in {:.0} s, best epoch {} (val {:.2}){}; checkpoints in {}",
+                s.epoch,
+                s.seconds,
+                s.best_epoch,
+                s.best_val_psnr,
+                if s.stopped_early { ", stopped early" } else { "" },
+                out.display()
+            );
+            Ok(())
+        })(),
+        Cmd::Export { run, out } => (|| {
+            let (_vs, model, cfg, state) = load_run(&run)?;
+            let commit = std::process::Command::new("git")
+                .args(["rev-parse", "--short", "HEAD"])
+                .output()
+                .ok()
+                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+                .unwrap_or_default();
+            let meta = spade_train::export::Metadata {
+                training_data: cfg.dataset_id.clone(),
+                epochs: state.epoch,
+                window: cfg.window as i64,
+                commit,
+            };
+            let bytes = spade_train::export::export(&model, &meta);
+            spade_core::atomic::write_atomic(&out, &bytes)?;
+            let (p, m) = model.cost(128, 128);
+            eprintln!(
+                "spade-train: exported {} ({} parameters, {:.3} GMAC per 128x128 frame) to {}",
+                cfg.model.arch.name(),
+                p,
+                m as f64 / 1e9,
+                out.display()
+            );
+            Ok(())
+        })(),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("spade-train: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

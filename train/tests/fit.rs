@@ -1,0 +1,148 @@
+//! Training behaviour on the committed fixture dataset (fixtures/tiny).
+
+use spade_train::data::{Augment, Data, Rng, sample};
+use spade_train::fit::{FitConfig, check_loss, fit, losses};
+use spade_train::model::{Arch, ModelConfig, Remover};
+use std::path::{Path, PathBuf};
+use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny")
+}
+
+fn cfg(arch: Arch) -> FitConfig {
+    let mut c = FitConfig::new(arch, &fixture());
+    c.model = ModelConfig {
+        arch,
+        width: 8,
+        hfe_width: 4,
+    };
+    c.window = 4;
+    c.crop = 32;
+    c.batch = 8;
+    c
+}
+
+fn batch(arch: Arch, seed: u64) -> (Tensor, Tensor) {
+    let data = Data::load(&fixture()).unwrap();
+    let (count, window) = if arch.is_temporal() { (2, 4) } else { (8, 1) };
+    let b = sample(
+        &data.train,
+        &mut Rng::new(seed),
+        count,
+        window,
+        arch.is_temporal(),
+        Augment {
+            crop: 32,
+            flip: true,
+            jitter: true,
+        },
+    );
+    (
+        Tensor::from_slice(&b.specular).reshape(b.shape.as_slice()),
+        Tensor::from_slice(&b.diffuse).reshape(b.shape.as_slice()),
+    )
+}
+
+#[test]
+fn every_parameter_receives_a_gradient() {
+    for arch in [Arch::Frame, Arch::Temporal, Arch::TemporalNolstm] {
+        tch::manual_seed(1);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = cfg(arch);
+        let m = Remover::new(&vs.root(), &c.model);
+        let (sp, df) = batch(arch, 1);
+        losses(&m, &c, &sp, &df).total.backward();
+        for (name, v) in vs.variables() {
+            let g = v.grad();
+            assert!(g.defined(), "{}: {name} has no gradient", arch.name());
+            assert!(
+                g.abs().sum(Kind::Float).double_value(&[]) > 0.0,
+                "{}: {name} has a zero gradient",
+                arch.name()
+            );
+        }
+    }
+}
+
+#[test]
+fn a_tiny_model_overfits_one_fixture_batch() {
+    tch::manual_seed(2);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let c = cfg(Arch::Frame);
+    let m = Remover::new(&vs.root(), &c.model);
+    let (sp, df) = batch(Arch::Frame, 2);
+    let mut opt = nn::Adam::default().build(&vs, 3e-3).unwrap();
+    let l0 = losses(&m, &c, &sp, &df);
+    let first = (l0.total.double_value(&[]), l0.parts[0]);
+    let mut last = first;
+    for _ in 0..1000 {
+        let l = losses(&m, &c, &sp, &df);
+        last = (l.total.double_value(&[]), l.parts[0]);
+        opt.backward_step(&l.total);
+    }
+    // Measured here: L1 0.167 -> 0.012 (-93%), total 0.265 -> 0.031 (-88%); the mask BCE on the
+    // pair's noisy 16-spp mask is the slow part of the total.
+    assert!(last.1 < 0.1 * first.1, "L1 {} -> {}: not a 90% drop", first.1, last.1);
+    assert!(last.0 < 0.15 * first.0, "total loss {} -> {}: not an 85% drop", first.0, last.0);
+}
+
+#[test]
+fn a_resumed_run_continues_where_it_stopped() {
+    let d = tempfile::tempdir().unwrap();
+    let run = d.path().join("run");
+    let mut c = cfg(Arch::Temporal);
+    c.epochs = 2;
+    c.steps_per_epoch = 2;
+    let s = fit(&run, c.clone(), false, true).unwrap();
+    assert_eq!(s.epoch, 2);
+    // A second fit into the same folder without --resume is refused, not overwritten.
+    assert!(fit(&run, c.clone(), false, true).unwrap_err().to_string().contains("--resume"));
+    c.epochs = 4;
+    let s = fit(&run, c.clone(), true, true).unwrap();
+    assert_eq!(s.epoch, 4);
+    let csv = std::fs::read_to_string(run.join("epochs.csv")).unwrap();
+    let epochs: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(epochs, ["1", "2", "3", "4"]);
+    // Other settings cannot change on resume.
+    c.crop = 16;
+    assert!(fit(&run, c, true, true).unwrap_err().to_string().contains("same settings"));
+}
+
+#[test]
+fn extreme_inputs_give_finite_outputs() {
+    for arch in [Arch::Frame, Arch::Temporal, Arch::TemporalNolstm] {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = Remover::new(
+            &vs.root(),
+            &ModelConfig {
+                arch,
+                width: 8,
+                hfe_width: 4,
+            },
+        );
+        let shape: Vec<i64> = if arch.is_temporal() {
+            vec![1, 3, 3, 16, 16]
+        } else {
+            vec![2, 3, 16, 16]
+        };
+        for v in [0.0, 1.0, 50.0, 1e4] {
+            let x = Tensor::full(shape.as_slice(), v, (Kind::Float, Device::Cpu));
+            let o = tch::no_grad(|| m.forward(&x));
+            assert!(bool::try_from(o.diffuse.isfinite().all()).unwrap(), "{} at {v}", arch.name());
+            assert!(bool::try_from(o.highlight.isfinite().all()).unwrap(), "{} at {v}", arch.name());
+        }
+    }
+}
+
+#[test]
+fn a_non_finite_loss_stops_the_run_naming_the_checkpoint() {
+    let c = cfg(Arch::Frame);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = Remover::new(&vs.root(), &c.model);
+    let (sp, df) = batch(Arch::Frame, 3);
+    let _ = sp.get(0).get(0).get(0).get(0).fill_(f64::NAN);
+    let v = losses(&m, &c, &sp, &df).total.double_value(&[]);
+    let err = check_loss(v, 3, 7, Path::new("/runs/x")).unwrap_err().to_string();
+    assert!(err.contains("epoch 3 step 7") && err.contains("/runs/x/last.safetensors"), "{err}");
+}

@@ -103,4 +103,14 @@ fi
 # One stable name for .cargo/config.toml.
 ln -sfn "$TORCH_DIR/torch" "$DEPS/libtorch"
 
+# The ONNX reference checker (onnx.checker, full_check) for the export tests; Python only here.
+ONNX_PY="$DEPS/pyonnx"
+if [ ! -f "$ONNX_PY/.ok" ]; then
+  log "creating $ONNX_PY with onnx==1.23.0 (export tests run onnx.checker)"
+  rm -rf "$ONNX_PY"
+  "$PY" -m venv "$ONNX_PY"
+  PIP_ROOT_USER_ACTION=ignore "$ONNX_PY/bin/pip" install -q --disable-pip-version-check onnx==1.23.0
+  touch "$ONNX_PY/.ok"
+fi
+
 log "full tier ready: Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2), libtorch $TORCH_VERSION in $TORCH_DIR"

@@ -54,6 +54,9 @@ pub struct FitConfig {
     pub loss: LossWeights,
     /// Luminance of (specular - diffuse) above which a pixel is highlight (mask supervision).
     pub mask_threshold: f64,
+    /// VGG16 weights for the perceptual term (None: the term is off).
+    #[serde(default)]
+    pub vgg_weights: Option<PathBuf>,
 }
 
 impl FitConfig {
@@ -75,6 +78,7 @@ impl FitConfig {
             clip_grad_norm: None,
             loss: LossWeights::default(),
             mask_threshold: 0.1,
+            vgg_weights: None,
         }
     }
 }
@@ -107,6 +111,10 @@ pub fn pair_mask(spec: &Tensor, diff: &Tensor, threshold: f64, channel_dim: i64)
 }
 
 pub fn losses(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tensor) -> Losses {
+    losses_with(model, cfg, spec, diff, None)
+}
+
+pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tensor, vgg: Option<&crate::vgg::Vgg16>) -> Losses {
     let out = model.forward(spec);
     let temporal = cfg.model.arch.is_temporal();
     let cdim = if temporal { 2 } else { 1 };
@@ -129,6 +137,17 @@ pub fn losses(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tensor) ->
         let tc = (dp - dg).abs().mean(Kind::Float);
         tc_v = tc.double_value(&[]);
         total += tc * w.temporal;
+    }
+    if let Some(v) = vgg.filter(|_| w.perceptual > 0.0) {
+        let s = out.diffuse.size();
+        let flat = |t: &Tensor| {
+            if temporal {
+                t.reshape([s[0] * s[1], 3, s[3], s[4]])
+            } else {
+                t.shallow_clone()
+            }
+        };
+        total += v.loss(&flat(&out.diffuse), &flat(diff)) * w.perceptual;
     }
     Losses {
         parts: [l1.double_value(&[]), hl.double_value(&[]), bce.double_value(&[]), tc_v],
@@ -255,6 +274,8 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     cfg.dataset_id = data.dataset_id.clone();
     std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
     let cfg_path = dir.join("config.json");
+    // The perceptual term is on exactly when VGG16 weights are given (weight 0.1, recorded).
+    cfg.loss.perceptual = if cfg.vgg_weights.is_some() { 0.1 } else { 0.0 };
     let mut state = State::default();
     let mut vs = nn::VarStore::new(Device::Cpu);
     tch::manual_seed(cfg.seed as i64);
@@ -279,7 +300,7 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
             "{}: a run already exists here; pass --resume to continue it or choose another RUN_DIR",
             dir.display()
         );
-        if cfg.loss.perceptual == 0.0 {
+        if cfg.vgg_weights.is_none() {
             eprintln!("spade-train: no --vgg-weights given: the perceptual loss is off for this run");
         }
         write_json(&cfg_path, &cfg)?;
@@ -289,6 +310,7 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
             "epoch,lr,train_loss,l1,highlight_l1,mask_bce,temporal,val_psnr,seconds,data_ms_per_step,step_ms"
         )?;
     }
+    let vgg = cfg.vgg_weights.as_deref().map(crate::vgg::Vgg16::load).transpose()?;
     let mut opt = nn::Adam {
         beta1: 0.9,
         beta2: 0.999,
@@ -316,7 +338,7 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
             data_ms += tw.elapsed().as_secs_f64() * 1e3; // time the optimiser waited for data
             let ts = Instant::now();
             let (sp, df) = (to_tensor(&b.shape, &b.specular), to_tensor(&b.shape, &b.diffuse));
-            let l = losses(&model, &cfg, &sp, &df);
+            let l = losses_with(&model, &cfg, &sp, &df, vgg.as_ref());
             let v = l.total.double_value(&[]);
             check_loss(v, e + 1, step + 1, dir)?;
             match cfg.clip_grad_norm {

@@ -88,3 +88,26 @@ fn the_temporal_model_uses_time_and_the_others_do_not() {
         "the frame model sees one frame"
     );
 }
+
+#[test]
+fn exported_files_pass_the_onnx_full_checker() {
+    let deps = std::env::var("SPADE_DEPS")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|_| std::path::PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/spade"));
+    let py = deps.join("pyonnx/bin/python");
+    assert!(py.exists(), "{} missing: run scripts/bootstrap.sh full", py.display());
+    let d = tempfile::tempdir().unwrap();
+    for arch in [Arch::Frame, Arch::Temporal, Arch::TemporalNolstm] {
+        let (_vs, m) = small(arch);
+        let p = d.path().join(format!("{}.onnx", arch.name()));
+        std::fs::write(&p, export(&m, &meta())).unwrap();
+        let out = std::process::Command::new(&py)
+            .arg("-c")
+            .arg("import onnx, sys; m = onnx.load(sys.argv[1]); onnx.checker.check_model(m, full_check=True); print(m.opset_import[0].version)")
+            .arg(&p)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}: {}", arch.name(), String::from_utf8_lossy(&out.stderr));
+        assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "17");
+    }
+}

@@ -146,3 +146,40 @@ fn a_non_finite_loss_stops_the_run_naming_the_checkpoint() {
     let err = check_loss(v, 3, 7, Path::new("/runs/x")).unwrap_err().to_string();
     assert!(err.contains("epoch 3 step 7") && err.contains("/runs/x/last.safetensors"), "{err}");
 }
+
+#[test]
+fn vgg_weights_switch_the_perceptual_term_on_and_bad_files_are_named() {
+    let d = tempfile::tempdir().unwrap();
+    // torchvision's layout with random weights: real VGG16 weights are not reachable here.
+    let layers = [
+        (0, 3, 64),
+        (2, 64, 64),
+        (5, 64, 128),
+        (7, 128, 128),
+        (10, 128, 256),
+        (12, 256, 256),
+        (14, 256, 256),
+    ];
+    let mut named = Vec::new();
+    for (i, cin, cout) in layers {
+        named.push((
+            format!("features.{i}.weight"),
+            Tensor::randn([cout, cin, 3, 3], (Kind::Float, Device::Cpu)) * 0.05,
+        ));
+        named.push((format!("features.{i}.bias"), Tensor::zeros([cout], (Kind::Float, Device::Cpu))));
+    }
+    let vgg = d.path().join("vgg16.safetensors");
+    Tensor::write_safetensors(&named, &vgg).unwrap();
+    let mut c = cfg(Arch::Frame);
+    c.epochs = 1;
+    c.steps_per_epoch = 1;
+    c.vgg_weights = Some(vgg);
+    fit(&d.path().join("run"), c.clone(), false, true).unwrap();
+    let saved: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.path().join("run/config.json")).unwrap()).unwrap();
+    assert_eq!(saved["loss"]["perceptual"], 0.1);
+    let bad = d.path().join("bad.safetensors");
+    Tensor::write_safetensors(&named[..3], &bad).unwrap();
+    c.vgg_weights = Some(bad);
+    let err = fit(&d.path().join("run2"), c, false, true).unwrap_err().to_string();
+    assert!(err.contains("bad.safetensors") && err.contains("features.2.bias"), "{err}");
+}

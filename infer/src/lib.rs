@@ -3,4 +3,6 @@
 pub mod baselines;
 pub mod methods;
 pub mod model;
+pub mod onnx_method;
+pub mod pipeline;
 pub mod runtime;

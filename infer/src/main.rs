@@ -1,25 +1,28 @@
 //! spade-infer: remove specular highlights from a video, a folder of frames or an image.
-//!
-//! This build runs the classical baselines (`yang2010`, `identity`) through the full
-//! decode/encode path. The trained `frame` and `temporal` models are not shipped yet (models/
-//! holds no ONNX files): asking for them is a clear error, never a silent stand-in.
 
 use clap::Parser;
+use spade_core::Frame;
 use spade_core::folder::FolderFormat;
-use spade_core::image_io::PngDepth;
+use spade_core::image_io::{ExrPrecision, PngDepth};
 use spade_core::sequence::{FrameSink, FrameSource, SinkKind, sink_kind};
 use spade_core::video::{Rational, VideoCodec, VideoWriterOptions};
-use spade_infer::methods::{MethodKind, check_input, open_method};
+use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+use spade_infer::pipeline::{Emitted, RunError, RunOptions, run};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
+
+/// Above this many pixels a model runs in tiles only when asked (--tile).
+const MAX_UNTILED_PIXELS: usize = 1920 * 1088;
 
 #[derive(Parser, Debug)]
 #[command(name = "spade-infer", version, about = "Remove specular highlights from video")]
 struct Cli {
     /// A video ffmpeg can decode, a folder of numbered frames, or one image.
     input: PathBuf,
-    /// Output: .mp4/.mkv/.mov, a folder (PNG frames) or an image. Default: INPUT_diffuse.EXT beside the input.
+    /// Output: .mp4/.mkv/.mov, a folder (PNG or EXR frames) or an image. Default: INPUT_diffuse.EXT beside the input.
     #[arg(short, long)]
     output: Option<PathBuf>,
     /// Use the temporal model (same as --method temporal).
@@ -28,6 +31,33 @@ struct Cli {
     /// frame | temporal | yang2010 | identity
     #[arg(long, default_value = "frame")]
     method: String,
+    /// An ONNX model instead of the embedded default.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Frames per temporal window.
+    #[arg(long, default_value_t = 16)]
+    window: usize,
+    /// Frames shared by consecutive windows (cross-faded); at most half the window.
+    #[arg(long, default_value_t = 4)]
+    overlap: usize,
+    /// Run models on overlapping SIZE x SIZE tiles (for large frames).
+    #[arg(long)]
+    tile: Option<usize>,
+    /// Also write the highlight maps (models only).
+    #[arg(long)]
+    mask_out: Option<PathBuf>,
+    /// Also write input | output side by side.
+    #[arg(long)]
+    side_by_side: Option<PathBuf>,
+    /// Pass frames (windows) whose brightest pixel is below THRESHOLD (0-1, channel mean) through untouched.
+    #[arg(long)]
+    skip_clean: Option<f32>,
+    /// ONNX Runtime threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Frames written into a folder output: png | exr.
+    #[arg(long, default_value = "png")]
+    format: String,
     /// Replace an existing output.
     #[arg(long)]
     force: bool,
@@ -54,59 +84,187 @@ fn default_output(input: &Path) -> PathBuf {
     }
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
-    let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
-    let mut remover = open_method(kind)?;
-    let method = kind.name();
-    let output = cli.output.clone().unwrap_or_else(|| default_output(&cli.input));
-    if let (Ok(a), Ok(b)) = (cli.input.canonicalize(), output.canonicalize())
+fn check_output(input: &Path, out: &Path, force: bool) -> anyhow::Result<()> {
+    if let (Ok(a), Ok(b)) = (input.canonicalize(), out.canonicalize())
         && a == b
     {
-        anyhow::bail!("{}: output would overwrite the input; choose another -o", output.display());
+        anyhow::bail!("{}: output would overwrite the input; choose another path", out.display());
     }
-    if output.exists() && !cli.force {
-        anyhow::bail!("{}: output exists; pass --force to replace it", output.display());
+    if out.exists() && !force {
+        anyhow::bail!("{}: output exists; pass --force to replace it", out.display());
+    }
+    Ok(())
+}
+
+enum Failure {
+    Error(anyhow::Error),
+    Interrupted,
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure::Error(e.into())
+    }
+}
+
+fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
+    let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
+    if cli.overlap * 2 > cli.window {
+        return Err(anyhow::anyhow!("--overlap {} is more than half of --window {}", cli.overlap, cli.window).into());
+    }
+    let folder_format = match cli.format.as_str() {
+        "png" => FolderFormat::Png(PngDepth::Eight),
+        "exr" => FolderFormat::Exr(ExrPrecision::Half),
+        f => return Err(anyhow::anyhow!("--format {f}: expected png or exr").into()),
+    };
+    let output = cli.output.clone().unwrap_or_else(|| default_output(&cli.input));
+    check_output(&cli.input, &output, cli.force)?;
+    for extra in [&cli.mask_out, &cli.side_by_side].into_iter().flatten() {
+        check_output(&cli.input, extra, cli.force)?;
     }
     let t0 = Instant::now();
     let mut source = FrameSource::open(&cli.input)?;
     let info = source.info().clone();
-    let vopts = VideoWriterOptions {
+    let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
+    if is_model && cli.tile.is_none() && info.width * info.height > MAX_UNTILED_PIXELS {
+        return Err(anyhow::anyhow!(
+            "{}: frames are {}x{}, too large for one pass of the model; add --tile 512 (overlapping tiles)",
+            cli.input.display(),
+            info.width,
+            info.height
+        )
+        .into());
+    }
+    let mut method = open_method_with(
+        kind,
+        &MethodOptions {
+            model: cli.model.clone(),
+            threads: cli.threads,
+            tile: cli.tile,
+        },
+    )?;
+    if cli.mask_out.is_some() && !is_model {
+        return Err(anyhow::anyhow!("--mask-out: the {} method makes no highlight map (models do)", kind.name()).into());
+    }
+    let vopts = |audio: bool| VideoWriterOptions {
         fps: info.fps.unwrap_or(Rational::new(30, 1)),
         codec: VideoCodec::H264 { crf: 18 },
-        audio_from: (info.has_audio && sink_kind(&output) == SinkKind::Video).then(|| cli.input.clone()),
+        audio_from: (audio && info.has_audio).then(|| cli.input.clone()),
     };
-    let mut sink = FrameSink::create(&output, info.width, info.height, &vopts, FolderFormat::Png(PngDepth::Eight))?;
-    let mut n = 0u64;
-    for frame in source.by_ref() {
-        let frame = frame?;
-        check_input(n, &frame).map_err(|e| anyhow::anyhow!("{}: {e}", cli.input.display()))?;
-        for out in remover.process(std::slice::from_ref(&frame))? {
-            sink.write(&out)?;
+    let mut sink = FrameSink::create(
+        &output,
+        info.width,
+        info.height,
+        &vopts(sink_kind(&output) == SinkKind::Video),
+        folder_format,
+    )?;
+    let mut mask_sink = cli
+        .mask_out
+        .as_ref()
+        .map(|p| FrameSink::create(p, info.width, info.height, &vopts(false), folder_format))
+        .transpose()?;
+    let mut sbs_sink = cli
+        .side_by_side
+        .as_ref()
+        .map(|p| FrameSink::create(p, info.width * 2, info.height, &vopts(true), folder_format))
+        .transpose()?;
+    let show = !cli.quiet && !cli.json && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let bar = if show {
+        let b = info
+            .frames
+            .map(indicatif::ProgressBar::new)
+            .unwrap_or_else(indicatif::ProgressBar::no_length);
+        b.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} frames, {per_sec}, ETA {eta}").unwrap());
+        Some(b)
+    } else {
+        None
+    };
+    let opts = RunOptions {
+        window: cli.window,
+        overlap: cli.overlap,
+        skip_clean: cli.skip_clean,
+    };
+    let result = run(&mut source, method.as_mut(), &opts, &interrupted, &mut |e: Emitted| {
+        let io = |r: spade_core::Result<()>| r.map_err(|e| RunError::Io(e.to_string()));
+        io(sink.write(e.output))?;
+        if let (Some(m), Some(h)) = (mask_sink.as_mut(), e.highlight) {
+            io(m.write(h))?;
         }
-        n += 1;
-        if !cli.quiet && !cli.json && n.is_multiple_of(30) {
-            eprint!("\rspade-infer: {n} frames");
+        if let Some(s) = sbs_sink.as_mut() {
+            let (w, h) = e.input.dims();
+            let mut f = Frame::new(2 * w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    f.set_pixel(x, y, e.input.pixel(x, y));
+                    f.set_pixel(w + x, y, e.output.pixel(x, y));
+                }
+            }
+            io(s.write(&f))?;
         }
+        if let Some(b) = &bar {
+            b.set_position(e.index + 1);
+        }
+        Ok(())
+    });
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let summary = match result {
+        Ok(s) => s,
+        Err(RunError::Interrupted) => return Err(Failure::Interrupted),
+        Err(RunError::Io(msg)) => return Err(anyhow::anyhow!("{}: {msg}", cli.input.display()).into()),
+        Err(e) => return Err(anyhow::anyhow!("{}: {e}", cli.input.display()).into()),
+    };
+    if summary.frames == 0 {
+        return Err(anyhow::anyhow!("{}: zero frames", cli.input.display()).into());
     }
     let out = sink.finish()?;
+    if let Some(m) = mask_sink {
+        m.finish()?;
+    }
+    if let Some(s) = sbs_sink {
+        s.finish()?;
+    }
     let secs = t0.elapsed().as_secs_f64();
-    let ms = secs * 1000.0 / n.max(1) as f64;
+    let n = summary.frames as f64;
     if cli.json {
         println!(
             "{}",
-            serde_json::json!({"input": cli.input, "output": out, "method": method, "frames": n, "ms_per_frame": ms, "seconds": secs})
+            serde_json::json!({
+                "input": cli.input, "output": out, "method": method.id(), "frames": summary.frames,
+                "ms_per_frame": secs * 1e3 / n, "model_ms_per_frame": summary.method_ms / n,
+                "windows": summary.windows, "skipped": summary.skipped, "seconds": secs,
+                "max_frames_held": summary.max_frames_held
+            })
         );
     } else if !cli.quiet {
-        eprintln!("\rspade-infer: {n} frames, {ms:.1} ms/frame, method {method} -> {}", out.display());
+        eprintln!(
+            "spade-infer: {} frames, {:.1} ms/frame ({:.1} in the method), {} windows, {} skipped; {} -> {}",
+            summary.frames,
+            secs * 1e3 / n,
+            summary.method_ms / n,
+            summary.windows,
+            summary.skipped,
+            method.id(),
+            out.display()
+        );
     }
     Ok(())
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
+    let interrupted = Arc::new(AtomicBool::new(false));
+    let flag = interrupted.clone();
+    // Ctrl-C: stop at the next window; unfinished outputs are removed on the way out.
+    let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
+    match run_cli(cli, interrupted) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+        Err(Failure::Interrupted) => {
+            eprintln!("spade-infer: interrupted; no output written");
+            ExitCode::from(130)
+        }
+        Err(Failure::Error(e)) => {
             eprintln!("spade-infer: error: {e:#}");
             ExitCode::from(2)
         }

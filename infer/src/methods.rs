@@ -41,7 +41,7 @@ pub enum MethodError {
     #[error("unknown method `{0}` (expected frame, temporal, yang2010 or identity)")]
     Unknown(String),
     #[error(
-        "no trained {0} model is embedded in this build yet (models/{0}.onnx does not exist; training lands with issues 5 and 7). Available now: --method yang2010 or identity"
+        "no trained {0} model is embedded in this build (models/{0}.onnx did not exist when it was built); pass --model FILE.onnx, or use --method yang2010 or identity"
     )]
     NoModel(&'static str),
     #[error("frame {index}: non-finite input value {value} at x={x}, y={y}, channel {c}")]
@@ -52,6 +52,8 @@ pub enum MethodError {
         c: usize,
         value: f32,
     },
+    #[error("{0}")]
+    Model(String),
 }
 
 /// A highlight remover. Frame methods see one frame at a time; the chunk interface leaves room
@@ -63,6 +65,14 @@ pub trait Method: Send {
         self.kind().name().to_string()
     }
     fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError>;
+    /// Highlight maps (gray, in RGB frames) of the last `process` call, for methods that make them.
+    fn last_highlight(&self) -> Option<&[Frame]> {
+        None
+    }
+    /// Whether the method looks across frames (then it is run on windows).
+    fn is_temporal(&self) -> bool {
+        false
+    }
 }
 
 pub struct Identity;
@@ -88,12 +98,63 @@ impl Method for Yang2010 {
     }
 }
 
+#[derive(Clone, Debug, Default)]
+pub struct MethodOptions {
+    /// An ONNX file instead of the embedded default.
+    pub model: Option<std::path::PathBuf>,
+    /// ONNX Runtime intra-op threads.
+    pub threads: usize,
+    pub tile: Option<usize>,
+}
+
+/// FNV-1a of the model bytes: identifies a model in cached results.
+pub fn model_hash(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
 pub fn open_method(kind: MethodKind) -> Result<Box<dyn Method>, MethodError> {
+    open_method_with(
+        kind,
+        &MethodOptions {
+            threads: 1,
+            ..Default::default()
+        },
+    )
+}
+
+pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {
+    use crate::onnx_method::{OnnxMethod, embedded};
     match kind {
         MethodKind::Identity => Ok(Box::new(Identity)),
         MethodKind::Yang2010 => Ok(Box::new(Yang2010::default())),
-        MethodKind::Frame => Err(MethodError::NoModel("frame")),
-        MethodKind::Temporal => Err(MethodError::NoModel("temporal")),
+        MethodKind::Frame | MethodKind::Temporal => {
+            let (bytes, what): (std::borrow::Cow<[u8]>, String) = match &opts.model {
+                Some(p) => (
+                    std::fs::read(p)
+                        .map_err(|e| MethodError::Model(format!("{}: cannot read model: {e}", p.display())))?
+                        .into(),
+                    p.display().to_string(),
+                ),
+                None => {
+                    let e = if kind == MethodKind::Frame {
+                        embedded::FRAME
+                    } else {
+                        embedded::TEMPORAL
+                    };
+                    let name = kind.name();
+                    (e.ok_or(MethodError::NoModel(name))?.into(), format!("embedded {name} model"))
+                }
+            };
+            let model =
+                crate::model::OnnxModel::from_bytes(&bytes, &what, opts.threads.max(1)).map_err(|e| MethodError::Model(e.to_string()))?;
+            let id = format!("{}@{}", kind.name(), model_hash(&bytes));
+            Ok(Box::new(OnnxMethod::new(model, kind, id, opts.tile)?))
+        }
     }
 }
 

@@ -116,3 +116,252 @@ fn the_product_binary_does_not_link_libtorch() {
     // ONNX Runtime is loaded at run time, not linked.
     assert!(!dynamic.contains("onnxruntime"), "{dynamic}");
 }
+
+mod models {
+    use spade_onnx::{Dim, Graph};
+
+    /// A pass-through model that fits the contract: diffuse = input, highlight = its red channel.
+    pub fn identity(temporal: bool, input_name: &str) -> Vec<u8> {
+        let mut g = Graph::new("identity");
+        let dims: Vec<Dim> = if temporal {
+            vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
+        } else {
+            vec![Dim::Param("N"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
+        };
+        let x = g.input(input_name, &dims);
+        let (st, en, ax) = (
+            g.constant_i64(&[0]),
+            g.constant_i64(&[1]),
+            g.constant_i64(&[if temporal { 2 } else { 1 }]),
+        );
+        let h = g.node("Slice", &[&x, &st, &en, &ax], vec![]);
+        let d = g.unary("Identity", &x);
+        let mut hd = dims.clone();
+        hd[if temporal { 2 } else { 1 }] = Dim::Fixed(1);
+        g.output(&d, "diffuse", &dims);
+        g.output(&h, "highlight", &hd);
+        g.to_bytes(&[("stride".into(), "4".into()), ("architecture".into(), "test-identity".into())])
+    }
+}
+
+fn frame_folder(dir: &Path, n: usize, w: usize, h: usize) {
+    std::fs::create_dir_all(dir).unwrap();
+    for i in 0..n {
+        let mut f = spade_core::Frame::new(w, h);
+        for (k, v) in f.data_mut().iter_mut().enumerate() {
+            *v = ((k * 31 + i * 17) % 256) as f32 / 255.0;
+        }
+        spade_core::image_io::write_png(dir.join(format!("{:04}.png", i + 1)), &f, spade_core::image_io::PngDepth::Eight).unwrap();
+    }
+}
+
+fn folder_frames(dir: &Path) -> Vec<Vec<u8>> {
+    let f = spade_core::folder::ImageFolder::open(dir).unwrap();
+    f.frames().map(|x| x.unwrap().to_rgb8()).collect()
+}
+
+#[test]
+fn identity_through_a_lossless_path_returns_the_input_exactly() {
+    let d = tempfile::tempdir().unwrap();
+    frame_folder(&d.path().join("in"), 5, 30, 22);
+    let out = bin()
+        .arg(d.path().join("in"))
+        .arg("-o")
+        .arg(d.path().join("out"))
+        .args(["--method", "identity", "-q"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(folder_frames(&d.path().join("out")) == folder_frames(&d.path().join("in")));
+}
+
+#[test]
+fn onnx_models_run_padded_tiled_and_windowed_without_changing_a_pass_through() {
+    let d = tempfile::tempdir().unwrap();
+    let input = d.path().join("in");
+    frame_folder(&input, 11, 37, 26); // not a multiple of the stride: padded and cropped back
+    let want = folder_frames(&input);
+    let frame_model = d.path().join("frame.onnx");
+    let temporal_model = d.path().join("temporal.onnx");
+    std::fs::write(&frame_model, models::identity(false, "specular")).unwrap();
+    std::fs::write(&temporal_model, models::identity(true, "specular")).unwrap();
+    let cases: Vec<(&str, Vec<&str>, &Path)> = vec![
+        ("frame", vec!["--method", "frame"], &frame_model),
+        ("frame_tiled", vec!["--method", "frame", "--tile", "16"], &frame_model),
+        (
+            "t_one_window",
+            vec!["--temporal", "--window", "16", "--overlap", "0"],
+            &temporal_model,
+        ),
+        (
+            "t_many_windows",
+            vec!["--temporal", "--window", "4", "--overlap", "2"],
+            &temporal_model,
+        ),
+        (
+            "t_tiled",
+            vec!["--temporal", "--window", "5", "--overlap", "1", "--tile", "16"],
+            &temporal_model,
+        ),
+    ];
+    for (name, args, model) in cases {
+        let o = d.path().join(name);
+        let out = bin()
+            .arg(&input)
+            .arg("-o")
+            .arg(&o)
+            .args(&args)
+            .arg("--model")
+            .arg(model)
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["frames"], 11, "{name}");
+        assert!(folder_frames(&o) == want, "{name}: output differs from the pass-through input");
+    }
+    // The highlight maps come out too.
+    let m = d.path().join("mask");
+    let out = bin()
+        .arg(&input)
+        .arg("-o")
+        .arg(d.path().join("x"))
+        .arg("--mask-out")
+        .arg(&m)
+        .args(["--method", "frame", "-q", "--model"])
+        .arg(&frame_model)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(folder_frames(&m).len(), 11);
+}
+
+#[test]
+fn video_keeps_frame_count_size_and_fps() {
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("c.mp4");
+    make_clip(&clip, 9);
+    let out = bin()
+        .arg(&clip)
+        .args(["--method", "yang2010", "-q"])
+        .arg("--side-by-side")
+        .arg(d.path().join("sbs.mp4"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let a = spade_core::video::probe(&clip).unwrap();
+    let b = spade_core::video::probe(d.path().join("c_diffuse.mp4")).unwrap();
+    assert_eq!((b.width, b.height, b.fps, b.frames), (a.width, a.height, a.fps, a.frames));
+    let s = spade_core::video::probe(d.path().join("sbs.mp4")).unwrap();
+    assert_eq!((s.width, s.frames), (2 * a.width, a.frames));
+}
+
+fn assert_fails_cleanly(args: &[&std::ffi::OsStr], dir: &Path, needles: &[&str]) {
+    let before: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let out = bin().args(args).output().unwrap();
+    assert_eq!(out.status.code(), Some(2), "{args:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+    }
+    let after: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(before, after, "{args:?}: files appeared");
+}
+
+#[test]
+fn bad_models_bad_options_and_huge_frames_are_clear_errors_that_write_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    frame_folder(&p.join("in"), 2, 16, 16);
+    std::fs::write(p.join("garbage.onnx"), b"not a model").unwrap();
+    std::fs::write(p.join("wrong.onnx"), models::identity(false, "x")).unwrap();
+    std::fs::write(p.join("temporal.onnx"), models::identity(true, "specular")).unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let inp = p.join("in").into_os_string();
+    let path = |n: &str| p.join(n).into_os_string();
+    assert_fails_cleanly(
+        &[&inp, &os("--model"), &path("garbage.onnx")],
+        p,
+        &["garbage.onnx", "not a usable ONNX model"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("--model"), &path("wrong.onnx")],
+        p,
+        &["wrong.onnx", "expected input `specular`"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("--model"), &path("temporal.onnx")],
+        p,
+        &["temporal model but --method frame"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("--temporal"), &os("--window"), &os("4"), &os("--overlap"), &os("3")],
+        p,
+        &["more than half"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("--method"), &os("identity"), &os("--mask-out"), &path("m")],
+        p,
+        &["makes no highlight map"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("-o"), &path("no/such/dir/out.mp4"), &os("--method"), &os("identity")],
+        p,
+        &["does not exist"],
+    );
+    // A 4K frame without --tile.
+    let big = p.join("big.png");
+    spade_core::image_io::write_png(&big, &spade_core::Frame::new(3840, 2160), spade_core::image_io::PngDepth::Eight).unwrap();
+    assert_fails_cleanly(
+        &[big.as_os_str(), &os("--model"), &path("garbage.onnx")],
+        p,
+        &["3840x2160", "--tile"],
+    );
+}
+
+#[test]
+fn ctrl_c_leaves_nothing_under_the_final_name() {
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("long.mp4");
+    let st = Command::new("ffmpeg")
+        .args([
+            "-v",
+            "error",
+            "-y",
+            "-nostdin",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=320x240:rate=25",
+            "-frames:v",
+            "600",
+            "-c:v",
+            "libx264",
+            "-preset",
+            "ultrafast",
+        ])
+        .arg(&clip)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let mut child = bin().arg(&clip).args(["--method", "yang2010", "-q"]).spawn().unwrap();
+    // Wait until the run is under way (its temporary output exists), then interrupt it.
+    let t0 = std::time::Instant::now();
+    while !std::fs::read_dir(d.path())
+        .unwrap()
+        .any(|e| e.unwrap().file_name().to_string_lossy().contains(".part"))
+    {
+        assert!(t0.elapsed().as_secs() < 30);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let names: Vec<_> = std::fs::read_dir(d.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, vec!["long.mp4".to_string()], "only the input remains");
+}

@@ -1,0 +1,267 @@
+//! Trained models as methods: reflect padding to the model's stride, optional overlapping tiles
+//! for frames too large for one pass, frame batches or temporal windows through ONNX Runtime.
+
+use crate::methods::{Method, MethodError, MethodKind};
+use crate::model::OnnxModel;
+use spade_core::Frame;
+
+/// The embedded default models (compiled in from models/ when present at build time).
+pub mod embedded {
+    include!(concat!(env!("OUT_DIR"), "/embedded.rs"));
+}
+
+/// Reflect index `i` (may be out of range) into [0, n).
+fn reflect(i: isize, n: usize) -> usize {
+    if n == 1 {
+        return 0;
+    }
+    let period = 2 * (n as isize - 1);
+    let m = i.rem_euclid(period);
+    (if m < n as isize { m } else { period - m }) as usize
+}
+
+/// Pad to `(w, h)` by reflection (bottom and right).
+pub fn pad_reflect(f: &Frame, w: usize, h: usize) -> Frame {
+    if f.dims() == (w, h) {
+        return f.clone();
+    }
+    let mut out = Frame::new(w, h);
+    for y in 0..h {
+        let sy = reflect(y as isize, f.height());
+        for x in 0..w {
+            out.set_pixel(x, y, f.pixel(reflect(x as isize, f.width()), sy));
+        }
+    }
+    out
+}
+
+pub fn crop(f: &Frame, x0: usize, y0: usize, w: usize, h: usize) -> Frame {
+    let mut out = Frame::new(w, h);
+    for y in 0..h {
+        for x in 0..w {
+            out.set_pixel(x, y, f.pixel(x0 + x, y0 + y));
+        }
+    }
+    out
+}
+
+/// Tile origins along one axis: tiles of `t` with at least `ov` overlap covering `n`.
+fn origins(n: usize, t: usize, ov: usize) -> Vec<usize> {
+    if n <= t {
+        return vec![0];
+    }
+    let step = t - ov;
+    let mut v: Vec<usize> = (0..).map(|k| k * step).take_while(|&o| o + t < n).collect();
+    v.push(n - t);
+    v.dedup();
+    v
+}
+
+/// Feathering weight of position `i` in a tile of size `t` with overlap `ov` (never zero).
+fn ramp(i: usize, t: usize, ov: usize) -> f32 {
+    let r = (ov + 1) as f32;
+    (((i + 1) as f32 / r).min((t - i) as f32 / r)).min(1.0)
+}
+
+pub type Processed = (Vec<Frame>, Vec<Frame>);
+
+/// Run `f` on overlapping `tile` x `tile` crops of same-size `frames` (or on whole frames when
+/// they fit), blending overlaps with feathered weights normalised to 1, so an identity `f`
+/// reassembles the input exactly (up to float rounding).
+pub fn run_tiled(
+    frames: &[Frame],
+    tile: Option<usize>,
+    f: &mut dyn FnMut(&[Frame]) -> Result<Processed, MethodError>,
+) -> Result<Processed, MethodError> {
+    let (w, h) = frames[0].dims();
+    let t = match tile {
+        Some(t) if w > t || h > t => t,
+        _ => return f(frames),
+    };
+    let ov = (t / 8).max(4).min(t / 2);
+    let (xs, ys) = (origins(w, t.min(w), ov), origins(h, t.min(h), ov));
+    let (tw, th) = (t.min(w), t.min(h));
+    let n = frames.len();
+    let mut acc_d = vec![vec![0.0f32; w * h * 3]; n];
+    let mut acc_h = vec![vec![0.0f32; w * h * 3]; n];
+    let mut wsum = vec![0.0f32; w * h];
+    for &y0 in &ys {
+        for &x0 in &xs {
+            let crops: Vec<Frame> = frames.iter().map(|fr| crop(fr, x0, y0, tw, th)).collect();
+            let (d, hl) = f(&crops)?;
+            for y in 0..th {
+                for x in 0..tw {
+                    let wt = ramp(x, tw, ov) * ramp(y, th, ov);
+                    let p = (y0 + y) * w + x0 + x;
+                    wsum[p] += wt;
+                    for k in 0..n {
+                        let (a, b) = (d[k].pixel(x, y), hl[k].pixel(x, y));
+                        for c in 0..3 {
+                            acc_d[k][p * 3 + c] += wt * a[c];
+                            acc_h[k][p * 3 + c] += wt * b[c];
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let finish = |acc: Vec<Vec<f32>>| -> Vec<Frame> {
+        acc.into_iter()
+            .map(|mut v| {
+                for (i, s) in v.iter_mut().enumerate() {
+                    *s /= wsum[i / 3];
+                }
+                Frame::from_vec(w, h, v).expect("tile sizes")
+            })
+            .collect()
+    };
+    Ok((finish(acc_d), finish(acc_h)))
+}
+
+pub struct OnnxMethod {
+    kind: MethodKind,
+    id: String,
+    model: OnnxModel,
+    tile: Option<usize>,
+    /// Frames per ONNX call for the frame model.
+    batch: usize,
+    last_highlight: Vec<Frame>,
+}
+
+impl OnnxMethod {
+    pub fn new(model: OnnxModel, kind: MethodKind, id: String, tile: Option<usize>) -> Result<OnnxMethod, MethodError> {
+        let want_temporal = kind == MethodKind::Temporal;
+        if model.temporal != want_temporal {
+            return Err(MethodError::Model(format!(
+                "{id}: is a {} model but --method {} needs a {} model",
+                if model.temporal { "temporal" } else { "frame" },
+                kind.name(),
+                if want_temporal {
+                    "temporal ([N,T,3,H,W])"
+                } else {
+                    "frame ([N,3,H,W])"
+                }
+            )));
+        }
+        if let Some(t) = tile
+            && (t < 16 || t % model.stride.max(1) != 0)
+        {
+            return Err(MethodError::Model(format!(
+                "--tile {t}: must be at least 16 and a multiple of the model's stride {}",
+                model.stride
+            )));
+        }
+        Ok(OnnxMethod {
+            kind,
+            id,
+            model,
+            tile,
+            batch: 4,
+            last_highlight: Vec::new(),
+        })
+    }
+
+    fn run_padded(&mut self, frames: &[Frame]) -> Result<Processed, MethodError> {
+        let (w, h) = frames[0].dims();
+        let s = self.model.stride.max(1);
+        let (pw, ph) = (w.div_ceil(s) * s, h.div_ceil(s) * s);
+        let padded: Vec<Frame> = frames.iter().map(|f| pad_reflect(f, pw, ph)).collect();
+        let mut diffuse = Vec::with_capacity(frames.len());
+        let mut highlight = Vec::with_capacity(frames.len());
+        let chunks: Vec<&[Frame]> = if self.model.temporal {
+            vec![&padded[..]]
+        } else {
+            padded.chunks(self.batch).collect()
+        };
+        for chunk in chunks {
+            let n = chunk.len();
+            let mut data = Vec::with_capacity(n * 3 * pw * ph);
+            for f in chunk {
+                data.extend(f.to_planar());
+            }
+            let shape: Vec<i64> = if self.model.temporal {
+                vec![1, n as i64, 3, ph as i64, pw as i64]
+            } else {
+                vec![n as i64, 3, ph as i64, pw as i64]
+            };
+            let out = self.model.run(&shape, &data).map_err(|e| MethodError::Model(e.to_string()))?;
+            let plane = pw * ph;
+            for k in 0..n {
+                let d = Frame::from_planar(pw, ph, &out.diffuse[k * 3 * plane..(k + 1) * 3 * plane])
+                    .map_err(|e| MethodError::Model(e.to_string()))?;
+                let hp = &out.highlight[k * plane..(k + 1) * plane];
+                let hrgb: Vec<f32> = hp.iter().flat_map(|&v| [v, v, v]).collect();
+                let hf = Frame::from_vec(pw, ph, hrgb).map_err(|e| MethodError::Model(e.to_string()))?;
+                diffuse.push(crop(&d, 0, 0, w, h));
+                highlight.push(crop(&hf, 0, 0, w, h));
+            }
+        }
+        Ok((diffuse, highlight))
+    }
+}
+
+impl Method for OnnxMethod {
+    fn kind(&self) -> MethodKind {
+        self.kind
+    }
+    fn id(&self) -> String {
+        self.id.clone()
+    }
+    fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
+        let tile = self.tile;
+        let (d, h) = run_tiled(frames, tile, &mut |fs| self.run_padded(fs))?;
+        self.last_highlight = h;
+        Ok(d)
+    }
+    fn last_highlight(&self) -> Option<&[Frame]> {
+        Some(&self.last_highlight)
+    }
+    fn is_temporal(&self) -> bool {
+        self.model.temporal
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn textured(w: usize, h: usize) -> Frame {
+        let mut f = Frame::new(w, h);
+        for (i, v) in f.data_mut().iter_mut().enumerate() {
+            *v = ((i * 7919) % 256) as f32 / 255.0;
+        }
+        f
+    }
+
+    #[test]
+    fn reflect_padding_mirrors_without_repeating_the_edge() {
+        assert_eq!((0..7).map(|i| reflect(i, 4)).collect::<Vec<_>>(), vec![0, 1, 2, 3, 2, 1, 0]);
+        assert_eq!(reflect(-1, 4), 1);
+        assert_eq!(reflect(5, 1), 0);
+        let f = textured(5, 3);
+        let p = pad_reflect(&f, 8, 4);
+        assert_eq!(p.pixel(5, 0), f.pixel(3, 0));
+        assert_eq!(p.pixel(0, 3), f.pixel(0, 1));
+        assert_eq!(crop(&p, 0, 0, 5, 3), f);
+    }
+
+    #[test]
+    fn tiles_reassemble_exactly_for_an_identity_model() {
+        let frames = vec![textured(150, 97), textured(150, 97)];
+        let mut calls = 0;
+        let (d, h) = run_tiled(&frames, Some(48), &mut |fs| {
+            calls += 1;
+            assert!(fs[0].width() <= 48 && fs[0].height() <= 48);
+            Ok((fs.to_vec(), fs.to_vec()))
+        })
+        .unwrap();
+        assert!(calls > 4, "{calls} tiles");
+        for (a, b) in d.iter().zip(&frames) {
+            let worst = a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+            assert!(worst < 1e-6, "worst difference {worst}");
+            assert!(a.to_rgb8() == b.to_rgb8(), "8-bit output differs from the input");
+        }
+        assert_eq!(h.len(), 2);
+        assert_eq!(origins(150, 48, 6), vec![0, 42, 84, 102]);
+    }
+}

@@ -14,8 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-/// Above this many pixels a model runs in tiles only when asked (--tile).
-const MAX_UNTILED_PIXELS: usize = 1920 * 1088;
+use spade_infer::onnx_method::MAX_PIXELS_PER_CALL;
 
 #[derive(Parser, Debug)]
 #[command(name = "spade-infer", version, about = "Remove specular highlights from video")]
@@ -126,14 +125,31 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
     let mut source = FrameSource::open(&cli.input)?;
     let info = source.info().clone();
     let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
-    if is_model && cli.tile.is_none() && info.width * info.height > MAX_UNTILED_PIXELS {
-        return Err(anyhow::anyhow!(
-            "{}: frames are {}x{}, too large for one pass of the model; add --tile 512 (overlapping tiles)",
-            cli.input.display(),
-            info.width,
-            info.height
-        )
-        .into());
+    let per_call = |side_w: usize, side_h: usize| side_w * side_h * if kind == MethodKind::Temporal { cli.window } else { 1 };
+    if is_model {
+        let (tw, th) = match cli.tile {
+            Some(t) => (t.min(info.width), t.min(info.height)),
+            None => (info.width, info.height),
+        };
+        if per_call(tw, th) > MAX_PIXELS_PER_CALL {
+            let what = if cli.tile.is_some() { "tiles" } else { "frames" };
+            return Err(anyhow::anyhow!(
+                "{}: {what} of {tw}x{th}{} are too large for one pass of the model (more than {} pixels); {}",
+                cli.input.display(),
+                if kind == MethodKind::Temporal {
+                    format!(" x a window of {}", cli.window)
+                } else {
+                    String::new()
+                },
+                MAX_PIXELS_PER_CALL,
+                if cli.tile.is_some() {
+                    "use a smaller --tile or --window"
+                } else {
+                    "add --tile 512 (overlapping tiles)"
+                }
+            )
+            .into());
+        }
     }
     let mut method = open_method_with(
         kind,

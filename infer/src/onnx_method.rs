@@ -118,6 +118,10 @@ pub fn run_tiled(
     Ok((finish(acc_d), finish(acc_h)))
 }
 
+/// Pixels one ONNX call may hold (frames x height x width). Measured on this model family: a
+/// temporal window of 8 frames at 1920x1080 (17M pixels) exhausted 24 GB; 4M pixels stays near 6 GB.
+pub const MAX_PIXELS_PER_CALL: usize = 4_000_000;
+
 pub struct OnnxMethod {
     kind: MethodKind,
     id: String,

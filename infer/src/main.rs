@@ -157,6 +157,7 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
             model: cli.model.clone(),
             threads: cli.threads,
             tile: cli.tile,
+            label: None,
         },
     )?;
     if cli.mask_out.is_some() && !is_model {

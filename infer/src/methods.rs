@@ -60,6 +60,10 @@ pub enum MethodError {
 /// for methods that need a window of frames.
 pub trait Method: Send {
     fn kind(&self) -> MethodKind;
+    /// The name results are filed under (a model may carry its own label, e.g. temporal-nolstm).
+    fn name(&self) -> String {
+        self.kind().name().to_string()
+    }
     /// Identifies the exact method (and model file, for models) in cached results.
     fn id(&self) -> String {
         self.kind().name().to_string()
@@ -105,6 +109,8 @@ pub struct MethodOptions {
     /// ONNX Runtime intra-op threads.
     pub threads: usize,
     pub tile: Option<usize>,
+    /// Label for results (default: the method name).
+    pub label: Option<String>,
 }
 
 /// FNV-1a of the model bytes: identifies a model in cached results.
@@ -153,7 +159,11 @@ pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dy
             let model =
                 crate::model::OnnxModel::from_bytes(&bytes, &what, opts.threads.max(1)).map_err(|e| MethodError::Model(e.to_string()))?;
             let id = format!("{}@{}", kind.name(), model_hash(&bytes));
-            Ok(Box::new(OnnxMethod::new(model, kind, id, opts.tile)?))
+            let mut m = OnnxMethod::new(model, kind, id, opts.tile)?;
+            if let Some(l) = &opts.label {
+                m.set_label(l);
+            }
+            Ok(Box::new(m))
         }
     }
 }

@@ -130,9 +130,14 @@ pub struct OnnxMethod {
     /// Frames per ONNX call for the frame model.
     batch: usize,
     last_highlight: Vec<Frame>,
+    label: Option<String>,
 }
 
 impl OnnxMethod {
+    pub fn set_label(&mut self, label: &str) {
+        self.label = Some(label.to_string());
+    }
+
     pub fn new(model: OnnxModel, kind: MethodKind, id: String, tile: Option<usize>) -> Result<OnnxMethod, MethodError> {
         let want_temporal = kind == MethodKind::Temporal;
         if model.temporal != want_temporal {
@@ -162,6 +167,7 @@ impl OnnxMethod {
             tile,
             batch: 4,
             last_highlight: Vec::new(),
+            label: None,
         })
     }
 
@@ -210,6 +216,9 @@ impl Method for OnnxMethod {
     }
     fn id(&self) -> String {
         self.id.clone()
+    }
+    fn name(&self) -> String {
+        self.label.clone().unwrap_or_else(|| self.kind.name().to_string())
     }
     fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
         let tile = self.tile;

@@ -11,11 +11,12 @@ use serde::{Deserialize, Serialize};
 use spade_core::dataset::{Manifest, MaterialClass, Split};
 use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
-use spade_infer::methods::{Method, check_input};
+use spade_infer::methods::Method;
+use spade_infer::pipeline::{self, RunError, RunOptions};
 use std::collections::HashSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::sync::atomic::AtomicBool;
 
 fn de_f64_inf<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     #[derive(Deserialize)]
@@ -104,13 +105,17 @@ pub struct EvalOptions {
     pub split: Split,
     pub ssim: SsimKind,
     pub quiet: bool,
+    /// Temporal methods: window and overlap (frame methods ignore them).
+    pub window: usize,
+    pub overlap: usize,
 }
 
 /// Evaluate one method over a split; returns the results file. Sequences already in the file are
 /// skipped (resume).
 pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &EvalOptions) -> anyhow::Result<PathBuf> {
     let manifest = Manifest::load(data)?;
-    let name = method.kind().name();
+    let name = method.name();
+    let name = name.as_str();
     let file = results_file(results, &manifest.dataset_id, name);
     std::fs::create_dir_all(file.parent().unwrap()).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     let mut done = HashSet::new();
@@ -140,23 +145,26 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
             dir.display()
         );
         let mut scorer = SequenceScorer::new(opts.ssim);
-        let mut block = String::new();
-        let mut total_ms = 0.0;
-        for i in 0..inputs.len() {
-            let input = inputs.read(i)?;
-            check_input(i as u64, &input).map_err(|e| anyhow::anyhow!("{}: {e}", inputs.files()[i].display()))?;
-            let t0 = Instant::now();
-            let mut out = method.process(std::slice::from_ref(&input))?;
-            let ms = t0.elapsed().as_secs_f64() * 1e3;
-            total_ms += ms;
-            let pred = out.pop().ok_or_else(|| anyhow::anyhow!("method {name} returned no frame"))?;
-            let target = targets.read(i)?;
-            let flow = flows.as_ref().map(|f| Flow::read(&f.files()[i])).transpose()?;
+        let mut recs: Vec<FrameRecord> = Vec::new();
+        let mut src = (0..inputs.len()).map(|i| inputs.read(i));
+        let run_opts = RunOptions {
+            window: opts.window,
+            overlap: opts.overlap,
+            skip_clean: None,
+        };
+        let summary = pipeline::run(&mut src, method, &run_opts, &AtomicBool::new(false), &mut |e| {
+            let i = e.index as usize;
+            let target = targets.read(i).map_err(|err| RunError::Io(err.to_string()))?;
+            let flow = flows
+                .as_ref()
+                .map(|f| Flow::read(&f.files()[i]))
+                .transpose()
+                .map_err(|err| RunError::Io(err.to_string()))?;
             let fs = scorer
-                .push(pred, target, Some(&input), flow)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+                .push(e.output.clone(), target, Some(e.input), flow)
+                .map_err(|err| RunError::Io(format!("{}: {err}", dir.display())))?
                 .clone();
-            let rec = Record::Frame(FrameRecord {
+            recs.push(FrameRecord {
                 sequence: seq.id.clone(),
                 index: i,
                 psnr: fs.psnr,
@@ -167,9 +175,17 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
                 diff_prev: fs.diff_prev,
                 target_diff_prev: fs.target_diff_prev,
                 diff_vs_target: fs.diff_vs_target,
-                ms,
+                ms: 0.0,
             });
-            block.push_str(&serde_json::to_string(&rec)?);
+            Ok(())
+        })
+        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        // Windows are timed as a whole: each frame gets the sequence's mean method time.
+        let total_ms = summary.method_ms;
+        let mut block = String::new();
+        for mut r in recs {
+            r.ms = total_ms / summary.frames.max(1) as f64;
+            block.push_str(&serde_json::to_string(&Record::Frame(r))?);
             block.push('\n');
         }
         let s = scorer.finish();

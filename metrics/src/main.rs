@@ -51,9 +51,15 @@ enum Cmd {
         data: PathBuf,
         #[arg(long, default_value = "test")]
         split: String,
-        /// Comma-separated: identity, yang2010, frame, temporal.
+        /// Comma-separated: identity, yang2010, frame, temporal (embedded models), or
+        /// LABEL[:WINDOW]=MODEL.onnx, e.g. temporal-nolstm=runs/nolstm.onnx or temporal:4=models/temporal.onnx.
         #[arg(long, default_value = "identity,yang2010")]
         methods: String,
+        /// Window and overlap for temporal models.
+        #[arg(long, default_value_t = 8)]
+        window: usize,
+        #[arg(long, default_value_t = 2)]
+        overlap: usize,
         #[arg(long, default_value = "results")]
         out: PathBuf,
         #[arg(long)]
@@ -155,17 +161,51 @@ fn score(pred: PathBuf, target: PathBuf, input: Option<PathBuf>, flow: Option<Pa
     Ok(())
 }
 
-fn eval(data: PathBuf, split: String, methods: String, out: PathBuf, quiet: bool) -> anyhow::Result<()> {
-    let opts = EvalOptions {
-        split: split.parse()?,
-        ssim: SsimKind::Uniform7,
-        quiet,
-    };
-    for name in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let mut m = spade_infer::methods::open_method(name.parse()?)?;
-        let file = eval_method(&data, &out, m.as_mut(), &opts)?;
+fn eval(data: PathBuf, split: String, methods: String, out: PathBuf, quiet: bool, window: usize, overlap: usize) -> anyhow::Result<()> {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    for spec in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let (head, model) = match spec.split_once('=') {
+            Some((h, m)) => (h, Some(PathBuf::from(m))),
+            None => (spec, None),
+        };
+        let (label, win) = match head.split_once(':') {
+            Some((l, w)) => (
+                l,
+                Some(
+                    w.parse::<usize>()
+                        .map_err(|_| anyhow::anyhow!("--methods {spec}: `{w}` is not a window length"))?,
+                ),
+            ),
+            None => (head, None),
+        };
+        // The label picks the method kind: temporal-nolstm is a temporal-kind model.
+        let kind: MethodKind = if label.starts_with("temporal") {
+            MethodKind::Temporal
+        } else {
+            label.parse()?
+        };
+        let file_label = match win {
+            Some(w) => format!("{label}-w{w}"),
+            None => label.to_string(),
+        };
+        let opts = MethodOptions {
+            model,
+            threads: 1,
+            tile: None,
+            label: Some(file_label.clone()),
+        };
+        let mut m = open_method_with(kind, &opts)?;
+        let w = win.unwrap_or(window);
+        let ev = EvalOptions {
+            split: split.parse()?,
+            ssim: SsimKind::Uniform7,
+            quiet,
+            window: w,
+            overlap: overlap.min(w / 2),
+        };
+        let file = eval_method(&data, &out, m.as_mut(), &ev)?;
         if !quiet {
-            eprintln!("eval {name}: results in {}", file.display());
+            eprintln!("eval {file_label}: results in {}", file.display());
         }
     }
     Ok(())
@@ -198,7 +238,9 @@ fn main() -> ExitCode {
             methods,
             out,
             quiet,
-        }) => eval(data, split, methods, out, quiet),
+            window,
+            overlap,
+        }) => eval(data, split, methods, out, quiet, window, overlap),
         Some(Cmd::Score {
             pred,
             target,

@@ -88,6 +88,8 @@ fn eval_caches_resumes_and_reports() {
         split: Split::Test,
         ssim: SsimKind::Uniform7,
         quiet: true,
+        window: 8,
+        overlap: 2,
     };
     for kind in [MethodKind::Identity, MethodKind::Yang2010] {
         let mut m = open_method(kind).unwrap();
@@ -145,6 +147,8 @@ fn a_results_file_of_another_method_version_is_not_mixed_in() {
         split: Split::Test,
         ssim: SsimKind::Uniform7,
         quiet: true,
+        window: 8,
+        overlap: 2,
     };
     let mut y = spade_infer::baselines::Yang2010::default();
     eval_method(&data, &results, &mut y, &opts).unwrap();
@@ -221,4 +225,49 @@ fn score_json_follows_the_contract() {
     assert_eq!(v["sequence"]["psnr"], "inf");
     assert_eq!(v["sequence"]["psnr_infinite_frames"], 4);
     assert_eq!(v["sequence"]["temporal_consistency_vs_target"], 0.0);
+}
+
+/// A pass-through temporal model that fits the contract (diffuse = input).
+fn identity_temporal_model() -> Vec<u8> {
+    use spade_onnx::{Dim, Graph};
+    let mut g = Graph::new("identity");
+    let dims = vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")];
+    let x = g.input("specular", &dims);
+    let (st, en, ax) = (g.constant_i64(&[0]), g.constant_i64(&[1]), g.constant_i64(&[2]));
+    let h = g.node("Slice", &[&x, &st, &en, &ax], vec![]);
+    let d = g.unary("Identity", &x);
+    let mut hd = dims.clone();
+    hd[2] = Dim::Fixed(1);
+    g.output(&d, "diffuse", &dims);
+    g.output(&h, "highlight", &hd);
+    g.to_bytes(&[("stride".into(), "4".into())])
+}
+
+#[test]
+fn eval_runs_model_files_under_their_label_and_window() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let model = d.path().join("m.onnx");
+    std::fs::write(&model, identity_temporal_model()).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+        .args(["eval", "--quiet", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(d.path().join("results"))
+        .arg("--methods")
+        .arg(format!("identity,temporal-nolstm:2={}", model.display()))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let recs = load_results(&d.path().join("results"), None).unwrap();
+    let ids: std::collections::BTreeSet<&str> = recs.iter().map(|r| r.method.as_str()).collect();
+    assert_eq!(ids, ["identity", "temporal-nolstm-w2"].into_iter().collect());
+    // The pass-through model scores exactly like identity, through windows of 2.
+    for r in recs.iter().filter(|r| r.method == "temporal-nolstm-w2") {
+        let id = recs.iter().find(|x| x.method == "identity" && x.sequence == r.sequence).unwrap();
+        assert!((r.psnr - id.psnr).abs() < 1e-9 && (r.ssim - id.ssim).abs() < 1e-12);
+        assert!(r.method_id.starts_with("temporal@"));
+    }
 }

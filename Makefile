@@ -7,7 +7,7 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: demo test lint bootstrap-infer bootstrap-full build bench report dataset fixture
+.PHONY: demo test lint bootstrap-infer bootstrap-full build bench report dataset fixture train models
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -17,7 +17,7 @@ bootstrap-full:
 
 ## make demo: install ffmpeg + ONNX Runtime, build spade-infer (release), run it on the demo clip.
 demo: bootstrap-infer
-	$(CARGO) build --release -j $(JOBS) -p spade-infer
+	$(CARGO) build --release -j $(JOBS) -p spade-infer -p spade-metrics
 	scripts/demo.sh
 
 ## make test: install everything the tests need, run the whole suite.
@@ -51,3 +51,25 @@ fixture: bootstrap-full
 	$(CARGO) build -j $(JOBS) -p spade-datagen
 	rm -rf fixtures/tiny
 	$(or $(CARGO_TARGET_DIR),target)/debug/spade-datagen render --out fixtures/tiny --sequences 4 --frames 8 --res 64 --samples 16 --seed 1 --flow -q
+
+## make train: frame, temporal and temporal-nolstm on $(DATASET) with one budget, in the background;
+## logs in $(RUNS)/ARCH.log, runs in $(RUNS)/ARCH. Then `make models` exports them.
+RUNS ?= runs
+EPOCHS ?= 8
+STEPS ?= 250
+TRAIN_FLAGS ?= --epochs $(EPOCHS) --steps $(STEPS) --crop 64 --batch 16 --window 8 --seed 0 --threads 1 -q
+train: bootstrap-full
+	$(CARGO) build --release -j $(JOBS) -p spade-train
+	mkdir -p $(RUNS)
+	for a in frame temporal temporal-nolstm; do \
+	  nohup $(or $(CARGO_TARGET_DIR),target)/release/spade-train fit --arch $$a --data $(DATASET) --out $(RUNS)/$$a $(TRAIN_FLAGS) > $(RUNS)/$$a.log 2>&1 & \
+	done; echo "training in the background: tail -f $(RUNS)/*.log"
+
+## make models: export the best checkpoints to models/ with their model cards (embedded on the next build).
+models:
+	$(CARGO) build --release -j $(JOBS) -p spade-train
+	for a in frame temporal; do \
+	  $(or $(CARGO_TARGET_DIR),target)/release/spade-train export $(RUNS)/$$a --out models/$$a.onnx && \
+	  $(or $(CARGO_TARGET_DIR),target)/release/spade-train card $(RUNS)/$$a > models/$$a.md; \
+	done
+	$(or $(CARGO_TARGET_DIR),target)/release/spade-train export $(RUNS)/temporal-nolstm --out $(RUNS)/temporal-nolstm.onnx

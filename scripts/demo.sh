@@ -1,26 +1,26 @@
 #!/usr/bin/env bash
-# The demo behind `make demo`. It says plainly what this checkout can and cannot run yet.
+# The demo behind `make demo`: the temporal default on the bundled held-out clip, a side-by-side
+# video (input | frame | temporal | ground truth) and PSNR against the ground truth.
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-BIN="${CARGO_TARGET_DIR:-$REPO/target}/release/spade-infer"
+BIN="${CARGO_TARGET_DIR:-$REPO/target}/release"
 OUT="$REPO/out/demo"
 mkdir -p "$OUT"
-
 CLIP="$REPO/assets/demo/input.mp4"
-if [ ! -f "$CLIP" ]; then
-  echo "demo: no rendered demo clip in assets/demo/ yet (it lands with the trained models, issue 7)."
-  echo "demo: using an ffmpeg test pattern instead, only to exercise the video path."
-  CLIP="$OUT/testsrc.mp4"
-  [ -f "$CLIP" ] || ffmpeg -v error -nostdin -y -f lavfi -i testsrc2=size=256x256:rate=30 -frames:v 60 \
-      -c:v libx264 -pix_fmt yuv420p "$CLIP"
-fi
+GT="$REPO/assets/demo/ground_truth.mp4"
+
+psnr() { "$BIN/spade-report" score --json --pred "$1" --target "$GT" | python3 -c 'import json,sys; s=json.load(sys.stdin)["sequence"]; print("%s dB" % (s["psnr"] if isinstance(s["psnr"], str) else "%.2f" % s["psnr"]))'; }
 
 echo "demo: spade-infer $CLIP --temporal"
-if "$BIN" "$CLIP" --temporal -o "$OUT/temporal.mp4" --force; then
-  echo "demo: temporal output written to $OUT/temporal.mp4"
+if "$BIN/spade-infer" "$CLIP" --temporal -o "$OUT/temporal.mp4" --force; then
+  "$BIN/spade-infer" "$CLIP" --method frame -o "$OUT/frame.mp4" --force -q
+  ffmpeg -v error -nostdin -y -i "$CLIP" -i "$OUT/frame.mp4" -i "$OUT/temporal.mp4" -i "$GT" \
+    -filter_complex "hstack=inputs=4" -c:v libx264 -crf 18 -pix_fmt yuv420p "$OUT/side_by_side.mp4"
+  echo "demo: PSNR against the ground truth: input $(psnr "$CLIP"), frame $(psnr "$OUT/frame.mp4"), temporal $(psnr "$OUT/temporal.mp4")"
+  echo "demo: wrote $OUT/temporal.mp4 and $OUT/side_by_side.mp4 (input | frame | temporal | ground truth)"
 else
-  echo "demo: the temporal model cannot run yet (message above): no trained model exists in models/."
-  echo "demo: running the identity baseline (output = input) through the same decode/encode path:"
-  "$BIN" "$CLIP" --method identity -o "$OUT/identity.mp4" --force
-  echo "demo: identity output written to $OUT/identity.mp4 (not highlight removal: a pass-through baseline)"
+  echo "demo: this build has no trained temporal model embedded (models/temporal.onnx is missing)."
+  echo "demo: running the classical Yang et al. 2010 baseline through the same path instead:"
+  "$BIN/spade-infer" "$CLIP" --method yang2010 -o "$OUT/yang2010.mp4" --force
+  echo "demo: PSNR against the ground truth: input $(psnr "$CLIP"), yang2010 $(psnr "$OUT/yang2010.mp4")"
 fi

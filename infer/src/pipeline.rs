@@ -28,6 +28,7 @@ impl Default for RunOptions {
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Summary {
     pub frames: u64,
+    /// Temporal windows run (0 for frame methods).
     pub windows: u64,
     pub skipped: u64,
     /// Time inside the method (the model), ms.
@@ -128,7 +129,9 @@ pub fn run(
             }
             break;
         }
-        s.windows += 1;
+        if temporal {
+            s.windows += 1;
+        }
         let skip = opts.skip_clean.is_some_and(|t| buf.iter().all(|f| is_clean(f, t)));
         let (outs, hls): (Vec<Frame>, Option<Vec<Frame>>) = if skip {
             s.skipped += fresh as u64;

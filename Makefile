@@ -32,10 +32,12 @@ lint: bootstrap-full
 bench: bootstrap-full
 	$(CARGO) bench -j $(JOBS) --workspace
 
-## make report: tables and charts from cached results (RESULTS=results, DATA=dataset to filter on).
+## make report: evaluate every method on the test split of $(DATASET) (cached in $(RESULTS)) and
+## regenerate docs/results_tables.md, docs/results.csv and docs/plots/.
 RESULTS ?= results
-report:
-	$(CARGO) run --release -j $(JOBS) -p spade-metrics --bin spade-report -- --results $(RESULTS) --by none --format markdown --plots docs/plots
+report: bootstrap-full
+	$(CARGO) build --release -j $(JOBS) -p spade-metrics -p spade-infer
+	DATASET=$(DATASET) RESULTS=$(RESULTS) RUNS=$(RUNS) scripts/results.sh
 
 ## make dataset: render SPADE-mini (DATASET=data/spade-mini): 250 objects x 32 frames, 128x128, 16 spp, with flow.
 ## Measured 0.25 s per frame pair here (idle 2 cores), about 35 minutes; resumable (rerun to continue).

@@ -48,15 +48,24 @@ fn identity_runs_end_to_end_with_default_output_name() {
 }
 
 #[test]
-fn temporal_without_a_trained_model_says_so_and_writes_nothing() {
+fn temporal_runs_the_embedded_default_or_says_plainly_there_is_none() {
     let d = tempfile::tempdir().unwrap();
     let clip = d.path().join("clip.mp4");
     make_clip(&clip, 3);
-    let out = bin().arg(&clip).arg("--temporal").output().unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("no trained temporal model"), "{err}");
-    assert!(!d.path().join("clip_diffuse.mp4").exists());
+    let out = bin().arg(&clip).arg("--temporal").arg("--json").output().unwrap();
+    let produced = d.path().join("clip_diffuse.mp4");
+    if spade_infer::onnx_method::embedded::TEMPORAL.is_some() {
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["frames"], 3);
+        assert!(v["method"].as_str().unwrap().starts_with("temporal@"));
+        assert_eq!(spade_core::video::probe(&produced).unwrap().frames, Some(3));
+    } else {
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("no trained temporal model"), "{err}");
+        assert!(!produced.exists());
+    }
 }
 
 #[test]

@@ -1,0 +1,55 @@
+//! spade-train's command line: errors name the file; fit -> card -> export works on the fixture.
+
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_spade-train"))
+}
+
+#[test]
+fn export_of_a_missing_run_is_a_clear_error() {
+    let d = tempfile::tempdir().unwrap();
+    let out = bin()
+        .arg("export")
+        .arg(d.path().join("nope"))
+        .arg("--out")
+        .arg(d.path().join("m.onnx"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("nope") && err.contains("config.json"), "{err}");
+    assert!(!d.path().join("m.onnx").exists());
+}
+
+#[test]
+fn fit_card_export_on_the_fixture() {
+    let d = tempfile::tempdir().unwrap();
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny");
+    let run = d.path().join("run");
+    let st = bin()
+        .args([
+            "fit", "--arch", "frame", "--epochs", "1", "--steps", "1", "--crop", "32", "--batch", "4", "--width", "8", "-q", "--data",
+        ])
+        .arg(&fixture)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let card = bin().arg("card").arg(&run).output().unwrap();
+    let text = String::from_utf8_lossy(&card.stdout);
+    assert!(
+        text.contains("# frame model card") && text.contains("parameters") && text.contains("epochs.csv"),
+        "{text}"
+    );
+    let st = bin()
+        .arg("export")
+        .arg(&run)
+        .arg("--out")
+        .arg(d.path().join("m.onnx"))
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    assert!(std::fs::metadata(d.path().join("m.onnx")).unwrap().len() > 10_000);
+}

@@ -7,6 +7,7 @@
 //! - [`video`]: any video through the `ffmpeg` program, streamed;
 //! - [`sequence`]: one entry point choosing among them by path;
 //! - [`dataset`]: `manifest.json` / `meta.json` of a SPADE dataset, validated on load;
+//! - [`rng`]: the shared, stable SplitMix64 generator;
 //! - [`atomic`]: outputs that appear under their final name only when complete.
 pub mod atomic;
 pub mod dataset;
@@ -15,6 +16,7 @@ pub mod flow;
 pub mod folder;
 pub mod frame;
 pub mod image_io;
+pub mod rng;
 pub mod sequence;
 pub mod video;
 

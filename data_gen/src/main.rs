@@ -4,7 +4,6 @@
 
 mod plan;
 mod render;
-mod rng;
 
 use clap::{Parser, Subcommand};
 use spade_core::dataset::{Manifest, MaterialClass, MotionBin};

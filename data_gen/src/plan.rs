@@ -1,9 +1,9 @@
 //! Scene planning: (settings, seed, index) -> a complete, explicit scene plan. Blender only
 //! executes plans, so every choice is made (and unit tested) here and saved in meta.json.
 
-use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 use spade_core::dataset::{GtMode, MaterialClass, Split};
+use spade_core::rng::Rng;
 
 /// Everything a run is configured with; recorded in the manifest.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

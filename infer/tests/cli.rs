@@ -126,33 +126,6 @@ fn the_product_binary_does_not_link_libtorch() {
     assert!(!dynamic.contains("onnxruntime"), "{dynamic}");
 }
 
-mod models {
-    use spade_onnx::{Dim, Graph};
-
-    /// A pass-through model that fits the contract: diffuse = input, highlight = its red channel.
-    pub fn identity(temporal: bool, input_name: &str) -> Vec<u8> {
-        let mut g = Graph::new("identity");
-        let dims: Vec<Dim> = if temporal {
-            vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
-        } else {
-            vec![Dim::Param("N"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
-        };
-        let x = g.input(input_name, &dims);
-        let (st, en, ax) = (
-            g.constant_i64(&[0]),
-            g.constant_i64(&[1]),
-            g.constant_i64(&[if temporal { 2 } else { 1 }]),
-        );
-        let h = g.node("Slice", &[&x, &st, &en, &ax], vec![]);
-        let d = g.unary("Identity", &x);
-        let mut hd = dims.clone();
-        hd[if temporal { 2 } else { 1 }] = Dim::Fixed(1);
-        g.output(&d, "diffuse", &dims);
-        g.output(&h, "highlight", &hd);
-        g.to_bytes(&[("stride".into(), "4".into()), ("architecture".into(), "test-identity".into())])
-    }
-}
-
 fn frame_folder(dir: &Path, n: usize, w: usize, h: usize) {
     std::fs::create_dir_all(dir).unwrap();
     for i in 0..n {
@@ -192,8 +165,8 @@ fn onnx_models_run_padded_tiled_and_windowed_without_changing_a_pass_through() {
     let want = folder_frames(&input);
     let frame_model = d.path().join("frame.onnx");
     let temporal_model = d.path().join("temporal.onnx");
-    std::fs::write(&frame_model, models::identity(false, "specular")).unwrap();
-    std::fs::write(&temporal_model, models::identity(true, "specular")).unwrap();
+    std::fs::write(&frame_model, spade_onnx::passthrough_model(false, "specular")).unwrap();
+    std::fs::write(&temporal_model, spade_onnx::passthrough_model(true, "specular")).unwrap();
     let cases: Vec<(&str, Vec<&str>, &Path)> = vec![
         ("frame", vec!["--method", "frame"], &frame_model),
         ("frame_tiled", vec!["--method", "frame", "--tile", "16"], &frame_model),
@@ -284,8 +257,8 @@ fn bad_models_bad_options_and_huge_frames_are_clear_errors_that_write_nothing() 
     let p = d.path();
     frame_folder(&p.join("in"), 2, 16, 16);
     std::fs::write(p.join("garbage.onnx"), b"not a model").unwrap();
-    std::fs::write(p.join("wrong.onnx"), models::identity(false, "x")).unwrap();
-    std::fs::write(p.join("temporal.onnx"), models::identity(true, "specular")).unwrap();
+    std::fs::write(p.join("wrong.onnx"), spade_onnx::passthrough_model(false, "x")).unwrap();
+    std::fs::write(p.join("temporal.onnx"), spade_onnx::passthrough_model(true, "specular")).unwrap();
     let os = |s: &str| std::ffi::OsString::from(s);
     let inp = p.join("in").into_os_string();
     let path = |n: &str| p.join(n).into_os_string();

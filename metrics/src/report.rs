@@ -104,14 +104,8 @@ pub fn bootstrap_mean(values: &[f64]) -> Option<Stat> {
     }
     let n = values.len();
     let mean = values.iter().sum::<f64>() / n as f64;
-    let mut state = 0x5eed_5eed_u64;
-    let mut next = || {
-        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    };
+    let mut rng = spade_core::rng::Rng::new(0x5eed_5eed);
+    let mut next = || rng.next_u64();
     let mut means: Vec<f64> = (0..2000)
         .map(|_| (0..n).map(|_| values[(next() % n as u64) as usize]).sum::<f64>() / n as f64)
         .collect();

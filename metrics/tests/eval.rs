@@ -227,22 +227,6 @@ fn score_json_follows_the_contract() {
     assert_eq!(v["sequence"]["temporal_consistency_vs_target"], 0.0);
 }
 
-/// A pass-through temporal model that fits the contract (diffuse = input).
-fn identity_temporal_model() -> Vec<u8> {
-    use spade_onnx::{Dim, Graph};
-    let mut g = Graph::new("identity");
-    let dims = vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")];
-    let x = g.input("specular", &dims);
-    let (st, en, ax) = (g.constant_i64(&[0]), g.constant_i64(&[1]), g.constant_i64(&[2]));
-    let h = g.node("Slice", &[&x, &st, &en, &ax], vec![]);
-    let d = g.unary("Identity", &x);
-    let mut hd = dims.clone();
-    hd[2] = Dim::Fixed(1);
-    g.output(&d, "diffuse", &dims);
-    g.output(&h, "highlight", &hd);
-    g.to_bytes(&[("stride".into(), "4".into())])
-}
-
 #[test]
 fn eval_runs_model_files_under_their_label_and_window() {
     let d = tempfile::tempdir().unwrap();
@@ -250,7 +234,7 @@ fn eval_runs_model_files_under_their_label_and_window() {
     std::fs::create_dir(&data).unwrap();
     make_dataset(&data);
     let model = d.path().join("m.onnx");
-    std::fs::write(&model, identity_temporal_model()).unwrap();
+    std::fs::write(&model, spade_onnx::passthrough_model(true, "specular")).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
         .args(["eval", "--quiet", "--data"])
         .arg(&data)

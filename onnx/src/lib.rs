@@ -266,3 +266,25 @@ impl Graph {
         model.encode_to_vec()
     }
 }
+
+/// A pass-through model that fits SPADE's model contract: `diffuse` = `input`, `highlight` = its
+/// first channel; stride 4 in its metadata. For tests and smoke checks of the inference path
+/// (any windowing, tiling or padding must give the input back exactly).
+pub fn passthrough_model(temporal: bool, input_name: &str) -> Vec<u8> {
+    let mut g = Graph::new("passthrough");
+    let dims: Vec<Dim> = if temporal {
+        vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
+    } else {
+        vec![Dim::Param("N"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
+    };
+    let channel_axis = if temporal { 2 } else { 1 };
+    let x = g.input(input_name, &dims);
+    let (start, end, axis) = (g.constant_i64(&[0]), g.constant_i64(&[1]), g.constant_i64(&[channel_axis as i64]));
+    let h = g.node("Slice", &[&x, &start, &end, &axis], vec![]);
+    let d = g.unary("Identity", &x);
+    let mut hdims = dims.clone();
+    hdims[channel_axis] = Dim::Fixed(1);
+    g.output(&d, "diffuse", &dims);
+    g.output(&h, "highlight", &hdims);
+    g.to_bytes(&[("stride".into(), "4".into()), ("architecture".into(), "passthrough".into())])
+}

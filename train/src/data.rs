@@ -60,24 +60,18 @@ impl Data {
     }
 }
 
-/// SplitMix64, seeded per epoch so that a resumed run samples what the uninterrupted one would.
-pub struct Rng(u64);
+/// spade-core's SplitMix64 on the training stream, seeded per epoch so that a resumed run samples
+/// what the uninterrupted one would.
+pub struct Rng(spade_core::rng::Rng);
 impl Rng {
     pub fn new(seed: u64) -> Rng {
-        Rng(seed ^ 0xdead_beef_cafe_f00d)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+        Rng(spade_core::rng::Rng::new(seed ^ 0xdead_beef_cafe_f00d))
     }
     pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n.max(1) as u64) as usize
+        self.0.below(n.max(1))
     }
     pub fn f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+        self.0.f32()
     }
 }
 

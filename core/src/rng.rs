@@ -1,5 +1,6 @@
-//! A small, stable PRNG (SplitMix64): plans must be reproducible from (seed, index) forever, so
-//! the generator is ours rather than a crate whose streams may change between versions.
+//! A small, stable PRNG (SplitMix64), the one every SPADE tool uses: scene plans, training batches
+//! and bootstrap intervals must be reproducible from their seed forever, so the generator is ours
+//! rather than a crate whose streams may change between versions.
 
 #[derive(Clone, Debug)]
 pub struct Rng(u64);
@@ -22,6 +23,11 @@ impl Rng {
         z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
         z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1) with 24 bits.
+    pub fn f32(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
     }
 
     /// Uniform in [0, 1).

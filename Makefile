@@ -7,7 +7,7 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: demo test lint bootstrap-infer bootstrap-full build bench report dataset fixture train models
+.PHONY: demo test lint bootstrap-infer bootstrap-full build bench bench-peers report dataset fixture train models
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -28,9 +28,15 @@ lint: bootstrap-full
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets -j $(JOBS) -- -D warnings
 
-## make bench: criterion benchmarks (metrics at 256x256 and 512x512; more as they land).
+## make bench: criterion benchmarks: metrics at 256 and 512; per-frame inference (identity, yang2010,
+## frame, temporal windows 4/8/16) at 128/256/512; video decode/encode; one training step per arch.
 bench: bootstrap-full
 	$(CARGO) bench -j $(JOBS) --workspace
+
+## make bench-peers: the same work by scikit-image, Python onnxruntime (session and an imageio-ffmpeg
+## pipeline) and PyTorch, in one run, as ratios; the sgemm peak; writes docs/performance_tables.md.
+bench-peers: bootstrap-full
+	JOBS=$(JOBS) bash scripts/bench_peers.sh
 
 ## make report: evaluate every method on the test split of $(DATASET) (cached in $(RESULTS)) and
 ## regenerate docs/results_tables.md, docs/results.csv and docs/plots/.

@@ -2,13 +2,15 @@
 # SPADE bootstrap: installs what the tools need, pinned and checked, idempotent.
 #   scripts/bootstrap.sh infer   ffmpeg + ONNX Runtime 1.31.1 (enough for spade-infer)
 #   scripts/bootstrap.sh full    infer + Blender 3.4, libtorch 2.13.0 (for tch 0.26), fonts
+#   scripts/bootstrap.sh peers   full + a Python venv with the tools users would pick instead
+#                                (scikit-image, onnxruntime, imageio-ffmpeg, PyTorch) for make bench-peers
 # Everything that is not a Debian package goes under ${SPADE_DEPS:-$HOME/.cache/spade};
 # the repo gets a `.deps` symlink to it so that cargo (see .cargo/config.toml) finds libtorch
 # without anyone exporting variables.
 set -euo pipefail
 
 TIER="${1:-infer}"
-case "$TIER" in infer|full) ;; *) echo "usage: $0 infer|full" >&2; exit 2;; esac
+case "$TIER" in infer|full|peers) ;; *) echo "usage: $0 infer|full|peers" >&2; exit 2;; esac
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DEPS="${SPADE_DEPS:-$HOME/.cache/spade}"
@@ -114,3 +116,18 @@ if [ ! -f "$ONNX_PY/.ok" ]; then
 fi
 
 log "full tier ready: Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2), libtorch $TORCH_VERSION in $TORCH_DIR"
+
+[ "$TIER" = peers ] || exit 0
+# The peers for make bench-peers: what a user would run instead of SPADE, pinned. PyTorch is the
+# same 2.13.0 wheel libtorch came from, installed whole (with its CUDA wheels, ~4.7 GB) because
+# Python torch will not import without them; only the benchmarks use it.
+PEERS_PY="$DEPS/pypeers"
+PEERS_SPEC="numpy==2.4.6 scikit-image==0.26.0 imageio-ffmpeg==0.8.2 safetensors==0.8.0 $ORT_WHEEL $TORCH_WHEEL"
+if [ "$(cat "$PEERS_PY/.ok" 2>/dev/null)" != "$PEERS_SPEC" ]; then
+  log "setting up $PEERS_PY ($PEERS_SPEC; a few GB the first time)"
+  [ -x "$PEERS_PY/bin/pip" ] || "$PY" -m venv "$PEERS_PY"
+  PIP_ROOT_USER_ACTION=ignore "$PEERS_PY/bin/pip" install -q --disable-pip-version-check \
+    numpy==2.4.6 scikit-image==0.26.0 imageio-ffmpeg==0.8.2 safetensors==0.8.0 "$WHEELS/$ORT_WHEEL" "$WHEELS/$TORCH_WHEEL"
+  echo "$PEERS_SPEC" > "$PEERS_PY/.ok"
+fi
+log "peers ready in $PEERS_PY: $("$PEERS_PY/bin/python" -c 'import torch, onnxruntime, skimage; print("torch", torch.__version__, "onnxruntime", onnxruntime.__version__, "scikit-image", skimage.__version__)')"

@@ -1,7 +1,8 @@
 //! The per-frame path of spade-infer (cargo bench -p spade-infer): the classical baselines, and
-//! a model's padding/tiling/window machinery around ONNX Runtime, at 128, 256 and 512.
+//! a model's padding/tiling/window machinery around ONNX Runtime, at 128, 256 and 512; temporal
+//! windows of 4, 8 and 16.
 //! Model timings use whatever models/*.onnx this build embeds; without them only the baselines run.
-use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use spade_core::Frame;
 use spade_infer::methods::{Method, MethodKind, open_method};
 use spade_infer::pipeline::{RunOptions, run};
@@ -35,20 +36,21 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("per_frame");
     g.sample_size(10);
     for n in [128usize, 256, 512] {
-        let frames: Vec<Frame> = (0..8).map(|i| frame(n, i)).collect();
+        let frames: Vec<Frame> = (0..16).map(|i| frame(n, i)).collect();
         for kind in [MethodKind::Identity, MethodKind::Yang2010, MethodKind::Frame, MethodKind::Temporal] {
             let Ok(mut m) = open_method(kind) else { continue };
-            let windows: &[usize] = if kind == MethodKind::Temporal { &[4, 8] } else { &[1] };
+            let windows: &[usize] = if kind == MethodKind::Temporal { &[4, 8, 16] } else { &[1] };
             for &w in windows {
                 let id = if kind == MethodKind::Temporal {
                     format!("{}_w{w}", kind.name())
                 } else {
                     kind.name().to_string()
                 };
-                // Per 8 frames; divide by 8 for ms per frame.
-                g.bench_with_input(BenchmarkId::new(id, n), &n, |b, _| {
-                    b.iter(|| through_pipeline(m.as_mut(), &frames, w))
-                });
+                // 8 frames per iteration (16 for window 16, so that a whole window runs); criterion
+                // reports frames per second (throughput), i.e. 1000 / ms per frame.
+                let clip = &frames[..w.max(8)];
+                g.throughput(Throughput::Elements(clip.len() as u64));
+                g.bench_with_input(BenchmarkId::new(id, n), &n, |b, _| b.iter(|| through_pipeline(m.as_mut(), clip, w)));
             }
         }
     }

@@ -55,75 +55,230 @@ pub fn ssim(pred: &Frame, target: &Frame, kind: SsimKind) -> Result<f64> {
     if w < win || h < win {
         return Err(MetricError::TooSmall { w, h, win });
     }
-    let weights = kind.weights();
-    let s: f64 = (0..3)
+    let oh = h - win + 1;
+    let (x, y) = (pred.data(), target.data());
+    let (wts, cn) = (kind.weights(), kind.covariance_norm());
+    // Rows of the SSIM map in parallel bands.
+    let band = BAND_ROWS.min(oh.div_ceil(rayon::current_num_threads().max(1)));
+    let total: f64 = (0..oh.div_ceil(band))
         .into_par_iter()
-        .map(|c| channel_ssim(pred, target, c, &weights, kind.covariance_norm()))
+        .map(|b| {
+            let rows = b * band..((b + 1) * band).min(oh);
+            match kind {
+                SsimKind::Uniform7 => band_sum::<7>(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
+                SsimKind::Gaussian11 => band_sum::<11>(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
+            }
+        })
         .sum();
-    Ok(s / 3.0)
+    Ok(total / (3 * (w - win + 1) * oh) as f64)
 }
 
-fn channel_ssim(pred: &Frame, target: &Frame, c: usize, wts: &[f64], cov_norm: f64) -> f64 {
+/// Output rows per parallel task.
+const BAND_ROWS: usize = 32;
+
+/// The SSIM map summed over output rows `rows`, all three channels at once. The interleaved rows
+/// are filtered as they are (a horizontal tap is an offset of 3 values), so every inner loop runs
+/// over contiguous memory with the taps unrolled (WIN is a constant) and vectorises. Per output
+/// row: the weighted vertical sums of the five moments (x, y, xx, yy, xy) straight from the f32
+/// input, then, fused, the weighted horizontal sums and the SSIM formula. All in f64.
+fn band_sum<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &[f64; WIN], cn: f64, rows: std::ops::Range<usize>) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features the function is compiled for (checked above).
+            return unsafe { band_sum_avx2::<WIN>(x, y, w, wts, cn, rows) };
+        }
+    }
+    band_sum_generic::<WIN>(x, y, w, wts, cn, rows)
+}
+
+/// AVX2 + FMA form of [`band_sum_generic`]: the same sums, four f64 lanes per instruction (the
+/// order of additions is the same per lane; FMA rounds once where the generic form rounds twice).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn band_sum_avx2<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &[f64; WIN], cn: f64, rows: std::ops::Range<usize>) -> f64 {
+    use std::arch::x86_64::*;
+    let n = 3 * w;
+    let on = 3 * (w - WIN + 1);
+    // Padded so that the last lane group of the horizontal pass reads zeros, not past the end.
+    let np = n.div_ceil(4) * 4 + 3 * WIN + 4;
+    let mut v = vec![0.0f64; 5 * np];
+    let (c1, c2) = (K1 * K1, K2 * K2);
+    let mut total = 0.0;
+    for o in rows {
+        let xs: [&[f32]; WIN] = std::array::from_fn(|k| &x[(o + k) * n..][..n]);
+        let ys: [&[f32]; WIN] = std::array::from_fn(|k| &y[(o + k) * n..][..n]);
+        let vp = v.as_mut_ptr();
+        let n4 = n / 4 * 4;
+        let mut j = 0;
+        // SAFETY (all raw accesses below): j + 4 <= n4 <= n for the row slices; v has 5 * np
+        // elements and every index is q * np + i with i + 4 <= np.
+        unsafe {
+            while j < n4 {
+                let (mut sx, mut sy, mut sxx, mut syy, mut sxy) = (
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                );
+                for k in 0..WIN {
+                    let wk = _mm256_set1_pd(wts[k]);
+                    let a = _mm256_cvtps_pd(_mm_loadu_ps(xs[k].as_ptr().add(j)));
+                    let b = _mm256_cvtps_pd(_mm_loadu_ps(ys[k].as_ptr().add(j)));
+                    sx = _mm256_fmadd_pd(wk, a, sx);
+                    sy = _mm256_fmadd_pd(wk, b, sy);
+                    sxx = _mm256_fmadd_pd(wk, _mm256_mul_pd(a, a), sxx);
+                    syy = _mm256_fmadd_pd(wk, _mm256_mul_pd(b, b), syy);
+                    sxy = _mm256_fmadd_pd(wk, _mm256_mul_pd(a, b), sxy);
+                }
+                _mm256_storeu_pd(vp.add(j), sx);
+                _mm256_storeu_pd(vp.add(np + j), sy);
+                _mm256_storeu_pd(vp.add(2 * np + j), sxx);
+                _mm256_storeu_pd(vp.add(3 * np + j), syy);
+                _mm256_storeu_pd(vp.add(4 * np + j), sxy);
+                j += 4;
+            }
+        }
+        for j in n4..n {
+            let mut s = [0.0f64; 5];
+            for k in 0..WIN {
+                let (a, b, wk) = (xs[k][j] as f64, ys[k][j] as f64, wts[k]);
+                s[0] += wk * a;
+                s[1] += wk * b;
+                s[2] += wk * (a * a);
+                s[3] += wk * (b * b);
+                s[4] += wk * (a * b);
+            }
+            for (q, sq) in s.into_iter().enumerate() {
+                v[q * np + j] = sq;
+            }
+        }
+        let vp = v.as_ptr();
+        let mut acc = _mm256_setzero_pd();
+        let mut j = 0;
+        // SAFETY: j < on, so j + 3 (WIN - 1) + 4 <= on + 3 WIN + 1 <= np.
+        unsafe {
+            let (c1v, c2v, cnv, two) = (_mm256_set1_pd(c1), _mm256_set1_pd(c2), _mm256_set1_pd(cn), _mm256_set1_pd(2.0));
+            while j < on {
+                let (mut mx, mut my, mut mxx, mut myy, mut mxy) = (
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                    _mm256_setzero_pd(),
+                );
+                for (k, &w) in wts.iter().enumerate() {
+                    let (i, wk) = (j + 3 * k, _mm256_set1_pd(w));
+                    mx = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(i)), mx);
+                    my = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(np + i)), my);
+                    mxx = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(2 * np + i)), mxx);
+                    myy = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(3 * np + i)), myy);
+                    mxy = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(4 * np + i)), mxy);
+                }
+                let sx = _mm256_mul_pd(cnv, _mm256_sub_pd(mxx, _mm256_mul_pd(mx, mx)));
+                let sy = _mm256_mul_pd(cnv, _mm256_sub_pd(myy, _mm256_mul_pd(my, my)));
+                let sxy = _mm256_mul_pd(cnv, _mm256_sub_pd(mxy, _mm256_mul_pd(mx, my)));
+                let num = _mm256_mul_pd(
+                    _mm256_add_pd(_mm256_mul_pd(two, _mm256_mul_pd(mx, my)), c1v),
+                    _mm256_add_pd(_mm256_mul_pd(two, sxy), c2v),
+                );
+                let den = _mm256_mul_pd(
+                    _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(mx, mx), _mm256_mul_pd(my, my)), c1v),
+                    _mm256_add_pd(_mm256_add_pd(sx, sy), c2v),
+                );
+                let r = _mm256_div_pd(num, den);
+                if j + 4 <= on {
+                    acc = _mm256_add_pd(acc, r);
+                } else {
+                    let mut lanes = [0.0f64; 4];
+                    _mm256_storeu_pd(lanes.as_mut_ptr(), r);
+                    total += lanes[..on - j].iter().sum::<f64>();
+                }
+                j += 4;
+            }
+            let mut lanes = [0.0f64; 4];
+            _mm256_storeu_pd(lanes.as_mut_ptr(), acc);
+            total += lanes.iter().sum::<f64>();
+        }
+    }
+    total
+}
+
+#[inline(always)]
+fn band_sum_generic<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &[f64; WIN], cn: f64, rows: std::ops::Range<usize>) -> f64 {
+    let n = 3 * w; // values per interleaved row
+    let on = 3 * (w - WIN + 1); // valid outputs per row
+    let mut v = vec![0.0f64; 5 * n];
+    let (c1, c2) = (K1 * K1, K2 * K2);
+    let mut total = 0.0;
+    for o in rows {
+        // Vertical: weighted sums of the five moments over input rows o .. o + WIN.
+        for j in 0..n {
+            let mut s = [0.0f64; 5];
+            for k in 0..WIN {
+                let (a, b, wk) = (x[(o + k) * n + j] as f64, y[(o + k) * n + j] as f64, wts[k]);
+                s[0] += wk * a;
+                s[1] += wk * b;
+                s[2] += wk * (a * a);
+                s[3] += wk * (b * b);
+                s[4] += wk * (a * b);
+            }
+            for (q, sq) in s.into_iter().enumerate() {
+                v[q * n + j] = sq;
+            }
+        }
+        // Horizontal (tap k of pixel i is value 3 (i + k) + c) and the formula.
+        for j in 0..on {
+            let mut m = [0.0f64; 5];
+            for k in 0..WIN {
+                for (q, mq) in m.iter_mut().enumerate() {
+                    *mq += wts[k] * v[q * n + j + 3 * k];
+                }
+            }
+            let [mx, my, mxx, myy, mxy] = m;
+            let sx = cn * (mxx - mx * mx);
+            let sy = cn * (myy - my * my);
+            let sxy = cn * (mxy - mx * my);
+            total += ((2.0 * mx * my + c1) * (2.0 * sxy + c2)) / ((mx * mx + my * my + c1) * (sx + sy + c2));
+        }
+    }
+    total
+}
+
+/// The straightforward per-channel form (kept as the tests' reference for the banded kernel).
+#[cfg(test)]
+fn ssim_reference(pred: &Frame, target: &Frame, kind: SsimKind) -> f64 {
     let (w, h) = pred.dims();
+    let wts = kind.weights();
     let win = wts.len();
     let (ow, oh) = (w - win + 1, h - win + 1);
-    let x: Vec<f64> = pred.data().iter().skip(c).step_by(3).map(|&v| v as f64).collect();
-    let y: Vec<f64> = target.data().iter().skip(c).step_by(3).map(|&v| v as f64).collect();
-    // Horizontal pass: for each row, window sums of x, y, xx, yy, xy at the ow valid positions.
-    let rows: Vec<[Vec<f64>; 5]> = (0..h)
-        .into_par_iter()
-        .map(|r| {
-            let xr = &x[r * w..(r + 1) * w];
-            let yr = &y[r * w..(r + 1) * w];
-            let mut out: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; ow]);
-            for i in 0..ow {
-                let (mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-                for (k, &wk) in wts.iter().enumerate() {
-                    let (a, b) = (xr[i + k], yr[i + k]);
-                    sx += wk * a;
-                    sy += wk * b;
-                    sxx += wk * a * a;
-                    syy += wk * b * b;
-                    sxy += wk * a * b;
-                }
-                out[0][i] = sx;
-                out[1][i] = sy;
-                out[2][i] = sxx;
-                out[3][i] = syy;
-                out[4][i] = sxy;
-            }
-            out
-        })
-        .collect();
-    let c1 = K1 * K1;
-    let c2 = K2 * K2;
-    // Vertical pass and the SSIM map, summed per output row.
-    let total: f64 = (0..oh)
-        .into_par_iter()
-        .map(|r| {
-            let mut acc = 0.0;
-            for i in 0..ow {
+    let (c1, c2, cn) = (K1 * K1, K2 * K2, kind.covariance_norm());
+    let mut total = 0.0;
+    for c in 0..3 {
+        let px = |i: usize, j: usize| pred.data()[(j * w + i) * 3 + c] as f64;
+        let py = |i: usize, j: usize| target.data()[(j * w + i) * 3 + c] as f64;
+        for oy in 0..oh {
+            for ox in 0..ow {
                 let mut m = [0.0f64; 5];
-                for (k, &wk) in wts.iter().enumerate() {
-                    let row = &rows[r + k];
-                    for q in 0..5 {
-                        m[q] += wk * row[q][i];
+                for (ky, &wy) in wts.iter().enumerate() {
+                    for (kx, &wx) in wts.iter().enumerate() {
+                        let (a, b) = (px(ox + kx, oy + ky), py(ox + kx, oy + ky));
+                        let wk = wy * wx;
+                        m[0] += wk * a;
+                        m[1] += wk * b;
+                        m[2] += wk * a * a;
+                        m[3] += wk * b * b;
+                        m[4] += wk * a * b;
                     }
                 }
                 let [ux, uy, uxx, uyy, uxy] = m;
-                let vx = cov_norm * (uxx - ux * ux);
-                let vy = cov_norm * (uyy - uy * uy);
-                let vxy = cov_norm * (uxy - ux * uy);
-                let a1 = 2.0 * ux * uy + c1;
-                let a2 = 2.0 * vxy + c2;
-                let b1 = ux * ux + uy * uy + c1;
-                let b2 = vx + vy + c2;
-                acc += (a1 * a2) / (b1 * b2);
+                let (vx, vy, vxy) = (cn * (uxx - ux * ux), cn * (uyy - uy * uy), cn * (uxy - ux * uy));
+                total += ((2.0 * ux * uy + c1) * (2.0 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2));
             }
-            acc
-        })
-        .sum();
-    total / (ow * oh) as f64
+        }
+    }
+    total / (3 * ow * oh) as f64
 }
 
 #[cfg(test)]
@@ -152,6 +307,36 @@ mod tests {
         assert!(s.is_finite());
         let black = Frame::new(8, 8);
         assert_eq!(ssim(&black, &black, SsimKind::Uniform7).unwrap(), 1.0);
+    }
+
+    #[test]
+    fn the_banded_kernel_matches_the_direct_double_sum() {
+        // Sizes around the band height and the window, odd widths, one-row outputs.
+        for (w, h) in [(7, 7), (11, 11), (13, 40), (40, 13), (37, 33), (64, 70), (9, 100)] {
+            let mut a = Frame::new(w, h);
+            let mut b = Frame::new(w, h);
+            let mut rng = spade_core::rng::Rng::new((w * 1000 + h) as u64);
+            for v in a.data_mut() {
+                *v = rng.f32();
+            }
+            for (v, u) in b.data_mut().iter_mut().zip(a.data()) {
+                *v = (u + 0.2 * rng.f32() - 0.1).clamp(0.0, 1.0);
+            }
+            for k in [SsimKind::Uniform7, SsimKind::Gaussian11] {
+                if w < k.window() || h < k.window() {
+                    continue;
+                }
+                let (fast, slow) = (ssim(&a, &b, k).unwrap(), ssim_reference(&a, &b, k));
+                assert!((fast - slow).abs() < 1e-12, "{w}x{h} {k:?}: {fast} vs {slow}");
+                // The portable path (taken on CPUs without AVX2/FMA) agrees too.
+                let (wts, cn, oh) = (k.weights(), k.covariance_norm(), h - k.window() + 1);
+                let generic = match k {
+                    SsimKind::Uniform7 => band_sum_generic::<7>(a.data(), b.data(), w, wts.as_slice().try_into().unwrap(), cn, 0..oh),
+                    SsimKind::Gaussian11 => band_sum_generic::<11>(a.data(), b.data(), w, wts.as_slice().try_into().unwrap(), cn, 0..oh),
+                } / (3 * (w - k.window() + 1) * oh) as f64;
+                assert!((generic - slow).abs() < 1e-12, "{w}x{h} {k:?} generic: {generic} vs {slow}");
+            }
+        }
     }
 
     #[test]

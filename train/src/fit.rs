@@ -57,6 +57,12 @@ pub struct FitConfig {
     /// VGG16 weights for the perceptual term (None: the term is off).
     #[serde(default)]
     pub vgg_weights: Option<PathBuf>,
+    /// Warm start: a checkpoint (safetensors) whose variables of the same name and shape are
+    /// loaded before training; variables it lacks (the LSTM, when starting a temporal model from a
+    /// frame model) keep their initialisation, with the LSTM's cell input gate zeroed so that the
+    /// network starts exactly as the checkpoint's.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 impl FitConfig {
@@ -79,6 +85,7 @@ impl FitConfig {
             loss: LossWeights::default(),
             mask_threshold: 0.1,
             vgg_weights: None,
+            init: None,
         }
     }
 }
@@ -303,6 +310,9 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
         if cfg.vgg_weights.is_none() {
             eprintln!("spade-train: no --vgg-weights given: the perceptual loss is off for this run");
         }
+        if let Some(init) = &cfg.init {
+            warm_start(&mut vs, &model, init)?;
+        }
         write_json(&cfg_path, &cfg)?;
         let mut csv = std::fs::File::create(dir.join("epochs.csv"))?;
         writeln!(
@@ -418,6 +428,37 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     }
     let _ = t_run;
     Ok(state)
+}
+
+/// Load the variables of `init` that exist in `vs` (same names, same shapes: a mismatch is an error
+/// naming the file). Variables `init` lacks must all belong to the LSTM; its cell-input (g) gate
+/// rows are then zeroed, so the cell state, and with it the LSTM's residual output, is exactly 0 and
+/// the warm-started temporal network computes what the checkpoint's frame network computed. The g
+/// rows still receive gradients (dL/dc = dL/dh * o), so the LSTM starts learning at the first step.
+pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow::Result<()> {
+    let missing = vs
+        .load_partial(init)
+        .map_err(|e| anyhow::anyhow!("--init {}: {e}", init.display()))?;
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let stray: Vec<&String> = missing.iter().filter(|n| !n.starts_with("lstm.")).collect();
+    anyhow::ensure!(
+        stray.is_empty(),
+        "--init {}: the checkpoint lacks {} variables of this architecture ({}): not a checkpoint of this network at this width",
+        init.display(),
+        stray.len(),
+        stray.iter().take(3).map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
+    );
+    if let Some(l) = &model.lstm {
+        let h = l.hidden;
+        tch::no_grad(|| {
+            for w in &l.weights {
+                let _ = w.narrow(0, 2 * h, h).shallow_clone().zero_();
+            }
+        });
+    }
+    Ok(())
 }
 
 /// Load a run's model from its best (else last) checkpoint.

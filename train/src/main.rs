@@ -48,6 +48,19 @@ enum Cmd {
         /// VGG16 weights (safetensors) for the perceptual loss; without it the term is off.
         #[arg(long)]
         vgg_weights: Option<PathBuf>,
+        /// Warm start from a checkpoint (e.g. RUN/best.safetensors of a frame run): variables of the
+        /// same name are loaded; a temporal model's LSTM starts with a zero residual.
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// Weight of the highlight-attention L1 term.
+        #[arg(long, default_value_t = 0.5)]
+        highlight_weight: f64,
+        /// Weight of the mask BCE term.
+        #[arg(long, default_value_t = 0.2)]
+        mask_weight: f64,
+        /// Weight of the temporal-consistency term (temporal and temporal-nolstm).
+        #[arg(long, default_value_t = 0.5)]
+        temporal_weight: f64,
         #[arg(long)]
         resume: bool,
         #[arg(long, short)]
@@ -80,6 +93,10 @@ fn main() -> ExitCode {
             lr,
             clip_grad_norm,
             vgg_weights,
+            init,
+            highlight_weight,
+            mask_weight,
+            temporal_weight,
             resume,
             quiet,
         } => (|| {
@@ -99,6 +116,20 @@ fn main() -> ExitCode {
             cfg.model.hfe_width = (width / 2).max(2);
             cfg.lr = lr;
             cfg.clip_grad_norm = clip_grad_norm;
+            for (name, w) in [
+                ("--highlight-weight", highlight_weight),
+                ("--mask-weight", mask_weight),
+                ("--temporal-weight", temporal_weight),
+            ] {
+                anyhow::ensure!(w.is_finite() && w >= 0.0, "{name} {w}: a loss weight must be finite and >= 0");
+            }
+            cfg.loss.highlight_l1 = highlight_weight;
+            cfg.loss.mask_bce = mask_weight;
+            cfg.loss.temporal = temporal_weight;
+            if let Some(i) = &init {
+                anyhow::ensure!(i.is_file(), "--init {}: no such checkpoint file", i.display());
+            }
+            cfg.init = init;
             let s = fit(&out, cfg, resume, quiet)?;
             eprintln!(
                 "spade-train: {} epochs in {:.0} s, best epoch {} (val {:.2}){}; checkpoints in {}",
@@ -140,6 +171,12 @@ fn main() -> ExitCode {
                 state.seconds,
                 cfg.threads
             );
+            if let Some(i) = &cfg.init {
+                println!(
+                    "- warm start: initialised from `{}` (the epochs and wall time above are this run's own, on top of that checkpoint's)",
+                    i.display()
+                );
+            }
             println!("- settings: `{}`\n", serde_json::to_string(&cfg)?);
             println!("## Epochs (epochs.csv)\n\n```\n{}```", csv);
             Ok(())

@@ -183,3 +183,48 @@ fn vgg_weights_switch_the_perceptual_term_on_and_bad_files_are_named() {
     let err = fit(&d.path().join("run2"), c, false, true).unwrap_err().to_string();
     assert!(err.contains("bad.safetensors") && err.contains("features.2.bias"), "{err}");
 }
+
+#[test]
+fn a_temporal_model_warm_started_from_a_frame_checkpoint_computes_the_frame_model_then_learns() {
+    let d = tempfile::tempdir().unwrap();
+    tch::manual_seed(5);
+    let fvs = nn::VarStore::new(Device::Cpu);
+    let fc = cfg(Arch::Frame);
+    let frame = Remover::new(&fvs.root(), &fc.model);
+    let ckpt = d.path().join("frame.safetensors");
+    fvs.save(&ckpt).unwrap();
+    let (sp, df) = batch(Arch::Temporal, 3);
+    let s = sp.size();
+    let frame_out = frame
+        .forward(&sp.reshape([s[0] * s[1], s[2], s[3], s[4]]))
+        .diffuse
+        .reshape(s.as_slice());
+    for arch in [Arch::Temporal, Arch::TemporalNolstm] {
+        tch::manual_seed(6);
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let c = cfg(arch);
+        let m = Remover::new(&vs.root(), &c.model);
+        let before = (m.forward(&sp).diffuse - &frame_out).abs().max().double_value(&[]);
+        assert!(
+            before > 1e-3,
+            "{}: a fresh model should differ from the checkpoint ({before})",
+            arch.name()
+        );
+        spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap();
+        let diff = (m.forward(&sp).diffuse - &frame_out).abs().max().double_value(&[]);
+        assert!(diff < 1e-6, "{}: warm start differs from the frame model by {diff}", arch.name());
+        // The LSTM's zeroed gate still gets a gradient, so it can learn from the first step.
+        if let Some(l) = &m.lstm {
+            losses(&m, &c, &sp, &df).total.backward();
+            let g: f64 = l.weights.iter().map(|w| w.grad().abs().sum(Kind::Float).double_value(&[])).sum();
+            assert!(g > 0.0, "the warm-started LSTM receives no gradient");
+        }
+    }
+    // A checkpoint of another width is refused, naming the file.
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let mut c = cfg(Arch::Temporal);
+    c.model.width = 12;
+    let m = Remover::new(&vs.root(), &c.model);
+    let e = spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap_err().to_string();
+    assert!(e.contains("frame.safetensors"), "{e}");
+}

@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# make bench-peers: SPADE against the tools a user would pick instead, in one run, on this machine.
+#   metrics     spade-metrics vs scikit-image (PSNR, SSIM both forms; equal values required)
+#   session     spade-infer's ONNX Runtime session vs Python onnxruntime (same file, input, threads)
+#   end to end  spade-infer CLI vs imageio-ffmpeg + numpy + onnxruntime (decode, model, encode)
+#   training    a tch step vs the same PyTorch step (same network, weights, batch, threads)
+#   the limit   sgemm peak (libtorch MKL) and the achieved fraction during inference
+# Results: out/bench-peers/*.json and docs/performance_tables.md (generated). THREADS (default 2)
+# is the thread count for inference; training steps use 1 thread, as make train does.
+set -euo pipefail
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$REPO"
+JOBS="${JOBS:-2}"
+THREADS="${THREADS:-2}"
+REPS="${REPS:-3}"
+OUT="${OUT:-out/bench-peers}"
+bash scripts/bootstrap.sh peers
+PY="${SPADE_DEPS:-$HOME/.cache/spade}/pypeers/bin/python"
+mkdir -p "$OUT"
+log() { echo "bench-peers: $*" >&2; }
+
+cargo build --release -j "$JOBS" -p spade-infer
+cargo bench -j "$JOBS" --no-run -p spade-metrics -p spade-infer -p spade-train 2>/dev/null || true
+
+log "metrics: spade-metrics vs scikit-image"
+cargo bench -q -j "$JOBS" -p spade-metrics --bench peers -- "$OUT" 20
+"$PY" scripts/peers/metrics.py "$OUT" 20
+
+log "session: spade-infer vs Python onnxruntime ($THREADS threads)"
+cargo bench -q -j "$JOBS" -p spade-infer --bench peers -- "$OUT" "$THREADS" 10
+"$PY" scripts/peers/ort_session.py "$OUT"
+
+log "end to end: spade-infer vs imageio-ffmpeg + numpy + onnxruntime"
+[ -f "$OUT/demo512.mp4" ] || ffmpeg -loglevel error -y -i assets/demo/input.mp4 -vf scale=512:512:flags=bicubic \
+  -c:v libx264 -preset medium -crf 18 -pix_fmt yuv420p "$OUT/demo512.mp4"
+E2E="$OUT/e2e.jsonl"
+: > "$E2E"
+for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temporal 256 assets/demo/input.mp4"; do
+  set -- $spec
+  model=$1 size=$2 clip=$3
+  for rep in $(seq "$REPS"); do
+    # Alternate the two so that drifting machine load hits both alike.
+    if [ "$model" = temporal ]; then extra=(--temporal --window 8 --overlap 0); else extra=(); fi
+    t0=$(date +%s.%N)
+    target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" --threads "$THREADS" \
+      "${extra[@]}" --force --quiet --json > "$OUT/rs.json"
+    t1=$(date +%s.%N)
+    "$PY" scripts/peers/ort_pipeline.py "$clip" "$OUT/py_$model.mp4" "models/$model.onnx" "$THREADS" 8 > "$OUT/py.json"
+    t2=$(date +%s.%N)
+    "$PY" - "$OUT/rs.json" "$OUT/py.json" "$t0" "$t1" "$t2" "$model" "$size" "$rep" >> "$E2E" <<'PYEOF'
+import json, sys
+rs, py = json.load(open(sys.argv[1])), json.load(open(sys.argv[2]))
+t0, t1, t2 = map(float, sys.argv[3:6])
+print(json.dumps({"model": sys.argv[6], "size": int(sys.argv[7]), "rep": int(sys.argv[8]), "frames": rs["frames"],
+                  "rust_wall_s": t1 - t0, "python_wall_s": t2 - t1,
+                  "rust_model_ms_per_frame": rs["model_ms_per_frame"], "python_model_ms_per_frame": py["model_ms_per_frame"]}))
+PYEOF
+    tail -1 "$E2E" >&2
+  done
+done
+
+log "training step: tch vs PyTorch (1 thread), and the sgemm peak"
+cargo bench -q -j "$JOBS" -p spade-train --bench peers -- "$OUT" 1 10
+"$PY" scripts/peers/torch_step.py "$OUT" 1 10
+
+"$PY" scripts/peers/report.py "$OUT" > docs/performance_tables.md
+log "wrote docs/performance_tables.md"

@@ -34,6 +34,7 @@ log "end to end: spade-infer vs imageio-ffmpeg + numpy + onnxruntime"
 [ -f "$OUT/demo512.mp4" ] || ffmpeg -loglevel error -y -i assets/demo/input.mp4 -vf scale=512:512:flags=bicubic \
   -c:v libx264 -preset medium -crf 18 -pix_fmt yuv420p "$OUT/demo512.mp4"
 E2E="$OUT/e2e.jsonl"
+# spade-infer runs twice per repetition: ONNX Runtime's intra-op threads spinning, and not.
 : > "$E2E"
 for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temporal 256 assets/demo/input.mp4"; do
   set -- $spec
@@ -42,17 +43,20 @@ for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temp
     # Alternate the two so that drifting machine load hits both alike.
     if [ "$model" = temporal ]; then extra=(--temporal --window 8 --overlap 0); else extra=(); fi
     t0=$(date +%s.%N)
-    target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" --threads "$THREADS" \
+    SPADE_ORT_SPINNING=1 target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" --threads "$THREADS" \
       "${extra[@]}" --force --quiet --json > "$OUT/rs.json"
     t1=$(date +%s.%N)
+    SPADE_ORT_SPINNING=0 target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" --threads "$THREADS" \
+      "${extra[@]}" --force --quiet --json > "$OUT/rs_alt.json"
+    t1b=$(date +%s.%N)
     "$PY" scripts/peers/ort_pipeline.py "$clip" "$OUT/py_$model.mp4" "models/$model.onnx" "$THREADS" 8 > "$OUT/py.json"
     t2=$(date +%s.%N)
-    "$PY" - "$OUT/rs.json" "$OUT/py.json" "$t0" "$t1" "$t2" "$model" "$size" "$rep" >> "$E2E" <<'PYEOF'
+    "$PY" - "$OUT/rs.json" "$OUT/py.json" "$t0" "$t1" "$t1b" "$t2" "$model" "$size" "$rep" >> "$E2E" <<'PYEOF'
 import json, sys
 rs, py = json.load(open(sys.argv[1])), json.load(open(sys.argv[2]))
-t0, t1, t2 = map(float, sys.argv[3:6])
-print(json.dumps({"model": sys.argv[6], "size": int(sys.argv[7]), "rep": int(sys.argv[8]), "frames": rs["frames"],
-                  "rust_wall_s": t1 - t0, "python_wall_s": t2 - t1,
+t0, t1, t1b, t2 = map(float, sys.argv[3:7])
+print(json.dumps({"model": sys.argv[7], "size": int(sys.argv[8]), "rep": int(sys.argv[9]), "frames": rs["frames"],
+                  "rust_wall_s": t1 - t0, "rust_nospin_wall_s": t1b - t1, "python_wall_s": t2 - t1b,
                   "rust_model_ms_per_frame": rs["model_ms_per_frame"], "python_model_ms_per_frame": py["model_ms_per_frame"]}))
 PYEOF
     tail -1 "$E2E" >&2

@@ -21,6 +21,13 @@ pub enum ModelError {
     Run { what: String, msg: String },
 }
 
+/// Whether ONNX Runtime's intra-op threads spin between calls: `SPADE_ORT_SPINNING=0|1`, default
+/// ONNX Runtime's own (on). Spinning threads burn the cores ffmpeg's decoder and encoder need
+/// between model calls (docs/performance.md measures both).
+pub fn spinning() -> bool {
+    std::env::var("SPADE_ORT_SPINNING").map(|v| v.trim() != "0").unwrap_or(true)
+}
+
 pub struct OnnxModel {
     what: String,
     session: Session,
@@ -44,13 +51,16 @@ impl OnnxModel {
             what: what.into(),
             msg: e.to_string(),
         };
+        let builder_err = |e: ort::Error<ort::session::builder::SessionBuilder>| ModelError::Load {
+            what: what.into(),
+            msg: e.to_string(),
+        };
         let session = Session::builder(env)
             .map_err(load)?
             .with_intra_threads(threads)
-            .map_err(|e| ModelError::Load {
-                what: what.into(),
-                msg: e.to_string(),
-            })?
+            .map_err(builder_err)?
+            .with_intra_op_spinning(spinning())
+            .map_err(builder_err)?
             .commit_from_memory(bytes)
             .map_err(load)?;
         let contract = |msg: String| ModelError::Contract { what: what.into(), msg };

@@ -31,8 +31,27 @@ def main():
             s.run(["diffuse"], {"specular": x})
             ms.append((time.perf_counter() - t0) * 1e3)
         ms.sort()
+        # What ONNX Runtime's graph optimisation buys on this model (both sides use the default, ALL).
+        levels = {}
+        for lname, level in [("disabled", ort.GraphOptimizationLevel.ORT_DISABLE_ALL),
+                             ("basic", ort.GraphOptimizationLevel.ORT_ENABLE_BASIC),
+                             ("extended", ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED),
+                             ("all", ort.GraphOptimizationLevel.ORT_ENABLE_ALL)]:
+            so2 = ort.SessionOptions()
+            so2.intra_op_num_threads = r["threads"]
+            so2.graph_optimization_level = level
+            s2 = ort.InferenceSession(r["file"], so2, providers=["CPUExecutionProvider"])
+            s2.run(["diffuse"], {"specular": x})
+            t = []
+            for _ in range(max(3, r["reps"] // 2)):
+                t0 = time.perf_counter()
+                s2.run(["diffuse"], {"specular": x})
+                t.append((time.perf_counter() - t0) * 1e3)
+            t.sort()
+            levels[lname] = t[len(t) // 2]
         out.append({**r, "ms_median": ms[len(ms) // 2], "ms_min": ms[0], "load_ms": load_ms,
-                    "max_abs_diff_vs_rust": diff, "onnxruntime_version": ort.__version__})
+                    "max_abs_diff_vs_rust": diff, "onnxruntime_version": ort.__version__,
+                    "graph_optimisation_ms": levels})
         print(f"python onnxruntime session {tag}: {ms[len(ms) // 2]:.1f} ms per call; output vs spade-infer {diff:.2e}", file=sys.stderr)
     json.dump(out, open(f"{d}/ort_python.json", "w"), indent=2)
 

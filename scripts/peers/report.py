@@ -30,21 +30,30 @@ print("|---|---|---|---|---|---|---|")
 for a, b in zip(sr, sp):
     print(f"| {a['model']} | {'x'.join(map(str, a['shape']))} | {a['threads']} | {a['ms_median']:.1f} | {b['ms_median']:.1f} | {b['ms_median'] / a['ms_median']:.2f}x | {b['max_abs_diff_vs_rust']:.1e} |")
 
+print("\nONNX Runtime graph optimisation level, Python session, median ms per call (both sides run at the default, all):\n")
+print("| model | input | disabled | basic | extended | all |")
+print("|---|---|---|---|---|---|")
+for b in sp:
+    g = b["graph_optimisation_ms"]
+    print(f"| {b['model']} | {'x'.join(map(str, b['shape']))} | {g['disabled']:.1f} | {g['basic']:.1f} | {g['extended']:.1f} | {g['all']:.1f} |")
+
 rows = [json.loads(l) for l in open(os.path.join(d, "e2e.jsonl"))]
 print("\n## End to end (decode, model, encode H.264 CRF 18): spade-infer CLI vs imageio-ffmpeg + numpy + onnxruntime\n")
 print("Wall time of the whole command (process start, model load, 60 frames), median of the alternating runs.\n")
-print("| model | size | SPADE s | Python s | speed-up | SPADE model ms/frame | Python model ms/frame | SPADE time outside the model / model time |")
-print("|---|---|---|---|---|---|---|---|")
+print("SPADE runs twice per repetition: ONNX Runtime's intra-op threads spinning (ONNX Runtime's default, and Python's) and not (`SPADE_ORT_SPINNING=0`).\n")
+print("| model | size | SPADE s (spinning) | SPADE s (no spinning) | Python s | speed-up (spinning / no spinning) | SPADE model ms/frame | Python model ms/frame | SPADE time outside the model / model time |")
+print("|---|---|---|---|---|---|---|---|---|")
 for key in dict.fromkeys((r["model"], r["size"]) for r in rows):
     rs = [r for r in rows if (r["model"], r["size"]) == key]
     med = lambda k: statistics.median(r[k] for r in rs)
-    rw, pw, rm, pm = med("rust_wall_s"), med("python_wall_s"), med("rust_model_ms_per_frame"), med("python_model_ms_per_frame")
+    rw, nw, pw = med("rust_wall_s"), med("rust_nospin_wall_s"), med("python_wall_s")
+    rm, pm = med("rust_model_ms_per_frame"), med("python_model_ms_per_frame")
     model_s = rm * rs[0]["frames"] / 1e3
-    print(f"| {key[0]} | {key[1]}x{key[1]} | {rw:.2f} | {pw:.2f} | {pw / rw:.2f}x | {rm:.1f} | {pm:.1f} | {100 * (rw - model_s) / model_s:.0f}% |")
+    print(f"| {key[0]} | {key[1]}x{key[1]} | {rw:.2f} | {nw:.2f} | {pw:.2f} | {pw / rw:.2f}x / {pw / nw:.2f}x | {rm:.1f} | {pm:.1f} | {100 * (rw - model_s) / model_s:.0f}% |")
 
 tr, tp = load("tch.json"), load("torch.json")
 print(f"\n## One training step: tch vs PyTorch {tp['torch_version']} in Python (median ms of 10, 1 thread)\n")
-print("Batch as `make train`: 16 frames of 64x64 (temporal: 2 windows of 8). Same initial weights (the PyTorch network loads tch's), same batch, same loss, Adam.\n")
+print("Batch as `make train`: 16 frames of 64x64 (temporal: 4 windows of 4). Same initial weights (the PyTorch network loads tch's), same batch, same loss, Adam.\n")
 print("| architecture | parameters | tch ms | PyTorch ms | speed-up | max abs forward difference | loss tch / PyTorch |")
 print("|---|---|---|---|---|---|---|")
 for arch in ["frame", "temporal"]:

@@ -7,9 +7,9 @@ use tch::Tensor;
 
 pub const CROP: usize = 64;
 pub const BATCH: usize = 16;
-pub const WINDOW: usize = 8;
+pub const WINDOW: usize = 4;
 
-/// The settings `make train` uses (crop 64, 16 frames per batch; temporal: 2 windows of 8).
+/// The settings `make train` uses (crop 64, 16 frames per batch; temporal: 4 windows of 4).
 pub fn config(arch: Arch) -> FitConfig {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny");
     let mut c = FitConfig::new(arch, &root);
@@ -19,7 +19,7 @@ pub fn config(arch: Arch) -> FitConfig {
     c
 }
 
-/// (specular, diffuse, shape) of one batch: [16,3,64,64] or [2,8,3,64,64].
+/// (specular, diffuse, shape) of one batch: [16,3,64,64] or [4,4,3,64,64].
 pub fn batch(cfg: &FitConfig) -> (Tensor, Tensor, Vec<i64>) {
     let data = Data::load(&cfg.data).expect("fixtures/tiny");
     let temporal = cfg.model.arch.is_temporal();

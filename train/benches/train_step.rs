@@ -1,5 +1,5 @@
 //! One optimiser step (forward, losses, backward, Adam) of each architecture at the `make train`
-//! batch (16 frames of 64x64; temporal: 2 windows of 8), one libtorch thread.
+//! stage-2 batch (16 frames of 64x64; temporal: 4 windows of 4), one libtorch thread.
 mod common;
 use criterion::{Criterion, criterion_group, criterion_main};
 use spade_train::fit::losses;

@@ -260,12 +260,28 @@ pub fn write_plots(dir: &Path, seqs: &[SequenceRecord], frames: &[(String, Frame
                 .y_desc("PSNR (dB)")
                 .label_style(("sans-serif", 14))
                 .draw()?;
+            // Labels placed greedily so that methods with nearly equal cost and quality (the
+            // temporal windows) do not print over each other: a label moves up or down by whole
+            // label heights until its box is clear of those already placed.
+            let line = ((y1 + 1.0) - (y0 - 1.0)) * 20.0 / H as f64; // one label height in dB
+            let lx = |x: f64, chars: usize| {
+                let span = (x1 * 3.0).ln() - (x0 / 3.0).ln();
+                (x.ln(), x.ln() + span * (chars as f64 * 8.0) / (W as f64 - 90.0))
+            };
+            let mut placed: Vec<(f64, f64, f64)> = Vec::new(); // (x from, x to, y) of placed labels
             for (i, (name, x, y)) in pts.iter().enumerate() {
                 let c = colour(i);
                 chart.draw_series(std::iter::once(Circle::new((*x, *y), 6, c.filled())))?;
+                let (a, b) = lx(*x, name.chars().count());
+                let ly = [1.0f64, -1.0, 2.0, -2.0, 3.0, -3.0, 4.0, -4.0]
+                    .iter()
+                    .map(|&k| *y + 0.3 * k.signum() + (k.abs() - 1.0) * line * k.signum())
+                    .find(|ly| placed.iter().all(|&(pa, pb, py)| (py - ly).abs() >= line || pb < a || b < pa))
+                    .unwrap_or(*y + 0.3);
+                placed.push((a, b, ly));
                 chart.draw_series(std::iter::once(Text::new(
                     name.clone(),
-                    (*x, *y + 0.3),
+                    (*x, ly),
                     ("sans-serif", 15).into_font().color(&c),
                 )))?;
             }

@@ -56,13 +56,19 @@ fn main() {
             std::fs::write(out.join(format!("{name}_{n}.f32")), bytes).unwrap();
         }
         let mut row = serde_json::Map::new();
-        for (name, (v, ms)) in [
-            ("psnr", time_ms(reps, || psnr(&a, &b).unwrap())),
-            ("ssim_uniform7", time_ms(reps, || ssim(&a, &b, SsimKind::Uniform7).unwrap())),
-            ("ssim_gaussian11", time_ms(reps, || ssim(&a, &b, SsimKind::Gaussian11).unwrap())),
-        ] {
-            eprintln!("spade-metrics {name} {n}x{n}: {v:.8} in {ms:.3} ms (median of {reps})");
-            row.insert(name.into(), serde_json::json!({"value": v, "ms": ms}));
+        // Also on one thread: scikit-image uses one, so this is the per-core comparison.
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        type Metric<'a> = Box<dyn Fn() -> f64 + Sync + 'a>;
+        let metrics: [(&str, Metric); 3] = [
+            ("psnr", Box::new(|| psnr(&a, &b).unwrap())),
+            ("ssim_uniform7", Box::new(|| ssim(&a, &b, SsimKind::Uniform7).unwrap())),
+            ("ssim_gaussian11", Box::new(|| ssim(&a, &b, SsimKind::Gaussian11).unwrap())),
+        ];
+        for (name, f) in &metrics {
+            let (v, ms) = time_ms(reps, f);
+            let (_, ms1) = one.install(|| time_ms(reps, f));
+            eprintln!("spade-metrics {name} {n}x{n}: {v:.8} in {ms:.3} ms ({ms1:.3} ms on one thread; median of {reps})");
+            row.insert((*name).into(), serde_json::json!({"value": v, "ms": ms, "ms_one_thread": ms1}));
         }
         row.insert("threads".into(), serde_json::json!(rayon::current_num_threads()));
         report.insert(n.to_string(), serde_json::Value::Object(row));

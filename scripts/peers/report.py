@@ -15,13 +15,13 @@ print(f"Machine: {cpu}, {os.cpu_count()} cores; commit {commit}. Ratios > 1 mean
 
 mr, mp = load("metrics_rust.json"), load("metrics_python.json")
 print(f"## Metrics: spade-metrics vs scikit-image {mp['scikit_image_version']} (median ms of 20 calls)\n")
-print("| size | metric | SPADE value | scikit-image value | abs difference | SPADE ms | scikit-image ms | speed-up |")
-print("|---|---|---|---|---|---|---|---|")
+print("| size | metric | SPADE value | scikit-image value | abs difference | SPADE ms (all cores) | SPADE ms (1 thread) | scikit-image ms | speed-up (all cores / 1 thread) |")
+print("|---|---|---|---|---|---|---|---|---|")
 for n in ["256", "512"]:
     for m in ["psnr", "ssim_uniform7", "ssim_gaussian11"]:
         a, b = mr[n][m], mp[n][m]
-        print(f"| {n}x{n} | {m} | {a['value']:.8f} | {b['value']:.8f} | {abs(a['value'] - b['value']):.1e} | {a['ms']:.2f} | {b['ms']:.2f} | {b['ms'] / a['ms']:.1f}x |")
-print(f"\nSPADE ran on {mr['512']['threads']} threads (rayon); scikit-image on one (it has no threads for these).\n")
+        print(f"| {n}x{n} | {m} | {a['value']:.8f} | {b['value']:.8f} | {abs(a['value'] - b['value']):.1e} | {a['ms']:.2f} | {a['ms_one_thread']:.2f} | {b['ms']:.2f} | {b['ms'] / a['ms']:.1f}x / {b['ms'] / a['ms_one_thread']:.1f}x |")
+print(f"\nSPADE on {mr['512']['threads']} threads (rayon) and on one; scikit-image uses one thread for these.\n")
 
 sr, sp = load("ort_rust.json"), load("ort_python.json")
 print("## Model inference, session only: spade-infer vs Python onnxruntime (median ms per call of 10)\n")

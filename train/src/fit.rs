@@ -63,6 +63,10 @@ pub struct FitConfig {
     /// network starts exactly as the checkpoint's.
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// Train only the variables whose names start with one of these prefixes (e.g. `lstm.`);
+    /// the others stay as loaded (frozen). Empty: train everything.
+    #[serde(default)]
+    pub train_only: Vec<String>,
 }
 
 impl FitConfig {
@@ -86,6 +90,7 @@ impl FitConfig {
             mask_threshold: 0.1,
             vgg_weights: None,
             init: None,
+            train_only: Vec::new(),
         }
     }
 }
@@ -320,6 +325,9 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
             "epoch,lr,train_loss,l1,highlight_l1,mask_bce,temporal,val_psnr,seconds,data_ms_per_step,step_ms"
         )?;
     }
+    if !cfg.train_only.is_empty() {
+        freeze_except(&vs, &cfg.train_only)?;
+    }
     let vgg = cfg.vgg_weights.as_deref().map(crate::vgg::Vgg16::load).transpose()?;
     let mut opt = nn::Adam {
         beta1: 0.9,
@@ -428,6 +436,25 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     }
     let _ = t_run;
     Ok(state)
+}
+
+/// Stop gradients for every variable whose name starts with none of `prefixes`; Adam then leaves
+/// those untouched (no gradient, no step, no weight decay). An empty match is an error.
+pub fn freeze_except(vs: &nn::VarStore, prefixes: &[String]) -> anyhow::Result<usize> {
+    let mut trained = 0;
+    for (name, v) in vs.variables() {
+        if prefixes.iter().any(|p| name.starts_with(p.as_str())) {
+            trained += v.numel();
+        } else {
+            let _ = v.set_requires_grad(false);
+        }
+    }
+    anyhow::ensure!(
+        trained > 0,
+        "--train-only {}: no variable of this architecture has that prefix",
+        prefixes.join(",")
+    );
+    Ok(trained)
 }
 
 /// Load the variables of `init` that exist in `vs` (same names, same shapes: a mismatch is an error

@@ -52,6 +52,10 @@ enum Cmd {
         /// same name are loaded; a temporal model's LSTM starts with a zero residual.
         #[arg(long)]
         init: Option<PathBuf>,
+        /// Train only variables whose names start with one of these prefixes (comma-separated,
+        /// e.g. `lstm.`); the rest stay as loaded by --init.
+        #[arg(long, value_delimiter = ',')]
+        train_only: Vec<String>,
         /// Weight of the highlight-attention L1 term.
         #[arg(long, default_value_t = 0.5)]
         highlight_weight: f64,
@@ -94,6 +98,7 @@ fn main() -> ExitCode {
             clip_grad_norm,
             vgg_weights,
             init,
+            train_only,
             highlight_weight,
             mask_weight,
             temporal_weight,
@@ -130,6 +135,7 @@ fn main() -> ExitCode {
                 anyhow::ensure!(i.is_file(), "--init {}: no such checkpoint file", i.display());
             }
             cfg.init = init;
+            cfg.train_only = train_only;
             let s = fit(&out, cfg, resume, quiet)?;
             eprintln!(
                 "spade-train: {} epochs in {:.0} s, best epoch {} (val {:.2}){}; checkpoints in {}",
@@ -175,6 +181,12 @@ fn main() -> ExitCode {
                 println!(
                     "- warm start: initialised from `{}` (the epochs and wall time above are this run's own, on top of that checkpoint's)",
                     i.display()
+                );
+            }
+            if !cfg.train_only.is_empty() {
+                println!(
+                    "- trained variables: only those named `{}*`; all others frozen as loaded",
+                    cfg.train_only.join("*`, `")
                 );
             }
             println!("- settings: `{}`\n", serde_json::to_string(&cfg)?);

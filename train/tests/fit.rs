@@ -228,3 +228,49 @@ fn a_temporal_model_warm_started_from_a_frame_checkpoint_computes_the_frame_mode
     let e = spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap_err().to_string();
     assert!(e.contains("frame.safetensors"), "{e}");
 }
+
+#[test]
+fn train_only_moves_the_named_variables_and_nothing_else() {
+    let d = tempfile::tempdir().unwrap();
+    // A frame checkpoint to start from.
+    tch::manual_seed(8);
+    let fvs = nn::VarStore::new(Device::Cpu);
+    let _frame = Remover::new(&fvs.root(), &cfg(Arch::Frame).model);
+    let ckpt = d.path().join("frame.safetensors");
+    fvs.save(&ckpt).unwrap();
+    let mut c = cfg(Arch::Temporal);
+    c.epochs = 1;
+    c.steps_per_epoch = 3;
+    c.lr = 1e-2;
+    c.init = Some(ckpt.clone());
+    c.train_only = vec!["lstm.".into()];
+    let run = d.path().join("run");
+    fit(&run, c.clone(), false, true).unwrap();
+    let mut after = nn::VarStore::new(Device::Cpu);
+    let _m = Remover::new(&after.root(), &c.model);
+    after.load(run.join("last.safetensors")).unwrap();
+    let before = fvs.variables();
+    let mut moved_lstm = 0.0;
+    for (name, v) in after.variables() {
+        match before.get(&name) {
+            Some(b) => {
+                let diff = (&v - b).abs().max().double_value(&[]);
+                assert_eq!(diff, 0.0, "{name} is frozen but moved by {diff}");
+            }
+            None => {
+                assert!(name.starts_with("lstm."), "{name}");
+                moved_lstm += v.abs().sum(Kind::Float).double_value(&[]);
+            }
+        }
+    }
+    assert!(moved_lstm > 0.0);
+    // The zeroed cell-input gate rows of the LSTM have learnt something in 3 steps.
+    let w = after.variables()["lstm.weight_ih"].shallow_clone();
+    let h = w.size()[0] / 4;
+    assert!(w.narrow(0, 2 * h, h).abs().sum(Kind::Float).double_value(&[]) > 0.0);
+    // A prefix that matches nothing is refused.
+    let mut bad = c;
+    bad.train_only = vec!["nosuch.".into()];
+    let e = fit(&d.path().join("bad"), bad, false, true).unwrap_err().to_string();
+    assert!(e.contains("nosuch."), "{e}");
+}

@@ -60,25 +60,26 @@ fixture: bootstrap-full
 	rm -rf fixtures/tiny
 	$(or $(CARGO_TARGET_DIR),target)/debug/spade-datagen render --out fixtures/tiny --sequences 4 --frames 8 --res 64 --samples 16 --seed 1 --flow -q
 
-## make train: the two-stage recipe of scripts/train.sh in the background (stage 1: frame from
-## scratch; stage 2: frame, temporal, temporal-nolstm warm-started from it, one budget); logs in
-## $(RUNS)/stage1.log and $(RUNS)/stage2/ARCH.log; resumable. Then `make models` exports them.
+## make train: scripts/train.sh in the background (stage 1 and 2: the frame model; stage 3: frame,
+## temporal, temporal-nolstm warm-started from it with one budget); logs in $(RUNS)/stage1.log,
+## $(RUNS)/stage2.log, $(RUNS)/stage3/ARCH.log; resumable. Then `make models` exports stage 3.
 RUNS ?= runs
 STEPS ?= 300
 STAGE1_EPOCHS ?= 6
 STAGE2_EPOCHS ?= 16
+STAGE3_EPOCHS ?= 3
 train: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-train
 	mkdir -p $(RUNS)
-	DATASET=$(DATASET) RUNS=$(RUNS) STEPS=$(STEPS) STAGE1_EPOCHS=$(STAGE1_EPOCHS) STAGE2_EPOCHS=$(STAGE2_EPOCHS) \
+	DATASET=$(DATASET) RUNS=$(RUNS) STEPS=$(STEPS) STAGE1_EPOCHS=$(STAGE1_EPOCHS) STAGE2_EPOCHS=$(STAGE2_EPOCHS) STAGE3_EPOCHS=$(STAGE3_EPOCHS) \
 	  nohup bash scripts/train.sh > $(RUNS)/train.log 2>&1 &
-	@echo "training in the background: tail -f $(RUNS)/train.log $(RUNS)/stage1.log $(RUNS)/stage2/*.log"
+	@echo "training in the background: tail -f $(RUNS)/train.log $(RUNS)/stage*.log $(RUNS)/stage3/*.log"
 
 ## make models: export the best checkpoints to models/ with their model cards (embedded on the next build).
 models:
 	$(CARGO) build --release -j $(JOBS) -p spade-train
 	for a in frame temporal; do \
-	  $(or $(CARGO_TARGET_DIR),target)/release/spade-train export $(RUNS)/stage2/$$a --out models/$$a.onnx && \
-	  $(or $(CARGO_TARGET_DIR),target)/release/spade-train card $(RUNS)/stage2/$$a > models/$$a.md; \
+	  $(or $(CARGO_TARGET_DIR),target)/release/spade-train export $(RUNS)/stage3/$$a --out models/$$a.onnx && \
+	  $(or $(CARGO_TARGET_DIR),target)/release/spade-train card $(RUNS)/stage3/$$a > models/$$a.md; \
 	done
-	$(or $(CARGO_TARGET_DIR),target)/release/spade-train export $(RUNS)/stage2/temporal-nolstm --out $(RUNS)/temporal-nolstm.onnx
+	$(or $(CARGO_TARGET_DIR),target)/release/spade-train export $(RUNS)/stage3/temporal-nolstm --out $(RUNS)/temporal-nolstm.onnx

@@ -13,7 +13,10 @@ cd "$REPO"
 JOBS="${JOBS:-2}"
 THREADS="${THREADS:-2}"
 REPS="${REPS:-3}"
+# Absolute: cargo runs each bench binary in its own package folder.
 OUT="${OUT:-out/bench-peers}"
+mkdir -p "$OUT"
+OUT="$(cd "$OUT" && pwd)"
 bash scripts/bootstrap.sh peers
 PY="${SPADE_DEPS:-$HOME/.cache/spade}/pypeers/bin/python"
 mkdir -p "$OUT"

@@ -1,12 +1,18 @@
 #!/usr/bin/env bash
-# make train: the ablation's two-stage recipe, one budget for all three architectures.
-#   stage 1  the frame model from scratch (STAGE1_EPOCHS x STEPS steps)       -> RUNS/stage1/frame
-#   stage 2  frame, temporal and temporal-nolstm, each warm-started from stage 1's best checkpoint
-#            (the temporal model's LSTM starts with a zero residual, so all three start from the
-#            same network) and trained STAGE2_EPOCHS x STEPS more steps with identical settings,
-#            in parallel, one libtorch thread each                                -> RUNS/stage2/ARCH
+# make train: the ablation recipe, one budget for the three architectures (docs/results.md, tries 1-4).
+#   stage 1  the frame model from scratch, STAGE1_EPOCHS x STEPS steps         -> RUNS/stage1/frame
+#   stage 2  the frame model continued from stage 1's best, STAGE2_EPOCHS x STEPS (seed 1, highlight
+#            weight 1.0)                                                          -> RUNS/stage2/frame
+#   stage 3  frame, temporal and temporal-nolstm, each warm-started from stage 2's best (the
+#            temporal model's LSTM starts with a zero residual, so all three start as the same
+#            network), STAGE3_EPOCHS x STEPS with identical settings (windows of 4), training only
+#            what follows the bottleneck (decoder, gates, output; and the LSTM where there is one),
+#            in parallel, one libtorch thread each                               -> RUNS/stage3/ARCH
+# Why this shape: trained whole in the temporal regime (windows of consecutive frames: 4 independent
+# crops per batch instead of 16), the temporal family lost validation PSNR from the same start
+# (tries 2a, 2b), LSTM or not; sharing the trained front end isolates what the LSTM adds.
 # Resumable: a finished stage is skipped, an interrupted one continues (--resume).
-# Logs: RUNS/stage1.log, RUNS/stage2/ARCH.log.
+# Logs: RUNS/stage1.log, RUNS/stage2.log, RUNS/stage3/ARCH.log.
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
@@ -15,6 +21,7 @@ RUNS="${RUNS:-runs}"
 STEPS="${STEPS:-300}"
 STAGE1_EPOCHS="${STAGE1_EPOCHS:-6}"
 STAGE2_EPOCHS="${STAGE2_EPOCHS:-16}"
+STAGE3_EPOCHS="${STAGE3_EPOCHS:-3}"
 BIN="${CARGO_TARGET_DIR:-target}/release/spade-train"
 COMMON=(--data "$DATASET" --steps "$STEPS" --crop 64 --batch 16 --threads 1 -q)
 
@@ -29,15 +36,19 @@ fit_or_resume() {
   "$BIN" fit --out "$dir" --epochs "$epochs" "${COMMON[@]}" "$@" "${resume[@]}"
 }
 
-mkdir -p "$RUNS/stage2"
-fit_or_resume "$RUNS/stage1/frame" "$STAGE1_EPOCHS" --arch frame --window 8 --seed 0 > "$RUNS/stage1.log" 2>&1
+mkdir -p "$RUNS/stage3"
+fit_or_resume "$RUNS/stage1/frame" "$STAGE1_EPOCHS" --arch frame --window 8 --seed 0 >> "$RUNS/stage1.log" 2>&1
+fit_or_resume "$RUNS/stage2/frame" "$STAGE2_EPOCHS" --arch frame --window 8 --seed 1 --highlight-weight 1.0 \
+  --init "$RUNS/stage1/frame/best.safetensors" >> "$RUNS/stage2.log" 2>&1
 pids=()
 for a in frame temporal temporal-nolstm; do
-  fit_or_resume "$RUNS/stage2/$a" "$STAGE2_EPOCHS" --arch "$a" --window 4 --seed 1 --highlight-weight 1.0 \
-    --init "$RUNS/stage1/frame/best.safetensors" > "$RUNS/stage2/$a.log" 2>&1 &
+  only="dec,gate,out"
+  [ "$a" = temporal ] && only="lstm.,dec,gate,out"
+  fit_or_resume "$RUNS/stage3/$a" "$STAGE3_EPOCHS" --arch "$a" --window 4 --seed 2 --highlight-weight 1.0 --lr 1e-4 \
+    --train-only "$only" --init "$RUNS/stage2/frame/best.safetensors" >> "$RUNS/stage3/$a.log" 2>&1 &
   pids+=($!)
 done
 status=0
 for p in "${pids[@]}"; do wait "$p" || status=1; done
-echo "train: done (status $status); make models exports $RUNS/stage2/*" >&2
+echo "train: done (status $status); make models exports $RUNS/stage3/*" >&2
 exit $status

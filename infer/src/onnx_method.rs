@@ -165,7 +165,9 @@ impl OnnxMethod {
             id,
             model,
             tile,
-            batch: 4,
+            // One frame per call: measured faster here than batches of 4 or 2 (256x256, 2 threads:
+            // 60-61 vs 66-73 ms per frame inside the model; docs/performance.md).
+            batch: 1,
             last_highlight: Vec::new(),
             label: None,
         })

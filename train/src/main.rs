@@ -177,10 +177,39 @@ fn main() -> ExitCode {
                 state.seconds,
                 cfg.threads
             );
-            if let Some(i) = &cfg.init {
+            if cfg.init.is_some() {
+                // Follow the chain of warm starts back to the run trained from scratch.
+                let mut chain = vec![format!("this run {:.0} s ({} epochs)", state.seconds, state.epoch)];
+                let mut total = state.seconds;
+                let mut next = cfg.init.clone();
+                while let Some(ckpt) = next {
+                    let dir = ckpt.parent().unwrap_or(std::path::Path::new("."));
+                    let read = |f: &str| std::fs::read_to_string(dir.join(f));
+                    match (read("config.json"), read("state.json")) {
+                        (Ok(c), Ok(st)) => {
+                            let c: FitConfig = serde_json::from_str(&c)?;
+                            let st: spade_train::fit::State = serde_json::from_str(&st)?;
+                            chain.push(format!(
+                                "`{}` ({}, {:.0} s, {} epochs)",
+                                ckpt.display(),
+                                c.model.arch.name(),
+                                st.seconds,
+                                st.epoch
+                            ));
+                            total += st.seconds;
+                            next = c.init;
+                        }
+                        _ => {
+                            chain.push(format!("`{}` (no run files beside it)", ckpt.display()));
+                            next = None;
+                        }
+                    }
+                }
+                chain.reverse();
                 println!(
-                    "- warm start: initialised from `{}` (the epochs and wall time above are this run's own, on top of that checkpoint's)",
-                    i.display()
+                    "- warm-start chain: {}; total wall time {:.0} s on this machine",
+                    chain.join(" -> "),
+                    total
                 );
             }
             if !cfg.train_only.is_empty() {

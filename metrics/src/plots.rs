@@ -26,13 +26,16 @@ fn register_font() -> anyhow::Result<()> {
 }
 
 fn colour(i: usize) -> RGBColor {
-    const C: [RGBColor; 6] = [
+    const C: [RGBColor; 9] = [
         RGBColor(90, 90, 90),
         RGBColor(230, 120, 20),
         RGBColor(30, 110, 200),
         RGBColor(150, 60, 170),
         RGBColor(20, 160, 80),
         RGBColor(200, 40, 40),
+        RGBColor(0, 170, 190),
+        RGBColor(160, 120, 40),
+        RGBColor(230, 80, 170),
     ];
     C[i % C.len()]
 }
@@ -260,31 +263,26 @@ pub fn write_plots(dir: &Path, seqs: &[SequenceRecord], frames: &[(String, Frame
                 .y_desc("PSNR (dB)")
                 .label_style(("sans-serif", 14))
                 .draw()?;
-            // Labels placed greedily so that methods with nearly equal cost and quality (the
-            // temporal windows) do not print over each other: a label moves up or down by whole
-            // label heights until its box is clear of those already placed.
-            let line = ((y1 + 1.0) - (y0 - 1.0)) * 20.0 / H as f64; // one label height in dB
-            let lx = |x: f64, chars: usize| {
-                let span = (x1 * 3.0).ln() - (x0 / 3.0).ln();
-                (x.ln(), x.ln() + span * (chars as f64 * 8.0) / (W as f64 - 90.0))
-            };
-            let mut placed: Vec<(f64, f64, f64)> = Vec::new(); // (x from, x to, y) of placed labels
+            // Methods of nearly equal cost and quality (the temporal windows) sit on top of each
+            // other, so the names and values go into a legend rather than beside the points.
             for (i, (name, x, y)) in pts.iter().enumerate() {
                 let c = colour(i);
-                chart.draw_series(std::iter::once(Circle::new((*x, *y), 6, c.filled())))?;
-                let (a, b) = lx(*x, name.chars().count());
-                let ly = [1.0f64, -1.0, 2.0, -2.0, 3.0, -3.0, 4.0, -4.0]
-                    .iter()
-                    .map(|&k| *y + 0.3 * k.signum() + (k.abs() - 1.0) * line * k.signum())
-                    .find(|ly| placed.iter().all(|&(pa, pb, py)| (py - ly).abs() >= line || pb < a || b < pa))
-                    .unwrap_or(*y + 0.3);
-                placed.push((a, b, ly));
-                chart.draw_series(std::iter::once(Text::new(
-                    name.clone(),
-                    (*x, ly),
-                    ("sans-serif", 15).into_font().color(&c),
-                )))?;
+                chart
+                    .draw_series(std::iter::once(Circle::new((*x, *y), 6, c.filled())))?
+                    .label(if *x < 1.0 {
+                        format!("{name}: {x:.2} ms, {y:.2} dB")
+                    } else {
+                        format!("{name}: {x:.1} ms, {y:.2} dB")
+                    })
+                    .legend(move |(lx, ly)| Circle::new((lx + 8, ly), 5, c.filled()));
             }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerMiddle)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()?;
             root.present()?;
         }
         save(&buf, &p)?;

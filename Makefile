@@ -7,7 +7,7 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: demo test lint bootstrap-infer bootstrap-full build bench bench-peers report dataset fixture train models
+.PHONY: demo test lint bootstrap-infer bootstrap-full build bench bench-peers report report-heldout dataset fixture train models
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -44,6 +44,11 @@ RESULTS ?= results
 report: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-metrics -p spade-infer
 	DATASET=$(DATASET) RESULTS=$(RESULTS) RUNS=$(RUNS) scripts/results.sh
+
+## make report-heldout: 100 more unseen objects (another seed) for tighter intervals; docs/results_heldout.md.
+report-heldout: bootstrap-full
+	$(CARGO) build --release -j $(JOBS) -p spade-metrics -p spade-infer -p spade-datagen
+	scripts/heldout.sh
 
 ## make dataset: render SPADE-mini (DATASET=data/spade-mini): 250 objects x 32 frames, 128x128, 16 spp, with flow.
 ## Measured 0.25 s per frame pair here (idle 2 cores), about 35 minutes; resumable (rerun to continue).

@@ -45,12 +45,15 @@ for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temp
   for rep in $(seq "$REPS"); do
     # Alternate the two so that drifting machine load hits both alike.
     if [ "$model" = temporal ]; then extra=(--temporal --window 8 --overlap 0); else extra=(); fi
+    # spade SPINNING JSON: one spade-infer run of this clip and model.
+    spade() {
+      SPADE_ORT_SPINNING=$1 target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" \
+        --threads "$THREADS" "${extra[@]}" --force --quiet --json > "$2"
+    }
     t0=$(date +%s.%N)
-    SPADE_ORT_SPINNING=1 target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" --threads "$THREADS" \
-      "${extra[@]}" --force --quiet --json > "$OUT/rs.json"
+    spade 1 "$OUT/rs.json"
     t1=$(date +%s.%N)
-    SPADE_ORT_SPINNING=0 target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" --threads "$THREADS" \
-      "${extra[@]}" --force --quiet --json > "$OUT/rs_alt.json"
+    spade 0 "$OUT/rs_alt.json"
     t1b=$(date +%s.%N)
     "$PY" scripts/peers/ort_pipeline.py "$clip" "$OUT/py_$model.mp4" "models/$model.onnx" "$THREADS" 8 > "$OUT/py.json"
     t2=$(date +%s.%N)

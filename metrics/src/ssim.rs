@@ -141,16 +141,7 @@ unsafe fn band_sum_avx2<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &
             }
         }
         for j in n4..n {
-            let mut s = [0.0f64; 5];
-            for k in 0..WIN {
-                let (a, b, wk) = (xs[k][j] as f64, ys[k][j] as f64, wts[k]);
-                s[0] += wk * a;
-                s[1] += wk * b;
-                s[2] += wk * (a * a);
-                s[3] += wk * (b * b);
-                s[4] += wk * (a * b);
-            }
-            for (q, sq) in s.into_iter().enumerate() {
+            for (q, sq) in vertical_moments::<WIN>(x, y, n, o, j, wts).into_iter().enumerate() {
                 v[q * np + j] = sq;
             }
         }
@@ -205,6 +196,22 @@ unsafe fn band_sum_avx2<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &
     total
 }
 
+/// The weighted vertical sums of (x, y, xx, yy, xy) at value `j` of rows o .. o + WIN (`n` values
+/// per row): the scalar form, for the portable path and the AVX2 path's row tail.
+#[inline(always)]
+fn vertical_moments<const WIN: usize>(x: &[f32], y: &[f32], n: usize, o: usize, j: usize, wts: &[f64; WIN]) -> [f64; 5] {
+    let mut s = [0.0f64; 5];
+    for (k, &wk) in wts.iter().enumerate() {
+        let (a, b) = (x[(o + k) * n + j] as f64, y[(o + k) * n + j] as f64);
+        s[0] += wk * a;
+        s[1] += wk * b;
+        s[2] += wk * (a * a);
+        s[3] += wk * (b * b);
+        s[4] += wk * (a * b);
+    }
+    s
+}
+
 #[inline(always)]
 fn band_sum_generic<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &[f64; WIN], cn: f64, rows: std::ops::Range<usize>) -> f64 {
     let n = 3 * w; // values per interleaved row
@@ -215,16 +222,7 @@ fn band_sum_generic<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &[f64
     for o in rows {
         // Vertical: weighted sums of the five moments over input rows o .. o + WIN.
         for j in 0..n {
-            let mut s = [0.0f64; 5];
-            for k in 0..WIN {
-                let (a, b, wk) = (x[(o + k) * n + j] as f64, y[(o + k) * n + j] as f64, wts[k]);
-                s[0] += wk * a;
-                s[1] += wk * b;
-                s[2] += wk * (a * a);
-                s[3] += wk * (b * b);
-                s[4] += wk * (a * b);
-            }
-            for (q, sq) in s.into_iter().enumerate() {
+            for (q, sq) in vertical_moments::<WIN>(x, y, n, o, j, wts).into_iter().enumerate() {
                 v[q * n + j] = sq;
             }
         }

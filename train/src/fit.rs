@@ -488,12 +488,18 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
     Ok(())
 }
 
-/// Load a run's model from its best (else last) checkpoint.
-pub fn load_run(dir: &Path) -> anyhow::Result<(nn::VarStore, Remover, FitConfig, State)> {
+/// A run's settings and state (config.json, state.json), without its weights.
+pub fn read_run(dir: &Path) -> anyhow::Result<(FitConfig, State)> {
     let cfg: FitConfig = serde_json::from_str(
         &std::fs::read_to_string(dir.join("config.json")).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("config.json").display()))?,
     )?;
     let state: State = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+    Ok((cfg, state))
+}
+
+/// Load a run's model from its best (else last) checkpoint.
+pub fn load_run(dir: &Path) -> anyhow::Result<(nn::VarStore, Remover, FitConfig, State)> {
+    let (cfg, state) = read_run(dir)?;
     let mut vs = nn::VarStore::new(Device::Cpu);
     let model = Remover::new(&vs.root(), &cfg.model);
     let best = dir.join("best.safetensors");

@@ -184,25 +184,20 @@ fn main() -> ExitCode {
                 let mut next = cfg.init.clone();
                 while let Some(ckpt) = next {
                     let dir = ckpt.parent().unwrap_or(std::path::Path::new("."));
-                    let read = |f: &str| std::fs::read_to_string(dir.join(f));
-                    match (read("config.json"), read("state.json")) {
-                        (Ok(c), Ok(st)) => {
-                            let c: FitConfig = serde_json::from_str(&c)?;
-                            let st: spade_train::fit::State = serde_json::from_str(&st)?;
-                            chain.push(format!(
-                                "`{}` ({}, {:.0} s, {} epochs)",
-                                ckpt.display(),
-                                c.model.arch.name(),
-                                st.seconds,
-                                st.epoch
-                            ));
-                            total += st.seconds;
-                            next = c.init;
-                        }
-                        _ => {
-                            chain.push(format!("`{}` (no run files beside it)", ckpt.display()));
-                            next = None;
-                        }
+                    if dir.join("config.json").is_file() && dir.join("state.json").is_file() {
+                        let (c, st) = spade_train::fit::read_run(dir)?;
+                        chain.push(format!(
+                            "`{}` ({}, {:.0} s, {} epochs)",
+                            ckpt.display(),
+                            c.model.arch.name(),
+                            st.seconds,
+                            st.epoch
+                        ));
+                        total += st.seconds;
+                        next = c.init;
+                    } else {
+                        chain.push(format!("`{}` (no run files beside it)", ckpt.display()));
+                        next = None;
                     }
                 }
                 chain.reverse();

@@ -117,17 +117,23 @@ def main():
         if diff > 1e-4:
             sys.exit(f"torch_step: the PyTorch {name} network differs from tch's by {diff} (same weights, same input)")
         opt = torch.optim.Adam(model.parameters(), lr=2e-4, betas=(0.9, 0.999), weight_decay=1e-6)
-        ms = []
+        ms, phases = [], [[], [], []]
         for i in range(steps + 2):
             t0 = time.perf_counter()
             total, _ = loss(model, sp, df)
+            t1 = time.perf_counter()
             opt.zero_grad()
             total.backward()
+            t2 = time.perf_counter()
             opt.step()
             total.item()
+            t3 = time.perf_counter()
             if i >= 2:
-                ms.append((time.perf_counter() - t0) * 1e3)
+                ms.append((t3 - t0) * 1e3)
+                for p, dt in zip(phases, [t1 - t0, t2 - t1, t3 - t2]):
+                    p.append(dt * 1e3)
         ms.sort()
+        fwd, bwd, adam = (sorted(p)[len(p) // 2] for p in phases)
         report[name] = {
             "max_abs_diff_vs_tch": diff,
             "loss0": loss0,
@@ -136,9 +142,16 @@ def main():
             "step_ms_min": ms[0],
             "steps": steps,
             "threads": threads,
+            "forward_ms_median": fwd,
+            "backward_ms_median": bwd,
+            "adam_ms_median": adam,
             "parameters": sum(p.numel() for p in model.parameters()),
         }
-        print(f"torch {name}: {ms[len(ms) // 2]:.1f} ms per step (median of {steps}); output vs tch {diff:.2e}", file=sys.stderr)
+        print(
+            f"torch {name}: {ms[len(ms) // 2]:.1f} ms per step (median of {steps}); forward + loss {fwd:.1f}, "
+            f"backward {bwd:.1f}, Adam {adam:.1f}; output vs tch {diff:.2e}",
+            file=sys.stderr,
+        )
     report["torch_version"] = torch.__version__
     json.dump(report, open(f"{d}/torch.json", "w"), indent=2)
 

@@ -52,16 +52,26 @@ fn main() {
         }
         .build(&vs, cfg.lr)
         .unwrap();
-        let mut ms = Vec::new();
+        // The whole step, and its phases (forward + loss, backward, Adam) to see where any gap is.
+        let (mut ms, mut phases) = (Vec::new(), [Vec::new(), Vec::new(), Vec::new()]);
         for i in 0..steps + 2 {
             let t0 = Instant::now();
             let l = losses(&model, &cfg, &sp, &df);
-            opt.backward_step(&l.total);
+            let t1 = Instant::now();
+            opt.zero_grad();
+            l.total.backward();
+            let t2 = Instant::now();
+            opt.step();
             let _ = l.total.double_value(&[]);
+            let t3 = Instant::now();
             if i >= 2 {
-                ms.push(t0.elapsed().as_secs_f64() * 1e3);
+                ms.push((t3 - t0).as_secs_f64() * 1e3);
+                for (p, d) in phases.iter_mut().zip([t1 - t0, t2 - t1, t3 - t2]) {
+                    p.push(d.as_secs_f64() * 1e3);
+                }
             }
         }
+        let [fwd, bwd, adam] = phases.map(median);
         let (p, macs) = model.cost(cfg.crop as i64, cfg.crop as i64);
         report.insert(
             name.into(),
@@ -69,9 +79,13 @@ fn main() {
                 "shape": shape, "loss0": loss0, "step_ms_median": median(ms.clone()),
                 "step_ms_min": ms.iter().cloned().fold(f64::INFINITY, f64::min), "steps": steps,
                 "parameters": p, "macs_per_64x64_frame": macs, "threads": threads,
+                "forward_ms_median": fwd, "backward_ms_median": bwd, "adam_ms_median": adam,
             }),
         );
-        eprintln!("tch {name}: {:.1} ms per step (median of {steps}, {threads} thread(s))", median(ms));
+        eprintln!(
+            "tch {name}: {:.1} ms per step (median of {steps}, {threads} thread(s)); forward + loss {fwd:.1}, backward {bwd:.1}, Adam {adam:.1}",
+            median(ms)
+        );
     }
     // sgemm peak at 1 thread and at every core.
     let n = 2048i64;

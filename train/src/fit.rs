@@ -33,6 +33,21 @@ impl Default for LossWeights {
     }
 }
 
+/// The pixels the highlight map is taught to mark, i.e. where the output may leave the input
+/// (the output is `x + map * delta`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum MaskMode {
+    /// luminance(specular - diffuse) > threshold: only where the specular frame is brighter. A
+    /// metal's target (its base colour as a dielectric) is often brighter than the metal, so the map
+    /// learns to leave metals untouched. The default: it measures better (docs/results.md, try 4).
+    #[default]
+    Brighter,
+    /// |luminance(specular - diffuse)| > threshold: wherever the pair differs, either way, so the
+    /// network may also re-shade metals (on dielectrics the two masks differ on 0.1% of pixels).
+    Changed,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitConfig {
     pub model: ModelConfig,
@@ -54,6 +69,10 @@ pub struct FitConfig {
     pub loss: LossWeights,
     /// Luminance of (specular - diffuse) above which a pixel is highlight (mask supervision).
     pub mask_threshold: f64,
+    /// Which pixels the mask marks: see [`MaskMode`]. Runs recorded before the field existed used
+    /// `brighter`.
+    #[serde(default)]
+    pub mask_mode: MaskMode,
     /// VGG16 weights for the perceptual term (None: the term is off).
     #[serde(default)]
     pub vgg_weights: Option<PathBuf>,
@@ -88,6 +107,7 @@ impl FitConfig {
             clip_grad_norm: None,
             loss: LossWeights::default(),
             mask_threshold: 0.1,
+            mask_mode: MaskMode::Brighter,
             vgg_weights: None,
             init: None,
             train_only: Vec::new(),
@@ -114,11 +134,16 @@ fn to_tensor(shape: &[i64], data: &[f32]) -> Tensor {
     Tensor::from_slice(data).reshape(shape)
 }
 
-/// Luminance of (specular - diffuse) above the threshold: the pair's own highlight mask.
-pub fn pair_mask(spec: &Tensor, diff: &Tensor, threshold: f64, channel_dim: i64) -> Tensor {
+/// The pair's own highlight mask: luminance of (specular - diffuse) above the threshold, or its
+/// absolute value (`MaskMode::Changed`).
+pub fn pair_mask(spec: &Tensor, diff: &Tensor, threshold: f64, mode: MaskMode, channel_dim: i64) -> Tensor {
     let d = spec - diff;
     let ch = d.chunk(3, channel_dim);
     let lum = &ch[0] * 0.2126 + &ch[1] * 0.7152 + &ch[2] * 0.0722;
+    let lum = match mode {
+        MaskMode::Brighter => lum,
+        MaskMode::Changed => lum.abs(),
+    };
     lum.gt(threshold).to_kind(Kind::Float)
 }
 
@@ -130,7 +155,7 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
     let out = model.forward(spec);
     let temporal = cfg.model.arch.is_temporal();
     let cdim = if temporal { 2 } else { 1 };
-    let mask = pair_mask(spec, diff, cfg.mask_threshold, cdim);
+    let mask = pair_mask(spec, diff, cfg.mask_threshold, cfg.mask_mode, cdim);
     let err = (&out.diffuse - diff).abs();
     let l1 = err.mean(Kind::Float);
     let hw = out.highlight.detach();

@@ -1,7 +1,7 @@
 //! spade-train: fit the frame and temporal models, export them to ONNX.
 
 use clap::{Parser, Subcommand};
-use spade_train::fit::{FitConfig, fit, load_run};
+use spade_train::fit::{FitConfig, MaskMode, fit, load_run};
 use spade_train::model::Arch;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -62,6 +62,11 @@ enum Cmd {
         /// Weight of the mask BCE term.
         #[arg(long, default_value_t = 0.2)]
         mask_weight: f64,
+        /// Which pixels the highlight map is taught to mark (and the output may change): `brighter`
+        /// (only where the specular frame is brighter, so metals are left untouched), or `changed`
+        /// (wherever the pair differs, metals included; measured worse, docs/results.md try 4).
+        #[arg(long, value_enum, default_value = "brighter")]
+        mask_mode: MaskMode,
         /// Weight of the temporal-consistency term (temporal and temporal-nolstm).
         #[arg(long, default_value_t = 0.5)]
         temporal_weight: f64,
@@ -101,6 +106,7 @@ fn main() -> ExitCode {
             train_only,
             highlight_weight,
             mask_weight,
+            mask_mode,
             temporal_weight,
             resume,
             quiet,
@@ -131,6 +137,7 @@ fn main() -> ExitCode {
             cfg.loss.highlight_l1 = highlight_weight;
             cfg.loss.mask_bce = mask_weight;
             cfg.loss.temporal = temporal_weight;
+            cfg.mask_mode = mask_mode;
             if let Some(i) = &init {
                 anyhow::ensure!(i.is_file(), "--init {}: no such checkpoint file", i.display());
             }

@@ -274,3 +274,25 @@ fn train_only_moves_the_named_variables_and_nothing_else() {
     let e = fit(&d.path().join("bad"), bad, false, true).unwrap_err().to_string();
     assert!(e.contains("nosuch."), "{e}");
 }
+
+#[test]
+fn the_mask_marks_brighter_pixels_or_any_change_by_mode() {
+    use spade_train::fit::{MaskMode, pair_mask};
+    // Four pixels: specular brighter by 0.5 (a highlight), darker by 0.5 (a metal whose target is
+    // its brighter base colour), equal, and brighter by exactly the threshold (not above it).
+    let spec = Tensor::from_slice(&[0.9f32, 0.2, 0.5, 0.6])
+        .reshape([1, 1, 1, 4])
+        .repeat([1, 3, 1, 1]);
+    let diff = Tensor::from_slice(&[0.4f32, 0.7, 0.5, 0.5])
+        .reshape([1, 1, 1, 4])
+        .repeat([1, 3, 1, 1]);
+    let got = |mode| Vec::<f32>::try_from(pair_mask(&spec, &diff, 0.1 + 1e-6, mode, 1).flatten(0, -1)).unwrap();
+    assert_eq!(got(MaskMode::Brighter), vec![1.0, 0.0, 0.0, 0.0]);
+    assert_eq!(got(MaskMode::Changed), vec![1.0, 1.0, 0.0, 0.0]);
+    // A run recorded before the field existed reads as the old behaviour.
+    let mut v = serde_json::to_value(cfg(Arch::Frame)).unwrap();
+    v.as_object_mut().unwrap().remove("mask_mode");
+    let old: FitConfig = serde_json::from_value(v).unwrap();
+    assert_eq!(old.mask_mode, MaskMode::Brighter);
+    assert_eq!(FitConfig::new(Arch::Frame, &fixture()).mask_mode, MaskMode::Brighter);
+}

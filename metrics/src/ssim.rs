@@ -65,7 +65,7 @@ pub fn ssim(pred: &Frame, target: &Frame, kind: SsimKind) -> Result<f64> {
         .map(|b| {
             let rows = b * band..((b + 1) * band).min(oh);
             match kind {
-                SsimKind::Uniform7 => band_sum::<7>(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
+                SsimKind::Uniform7 => band_sum_box7(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
                 SsimKind::Gaussian11 => band_sum::<11>(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
             }
         })
@@ -90,6 +90,148 @@ fn band_sum<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &[f64; WIN], 
         }
     }
     band_sum_generic::<WIN>(x, y, w, wts, cn, rows)
+}
+
+/// The 7x7 uniform window: with AVX2, running box sums ([`band_box7_avx2`]); otherwise the
+/// weighted kernel with weights 1/7.
+fn band_sum_box7(x: &[f32], y: &[f32], w: usize, wts: &[f64; 7], cn: f64, rows: std::ops::Range<usize>) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features the function is compiled for (checked above).
+            return unsafe { band_box7_avx2(x, y, w, cn, rows) };
+        }
+    }
+    band_sum_generic::<7>(x, y, w, wts, cn, rows)
+}
+
+/// The uniform 7x7 window as running sums, all in f64 (f32 products are exact in f64): the
+/// vertical sums of the five moments are carried from one output row to the next (add the row
+/// entering the window, subtract the row leaving it; restarted at every band, so at most
+/// BAND_ROWS - 1 updates accumulate rounding), the horizontal 7-tap sum is built from pair sums
+/// (v[j] + v[j+3], then three pairs and one single), and the means are the sums / 49. About 40
+/// operations per value instead of about 90 for the weighted kernel.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops::Range<usize>) -> f64 {
+    use std::arch::x86_64::*;
+    const WIN: usize = 7;
+    let n = 3 * w;
+    let on = 3 * (w - WIN + 1);
+    // Padded so that every 4-lane read below stays inside (reads past n see zeros).
+    let np = n.div_ceil(4) * 4 + 3 * WIN + 8;
+    let mut v = vec![0.0f64; 5 * np];
+    let mut pair = vec![0.0f64; 5 * np];
+    let (c1, c2) = (K1 * K1, K2 * K2);
+    let n4 = n / 4 * 4;
+    // v += moments of row `add` (and -= those of row `sub`).
+    let update = |v: &mut [f64], add: usize, sub: Option<usize>| {
+        let (xa, ya) = (&x[add * n..][..n], &y[add * n..][..n]);
+        let vp = v.as_mut_ptr();
+        let mut j = 0;
+        // SAFETY: j + 4 <= n4 <= n for the row slices; indices q * np + j + 4 <= 5 * np.
+        unsafe {
+            while j < n4 {
+                let a = _mm256_cvtps_pd(_mm_loadu_ps(xa.as_ptr().add(j)));
+                let b = _mm256_cvtps_pd(_mm_loadu_ps(ya.as_ptr().add(j)));
+                let mut d = [a, b, _mm256_mul_pd(a, a), _mm256_mul_pd(b, b), _mm256_mul_pd(a, b)];
+                if let Some(r) = sub {
+                    let a = _mm256_cvtps_pd(_mm_loadu_ps(x.as_ptr().add(r * n + j)));
+                    let b = _mm256_cvtps_pd(_mm_loadu_ps(y.as_ptr().add(r * n + j)));
+                    let e = [a, b, _mm256_mul_pd(a, a), _mm256_mul_pd(b, b), _mm256_mul_pd(a, b)];
+                    for q in 0..5 {
+                        d[q] = _mm256_sub_pd(d[q], e[q]);
+                    }
+                }
+                for (q, dq) in d.into_iter().enumerate() {
+                    let p = vp.add(q * np + j);
+                    _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), dq));
+                }
+                j += 4;
+            }
+        }
+        for j in n4..n {
+            let moments = |a: f64, b: f64| [a, b, a * a, b * b, a * b];
+            let mut d = moments(xa[j] as f64, ya[j] as f64);
+            if let Some(r) = sub {
+                let e = moments(x[r * n + j] as f64, y[r * n + j] as f64);
+                for q in 0..5 {
+                    d[q] -= e[q];
+                }
+            }
+            for q in 0..5 {
+                v[q * np + j] += d[q];
+            }
+        }
+    };
+    let first = rows.start;
+    for k in 0..WIN {
+        update(&mut v, first + k, None);
+    }
+    let mut total = 0.0;
+    let inv = 1.0 / 49.0;
+    for o in rows {
+        if o > first {
+            update(&mut v, o + WIN - 1, Some(o - 1));
+        }
+        let (vp, pp) = (v.as_ptr(), pair.as_mut_ptr());
+        // SAFETY: j + 3 + 4 <= on + 19 + 4 <= np for every read and write below.
+        unsafe {
+            let mut j = 0;
+            while j < on + 16 {
+                for q in 0..5 {
+                    let i = q * np + j;
+                    _mm256_storeu_pd(pp.add(i), _mm256_add_pd(_mm256_loadu_pd(vp.add(i)), _mm256_loadu_pd(vp.add(i + 3))));
+                }
+                j += 4;
+            }
+            let pp = pair.as_ptr();
+            let (c1v, c2v, cnv, two, invv) = (
+                _mm256_set1_pd(c1),
+                _mm256_set1_pd(c2),
+                _mm256_set1_pd(cn),
+                _mm256_set1_pd(2.0),
+                _mm256_set1_pd(inv),
+            );
+            let mut acc = _mm256_setzero_pd();
+            let mut j = 0;
+            while j < on {
+                let m: [__m256d; 5] = std::array::from_fn(|q| {
+                    let i = q * np + j;
+                    let s = _mm256_add_pd(
+                        _mm256_add_pd(_mm256_loadu_pd(pp.add(i)), _mm256_loadu_pd(pp.add(i + 6))),
+                        _mm256_add_pd(_mm256_loadu_pd(pp.add(i + 12)), _mm256_loadu_pd(vp.add(i + 18))),
+                    );
+                    _mm256_mul_pd(s, invv)
+                });
+                let [mx, my, mxx, myy, mxy] = m;
+                let sx = _mm256_mul_pd(cnv, _mm256_sub_pd(mxx, _mm256_mul_pd(mx, mx)));
+                let sy = _mm256_mul_pd(cnv, _mm256_sub_pd(myy, _mm256_mul_pd(my, my)));
+                let sxy = _mm256_mul_pd(cnv, _mm256_sub_pd(mxy, _mm256_mul_pd(mx, my)));
+                let num = _mm256_mul_pd(
+                    _mm256_add_pd(_mm256_mul_pd(two, _mm256_mul_pd(mx, my)), c1v),
+                    _mm256_add_pd(_mm256_mul_pd(two, sxy), c2v),
+                );
+                let den = _mm256_mul_pd(
+                    _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(mx, mx), _mm256_mul_pd(my, my)), c1v),
+                    _mm256_add_pd(_mm256_add_pd(sx, sy), c2v),
+                );
+                let r = _mm256_div_pd(num, den);
+                if j + 4 <= on {
+                    acc = _mm256_add_pd(acc, r);
+                } else {
+                    let mut lanes = [0.0f64; 4];
+                    _mm256_storeu_pd(lanes.as_mut_ptr(), r);
+                    total += lanes[..on - j].iter().sum::<f64>();
+                }
+                j += 4;
+            }
+            let mut lanes = [0.0f64; 4];
+            _mm256_storeu_pd(lanes.as_mut_ptr(), acc);
+            total += lanes.iter().sum::<f64>();
+        }
+    }
+    total
 }
 
 /// AVX2 + FMA form of [`band_sum_generic`]: the same sums, four f64 lanes per instruction (the

@@ -54,11 +54,14 @@ for key in dict.fromkeys((r["model"], r["size"]) for r in rows):
 tr, tp = load("tch.json"), load("torch.json")
 print(f"\n## One training step: tch vs PyTorch {tp['torch_version']} in Python (median ms of 10, 1 thread)\n")
 print("Batch as `make train`: 16 frames of 64x64 (temporal: 4 windows of 4). Same initial weights (the PyTorch network loads tch's), same batch, same loss, Adam.\n")
-print("| architecture | parameters | tch ms | PyTorch ms | speed-up | max abs forward difference | loss tch / PyTorch |")
-print("|---|---|---|---|---|---|---|")
+print("| architecture | parameters | tch ms | PyTorch ms | speed-up | forward + loss, tch / PyTorch | backward | Adam | max abs forward difference | loss tch / PyTorch |")
+print("|---|---|---|---|---|---|---|---|---|---|")
 for arch in ["frame", "temporal"]:
     a, b = tr[arch], tp[arch]
-    print(f"| {arch} | {a['parameters']} | {a['step_ms_median']:.1f} | {b['step_ms_median']:.1f} | {b['step_ms_median'] / a['step_ms_median']:.2f}x | {b['max_abs_diff_vs_tch']:.1e} | {a['loss0']:.6f} / {b['loss0']:.6f} |")
+    phases = " | ".join(
+        f"{a.get(k, float('nan')):.1f} / {b.get(k, float('nan')):.1f}" for k in ["forward_ms_median", "backward_ms_median", "adam_ms_median"]
+    )
+    print(f"| {arch} | {a['parameters']} | {a['step_ms_median']:.1f} | {b['step_ms_median']:.1f} | {b['step_ms_median'] / a['step_ms_median']:.2f}x | {phases} | {b['max_abs_diff_vs_tch']:.1e} | {a['loss0']:.6f} / {b['loss0']:.6f} |")
 
 peak = tr["sgemm_gflops"]
 print("\n## The limit\n")

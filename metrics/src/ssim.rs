@@ -92,6 +92,33 @@ fn band_sum<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &[f64; WIN], 
     band_sum_generic::<WIN>(x, y, w, wts, cn, rows)
 }
 
+/// The SSIM formula on four lanes of the five local means (x, y, xx, yy, xy).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn ssim_lanes(m: [std::arch::x86_64::__m256d; 5], cn: f64) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    let [mx, my, mxx, myy, mxy] = m;
+    let (c1v, c2v, cnv, two) = (
+        _mm256_set1_pd(K1 * K1),
+        _mm256_set1_pd(K2 * K2),
+        _mm256_set1_pd(cn),
+        _mm256_set1_pd(2.0),
+    );
+    let sx = _mm256_mul_pd(cnv, _mm256_sub_pd(mxx, _mm256_mul_pd(mx, mx)));
+    let sy = _mm256_mul_pd(cnv, _mm256_sub_pd(myy, _mm256_mul_pd(my, my)));
+    let sxy = _mm256_mul_pd(cnv, _mm256_sub_pd(mxy, _mm256_mul_pd(mx, my)));
+    let num = _mm256_mul_pd(
+        _mm256_add_pd(_mm256_mul_pd(two, _mm256_mul_pd(mx, my)), c1v),
+        _mm256_add_pd(_mm256_mul_pd(two, sxy), c2v),
+    );
+    let den = _mm256_mul_pd(
+        _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(mx, mx), _mm256_mul_pd(my, my)), c1v),
+        _mm256_add_pd(_mm256_add_pd(sx, sy), c2v),
+    );
+    _mm256_div_pd(num, den)
+}
+
 /// The 7x7 uniform window: with AVX2, running box sums ([`band_box7_avx2`]); otherwise the
 /// weighted kernel with weights 1/7.
 fn band_sum_box7(x: &[f32], y: &[f32], w: usize, wts: &[f64; 7], cn: f64, rows: std::ops::Range<usize>) -> f64 {
@@ -122,7 +149,6 @@ unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops
     let np = n.div_ceil(4) * 4 + 3 * WIN + 8;
     let mut v = vec![0.0f64; 5 * np];
     let mut pair = vec![0.0f64; 5 * np];
-    let (c1, c2) = (K1 * K1, K2 * K2);
     let n4 = n / 4 * 4;
     // v += moments of row `add` (and -= those of row `sub`).
     let update = |v: &mut [f64], add: usize, sub: Option<usize>| {
@@ -186,13 +212,7 @@ unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops
                 j += 4;
             }
             let pp = pair.as_ptr();
-            let (c1v, c2v, cnv, two, invv) = (
-                _mm256_set1_pd(c1),
-                _mm256_set1_pd(c2),
-                _mm256_set1_pd(cn),
-                _mm256_set1_pd(2.0),
-                _mm256_set1_pd(inv),
-            );
+            let invv = _mm256_set1_pd(inv);
             let mut acc = _mm256_setzero_pd();
             let mut j = 0;
             while j < on {
@@ -204,19 +224,7 @@ unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops
                     );
                     _mm256_mul_pd(s, invv)
                 });
-                let [mx, my, mxx, myy, mxy] = m;
-                let sx = _mm256_mul_pd(cnv, _mm256_sub_pd(mxx, _mm256_mul_pd(mx, mx)));
-                let sy = _mm256_mul_pd(cnv, _mm256_sub_pd(myy, _mm256_mul_pd(my, my)));
-                let sxy = _mm256_mul_pd(cnv, _mm256_sub_pd(mxy, _mm256_mul_pd(mx, my)));
-                let num = _mm256_mul_pd(
-                    _mm256_add_pd(_mm256_mul_pd(two, _mm256_mul_pd(mx, my)), c1v),
-                    _mm256_add_pd(_mm256_mul_pd(two, sxy), c2v),
-                );
-                let den = _mm256_mul_pd(
-                    _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(mx, mx), _mm256_mul_pd(my, my)), c1v),
-                    _mm256_add_pd(_mm256_add_pd(sx, sy), c2v),
-                );
-                let r = _mm256_div_pd(num, den);
+                let r = ssim_lanes(m, cn);
                 if j + 4 <= on {
                     acc = _mm256_add_pd(acc, r);
                 } else {
@@ -245,7 +253,6 @@ unsafe fn band_sum_avx2<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &
     // Padded so that the last lane group of the horizontal pass reads zeros, not past the end.
     let np = n.div_ceil(4) * 4 + 3 * WIN + 4;
     let mut v = vec![0.0f64; 5 * np];
-    let (c1, c2) = (K1 * K1, K2 * K2);
     let mut total = 0.0;
     for o in rows {
         let xs: [&[f32]; WIN] = std::array::from_fn(|k| &x[(o + k) * n..][..n]);
@@ -292,7 +299,6 @@ unsafe fn band_sum_avx2<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &
         let mut j = 0;
         // SAFETY: j < on, so j + 3 (WIN - 1) + 4 <= on + 3 WIN + 1 <= np.
         unsafe {
-            let (c1v, c2v, cnv, two) = (_mm256_set1_pd(c1), _mm256_set1_pd(c2), _mm256_set1_pd(cn), _mm256_set1_pd(2.0));
             while j < on {
                 let (mut mx, mut my, mut mxx, mut myy, mut mxy) = (
                     _mm256_setzero_pd(),
@@ -309,18 +315,7 @@ unsafe fn band_sum_avx2<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &
                     myy = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(3 * np + i)), myy);
                     mxy = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(4 * np + i)), mxy);
                 }
-                let sx = _mm256_mul_pd(cnv, _mm256_sub_pd(mxx, _mm256_mul_pd(mx, mx)));
-                let sy = _mm256_mul_pd(cnv, _mm256_sub_pd(myy, _mm256_mul_pd(my, my)));
-                let sxy = _mm256_mul_pd(cnv, _mm256_sub_pd(mxy, _mm256_mul_pd(mx, my)));
-                let num = _mm256_mul_pd(
-                    _mm256_add_pd(_mm256_mul_pd(two, _mm256_mul_pd(mx, my)), c1v),
-                    _mm256_add_pd(_mm256_mul_pd(two, sxy), c2v),
-                );
-                let den = _mm256_mul_pd(
-                    _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(mx, mx), _mm256_mul_pd(my, my)), c1v),
-                    _mm256_add_pd(_mm256_add_pd(sx, sy), c2v),
-                );
-                let r = _mm256_div_pd(num, den);
+                let r = ssim_lanes([mx, my, mxx, myy, mxy], cn);
                 if j + 4 <= on {
                     acc = _mm256_add_pd(acc, r);
                 } else {

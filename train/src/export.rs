@@ -2,8 +2,8 @@
 //! Inputs and outputs follow DESIGN.md: frame model `specular` [N,3,H,W] -> `diffuse` [N,3,H,W],
 //! `highlight` [N,1,H,W]; temporal models [N,T,3,H,W] -> [N,T,3,H,W] and [N,T,1,H,W].
 
-use crate::model::{Arch, Conv, ModelConfig, Remover};
-use spade_onnx::{Dim, Graph, attr_int, attr_string};
+use crate::model::{Conv, ModelConfig, Remover};
+use spade_onnx::{Dim, Graph, attr_int, attr_ints, attr_string};
 use tch::Tensor;
 
 fn data(t: &Tensor) -> Vec<f32> {
@@ -125,6 +125,41 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
             let y = g.reshape(&y, &s4);
             g.binary("Add", &e3, &y)
         }
+        (None, Some(nt)) if model.tmix.is_some() => {
+            // [N*T, C, h, w] -> [N, T, C, h, w] -> [N, C, T, h, w], the block, and back.
+            let tm = model.tmix.as_ref().expect("checked");
+            let s = g.shape(&e3);
+            let chw = g.gather(&s, &[1, 2, 3]);
+            let s1 = g.concat(&[nt, &chw], 0);
+            let a = g.reshape(&e3, &s1);
+            let mut cur = g.transpose(&a, &[0, 2, 1, 3, 4]);
+            let c = tm.channels;
+            for (i, (name, conv)) in ["dw1", "pw1", "dw2", "pw2"].iter().zip(&tm.convs).enumerate() {
+                let depthwise = i % 2 == 0;
+                let (cin, k) = if depthwise { (1, 3) } else { (c, 1) };
+                let w = g.init(&format!("tmix.{name}.weight"), &[c, cin, k, k, k], &data(&conv.ws));
+                let b = g.init(&format!("tmix.{name}.bias"), &[c], &data(conv.bs.as_ref().expect("conv bias")));
+                let p = if depthwise { 1 } else { 0 };
+                cur = g.node(
+                    "Conv",
+                    &[&cur, &w, &b],
+                    vec![
+                        attr_ints("kernel_shape", &[k, k, k]),
+                        attr_ints("strides", &[1, 1, 1]),
+                        attr_ints("pads", &[p, p, p, p, p, p]),
+                        attr_int("group", if depthwise { c } else { 1 }),
+                    ],
+                );
+                if i == 1 {
+                    cur = g.unary("Relu", &cur);
+                }
+            }
+            let y = g.transpose(&cur, &[0, 2, 1, 3, 4]);
+            let m1 = g.constant_i64(&[-1]);
+            let s2 = g.concat(&[&m1, &chw], 0);
+            let y = g.reshape(&y, &s2);
+            g.binary("Add", &e3, &y)
+        }
         _ => e3,
     };
     let zu = g.upsample2x(&z);
@@ -186,7 +221,16 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
         ("hfe_width".into(), cfg.hfe_width.to_string()),
         ("parameters".into(), params.to_string()),
         ("macs_per_frame_128".into(), macs.to_string()),
-        ("lstm".into(), (cfg.arch == Arch::Temporal).to_string()),
+        ("lstm".into(), model.lstm.is_some().to_string()),
+        (
+            "temporal_block".into(),
+            match (&model.lstm, &model.tmix) {
+                (Some(_), _) => "lstm",
+                (_, Some(_)) => "conv3d",
+                _ => "none",
+            }
+            .into(),
+        ),
     ];
     g.to_bytes(&md)
 }

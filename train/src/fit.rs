@@ -494,7 +494,12 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
     if missing.is_empty() {
         return Ok(());
     }
-    let stray: Vec<&String> = missing.iter().filter(|n| !n.starts_with("lstm.")).collect();
+    // Only the temporal block may be missing (starting a temporal model from a frame checkpoint);
+    // the conv3d block starts as identity by construction, the LSTM's is zeroed below.
+    let stray: Vec<&String> = missing
+        .iter()
+        .filter(|n| !n.starts_with("lstm.") && !n.starts_with("tmix."))
+        .collect();
     anyhow::ensure!(
         stray.is_empty(),
         "--init {}: the checkpoint lacks {} variables of this architecture ({}): not a checkpoint of this network at this width",

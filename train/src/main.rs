@@ -1,8 +1,9 @@
 //! spade-train: fit the frame and temporal models, export them to ONNX.
 
+use clap::ValueEnum;
 use clap::{Parser, Subcommand};
 use spade_train::fit::{FitConfig, MaskMode, fit, load_run};
-use spade_train::model::Arch;
+use spade_train::model::{Arch, TemporalBlock};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -67,6 +68,11 @@ enum Cmd {
         /// (wherever the pair differs, metals included; measured worse, docs/results.md try 4).
         #[arg(long, value_enum, default_value = "brighter")]
         mask_mode: MaskMode,
+        /// `--arch temporal` only: what runs across frames at the bottleneck, `lstm` (per-location
+        /// bidirectional LSTM, the thesis's) or `conv3d` (two depthwise-separable 3x3x3
+        /// convolutions over time and space, which can match features that moved a few pixels).
+        #[arg(long, value_enum, default_value = "lstm")]
+        temporal_block: TemporalBlock,
         /// Weight of the temporal-consistency term (temporal and temporal-nolstm).
         #[arg(long, default_value_t = 0.5)]
         temporal_weight: f64,
@@ -107,6 +113,7 @@ fn main() -> ExitCode {
             highlight_weight,
             mask_weight,
             mask_mode,
+            temporal_block,
             temporal_weight,
             resume,
             quiet,
@@ -125,6 +132,15 @@ fn main() -> ExitCode {
             cfg.seed = seed;
             cfg.model.width = width;
             cfg.model.hfe_width = (width / 2).max(2);
+            anyhow::ensure!(
+                arch == Arch::Temporal || temporal_block == TemporalBlock::Lstm,
+                "--temporal-block {}: only the temporal architecture has a temporal block",
+                temporal_block
+                    .to_possible_value()
+                    .map(|v| v.get_name().to_string())
+                    .unwrap_or_default()
+            );
+            cfg.model.temporal_block = temporal_block;
             cfg.lr = lr;
             cfg.clip_grad_norm = clip_grad_norm;
             for (name, w) in [

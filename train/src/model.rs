@@ -34,6 +34,20 @@ impl Arch {
     }
 }
 
+/// What the temporal model runs across frames at the bottleneck (residual, `z = e3 + block(e3)`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum TemporalBlock {
+    /// Per-location bidirectional LSTM: every bottleneck cell is a sequence over the window.
+    #[default]
+    Lstm,
+    /// Two depthwise-separable 3x3x3 convolutions over (time, height, width): each cell sees its
+    /// 3x3 neighbours (+-4 pixels per layer) in the frames before and after, so a feature that
+    /// moved by a few pixels between frames can still be matched. The thesis's model has an LSTM;
+    /// this is our try.
+    Conv3d,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
     pub arch: Arch,
@@ -41,6 +55,9 @@ pub struct ModelConfig {
     pub width: i64,
     /// Base width of the highlight feature extractor.
     pub hfe_width: i64,
+    /// `temporal` only; runs recorded before the field existed used the LSTM.
+    #[serde(default)]
+    pub temporal_block: TemporalBlock,
 }
 
 impl ModelConfig {
@@ -49,6 +66,7 @@ impl ModelConfig {
             arch,
             width: 24,
             hfe_width: 12,
+            temporal_block: TemporalBlock::Lstm,
         }
     }
     /// Height and width must be multiples of this (two stride-2 stages).
@@ -119,12 +137,55 @@ impl BiLstm {
     }
 }
 
+/// The `conv3d` temporal block over [N, C, T, h, w]: depthwise 3x3x3, pointwise, ReLU, depthwise
+/// 3x3x3, pointwise; the last pointwise convolution starts at zero, so the residual block starts
+/// as identity (z = e3) and a warm-started model computes its frame checkpoint exactly.
+#[derive(Debug)]
+pub struct TemporalConv {
+    pub channels: i64,
+    /// dw1, pw1, dw2, pw2.
+    pub convs: [nn::Conv3D; 4],
+}
+
+impl TemporalConv {
+    fn new(vs: &nn::Path, c: i64) -> TemporalConv {
+        let vs = vs / "tmix";
+        let dw = nn::ConvConfig {
+            padding: 1,
+            groups: c,
+            ..Default::default()
+        };
+        let pw = nn::ConvConfig::default();
+        let convs = [
+            nn::conv3d(&vs / "dw1", c, c, 3, dw),
+            nn::conv3d(&vs / "pw1", c, c, 1, pw),
+            nn::conv3d(&vs / "dw2", c, c, 3, dw),
+            nn::conv3d(&vs / "pw2", c, c, 1, pw),
+        ];
+        tch::no_grad(|| {
+            let _ = convs[3].ws.shallow_clone().zero_();
+            if let Some(b) = &convs[3].bs {
+                let _ = b.shallow_clone().zero_();
+            }
+        });
+        TemporalConv { channels: c, convs }
+    }
+
+    /// x: [N, C, T, h, w] -> the same.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let y = self.convs[1].forward(&self.convs[0].forward(x)).relu();
+        // No ReLU after the last (zero-initialised) layer: its gradient at zero would be zero.
+        self.convs[3].forward(&self.convs[2].forward(&y))
+    }
+}
+
 #[derive(Debug)]
 pub struct Remover {
     pub config: ModelConfig,
     pub hfe: [Conv; 5],
     pub enc: [Conv; 3],
     pub lstm: Option<BiLstm>,
+    pub tmix: Option<TemporalConv>,
     pub dec: [Conv; 3],
     pub gate_feat: [Conv; 2],
     pub gate_gate: [Conv; 2],
@@ -156,7 +217,9 @@ impl Remover {
             Conv::new(vs, "enc2", c, 2 * c, 2),
             Conv::new(vs, "enc3", 2 * c, 4 * c, 2),
         ];
-        let lstm = (config.arch == Arch::Temporal).then(|| BiLstm::new(vs, 4 * c, 2 * c));
+        let block = (config.arch == Arch::Temporal).then_some(config.temporal_block);
+        let lstm = (block == Some(TemporalBlock::Lstm)).then(|| BiLstm::new(vs, 4 * c, 2 * c));
+        let tmix = (block == Some(TemporalBlock::Conv3d)).then(|| TemporalConv::new(vs, 4 * c));
         let dec = [
             Conv::new(vs, "dec2", 6 * c, 2 * c, 1),
             Conv::new(vs, "dec1", 3 * c, c, 1),
@@ -178,6 +241,7 @@ impl Remover {
             hfe,
             enc,
             lstm,
+            tmix,
             dec,
             gate_feat,
             gate_gate,
@@ -226,7 +290,16 @@ impl Remover {
                 let y = y.reshape([t, n, hh * ww, c]).permute([1, 0, 3, 2]).reshape([n * t, c, hh, ww]);
                 &e3 + y
             }
-            None => e3,
+            None => match &self.tmix {
+                Some(tm) => {
+                    let s = e3.size();
+                    let (c, hh, ww) = (s[1], s[2], s[3]);
+                    let v = e3.reshape([n, t, c, hh, ww]).permute([0, 2, 1, 3, 4]);
+                    let y = tm.forward(&v).permute([0, 2, 1, 3, 4]).reshape([n * t, c, hh, ww]);
+                    &e3 + y
+                }
+                None => e3,
+            },
         };
         let d2 = self.dec[0].forward(&Tensor::cat(&[up(&z), e2], 1)).relu();
         let d1 = self.dec[1].forward(&Tensor::cat(&[up(&d2), e1], 1)).relu();
@@ -271,6 +344,12 @@ impl Remover {
         if let Some(l) = &self.lstm {
             params += 2 * (4 * l.hidden * (l.input + l.hidden) + 8 * l.hidden);
             macs += 2 * 4 * l.hidden * (l.input + l.hidden) * (h / 4) * (w / 4);
+        }
+        if let Some(tm) = &self.tmix {
+            // Per layer: depthwise 27 taps per channel, pointwise C x C, plus biases.
+            let c = tm.channels;
+            params += 2 * (c * 27 + c + c * c + c);
+            macs += 2 * (c * 27 + c * c) * (h / 4) * (w / 4);
         }
         (params, macs)
     }

@@ -3,20 +3,42 @@
 
 use spade_infer::model::OnnxModel;
 use spade_train::export::{Metadata, export};
-use spade_train::model::{Arch, ModelConfig, Remover};
+use spade_train::model::{Arch, ModelConfig, Remover, TemporalBlock};
 use tch::{Device, Kind, Tensor, nn};
 
 fn small(arch: Arch) -> (nn::VarStore, Remover) {
+    small_with(arch, TemporalBlock::Lstm)
+}
+
+/// A small model; a conv3d block gets random weights in its last layer (it starts at zero, which
+/// would make it invisible to these tests).
+fn small_with(arch: Arch, temporal_block: TemporalBlock) -> (nn::VarStore, Remover) {
     tch::manual_seed(3);
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = ModelConfig {
         arch,
         width: 8,
         hfe_width: 4,
+        temporal_block,
     };
     let m = Remover::new(&vs.root(), &cfg);
+    if let Some(tm) = &m.tmix {
+        tch::no_grad(|| {
+            let w = &tm.convs[3].ws;
+            w.shallow_clone()
+                .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.3));
+        });
+    }
     (vs, m)
 }
+
+/// Every architecture, and the temporal one with each temporal block.
+const VARIANTS: [(Arch, TemporalBlock); 4] = [
+    (Arch::Frame, TemporalBlock::Lstm),
+    (Arch::Temporal, TemporalBlock::Lstm),
+    (Arch::Temporal, TemporalBlock::Conv3d),
+    (Arch::TemporalNolstm, TemporalBlock::Lstm),
+];
 
 fn meta() -> Metadata {
     Metadata {
@@ -38,12 +60,18 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn onnx_runtime_matches_tch_for_every_architecture() {
-    for arch in [Arch::Frame, Arch::Temporal, Arch::TemporalNolstm] {
-        let (_vs, m) = small(arch);
+    for (arch, block) in VARIANTS {
+        let (_vs, m) = small_with(arch, block);
         let bytes = export(&m, &meta());
         let mut onnx = OnnxModel::from_bytes(&bytes, arch.name(), 1).unwrap();
         assert_eq!(onnx.temporal, arch.is_temporal());
         assert_eq!(onnx.metadata["architecture"], arch.name());
+        let want_block = match (arch, block) {
+            (Arch::Temporal, TemporalBlock::Lstm) => "lstm",
+            (Arch::Temporal, TemporalBlock::Conv3d) => "conv3d",
+            _ => "none",
+        };
+        assert_eq!(onnx.metadata["temporal_block"], want_block);
         assert_eq!(onnx.stride, 4);
         let shapes: Vec<Vec<i64>> = if arch.is_temporal() {
             vec![vec![1, 3, 3, 16, 16], vec![2, 5, 3, 8, 12]]
@@ -57,7 +85,11 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
             assert_eq!(o.shape, shape);
             let dd = max_diff(&o.diffuse, &to_vec(&y.diffuse));
             let dh = max_diff(&o.highlight, &to_vec(&y.highlight));
-            assert!(dd < 1e-4 && dh < 1e-4, "{}: {shape:?}: diffuse {dd}, highlight {dh}", arch.name());
+            assert!(
+                dd < 1e-4 && dh < 1e-4,
+                "{} ({block:?}): {shape:?}: diffuse {dd}, highlight {dh}",
+                arch.name()
+            );
         }
     }
 }
@@ -69,13 +101,14 @@ fn the_temporal_model_uses_time_and_the_others_do_not() {
     let x2 = x.copy();
     // Change only frame t+2 = 3; look at frame t = 1.
     let _ = x2.narrow(1, 3, 1).fill_(0.9);
-    for arch in [Arch::Temporal, Arch::TemporalNolstm] {
-        let (_vs, m) = small(arch);
+    for (arch, block) in VARIANTS.into_iter().filter(|v| v.0.is_temporal()) {
+        let (_vs, m) = small_with(arch, block);
         let (a, b) = tch::no_grad(|| (m.forward(&x).diffuse, m.forward(&x2).diffuse));
         let d = (a.narrow(1, 1, 1) - b.narrow(1, 1, 1)).abs().max().double_value(&[]);
         if arch == Arch::Temporal {
+            // The conv3d block reaches two frames either way (two 3x3x3 layers): frame 1 sees frame 3.
             // Near-identity init makes the effect small at the output, but it is there (nolstm: exactly 0).
-            assert!(d > 1e-6, "the temporal model's frame 1 must depend on frame 3: {d}");
+            assert!(d > 1e-6, "the temporal model ({block:?})'s frame 1 must depend on frame 3: {d}");
         } else {
             assert_eq!(d, 0.0, "temporal-nolstm must not mix frames");
         }
@@ -97,9 +130,9 @@ fn exported_files_pass_the_onnx_full_checker() {
     let py = deps.join("pyonnx/bin/python");
     assert!(py.exists(), "{} missing: run scripts/bootstrap.sh full", py.display());
     let d = tempfile::tempdir().unwrap();
-    for arch in [Arch::Frame, Arch::Temporal, Arch::TemporalNolstm] {
-        let (_vs, m) = small(arch);
-        let p = d.path().join(format!("{}.onnx", arch.name()));
+    for (arch, block) in VARIANTS {
+        let (_vs, m) = small_with(arch, block);
+        let p = d.path().join(format!("{}-{block:?}.onnx", arch.name()));
         std::fs::write(&p, export(&m, &meta())).unwrap();
         let out = std::process::Command::new(&py)
             .arg("-c")

@@ -2,7 +2,7 @@
 
 use spade_train::data::{Augment, Data, Rng, sample};
 use spade_train::fit::{FitConfig, check_loss, fit, losses};
-use spade_train::model::{Arch, ModelConfig, Remover};
+use spade_train::model::{Arch, ModelConfig, Remover, TemporalBlock};
 use std::path::{Path, PathBuf};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
@@ -16,6 +16,7 @@ fn cfg(arch: Arch) -> FitConfig {
         arch,
         width: 8,
         hfe_width: 4,
+        temporal_block: TemporalBlock::Lstm,
     };
     c.window = 4;
     c.crop = 32;
@@ -119,6 +120,7 @@ fn extreme_inputs_give_finite_outputs() {
                 arch,
                 width: 8,
                 hfe_width: 4,
+                temporal_block: TemporalBlock::Lstm,
             },
         );
         let shape: Vec<i64> = if arch.is_temporal() {
@@ -199,10 +201,15 @@ fn a_temporal_model_warm_started_from_a_frame_checkpoint_computes_the_frame_mode
         .forward(&sp.reshape([s[0] * s[1], s[2], s[3], s[4]]))
         .diffuse
         .reshape(s.as_slice());
-    for arch in [Arch::Temporal, Arch::TemporalNolstm] {
+    for (arch, block) in [
+        (Arch::Temporal, TemporalBlock::Lstm),
+        (Arch::Temporal, TemporalBlock::Conv3d),
+        (Arch::TemporalNolstm, TemporalBlock::Lstm),
+    ] {
         tch::manual_seed(6);
         let mut vs = nn::VarStore::new(Device::Cpu);
-        let c = cfg(arch);
+        let mut c = cfg(arch);
+        c.model.temporal_block = block;
         let m = Remover::new(&vs.root(), &c.model);
         let before = (m.forward(&sp).diffuse - &frame_out).abs().max().double_value(&[]);
         assert!(
@@ -218,6 +225,12 @@ fn a_temporal_model_warm_started_from_a_frame_checkpoint_computes_the_frame_mode
             losses(&m, &c, &sp, &df).total.backward();
             let g: f64 = l.weights.iter().map(|w| w.grad().abs().sum(Kind::Float).double_value(&[])).sum();
             assert!(g > 0.0, "the warm-started LSTM receives no gradient");
+        }
+        // The conv3d block starts as identity; its last layer gets a gradient from the first step.
+        if let Some(tm) = &m.tmix {
+            losses(&m, &c, &sp, &df).total.backward();
+            let g = tm.convs[3].ws.grad().abs().sum(Kind::Float).double_value(&[]);
+            assert!(g > 0.0, "the warm-started conv3d block receives no gradient");
         }
     }
     // A checkpoint of another width is refused, naming the file.

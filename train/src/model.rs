@@ -1,6 +1,7 @@
 //! The frame model (M2-Net-like) and the temporal model (the same family with a bidirectional
-//! LSTM across frames at the bottleneck), and `temporal-nolstm`, the temporal network with the LSTM
-//! replaced by identity. Widths are configuration; the exporter in `export.rs` mirrors `forward`.
+//! LSTM across frames at the bottleneck, or, with `TemporalBlock::Conv3d`, two depthwise-separable
+//! 3x3x3 convolutions over time and space there), and `temporal-nolstm`, the temporal network with
+//! that block replaced by identity. Widths are configuration; the exporter in `export.rs` mirrors `forward`.
 //!
 //! Frame network, per frame x (sRGB in [0, 1]):
 //! - HFE: a small encoder-decoder to a sigmoid highlight map `h` (supervised by the pair's mask);

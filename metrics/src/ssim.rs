@@ -119,6 +119,32 @@ fn ssim_lanes(m: [std::arch::x86_64::__m256d; 5], cn: f64) -> std::arch::x86_64:
     _mm256_div_pd(num, den)
 }
 
+/// The SSIM map summed over one output row of `on` values, four at a time: `means(j)` gives the
+/// five local means of values j .. j + 4 (lanes past `on` are computed and dropped).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn row_total(on: usize, cn: f64, mut means: impl FnMut(usize) -> [std::arch::x86_64::__m256d; 5]) -> f64 {
+    use std::arch::x86_64::*;
+    let (mut acc, mut total) = (_mm256_setzero_pd(), 0.0);
+    let mut lanes = [0.0f64; 4];
+    let mut j = 0;
+    while j < on {
+        let r = ssim_lanes(means(j), cn);
+        if j + 4 <= on {
+            acc = _mm256_add_pd(acc, r);
+        } else {
+            // SAFETY: `lanes` holds four f64.
+            unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), r) };
+            total += lanes[..on - j].iter().sum::<f64>();
+        }
+        j += 4;
+    }
+    // SAFETY: as above.
+    unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), acc) };
+    total + lanes.iter().sum::<f64>()
+}
+
 /// The 7x7 uniform window: with AVX2, running box sums ([`band_box7_avx2`]); otherwise the
 /// weighted kernel with weights 1/7.
 fn band_sum_box7(x: &[f32], y: &[f32], w: usize, wts: &[f64; 7], cn: f64, rows: std::ops::Range<usize>) -> f64 {
@@ -213,30 +239,16 @@ unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops
             }
             let pp = pair.as_ptr();
             let invv = _mm256_set1_pd(inv);
-            let mut acc = _mm256_setzero_pd();
-            let mut j = 0;
-            while j < on {
-                let m: [__m256d; 5] = std::array::from_fn(|q| {
+            total += row_total(on, cn, |j| {
+                std::array::from_fn(|q| {
                     let i = q * np + j;
                     let s = _mm256_add_pd(
                         _mm256_add_pd(_mm256_loadu_pd(pp.add(i)), _mm256_loadu_pd(pp.add(i + 6))),
                         _mm256_add_pd(_mm256_loadu_pd(pp.add(i + 12)), _mm256_loadu_pd(vp.add(i + 18))),
                     );
                     _mm256_mul_pd(s, invv)
-                });
-                let r = ssim_lanes(m, cn);
-                if j + 4 <= on {
-                    acc = _mm256_add_pd(acc, r);
-                } else {
-                    let mut lanes = [0.0f64; 4];
-                    _mm256_storeu_pd(lanes.as_mut_ptr(), r);
-                    total += lanes[..on - j].iter().sum::<f64>();
-                }
-                j += 4;
-            }
-            let mut lanes = [0.0f64; 4];
-            _mm256_storeu_pd(lanes.as_mut_ptr(), acc);
-            total += lanes.iter().sum::<f64>();
+                })
+            });
         }
     }
     total
@@ -295,40 +307,17 @@ unsafe fn band_sum_avx2<const WIN: usize>(x: &[f32], y: &[f32], w: usize, wts: &
             }
         }
         let vp = v.as_ptr();
-        let mut acc = _mm256_setzero_pd();
-        let mut j = 0;
         // SAFETY: j < on, so j + 3 (WIN - 1) + 4 <= on + 3 WIN + 1 <= np.
-        unsafe {
-            while j < on {
-                let (mut mx, mut my, mut mxx, mut myy, mut mxy) = (
-                    _mm256_setzero_pd(),
-                    _mm256_setzero_pd(),
-                    _mm256_setzero_pd(),
-                    _mm256_setzero_pd(),
-                    _mm256_setzero_pd(),
-                );
-                for (k, &w) in wts.iter().enumerate() {
-                    let (i, wk) = (j + 3 * k, _mm256_set1_pd(w));
-                    mx = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(i)), mx);
-                    my = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(np + i)), my);
-                    mxx = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(2 * np + i)), mxx);
-                    myy = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(3 * np + i)), myy);
-                    mxy = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(4 * np + i)), mxy);
+        total += row_total(on, cn, |j| unsafe {
+            let mut m = [_mm256_setzero_pd(); 5];
+            for (k, &w) in wts.iter().enumerate() {
+                let (i, wk) = (j + 3 * k, _mm256_set1_pd(w));
+                for (q, mq) in m.iter_mut().enumerate() {
+                    *mq = _mm256_fmadd_pd(wk, _mm256_loadu_pd(vp.add(q * np + i)), *mq);
                 }
-                let r = ssim_lanes([mx, my, mxx, myy, mxy], cn);
-                if j + 4 <= on {
-                    acc = _mm256_add_pd(acc, r);
-                } else {
-                    let mut lanes = [0.0f64; 4];
-                    _mm256_storeu_pd(lanes.as_mut_ptr(), r);
-                    total += lanes[..on - j].iter().sum::<f64>();
-                }
-                j += 4;
             }
-            let mut lanes = [0.0f64; 4];
-            _mm256_storeu_pd(lanes.as_mut_ptr(), acc);
-            total += lanes.iter().sum::<f64>();
-        }
+            m
+        });
     }
     total
 }

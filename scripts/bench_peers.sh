@@ -19,7 +19,6 @@ mkdir -p "$OUT"
 OUT="$(cd "$OUT" && pwd)"
 bash scripts/bootstrap.sh peers
 PY="${SPADE_DEPS:-$HOME/.cache/spade}/pypeers/bin/python"
-mkdir -p "$OUT"
 log() { echo "bench-peers: $*" >&2; }
 
 cargo build --release -j "$JOBS" -p spade-infer
@@ -37,6 +36,11 @@ log "end to end: spade-infer vs imageio-ffmpeg + numpy + onnxruntime"
 [ -f "$OUT/demo512.mp4" ] || ffmpeg -loglevel error -y -i assets/demo/input.mp4 -vf scale=512:512:flags=bicubic \
   -c:v libx264 -preset medium -crf 18 -pix_fmt yuv420p "$OUT/demo512.mp4"
 E2E="$OUT/e2e.jsonl"
+# spade SPINNING JSON: one spade-infer run of the loop's clip and model (reads $clip, $model, $extra).
+spade() {
+  SPADE_ORT_SPINNING=$1 target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" \
+    --threads "$THREADS" "${extra[@]}" --force --quiet --json > "$2"
+}
 # spade-infer runs twice per repetition: ONNX Runtime's intra-op threads spinning, and not.
 : > "$E2E"
 for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temporal 256 assets/demo/input.mp4"; do
@@ -45,11 +49,6 @@ for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temp
   for rep in $(seq "$REPS"); do
     # Alternate the two so that drifting machine load hits both alike.
     if [ "$model" = temporal ]; then extra=(--temporal --window 8 --overlap 0); else extra=(); fi
-    # spade SPINNING JSON: one spade-infer run of this clip and model.
-    spade() {
-      SPADE_ORT_SPINNING=$1 target/release/spade-infer "$clip" -o "$OUT/rs_$model.mp4" --model "models/$model.onnx" \
-        --threads "$THREADS" "${extra[@]}" --force --quiet --json > "$2"
-    }
     t0=$(date +%s.%N)
     spade 1 "$OUT/rs.json"
     t1=$(date +%s.%N)

@@ -75,8 +75,8 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
     let e2 = relu(&mut g, e2);
     let e3 = conv(&mut g, &model.enc[2], &e2);
     let e3 = relu(&mut g, e3);
-    let z = match (&model.lstm, &in_shape) {
-        (Some(l), Some(nt)) => {
+    let z = match (&model.lstm, &model.tmix, &in_shape) {
+        (Some(l), _, Some(nt)) => {
             // [N*T, C, h, w] -> [N, T, C, h*w] -> [T, N, h*w, C] -> [T, N*h*w, C]
             let s = g.shape(&e3);
             let chw = g.gather(&s, &[1, 2, 3]);
@@ -125,9 +125,8 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
             let y = g.reshape(&y, &s4);
             g.binary("Add", &e3, &y)
         }
-        (None, Some(nt)) if model.tmix.is_some() => {
+        (None, Some(tm), Some(nt)) => {
             // [N*T, C, h, w] -> [N, T, C, h, w] -> [N, C, T, h, w], the block, and back.
-            let tm = model.tmix.as_ref().expect("checked");
             let s = g.shape(&e3);
             let chw = g.gather(&s, &[1, 2, 3]);
             let s1 = g.concat(&[nt, &chw], 0);

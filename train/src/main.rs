@@ -1,6 +1,5 @@
 //! spade-train: fit the frame and temporal models, export them to ONNX.
 
-use clap::ValueEnum;
 use clap::{Parser, Subcommand};
 use spade_train::fit::{FitConfig, MaskMode, fit, load_run};
 use spade_train::model::{Arch, TemporalBlock};
@@ -134,11 +133,7 @@ fn main() -> ExitCode {
             cfg.model.hfe_width = (width / 2).max(2);
             anyhow::ensure!(
                 arch == Arch::Temporal || temporal_block == TemporalBlock::Lstm,
-                "--temporal-block {}: only the temporal architecture has a temporal block",
-                temporal_block
-                    .to_possible_value()
-                    .map(|v| v.get_name().to_string())
-                    .unwrap_or_default()
+                "--temporal-block conv3d: only --arch temporal has a temporal block"
             );
             cfg.model.temporal_block = temporal_block;
             cfg.lr = lr;

@@ -281,8 +281,8 @@ impl Remover {
         let e1 = self.enc[0].forward(&Tensor::cat(&[x, &hmap], 1)).relu();
         let e2 = self.enc[1].forward(&e1).relu();
         let e3 = self.enc[2].forward(&e2).relu();
-        let z = match &self.lstm {
-            Some(lstm) => {
+        let z = match (&self.lstm, &self.tmix) {
+            (Some(lstm), _) => {
                 // Per-location BiLSTM: every bottleneck position is a sequence over T.
                 let s = e3.size();
                 let (c, hh, ww) = (s[1], s[2], s[3]);
@@ -291,16 +291,14 @@ impl Remover {
                 let y = y.reshape([t, n, hh * ww, c]).permute([1, 0, 3, 2]).reshape([n * t, c, hh, ww]);
                 &e3 + y
             }
-            None => match &self.tmix {
-                Some(tm) => {
-                    let s = e3.size();
-                    let (c, hh, ww) = (s[1], s[2], s[3]);
-                    let v = e3.reshape([n, t, c, hh, ww]).permute([0, 2, 1, 3, 4]);
-                    let y = tm.forward(&v).permute([0, 2, 1, 3, 4]).reshape([n * t, c, hh, ww]);
-                    &e3 + y
-                }
-                None => e3,
-            },
+            (None, Some(tm)) => {
+                let s = e3.size();
+                let (c, hh, ww) = (s[1], s[2], s[3]);
+                let v = e3.reshape([n, t, c, hh, ww]).permute([0, 2, 1, 3, 4]);
+                let y = tm.forward(&v).permute([0, 2, 1, 3, 4]).reshape([n * t, c, hh, ww]);
+                &e3 + y
+            }
+            (None, None) => e3,
         };
         let d2 = self.dec[0].forward(&Tensor::cat(&[up(&z), e2], 1)).relu();
         let d1 = self.dec[1].forward(&Tensor::cat(&[up(&d2), e1], 1)).relu();

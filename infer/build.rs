@@ -1,4 +1,4 @@
-// Record where scripts/bootstrap.sh puts the ONNX Runtime library, so the binary finds it at
+// Record where scripts/bootstrap.sh puts the ONNX Runtime and OpenVINO libraries, so the binary finds it at
 // run time without ORT_DYLIB_PATH; and compile the default models in models/ into the binary.
 fn main() {
     println!("cargo:rerun-if-env-changed=SPADE_DEPS");
@@ -8,6 +8,7 @@ fn main() {
         .or_else(|| std::env::var("HOME").ok().map(|h| format!("{h}/.cache/spade")))
         .unwrap_or_default();
     println!("cargo:rustc-env=SPADE_ORT_BUILD_PATH={deps}/onnxruntime-1.31.1/libonnxruntime.so.1.31.1");
+    println!("cargo:rustc-env=SPADE_OPENVINO_BUILD_PATH={deps}/openvino-2026.4.1/lib/libopenvino_c.so.2641");
 
     let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
     println!("cargo:rerun-if-changed={}", models.display());

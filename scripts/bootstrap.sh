@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # SPADE bootstrap: installs what the tools need, pinned and checked, idempotent.
-#   scripts/bootstrap.sh infer   ffmpeg + ONNX Runtime 1.31.1 (enough for spade-infer)
+#   scripts/bootstrap.sh infer   ffmpeg + ONNX Runtime 1.31.1 + OpenVINO 2026.4.1's CPU runtime (spade-infer)
 #   scripts/bootstrap.sh full    infer + Blender 3.4, libtorch 2.13.0 (for tch 0.26), fonts
 #   scripts/bootstrap.sh peers   full + a Python venv with the tools users would pick instead
 #                                (scikit-image, onnxruntime, imageio-ffmpeg, PyTorch) for make bench-peers
@@ -20,6 +20,9 @@ mkdir -p "$WHEELS"
 ORT_VERSION=1.31.1
 ORT_WHEEL="onnxruntime-${ORT_VERSION}-cp311-cp311-manylinux_2_28_x86_64.whl"
 ORT_SHA=5752bd508126ae7c49894d3b9d2e83f0c3d487319246d04c444b393308d7ad7f
+OV_VERSION=2026.4.1
+OV_WHEEL="openvino-${OV_VERSION}-22982-cp311-cp311-manylinux_2_28_x86_64.whl"
+OV_SHA=2d22b1da03f7caf74df30e9f6417d0ab2f637e4a38e08e1dcd294d2c37407aaf
 TORCH_VERSION=2.13.0
 TORCH_WHEEL="torch-${TORCH_VERSION}-cp311-cp311-manylinux_2_28_x86_64.whl"
 TORCH_SHA=60fcdcb2f3876e21146cb4524ef06397d727ca9ad5f020818547e25075fe3cb7
@@ -75,10 +78,35 @@ PYEOF
   touch "$ORT_DIR/.ok"
 fi
 
+# OpenVINO's C API, core, CPU plugin and ONNX reader (spade-infer --backend openvino); ~92 MB of
+# the 59 MB wheel's 210 MB: the GPU/NPU plugins and the other frontends stay out.
+OV_DIR="$DEPS/openvino-$OV_VERSION"
+if [ ! -f "$OV_DIR/.ok" ]; then
+  fetch "$OV_WHEEL" "$OV_SHA" "openvino==$OV_VERSION"
+  rm -rf "$OV_DIR.part"
+  mkdir -p "$OV_DIR.part/lib"
+  "$PY" - "$WHEELS/$OV_WHEEL" "$OV_DIR.part/lib" <<'PYEOF'
+import sys, zipfile, os
+whl, out = sys.argv[1], sys.argv[2]
+keep = ["libopenvino.so.2641", "libopenvino_c.so.2641", "libopenvino_intel_cpu_plugin.so",
+        "libopenvino_onnx_frontend.so.2641", "libtbb.so.12", "libtbbbind_2_5.so.3",
+        "libtbbmalloc.so.2", "libhwloc.so.15"]
+with zipfile.ZipFile(whl) as z:
+    for name in keep:
+        with open(os.path.join(out, name), "wb") as f:
+            f.write(z.read("openvino/libs/" + name))
+    with open(os.path.join(out, "..", "LICENSE"), "wb") as f:
+        f.write(z.read("openvino-2026.4.1.dist-info/licenses/LICENSE"))
+PYEOF
+  rm -rf "$OV_DIR"
+  mv "$OV_DIR.part" "$OV_DIR"
+  touch "$OV_DIR/.ok"
+fi
+
 ln -sfn "$DEPS" "$REPO/.deps"
 
 if [ "$TIER" = infer ]; then
-  log "infer tier ready: ffmpeg $(ffmpeg -version | head -1 | cut -d' ' -f3), ONNX Runtime $ORT_VERSION in $ORT_DIR"
+  log "infer tier ready: ffmpeg $(ffmpeg -version | head -1 | cut -d' ' -f3), ONNX Runtime $ORT_VERSION in $ORT_DIR, OpenVINO $OV_VERSION in $OV_DIR"
   exit 0
 fi
 

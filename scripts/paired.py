@@ -22,7 +22,10 @@ pairs = [("frame", "identity"), ("temporal", "identity"), ("temporal", "frame"),
          ("temporal", "temporal-nolstm"), ("temporal-nolstm", "frame")]
 # Extra temporal variants in the results (e.g. a try's `temporal-conv3d`), against frame and nolstm.
 pairs += [(m, b) for m in sorted(recs) if m.startswith("temporal-") and m != "temporal-nolstm"
-          and not m.startswith("temporal-w") for b in ("frame", "temporal-nolstm")]
+          and not m.startswith("temporal-w") and "-openvino-" not in m for b in ("frame", "temporal-nolstm")]
+# A model run by another engine (OpenVINO, f32 or bf16) against the same model in ONNX Runtime:
+# what the faster arithmetic costs.
+pairs += [(m, m.split("-openvino-")[0]) for m in sorted(recs) if "-openvino-" in m]
 keys = [("psnr", "PSNR (dB)", True), ("ssim", "SSIM", True), ("temporal_consistency_vs_target", "TC vs target", False),
         ("warping_error", "warping error", False), ("highlight_error", "highlight error", False)]
 print("| A - B | " + " | ".join(k[1] for k in keys) + " |")

@@ -1,8 +1,9 @@
-//! spade-infer: remove specular highlights from video with ONNX Runtime (library half; the CLI
+//! spade-infer: remove specular highlights from video with ONNX Runtime or OpenVINO (library half; the CLI
 //! in `main.rs` is a thin layer over it).
 pub mod baselines;
 pub mod methods;
 pub mod model;
 pub mod onnx_method;
+pub mod openvino_backend;
 pub mod pipeline;
 pub mod runtime;

@@ -7,6 +7,7 @@ use spade_core::image_io::{ExrPrecision, PngDepth};
 use spade_core::sequence::{FrameSink, FrameSource, SinkKind, sink_kind};
 use spade_core::video::{Rational, VideoCodec, VideoWriterOptions};
 use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+use spade_infer::model::Backend;
 use spade_infer::pipeline::{Emitted, RunError, RunOptions, run};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -51,9 +52,16 @@ struct Cli {
     /// Pass frames (windows) whose brightest pixel is below THRESHOLD (0-1, channel mean) through untouched.
     #[arg(long)]
     skip_clean: Option<f32>,
-    /// ONNX Runtime threads.
+    /// Threads the model runs on.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Engine for the models: ort (ONNX Runtime) | openvino (faster on Intel CPUs).
+    #[arg(long, default_value = "ort")]
+    backend: String,
+    /// Arithmetic inside the model: f32 | bf16 (OpenVINO only; 3-5x faster on CPUs with AMX,
+    /// outputs within about 0.01 of f32: see docs/performance.md).
+    #[arg(long, default_value = "f32")]
+    precision: String,
     /// Frames written into a folder output: png | exr.
     #[arg(long, default_value = "png")]
     format: String,
@@ -108,6 +116,7 @@ impl<E: Into<anyhow::Error>> From<E> for Failure {
 
 fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
     let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
+    let backend = Backend::parse(&cli.backend, &cli.precision).map_err(|e| anyhow::anyhow!(e))?;
     if cli.overlap * 2 > cli.window {
         return Err(anyhow::anyhow!("--overlap {} is more than half of --window {}", cli.overlap, cli.window).into());
     }
@@ -158,6 +167,7 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
             threads: cli.threads,
             tile: cli.tile,
             label: None,
+            backend,
         },
     )?;
     if cli.mask_out.is_some() && !is_model {
@@ -248,7 +258,8 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
         println!(
             "{}",
             serde_json::json!({
-                "input": cli.input, "output": out, "method": method.id(), "frames": summary.frames,
+                "input": cli.input, "output": out, "method": method.id(), "backend": backend.name(),
+                "frames": summary.frames,
                 "ms_per_frame": secs * 1e3 / n, "model_ms_per_frame": summary.method_ms / n,
                 "windows": summary.windows, "skipped": summary.skipped, "seconds": secs,
                 "max_frames_held": summary.max_frames_held

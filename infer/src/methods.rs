@@ -111,6 +111,8 @@ pub struct MethodOptions {
     pub tile: Option<usize>,
     /// Label for results (default: the method name).
     pub label: Option<String>,
+    /// The engine that runs models.
+    pub backend: crate::model::Backend,
 }
 
 /// FNV-1a of the model bytes: identifies a model in cached results.
@@ -156,9 +158,13 @@ pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dy
                     (e.ok_or(MethodError::NoModel(name))?.into(), format!("embedded {name} model"))
                 }
             };
-            let model =
-                crate::model::OnnxModel::from_bytes(&bytes, &what, opts.threads.max(1)).map_err(|e| MethodError::Model(e.to_string()))?;
-            let id = format!("{}@{}", kind.name(), model_hash(&bytes));
+            let model = crate::model::OnnxModel::from_bytes_on(&bytes, &what, opts.threads.max(1), opts.backend)
+                .map_err(|e| MethodError::Model(e.to_string()))?;
+            // ONNX Runtime keeps the id results were cached under; another engine gets its own.
+            let id = match opts.backend {
+                crate::model::Backend::Ort => format!("{}@{}", kind.name(), model_hash(&bytes)),
+                b => format!("{}@{}+{}", kind.name(), model_hash(&bytes), b.name()),
+            };
             let mut m = OnnxMethod::new(model, kind, id, opts.tile)?;
             if let Some(l) = &opts.label {
                 m.set_label(l);

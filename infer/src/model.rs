@@ -1,7 +1,9 @@
 //! An ONNX highlight-removal model in ONNX Runtime, checked against the contract of DESIGN.md:
 //! input `specular` [N,3,H,W] (frame) or [N,T,3,H,W] (temporal); outputs `diffuse` and
-//! `highlight` of the same layout with 3 and 1 channels.
+//! `highlight` of the same layout with 3 and 1 channels. ONNX Runtime always loads and checks the
+//! file; `Backend::OpenVino` then runs it with OpenVINO instead.
 
+use crate::openvino_backend::{OvError, OvModel, Precision};
 use crate::runtime;
 use ort::session::Session;
 use ort::value::TensorRef;
@@ -19,6 +21,39 @@ pub enum ModelError {
     Contract { what: String, msg: String },
     #[error("{what}: inference failed: {msg}")]
     Run { what: String, msg: String },
+    #[error(transparent)]
+    OpenVino(#[from] OvError),
+}
+
+/// Which engine runs the model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Backend {
+    /// ONNX Runtime's CPU provider (the default; bit-identical to Python onnxruntime).
+    #[default]
+    Ort,
+    /// OpenVINO's CPU plugin at the given precision.
+    OpenVino(Precision),
+}
+
+impl Backend {
+    /// From the CLI's `--backend` and `--precision`; bf16 needs OpenVINO.
+    pub fn parse(backend: &str, precision: &str) -> Result<Backend, String> {
+        let p: Precision = precision.parse()?;
+        match (backend, p) {
+            ("ort", Precision::F32) => Ok(Backend::Ort),
+            ("ort", Precision::Bf16) => Err("--precision bf16 needs --backend openvino (ONNX Runtime runs f32 here)".into()),
+            ("openvino", p) => Ok(Backend::OpenVino(p)),
+            (o, _) => Err(format!("--backend {o}: expected ort or openvino")),
+        }
+    }
+
+    /// Short name for results and summaries: `ort`, `openvino-f32`, `openvino-bf16`.
+    pub fn name(self) -> String {
+        match self {
+            Backend::Ort => "ort".into(),
+            Backend::OpenVino(p) => format!("openvino-{}", p.name()),
+        }
+    }
 }
 
 /// Whether ONNX Runtime's intra-op threads spin between calls: `SPADE_ORT_SPINNING=0|1`, default
@@ -31,6 +66,7 @@ pub fn spinning() -> bool {
 pub struct OnnxModel {
     what: String,
     session: Session,
+    openvino: Option<OvModel>,
     /// True when the input has a time axis (rank 5).
     pub temporal: bool,
     pub metadata: HashMap<String, String>,
@@ -46,6 +82,13 @@ pub struct ModelOutput {
 impl OnnxModel {
     /// Load from bytes; `what` names the model in errors (a path, or "embedded frame model").
     pub fn from_bytes(bytes: &[u8], what: &str, threads: usize) -> Result<OnnxModel, ModelError> {
+        Self::from_bytes_on(bytes, what, threads, Backend::Ort)
+    }
+
+    /// Load from bytes to run on `backend`. ONNX Runtime checks the contract and reads the
+    /// metadata either way (with one idle thread when OpenVINO runs the model).
+    pub fn from_bytes_on(bytes: &[u8], what: &str, threads: usize, backend: Backend) -> Result<OnnxModel, ModelError> {
+        let ort_threads = if backend == Backend::Ort { threads } else { 1 };
         let env = runtime::environment()?;
         let load = |e: ort::Error| ModelError::Load {
             what: what.into(),
@@ -57,7 +100,7 @@ impl OnnxModel {
         };
         let session = Session::builder(env)
             .map_err(load)?
-            .with_intra_threads(threads)
+            .with_intra_threads(ort_threads)
             .map_err(builder_err)?
             .with_intra_op_spinning(spinning())
             .map_err(builder_err)?
@@ -94,17 +137,32 @@ impl OnnxModel {
             }
         }
         let stride = metadata.get("stride").and_then(|s| s.parse().ok()).unwrap_or(1);
+        let openvino = match backend {
+            Backend::Ort => None,
+            Backend::OpenVino(p) => Some(OvModel::from_bytes(bytes, what, threads, p)?),
+        };
         Ok(OnnxModel {
             what: what.into(),
             session,
+            openvino,
             temporal,
             metadata,
             stride,
         })
     }
 
+    pub fn backend(&self) -> Backend {
+        self.openvino
+            .as_ref()
+            .map(|o| Backend::OpenVino(o.precision))
+            .unwrap_or(Backend::Ort)
+    }
+
     /// Run on a planar f32 tensor of the given shape.
     pub fn run(&mut self, shape: &[i64], data: &[f32]) -> Result<ModelOutput, ModelError> {
+        if let Some(ov) = self.openvino.as_mut() {
+            return Ok(ov.run(shape, data)?);
+        }
         let err = |e: ort::Error| ModelError::Run {
             what: self.what.clone(),
             msg: e.to_string(),

@@ -292,6 +292,21 @@ fn bad_models_bad_options_and_huge_frames_are_clear_errors_that_write_nothing() 
         p,
         &["does not exist"],
     );
+    assert_fails_cleanly(
+        &[&inp, &os("--precision"), &os("bf16")],
+        p,
+        &["--precision bf16 needs --backend openvino"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("--backend"), &os("tensorrt")],
+        p,
+        &["--backend tensorrt: expected ort or openvino"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("--backend"), &os("openvino"), &os("--precision"), &os("fp8")],
+        p,
+        &["--precision fp8"],
+    );
     // A 4K frame without --tile.
     let big = p.join("big.png");
     spade_core::image_io::write_png(&big, &spade_core::Frame::new(3840, 2160), spade_core::image_io::PngDepth::Eight).unwrap();
@@ -346,4 +361,39 @@ fn ctrl_c_leaves_nothing_under_the_final_name() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert_eq!(names, vec!["long.mp4".to_string()], "only the input remains");
+}
+
+#[test]
+fn openvino_runs_the_embedded_frame_model_end_to_end_close_to_onnx_runtime() {
+    if spade_infer::onnx_method::embedded::FRAME.is_none() {
+        eprintln!("no embedded frame model in this build");
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path();
+    frame_folder(&p.join("in"), 3, 40, 24);
+    let run = |out: &str, extra: &[&str]| {
+        let o = bin()
+            .arg(p.join("in"))
+            .arg("-o")
+            .arg(p.join(out))
+            .args(["--json", "--threads", "1"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["frames"], 3);
+        (v["backend"].as_str().unwrap().to_string(), folder_frames(&p.join(out)))
+    };
+    let (b0, ort) = run("ort", &[]);
+    let (b1, f32) = run("ov32", &["--backend", "openvino"]);
+    let (b2, bf16) = run("ovbf", &["--backend", "openvino", "--precision", "bf16"]);
+    assert_eq!((b0.as_str(), b1.as_str(), b2.as_str()), ("ort", "openvino-f32", "openvino-bf16"));
+    for (name, got, levels) in [("f32", &f32, 1), ("bf16", &bf16, 4)] {
+        for (a, b) in got.iter().zip(&ort) {
+            let worst = a.iter().zip(b).map(|(x, y)| x.abs_diff(*y)).max().unwrap();
+            assert!(worst <= levels, "{name}: 8-bit output {worst} levels from ONNX Runtime's");
+        }
+    }
 }

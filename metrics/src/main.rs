@@ -64,6 +64,13 @@ enum Cmd {
         out: PathBuf,
         #[arg(long)]
         quiet: bool,
+        /// Engine for the models: ort | openvino. Results of another engine than ort are filed
+        /// under LABEL-openvino-PRECISION.
+        #[arg(long, default_value = "ort")]
+        backend: String,
+        /// f32 | bf16 (OpenVINO only).
+        #[arg(long, default_value = "f32")]
+        precision: String,
     },
     /// Score one sequence: per-frame and per-sequence metrics.
     Score {
@@ -161,8 +168,33 @@ fn score(pred: PathBuf, target: PathBuf, input: Option<PathBuf>, flow: Option<Pa
     Ok(())
 }
 
-fn eval(data: PathBuf, split: String, methods: String, out: PathBuf, quiet: bool, window: usize, overlap: usize) -> anyhow::Result<()> {
+struct EvalArgs {
+    data: PathBuf,
+    split: String,
+    methods: String,
+    out: PathBuf,
+    quiet: bool,
+    window: usize,
+    overlap: usize,
+    backend: String,
+    precision: String,
+}
+
+fn eval(a: EvalArgs) -> anyhow::Result<()> {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_infer::model::Backend;
+    let EvalArgs {
+        data,
+        split,
+        methods,
+        out,
+        quiet,
+        window,
+        overlap,
+        backend,
+        precision,
+    } = a;
+    let backend = Backend::parse(&backend, &precision).map_err(|e| anyhow::anyhow!(e))?;
     for spec in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (head, model) = match spec.split_once('=') {
             Some((h, m)) => (h, Some(PathBuf::from(m))),
@@ -184,15 +216,20 @@ fn eval(data: PathBuf, split: String, methods: String, out: PathBuf, quiet: bool
         } else {
             label.parse()?
         };
-        let file_label = match win {
+        let mut file_label = match win {
             Some(w) => format!("{label}-w{w}"),
             None => label.to_string(),
         };
+        let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
+        if is_model && backend != Backend::Ort {
+            file_label = format!("{file_label}-{}", backend.name());
+        }
         let opts = MethodOptions {
             model,
             threads: 1,
             tile: None,
             label: Some(file_label.clone()),
+            backend,
         };
         let mut m = open_method_with(kind, &opts)?;
         let w = win.unwrap_or(window);
@@ -240,7 +277,19 @@ fn main() -> ExitCode {
             quiet,
             window,
             overlap,
-        }) => eval(data, split, methods, out, quiet, window, overlap),
+            backend,
+            precision,
+        }) => eval(EvalArgs {
+            backend,
+            precision,
+            data,
+            split,
+            methods,
+            out,
+            quiet,
+            window,
+            overlap,
+        }),
         Some(Cmd::Score {
             pred,
             target,

@@ -121,14 +121,16 @@ impl Frame {
 
     /// Planar copy (CHW), the layout ONNX models and tch take.
     pub fn to_planar(&self) -> Vec<f32> {
-        let n = self.width * self.height;
-        let mut out = vec![0.0; n * 3];
-        for (p, px) in self.data.chunks_exact(3).enumerate() {
-            out[p] = px[0];
-            out[n + p] = px[1];
-            out[2 * n + p] = px[2];
-        }
+        let mut out = Vec::with_capacity(self.data.len());
+        self.write_planar(&mut out);
         out
+    }
+
+    /// Append the three planes (R, G, B) to `out`.
+    pub fn write_planar(&self, out: &mut Vec<f32>) {
+        for c in 0..3 {
+            out.extend(self.data.iter().skip(c).step_by(3));
+        }
     }
 
     pub fn from_planar(width: usize, height: usize, planar: &[f32]) -> Result<Self> {

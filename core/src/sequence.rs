@@ -103,6 +103,35 @@ impl Iterator for FrameSource {
     }
 }
 
+/// Frames decoded ahead on another thread, at most `depth` waiting: decoding (and the 8-bit to f32
+/// conversion) overlaps with whatever the caller does with the previous frame. Dropping it stops
+/// the thread at its next frame.
+pub struct Prefetch {
+    rx: std::sync::mpsc::Receiver<Result<Frame>>,
+}
+
+impl Prefetch {
+    pub fn new(mut source: impl Iterator<Item = Result<Frame>> + Send + 'static, depth: usize) -> Prefetch {
+        let (tx, rx) = std::sync::mpsc::sync_channel(depth.max(1));
+        std::thread::spawn(move || {
+            for item in source.by_ref() {
+                let failed = item.is_err();
+                if tx.send(item).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        Prefetch { rx }
+    }
+}
+
+impl Iterator for Prefetch {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        self.rx.recv().ok()
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SinkKind {
     Video,
@@ -178,5 +207,52 @@ impl FrameSink {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prefetch_keeps_order_and_stops_at_the_first_error() {
+        let items: Vec<Result<Frame>> = (0..5)
+            .map(|i| {
+                if i == 3 {
+                    Err(crate::Error::Invalid("frame 3 is broken".into()))
+                } else {
+                    Ok(Frame::filled(2, 2, [i as f32; 3]))
+                }
+            })
+            .collect();
+        let got: Vec<Result<Frame>> = Prefetch::new(items.into_iter(), 2).collect();
+        assert_eq!(got.len(), 4, "nothing after the error");
+        for (i, f) in got[..3].iter().enumerate() {
+            assert_eq!(f.as_ref().unwrap().pixel(1, 1), [i as f32; 3]);
+        }
+        assert!(got[3].as_ref().unwrap_err().to_string().contains("frame 3 is broken"));
+    }
+
+    #[test]
+    fn dropping_a_prefetch_early_ends_its_thread() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        struct Counted(std::sync::mpsc::Sender<()>, u32);
+        impl Iterator for Counted {
+            type Item = Result<Frame>;
+            fn next(&mut self) -> Option<Result<Frame>> {
+                self.1 += 1;
+                Some(Ok(Frame::new(1, 1)))
+            }
+        }
+        impl Drop for Counted {
+            fn drop(&mut self) {
+                let _ = self.0.send(());
+            }
+        }
+        let mut p = Prefetch::new(Counted(tx, 0), 1);
+        assert!(p.next().is_some());
+        drop(p);
+        // The endless source is dropped (its thread ended) once nobody reads.
+        rx.recv_timeout(std::time::Duration::from_secs(10)).expect("source dropped");
     }
 }

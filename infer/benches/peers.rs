@@ -2,10 +2,12 @@
 //! runs models/frame.onnx on [1,3,N,N] and models/temporal.onnx on [1,8,3,N,N] through spade-infer's
 //! ONNX Runtime session, writes the inputs and outputs as raw little-endian f32 so Python
 //! onnxruntime (scripts/peers/ort_session.py) runs the same file on the same input and checks the
-//! same output, and times the calls. Writes OUT_DIR/ort_rust.json.
+//! same output, and times the calls; then the same file and input in OpenVINO (f32 and bf16), its
+//! difference from ONNX Runtime's output and its time. Writes OUT_DIR/ort_rust.json.
 //!
 //! cargo bench -p spade-infer --bench peers -- OUT_DIR [THREADS] [REPS]
-use spade_infer::model::OnnxModel;
+use spade_infer::model::{Backend, OnnxModel};
+use spade_infer::openvino_backend::Precision;
 use std::time::Instant;
 
 fn main() {
@@ -49,11 +51,45 @@ fn main() {
         ms.sort_by(f64::total_cmp);
         let med = ms[ms.len() / 2];
         eprintln!("spade-infer session {tag}: {med:.1} ms per call ({t} frame(s), median of {reps}, {threads} thread(s))");
-        report.push(serde_json::json!({
+        let mut entry = serde_json::json!({
             "model": name, "file": file.display().to_string(), "size": n, "frames": t, "shape": shape,
             "threads": threads, "reps": reps, "ms_median": med, "ms_min": ms[0], "load_ms": load_ms,
             "metadata": m.metadata,
-        }));
+        });
+        drop(m);
+        for p in [Precision::F32, Precision::Bf16] {
+            let t0 = Instant::now();
+            let mut ov = OnnxModel::from_bytes_on(&bytes, &file.display().to_string(), threads, Backend::OpenVino(p)).unwrap();
+            let got = ov.run(&shape, &input).unwrap();
+            let load_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let worst = got
+                .diffuse
+                .iter()
+                .zip(&first.diffuse)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            let mean = got
+                .diffuse
+                .iter()
+                .zip(&first.diffuse)
+                .map(|(a, b)| (a - b).abs() as f64)
+                .sum::<f64>()
+                / len as f64;
+            let mut ms: Vec<f64> = (0..reps)
+                .map(|_| {
+                    let t0 = Instant::now();
+                    std::hint::black_box(ov.run(&shape, &input).unwrap());
+                    t0.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            ms.sort_by(f64::total_cmp);
+            let med = ms[ms.len() / 2];
+            let key = format!("openvino_{}", p.name());
+            eprintln!("spade-infer {key} {tag}: {med:.1} ms per call, max |difference| to ONNX Runtime {worst:.2e}, mean {mean:.2e}");
+            entry[key] = serde_json::json!({"ms_median": med, "ms_min": ms[0], "load_and_compile_ms": load_ms,
+                "max_abs_diff_vs_ort": worst, "mean_abs_diff_vs_ort": mean});
+        }
+        report.push(entry);
     }
     std::fs::write(out.join("ort_rust.json"), serde_json::to_string_pretty(&report).unwrap()).unwrap();
 }

@@ -131,7 +131,7 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
         check_output(&cli.input, extra, cli.force)?;
     }
     let t0 = Instant::now();
-    let mut source = FrameSource::open(&cli.input)?;
+    let source = FrameSource::open(&cli.input)?;
     let info = source.info().clone();
     let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
     let per_call = |side_w: usize, side_h: usize| side_w * side_h * if kind == MethodKind::Temporal { cli.window } else { 1 };
@@ -170,6 +170,7 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
             backend,
         },
     )?;
+    method.set_highlights(cli.mask_out.is_some());
     if cli.mask_out.is_some() && !is_model {
         return Err(anyhow::anyhow!("--mask-out: the {} method makes no highlight map (models do)", kind.name()).into());
     }
@@ -211,6 +212,8 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
         overlap: cli.overlap,
         skip_clean: cli.skip_clean,
     };
+    // Decode two frames ahead while the model runs.
+    let mut source = spade_core::sequence::Prefetch::new(source, 2);
     let result = run(&mut source, method.as_mut(), &opts, &interrupted, &mut |e: Emitted| {
         let io = |r: spade_core::Result<()>| r.map_err(|e| RunError::Io(e.to_string()));
         io(sink.write(e.output))?;

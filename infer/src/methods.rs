@@ -69,10 +69,14 @@ pub trait Method: Send {
         self.kind().name().to_string()
     }
     fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError>;
-    /// Highlight maps (gray, in RGB frames) of the last `process` call, for methods that make them.
-    fn last_highlight(&self) -> Option<&[Frame]> {
+    /// Highlight maps (gray, in RGB frames) of the last `process` call, moved out, for methods
+    /// that make them (and were not told to skip them).
+    fn take_highlight(&mut self) -> Option<Vec<Frame>> {
         None
     }
+    /// Whether `process` should keep highlight maps (on by default; the CLI turns them off unless
+    /// `--mask-out` asks for them: at 512x512 they are a 3 MB frame per frame to build).
+    fn set_highlights(&mut self, _on: bool) {}
     /// Whether the method looks across frames (then it is run on windows).
     fn is_temporal(&self) -> bool {
         false

@@ -36,13 +36,13 @@ pub fn pad_reflect(f: &Frame, w: usize, h: usize) -> Frame {
 }
 
 pub fn crop(f: &Frame, x0: usize, y0: usize, w: usize, h: usize) -> Frame {
-    let mut out = Frame::new(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            out.set_pixel(x, y, f.pixel(x0 + x, y0 + y));
-        }
+    assert!(x0 + w <= f.width() && y0 + h <= f.height(), "crop outside the frame");
+    let mut data = Vec::with_capacity(w * h * 3);
+    for y in y0..y0 + h {
+        let row = (y * f.width() + x0) * 3;
+        data.extend_from_slice(&f.data()[row..row + w * 3]);
     }
-    out
+    Frame::from_vec(w, h, data).expect("crop size")
 }
 
 /// Tile origins along one axis: tiles of `t` with at least `ov` overlap covering `n`.
@@ -85,20 +85,28 @@ pub fn run_tiled(
     let mut acc_d = vec![vec![0.0f32; w * h * 3]; n];
     let mut acc_h = vec![vec![0.0f32; w * h * 3]; n];
     let mut wsum = vec![0.0f32; w * h];
+    let mut with_h = true;
     for &y0 in &ys {
         for &x0 in &xs {
             let crops: Vec<Frame> = frames.iter().map(|fr| crop(fr, x0, y0, tw, th)).collect();
             let (d, hl) = f(&crops)?;
+            // No highlight maps when the method was told to skip them.
+            with_h = !hl.is_empty();
             for y in 0..th {
                 for x in 0..tw {
                     let wt = ramp(x, tw, ov) * ramp(y, th, ov);
                     let p = (y0 + y) * w + x0 + x;
                     wsum[p] += wt;
                     for k in 0..n {
-                        let (a, b) = (d[k].pixel(x, y), hl[k].pixel(x, y));
+                        let a = d[k].pixel(x, y);
                         for c in 0..3 {
                             acc_d[k][p * 3 + c] += wt * a[c];
-                            acc_h[k][p * 3 + c] += wt * b[c];
+                        }
+                        if with_h {
+                            let b = hl[k].pixel(x, y);
+                            for c in 0..3 {
+                                acc_h[k][p * 3 + c] += wt * b[c];
+                            }
                         }
                     }
                 }
@@ -115,7 +123,8 @@ pub fn run_tiled(
             })
             .collect()
     };
-    Ok((finish(acc_d), finish(acc_h)))
+    let hl = if with_h { finish(acc_h) } else { Vec::new() };
+    Ok((finish(acc_d), hl))
 }
 
 /// Pixels one ONNX call may hold (frames x height x width). Measured on this model family: a
@@ -130,6 +139,8 @@ pub struct OnnxMethod {
     /// Frames per ONNX call for the frame model.
     batch: usize,
     last_highlight: Vec<Frame>,
+    /// Build highlight maps (the CLI turns this off unless --mask-out).
+    highlights: bool,
     label: Option<String>,
 }
 
@@ -169,6 +180,7 @@ impl OnnxMethod {
             // 60-61 vs 66-73 ms per frame inside the model; docs/performance.md).
             batch: 1,
             last_highlight: Vec::new(),
+            highlights: true,
             label: None,
         })
     }
@@ -177,10 +189,20 @@ impl OnnxMethod {
         let (w, h) = frames[0].dims();
         let s = self.model.stride.max(1);
         let (pw, ph) = (w.div_ceil(s) * s, h.div_ceil(s) * s);
-        let padded: Vec<Frame> = frames.iter().map(|f| pad_reflect(f, pw, ph)).collect();
+        // Frames already a multiple of the stride are used as they are, not copied.
+        let padded: Vec<std::borrow::Cow<Frame>> = frames
+            .iter()
+            .map(|f| {
+                if f.dims() == (pw, ph) {
+                    std::borrow::Cow::Borrowed(f)
+                } else {
+                    std::borrow::Cow::Owned(pad_reflect(f, pw, ph))
+                }
+            })
+            .collect();
         let mut diffuse = Vec::with_capacity(frames.len());
         let mut highlight = Vec::with_capacity(frames.len());
-        let chunks: Vec<&[Frame]> = if self.model.temporal {
+        let chunks: Vec<&[std::borrow::Cow<Frame>]> = if self.model.temporal {
             vec![&padded[..]]
         } else {
             padded.chunks(self.batch).collect()
@@ -189,7 +211,7 @@ impl OnnxMethod {
             let n = chunk.len();
             let mut data = Vec::with_capacity(n * 3 * pw * ph);
             for f in chunk {
-                data.extend(f.to_planar());
+                f.write_planar(&mut data);
             }
             let shape: Vec<i64> = if self.model.temporal {
                 vec![1, n as i64, 3, ph as i64, pw as i64]
@@ -201,11 +223,13 @@ impl OnnxMethod {
             for k in 0..n {
                 let d = Frame::from_planar(pw, ph, &out.diffuse[k * 3 * plane..(k + 1) * 3 * plane])
                     .map_err(|e| MethodError::Model(e.to_string()))?;
-                let hp = &out.highlight[k * plane..(k + 1) * plane];
-                let hrgb: Vec<f32> = hp.iter().flat_map(|&v| [v, v, v]).collect();
-                let hf = Frame::from_vec(pw, ph, hrgb).map_err(|e| MethodError::Model(e.to_string()))?;
-                diffuse.push(crop(&d, 0, 0, w, h));
-                highlight.push(crop(&hf, 0, 0, w, h));
+                diffuse.push(if (pw, ph) == (w, h) { d } else { crop(&d, 0, 0, w, h) });
+                if self.highlights {
+                    let hp = &out.highlight[k * plane..(k + 1) * plane];
+                    let hrgb: Vec<f32> = hp.iter().flat_map(|&v| [v, v, v]).collect();
+                    let hf = Frame::from_vec(pw, ph, hrgb).map_err(|e| MethodError::Model(e.to_string()))?;
+                    highlight.push(if (pw, ph) == (w, h) { hf } else { crop(&hf, 0, 0, w, h) });
+                }
             }
         }
         Ok((diffuse, highlight))
@@ -228,8 +252,11 @@ impl Method for OnnxMethod {
         self.last_highlight = h;
         Ok(d)
     }
-    fn last_highlight(&self) -> Option<&[Frame]> {
-        Some(&self.last_highlight)
+    fn take_highlight(&mut self) -> Option<Vec<Frame>> {
+        self.highlights.then(|| std::mem::take(&mut self.last_highlight))
+    }
+    fn set_highlights(&mut self, on: bool) {
+        self.highlights = on;
     }
     fn is_temporal(&self) -> bool {
         self.model.temporal

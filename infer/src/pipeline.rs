@@ -140,12 +140,16 @@ pub fn run(
             let t0 = Instant::now();
             let outs = method.process(&buf)?;
             s.method_ms += t0.elapsed().as_secs_f64() * 1e3;
-            (outs, method.last_highlight().map(|h| h.to_vec()))
+            (outs, method.take_highlight())
+        };
+        let mut hls: Vec<Option<Frame>> = match hls {
+            Some(h) => h.into_iter().map(Some).collect(),
+            None => Vec::new(),
         };
         let keep_from = if eof { buf.len() } else { buf.len() - o };
         let mut next_pending = Vec::new();
         for i in 0..buf.len() {
-            let hl = hls.as_ref().and_then(|h| h.get(i).cloned());
+            let hl = hls.get_mut(i).and_then(Option::take);
             if i < kept {
                 // Cross-fade: the previous window's output fades out across the overlap.
                 let a = (i + 1) as f32 / (kept + 1) as f32;

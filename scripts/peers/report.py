@@ -30,6 +30,13 @@ print("|---|---|---|---|---|---|---|")
 for a, b in zip(sr, sp):
     print(f"| {a['model']} | {'x'.join(map(str, a['shape']))} | {a['threads']} | {a['ms_median']:.1f} | {b['ms_median']:.1f} | {b['ms_median'] / a['ms_median']:.2f}x | {b['max_abs_diff_vs_rust']:.1e} |")
 
+print("\nThe same file and input in spade-infer's OpenVINO engine (`--backend openvino`), same threads; speed-up against Python onnxruntime above; difference of the `diffuse` output from ONNX Runtime's:\n")
+print("| model | input | OpenVINO f32 ms | speed-up | max / mean abs difference | OpenVINO bf16 ms | speed-up | max / mean abs difference |")
+print("|---|---|---|---|---|---|---|---|")
+for a, b in zip(sr, sp):
+    f, h = a["openvino_f32"], a["openvino_bf16"]
+    print(f"| {a['model']} | {'x'.join(map(str, a['shape']))} | {f['ms_median']:.1f} | {b['ms_median'] / f['ms_median']:.2f}x | {f['max_abs_diff_vs_ort']:.1e} / {f['mean_abs_diff_vs_ort']:.1e} | {h['ms_median']:.1f} | {b['ms_median'] / h['ms_median']:.2f}x | {h['max_abs_diff_vs_ort']:.1e} / {h['mean_abs_diff_vs_ort']:.1e} |")
+
 print("\nONNX Runtime graph optimisation level, Python session, median ms per call (both sides run at the default, all):\n")
 print("| model | input | disabled | basic | extended | all |")
 print("|---|---|---|---|---|---|")
@@ -39,17 +46,18 @@ for b in sp:
 
 rows = [json.loads(l) for l in open(os.path.join(d, "e2e.jsonl"))]
 print("\n## End to end (decode, model, encode H.264 CRF 18): spade-infer CLI vs imageio-ffmpeg + numpy + onnxruntime\n")
-print("Wall time of the whole command (process start, model load, 60 frames), median of the alternating runs.\n")
-print("SPADE runs twice per repetition: ONNX Runtime's intra-op threads spinning (ONNX Runtime's default, and Python's) and not (`SPADE_ORT_SPINNING=0`).\n")
-print("| model | size | SPADE s (spinning) | SPADE s (no spinning) | Python s | speed-up (spinning / no spinning) | SPADE model ms/frame | Python model ms/frame | SPADE time outside the model / model time |")
-print("|---|---|---|---|---|---|---|---|---|")
+print("Wall time of the whole command (process start, model load, 60 frames), median of the alternating runs. spade-infer on ONNX Runtime (the default), then `--backend openvino` in f32 and in bf16; Python on onnxruntime. \"Model\" is the time inside the method (model plus padding and layout changes); \"outside\" is the rest of the wall time (process start, model load and compile, decode, encode, the encoder's final flush).\n")
+print("| model | size | Python s | SPADE ORT s | speed-up | SPADE OpenVINO f32 s | speed-up | SPADE OpenVINO bf16 s | speed-up | model ms/frame: Python / ORT / f32 / bf16 | outside the model / model time: ORT / f32 / bf16 |")
+print("|---|---|---|---|---|---|---|---|---|---|---|")
 for key in dict.fromkeys((r["model"], r["size"]) for r in rows):
     rs = [r for r in rows if (r["model"], r["size"]) == key]
     med = lambda k: statistics.median(r[k] for r in rs)
-    rw, nw, pw = med("rust_wall_s"), med("rust_nospin_wall_s"), med("python_wall_s")
-    rm, pm = med("rust_model_ms_per_frame"), med("python_model_ms_per_frame")
-    model_s = rm * rs[0]["frames"] / 1e3
-    print(f"| {key[0]} | {key[1]}x{key[1]} | {rw:.2f} | {nw:.2f} | {pw:.2f} | {pw / rw:.2f}x / {pw / nw:.2f}x | {rm:.1f} | {pm:.1f} | {100 * (rw - model_s) / model_s:.0f}% |")
+    pw = med("python_wall_s")
+    walls = [med(k) for k in ["rust_wall_s", "rust_ov32_wall_s", "rust_ov16_wall_s"]]
+    models = [med(k) for k in ["rust_model_ms_per_frame", "rust_ov32_model_ms_per_frame", "rust_ov16_model_ms_per_frame"]]
+    outside = [100 * (w - m * rs[0]["frames"] / 1e3) / (m * rs[0]["frames"] / 1e3) for w, m in zip(walls, models)]
+    cells = " | ".join(f"{w:.2f} | {pw / w:.2f}x" for w in walls)
+    print(f"| {key[0]} | {key[1]}x{key[1]} | {pw:.2f} | {cells} | {med('python_model_ms_per_frame'):.1f} / " + " / ".join(f"{m:.1f}" for m in models) + " | " + " / ".join(f"{o:.0f}%" for o in outside) + " |")
 
 tr, tp = load("tch.json"), load("torch.json")
 print(f"\n## One training step: tch vs PyTorch {tp['torch_version']} in Python (median ms of 10, 1 thread)\n")
@@ -67,13 +75,19 @@ peak = tr["sgemm_gflops"]
 print("\n## The limit\n")
 print("Peak: a 2048x2048 single-precision matrix product in libtorch (MKL), best of 5: " +
       ", ".join(f"{v:.1f} GFLOP/s on {k.split('_')[1]} thread(s)" for k, v in peak.items()) + ".\n")
-print("| model | input | multiply-adds per frame | session ms per frame | achieved GFLOP/s | fraction of the peak at that thread count |")
-print("|---|---|---|---|---|---|")
+peak16 = tr.get("bf16_gemm_gflops", {})
+if peak16:
+    print("The same product in bfloat16 (oneDNN, AMX on this CPU), the ceiling for `--precision bf16`: " +
+          ", ".join(f"{v:.1f} GFLOP/s on {k.split('_')[1]} thread(s)" for k, v in peak16.items()) + ".\n")
+print("| model | input | multiply-adds per frame | engine | session ms per frame | achieved GFLOP/s | fraction of the peak at that thread count and precision |")
+print("|---|---|---|---|---|---|---|")
 for a in sr:
     macs128 = float(a["metadata"].get("macs_per_frame_128", "nan"))
     n = a["size"]
     macs = macs128 * (n / 128) ** 2
-    ms = a["ms_median"] / a["frames"]
-    gf = 2 * macs / (ms / 1e3) / 1e9
-    pk = peak.get(f"threads_{a['threads']}", float("nan"))
-    print(f"| {a['model']} | {n}x{n} | {macs / 1e9:.2f} G | {ms:.1f} | {gf:.1f} | {100 * gf / pk:.1f}% |")
+    for engine, ms_call, pk_table in [("ONNX Runtime f32", a["ms_median"], peak), ("OpenVINO f32", a["openvino_f32"]["ms_median"], peak),
+                                      ("OpenVINO bf16", a["openvino_bf16"]["ms_median"], peak16)]:
+        ms = ms_call / a["frames"]
+        gf = 2 * macs / (ms / 1e3) / 1e9
+        pk = pk_table.get(f"threads_{a['threads']}", float("nan"))
+        print(f"| {a['model']} | {n}x{n} | {macs / 1e9:.2f} G | {engine} | {ms:.1f} | {gf:.1f} | {100 * gf / pk:.1f}% |")

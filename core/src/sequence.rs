@@ -210,6 +210,66 @@ impl FrameSink {
     }
 }
 
+/// A sink written on another thread, at most `depth` frames queued: encoding (the f32 to 8-bit
+/// conversion and the pipe to ffmpeg) overlaps with computing the next frame. The first write
+/// error comes back from the next `write` or from `finish`; dropping it unfinished drops the sink
+/// (which removes its partial output).
+pub struct WriteBehind {
+    tx: Option<std::sync::mpsc::SyncSender<Frame>>,
+    worker: Option<std::thread::JoinHandle<(FrameSink, Result<()>)>>,
+}
+
+impl WriteBehind {
+    pub fn new(mut sink: FrameSink, depth: usize) -> WriteBehind {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Frame>(depth.max(1));
+        let worker = std::thread::spawn(move || {
+            for f in rx {
+                if let Err(e) = sink.write(&f) {
+                    return (sink, Err(e));
+                }
+            }
+            (sink, Ok(()))
+        });
+        WriteBehind {
+            tx: Some(tx),
+            worker: Some(worker),
+        }
+    }
+
+    fn join(&mut self) -> (FrameSink, Result<()>) {
+        self.tx = None;
+        self.worker
+            .take()
+            .expect("joined once")
+            .join()
+            .unwrap_or_else(|_| panic!("the sink's writer thread panicked"))
+    }
+
+    pub fn write(&mut self, frame: Frame) -> Result<()> {
+        let tx = self.tx.as_ref().expect("not finished");
+        if tx.send(frame).is_err() {
+            // The writer stopped: it failed.
+            let (_, r) = self.join();
+            return Err(r.err().unwrap_or_else(|| Error::Invalid("the sink's writer stopped".into())));
+        }
+        Ok(())
+    }
+
+    pub fn finish(mut self) -> Result<PathBuf> {
+        let (sink, r) = self.join();
+        r?;
+        sink.finish()
+    }
+}
+
+impl Drop for WriteBehind {
+    fn drop(&mut self) {
+        if self.worker.is_some() {
+            let _ = self.join();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,6 +291,54 @@ mod tests {
             assert_eq!(f.as_ref().unwrap().pixel(1, 1), [i as f32; 3]);
         }
         assert!(got[3].as_ref().unwrap_err().to_string().contains("frame 3 is broken"));
+    }
+
+    #[test]
+    fn write_behind_keeps_order_reports_the_first_error_and_leaves_nothing_when_dropped() {
+        let d = tempfile::tempdir().unwrap();
+        let opts = VideoWriterOptions {
+            fps: Rational::new(25, 1),
+            codec: crate::video::VideoCodec::H264 { crf: 18 },
+            audio_from: None,
+        };
+        let png = FolderFormat::Png(PngDepth::Eight);
+        let out = d.path().join("frames");
+        let mut w = WriteBehind::new(FrameSink::create(&out, 2, 2, &opts, png).unwrap(), 2);
+        for i in 0..5 {
+            w.write(Frame::filled(2, 2, [i as f32 / 8.0; 3])).unwrap();
+        }
+        assert_eq!(w.finish().unwrap(), out);
+        let back: Vec<f32> = ImageFolder::open(&out)
+            .unwrap()
+            .frames()
+            .map(|f| f.unwrap().pixel(0, 0)[0])
+            .collect();
+        assert_eq!(back.len(), 5);
+        for (i, v) in back.iter().enumerate() {
+            assert!((v - i as f32 / 8.0).abs() < 1.0 / 255.0, "frame {i} out of order: {v}");
+        }
+        // An image holds one frame: the second write fails on the writer thread, and the error
+        // comes back from a later write or from finish.
+        let img = d.path().join("one.png");
+        let mut w = WriteBehind::new(FrameSink::create(&img, 2, 2, &opts, png).unwrap(), 1);
+        let mut err = None;
+        for _ in 0..4 {
+            if let Err(e) = w.write(Frame::new(2, 2)) {
+                err = Some(e);
+                break;
+            }
+        }
+        let err = match err {
+            Some(e) => e,
+            None => w.finish().unwrap_err(),
+        };
+        assert!(err.to_string().contains("an image output holds one frame"), "{err}");
+        // Dropped unfinished: no folder under the final name.
+        let gone = d.path().join("unfinished");
+        let mut w = WriteBehind::new(FrameSink::create(&gone, 2, 2, &opts, png).unwrap(), 2);
+        w.write(Frame::new(2, 2)).unwrap();
+        drop(w);
+        assert!(!gone.exists());
     }
 
     #[test]

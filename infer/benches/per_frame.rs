@@ -1,10 +1,12 @@
 //! The per-frame path of spade-infer (cargo bench -p spade-infer): the classical baselines, and
-//! a model's padding/tiling/window machinery around ONNX Runtime, at 128, 256 and 512; temporal
-//! windows of 4, 8 and 16.
+//! a model's padding/tiling/window machinery around ONNX Runtime (and OpenVINO in bf16, `_openvino-bf16`),
+//! at 128, 256 and 512; temporal windows of 4, 8 and 16; one thread.
 //! Model timings use whatever models/*.onnx this build embeds; without them only the baselines run.
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use spade_core::Frame;
-use spade_infer::methods::{Method, MethodKind, open_method};
+use spade_infer::methods::{Method, MethodKind, MethodOptions, open_method_with};
+use spade_infer::model::Backend;
+use spade_infer::openvino_backend::Precision;
 use spade_infer::pipeline::{RunOptions, run};
 use std::sync::atomic::AtomicBool;
 
@@ -37,14 +39,33 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     for n in [128usize, 256, 512] {
         let frames: Vec<Frame> = (0..16).map(|i| frame(n, i)).collect();
-        for kind in [MethodKind::Identity, MethodKind::Yang2010, MethodKind::Frame, MethodKind::Temporal] {
-            let Ok(mut m) = open_method(kind) else { continue };
+        let ort = Backend::Ort;
+        let bf16 = Backend::OpenVino(Precision::Bf16);
+        for (kind, backend) in [
+            (MethodKind::Identity, ort),
+            (MethodKind::Yang2010, ort),
+            (MethodKind::Frame, ort),
+            (MethodKind::Temporal, ort),
+            (MethodKind::Frame, bf16),
+            (MethodKind::Temporal, bf16),
+        ] {
+            let opts = MethodOptions {
+                threads: 1,
+                backend,
+                ..Default::default()
+            };
+            let Ok(mut m) = open_method_with(kind, &opts) else { continue };
             let windows: &[usize] = if kind == MethodKind::Temporal { &[4, 8, 16] } else { &[1] };
+            let suffix = if backend == ort {
+                String::new()
+            } else {
+                format!("_{}", backend.name())
+            };
             for &w in windows {
                 let id = if kind == MethodKind::Temporal {
-                    format!("{}_w{w}", kind.name())
+                    format!("{}_w{w}{suffix}", kind.name())
                 } else {
-                    kind.name().to_string()
+                    format!("{}{suffix}", kind.name())
                 };
                 // 8 frames per iteration (16 for window 16, so that a whole window runs); criterion
                 // reports frames per second (throughput), i.e. 1000 / ms per frame.

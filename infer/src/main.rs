@@ -179,13 +179,15 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
         codec: VideoCodec::H264 { crf: 18 },
         audio_from: (audio && info.has_audio).then(|| cli.input.clone()),
     };
-    let mut sink = FrameSink::create(
+    let sink = FrameSink::create(
         &output,
         info.width,
         info.height,
         &vopts(sink_kind(&output) == SinkKind::Video),
         folder_format,
     )?;
+    // Encode the previous frame while the model computes the next.
+    let mut sink = spade_core::sequence::WriteBehind::new(sink, 2);
     let mut mask_sink = cli
         .mask_out
         .as_ref()
@@ -216,7 +218,7 @@ fn run_cli(cli: Cli, interrupted: Arc<AtomicBool>) -> Result<(), Failure> {
     let mut source = spade_core::sequence::Prefetch::new(source, 2);
     let result = run(&mut source, method.as_mut(), &opts, &interrupted, &mut |e: Emitted| {
         let io = |r: spade_core::Result<()>| r.map_err(|e| RunError::Io(e.to_string()));
-        io(sink.write(e.output))?;
+        io(sink.write(e.output.clone()))?;
         if let (Some(m), Some(h)) = (mask_sink.as_mut(), e.highlight) {
             io(m.write(h))?;
         }

@@ -161,9 +161,9 @@ fn band_sum_box7(x: &[f32], y: &[f32], w: usize, wts: &[f64; 7], cn: f64, rows: 
 /// The uniform 7x7 window as running sums, all in f64 (f32 products are exact in f64): the
 /// vertical sums of the five moments are carried from one output row to the next (add the row
 /// entering the window, subtract the row leaving it; restarted at every band, so at most
-/// BAND_ROWS - 1 updates accumulate rounding), the horizontal 7-tap sum is built from pair sums
-/// (v[j] + v[j+3], then three pairs and one single), and the means are the sums / 49. About 40
-/// operations per value instead of about 90 for the weighted kernel.
+/// BAND_ROWS - 1 updates accumulate rounding), the horizontal 7-tap sum is read straight from
+/// the vertical sums (seven loads at offsets of 3 values, as a tree of adds: no intermediate row
+/// to store, so the five moment rows stay in L1), and the means are the sums / 49.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops::Range<usize>) -> f64 {
@@ -174,7 +174,6 @@ unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops
     // Padded so that every 4-lane read below stays inside (reads past n see zeros).
     let np = n.div_ceil(4) * 4 + 3 * WIN + 8;
     let mut v = vec![0.0f64; 5 * np];
-    let mut pair = vec![0.0f64; 5 * np];
     let n4 = n / 4 * 4;
     // v += moments of row `add` (and -= those of row `sub`).
     let update = |v: &mut [f64], add: usize, sub: Option<usize>| {
@@ -226,25 +225,17 @@ unsafe fn band_box7_avx2(x: &[f32], y: &[f32], w: usize, cn: f64, rows: std::ops
         if o > first {
             update(&mut v, o + WIN - 1, Some(o - 1));
         }
-        let (vp, pp) = (v.as_ptr(), pair.as_mut_ptr());
-        // SAFETY: j + 3 + 4 <= on + 19 + 4 <= np for every read and write below.
+        let vp = v.as_ptr();
+        // SAFETY: j + 18 + 4 <= on + 3 + 22 <= np for every read below.
         unsafe {
-            let mut j = 0;
-            while j < on + 16 {
-                for q in 0..5 {
-                    let i = q * np + j;
-                    _mm256_storeu_pd(pp.add(i), _mm256_add_pd(_mm256_loadu_pd(vp.add(i)), _mm256_loadu_pd(vp.add(i + 3))));
-                }
-                j += 4;
-            }
-            let pp = pair.as_ptr();
             let invv = _mm256_set1_pd(inv);
             total += row_total(on, cn, |j| {
                 std::array::from_fn(|q| {
                     let i = q * np + j;
+                    let t = |k: usize| _mm256_loadu_pd(vp.add(i + 3 * k));
                     let s = _mm256_add_pd(
-                        _mm256_add_pd(_mm256_loadu_pd(pp.add(i)), _mm256_loadu_pd(pp.add(i + 6))),
-                        _mm256_add_pd(_mm256_loadu_pd(pp.add(i + 12)), _mm256_loadu_pd(vp.add(i + 18))),
+                        _mm256_add_pd(_mm256_add_pd(t(0), t(1)), _mm256_add_pd(t(2), t(3))),
+                        _mm256_add_pd(_mm256_add_pd(t(4), t(5)), t(6)),
                     );
                     _mm256_mul_pd(s, invv)
                 })

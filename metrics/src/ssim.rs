@@ -58,20 +58,36 @@ pub fn ssim(pred: &Frame, target: &Frame, kind: SsimKind) -> Result<f64> {
     let oh = h - win + 1;
     let (x, y) = (pred.data(), target.data());
     let (wts, cn) = (kind.weights(), kind.covariance_norm());
-    // Rows of the SSIM map in parallel bands.
-    let band = BAND_ROWS.min(oh.div_ceil(rayon::current_num_threads().max(1)));
-    let total: f64 = (0..oh.div_ceil(band))
-        .into_par_iter()
-        .map(|b| {
-            let rows = b * band..((b + 1) * band).min(oh);
-            match kind {
-                SsimKind::Uniform7 => band_sum_box7(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
-                SsimKind::Gaussian11 => band_sum::<11>(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
-            }
-        })
-        .sum();
+    // Rows of the SSIM map in bands: in parallel, unless the map is small enough that handing
+    // bands to other threads costs more than it saves (docs/performance.md, item 12).
+    let min_values = match kind {
+        SsimKind::Uniform7 => PARALLEL_MIN_VALUES_BOX,
+        SsimKind::Gaussian11 => PARALLEL_MIN_VALUES_WEIGHTED,
+    };
+    let parallel = oh * (w - win + 1) >= min_values;
+    let threads = if parallel { rayon::current_num_threads().max(1) } else { 1 };
+    let band = BAND_ROWS.min(oh.div_ceil(threads));
+    let one = |b: usize| {
+        let rows = b * band..((b + 1) * band).min(oh);
+        match kind {
+            SsimKind::Uniform7 => band_sum_box7(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
+            SsimKind::Gaussian11 => band_sum::<11>(x, y, w, wts.as_slice().try_into().unwrap(), cn, rows),
+        }
+    };
+    let bands = 0..oh.div_ceil(band);
+    let total: f64 = if parallel {
+        bands.into_par_iter().map(one).sum()
+    } else {
+        bands.map(one).sum()
+    };
     Ok(total / (3 * (w - win + 1) * oh) as f64)
 }
+
+/// Output values (per channel) below which one thread computes the whole map: 300x300 for the
+/// box kernel (at 256x256 two threads were 0.45-1.0 ms against a steady 0.69-0.71 on one), 100x100
+/// for the weighted one (about three times the work per value: 0.93 ms on two, 1.62 on one).
+const PARALLEL_MIN_VALUES_BOX: usize = 300 * 300;
+const PARALLEL_MIN_VALUES_WEIGHTED: usize = 100 * 100;
 
 /// Output rows per parallel task.
 const BAND_ROWS: usize = 32;

@@ -62,14 +62,17 @@ for key in dict.fromkeys((r["model"], r["size"]) for r in rows):
 tr, tp = load("tch.json"), load("torch.json")
 print(f"\n## One training step: tch vs PyTorch {tp['torch_version']} in Python (median ms of 10, 1 thread)\n")
 print("Batch as `make train`: 16 frames of 64x64 (temporal: 4 windows of 4). Same initial weights (the PyTorch network loads tch's), same batch, same loss, Adam.\n")
-print("| architecture | parameters | tch ms | PyTorch ms | speed-up | forward + loss, tch / PyTorch | backward | Adam | max abs forward difference | loss tch / PyTorch |")
-print("|---|---|---|---|---|---|---|---|---|---|")
+print("spade-train lays the convolutions out channels-last by default (`--nchw` for the other layout); PyTorch as a user writes it is channels-first (NCHW). Both layouts are timed on both sides: \"default vs as written\" is spade-train's default step against the PyTorch step as written; the two same-layout ratios compare like with like.\n")
+print("| architecture | parameters | tch ms, channels-last (default) / NCHW | PyTorch ms, NCHW (as written) / channels-last | speed-up, default vs as written | speed-up NCHW / channels-last, same layout | forward + loss, tch / PyTorch (NCHW) | backward | Adam | max abs forward difference | loss tch / PyTorch |")
+print("|---|---|---|---|---|---|---|---|---|---|---|")
 for arch in ["frame", "temporal"]:
     a, b = tr[arch], tp[arch]
     phases = " | ".join(
         f"{a.get(k, float('nan')):.1f} / {b.get(k, float('nan')):.1f}" for k in ["forward_ms_median", "backward_ms_median", "adam_ms_median"]
     )
-    print(f"| {arch} | {a['parameters']} | {a['step_ms_median']:.1f} | {b['step_ms_median']:.1f} | {b['step_ms_median'] / a['step_ms_median']:.2f}x | {phases} | {b['max_abs_diff_vs_tch']:.1e} | {a['loss0']:.6f} / {b['loss0']:.6f} |")
+    acl, bcl = a.get("channels_last_step_ms_median", float("nan")), b.get("channels_last_step_ms_median", float("nan"))
+    an, bn = a["step_ms_median"], b["step_ms_median"]
+    print(f"| {arch} | {a['parameters']} | {acl:.1f} / {an:.1f} | {bn:.1f} / {bcl:.1f} | {bn / acl:.2f}x | {bn / an:.2f}x / {bcl / acl:.2f}x | {phases} | {b['max_abs_diff_vs_tch']:.1e} | {a['loss0']:.6f} / {b['loss0']:.6f} |")
 
 peak = tr["sgemm_gflops"]
 print("\n## The limit\n")

@@ -49,6 +49,8 @@ class Remover(nn.Module):
             x = x.reshape(n * t, *x.shape[2:])
         else:
             n, t = x.shape[0], 1
+        if getattr(self, "channels_last", False):
+            x = x.contiguous(memory_format=torch.channels_last)
         up = lambda a: F.interpolate(a, scale_factor=2, mode="nearest")
         h1 = F.relu(self.hfe1(x))
         h2 = F.relu(self.hfe2(h1))
@@ -116,6 +118,7 @@ def main():
         diff = (got - want).abs().max().item()
         if diff > 1e-4:
             sys.exit(f"torch_step: the PyTorch {name} network differs from tch's by {diff} (same weights, same input)")
+        init = {k: v.clone() for k, v in model.state_dict().items()}
         opt = torch.optim.Adam(model.parameters(), lr=2e-4, betas=(0.9, 0.999), weight_decay=1e-6)
         ms, phases = [], [[], [], []]
         for i in range(steps + 2):
@@ -134,6 +137,23 @@ def main():
                     p.append(dt * 1e3)
         ms.sort()
         fwd, bwd, adam = (sorted(p)[len(p) // 2] for p in phases)
+        # The same step with the model channels-last (what spade-train does by default), from the
+        # same initial weights with a fresh Adam.
+        model.load_state_dict(init)
+        model = model.to(memory_format=torch.channels_last)
+        model.channels_last = True
+        opt = torch.optim.Adam(model.parameters(), lr=2e-4, betas=(0.9, 0.999), weight_decay=1e-6)
+        ms_cl = []
+        for i in range(steps + 2):
+            t0 = time.perf_counter()
+            total, _ = loss(model, sp, df)
+            opt.zero_grad()
+            total.backward()
+            opt.step()
+            total.item()
+            if i >= 2:
+                ms_cl.append((time.perf_counter() - t0) * 1e3)
+        ms_cl.sort()
         report[name] = {
             "max_abs_diff_vs_tch": diff,
             "loss0": loss0,
@@ -145,11 +165,12 @@ def main():
             "forward_ms_median": fwd,
             "backward_ms_median": bwd,
             "adam_ms_median": adam,
+            "channels_last_step_ms_median": ms_cl[len(ms_cl) // 2],
             "parameters": sum(p.numel() for p in model.parameters()),
         }
         print(
             f"torch {name}: {ms[len(ms) // 2]:.1f} ms per step (median of {steps}); forward + loss {fwd:.1f}, "
-            f"backward {bwd:.1f}, Adam {adam:.1f}; output vs tch {diff:.2e}",
+            f"backward {bwd:.1f}, Adam {adam:.1f}; output vs tch {diff:.2e}; channels-last {ms_cl[len(ms_cl) // 2]:.1f} ms per step",
             file=sys.stderr,
         )
     report["torch_version"] = torch.__version__

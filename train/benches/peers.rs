@@ -39,6 +39,7 @@ fn main() {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let model = Remover::new(&vs.root(), &cfg.model);
+        let saved: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.detach().copy())).collect();
         let name = arch.name();
         vs.save(out.join(format!("{name}.init.safetensors"))).unwrap();
         let (sp, df, shape) = common::batch(&cfg);
@@ -72,6 +73,43 @@ fn main() {
             }
         }
         let [fwd, bwd, adam] = phases.map(median);
+        // The same step with the convolutions channels-last (the initial weights again, fresh Adam
+        // state): the loss must match the first one.
+        let mut model = model;
+        let restore = || {
+            tch::no_grad(|| {
+                let vars = vs.variables();
+                for (k, v) in &saved {
+                    vars[k].shallow_clone().copy_(v);
+                }
+            })
+        };
+        restore();
+        model.set_channels_last(true);
+        let loss_cl = tch::no_grad(|| losses(&model, &cfg, &sp, &df).total.double_value(&[]));
+        let mut opt = nn::Adam {
+            wd: cfg.weight_decay,
+            ..Default::default()
+        }
+        .build(&vs, cfg.lr)
+        .unwrap();
+        let mut ms_cl = Vec::new();
+        for i in 0..steps + 2 {
+            let t0 = Instant::now();
+            let l = losses(&model, &cfg, &sp, &df);
+            opt.zero_grad();
+            l.total.backward();
+            opt.step();
+            let _ = l.total.double_value(&[]);
+            if i >= 2 {
+                ms_cl.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        model.set_channels_last(false);
+        eprintln!(
+            "tch {name} channels-last: {:.1} ms per step (median of {steps}); loss {loss_cl:.6} vs {loss0:.6}",
+            median(ms_cl.clone())
+        );
         let (p, macs) = model.cost(cfg.crop as i64, cfg.crop as i64);
         report.insert(
             name.into(),
@@ -80,6 +118,7 @@ fn main() {
                 "step_ms_min": ms.iter().cloned().fold(f64::INFINITY, f64::min), "steps": steps,
                 "parameters": p, "macs_per_64x64_frame": macs, "threads": threads,
                 "forward_ms_median": fwd, "backward_ms_median": bwd, "adam_ms_median": adam,
+                "channels_last_step_ms_median": median(ms_cl), "channels_last_loss0": loss_cl,
             }),
         );
         eprintln!(

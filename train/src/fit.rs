@@ -86,6 +86,13 @@ pub struct FitConfig {
     /// the others stay as loaded (frozen). Empty: train everything.
     #[serde(default)]
     pub train_only: Vec<String>,
+    /// Convolutions channels-last during training (configs from before the setting read as on).
+    #[serde(default = "channels_last_default")]
+    pub channels_last: bool,
+}
+
+fn channels_last_default() -> bool {
+    true
 }
 
 impl FitConfig {
@@ -111,6 +118,7 @@ impl FitConfig {
             vgg_weights: None,
             init: None,
             train_only: Vec::new(),
+            channels_last: true,
         }
     }
 }
@@ -299,7 +307,10 @@ fn write_json(path: &Path, v: &impl Serialize) -> anyhow::Result<()> {
 
 fn save_vs(vs: &nn::VarStore, path: &Path) -> anyhow::Result<()> {
     let tmp = path.with_extension("part.safetensors");
-    vs.save(&tmp)?;
+    // Channels-last weights are saved in the usual (contiguous NCHW) order.
+    let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.contiguous())).collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    Tensor::write_safetensors(&named, &tmp)?;
     std::fs::rename(&tmp, path)?;
     Ok(())
 }
@@ -316,7 +327,7 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     let mut state = State::default();
     let mut vs = nn::VarStore::new(Device::Cpu);
     tch::manual_seed(cfg.seed as i64);
-    let model = Remover::new(&vs.root(), &cfg.model);
+    let mut model = Remover::new(&vs.root(), &cfg.model);
     if resume {
         let saved: FitConfig = serde_json::from_str(
             &std::fs::read_to_string(&cfg_path).map_err(|e| anyhow::anyhow!("{}: {e} (nothing to resume)", cfg_path.display()))?,
@@ -353,6 +364,8 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     if !cfg.train_only.is_empty() {
         freeze_except(&vs, &cfg.train_only)?;
     }
+    // After loading (checkpoints are NCHW) and before the optimiser sees the variables.
+    model.set_channels_last(cfg.channels_last);
     let vgg = cfg.vgg_weights.as_deref().map(crate::vgg::Vgg16::load).transpose()?;
     let mut opt = nn::Adam {
         beta1: 0.9,

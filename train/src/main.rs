@@ -67,6 +67,11 @@ enum Cmd {
         /// (wherever the pair differs, metals included; measured worse, docs/results.md try 4).
         #[arg(long, value_enum, default_value = "brighter")]
         mask_mode: MaskMode,
+        /// Lay the convolutions out channels-first (NCHW) instead of the default channels-last
+        /// (NHWC; the same numbers to float rounding, 1.4-1.5x faster steps on this CPU:
+        /// docs/performance.md).
+        #[arg(long)]
+        nchw: bool,
         /// `--arch temporal` only: what runs across frames at the bottleneck, `lstm` (per-location
         /// bidirectional LSTM, the thesis's) or `conv3d` (two depthwise-separable 3x3x3
         /// convolutions over time and space, which can match features that moved a few pixels).
@@ -112,6 +117,7 @@ fn main() -> ExitCode {
             highlight_weight,
             mask_weight,
             mask_mode,
+            nchw,
             temporal_block,
             temporal_weight,
             resume,
@@ -149,6 +155,7 @@ fn main() -> ExitCode {
             cfg.loss.mask_bce = mask_weight;
             cfg.loss.temporal = temporal_weight;
             cfg.mask_mode = mask_mode;
+            cfg.channels_last = !nchw;
             if let Some(i) = &init {
                 anyhow::ensure!(i.is_file(), "--init {}: no such checkpoint file", i.display());
             }

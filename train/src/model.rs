@@ -180,8 +180,17 @@ impl TemporalConv {
     }
 }
 
+/// The same [N, C, H, W] tensor with channels-last strides (NHWC in memory): oneDNN's faster
+/// convolution layout on CPU. Values and shape are unchanged.
+pub fn to_channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
 #[derive(Debug)]
 pub struct Remover {
+    /// Run the 2-D convolutions channels-last (weights converted by `set_channels_last`, the input
+    /// at each forward; what follows keeps the layout).
+    pub channels_last: bool,
     pub config: ModelConfig,
     pub hfe: [Conv; 5],
     pub enc: [Conv; 3],
@@ -238,6 +247,7 @@ impl Remover {
             let _ = out.conv.ws.shallow_clone().g_mul_scalar_(0.1);
         });
         Remover {
+            channels_last: false,
             config: config.clone(),
             hfe,
             enc,
@@ -250,6 +260,19 @@ impl Remover {
         }
     }
 
+    /// Lay the 2-D convolution weights out channels-last (or back), in place: the variables keep
+    /// their names, shapes and values, so optimisers and checkpoints see the same parameters.
+    pub fn set_channels_last(&mut self, on: bool) {
+        tch::no_grad(|| {
+            for c in self.convs() {
+                let w = &c.conv.ws;
+                let laid = if on { to_channels_last(w) } else { w.contiguous() };
+                w.shallow_clone().set_data(&laid);
+            }
+        });
+        self.channels_last = on;
+    }
+
     /// Frame model: x [B, 3, H, W]. Temporal models: x [N, T, 3, H, W].
     pub fn forward(&self, x: &Tensor) -> Output {
         let s = x.size();
@@ -260,6 +283,7 @@ impl Remover {
             assert_eq!(s.len(), 4, "the frame model takes [N, 3, H, W]");
             (s[0], 1, x.shallow_clone())
         };
+        let frames = if self.channels_last { to_channels_last(&frames) } else { frames };
         let o = self.forward_frames(&frames, n, t);
         if self.config.arch.is_temporal() {
             let (h, w) = (s[3], s[4]);

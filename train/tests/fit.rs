@@ -309,3 +309,73 @@ fn the_mask_marks_brighter_pixels_or_any_change_by_mode() {
     assert_eq!(old.mask_mode, MaskMode::Brighter);
     assert_eq!(FitConfig::new(Arch::Frame, &fixture()).mask_mode, MaskMode::Brighter);
 }
+
+#[test]
+fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
+    for arch in [Arch::Frame, Arch::Temporal] {
+        tch::manual_seed(3);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = cfg(arch);
+        let mut m = Remover::new(&vs.root(), &c.model);
+        let (sp, df) = batch(arch, 3);
+        let grads = |m: &Remover| {
+            for (_, v) in vs.variables() {
+                let mut g = v.grad();
+                if g.defined() {
+                    let _ = g.zero_();
+                }
+            }
+            let l = losses(m, &c, &sp, &df).total;
+            l.backward();
+            let mut g: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.grad().contiguous().copy())).collect();
+            g.sort_by(|a, b| a.0.cmp(&b.0));
+            (l.double_value(&[]), g)
+        };
+        let (l0, g0) = grads(&m);
+        m.set_channels_last(true);
+        // The 2-D convolution weights really are laid out channels-last now.
+        let w = &m.hfe[0].conv.ws;
+        assert_eq!(
+            w.stride()[1],
+            1,
+            "{}: hfe1 weights not channels-last: strides {:?}",
+            arch.name(),
+            w.stride()
+        );
+        let (l1, g1) = grads(&m);
+        assert!((l0 - l1).abs() < 1e-6, "{}: loss {l0} NCHW vs {l1} channels-last", arch.name());
+        for ((name, a), (_, b)) in g0.iter().zip(&g1) {
+            let d = (a - b).abs().max().double_value(&[]);
+            let scale = a.abs().max().double_value(&[]).max(1e-6);
+            assert!(
+                d / scale < 1e-4,
+                "{}: gradient of {name} differs by {d} (scale {scale})",
+                arch.name()
+            );
+        }
+        // A run trained channels-last saves an ordinary checkpoint: the same two steps trained
+        // NCHW and channels-last (same seed, same batches) load back into NCHW models that agree.
+        let run = |channels_last: bool| {
+            let dir = tempfile::tempdir().unwrap();
+            let mut fc = cfg(arch);
+            fc.epochs = 1;
+            fc.steps_per_epoch = 2;
+            fc.channels_last = channels_last;
+            fit(dir.path(), fc, false, true).unwrap();
+            let (vs, m, saved, _) = spade_train::fit::load_run(dir.path()).unwrap();
+            assert_eq!(saved.channels_last, channels_last);
+            assert!(!m.channels_last && m.hfe[0].conv.ws.is_contiguous(), "loaded weights are NCHW");
+            let y = tch::no_grad(|| m.forward(&sp).diffuse);
+            drop(vs);
+            y
+        };
+        assert!(cfg(arch).channels_last, "channels-last is the default");
+        let (a, b) = (run(false), run(true));
+        let d = (&a - &b).abs().max().double_value(&[]);
+        assert!(
+            d < 1e-3,
+            "{}: NCHW- and channels-last-trained checkpoints differ by {d}",
+            arch.name()
+        );
+    }
+}

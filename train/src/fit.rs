@@ -89,6 +89,9 @@ pub struct FitConfig {
     /// Convolutions channels-last during training (configs from before the setting read as on).
     #[serde(default = "channels_last_default")]
     pub channels_last: bool,
+    /// The 2-D convolutions in bfloat16 during training (the weights stay f32).
+    #[serde(default)]
+    pub bf16: bool,
 }
 
 fn channels_last_default() -> bool {
@@ -119,6 +122,7 @@ impl FitConfig {
             init: None,
             train_only: Vec::new(),
             channels_last: true,
+            bf16: false,
         }
     }
 }
@@ -366,6 +370,7 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     }
     // After loading (checkpoints are NCHW) and before the optimiser sees the variables.
     model.set_channels_last(cfg.channels_last);
+    model.bf16 = cfg.bf16;
     let vgg = cfg.vgg_weights.as_deref().map(crate::vgg::Vgg16::load).transpose()?;
     let mut opt = nn::Adam {
         beta1: 0.9,

@@ -72,6 +72,10 @@ enum Cmd {
         /// docs/performance.md).
         #[arg(long)]
         nchw: bool,
+        /// Run the convolutions in bfloat16 while training (the weights stay f32): about 2.5x
+        /// faster steps on CPUs with AMX; measured in docs/performance.md and docs/results.md.
+        #[arg(long)]
+        bf16: bool,
         /// `--arch temporal` only: what runs across frames at the bottleneck, `lstm` (per-location
         /// bidirectional LSTM, the thesis's) or `conv3d` (two depthwise-separable 3x3x3
         /// convolutions over time and space, which can match features that moved a few pixels).
@@ -118,6 +122,7 @@ fn main() -> ExitCode {
             mask_weight,
             mask_mode,
             nchw,
+            bf16,
             temporal_block,
             temporal_weight,
             resume,
@@ -156,6 +161,7 @@ fn main() -> ExitCode {
             cfg.loss.temporal = temporal_weight;
             cfg.mask_mode = mask_mode;
             cfg.channels_last = !nchw;
+            cfg.bf16 = bf16;
             if let Some(i) = &init {
                 anyhow::ensure!(i.is_file(), "--init {}: no such checkpoint file", i.display());
             }

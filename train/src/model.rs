@@ -191,6 +191,8 @@ pub struct Remover {
     /// Run the 2-D convolutions channels-last (weights converted by `set_channels_last`, the input
     /// at each forward; what follows keeps the layout).
     pub channels_last: bool,
+    /// Compute the 2-D convolutions in bfloat16 (training on CPUs with AMX / AVX512-BF16).
+    pub bf16: bool,
     pub config: ModelConfig,
     pub hfe: [Conv; 5],
     pub enc: [Conv; 3],
@@ -248,6 +250,7 @@ impl Remover {
         });
         Remover {
             channels_last: false,
+            bf16: false,
             config: config.clone(),
             hfe,
             enc,
@@ -297,44 +300,63 @@ impl Remover {
     }
 
     fn forward_frames(&self, x: &Tensor, n: i64, t: i64) -> Output {
-        let h1 = self.hfe[0].forward(x).relu();
-        let h2 = self.hfe[1].forward(&h1).relu();
-        let h3 = self.hfe[2].forward(&h2).relu();
-        let h4 = self.hfe[3].forward(&Tensor::cat(&[up(&h3), h1], 1)).relu();
-        let hmap = self.hfe[4].forward(&h4).sigmoid();
-        let e1 = self.enc[0].forward(&Tensor::cat(&[x, &hmap], 1)).relu();
-        let e2 = self.enc[1].forward(&e1).relu();
-        let e3 = self.enc[2].forward(&e2).relu();
+        // In bf16 mode the convolutions and what lies between them run in bfloat16 (weights cast
+        // at each use; the f32 variables stay the masters); the temporal block, the output and the
+        // highlight map the losses see are f32.
+        let xk = if self.bf16 { x.to_kind(Kind::BFloat16) } else { x.shallow_clone() };
+        let h1 = self.conv(&self.hfe[0], &xk).relu();
+        let h2 = self.conv(&self.hfe[1], &h1).relu();
+        let h3 = self.conv(&self.hfe[2], &h2).relu();
+        let h4 = self.conv(&self.hfe[3], &Tensor::cat(&[up(&h3), h1], 1)).relu();
+        let hmap = self.conv(&self.hfe[4], &h4).sigmoid();
+        let e1 = self.conv(&self.enc[0], &Tensor::cat(&[&xk, &hmap], 1)).relu();
+        let e2 = self.conv(&self.enc[1], &e1).relu();
+        let e3 = self.conv(&self.enc[2], &e2).relu();
+        let k = e3.kind();
         let z = match (&self.lstm, &self.tmix) {
             (Some(lstm), _) => {
                 // Per-location BiLSTM: every bottleneck position is a sequence over T.
+                let e3 = e3.to_kind(Kind::Float);
                 let s = e3.size();
                 let (c, hh, ww) = (s[1], s[2], s[3]);
                 let seq = e3.reshape([n, t, c, hh * ww]).permute([1, 0, 3, 2]).reshape([t, n * hh * ww, c]);
                 let y = lstm.forward(&seq); // [T, N*h*w, 2*hidden] with 2*hidden == c
                 let y = y.reshape([t, n, hh * ww, c]).permute([1, 0, 3, 2]).reshape([n * t, c, hh, ww]);
-                &e3 + y
+                (&e3 + y).to_kind(k)
             }
             (None, Some(tm)) => {
+                let e3 = e3.to_kind(Kind::Float);
                 let s = e3.size();
                 let (c, hh, ww) = (s[1], s[2], s[3]);
                 let v = e3.reshape([n, t, c, hh, ww]).permute([0, 2, 1, 3, 4]);
                 let y = tm.forward(&v).permute([0, 2, 1, 3, 4]).reshape([n * t, c, hh, ww]);
-                &e3 + y
+                (&e3 + y).to_kind(k)
             }
             (None, None) => e3,
         };
-        let d2 = self.dec[0].forward(&Tensor::cat(&[up(&z), e2], 1)).relu();
-        let d1 = self.dec[1].forward(&Tensor::cat(&[up(&d2), e1], 1)).relu();
-        let coarse = x + self.dec[2].forward(&d1);
-        let g_in = Tensor::cat(&[x, &hmap, &coarse], 1);
-        let g1 = self.gate_feat[0].forward(&g_in).relu() * self.gate_gate[0].forward(&g_in).sigmoid();
-        let g2 = self.gate_feat[1].forward(&g1).relu() * self.gate_gate[1].forward(&g1).sigmoid();
-        let delta = self.out.forward(&g2);
+        let d2 = self.conv(&self.dec[0], &Tensor::cat(&[up(&z), e2], 1)).relu();
+        let d1 = self.conv(&self.dec[1], &Tensor::cat(&[up(&d2), e1], 1)).relu();
+        let coarse = &xk + self.conv(&self.dec[2], &d1);
+        let g_in = Tensor::cat(&[&xk, &hmap, &coarse], 1);
+        let g1 = self.conv(&self.gate_feat[0], &g_in).relu() * self.conv(&self.gate_gate[0], &g_in).sigmoid();
+        let g2 = self.conv(&self.gate_feat[1], &g1).relu() * self.conv(&self.gate_gate[1], &g1).sigmoid();
+        let delta = self.conv(&self.out, &g2).to_kind(Kind::Float);
+        let hmap = hmap.to_kind(Kind::Float);
         Output {
             diffuse: x + &hmap * delta,
             highlight: hmap,
         }
+    }
+
+    /// One of the 2-D convolutions, in f32 or (bf16 mode) in bfloat16.
+    fn conv(&self, c: &Conv, x: &Tensor) -> Tensor {
+        if !self.bf16 {
+            return c.forward(x);
+        }
+        let k = Kind::BFloat16;
+        let b = c.conv.bs.as_ref().map(|b| b.to_kind(k));
+        x.to_kind(k)
+            .conv2d(&c.conv.ws.to_kind(k), b.as_ref(), [c.stride, c.stride], [1, 1], [1, 1], 1)
     }
 
     pub fn convs(&self) -> Vec<&Conv> {

@@ -379,3 +379,72 @@ fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
         );
     }
 }
+
+#[test]
+fn bf16_training_follows_f32_and_stays_finite_on_extreme_inputs() {
+    for arch in [Arch::Frame, Arch::Temporal] {
+        tch::manual_seed(4);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = cfg(arch);
+        let mut m = Remover::new(&vs.root(), &c.model);
+        m.set_channels_last(true);
+        let (sp, df) = batch(arch, 4);
+        let grads = |m: &Remover| {
+            for (_, v) in vs.variables() {
+                let mut g = v.grad();
+                if g.defined() {
+                    let _ = g.zero_();
+                }
+            }
+            let l = losses(m, &c, &sp, &df).total;
+            l.backward();
+            let mut g: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.grad().contiguous().copy())).collect();
+            g.sort_by(|a, b| a.0.cmp(&b.0));
+            (l.double_value(&[]), g)
+        };
+        let (l32, g32) = grads(&m);
+        m.bf16 = true;
+        let (l16, g16) = grads(&m);
+        assert!((l32 - l16).abs() / l32 < 0.02, "{}: loss {l32} f32 vs {l16} bf16", arch.name());
+        // Every conv weight's gradient points the same way (cosine similarity).
+        for ((name, a), (_, b)) in g32.iter().zip(&g16) {
+            if !name.ends_with(".weight") || name.starts_with("lstm") {
+                continue;
+            }
+            let cos = (a * b).sum(Kind::Double).double_value(&[]) / (a.norm().double_value(&[]) * b.norm().double_value(&[]) + 1e-30);
+            assert!(cos > 0.95, "{}: gradient of {name} in bf16 has cosine {cos} to f32's", arch.name());
+        }
+        // Extreme inputs: black, white, a hard checkerboard, values next to zero.
+        let shape = sp.size();
+        let checker = Tensor::arange(shape.iter().product::<i64>(), (Kind::Float, Device::Cpu))
+            .remainder(2.0)
+            .reshape(shape.as_slice());
+        for (what, x) in [
+            ("black", sp.zeros_like()),
+            ("white", sp.ones_like()),
+            ("checkerboard", checker),
+            ("next to zero", sp.zeros_like() + 1e-7),
+        ] {
+            let o = tch::no_grad(|| m.forward(&x));
+            for (part, t) in [("diffuse", &o.diffuse), ("highlight", &o.highlight)] {
+                assert_eq!(t.kind(), Kind::Float, "{what}: {part} comes out f32");
+                assert!(
+                    t.isfinite().all().int64_value(&[]) == 1,
+                    "{}: {what}: non-finite {part}",
+                    arch.name()
+                );
+            }
+        }
+    }
+    // A bf16 run learns: one epoch on the fixture lowers the training loss like f32 does.
+    let dir = tempfile::tempdir().unwrap();
+    let mut fc = cfg(Arch::Frame);
+    fc.epochs = 2;
+    fc.steps_per_epoch = 15;
+    fc.bf16 = true;
+    let state = fit(dir.path(), fc, false, true).unwrap();
+    assert!(state.best_val_psnr.is_finite(), "{state:?}");
+    let csv = std::fs::read_to_string(dir.path().join("epochs.csv")).unwrap();
+    let loss: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse().unwrap()).collect();
+    assert!(loss[1] < loss[0], "bf16 training loss did not fall: {loss:?}");
+}

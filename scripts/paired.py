@@ -23,6 +23,8 @@ pairs = [("frame", "identity"), ("temporal", "identity"), ("temporal", "frame"),
 # Extra temporal variants in the results (e.g. a try's `temporal-conv3d`), against frame and nolstm.
 pairs += [(m, b) for m in sorted(recs) if m.startswith("temporal-") and m != "temporal-nolstm"
           and not m.startswith("temporal-w") and "-openvino-" not in m for b in ("frame", "temporal-nolstm")]
+# Extra frame variants (e.g. a try's `frame-w48`), against identity and the shipped frame model.
+pairs += [(m, b) for m in sorted(recs) if m.startswith("frame-") and "-openvino-" not in m for b in ("identity", "frame")]
 # A model run by another engine (OpenVINO, f32 or bf16) against the same model in ONNX Runtime:
 # what the faster arithmetic costs.
 pairs += [(m, m.split("-openvino-")[0]) for m in sorted(recs) if "-openvino-" in m]

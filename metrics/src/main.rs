@@ -210,9 +210,12 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             ),
             None => (head, None),
         };
-        // The label picks the method kind: temporal-nolstm is a temporal-kind model.
+        // The label picks the method kind: temporal-nolstm is a temporal-kind model, frame-w48 a
+        // frame-kind one.
         let kind: MethodKind = if label.starts_with("temporal") {
             MethodKind::Temporal
+        } else if label.starts_with("frame-") {
+            MethodKind::Frame
         } else {
             label.parse()?
         };

@@ -10,6 +10,19 @@ use spade_infer::model::{Backend, OnnxModel};
 use spade_infer::openvino_backend::Precision;
 use std::time::Instant;
 
+/// Milliseconds of `reps` calls of the model on the input, sorted.
+fn time_calls(reps: usize, m: &mut OnnxModel, shape: &[i64], input: &[f32]) -> Vec<f64> {
+    let mut ms: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t0 = Instant::now();
+            std::hint::black_box(m.run(shape, input).unwrap());
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    ms
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     let Some(out) = args.first().map(std::path::PathBuf::from) else {
@@ -41,14 +54,7 @@ fn main() {
         let raw = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
         std::fs::write(out.join(format!("{tag}.in.f32")), raw(&input)).unwrap();
         std::fs::write(out.join(format!("{tag}.out.f32")), raw(&first.diffuse)).unwrap();
-        let mut ms: Vec<f64> = (0..reps)
-            .map(|_| {
-                let t0 = Instant::now();
-                std::hint::black_box(m.run(&shape, &input).unwrap());
-                t0.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        ms.sort_by(f64::total_cmp);
+        let ms = time_calls(reps, &mut m, &shape, &input);
         let med = ms[ms.len() / 2];
         eprintln!("spade-infer session {tag}: {med:.1} ms per call ({t} frame(s), median of {reps}, {threads} thread(s))");
         let mut entry = serde_json::json!({
@@ -75,14 +81,7 @@ fn main() {
                 .map(|(a, b)| (a - b).abs() as f64)
                 .sum::<f64>()
                 / len as f64;
-            let mut ms: Vec<f64> = (0..reps)
-                .map(|_| {
-                    let t0 = Instant::now();
-                    std::hint::black_box(ov.run(&shape, &input).unwrap());
-                    t0.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
-            ms.sort_by(f64::total_cmp);
+            let ms = time_calls(reps, &mut ov, &shape, &input);
             let med = ms[ms.len() / 2];
             let key = format!("openvino_{}", p.name());
             eprintln!("spade-infer {key} {tag}: {med:.1} ms per call, max |difference| to ONNX Runtime {worst:.2e}, mean {mean:.2e}");

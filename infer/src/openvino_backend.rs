@@ -60,29 +60,14 @@ pub enum OvError {
     Setup(String),
 }
 
-/// Resolve the library path. `env_value` is `SPADE_OPENVINO_LIB`, `exe_dir` the executable's folder.
+/// Resolve the library path. `env_value` is `SPADE_OPENVINO_LIB`, `exe_dir` the executable's
+/// folder; the same search order as ONNX Runtime's ([`crate::runtime::locate_library`]).
 pub fn locate(env_value: Option<&Path>, build_time: &Path, exe_dir: Option<&Path>) -> Result<PathBuf, OvError> {
-    if let Some(p) = env_value {
-        return if p.is_file() {
-            Ok(p.to_path_buf())
-        } else {
-            Err(OvError::BadEnv(p.to_path_buf()))
-        };
-    }
-    let mut tried = vec![build_time.display().to_string()];
-    if build_time.is_file() {
-        return Ok(build_time.to_path_buf());
-    }
-    if let Some(dir) = exe_dir {
-        for name in [OPENVINO_LIB_NAME, "libopenvino_c.so"] {
-            let p = dir.join(name);
-            tried.push(p.display().to_string());
-            if p.is_file() {
-                return Ok(p);
-            }
-        }
-    }
-    Err(OvError::NotFound { tried: tried.join(", ") })
+    use crate::runtime::{Missing, locate_library};
+    locate_library(env_value, build_time, exe_dir, &[OPENVINO_LIB_NAME, "libopenvino_c.so"]).map_err(|m| match m {
+        Missing::BadEnv(p) => OvError::BadEnv(p),
+        Missing::NotFound(tried) => OvError::NotFound { tried },
+    })
 }
 
 static LOADED: OnceLock<Result<PathBuf, String>> = OnceLock::new();

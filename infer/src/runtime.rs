@@ -21,13 +21,28 @@ pub enum RuntimeError {
     Load { path: PathBuf, msg: String },
 }
 
-/// Resolve the library path. `env_value` is `ORT_DYLIB_PATH`, `exe_dir` the executable's folder.
-pub fn locate(env_value: Option<&Path>, build_time: &Path, exe_dir: Option<&Path>) -> Result<PathBuf, RuntimeError> {
+/// Why a run-time-loaded library was not found (each engine words its own error).
+pub(crate) enum Missing {
+    /// The override variable names no file.
+    BadEnv(PathBuf),
+    /// Nothing at any of these places (comma-separated).
+    NotFound(String),
+}
+
+/// The search order both engines' libraries follow: the override variable's path (which must
+/// exist), else the path the bootstrap installed to (recorded at build time), else one of `names`
+/// beside the executable.
+pub(crate) fn locate_library(
+    env_value: Option<&Path>,
+    build_time: &Path,
+    exe_dir: Option<&Path>,
+    names: &[&str],
+) -> Result<PathBuf, Missing> {
     if let Some(p) = env_value {
         return if p.is_file() {
             Ok(p.to_path_buf())
         } else {
-            Err(RuntimeError::BadEnv(p.to_path_buf()))
+            Err(Missing::BadEnv(p.to_path_buf()))
         };
     }
     let mut tried = vec![build_time.display().to_string()];
@@ -35,7 +50,7 @@ pub fn locate(env_value: Option<&Path>, build_time: &Path, exe_dir: Option<&Path
         return Ok(build_time.to_path_buf());
     }
     if let Some(dir) = exe_dir {
-        for name in [ORT_LIB_NAME, "libonnxruntime.so"] {
+        for name in names {
             let p = dir.join(name);
             tried.push(p.display().to_string());
             if p.is_file() {
@@ -43,7 +58,15 @@ pub fn locate(env_value: Option<&Path>, build_time: &Path, exe_dir: Option<&Path
             }
         }
     }
-    Err(RuntimeError::NotFound { tried: tried.join(", ") })
+    Err(Missing::NotFound(tried.join(", ")))
+}
+
+/// Resolve the library path. `env_value` is `ORT_DYLIB_PATH`, `exe_dir` the executable's folder.
+pub fn locate(env_value: Option<&Path>, build_time: &Path, exe_dir: Option<&Path>) -> Result<PathBuf, RuntimeError> {
+    locate_library(env_value, build_time, exe_dir, &[ORT_LIB_NAME, "libonnxruntime.so"]).map_err(|m| match m {
+        Missing::BadEnv(p) => RuntimeError::BadEnv(p),
+        Missing::NotFound(tried) => RuntimeError::NotFound { tried },
+    })
 }
 
 pub fn locate_from_environment() -> Result<PathBuf, RuntimeError> {

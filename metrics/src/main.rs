@@ -46,32 +46,7 @@ struct ReportArgs {
 #[derive(Subcommand)]
 enum Cmd {
     /// Run methods over a dataset split and cache per-frame results (resumes if interrupted).
-    Eval {
-        #[arg(long)]
-        data: PathBuf,
-        #[arg(long, default_value = "test")]
-        split: String,
-        /// Comma-separated: identity, yang2010, frame, temporal (embedded models), or
-        /// LABEL[:WINDOW]=MODEL.onnx, e.g. temporal-nolstm=runs/nolstm.onnx or temporal:4=models/temporal.onnx.
-        #[arg(long, default_value = "identity,yang2010")]
-        methods: String,
-        /// Window and overlap for temporal models.
-        #[arg(long, default_value_t = 8)]
-        window: usize,
-        #[arg(long, default_value_t = 2)]
-        overlap: usize,
-        #[arg(long, default_value = "results")]
-        out: PathBuf,
-        #[arg(long)]
-        quiet: bool,
-        /// Engine for the models: ort | openvino. Results of another engine than ort are filed
-        /// under LABEL-openvino-PRECISION.
-        #[arg(long, default_value = "ort")]
-        backend: String,
-        /// f32 | bf16 (OpenVINO only).
-        #[arg(long, default_value = "f32")]
-        precision: String,
-    },
+    Eval(EvalArgs),
     /// Score one sequence: per-frame and per-sequence metrics.
     Score {
         /// Predicted frames: a folder of numbered frames or a video.
@@ -168,15 +143,31 @@ fn score(pred: PathBuf, target: PathBuf, input: Option<PathBuf>, flow: Option<Pa
     Ok(())
 }
 
+#[derive(clap::Args)]
 struct EvalArgs {
+    #[arg(long)]
     data: PathBuf,
+    #[arg(long, default_value = "test")]
     split: String,
+    /// Comma-separated: identity, yang2010, frame, temporal (embedded models), or
+    /// LABEL[:WINDOW]=MODEL.onnx, e.g. temporal-nolstm=runs/nolstm.onnx or temporal:4=models/temporal.onnx.
+    #[arg(long, default_value = "identity,yang2010")]
     methods: String,
-    out: PathBuf,
-    quiet: bool,
+    /// Window and overlap for temporal models.
+    #[arg(long, default_value_t = 8)]
     window: usize,
+    #[arg(long, default_value_t = 2)]
     overlap: usize,
+    #[arg(long, default_value = "results")]
+    out: PathBuf,
+    #[arg(long)]
+    quiet: bool,
+    /// Engine for the models: ort | openvino. Results of another engine than ort are filed
+    /// under LABEL-openvino-PRECISION.
+    #[arg(long, default_value = "ort")]
     backend: String,
+    /// f32 | bf16 (OpenVINO only).
+    #[arg(long, default_value = "f32")]
     precision: String,
 }
 
@@ -272,27 +263,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
         None => report(cli.report),
-        Some(Cmd::Eval {
-            data,
-            split,
-            methods,
-            out,
-            quiet,
-            window,
-            overlap,
-            backend,
-            precision,
-        }) => eval(EvalArgs {
-            backend,
-            precision,
-            data,
-            split,
-            methods,
-            out,
-            quiet,
-            window,
-            overlap,
-        }),
+        Some(Cmd::Eval(a)) => eval(a),
         Some(Cmd::Score {
             pred,
             target,

@@ -126,45 +126,33 @@ fn main() {
             median(ms)
         );
     }
-    // sgemm peak at 1 thread and at every core.
+    // The matrix-product peak at 1 thread and at every core: in f32 (MKL sgemm), and in bfloat16
+    // (oneDNN; AMX where the CPU has it), the ceiling for spade-infer --precision bf16.
     let n = 2048i64;
     let a = Tensor::randn([n, n], (Kind::Float, Device::Cpu));
     let b = Tensor::randn([n, n], (Kind::Float, Device::Cpu));
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) as i32;
-    let mut peak = serde_json::Map::new();
-    for t in [1, cores] {
-        tch::set_num_threads(t);
-        let _ = a.mm(&b);
-        let best = (0..5)
-            .map(|_| {
-                let t0 = Instant::now();
-                let _ = a.mm(&b).sum(Kind::Float).double_value(&[]);
-                t0.elapsed().as_secs_f64()
-            })
-            .fold(f64::INFINITY, f64::min);
-        let gflops = 2.0 * (n as f64).powi(3) / best / 1e9;
-        eprintln!("sgemm {n}x{n}, {t} thread(s): {gflops:.1} GFLOP/s");
-        peak.insert(format!("threads_{t}"), serde_json::json!(gflops));
+    for (kind, name, key) in [
+        (Kind::Float, "sgemm", "sgemm_gflops"),
+        (Kind::BFloat16, "bf16 gemm", "bf16_gemm_gflops"),
+    ] {
+        let (a, b) = (a.to_kind(kind), b.to_kind(kind));
+        let mut peak = serde_json::Map::new();
+        for t in [1, cores] {
+            tch::set_num_threads(t);
+            let _ = a.mm(&b);
+            let best = (0..5)
+                .map(|_| {
+                    let t0 = Instant::now();
+                    let _ = a.mm(&b).sum(Kind::Float).double_value(&[]);
+                    t0.elapsed().as_secs_f64()
+                })
+                .fold(f64::INFINITY, f64::min);
+            let gflops = 2.0 * (n as f64).powi(3) / best / 1e9;
+            eprintln!("{name} {n}x{n}, {t} thread(s): {gflops:.1} GFLOP/s");
+            peak.insert(format!("threads_{t}"), serde_json::json!(gflops));
+        }
+        report.insert(key.into(), serde_json::Value::Object(peak));
     }
-    report.insert("sgemm_gflops".into(), serde_json::Value::Object(peak));
-    // The same product in bfloat16 (oneDNN; AMX where the CPU has it): the ceiling for
-    // spade-infer --precision bf16.
-    let (a16, b16) = (a.to_kind(Kind::BFloat16), b.to_kind(Kind::BFloat16));
-    let mut peak16 = serde_json::Map::new();
-    for t in [1, cores] {
-        tch::set_num_threads(t);
-        let _ = a16.mm(&b16);
-        let best = (0..5)
-            .map(|_| {
-                let t0 = Instant::now();
-                let _ = a16.mm(&b16).sum(Kind::Float).double_value(&[]);
-                t0.elapsed().as_secs_f64()
-            })
-            .fold(f64::INFINITY, f64::min);
-        let gflops = 2.0 * (n as f64).powi(3) / best / 1e9;
-        eprintln!("bf16 gemm {n}x{n}, {t} thread(s): {gflops:.1} GFLOP/s");
-        peak16.insert(format!("threads_{t}"), serde_json::json!(gflops));
-    }
-    report.insert("bf16_gemm_gflops".into(), serde_json::Value::Object(peak16));
     std::fs::write(out.join("tch.json"), serde_json::to_string_pretty(&report).unwrap()).unwrap();
 }

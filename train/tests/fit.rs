@@ -310,6 +310,22 @@ fn the_mask_marks_brighter_pixels_or_any_change_by_mode() {
     assert_eq!(FitConfig::new(Arch::Frame, &fixture()).mask_mode, MaskMode::Brighter);
 }
 
+/// The loss of one batch and every variable's gradient (NCHW copies, sorted by name), from zeroed
+/// gradients.
+fn loss_and_grads(vs: &nn::VarStore, m: &Remover, c: &FitConfig, sp: &Tensor, df: &Tensor) -> (f64, Vec<(String, Tensor)>) {
+    for (_, v) in vs.variables() {
+        let mut g = v.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+    let l = losses(m, c, sp, df).total;
+    l.backward();
+    let mut g: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.grad().contiguous().copy())).collect();
+    g.sort_by(|a, b| a.0.cmp(&b.0));
+    (l.double_value(&[]), g)
+}
+
 #[test]
 fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
     for arch in [Arch::Frame, Arch::Temporal] {
@@ -318,19 +334,7 @@ fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
         let c = cfg(arch);
         let mut m = Remover::new(&vs.root(), &c.model);
         let (sp, df) = batch(arch, 3);
-        let grads = |m: &Remover| {
-            for (_, v) in vs.variables() {
-                let mut g = v.grad();
-                if g.defined() {
-                    let _ = g.zero_();
-                }
-            }
-            let l = losses(m, &c, &sp, &df).total;
-            l.backward();
-            let mut g: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.grad().contiguous().copy())).collect();
-            g.sort_by(|a, b| a.0.cmp(&b.0));
-            (l.double_value(&[]), g)
-        };
+        let grads = |m: &Remover| loss_and_grads(&vs, m, &c, &sp, &df);
         let (l0, g0) = grads(&m);
         m.set_channels_last(true);
         // The 2-D convolution weights really are laid out channels-last now.
@@ -389,19 +393,7 @@ fn bf16_training_follows_f32_and_stays_finite_on_extreme_inputs() {
         let mut m = Remover::new(&vs.root(), &c.model);
         m.set_channels_last(true);
         let (sp, df) = batch(arch, 4);
-        let grads = |m: &Remover| {
-            for (_, v) in vs.variables() {
-                let mut g = v.grad();
-                if g.defined() {
-                    let _ = g.zero_();
-                }
-            }
-            let l = losses(m, &c, &sp, &df).total;
-            l.backward();
-            let mut g: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.grad().contiguous().copy())).collect();
-            g.sort_by(|a, b| a.0.cmp(&b.0));
-            (l.double_value(&[]), g)
-        };
+        let grads = |m: &Remover| loss_and_grads(&vs, m, &c, &sp, &df);
         let (l32, g32) = grads(&m);
         m.bf16 = true;
         let (l16, g16) = grads(&m);

@@ -70,8 +70,8 @@ fixture: bootstrap-full
 ## $(RUNS)/stage2.log, $(RUNS)/stage3/ARCH.log; resumable. Then `make models` exports stage 3.
 RUNS ?= runs
 STEPS ?= 300
-STAGE1_EPOCHS ?= 6
-STAGE2_EPOCHS ?= 16
+STAGE1_EPOCHS ?= 12
+STAGE2_EPOCHS ?= 4
 STAGE3_EPOCHS ?= 3
 train: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-train

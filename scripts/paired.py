@@ -1,6 +1,7 @@
 """Paired comparisons between methods over the same test sequences (95% bootstrap CI of the mean
 per-sequence difference, and how many sequences improve). Reads RESULTS/*/*.jsonl from
-spade-report eval; writes markdown to stdout. Part of scripts/results.sh."""
+spade-report eval; writes markdown to stdout. Part of scripts/results.sh.
+  python3 scripts/paired.py RESULTS [A:B ...]   (A:B adds the pair A - B to the default ones)"""
 import glob, json, random, sys
 
 results = sys.argv[1] if len(sys.argv) > 1 else "results"
@@ -28,6 +29,11 @@ pairs += [(m, b) for m in sorted(recs) if m.startswith("frame-") and "-openvino-
 # A model run by another engine (OpenVINO, f32 or bf16) against the same model in ONNX Runtime:
 # what the faster arithmetic costs.
 pairs += [(m, m.split("-openvino-")[0]) for m in sorted(recs) if "-openvino-" in m]
+for arg in sys.argv[2:]:
+    a, sep, b = arg.partition(":")
+    if not sep or a not in recs or b not in recs:
+        sys.exit(f"paired.py: {arg}: expected A:B, two methods with results in {results} (have: {', '.join(sorted(recs))})")
+    pairs.append((a, b))
 keys = [("psnr", "PSNR (dB)", True), ("ssim", "SSIM", True), ("temporal_consistency_vs_target", "TC vs target", False),
         ("warping_error", "warping error", False), ("highlight_error", "highlight error", False)]
 print("| A - B | " + " | ".join(k[1] for k in keys) + " |")

@@ -338,7 +338,7 @@ impl Report {
                 for (g, n) in &self.groups {
                     let (header, rows) = self.rows(g);
                     let title = match self.by {
-                        GroupBy::None => format!("All test sequences ({n})"),
+                        GroupBy::None => format!("All sequences ({n})"),
                         by => format!("{}: {g} ({n} sequences)", format!("{by:?}").to_lowercase()),
                     };
                     if format == Format::Markdown {

@@ -126,7 +126,7 @@ fn eval_caches_resumes_and_reports() {
     assert_eq!(by_mat.groups, vec![("ceramic/stone".to_string(), 1), ("plastic".to_string(), 2)]);
     let text = build(&recs, GroupBy::None).render(Format::Table);
     assert!(
-        text.contains("All test sequences (3)") && text.contains("thesis temporal") && text.contains("27.08"),
+        text.contains("All sequences (3)") && text.contains("thesis temporal") && text.contains("27.08"),
         "{text}"
     );
     let by_motion = build(&recs, GroupBy::Motion);

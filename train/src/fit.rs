@@ -19,6 +19,10 @@ pub struct LossWeights {
     pub temporal: f64,
     /// VGG16 perceptual term; 0 without --vgg-weights.
     pub perceptual: f64,
+    /// 1 - SSIM (scikit-image's 7x7 uniform window, sample covariance) of the output against the
+    /// target; 0 (off) unless --ssim-weight is given. Absent from older runs' config.json: 0.
+    #[serde(default)]
+    pub ssim: f64,
 }
 
 impl Default for LossWeights {
@@ -29,6 +33,7 @@ impl Default for LossWeights {
             mask_bce: 0.2,
             temporal: 0.5,
             perceptual: 0.0,
+            ssim: 0.0,
         }
     }
 }
@@ -187,6 +192,12 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
         tc_v = tc.double_value(&[]);
         total += tc * w.temporal;
     }
+    if w.ssim > 0.0 {
+        let s = out.diffuse.size();
+        let (n, h, wd) = (s[..s.len() - 3].iter().product::<i64>(), s[s.len() - 2], s[s.len() - 1]);
+        let d = out.diffuse.reshape([n, 3, h, wd]);
+        total += (ssim_map(&d, &diff.reshape([n, 3, h, wd])).mean(Kind::Float).neg() + 1.0) * w.ssim;
+    }
     if let Some(v) = vgg.filter(|_| w.perceptual > 0.0) {
         let s = out.diffuse.size();
         let flat = |t: &Tensor| {
@@ -202,6 +213,24 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
         parts: [l1.double_value(&[]), hl.double_value(&[]), bce.double_value(&[]), tc_v],
         total,
     }
+}
+
+/// The SSIM map of scikit-image's default (7x7 uniform window, sample covariance, K1 0.01, K2 0.03,
+/// data range 1) for [N, C, H, W] tensors, only where the whole window fits: [N, C, H-6, W-6]. Its
+/// mean over a frame is `structural_similarity(..., channel_axis=2)`, and it is differentiable.
+/// Constant windows are finite (the constants keep both denominators >= C1 C2).
+pub fn ssim_map(p: &Tensor, g: &Tensor) -> Tensor {
+    let (p, g) = (p.to_kind(Kind::Float), g.to_kind(Kind::Float));
+    let pool = |t: &Tensor| t.avg_pool2d([7, 7], [1, 1], [0, 0], false, true, None::<i64>);
+    let (mp, mg) = (pool(&p), pool(&g));
+    let cov_norm = 49.0 / 48.0;
+    let vp = (pool(&(&p * &p)) - &mp * &mp) * cov_norm;
+    let vg = (pool(&(&g * &g)) - &mg * &mg) * cov_norm;
+    let cpg = (pool(&(&p * &g)) - &mp * &mg) * cov_norm;
+    let (c1, c2) = (0.01f64.powi(2), 0.03f64.powi(2));
+    let num = (&mp * &mg * 2.0 + c1) * (cpg * 2.0 + c2);
+    let den = (&mp * &mp + &mg * &mg + c1) * (vp + vg + c2);
+    num / den
 }
 
 fn psnr(a: &Tensor, b: &Tensor) -> f64 {

@@ -84,6 +84,10 @@ enum Cmd {
         /// Weight of the temporal-consistency term (temporal and temporal-nolstm).
         #[arg(long, default_value_t = 0.5)]
         temporal_weight: f64,
+        /// Weight of a 1 - SSIM term (scikit-image's 7x7 uniform SSIM of the output against the
+        /// target); 0: off.
+        #[arg(long, default_value_t = 0.0)]
+        ssim_weight: f64,
         #[arg(long)]
         resume: bool,
         #[arg(long, short)]
@@ -125,6 +129,7 @@ fn main() -> ExitCode {
             bf16,
             temporal_block,
             temporal_weight,
+            ssim_weight,
             resume,
             quiet,
         } => (|| {
@@ -153,12 +158,14 @@ fn main() -> ExitCode {
                 ("--highlight-weight", highlight_weight),
                 ("--mask-weight", mask_weight),
                 ("--temporal-weight", temporal_weight),
+                ("--ssim-weight", ssim_weight),
             ] {
                 anyhow::ensure!(w.is_finite() && w >= 0.0, "{name} {w}: a loss weight must be finite and >= 0");
             }
             cfg.loss.highlight_l1 = highlight_weight;
             cfg.loss.mask_bce = mask_weight;
             cfg.loss.temporal = temporal_weight;
+            cfg.loss.ssim = ssim_weight;
             cfg.mask_mode = mask_mode;
             cfg.channels_last = !nchw;
             cfg.bf16 = bf16;

@@ -440,3 +440,69 @@ fn bf16_training_follows_f32_and_stays_finite_on_extreme_inputs() {
     let loss: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse().unwrap()).collect();
     assert!(loss[1] < loss[0], "bf16 training loss did not fall: {loss:?}");
 }
+
+/// The SSIM map's frame mean as scikit-image computes it (spade-metrics, itself pinned against
+/// scikit-image), for [1, 3, H, W] tensors.
+fn reference_ssim(p: &Tensor, g: &Tensor) -> f64 {
+    let frame = |t: &Tensor| {
+        let s = t.size();
+        let v = Vec::<f32>::try_from(t.contiguous().flatten(0, -1)).unwrap();
+        spade_core::Frame::from_planar(s[3] as usize, s[2] as usize, &v).unwrap()
+    };
+    spade_metrics::ssim(&frame(p), &frame(g), spade_metrics::SsimKind::Uniform7).unwrap()
+}
+
+#[test]
+fn the_ssim_term_is_scikit_images_ssim_and_stays_finite_on_stiff_frames() {
+    use spade_train::fit::ssim_map;
+    let (sp, df) = batch(Arch::Frame, 7);
+    for k in 0..3 {
+        let (p, g) = (sp.get(k).unsqueeze(0), df.get(k).unsqueeze(0));
+        let got = ssim_map(&p, &g).mean(Kind::Double).double_value(&[]);
+        let want = reference_ssim(&p, &g);
+        assert!((got - want).abs() < 1e-4, "frame {k}: {got} vs scikit-image's {want}");
+        assert!(want < 0.999, "the fixture pair should differ (SSIM {want})");
+    }
+    // Identical frames: exactly 1. Constant frames (zero variance, SSIM's stiff denominators): finite,
+    // equal to the luminance term alone; black against white is near 0, not NaN.
+    let ones = Tensor::ones([1, 3, 16, 16], (Kind::Float, Device::Cpu));
+    let same = ssim_map(&sp.get(0).unsqueeze(0), &sp.get(0).unsqueeze(0))
+        .mean(Kind::Double)
+        .double_value(&[]);
+    assert!((same - 1.0).abs() < 1e-5, "{same}");
+    let (c1, a, b) = (1e-4, 0.25f64, 0.75f64);
+    let lum = (2.0 * a * b + c1) / (a * a + b * b + c1);
+    let flat = ssim_map(&(&ones * a), &(&ones * b)).mean(Kind::Double).double_value(&[]);
+    assert!((flat - lum).abs() < 1e-5, "{flat} vs {lum}");
+    let bw = ssim_map(&ones.zeros_like(), &ones).mean(Kind::Double).double_value(&[]);
+    assert!(bw.is_finite() && bw.abs() < 1e-3, "{bw}");
+    // HDR values far above 1 stay finite too, and the gradient through the term is finite.
+    let hdr = (&ones * 1e4).set_requires_grad(true);
+    let s = ssim_map(&hdr, &ones).mean(Kind::Float);
+    s.backward();
+    assert!(s.double_value(&[]).is_finite() && hdr.grad().isfinite().all().int64_value(&[]) == 1);
+
+    // In the loss: the term adds exactly weight x (1 - mean SSIM) over the frames (and over the
+    // frames of every window for a temporal model); weight 0 (the default) leaves the loss as it was.
+    for arch in [Arch::Frame, Arch::Temporal] {
+        let (sp, df) = batch(arch, 3);
+        let mut c = cfg(arch);
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = Remover::new(&vs.root(), &c.model);
+        assert_eq!(c.loss.ssim, 0.0);
+        let base = tch::no_grad(|| losses(&m, &c, &sp, &df).total.double_value(&[]));
+        c.loss.ssim = 2.0;
+        let with = tch::no_grad(|| losses(&m, &c, &sp, &df).total.double_value(&[]));
+        let out = tch::no_grad(|| m.forward(&sp).diffuse);
+        let (p, g) = (out.reshape([-1, 3, 32, 32]), df.reshape([-1, 3, 32, 32]));
+        let mean = ssim_map(&p, &g).mean(Kind::Double).double_value(&[]);
+        let want = base + 2.0 * (1.0 - mean);
+        assert!((with - want).abs() < 1e-4 * want.abs().max(1.0), "{arch:?}: {with} vs {want}");
+    }
+    // A run recorded before the field existed reads as weight 0.
+    let mut v = serde_json::to_value(cfg(Arch::Frame)).unwrap();
+    v["loss"].as_object_mut().unwrap().remove("ssim");
+    let old: FitConfig = serde_json::from_value(v).unwrap();
+    assert_eq!(old.loss.ssim, 0.0);
+}

@@ -4,7 +4,7 @@
 # (--bf16; 2.4x faster steps here at equal validation PSNR, try 8), crop 64, batch 16, 300 steps an epoch.
 #   stage 1  the frame model from scratch, STAGE1_EPOCHS x STEPS steps (seed 0)  -> RUNS/stage1/frame
 #   stage 2  the frame model continued from stage 1's best, STAGE2_EPOCHS x STEPS (seed 3, lr 1e-4)
-#            with the 1 - SSIM term (weight 1.0) added to the loss (try 11)      -> RUNS/stage2/frame
+#            with the 1 - SSIM term (weight 3.0) added to the loss (tries 11, 13)     -> RUNS/stage2/frame
 #   stage 3  frame, temporal and temporal-nolstm, each warm-started from stage 2's best (the
 #            temporal model's LSTM starts with a zero residual, so all three start as the same
 #            network), STAGE3_EPOCHS x STEPS with identical settings (windows of 4, seed 2, lr 1e-4,
@@ -42,13 +42,13 @@ fit_or_resume() {
 
 mkdir -p "$RUNS/stage3"
 fit_or_resume "$RUNS/stage1/frame" "$STAGE1_EPOCHS" --arch frame --window 8 --seed 0 >> "$RUNS/stage1.log" 2>&1
-fit_or_resume "$RUNS/stage2/frame" "$STAGE2_EPOCHS" --arch frame --window 8 --seed 3 --lr 1e-4 --ssim-weight 1.0 \
+fit_or_resume "$RUNS/stage2/frame" "$STAGE2_EPOCHS" --arch frame --window 8 --seed 3 --lr 1e-4 --ssim-weight 3.0 \
   --init "$RUNS/stage1/frame/best.safetensors" >> "$RUNS/stage2.log" 2>&1
 pids=()
 for a in frame temporal temporal-nolstm; do
   only="dec,gate,out"
   [ "$a" = temporal ] && only="lstm.,dec,gate,out"
-  fit_or_resume "$RUNS/stage3/$a" "$STAGE3_EPOCHS" --arch "$a" --window 4 --seed 2 --highlight-weight 1.0 --lr 1e-4 --ssim-weight 1.0 \
+  fit_or_resume "$RUNS/stage3/$a" "$STAGE3_EPOCHS" --arch "$a" --window 4 --seed 2 --highlight-weight 1.0 --lr 1e-4 --ssim-weight 3.0 \
     --train-only "$only" --init "$RUNS/stage2/frame/best.safetensors" >> "$RUNS/stage3/$a.log" 2>&1 &
   pids+=($!)
 done

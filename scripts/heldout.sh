@@ -23,6 +23,10 @@ done
   echo
   "$BIN/spade-report" --results "$RESULTS" --data "$HELDOUT" --by none --format markdown
   echo
+  echo "### Metallic objects and the rest (dielectric)"
+  echo
+  "$BIN/spade-report" --results "$RESULTS" --data "$HELDOUT" --by metal --format markdown
+  echo
   echo "### Paired differences"
   echo
   python3 "$REPO/scripts/paired.py" "$RESULTS"

@@ -11,6 +11,10 @@ use std::path::Path;
 pub enum GroupBy {
     None,
     Material,
+    /// Two groups: metallic, and every other class together (dielectric). The metals' target is a
+    /// re-rendering of the object as a dielectric, not the input minus a highlight, so the two
+    /// groups ask different things of a method.
+    Metal,
     Motion,
     Object,
 }
@@ -167,6 +171,12 @@ fn group_key(r: &SequenceRecord, by: GroupBy) -> String {
     match by {
         GroupBy::None => "all".into(),
         GroupBy::Material => r.material.label().into(),
+        GroupBy::Metal => if r.material == spade_core::dataset::MaterialClass::Metallic {
+            "metallic"
+        } else {
+            "dielectric"
+        }
+        .into(),
         GroupBy::Motion => MotionBin::of_degrees(r.motion_deg)
             .map(|b| b.label().to_string())
             .unwrap_or_else(|_| "invalid".into()),

@@ -124,6 +124,25 @@ fn eval_caches_resumes_and_reports() {
     assert!(mean("yang2010", |r| r.highlight_error.unwrap()) < mean("identity", |r| r.highlight_error.unwrap()));
     let by_mat = build(&recs, GroupBy::Material);
     assert_eq!(by_mat.groups, vec![("ceramic/stone".to_string(), 1), ("plastic".to_string(), 2)]);
+    // --by metal: metallic against every other class pooled; here one sequence made metallic.
+    let mut mixed = recs.clone();
+    let metal_seq = mixed[0].sequence.clone();
+    for r in mixed.iter_mut().filter(|r| r.sequence == metal_seq) {
+        r.material = MaterialClass::Metallic;
+    }
+    let by_metal = build(&mixed, GroupBy::Metal);
+    assert_eq!(by_metal.groups, vec![("dielectric".to_string(), 2), ("metallic".to_string(), 1)]);
+    let want = mixed
+        .iter()
+        .find(|r| r.sequence == metal_seq && r.method == "yang2010")
+        .unwrap()
+        .psnr;
+    let got = by_metal
+        .cells
+        .iter()
+        .find(|c| c.group == "metallic" && c.method == "yang2010" && c.metric == "psnr")
+        .unwrap();
+    assert_eq!((got.stat.n, got.stat.mean), (1, want));
     let text = build(&recs, GroupBy::None).render(Format::Table);
     assert!(
         text.contains("All sequences (3)") && text.contains("thesis temporal") && text.contains("27.08"),

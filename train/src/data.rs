@@ -2,7 +2,7 @@
 //! frames (frame model) or windows of frames (temporal models) with random crop, horizontal flip
 //! and colour jitter applied identically to every frame of a window and to its target.
 
-use spade_core::dataset::{Manifest, Split};
+use spade_core::dataset::{Manifest, MaterialClass, Split};
 use spade_core::folder::ImageFolder;
 use std::path::Path;
 
@@ -22,9 +22,9 @@ pub struct Data {
     pub val: Vec<Sequence>,
 }
 
-fn load_split(root: &Path, m: &Manifest, split: Split) -> anyhow::Result<Vec<Sequence>> {
+fn load_split(root: &Path, m: &Manifest, split: Split, only: &[MaterialClass]) -> anyhow::Result<Vec<Sequence>> {
     let mut out = Vec::new();
-    for e in m.split(split) {
+    for e in m.split(split).filter(|e| only.is_empty() || only.contains(&e.material)) {
         let dir = root.join(&e.path);
         let (sp, df) = (ImageFolder::open(dir.join("specular"))?, ImageFolder::open(dir.join("diffuse"))?);
         let mut specular = Vec::with_capacity(e.frames * e.width * e.height * 3);
@@ -47,11 +47,21 @@ fn load_split(root: &Path, m: &Manifest, split: Split) -> anyhow::Result<Vec<Seq
 
 impl Data {
     pub fn load(root: &Path) -> anyhow::Result<Data> {
+        Data::load_only(root, &[])
+    }
+
+    /// The train and val splits restricted to sequences of the given material classes (empty: all).
+    pub fn load_only(root: &Path, only: &[MaterialClass]) -> anyhow::Result<Data> {
         let m = Manifest::load(root)?;
         m.check_files(root)?;
-        let train = load_split(root, &m, Split::Train)?;
-        let val = load_split(root, &m, Split::Val)?;
-        anyhow::ensure!(!train.is_empty(), "{}: no training sequences", root.display());
+        let train = load_split(root, &m, Split::Train, only)?;
+        let val = load_split(root, &m, Split::Val, only)?;
+        let which = if only.is_empty() {
+            String::new()
+        } else {
+            format!(" of material {}", only.iter().map(|c| c.label()).collect::<Vec<_>>().join(", "))
+        };
+        anyhow::ensure!(!train.is_empty(), "{}: no training sequences{which}", root.display());
         Ok(Data {
             dataset_id: m.dataset_id,
             train,

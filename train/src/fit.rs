@@ -97,6 +97,10 @@ pub struct FitConfig {
     /// The 2-D convolutions in bfloat16 during training (the weights stay f32).
     #[serde(default)]
     pub bf16: bool,
+    /// Train and validate only on sequences of these material classes (empty: all). Absent from
+    /// older runs' config.json: all.
+    #[serde(default)]
+    pub materials: Vec<spade_core::dataset::MaterialClass>,
 }
 
 fn channels_last_default() -> bool {
@@ -128,6 +132,7 @@ impl FitConfig {
             train_only: Vec::new(),
             channels_last: true,
             bf16: false,
+            materials: Vec::new(),
         }
     }
 }
@@ -351,7 +356,7 @@ fn save_vs(vs: &nn::VarStore, path: &Path) -> anyhow::Result<()> {
 /// Train (or, with `resume`, continue) a run. Returns the final state.
 pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow::Result<State> {
     tch::set_num_threads(cfg.threads);
-    let data = std::sync::Arc::new(Data::load(&cfg.data)?);
+    let data = std::sync::Arc::new(Data::load_only(&cfg.data, &cfg.materials)?);
     cfg.dataset_id = data.dataset_id.clone();
     std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
     let cfg_path = dir.join("config.json");

@@ -84,6 +84,10 @@ enum Cmd {
         /// Weight of the temporal-consistency term (temporal and temporal-nolstm).
         #[arg(long, default_value_t = 0.5)]
         temporal_weight: f64,
+        /// Train and validate only on these material classes (comma-separated: metallic, plastic,
+        /// wood_organic, ceramic_stone, other); default: all.
+        #[arg(long, value_delimiter = ',')]
+        materials: Vec<String>,
         /// Weight of a 1 - SSIM term (scikit-image's 7x7 uniform SSIM of the output against the
         /// target); 0: off.
         #[arg(long, default_value_t = 0.0)]
@@ -130,6 +134,7 @@ fn main() -> ExitCode {
             temporal_block,
             temporal_weight,
             ssim_weight,
+            materials,
             resume,
             quiet,
         } => (|| {
@@ -166,6 +171,14 @@ fn main() -> ExitCode {
             cfg.loss.mask_bce = mask_weight;
             cfg.loss.temporal = temporal_weight;
             cfg.loss.ssim = ssim_weight;
+            cfg.materials = materials
+                .iter()
+                .map(|m| {
+                    serde_json::from_value(serde_json::Value::String(m.clone())).map_err(|_| {
+                        anyhow::anyhow!("--materials {m}: not a material class (metallic, plastic, wood_organic, ceramic_stone, other)")
+                    })
+                })
+                .collect::<anyhow::Result<_>>()?;
             cfg.mask_mode = mask_mode;
             cfg.channels_last = !nchw;
             cfg.bf16 = bf16;

@@ -53,3 +53,36 @@ fn fit_card_export_on_the_fixture() {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     assert!(std::fs::metadata(d.path().join("m.onnx")).unwrap().len() > 10_000);
 }
+
+#[test]
+fn fit_on_some_materials_records_them_and_bad_or_absent_classes_are_named() {
+    let d = tempfile::tempdir().unwrap();
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny");
+    let fit = |run: &str, materials: &str| {
+        bin()
+            .args([
+                "fit", "--arch", "frame", "--epochs", "1", "--steps", "1", "--crop", "32", "--batch", "4", "--width", "8", "-q",
+            ])
+            .args(["--materials", materials, "--data"])
+            .arg(&fixture)
+            .arg("--out")
+            .arg(d.path().join(run))
+            .output()
+            .unwrap()
+    };
+    // The fixture trains on one wood/organic and one metallic object.
+    let st = fit("metal", "metallic");
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let cfg = std::fs::read_to_string(d.path().join("metal/config.json")).unwrap();
+    assert!(cfg.contains("\"materials\": [\n    \"metallic\"\n  ]"), "{cfg}");
+    // No training sequence of that class: an error naming it, and no run left behind.
+    let st = fit("stone", "ceramic_stone");
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert_eq!(st.status.code(), Some(2), "{err}");
+    assert!(err.contains("no training sequences of material ceramic/stone"), "{err}");
+    assert!(!d.path().join("stone/config.json").exists());
+    let st = fit("gold", "gold");
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert_eq!(st.status.code(), Some(2), "{err}");
+    assert!(err.contains("--materials gold: not a material class"), "{err}");
+}

@@ -506,3 +506,21 @@ fn the_ssim_term_is_scikit_images_ssim_and_stays_finite_on_stiff_frames() {
     let old: FitConfig = serde_json::from_value(v).unwrap();
     assert_eq!(old.loss.ssim, 0.0);
 }
+
+#[test]
+fn data_can_be_restricted_to_material_classes() {
+    use spade_core::dataset::MaterialClass;
+    let all = Data::load(&fixture()).unwrap();
+    assert_eq!(all.train.len(), 2);
+    let ids = |d: &Data| d.train.iter().chain(&d.val).map(|s| s.id.clone()).collect::<Vec<_>>();
+    let metal = Data::load_only(&fixture(), &[MaterialClass::Metallic]).unwrap();
+    assert_eq!(ids(&metal), ["seq_00003"]);
+    let two = Data::load_only(&fixture(), &[MaterialClass::WoodOrganic, MaterialClass::CeramicStone]).unwrap();
+    assert_eq!(ids(&two), ["seq_00000", "seq_00001"]);
+    let none = Data::load_only(&fixture(), &[MaterialClass::Plastic]).err().unwrap().to_string();
+    assert!(none.contains("no training sequences of material plastic"), "{none}");
+    // A run recorded before the field existed trains on every class.
+    let mut v = serde_json::to_value(cfg(Arch::Frame)).unwrap();
+    v.as_object_mut().unwrap().remove("materials");
+    assert!(serde_json::from_value::<FitConfig>(v).unwrap().materials.is_empty());
+}

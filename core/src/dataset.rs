@@ -64,6 +64,17 @@ impl MaterialClass {
     }
 }
 
+/// The names manifests use (`wood_organic`), or the labels reports print (`wood/organic`).
+impl std::str::FromStr for MaterialClass {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<MaterialClass> {
+        MaterialClass::ALL
+            .into_iter()
+            .find(|c| c.label() == s || serde_json::to_value(c).is_ok_and(|v| v == s))
+            .ok_or_else(|| Error::Invalid("not a material class (metallic, plastic, wood_organic, ceramic_stone, other)".into()))
+    }
+}
+
 /// Camera-motion bins by total angular displacement of the path, in degrees.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum MotionBin {
@@ -349,6 +360,18 @@ impl SequenceMeta {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn material_classes_parse_from_manifest_names_and_report_labels() {
+        for c in MaterialClass::ALL {
+            assert_eq!(c.label().parse::<MaterialClass>().unwrap(), c);
+            let name = serde_json::to_value(c).unwrap();
+            assert_eq!(name.as_str().unwrap().parse::<MaterialClass>().unwrap(), c);
+        }
+        assert_eq!("wood_organic".parse::<MaterialClass>().unwrap(), MaterialClass::WoodOrganic);
+        let e = "gold".parse::<MaterialClass>().unwrap_err().to_string();
+        assert!(e.contains("not a material class") && e.contains("ceramic_stone"), "{e}");
+    }
 
     fn entry(id: &str, path: &str, split: Split, object: &str) -> SequenceEntry {
         SequenceEntry {

@@ -175,11 +175,7 @@ fn main() -> ExitCode {
             cfg.loss.ssim = ssim_weight;
             cfg.materials = materials
                 .iter()
-                .map(|m| {
-                    serde_json::from_value(serde_json::Value::String(m.clone())).map_err(|_| {
-                        anyhow::anyhow!("--materials {m}: not a material class (metallic, plastic, wood_organic, ceramic_stone, other)")
-                    })
-                })
+                .map(|m| m.parse().map_err(|e| anyhow::anyhow!("--materials {m}: {e}")))
                 .collect::<anyhow::Result<_>>()?;
             cfg.mask_mode = mask_mode;
             cfg.channels_last = !nchw;

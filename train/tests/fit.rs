@@ -310,6 +310,17 @@ fn the_mask_marks_brighter_pixels_or_any_change_by_mode() {
     assert_eq!(FitConfig::new(Arch::Frame, &fixture()).mask_mode, MaskMode::Brighter);
 }
 
+/// A test model of `arch` made after `tch::manual_seed(seed)`, with its config and the fixture
+/// batch of the same seed.
+fn seeded(arch: Arch, seed: u64) -> (nn::VarStore, FitConfig, Remover, Tensor, Tensor) {
+    tch::manual_seed(seed as i64);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let c = cfg(arch);
+    let m = Remover::new(&vs.root(), &c.model);
+    let (sp, df) = batch(arch, seed);
+    (vs, c, m, sp, df)
+}
+
 /// The loss of one batch and every variable's gradient (NCHW copies, sorted by name), from zeroed
 /// gradients.
 fn loss_and_grads(vs: &nn::VarStore, m: &Remover, c: &FitConfig, sp: &Tensor, df: &Tensor) -> (f64, Vec<(String, Tensor)>) {
@@ -329,11 +340,7 @@ fn loss_and_grads(vs: &nn::VarStore, m: &Remover, c: &FitConfig, sp: &Tensor, df
 #[test]
 fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
     for arch in [Arch::Frame, Arch::Temporal] {
-        tch::manual_seed(3);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let c = cfg(arch);
-        let mut m = Remover::new(&vs.root(), &c.model);
-        let (sp, df) = batch(arch, 3);
+        let (vs, c, mut m, sp, df) = seeded(arch, 3);
         let grads = |m: &Remover| loss_and_grads(&vs, m, &c, &sp, &df);
         let (l0, g0) = grads(&m);
         m.set_channels_last(true);
@@ -387,12 +394,8 @@ fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
 #[test]
 fn bf16_training_follows_f32_and_stays_finite_on_extreme_inputs() {
     for arch in [Arch::Frame, Arch::Temporal] {
-        tch::manual_seed(4);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let c = cfg(arch);
-        let mut m = Remover::new(&vs.root(), &c.model);
+        let (vs, c, mut m, sp, df) = seeded(arch, 4);
         m.set_channels_last(true);
-        let (sp, df) = batch(arch, 4);
         let grads = |m: &Remover| loss_and_grads(&vs, m, &c, &sp, &df);
         let (l32, g32) = grads(&m);
         m.bf16 = true;
@@ -485,11 +488,7 @@ fn the_ssim_term_is_scikit_images_ssim_and_stays_finite_on_stiff_frames() {
     // In the loss: the term adds exactly weight x (1 - mean SSIM) over the frames (and over the
     // frames of every window for a temporal model); weight 0 (the default) leaves the loss as it was.
     for arch in [Arch::Frame, Arch::Temporal] {
-        let (sp, df) = batch(arch, 3);
-        let mut c = cfg(arch);
-        tch::manual_seed(0);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let m = Remover::new(&vs.root(), &c.model);
+        let (_vs, mut c, m, sp, df) = seeded(arch, 3);
         assert_eq!(c.loss.ssim, 0.0);
         let base = tch::no_grad(|| losses(&m, &c, &sp, &df).total.double_value(&[]));
         c.loss.ssim = 2.0;

@@ -5,8 +5,8 @@
 //! Layout: `RESULTS/<dataset_id>/<method>.jsonl`; each sequence is appended as one block (its
 //! frame records, then its sequence record) once it is complete.
 
-use crate::score::SequenceScorer;
-use crate::{SsimKind, score::ser_f64_inf};
+use crate::SsimKind;
+use crate::score::{FrameScore, SequenceScorer, de_f64_inf, ser_f64_inf};
 use serde::{Deserialize, Serialize};
 use spade_core::dataset::{Manifest, MaterialClass, Split};
 use spade_core::flow::Flow;
@@ -18,34 +18,13 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-fn de_f64_inf<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    #[derive(Deserialize)]
-    #[serde(untagged)]
-    enum V {
-        N(f64),
-        S(String),
-    }
-    match V::deserialize(d)? {
-        V::N(v) => Ok(v),
-        V::S(s) if s == "inf" => Ok(f64::INFINITY),
-        V::S(s) if s == "-inf" => Ok(f64::NEG_INFINITY),
-        V::S(s) => Err(serde::de::Error::custom(format!("not a number: {s}"))),
-    }
-}
-
+/// One line of a results file per frame: the frame's scores (written flat, as before the type
+/// was shared with the scorer) and the method's time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameRecord {
     pub sequence: String,
-    pub index: usize,
-    #[serde(serialize_with = "ser_f64_inf", deserialize_with = "de_f64_inf")]
-    pub psnr: f64,
-    pub ssim: f64,
-    pub highlight_error: Option<f64>,
-    pub highlight_pixels: Option<usize>,
-    pub mae: f64,
-    pub diff_prev: Option<f64>,
-    pub target_diff_prev: Option<f64>,
-    pub diff_vs_target: Option<f64>,
+    #[serde(flatten)]
+    pub score: FrameScore,
     /// Milliseconds the method took for this frame (decode and scoring excluded).
     pub ms: f64,
 }
@@ -166,15 +145,7 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
                 .clone();
             recs.push(FrameRecord {
                 sequence: seq.id.clone(),
-                index: i,
-                psnr: fs.psnr,
-                ssim: fs.ssim,
-                highlight_error: fs.highlight_error,
-                highlight_pixels: fs.highlight_pixels,
-                mae: fs.mae,
-                diff_prev: fs.diff_prev,
-                target_diff_prev: fs.target_diff_prev,
-                diff_vs_target: fs.diff_vs_target,
+                score: fs,
                 ms: 0.0,
             });
             Ok(())

@@ -4,6 +4,7 @@
 
 use crate::eval::{FrameRecord, SequenceRecord};
 use crate::report::method_rank;
+use crate::score::FrameScore;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -47,14 +48,14 @@ fn save(buf: &[u8], path: &Path) -> anyhow::Result<()> {
 }
 
 /// Mean of a per-frame quantity at each frame index, per method.
-fn curves(frames: &[(String, FrameRecord)], get: fn(&FrameRecord) -> Option<f64>) -> BTreeMap<(usize, String), Vec<(f64, f64)>> {
+fn curves(frames: &[(String, FrameRecord)], get: fn(&FrameScore) -> Option<f64>) -> BTreeMap<(usize, String), Vec<(f64, f64)>> {
     let mut acc: BTreeMap<(usize, String), BTreeMap<usize, (f64, usize)>> = BTreeMap::new();
     for (m, f) in frames {
-        if let Some(v) = get(f).filter(|v| v.is_finite()) {
+        if let Some(v) = get(&f.score).filter(|v| v.is_finite()) {
             let e = acc
                 .entry((method_rank(m).0, m.clone()))
                 .or_default()
-                .entry(f.index)
+                .entry(f.score.index)
                 .or_insert((0.0, 0));
             e.0 += v;
             e.1 += 1;
@@ -153,8 +154,8 @@ pub fn write_plots(dir: &Path, seqs: &[SequenceRecord], frames: &[(String, Frame
     let mut methods: Vec<String> = seqs.iter().map(|s| s.method.clone()).collect();
     methods.sort_by_key(|m| method_rank(m));
     methods.dedup();
-    let mean_of = |m: &str, get: &dyn Fn(&FrameRecord) -> Option<f64>| {
-        let v: Vec<f64> = frames.iter().filter(|(mm, _)| mm == m).filter_map(|(_, f)| get(f)).collect();
+    let mean_of = |m: &str, get: &dyn Fn(&FrameScore) -> Option<f64>| {
+        let v: Vec<f64> = frames.iter().filter(|(mm, _)| mm == m).filter_map(|(_, f)| get(&f.score)).collect();
         if v.is_empty() {
             0.0
         } else {

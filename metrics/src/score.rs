@@ -3,7 +3,7 @@
 
 use crate::temporal::{diff_vs_target, frame_difference, warping_error};
 use crate::{MetricError, Result, SsimKind, highlight_error, psnr, ssim};
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Serialize, Serializer};
 use spade_core::Frame;
 use spade_core::flow::Flow;
 
@@ -16,11 +16,27 @@ pub fn ser_f64_inf<S: Serializer>(v: &f64, s: S) -> std::result::Result<S::Ok, S
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// The inverse of [`ser_f64_inf`]: a number, or the strings "inf" / "-inf".
+pub fn de_f64_inf<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum V {
+        N(f64),
+        S(String),
+    }
+    match V::deserialize(d)? {
+        V::N(v) => Ok(v),
+        V::S(s) if s == "inf" => Ok(f64::INFINITY),
+        V::S(s) if s == "-inf" => Ok(f64::NEG_INFINITY),
+        V::S(s) => Err(serde::de::Error::custom(format!("not a number: {s}"))),
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameScore {
     /// 0-based frame index.
     pub index: usize,
-    #[serde(serialize_with = "ser_f64_inf")]
+    #[serde(serialize_with = "ser_f64_inf", deserialize_with = "de_f64_inf")]
     pub psnr: f64,
     pub ssim: f64,
     /// None without an input frame (the highlight mask comes from the input).

@@ -274,3 +274,30 @@ fn eval_runs_model_files_under_their_label_and_window() {
         assert!(r.method_id.starts_with("temporal@"));
     }
 }
+
+#[test]
+fn frame_records_keep_their_flat_json_layout() {
+    // Every line of the committed results fixture parses and is written back byte for byte: the
+    // frame records' scores are a flattened FrameScore, in the layout files were written in.
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results/synthetic-3/identity.jsonl");
+    let text = std::fs::read_to_string(&fx).unwrap();
+    let recs = read_records(&fx).unwrap();
+    assert_eq!(recs.len(), text.lines().count());
+    let mut frames = 0;
+    for (line, r) in text.lines().zip(&recs) {
+        assert_eq!(serde_json::to_string(r).unwrap(), line);
+        frames += matches!(r, Record::Frame(_)) as usize;
+    }
+    assert_eq!(frames, 12);
+    // An identical frame: infinite PSNR is the string "inf", both ways.
+    let line = r#"{"kind":"frame","sequence":"s","index":3,"psnr":"inf","ssim":1.0,"highlight_error":null,"highlight_pixels":null,"mae":0.0,"diff_prev":null,"target_diff_prev":null,"diff_vs_target":null,"ms":1.5}"#;
+    let r: Record = serde_json::from_str(line).unwrap();
+    match &r {
+        Record::Frame(f) => assert!(f.score.psnr == f64::INFINITY && f.score.index == 3 && f.ms == 1.5),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(serde_json::to_string(&r).unwrap(), line);
+    // A misspelt infinity is an error, not a number.
+    assert!(serde_json::from_str::<Record>(&line.replace("\"inf\"", "\"infinity\"")).is_err());
+}
+

@@ -30,5 +30,8 @@ done
   echo "### Paired differences"
   echo
   python3 "$REPO/scripts/paired.py" "$RESULTS"
+  echo
+  echo "### What would separate the intervals (scripts/separation.py: a what-if on the metallic objects)"
+  for m in frame temporal; do echo; python3 "$REPO/scripts/separation.py" "$RESULTS" "$m" identity metallic; done
 } > "$REPO/docs/results_heldout.md"
 echo "results: docs/results_heldout.md"

@@ -8,7 +8,7 @@ use spade_core::image_io::{PngDepth, write_png};
 use spade_infer::methods::{MethodKind, open_method};
 use spade_metrics::SsimKind;
 use spade_metrics::eval::{EvalOptions, Record, eval_method, read_records};
-use spade_metrics::report::{Format, GroupBy, build, load_results};
+use spade_metrics::report::{Format, GroupBy, bootstrap_mean, build, load_results};
 use std::path::Path;
 
 const W: usize = 32;
@@ -301,3 +301,84 @@ fn frame_records_keep_their_flat_json_layout() {
     assert!(serde_json::from_str::<Record>(&line.replace("\"inf\"", "\"infinity\"")).is_err());
 }
 
+#[test]
+fn separation_script_draws_spade_reports_bootstrap() {
+    // scripts/separation.py re-implements bootstrap_mean (SplitMix64, file order) so that its
+    // intervals are the report's. Pinned on 40 spread-out synthetic sequences, where the interval
+    // ends depend on every draw (on 3 sequences any generator gives the same ends).
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("synthetic-40");
+    std::fs::create_dir(&ds).unwrap();
+    let mut rng = spade_core::rng::Rng::new(7);
+    for (method, gain) in [("identity", 0.0), ("model", 3.0)] {
+        let mut text = String::new();
+        for i in 0..40 {
+            let material = if i % 5 == 0 { "metallic" } else { "plastic" };
+            let (psnr, ssim) = (12.0 + 25.0 * rng.f64() + gain, 0.6 + 0.35 * rng.f64() + gain / 100.0);
+            text += &format!(
+                "{{\"kind\":\"sequence\",\"dataset_id\":\"synthetic-40\",\"method\":\"{method}\",\"method_id\":\"{method}\",\
+                 \"sequence\":\"seq_{i:02}\",\"object_id\":\"o{i}\",\"material\":\"{material}\",\"motion_deg\":10.0,\"frames\":4,\
+                 \"psnr\":{psnr},\"psnr_infinite_frames\":0,\"ssim\":{ssim},\"temporal_consistency\":null,\
+                 \"temporal_consistency_vs_target\":null,\"warping_error\":null,\"highlight_error\":null,\"ms_per_frame\":1.0}}\n"
+            );
+        }
+        std::fs::write(ds.join(format!("{method}.jsonl")), text).unwrap();
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let run = |args: &[&str]| {
+        std::process::Command::new("python3")
+            .arg(root.join("../scripts/separation.py"))
+            .arg(d.path())
+            .args(args)
+            .output()
+            .expect("python3, which runs the scripts/, must be installed")
+    };
+    let out = run(&["model", "identity", "metallic"]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let recs = load_results(d.path(), None).unwrap();
+    assert_eq!(recs.len(), 80);
+    for method in ["identity", "model"] {
+        let stat = |f: fn(&spade_metrics::eval::SequenceRecord) -> f64| {
+            bootstrap_mean(&recs.iter().filter(|r| r.method == method).map(f).collect::<Vec<_>>()).unwrap()
+        };
+        let (p, s) = (stat(|r| r.psnr), stat(|r| r.ssim));
+        for want in [
+            format!("{:.2} [{:.2}, {:.2}]", p.mean, p.lo, p.hi),
+            format!("{:.4} [{:.4}, {:.4}]", s.mean, s.lo, s.hi),
+        ] {
+            assert!(text.contains(&want), "{method}: {want} not in\n{text}");
+        }
+    }
+    // The what-if: the printed value lifts the lower end above the baseline's upper end, one
+    // step less does not (checked with bootstrap_mean itself).
+    let id: Vec<_> = recs.iter().filter(|r| r.method == "identity").collect();
+    let model: Vec<_> = recs.iter().filter(|r| r.method == "model").collect();
+    let bar = bootstrap_mean(&id.iter().map(|r| r.psnr).collect::<Vec<_>>()).unwrap().hi;
+    let row = text.lines().find(|l| l.starts_with("| PSNR")).unwrap();
+    let need: f64 = row.trim_end_matches(" |").rsplit("| ").next().unwrap().parse().expect(row);
+    let lower = |v: f64| {
+        let raised: Vec<f64> = model
+            .iter()
+            .map(|r| {
+                if r.material == MaterialClass::Metallic {
+                    r.psnr.max(v)
+                } else {
+                    r.psnr
+                }
+            })
+            .collect();
+        bootstrap_mean(&raised).unwrap().lo
+    };
+    assert!(
+        lower(need) > bar && lower(need - 0.02) <= bar,
+        "{row}: {} {} vs {bar}",
+        lower(need),
+        lower(need - 0.02)
+    );
+    // Bad input names what is missing and fails.
+    let out = run(&["frame", "identity"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence records of method 'frame'"));
+    let out = run(&["model", "identity", "wood_organic"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence of class 'wood_organic'"));
+}

@@ -179,6 +179,21 @@ impl Graph {
         )
     }
 
+    /// A convolution dilated by `dilation`, padded by as much (the output keeps the input's size
+    /// at stride 1 for a 3x3 kernel).
+    pub fn conv_dilated(&mut self, x: &str, w: &str, b: &str, kernel: i64, stride: i64, dilation: i64) -> String {
+        self.node(
+            "Conv",
+            &[x, w, b],
+            vec![
+                attr_ints("kernel_shape", &[kernel, kernel]),
+                attr_ints("strides", &[stride, stride]),
+                attr_ints("dilations", &[dilation, dilation]),
+                attr_ints("pads", &[dilation, dilation, dilation, dilation]),
+            ],
+        )
+    }
+
     pub fn unary(&mut self, op: &str, x: &str) -> String {
         self.node(op, &[x], vec![])
     }

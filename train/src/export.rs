@@ -17,7 +17,11 @@ fn conv(g: &mut Graph, c: &Conv, x: &str) -> String {
         &[c.cout],
         &data(c.conv.bs.as_ref().expect("conv bias")),
     );
-    g.conv(x, &w, &b, 3, c.stride, 1)
+    if c.dilation == 1 {
+        g.conv(x, &w, &b, 3, c.stride, 1)
+    } else {
+        g.conv_dilated(x, &w, &b, 3, c.stride, c.dilation)
+    }
 }
 
 /// PyTorch gate order (i, f, g, o) to ONNX (i, o, f, c), for a [4H, ...] tensor.
@@ -74,7 +78,12 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
     let e2 = conv(&mut g, &model.enc[1], &e1);
     let e2 = relu(&mut g, e2);
     let e3 = conv(&mut g, &model.enc[2], &e2);
-    let e3 = relu(&mut g, e3);
+    let mut e3 = relu(&mut g, e3);
+    for c in &model.ctx {
+        let r = relu(&mut g, e3.clone());
+        let y = conv(&mut g, c, &r);
+        e3 = g.binary("Add", &e3, &y);
+    }
     let z = match (&model.lstm, &model.tmix, &in_shape) {
         (Some(l), _, Some(nt)) => {
             // [N*T, C, h, w] -> [N, T, C, h*w] -> [T, N, h*w, C] -> [T, N*h*w, C]
@@ -221,6 +230,7 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
         ("parameters".into(), params.to_string()),
         ("macs_per_frame_128".into(), macs.to_string()),
         ("lstm".into(), model.lstm.is_some().to_string()),
+        ("context_block".into(), (!model.ctx.is_empty()).to_string()),
         (
             "temporal_block".into(),
             match (&model.lstm, &model.tmix) {

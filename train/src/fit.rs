@@ -546,11 +546,12 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
     if missing.is_empty() {
         return Ok(());
     }
-    // Only the temporal block may be missing (starting a temporal model from a frame checkpoint);
-    // the conv3d block starts as identity by construction, the LSTM's is zeroed below.
+    // Only the temporal block (starting a temporal model from a frame checkpoint) and the context
+    // block may be missing; the conv3d and context blocks start as identity by construction, the
+    // LSTM's is zeroed below.
     let stray: Vec<&String> = missing
         .iter()
-        .filter(|n| !n.starts_with("lstm.") && !n.starts_with("tmix."))
+        .filter(|n| !n.starts_with("lstm.") && !n.starts_with("tmix.") && !n.starts_with("ctx"))
         .collect();
     anyhow::ensure!(
         stray.is_empty(),

@@ -59,6 +59,11 @@ pub struct ModelConfig {
     /// `temporal` only; runs recorded before the field existed used the LSTM.
     #[serde(default)]
     pub temporal_block: TemporalBlock,
+    /// A context block at the bottleneck: three residual 3x3 convolutions dilated 2, 4 and 8
+    /// (each `z + conv(relu(z))`, zero-initialised, so a warm start begins as its checkpoint),
+    /// which widen the receptive field by 112 pixels. Absent from older runs: off.
+    #[serde(default)]
+    pub context: bool,
 }
 
 impl ModelConfig {
@@ -68,8 +73,11 @@ impl ModelConfig {
             width: 24,
             hfe_width: 12,
             temporal_block: TemporalBlock::Lstm,
+            context: false,
         }
     }
+    /// Dilations of the context block's convolutions.
+    pub const CONTEXT_DILATIONS: [i64; 3] = [2, 4, 8];
     /// Height and width must be multiples of this (two stride-2 stages).
     pub const STRIDE: i64 = 4;
 }
@@ -80,21 +88,29 @@ pub struct Conv {
     pub name: String,
     pub conv: nn::Conv2D,
     pub stride: i64,
+    /// Dilation (and padding): 1 but in the context block.
+    pub dilation: i64,
     pub cin: i64,
     pub cout: i64,
 }
 
 impl Conv {
     fn new(vs: &nn::Path, name: &str, cin: i64, cout: i64, stride: i64) -> Conv {
+        Conv::dilated(vs, name, cin, cout, stride, 1)
+    }
+
+    fn dilated(vs: &nn::Path, name: &str, cin: i64, cout: i64, stride: i64, dilation: i64) -> Conv {
         let cfg = nn::ConvConfig {
             stride,
-            padding: 1,
+            padding: dilation,
+            dilation,
             ..Default::default()
         };
         Conv {
             name: name.into(),
             conv: nn::conv2d(vs / name, cin, cout, 3, cfg),
             stride,
+            dilation,
             cin,
             cout,
         }
@@ -196,6 +212,8 @@ pub struct Remover {
     pub config: ModelConfig,
     pub hfe: [Conv; 5],
     pub enc: [Conv; 3],
+    /// The context block (empty without `ModelConfig::context`).
+    pub ctx: Vec<Conv>,
     pub lstm: Option<BiLstm>,
     pub tmix: Option<TemporalConv>,
     pub dec: [Conv; 3],
@@ -229,6 +247,15 @@ impl Remover {
             Conv::new(vs, "enc2", c, 2 * c, 2),
             Conv::new(vs, "enc3", 2 * c, 4 * c, 2),
         ];
+        let ctx: Vec<Conv> = if config.context {
+            ModelConfig::CONTEXT_DILATIONS
+                .iter()
+                .enumerate()
+                .map(|(i, &d)| Conv::dilated(vs, &format!("ctx{}", i + 1), 4 * c, 4 * c, 1, d))
+                .collect()
+        } else {
+            Vec::new()
+        };
         let block = (config.arch == Arch::Temporal).then_some(config.temporal_block);
         let lstm = (block == Some(TemporalBlock::Lstm)).then(|| BiLstm::new(vs, 4 * c, 2 * c));
         let tmix = (block == Some(TemporalBlock::Conv3d)).then(|| TemporalConv::new(vs, 4 * c));
@@ -247,6 +274,12 @@ impl Remover {
                 let _ = b.shallow_clone().fill_(-3.0);
             }
             let _ = out.conv.ws.shallow_clone().g_mul_scalar_(0.1);
+            for c in &ctx {
+                let _ = c.conv.ws.shallow_clone().zero_();
+                if let Some(b) = &c.conv.bs {
+                    let _ = b.shallow_clone().zero_();
+                }
+            }
         });
         Remover {
             channels_last: false,
@@ -254,6 +287,7 @@ impl Remover {
             config: config.clone(),
             hfe,
             enc,
+            ctx,
             lstm,
             tmix,
             dec,
@@ -311,7 +345,10 @@ impl Remover {
         let hmap = self.conv(&self.hfe[4], &h4).sigmoid();
         let e1 = self.conv(&self.enc[0], &Tensor::cat(&[&xk, &hmap], 1)).relu();
         let e2 = self.conv(&self.enc[1], &e1).relu();
-        let e3 = self.conv(&self.enc[2], &e2).relu();
+        let mut e3 = self.conv(&self.enc[2], &e2).relu();
+        for c in &self.ctx {
+            e3 = &e3 + self.conv(c, &e3.relu());
+        }
         let k = e3.kind();
         let z = match (&self.lstm, &self.tmix) {
             (Some(lstm), _) => {
@@ -355,8 +392,14 @@ impl Remover {
         }
         let k = Kind::BFloat16;
         let b = c.conv.bs.as_ref().map(|b| b.to_kind(k));
-        x.to_kind(k)
-            .conv2d(&c.conv.ws.to_kind(k), b.as_ref(), [c.stride, c.stride], [1, 1], [1, 1], 1)
+        x.to_kind(k).conv2d(
+            &c.conv.ws.to_kind(k),
+            b.as_ref(),
+            [c.stride, c.stride],
+            [c.dilation, c.dilation],
+            [c.dilation, c.dilation],
+            1,
+        )
     }
 
     pub fn convs(&self) -> Vec<&Conv> {
@@ -364,6 +407,7 @@ impl Remover {
             .hfe
             .iter()
             .chain(&self.enc)
+            .chain(&self.ctx)
             .chain(&self.dec)
             .chain(&self.gate_feat)
             .chain(&self.gate_gate)
@@ -382,6 +426,7 @@ impl Remover {
             let scale = match c.name.as_str() {
                 "hfe2" | "hfe3" | "enc2" | "dec2" => 2,
                 "enc3" => 4,
+                n if n.starts_with("ctx") => 4,
                 _ => 1,
             };
             macs += c.cin * c.cout * 9 * (h / scale) * (w / scale);

@@ -10,9 +10,13 @@ fn small(arch: Arch) -> (nn::VarStore, Remover) {
     small_with(arch, TemporalBlock::Lstm)
 }
 
-/// A small model; a conv3d block gets random weights in its last layer (it starts at zero, which
-/// would make it invisible to these tests).
+/// A small model; a conv3d block gets random weights in its last layer, a context block in all
+/// of its (they start at zero, which would make them invisible to these tests).
 fn small_with(arch: Arch, temporal_block: TemporalBlock) -> (nn::VarStore, Remover) {
+    small_cfg(arch, temporal_block, false)
+}
+
+fn small_cfg(arch: Arch, temporal_block: TemporalBlock, context: bool) -> (nn::VarStore, Remover) {
     tch::manual_seed(3);
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = ModelConfig {
@@ -20,8 +24,16 @@ fn small_with(arch: Arch, temporal_block: TemporalBlock) -> (nn::VarStore, Remov
         width: 8,
         hfe_width: 4,
         temporal_block,
+        context,
     };
     let m = Remover::new(&vs.root(), &cfg);
+    tch::no_grad(|| {
+        for c in &m.ctx {
+            let w = &c.conv.ws;
+            w.shallow_clone()
+                .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.2));
+        }
+    });
     if let Some(tm) = &m.tmix {
         tch::no_grad(|| {
             let w = &tm.convs[3].ws;
@@ -60,8 +72,14 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn onnx_runtime_matches_tch_for_every_architecture() {
-    for (arch, block) in VARIANTS {
-        let (_vs, m) = small_with(arch, block);
+    // Each architecture, and the frame and temporal ones with the dilated context block.
+    let with_context = [
+        (Arch::Frame, TemporalBlock::Lstm, true),
+        (Arch::Temporal, TemporalBlock::Lstm, true),
+    ];
+    for (arch, block, context) in VARIANTS.map(|(a, b)| (a, b, false)).into_iter().chain(with_context) {
+        let (_vs, m) = small_cfg(arch, block, context);
+        assert_eq!(m.ctx.len(), if context { 3 } else { 0 });
         let bytes = export(&m, &meta());
         let mut onnx = OnnxModel::from_bytes(&bytes, arch.name(), 1).unwrap();
         assert_eq!(onnx.temporal, arch.is_temporal());
@@ -72,6 +90,7 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
             _ => "none",
         };
         assert_eq!(onnx.metadata["temporal_block"], want_block);
+        assert_eq!(onnx.metadata["context_block"], context.to_string());
         assert_eq!(onnx.stride, 4);
         let shapes: Vec<Vec<i64>> = if arch.is_temporal() {
             vec![vec![1, 3, 3, 16, 16], vec![2, 5, 3, 8, 12]]
@@ -87,7 +106,7 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
             let dh = max_diff(&o.highlight, &to_vec(&y.highlight));
             assert!(
                 dd < 1e-4 && dh < 1e-4,
-                "{} ({block:?}): {shape:?}: diffuse {dd}, highlight {dh}",
+                "{} ({block:?}, context {context}): {shape:?}: diffuse {dd}, highlight {dh}",
                 arch.name()
             );
         }

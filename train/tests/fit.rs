@@ -17,6 +17,7 @@ fn cfg(arch: Arch) -> FitConfig {
         width: 8,
         hfe_width: 4,
         temporal_block: TemporalBlock::Lstm,
+        context: false,
     };
     c.window = 4;
     c.crop = 32;
@@ -121,6 +122,7 @@ fn extreme_inputs_give_finite_outputs() {
                 width: 8,
                 hfe_width: 4,
                 temporal_block: TemporalBlock::Lstm,
+                context: false,
             },
         );
         let shape: Vec<i64> = if arch.is_temporal() {
@@ -522,4 +524,49 @@ fn data_can_be_restricted_to_material_classes() {
     let mut v = serde_json::to_value(cfg(Arch::Frame)).unwrap();
     v.as_object_mut().unwrap().remove("materials");
     assert!(serde_json::from_value::<FitConfig>(v).unwrap().materials.is_empty());
+}
+
+#[test]
+fn a_context_block_warm_started_from_a_checkpoint_without_it_starts_as_the_checkpoint_and_learns() {
+    let d = tempfile::tempdir().unwrap();
+    tch::manual_seed(8);
+    let fvs = nn::VarStore::new(Device::Cpu);
+    let fc = cfg(Arch::Frame);
+    let frame = Remover::new(&fvs.root(), &fc.model);
+    let ckpt = d.path().join("frame.safetensors");
+    fvs.save(&ckpt).unwrap();
+    let (sp, df) = batch(Arch::Frame, 4);
+    let want = frame.forward(&sp).diffuse;
+    for arch in [Arch::Frame, Arch::Temporal] {
+        tch::manual_seed(9);
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let mut c = cfg(arch);
+        c.model.context = true;
+        let m = Remover::new(&vs.root(), &c.model);
+        assert_eq!(m.ctx.iter().map(|c| c.dilation).collect::<Vec<_>>(), [2, 4, 8]);
+        spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap();
+        let x = if arch.is_temporal() {
+            sp.reshape([2, 4, 3, 32, 32])
+        } else {
+            sp.shallow_clone()
+        };
+        let y = if arch.is_temporal() {
+            df.reshape([2, 4, 3, 32, 32])
+        } else {
+            df.shallow_clone()
+        };
+        let got = m.forward(&x).diffuse.reshape(want.size().as_slice());
+        let diff = (&got - &want).abs().max().double_value(&[]);
+        assert!(
+            diff < 1e-6,
+            "{}: the zero-initialised context block changed the output by {diff}",
+            arch.name()
+        );
+        // Every context variable gets a gradient at the first step (relu sits before each conv).
+        losses(&m, &c, &x, &y).total.backward();
+        for (name, v) in vs.variables().into_iter().filter(|(n, _)| n.starts_with("ctx")) {
+            let g = v.grad().abs().sum(Kind::Float).double_value(&[]);
+            assert!(g > 0.0, "{}: {name} has no gradient", arch.name());
+        }
+    }
 }

@@ -327,24 +327,8 @@ fn main() -> anyhow::Result<()> {
                 block += &(serde_json::to_string(&r)? + "\n");
             }
             let s = scorer.finish();
-            let rec = Record::Sequence(SequenceRecord {
-                dataset_id: manifest.dataset_id.clone(),
-                method: label.to_string(),
-                method_id: format!("oracle:{label}:k{k}:{}", model.id()),
-                sequence: seq.id.clone(),
-                object_id: seq.object_id.clone(),
-                material: seq.material,
-                motion_deg: seq.motion_deg,
-                frames: s.frames,
-                psnr: s.psnr,
-                psnr_infinite_frames: s.psnr_infinite_frames,
-                ssim: s.ssim,
-                temporal_consistency: s.temporal_consistency,
-                temporal_consistency_vs_target: s.temporal_consistency_vs_target,
-                warping_error: s.warping_error,
-                highlight_error: s.highlight_error,
-                ms_per_frame: ms,
-            });
+            let method_id = format!("oracle:{label}:k{k}:{}", model.id());
+            let rec = Record::Sequence(SequenceRecord::new(&manifest.dataset_id, (label, &method_id), seq, &s, ms));
             block += &(serde_json::to_string(&rec)? + "\n");
             let path = results_file(results, &manifest.dataset_id, label);
             std::fs::OpenOptions::new()

@@ -6,9 +6,9 @@
 //! frame records, then its sequence record) once it is complete.
 
 use crate::SsimKind;
-use crate::score::{FrameScore, SequenceScorer, de_f64_inf, ser_f64_inf};
+use crate::score::{FrameScore, SequenceScore, SequenceScorer, de_f64_inf, ser_f64_inf};
 use serde::{Deserialize, Serialize};
-use spade_core::dataset::{Manifest, MaterialClass, Split};
+use spade_core::dataset::{Manifest, MaterialClass, SequenceEntry, Split};
 use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 use spade_infer::methods::Method;
@@ -48,6 +48,30 @@ pub struct SequenceRecord {
     pub warping_error: Option<f64>,
     pub highlight_error: Option<f64>,
     pub ms_per_frame: f64,
+}
+
+impl SequenceRecord {
+    /// The record of `method` = (name, id) on dataset entry `seq`, from its finished scores.
+    pub fn new(dataset_id: &str, method: (&str, &str), seq: &SequenceEntry, s: &SequenceScore, ms_per_frame: f64) -> Self {
+        SequenceRecord {
+            dataset_id: dataset_id.to_string(),
+            method: method.0.to_string(),
+            method_id: method.1.to_string(),
+            sequence: seq.id.clone(),
+            object_id: seq.object_id.clone(),
+            material: seq.material,
+            motion_deg: seq.motion_deg,
+            frames: s.frames,
+            psnr: s.psnr,
+            psnr_infinite_frames: s.psnr_infinite_frames,
+            ssim: s.ssim,
+            temporal_consistency: s.temporal_consistency,
+            temporal_consistency_vs_target: s.temporal_consistency_vs_target,
+            warping_error: s.warping_error,
+            highlight_error: s.highlight_error,
+            ms_per_frame,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -160,24 +184,13 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
             block.push('\n');
         }
         let s = scorer.finish();
-        let rec = Record::Sequence(SequenceRecord {
-            dataset_id: manifest.dataset_id.clone(),
-            method: name.to_string(),
-            method_id: method.id(),
-            sequence: seq.id.clone(),
-            object_id: seq.object_id.clone(),
-            material: seq.material,
-            motion_deg: seq.motion_deg,
-            frames: s.frames,
-            psnr: s.psnr,
-            psnr_infinite_frames: s.psnr_infinite_frames,
-            ssim: s.ssim,
-            temporal_consistency: s.temporal_consistency,
-            temporal_consistency_vs_target: s.temporal_consistency_vs_target,
-            warping_error: s.warping_error,
-            highlight_error: s.highlight_error,
-            ms_per_frame: total_ms / s.frames.max(1) as f64,
-        });
+        let rec = Record::Sequence(SequenceRecord::new(
+            &manifest.dataset_id,
+            (name, &method.id()),
+            seq,
+            &s,
+            total_ms / s.frames.max(1) as f64,
+        ));
         block.push_str(&serde_json::to_string(&rec)?);
         block.push('\n');
         let mut f = std::fs::OpenOptions::new()

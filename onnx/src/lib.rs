@@ -168,30 +168,27 @@ impl Graph {
 
     /// 2-D convolution with a square kernel, `pad` on every side.
     pub fn conv(&mut self, x: &str, w: &str, b: &str, kernel: i64, stride: i64, pad: i64) -> String {
-        self.node(
-            "Conv",
-            &[x, w, b],
-            vec![
-                attr_ints("kernel_shape", &[kernel, kernel]),
-                attr_ints("strides", &[stride, stride]),
-                attr_ints("pads", &[pad, pad, pad, pad]),
-            ],
-        )
+        self.conv_node(x, w, b, kernel, stride, pad, 1)
     }
 
     /// A convolution dilated by `dilation`, padded by as much (the output keeps the input's size
-    /// at stride 1 for a 3x3 kernel).
+    /// at stride 1 for a 3x3 kernel). Dilation 1 is exactly `conv(.., pad 1)`.
     pub fn conv_dilated(&mut self, x: &str, w: &str, b: &str, kernel: i64, stride: i64, dilation: i64) -> String {
-        self.node(
-            "Conv",
-            &[x, w, b],
-            vec![
-                attr_ints("kernel_shape", &[kernel, kernel]),
-                attr_ints("strides", &[stride, stride]),
-                attr_ints("dilations", &[dilation, dilation]),
-                attr_ints("pads", &[dilation, dilation, dilation, dilation]),
-            ],
-        )
+        self.conv_node(x, w, b, kernel, stride, dilation, dilation)
+    }
+
+    /// The Conv node; the `dilations` attribute only where it is not 1.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_node(&mut self, x: &str, w: &str, b: &str, kernel: i64, stride: i64, pad: i64, dilation: i64) -> String {
+        let mut attrs = vec![
+            attr_ints("kernel_shape", &[kernel, kernel]),
+            attr_ints("strides", &[stride, stride]),
+        ];
+        if dilation != 1 {
+            attrs.push(attr_ints("dilations", &[dilation, dilation]));
+        }
+        attrs.push(attr_ints("pads", &[pad, pad, pad, pad]));
+        self.node("Conv", &[x, w, b], attrs)
     }
 
     pub fn unary(&mut self, op: &str, x: &str) -> String {

@@ -17,11 +17,7 @@ fn conv(g: &mut Graph, c: &Conv, x: &str) -> String {
         &[c.cout],
         &data(c.conv.bs.as_ref().expect("conv bias")),
     );
-    if c.dilation == 1 {
-        g.conv(x, &w, &b, 3, c.stride, 1)
-    } else {
-        g.conv_dilated(x, &w, &b, 3, c.stride, c.dilation)
-    }
+    g.conv_dilated(x, &w, &b, 3, c.stride, c.dilation)
 }
 
 /// PyTorch gate order (i, f, g, o) to ONNX (i, o, f, c), for a [4H, ...] tensor.

@@ -188,15 +188,20 @@ fn vgg_weights_switch_the_perceptual_term_on_and_bad_files_are_named() {
     assert!(err.contains("bad.safetensors") && err.contains("features.2.bias"), "{err}");
 }
 
+/// A seeded small frame model saved as DIR/frame.safetensors (the warm starts' checkpoint).
+fn frame_checkpoint(dir: &std::path::Path, seed: i64) -> (nn::VarStore, Remover, PathBuf) {
+    tch::manual_seed(seed);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let frame = Remover::new(&vs.root(), &cfg(Arch::Frame).model);
+    let ckpt = dir.join("frame.safetensors");
+    vs.save(&ckpt).unwrap();
+    (vs, frame, ckpt)
+}
+
 #[test]
 fn a_temporal_model_warm_started_from_a_frame_checkpoint_computes_the_frame_model_then_learns() {
     let d = tempfile::tempdir().unwrap();
-    tch::manual_seed(5);
-    let fvs = nn::VarStore::new(Device::Cpu);
-    let fc = cfg(Arch::Frame);
-    let frame = Remover::new(&fvs.root(), &fc.model);
-    let ckpt = d.path().join("frame.safetensors");
-    fvs.save(&ckpt).unwrap();
+    let (_fvs, frame, ckpt) = frame_checkpoint(d.path(), 5);
     let (sp, df) = batch(Arch::Temporal, 3);
     let s = sp.size();
     let frame_out = frame
@@ -529,12 +534,7 @@ fn data_can_be_restricted_to_material_classes() {
 #[test]
 fn a_context_block_warm_started_from_a_checkpoint_without_it_starts_as_the_checkpoint_and_learns() {
     let d = tempfile::tempdir().unwrap();
-    tch::manual_seed(8);
-    let fvs = nn::VarStore::new(Device::Cpu);
-    let fc = cfg(Arch::Frame);
-    let frame = Remover::new(&fvs.root(), &fc.model);
-    let ckpt = d.path().join("frame.safetensors");
-    fvs.save(&ckpt).unwrap();
+    let (_fvs, frame, ckpt) = frame_checkpoint(d.path(), 8);
     let (sp, df) = batch(Arch::Frame, 4);
     let want = frame.forward(&sp).diffuse;
     for arch in [Arch::Frame, Arch::Temporal] {

@@ -17,7 +17,7 @@ bootstrap-full:
 
 ## make demo: install ffmpeg + ONNX Runtime, build spade-infer (release), run it on the demo clip.
 demo: bootstrap-infer
-	$(CARGO) build --release -j $(JOBS) -p spade-infer -p spade-metrics
+	$(CARGO) build --release -j $(JOBS) -p spade-infer -p spade-report
 	scripts/demo.sh
 
 ## make test: install everything the tests need, run the whole suite.
@@ -42,12 +42,12 @@ bench-peers: bootstrap-full
 ## regenerate docs/results_tables.md, docs/results.csv and docs/plots/.
 RESULTS ?= results
 report: bootstrap-full
-	$(CARGO) build --release -j $(JOBS) -p spade-metrics -p spade-infer
+	$(CARGO) build --release -j $(JOBS) -p spade-report -p spade-infer
 	DATASET=$(DATASET) RESULTS=$(RESULTS) RUNS=$(RUNS) scripts/results.sh
 
 ## make report-heldout: 100 more unseen objects (another seed) for tighter intervals; docs/results_heldout.md.
 report-heldout: bootstrap-full
-	$(CARGO) build --release -j $(JOBS) -p spade-metrics -p spade-infer -p spade-datagen
+	$(CARGO) build --release -j $(JOBS) -p spade-report -p spade-infer -p spade-datagen
 	scripts/heldout.sh
 
 ## make dataset: render SPADE-mini (DATASET=data/spade-mini): 250 objects x 32 frames, 128x128, 16 spp, with flow.

@@ -1,12 +1,9 @@
-//! spade-datagen: renders paired specular/diffuse videos with Blender.
-//!
-//! In this build only `check` exists (dataset validation); `render` and `merge` land with issue 3.
-
-mod plan;
-mod render;
+//! spade-datagen: renders paired specular/diffuse videos with Blender (`render`, `merge`, `plan`,
+//! `check`); the work is the library's (`spade_datagen::plan`, `spade_datagen::render`).
 
 use clap::{Parser, Subcommand};
 use spade_core::dataset::{Manifest, MaterialClass, MotionBin};
+use spade_datagen::{plan, render};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -2,7 +2,7 @@
 //! Text is drawn with DejaVu Sans (Debian's fonts-dejavu-core, installed by the bootstrap's full
 //! tier; `SPADE_FONT` names another TTF).
 
-use crate::eval::{FrameRecord, SequenceRecord};
+use crate::records::{FrameRecord, SequenceRecord};
 use crate::report::method_rank;
 use crate::score::FrameScore;
 use plotters::prelude::*;

@@ -2,7 +2,7 @@
 //! as rows, 95% bootstrap confidence intervals over sequences, relative change against the first
 //! method, and the thesis's own figures beside ours for reference.
 
-use crate::eval::{FrameRecord, Record, SequenceRecord, read_records};
+use crate::records::{FrameRecord, Record, SequenceRecord, read_records};
 use spade_core::dataset::MotionBin;
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -300,3 +300,95 @@ pub fn passthrough_model(temporal: bool, input_name: &str) -> Vec<u8> {
     g.output(&h, "highlight", &hdims);
     g.to_bytes(&[("stride".into(), "4".into()), ("architecture".into(), "passthrough".into())])
 }
+
+/// A float initializer read back from a file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Initializer {
+    pub dims: Vec<i64>,
+    pub data: Vec<f32>,
+}
+
+/// What [`read`] returns: the metadata and the float initializers by name.
+#[derive(Clone, Debug, Default)]
+pub struct OnnxFile {
+    pub metadata: std::collections::BTreeMap<String, String>,
+    pub initializers: std::collections::HashMap<String, Initializer>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("not an ONNX model: {0}")]
+    Decode(#[from] prost::DecodeError),
+    #[error("the model has no graph")]
+    NoGraph,
+    #[error("initializer `{name}`: {why}")]
+    Initializer { name: String, why: String },
+}
+
+/// Read the metadata and the float initializers (raw little-endian data, as [`Graph`] writes
+/// them) of an ONNX model; integer initializers (shapes, indices) are skipped.
+pub fn read(bytes: &[u8]) -> Result<OnnxFile, ReadError> {
+    use prost::Message;
+    let model = ModelProto::decode(bytes)?;
+    let graph = model.graph.ok_or(ReadError::NoGraph)?;
+    let mut out = OnnxFile {
+        metadata: model.metadata_props.into_iter().map(|p| (p.key, p.value)).collect(),
+        ..Default::default()
+    };
+    for t in graph.initializer {
+        if t.data_type != data_type::FLOAT {
+            continue;
+        }
+        let bad = |why: String| ReadError::Initializer { name: t.name.clone(), why };
+        if t.dims.iter().any(|&d| d < 0) {
+            return Err(bad(format!("negative dimension in {:?}", t.dims)));
+        }
+        let n: i64 = t.dims.iter().product();
+        if t.raw_data.len() as u128 != n as u128 * 4 {
+            return Err(bad(format!(
+                "{} bytes of raw data for dims {:?} ({} floats): float_data and external data are not read",
+                t.raw_data.len(),
+                t.dims,
+                n
+            )));
+        }
+        let data = t
+            .raw_data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        out.initializers.insert(t.name.clone(), Initializer { dims: t.dims, data });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod read_tests {
+    use super::*;
+
+    #[test]
+    fn read_gives_back_what_the_writer_wrote() {
+        let mut g = Graph::new("t");
+        let x = g.input("x", &[Dim::Fixed(2)]);
+        let w = g.init("w.weight", &[2, 1], &[1.5, -0.25]);
+        let y = g.binary("Add", &x, &w);
+        g.output(&y, "y", &[Dim::Fixed(2)]);
+        let bytes = g.to_bytes(&[("width".into(), "8".into())]);
+        let f = read(&bytes).unwrap();
+        assert_eq!(f.metadata["width"], "8");
+        assert_eq!(
+            f.initializers["w.weight"],
+            Initializer {
+                dims: vec![2, 1],
+                data: vec![1.5, -0.25]
+            }
+        );
+        assert_eq!(f.initializers.len(), 1);
+        assert!(matches!(read(b"\xff\xff\xff"), Err(ReadError::Decode(_))));
+        // Truncated data is refused with the initializer's name.
+        let mut m = <ModelProto as prost::Message>::decode(bytes.as_slice()).unwrap();
+        m.graph.as_mut().unwrap().initializer[0].raw_data.pop();
+        let e = read(&prost::Message::encode_to_vec(&m)).unwrap_err().to_string();
+        assert!(e.contains("w.weight") && e.contains("7 bytes"), "{e}");
+    }
+}

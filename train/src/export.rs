@@ -1,32 +1,31 @@
-//! The exact trained graph as ONNX (opset 17), mirroring `Remover::forward` node for node.
-//! Inputs and outputs follow DESIGN.md: frame model `specular` [N,3,H,W] -> `diffuse` [N,3,H,W],
-//! `highlight` [N,1,H,W]; temporal models [N,T,3,H,W] -> [N,T,3,H,W] and [N,T,1,H,W].
+//! The trained graph as ONNX (opset 17): `net::Network::forward` interpreted by [`OnnxWriter`],
+//! the parameters taken from the model by name. Inputs and outputs (the model contract): frame
+//! model `specular` [N,3,H,W] -> `diffuse` [N,3,H,W], `highlight` [N,1,H,W]; temporal models
+//! [N,T,3,H,W] -> [N,T,3,H,W] and [N,T,1,H,W]. [`import`] reads such a file back into a model.
 
-use crate::model::{Conv, ModelConfig, Remover};
+use crate::model::{Arch, ModelConfig, Remover, TemporalBlock};
+use crate::net::{BiLstm, Block, Conv2d, Conv3d, Ops};
 use spade_onnx::{Dim, Graph, attr_int, attr_ints, attr_string};
+use std::collections::HashMap;
 use tch::Tensor;
 
 fn data(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.detach().to_kind(tch::Kind::Float).flatten(0, -1)).expect("f32 tensor")
-}
-
-fn conv(g: &mut Graph, c: &Conv, x: &str) -> String {
-    let w = g.init(&format!("{}.weight", c.name), &[c.cout, c.cin, 3, 3], &data(&c.conv.ws));
-    let b = g.init(
-        &format!("{}.bias", c.name),
-        &[c.cout],
-        &data(c.conv.bs.as_ref().expect("conv bias")),
-    );
-    g.conv_dilated(x, &w, &b, 3, c.stride, c.dilation)
+    Vec::<f32>::try_from(t.detach().to_kind(tch::Kind::Float).contiguous().flatten(0, -1)).expect("f32 tensor")
 }
 
 /// PyTorch gate order (i, f, g, o) to ONNX (i, o, f, c), for a [4H, ...] tensor.
-fn reorder_gates(t: &Tensor, hidden: i64) -> Tensor {
+fn reorder_gates(t: &Tensor) -> Tensor {
     let ch = t.chunk(4, 0);
-    let _ = hidden;
     Tensor::cat(&[&ch[0], &ch[3], &ch[1], &ch[2]], 0)
 }
 
+/// ONNX gate order (i, o, f, c) back to PyTorch's (i, f, g, o).
+fn unorder_gates(t: &Tensor) -> Tensor {
+    let ch = t.chunk(4, 0);
+    Tensor::cat(&[&ch[0], &ch[2], &ch[3], &ch[1]], 0)
+}
+
+#[derive(Clone, Debug, PartialEq)]
 pub struct Metadata {
     pub training_data: String,
     pub epochs: usize,
@@ -34,186 +33,197 @@ pub struct Metadata {
     pub commit: String,
 }
 
+/// The ONNX interpreter of `Network::forward`: each operation appends nodes to a graph; values
+/// are the names of ONNX values; parameters become initializers under their checkpoint names.
+pub struct OnnxWriter<'a> {
+    pub g: Graph,
+    vars: &'a HashMap<String, Tensor>,
+    /// The input's [N, T] (temporal models), as an int64 vector value.
+    nt: Option<String>,
+}
+
+impl OnnxWriter<'_> {
+    fn var(&self, name: &str) -> &Tensor {
+        self.vars.get(name).unwrap_or_else(|| panic!("the network has no parameter {name}"))
+    }
+    fn nt(&self) -> String {
+        self.nt.clone().expect("a temporal operation in a frame model")
+    }
+    /// Elements `idx` of `x`'s shape.
+    fn dims(&mut self, x: &str, idx: &[i64]) -> String {
+        let s = self.g.shape(x);
+        self.g.gather(&s, idx)
+    }
+}
+
+impl Ops for OnnxWriter<'_> {
+    type V = String;
+    fn frames(&mut self, input: &String, temporal: bool) -> String {
+        if !temporal {
+            return input.clone();
+        }
+        let s = self.g.shape(input);
+        let nt = self.g.gather(&s, &[0, 1]);
+        let hw = self.g.gather(&s, &[2, 3, 4]);
+        let minus1 = self.g.constant_i64(&[-1]);
+        let shp = self.g.concat(&[&minus1, &hw], 0);
+        self.nt = Some(nt);
+        self.g.reshape(input, &shp)
+    }
+    fn unframes(&mut self, x: &String, temporal: bool) -> String {
+        if !temporal {
+            return x.clone();
+        }
+        let nt = self.nt();
+        let chw = self.dims(x, &[1, 2, 3]);
+        let shp = self.g.concat(&[&nt, &chw], 0);
+        self.g.reshape(x, &shp)
+    }
+    fn compute(&mut self, x: &String) -> String {
+        x.clone()
+    }
+    fn full(&mut self, x: &String) -> String {
+        x.clone()
+    }
+    fn conv2d(&mut self, c: &Conv2d, x: &String) -> String {
+        let w = data(self.var(&c.weight_name()));
+        let b = data(self.var(&c.bias_name()));
+        let w = self.g.init(&c.weight_name(), &c.weight_shape(), &w);
+        let b = self.g.init(&c.bias_name(), &[c.cout], &b);
+        self.g.conv_dilated(x, &w, &b, Conv2d::KERNEL, c.stride, c.dilation)
+    }
+    fn relu(&mut self, x: &String) -> String {
+        self.g.unary("Relu", x)
+    }
+    fn sigmoid(&mut self, x: &String) -> String {
+        self.g.unary("Sigmoid", x)
+    }
+    fn add(&mut self, a: &String, b: &String) -> String {
+        self.g.binary("Add", a, b)
+    }
+    fn mul(&mut self, a: &String, b: &String) -> String {
+        self.g.binary("Mul", a, b)
+    }
+    fn cat(&mut self, xs: &[&String]) -> String {
+        let xs: Vec<&str> = xs.iter().map(|s| s.as_str()).collect();
+        self.g.concat(&xs, 1)
+    }
+    fn up2(&mut self, x: &String) -> String {
+        self.g.upsample2x(x)
+    }
+    fn time_as_depth(&mut self, x: &String) -> String {
+        let nt = self.nt();
+        let chw = self.dims(x, &[1, 2, 3]);
+        let shp = self.g.concat(&[&nt, &chw], 0);
+        let a = self.g.reshape(x, &shp);
+        self.g.transpose(&a, &[0, 2, 1, 3, 4])
+    }
+    fn depth_as_time(&mut self, x: &String) -> String {
+        let y = self.g.transpose(x, &[0, 2, 1, 3, 4]);
+        let chw = self.dims(&y, &[2, 3, 4]);
+        let m1 = self.g.constant_i64(&[-1]);
+        let shp = self.g.concat(&[&m1, &chw], 0);
+        self.g.reshape(&y, &shp)
+    }
+    fn conv3d(&mut self, c: &Conv3d, x: &String) -> String {
+        let w = data(self.var(&c.weight_name()));
+        let b = data(self.var(&c.bias_name()));
+        let w = self.g.init(&c.weight_name(), &c.weight_shape(), &w);
+        let b = self.g.init(&c.bias_name(), &[c.channels], &b);
+        let (k, p) = (c.kernel(), c.padding());
+        self.g.node(
+            "Conv",
+            &[x, &w, &b],
+            vec![
+                attr_ints("kernel_shape", &[k, k, k]),
+                attr_ints("strides", &[1, 1, 1]),
+                attr_ints("pads", &[p, p, p, p, p, p]),
+                attr_int("group", c.groups()),
+            ],
+        )
+    }
+    fn cells_as_sequences(&mut self, x: &String) -> String {
+        // [N*T, C, h, w] -> [N, T, C, h*w] -> [T, N, h*w, C] -> [T, N*h*w, C]
+        let nt = self.nt();
+        let c = self.dims(x, &[1]);
+        let hh = self.dims(x, &[2]);
+        let ww = self.dims(x, &[3]);
+        let hw = self.g.binary("Mul", &hh, &ww);
+        let s1 = self.g.concat(&[&nt, &c, &hw], 0);
+        let a = self.g.reshape(x, &s1);
+        let a = self.g.transpose(&a, &[1, 0, 3, 2]);
+        let t = self.g.gather(&nt, &[1]);
+        let m1 = self.g.constant_i64(&[-1]);
+        let s2 = self.g.concat(&[&t, &m1, &c], 0);
+        self.g.reshape(&a, &s2)
+    }
+    fn sequences_as_cells(&mut self, y: &String, like: &String) -> String {
+        // [T, N*h*w, C] -> [T, N, h*w, C] -> [N, T, C, h*w] -> [N*T, C, h, w]
+        let nt = self.nt();
+        let t = self.g.gather(&nt, &[1]);
+        let n = self.g.gather(&nt, &[0]);
+        let hh = self.dims(like, &[2]);
+        let ww = self.dims(like, &[3]);
+        let hw = self.g.binary("Mul", &hh, &ww);
+        let m1 = self.g.constant_i64(&[-1]);
+        let s3 = self.g.concat(&[&t, &n, &hw, &m1], 0);
+        let a = self.g.reshape(y, &s3);
+        let a = self.g.transpose(&a, &[1, 0, 3, 2]);
+        let chw = self.dims(like, &[1, 2, 3]);
+        let s4 = self.g.concat(&[&m1, &chw], 0);
+        self.g.reshape(&a, &s4)
+    }
+    fn bilstm(&mut self, l: &BiLstm, seq: &String) -> String {
+        let hid = l.hidden;
+        let names = l.params();
+        let (mut ws, mut rs, mut bs) = (Vec::new(), Vec::new(), Vec::new());
+        for d in 0..2 {
+            let p = |i: usize| self.var(&names[4 * d + i].0);
+            ws.push(reorder_gates(p(0)));
+            rs.push(reorder_gates(p(1)));
+            bs.push(Tensor::cat(&[reorder_gates(p(2)), reorder_gates(p(3))], 0));
+        }
+        let w = self
+            .g
+            .init(&format!("{}.W", l.name), &[2, 4 * hid, l.input], &data(&Tensor::stack(&ws, 0)));
+        let r = self
+            .g
+            .init(&format!("{}.R", l.name), &[2, 4 * hid, hid], &data(&Tensor::stack(&rs, 0)));
+        let b = self.g.init(&format!("{}.B", l.name), &[2, 8 * hid], &data(&Tensor::stack(&bs, 0)));
+        let outs = self.g.node_n(
+            "LSTM",
+            &[seq, &w, &r, &b],
+            1,
+            vec![attr_string("direction", "bidirectional"), attr_int("hidden_size", hid)],
+        );
+        // Y: [T, 2, B, hid] -> [T, B, 2, hid] -> [T, B, 2 * hid]
+        let y = self.g.transpose(&outs[0], &[0, 2, 1, 3]);
+        let shp = self.g.constant_i64(&[0, 0, -1]);
+        self.g.reshape(&y, &shp)
+    }
+}
+
 pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
     let cfg: &ModelConfig = &model.config;
-    let temporal = cfg.arch.is_temporal();
-    let mut g = Graph::new(&format!("spade_{}", cfg.arch.name()));
-    let input_dims: Vec<Dim> = if temporal {
-        vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
-    } else {
-        vec![Dim::Param("N"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")]
+    let temporal = model.net.time.is_window();
+    let mut w = OnnxWriter {
+        g: Graph::new(&format!("spade_{}", cfg.arch.name())),
+        vars: &model.vars,
+        nt: None,
     };
-    let input = g.input("specular", &input_dims);
-    // Temporal: fold time into the batch, [N*T, 3, H, W].
-    let (x, in_shape) = if temporal {
-        let s = g.shape(&input);
-        let nt = g.gather(&s, &[0, 1]);
-        let hw = g.gather(&s, &[2, 3, 4]);
-        let minus1 = g.constant_i64(&[-1]);
-        let shp = g.concat(&[&minus1, &hw], 0);
-        (g.reshape(&input, &shp), Some(nt))
-    } else {
-        (input.clone(), None)
-    };
-    let relu = |g: &mut Graph, v: String| g.unary("Relu", &v);
-    let h1 = conv(&mut g, &model.hfe[0], &x);
-    let h1 = relu(&mut g, h1);
-    let h2 = conv(&mut g, &model.hfe[1], &h1);
-    let h2 = relu(&mut g, h2);
-    let h3 = conv(&mut g, &model.hfe[2], &h2);
-    let h3 = relu(&mut g, h3);
-    let h3u = g.upsample2x(&h3);
-    let c4 = g.concat(&[&h3u, &h1], 1);
-    let h4 = conv(&mut g, &model.hfe[3], &c4);
-    let h4 = relu(&mut g, h4);
-    let h5 = conv(&mut g, &model.hfe[4], &h4);
-    let hmap = g.unary("Sigmoid", &h5);
-    let xe = g.concat(&[&x, &hmap], 1);
-    let e1 = conv(&mut g, &model.enc[0], &xe);
-    let e1 = relu(&mut g, e1);
-    let e2 = conv(&mut g, &model.enc[1], &e1);
-    let e2 = relu(&mut g, e2);
-    let e3 = conv(&mut g, &model.enc[2], &e2);
-    let mut e3 = relu(&mut g, e3);
-    for c in &model.ctx {
-        let r = relu(&mut g, e3.clone());
-        let y = conv(&mut g, c, &r);
-        e3 = g.binary("Add", &e3, &y);
-    }
-    let z = match (&model.lstm, &model.tmix, &in_shape) {
-        (Some(l), _, Some(nt)) => {
-            // [N*T, C, h, w] -> [N, T, C, h*w] -> [T, N, h*w, C] -> [T, N*h*w, C]
-            let s = g.shape(&e3);
-            let chw = g.gather(&s, &[1, 2, 3]);
-            let c = g.gather(&s, &[1]);
-            let hh = g.gather(&s, &[2]);
-            let ww = g.gather(&s, &[3]);
-            let hw = g.binary("Mul", &hh, &ww);
-            let s1 = g.concat(&[nt, &c, &hw], 0);
-            let a = g.reshape(&e3, &s1);
-            let a = g.transpose(&a, &[1, 0, 3, 2]);
-            let t_ = g.gather(nt, &[1]);
-            let m1 = g.constant_i64(&[-1]);
-            let s2 = g.concat(&[&t_, &m1, &c], 0);
-            let seq = g.reshape(&a, &s2);
-            let hid = l.hidden;
-            let mut ws = Vec::new();
-            let mut rs = Vec::new();
-            let mut bs = Vec::new();
-            for d in 0..2 {
-                let (wi, wh, bi, bh) = (
-                    &l.weights[4 * d],
-                    &l.weights[4 * d + 1],
-                    &l.weights[4 * d + 2],
-                    &l.weights[4 * d + 3],
-                );
-                ws.push(reorder_gates(wi, hid));
-                rs.push(reorder_gates(wh, hid));
-                bs.push(Tensor::cat(&[reorder_gates(bi, hid), reorder_gates(bh, hid)], 0));
-            }
-            let w = g.init("lstm.W", &[2, 4 * hid, l.input], &data(&Tensor::stack(&ws, 0)));
-            let r = g.init("lstm.R", &[2, 4 * hid, hid], &data(&Tensor::stack(&rs, 0)));
-            let b = g.init("lstm.B", &[2, 8 * hid], &data(&Tensor::stack(&bs, 0)));
-            let outs = g.node_n(
-                "LSTM",
-                &[&seq, &w, &r, &b],
-                1,
-                vec![attr_string("direction", "bidirectional"), attr_int("hidden_size", hid)],
-            );
-            // Y: [T, 2, N*h*w, hid] -> [T, N*h*w, 2, hid] -> [T, N, h*w, C] -> [N, T, C, h*w] -> [N*T, C, h, w]
-            let y = g.transpose(&outs[0], &[0, 2, 1, 3]);
-            let n_ = g.gather(nt, &[0]);
-            let s3 = g.concat(&[&t_, &n_, &hw, &c], 0);
-            let y = g.reshape(&y, &s3);
-            let y = g.transpose(&y, &[1, 0, 3, 2]);
-            let s4 = g.concat(&[&m1, &chw], 0);
-            let y = g.reshape(&y, &s4);
-            g.binary("Add", &e3, &y)
+    let dims = |c: i64| -> Vec<Dim> {
+        if temporal {
+            vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(c), Dim::Param("H"), Dim::Param("W")]
+        } else {
+            vec![Dim::Param("N"), Dim::Fixed(c), Dim::Param("H"), Dim::Param("W")]
         }
-        (None, Some(tm), Some(nt)) => {
-            // [N*T, C, h, w] -> [N, T, C, h, w] -> [N, C, T, h, w], the block, and back.
-            let s = g.shape(&e3);
-            let chw = g.gather(&s, &[1, 2, 3]);
-            let s1 = g.concat(&[nt, &chw], 0);
-            let a = g.reshape(&e3, &s1);
-            let mut cur = g.transpose(&a, &[0, 2, 1, 3, 4]);
-            let c = tm.channels;
-            for (i, (name, conv)) in ["dw1", "pw1", "dw2", "pw2"].iter().zip(&tm.convs).enumerate() {
-                let depthwise = i % 2 == 0;
-                let (cin, k) = if depthwise { (1, 3) } else { (c, 1) };
-                let w = g.init(&format!("tmix.{name}.weight"), &[c, cin, k, k, k], &data(&conv.ws));
-                let b = g.init(&format!("tmix.{name}.bias"), &[c], &data(conv.bs.as_ref().expect("conv bias")));
-                let p = if depthwise { 1 } else { 0 };
-                cur = g.node(
-                    "Conv",
-                    &[&cur, &w, &b],
-                    vec![
-                        attr_ints("kernel_shape", &[k, k, k]),
-                        attr_ints("strides", &[1, 1, 1]),
-                        attr_ints("pads", &[p, p, p, p, p, p]),
-                        attr_int("group", if depthwise { c } else { 1 }),
-                    ],
-                );
-                if i == 1 {
-                    cur = g.unary("Relu", &cur);
-                }
-            }
-            let y = g.transpose(&cur, &[0, 2, 1, 3, 4]);
-            let m1 = g.constant_i64(&[-1]);
-            let s2 = g.concat(&[&m1, &chw], 0);
-            let y = g.reshape(&y, &s2);
-            g.binary("Add", &e3, &y)
-        }
-        _ => e3,
     };
-    let zu = g.upsample2x(&z);
-    let c2 = g.concat(&[&zu, &e2], 1);
-    let d2 = conv(&mut g, &model.dec[0], &c2);
-    let d2 = relu(&mut g, d2);
-    let d2u = g.upsample2x(&d2);
-    let c1 = g.concat(&[&d2u, &e1], 1);
-    let d1 = conv(&mut g, &model.dec[1], &c1);
-    let d1 = relu(&mut g, d1);
-    let d0 = conv(&mut g, &model.dec[2], &d1);
-    let coarse = g.binary("Add", &x, &d0);
-    let gin = g.concat(&[&x, &hmap, &coarse], 1);
-    let mut cur = gin;
-    for i in 0..2 {
-        let f = conv(&mut g, &model.gate_feat[i], &cur);
-        let f = relu(&mut g, f);
-        let q = conv(&mut g, &model.gate_gate[i], &cur);
-        let q = g.unary("Sigmoid", &q);
-        cur = g.binary("Mul", &f, &q);
-    }
-    let delta = conv(&mut g, &model.out, &cur);
-    let hd = g.binary("Mul", &hmap, &delta);
-    let diffuse = g.binary("Add", &x, &hd);
-    let (diffuse, hmap) = match &in_shape {
-        Some(nt) => {
-            let s = g.shape(&x);
-            let hw = g.gather(&s, &[2, 3]);
-            let three = g.constant_i64(&[3]);
-            let one = g.constant_i64(&[1]);
-            let sd = g.concat(&[nt, &three, &hw], 0);
-            let sh = g.concat(&[nt, &one, &hw], 0);
-            (g.reshape(&diffuse, &sd), g.reshape(&hmap, &sh))
-        }
-        None => (diffuse, hmap),
-    };
-    let (dd, hd_): (Vec<Dim>, Vec<Dim>) = if temporal {
-        (
-            vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")],
-            vec![Dim::Param("N"), Dim::Param("T"), Dim::Fixed(1), Dim::Param("H"), Dim::Param("W")],
-        )
-    } else {
-        (
-            vec![Dim::Param("N"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")],
-            vec![Dim::Param("N"), Dim::Fixed(1), Dim::Param("H"), Dim::Param("W")],
-        )
-    };
-    g.output(&diffuse, "diffuse", &dd);
-    g.output(&hmap, "highlight", &hd_);
+    let input = w.g.input("specular", &dims(3));
+    let out = model.net.forward(&mut w, &input);
+    w.g.output(&out.diffuse, "diffuse", &dims(3));
+    w.g.output(&out.highlight, "highlight", &dims(1));
     let (params, macs) = model.cost(128, 128);
+    let block = model.net.time.block();
     let md = vec![
         ("architecture".to_string(), cfg.arch.name().to_string()),
         ("stride".into(), ModelConfig::STRIDE.to_string()),
@@ -225,17 +235,119 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
         ("hfe_width".into(), cfg.hfe_width.to_string()),
         ("parameters".into(), params.to_string()),
         ("macs_per_frame_128".into(), macs.to_string()),
-        ("lstm".into(), model.lstm.is_some().to_string()),
-        ("context_block".into(), (!model.ctx.is_empty()).to_string()),
-        (
-            "temporal_block".into(),
-            match (&model.lstm, &model.tmix) {
-                (Some(_), _) => "lstm",
-                (_, Some(_)) => "conv3d",
-                _ => "none",
-            }
-            .into(),
-        ),
+        ("lstm".into(), matches!(block, Some(Block::Lstm(_))).to_string()),
+        ("context_block".into(), (!model.net.enc.context.is_empty()).to_string()),
+        ("temporal_block".into(), block.map_or("none", Block::name).into()),
     ];
-    g.to_bytes(&md)
+    w.g.to_bytes(&md)
+}
+
+/// What [`import`] refuses.
+#[derive(Debug, thiserror::Error)]
+pub enum ImportError {
+    #[error(transparent)]
+    Read(#[from] spade_onnx::ReadError),
+    #[error("metadata `{key}` is {value:?}: {why}")]
+    Metadata { key: String, value: String, why: &'static str },
+    #[error("no initializer `{0}`: not an ONNX file of this network")]
+    Missing(String),
+    #[error("initializer `{name}` has shape {found:?}, this network's is {expected:?}")]
+    Shape { name: String, found: Vec<i64>, expected: Vec<i64> },
+}
+
+/// A model read back from an ONNX file that `export` wrote: the configuration from its metadata,
+/// the parameters from its initializers (the LSTM's gates put back in PyTorch's order). Exporting
+/// it again gives the same graph and the same weights. The metadata that is not configuration
+/// comes back as `Metadata`.
+pub fn import(vs: &tch::nn::Path, bytes: &[u8]) -> Result<(Remover, Metadata), ImportError> {
+    let file = spade_onnx::read(bytes)?;
+    let get = |key: &str| -> Result<String, ImportError> {
+        file.metadata.get(key).cloned().ok_or_else(|| ImportError::Metadata {
+            key: key.into(),
+            value: String::new(),
+            why: "missing",
+        })
+    };
+    let int = |key: &str| -> Result<i64, ImportError> {
+        let v = get(key)?;
+        v.parse().map_err(|_| ImportError::Metadata {
+            key: key.into(),
+            value: v,
+            why: "not an integer",
+        })
+    };
+    let arch_s = get("architecture")?;
+    let arch = match arch_s.as_str() {
+        "frame" => Arch::Frame,
+        "temporal" => Arch::Temporal,
+        "temporal-nolstm" => Arch::TemporalNolstm,
+        _ => {
+            return Err(ImportError::Metadata {
+                key: "architecture".into(),
+                value: arch_s,
+                why: "not a SPADE architecture",
+            });
+        }
+    };
+    let block = get("temporal_block").unwrap_or_else(|_| "none".into());
+    let temporal_block = match block.as_str() {
+        "conv3d" => TemporalBlock::Conv3d,
+        _ => TemporalBlock::Lstm,
+    };
+    let config = ModelConfig {
+        arch,
+        width: int("width")?,
+        hfe_width: int("hfe_width")?,
+        temporal_block,
+        context: get("context_block").is_ok_and(|v| v == "true"),
+    };
+    let model = Remover::new(vs, &config);
+    let tensor = |name: &str, expected: &[i64]| -> Result<Tensor, ImportError> {
+        let t = file.initializers.get(name).ok_or_else(|| ImportError::Missing(name.into()))?;
+        if t.dims != expected {
+            return Err(ImportError::Shape {
+                name: name.into(),
+                found: t.dims.clone(),
+                expected: expected.to_vec(),
+            });
+        }
+        Ok(Tensor::from_slice(&t.data).reshape(expected))
+    };
+    let set = |name: &str, value: &Tensor| {
+        tch::no_grad(|| model.var(name).shallow_clone().copy_(value));
+    };
+    for c in model.net.convs2d() {
+        set(&c.weight_name(), &tensor(&c.weight_name(), &c.weight_shape())?);
+        set(&c.bias_name(), &tensor(&c.bias_name(), &[c.cout])?);
+    }
+    match model.net.time.block() {
+        Some(Block::Conv3d(tm)) => {
+            for c in [&tm.dw1, &tm.pw1, &tm.dw2, &tm.pw2] {
+                set(&c.weight_name(), &tensor(&c.weight_name(), &c.weight_shape())?);
+                set(&c.bias_name(), &tensor(&c.bias_name(), &[c.channels])?);
+            }
+        }
+        Some(Block::Lstm(l)) => {
+            let (h, i) = (l.hidden, l.input);
+            let w = tensor(&format!("{}.W", l.name), &[2, 4 * h, i])?;
+            let r = tensor(&format!("{}.R", l.name), &[2, 4 * h, h])?;
+            let b = tensor(&format!("{}.B", l.name), &[2, 8 * h])?;
+            let names = l.params();
+            for d in 0..2 {
+                let bd = b.get(d as i64);
+                set(&names[4 * d].0, &unorder_gates(&w.get(d as i64)));
+                set(&names[4 * d + 1].0, &unorder_gates(&r.get(d as i64)));
+                set(&names[4 * d + 2].0, &unorder_gates(&bd.narrow(0, 0, 4 * h)));
+                set(&names[4 * d + 3].0, &unorder_gates(&bd.narrow(0, 4 * h, 4 * h)));
+            }
+        }
+        Some(Block::Identity) | None => {}
+    }
+    let meta = Metadata {
+        training_data: get("training_data").unwrap_or_default(),
+        epochs: get("training_epochs").ok().and_then(|v| v.parse().ok()).unwrap_or(0),
+        window: get("window").ok().and_then(|v| v.parse().ok()).unwrap_or(1),
+        commit: get("commit").unwrap_or_default(),
+    };
+    Ok((model, meta))
 }

@@ -535,8 +535,8 @@ pub fn freeze_except(vs: &nn::VarStore, prefixes: &[String]) -> anyhow::Result<u
 }
 
 /// Load the variables of `init` that exist in `vs` (same names, same shapes: a mismatch is an error
-/// naming the file). Variables `init` lacks must all belong to the LSTM; its cell-input (g) gate
-/// rows are then zeroed, so the cell state, and with it the LSTM's residual output, is exactly 0 and
+/// naming the file). Variables `init` lacks must all belong to blocks that start as identity
+/// (`Network::identity_blocks`); if the LSTM is among them, its cell-input (g) gate rows are zeroed, so the cell state, and with it the LSTM's residual output, is exactly 0 and
 /// the warm-started temporal network computes what the checkpoint's frame network computed. The g
 /// rows still receive gradients (dL/dc = dL/dh * o), so the LSTM starts learning at the first step.
 pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow::Result<()> {
@@ -546,12 +546,13 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
     if missing.is_empty() {
         return Ok(());
     }
-    // Only the temporal block (starting a temporal model from a frame checkpoint) and the context
-    // block may be missing; the conv3d and context blocks start as identity by construction, the
-    // LSTM's is zeroed below.
+    // Only the blocks that start as identity may be missing (the temporal block when a temporal
+    // model starts from a frame checkpoint, the context block): conv3d and context are identity by
+    // construction, the LSTM's residual is zeroed below.
+    let optional = model.net.identity_blocks();
     let stray: Vec<&String> = missing
         .iter()
-        .filter(|n| !n.starts_with("lstm.") && !n.starts_with("tmix.") && !n.starts_with("ctx"))
+        .filter(|n| !optional.iter().any(|p| n.starts_with(p.as_str())))
         .collect();
     anyhow::ensure!(
         stray.is_empty(),
@@ -560,10 +561,15 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
         stray.len(),
         stray.iter().take(3).map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
     );
-    if let Some(l) = &model.lstm {
+    // Only when the LSTM itself is what the checkpoint lacks (a checkpoint that has it and lacks
+    // only the context block keeps its trained LSTM).
+    if let Some((l, weights)) = model
+        .lstm_weights()
+        .filter(|(l, _)| missing.iter().any(|n| n.starts_with(&format!("{}.", l.name))))
+    {
         let h = l.hidden;
         tch::no_grad(|| {
-            for w in &l.weights {
+            for w in weights {
                 let _ = w.narrow(0, 2 * h, h).shallow_clone().zero_();
             }
         });

@@ -5,6 +5,7 @@ pub mod data;
 pub mod export;
 pub mod fit;
 pub mod model;
+pub mod net;
 pub mod vgg;
 
 /// Threads libtorch uses for intra-op work. On 2 shared cores one thread was faster than two and

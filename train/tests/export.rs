@@ -28,19 +28,16 @@ fn small_cfg(arch: Arch, temporal_block: TemporalBlock, context: bool) -> (nn::V
     };
     let m = Remover::new(&vs.root(), &cfg);
     tch::no_grad(|| {
-        for c in &m.ctx {
-            let w = &c.conv.ws;
+        for c in &m.net.enc.context {
+            let w = m.var(&c.weight_name());
             w.shallow_clone()
                 .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.2));
         }
-    });
-    if let Some(tm) = &m.tmix {
-        tch::no_grad(|| {
-            let w = &tm.convs[3].ws;
+        if let Some(w) = m.vars.get("tmix.pw2.weight") {
             w.shallow_clone()
                 .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.3));
-        });
-    }
+        }
+    });
     (vs, m)
 }
 
@@ -79,7 +76,7 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
     ];
     for (arch, block, context) in VARIANTS.map(|(a, b)| (a, b, false)).into_iter().chain(with_context) {
         let (_vs, m) = small_cfg(arch, block, context);
-        assert_eq!(m.ctx.len(), if context { 3 } else { 0 });
+        assert_eq!(m.net.enc.context.len(), if context { 3 } else { 0 });
         let bytes = export(&m, &meta());
         let mut onnx = OnnxModel::from_bytes(&bytes, arch.name(), 1).unwrap();
         assert_eq!(onnx.temporal, arch.is_temporal());
@@ -162,4 +159,123 @@ fn exported_files_pass_the_onnx_full_checker() {
         assert!(out.status.success(), "{}: {}", arch.name(), String::from_utf8_lossy(&out.stderr));
         assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "17");
     }
+}
+
+/// Frames [T, 3, H, W] as one f32 vector: the fixture's first sequence and the demo clip's
+/// first 8 frames.
+fn real_inputs() -> Vec<(String, usize, usize, usize, Vec<f32>)> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let planar = |frames: Vec<spade_core::frame::Frame>| -> (usize, usize, usize, Vec<f32>) {
+        let (w, h) = frames[0].dims();
+        let mut v = Vec::with_capacity(frames.len() * 3 * h * w);
+        for f in &frames {
+            for c in 0..3 {
+                v.extend(f.data().iter().skip(c).step_by(3));
+            }
+        }
+        (frames.len(), h, w, v)
+    };
+    let mut out = Vec::new();
+    for seq in ["seq_00000", "seq_00003"] {
+        let dir = root.join("fixtures/tiny").join(seq).join("specular");
+        let folder = spade_core::folder::ImageFolder::open(&dir).unwrap();
+        let frames: Vec<_> = folder.frames().map(|f| f.unwrap()).collect();
+        let (t, h, w, v) = planar(frames);
+        out.push((format!("fixture {seq}"), t, h, w, v));
+    }
+    let clip = root.join("assets/demo/input.mp4");
+    let frames: Vec<_> = spade_core::video::VideoReader::open(&clip)
+        .unwrap()
+        .take(8)
+        .map(|f| f.unwrap())
+        .collect();
+    let (t, h, w, v) = planar(frames);
+    out.push(("demo clip, frames 1-8".into(), t, h, w, v));
+    out
+}
+
+#[test]
+fn the_shipped_models_imported_and_exported_again_are_the_same_models() {
+    // The shipped checkpoints are not in the repository: their weights are the ONNX files'
+    // initializers. Read back, exported again by the one network definition, run by ONNX
+    // Runtime on real frames: the outputs equal the shipped files' (<= 1e-6), and tch computes
+    // the same within the parity tolerance.
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let inputs = real_inputs();
+    for name in ["frame", "temporal"] {
+        let shipped = std::fs::read(models.join(format!("{name}.onnx"))).unwrap();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let (m, meta) = spade_train::export::import(&vs.root(), &shipped).unwrap();
+        assert_eq!(m.config.arch.name(), name);
+        assert_eq!(m.config.width, 48);
+        let again = export(&m, &meta);
+        // The same weights, byte for byte, and the same metadata.
+        let (a, b) = (spade_onnx::read(&shipped).unwrap(), spade_onnx::read(&again).unwrap());
+        // The shipped files predate the `context_block` key (they have none).
+        let mut b_meta = b.metadata.clone();
+        assert_eq!(b_meta.remove("context_block").as_deref(), Some("false"));
+        assert_eq!(a.metadata, b_meta, "{name}: metadata");
+        // Parameters by name; the generated constants (Resize scales, named by a counter) by value.
+        let named = |f: &spade_onnx::OnnxFile| -> std::collections::BTreeMap<String, spade_onnx::Initializer> {
+            f.initializers
+                .iter()
+                .filter(|(k, _)| k.contains('.'))
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect()
+        };
+        let constants = |f: &spade_onnx::OnnxFile| -> Vec<Vec<f32>> {
+            let mut v: Vec<Vec<f32>> = f
+                .initializers
+                .iter()
+                .filter(|(k, _)| !k.contains('.'))
+                .map(|(_, v)| v.data.clone())
+                .collect();
+            v.sort_by(|x, y| x.partial_cmp(y).unwrap());
+            v
+        };
+        assert_eq!(named(&a).keys().collect::<Vec<_>>(), named(&b).keys().collect::<Vec<_>>(), "{name}");
+        assert!(named(&a) == named(&b), "{name}: parameters differ");
+        assert_eq!(constants(&a), constants(&b), "{name}: constants");
+        let mut old = OnnxModel::from_bytes(&shipped, name, 2).unwrap();
+        let mut new = OnnxModel::from_bytes(&again, name, 2).unwrap();
+        for (what, t, h, w, data) in &inputs {
+            let (t, h, w) = (*t as i64, *h as i64, *w as i64);
+            let shape = if m.config.arch.is_temporal() {
+                vec![1, t, 3, h, w]
+            } else {
+                vec![t, 3, h, w]
+            };
+            let (o, n) = (old.run(&shape, data).unwrap(), new.run(&shape, data).unwrap());
+            let (dd, dh) = (max_diff(&o.diffuse, &n.diffuse), max_diff(&o.highlight, &n.highlight));
+            eprintln!("{name} on {what}: shipped vs re-exported, max abs difference diffuse {dd:e}, highlight {dh:e}");
+            assert!(dd <= 1e-6 && dh <= 1e-6, "{name} on {what}: diffuse {dd}, highlight {dh}");
+            // The model does something on these frames (not a pass-through comparison).
+            let changed = max_diff(&o.diffuse, data);
+            assert!(changed > 0.05, "{name} on {what}: output within {changed} of the input");
+            let x = Tensor::from_slice(data).reshape(shape.as_slice());
+            let y = tch::no_grad(|| m.forward(&x));
+            let dt = max_diff(&to_vec(&y.diffuse), &o.diffuse);
+            assert!(dt < 1e-4, "{name} on {what}: tch vs ONNX Runtime {dt}");
+        }
+    }
+}
+
+#[test]
+fn import_refuses_files_that_are_not_this_network() {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let e = spade_train::export::import(&vs.root(), &spade_onnx::passthrough_model(false, "specular")).unwrap_err();
+    assert!(e.to_string().contains("architecture"), "{e}");
+    // A width that disagrees with the weights.
+    let (_vs, m) = small(Arch::Frame);
+    let bytes = export(&m, &meta());
+    let mut f = <spade_onnx::proto::ModelProto as prost::Message>::decode(bytes.as_slice()).unwrap();
+    for p in &mut f.metadata_props {
+        if p.key == "width" {
+            p.value = "9".into();
+        }
+    }
+    let e = spade_train::export::import(&vs.root(), &prost::Message::encode_to_vec(&f))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("shape") && e.contains("enc1.weight"), "{e}");
 }

@@ -228,15 +228,15 @@ fn a_temporal_model_warm_started_from_a_frame_checkpoint_computes_the_frame_mode
         let diff = (m.forward(&sp).diffuse - &frame_out).abs().max().double_value(&[]);
         assert!(diff < 1e-6, "{}: warm start differs from the frame model by {diff}", arch.name());
         // The LSTM's zeroed gate still gets a gradient, so it can learn from the first step.
-        if let Some(l) = &m.lstm {
+        if let Some((_, weights)) = m.lstm_weights() {
             losses(&m, &c, &sp, &df).total.backward();
-            let g: f64 = l.weights.iter().map(|w| w.grad().abs().sum(Kind::Float).double_value(&[])).sum();
+            let g: f64 = weights.iter().map(|w| w.grad().abs().sum(Kind::Float).double_value(&[])).sum();
             assert!(g > 0.0, "the warm-started LSTM receives no gradient");
         }
         // The conv3d block starts as identity; its last layer gets a gradient from the first step.
-        if let Some(tm) = &m.tmix {
+        if c.model.arch == Arch::Temporal && block == TemporalBlock::Conv3d {
             losses(&m, &c, &sp, &df).total.backward();
-            let g = tm.convs[3].ws.grad().abs().sum(Kind::Float).double_value(&[]);
+            let g = m.var("tmix.pw2.weight").grad().abs().sum(Kind::Float).double_value(&[]);
             assert!(g > 0.0, "the warm-started conv3d block receives no gradient");
         }
     }
@@ -352,7 +352,7 @@ fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
         let (l0, g0) = grads(&m);
         m.set_channels_last(true);
         // The 2-D convolution weights really are laid out channels-last now.
-        let w = &m.hfe[0].conv.ws;
+        let w = &m.var("hfe1.weight");
         assert_eq!(
             w.stride()[1],
             1,
@@ -382,7 +382,7 @@ fn channels_last_computes_the_same_loss_gradients_and_checkpoint_as_nchw() {
             fit(dir.path(), fc, false, true).unwrap();
             let (vs, m, saved, _) = spade_train::fit::load_run(dir.path()).unwrap();
             assert_eq!(saved.channels_last, channels_last);
-            assert!(!m.channels_last && m.hfe[0].conv.ws.is_contiguous(), "loaded weights are NCHW");
+            assert!(!m.channels_last && m.var("hfe1.weight").is_contiguous(), "loaded weights are NCHW");
             let y = tch::no_grad(|| m.forward(&sp).diffuse);
             drop(vs);
             y
@@ -543,7 +543,7 @@ fn a_context_block_warm_started_from_a_checkpoint_without_it_starts_as_the_check
         let mut c = cfg(arch);
         c.model.context = true;
         let m = Remover::new(&vs.root(), &c.model);
-        assert_eq!(m.ctx.iter().map(|c| c.dilation).collect::<Vec<_>>(), [2, 4, 8]);
+        assert_eq!(m.net.enc.context.iter().map(|c| c.dilation).collect::<Vec<_>>(), [2, 4, 8]);
         spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap();
         let x = if arch.is_temporal() {
             sp.reshape([2, 4, 3, 32, 32])

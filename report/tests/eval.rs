@@ -7,8 +7,9 @@ use spade_core::flow::Flow;
 use spade_core::image_io::{PngDepth, write_png};
 use spade_infer::methods::{MethodKind, open_method};
 use spade_metrics::SsimKind;
-use spade_metrics::eval::{EvalOptions, Record, eval_method, read_records};
+use spade_metrics::records::{Record, read_records};
 use spade_metrics::report::{Format, GroupBy, bootstrap_mean, build, load_results};
+use spade_report::eval::{EvalOptions, eval_method};
 use std::path::Path;
 
 const W: usize = 32;
@@ -115,7 +116,7 @@ fn eval_caches_resumes_and_reports() {
     for r in &recs {
         assert!(r.warping_error.is_some() && r.temporal_consistency_vs_target.is_some() && r.highlight_error.is_some());
     }
-    let mean = |m: &str, f: fn(&spade_metrics::eval::SequenceRecord) -> f64| {
+    let mean = |m: &str, f: fn(&spade_metrics::records::SequenceRecord) -> f64| {
         let v: Vec<f64> = recs.iter().filter(|r| r.method == m).map(f).collect();
         v.iter().sum::<f64>() / v.len() as f64
     };
@@ -177,35 +178,6 @@ fn a_results_file_of_another_method_version_is_not_mixed_in() {
     };
     let err = eval_method(&data, &results, &mut other, &opts).unwrap_err().to_string();
     assert!(err.contains("yang2010.jsonl") && err.contains("move it away"), "{err}");
-}
-
-#[test]
-fn report_of_the_committed_results_fixture_matches_expected_text() {
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
-    let recs = load_results(&fx.join("results"), None).unwrap();
-    for (by, name) in [(GroupBy::None, "report_none.txt"), (GroupBy::Material, "report_material.txt")] {
-        let got = build(&recs, by).render(Format::Table);
-        let want = std::fs::read_to_string(fx.join(name)).unwrap();
-        assert_eq!(got, want, "{name}");
-    }
-    let csv = build(&recs, GroupBy::None).render(Format::Csv);
-    assert!(csv.starts_with("group,metric,method,mean,ci_lo,ci_hi,n,change_pct\n"));
-    assert_eq!(csv.lines().count(), 1 + 7 * 2);
-}
-
-#[test]
-fn plots_are_written_as_readable_non_blank_pngs() {
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results");
-    let (seqs, frames) = spade_metrics::report::load_all(&fx, None).unwrap();
-    let d = tempfile::tempdir().unwrap();
-    let files = spade_metrics::plots::write_plots(d.path(), &seqs, &frames).unwrap();
-    assert_eq!(files.len(), 5);
-    for f in files {
-        let img = spade_core::image_io::read_image(&f).unwrap();
-        assert_eq!(img.dims(), (900, 520));
-        let ink = img.data().iter().filter(|v| **v < 0.5).count();
-        assert!(ink > 2000, "{}: only {ink} dark samples", f.display());
-    }
 }
 
 #[test]
@@ -276,32 +248,6 @@ fn eval_runs_model_files_under_their_label_and_window() {
 }
 
 #[test]
-fn frame_records_keep_their_flat_json_layout() {
-    // Every line of the committed results fixture parses and is written back byte for byte: the
-    // frame records' scores are a flattened FrameScore, in the layout files were written in.
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results/synthetic-3/identity.jsonl");
-    let text = std::fs::read_to_string(&fx).unwrap();
-    let recs = read_records(&fx).unwrap();
-    assert_eq!(recs.len(), text.lines().count());
-    let mut frames = 0;
-    for (line, r) in text.lines().zip(&recs) {
-        assert_eq!(serde_json::to_string(r).unwrap(), line);
-        frames += matches!(r, Record::Frame(_)) as usize;
-    }
-    assert_eq!(frames, 12);
-    // An identical frame: infinite PSNR is the string "inf", both ways.
-    let line = r#"{"kind":"frame","sequence":"s","index":3,"psnr":"inf","ssim":1.0,"highlight_error":null,"highlight_pixels":null,"mae":0.0,"diff_prev":null,"target_diff_prev":null,"diff_vs_target":null,"ms":1.5}"#;
-    let r: Record = serde_json::from_str(line).unwrap();
-    match &r {
-        Record::Frame(f) => assert!(f.score.psnr == f64::INFINITY && f.score.index == 3 && f.ms == 1.5),
-        other => panic!("{other:?}"),
-    }
-    assert_eq!(serde_json::to_string(&r).unwrap(), line);
-    // A misspelt infinity is an error, not a number.
-    assert!(serde_json::from_str::<Record>(&line.replace("\"inf\"", "\"infinity\"")).is_err());
-}
-
-#[test]
 fn separation_script_draws_spade_reports_bootstrap() {
     // scripts/separation.py re-implements bootstrap_mean (SplitMix64, file order) so that its
     // intervals are the report's. Pinned on 40 spread-out synthetic sequences, where the interval
@@ -339,7 +285,7 @@ fn separation_script_draws_spade_reports_bootstrap() {
     let recs = load_results(d.path(), None).unwrap();
     assert_eq!(recs.len(), 80);
     for method in ["identity", "model"] {
-        let stat = |f: fn(&spade_metrics::eval::SequenceRecord) -> f64| {
+        let stat = |f: fn(&spade_metrics::records::SequenceRecord) -> f64| {
             bootstrap_mean(&recs.iter().filter(|r| r.method == method).map(f).collect::<Vec<_>>()).unwrap()
         };
         let (p, s) = (stat(|r| r.psnr), stat(|r| r.ssim));

@@ -5,9 +5,9 @@ use spade_core::FrameSource;
 use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 use spade_metrics::SsimKind;
-use spade_metrics::eval::{EvalOptions, eval_method};
 use spade_metrics::report::{Format, GroupBy, build, load_all};
 use spade_metrics::score::SequenceScorer;
+use spade_report::eval::{EvalOptions, eval_method};
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -25,7 +25,7 @@ use spade_core::dataset::{Manifest, Split};
 use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 use spade_metrics::SsimKind;
-use spade_metrics::eval::{FrameRecord, Record, SequenceRecord, results_file};
+use spade_metrics::records::{FrameRecord, Record, SequenceRecord, results_file};
 use spade_metrics::score::SequenceScorer;
 use std::io::Write;
 use std::path::Path;

@@ -1,0 +1,9 @@
+//! spade-datagen: paired specular/diffuse video datasets rendered with Blender.
+//!
+//! [`plan`] decides every scene in Rust (object, material, texture, world, lights, camera path)
+//! from a seed and an index; [`render`] hands each plan to one Blender process running the
+//! compiled-in `blender/render_scene.py`, converts its passes into a sequence folder (specular,
+//! diffuse, mask, flow, meta.json) and keeps the manifest valid after every sequence; `merge`
+//! joins shards. The `spade-datagen` binary parses arguments into these.
+pub mod plan;
+pub mod render;

@@ -1,0 +1,708 @@
+//! The SPADE network, written once.
+//!
+//! Every layer is a spec (its name in checkpoints and ONNX files, its shape, how it starts) and
+//! every sub-network a struct whose `forward` is written here, once, against [`Ops`]: the
+//! operations a forward pass needs. Three interpreters give it meaning:
+//! - `model::Tch` runs it in libtorch for training (channels-last, bfloat16 inside);
+//! - `export::OnnxWriter` writes it as an ONNX graph (opset 17, dynamic N, T, H, W);
+//! - [`Counter`] counts parameters and multiply-adds by following shapes.
+//!
+//! Frame network, per frame x (sRGB in [0, 1]):
+//! - [`HighlightExtractor`]: a small encoder-decoder to a sigmoid highlight map `h` (supervised
+//!   by the pair's mask);
+//! - [`Encoder`] on [x, h] down to the 1/4-resolution bottleneck (optionally with the dilated
+//!   context block), then the [`Time`] block across the frames of a window, then [`Decoder`]
+//!   with skips, predicting a coarse image;
+//! - [`Gates`]: two gated convolutions (feature * sigmoid(gate)) over [x, h, coarse], then a
+//!   correction `delta`; the output is `x + h * delta`, so where no highlight is detected the
+//!   input passes through untouched.
+
+use crate::model::{Arch, ModelConfig, TemporalBlock};
+
+/// How a layer's parameters start, beyond the default initialisation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Start {
+    /// libtorch's default (Kaiming-uniform weights, uniform bias).
+    Default,
+    /// Weights and bias zero: a residual block that starts as identity.
+    Zero,
+    /// Default weights, the bias filled with this value.
+    Bias(f64),
+    /// Default weights scaled by this factor.
+    ScaleWeight(f64),
+}
+
+/// A 3x3 convolution (padding = dilation, so stride 1 keeps the size).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Conv2d {
+    /// Its name in checkpoints and ONNX files: `NAME.weight` [cout, cin, 3, 3], `NAME.bias` [cout].
+    pub name: String,
+    pub cin: i64,
+    pub cout: i64,
+    pub stride: i64,
+    pub dilation: i64,
+    pub start: Start,
+}
+
+impl Conv2d {
+    pub const KERNEL: i64 = 3;
+    fn new(name: &str, cin: i64, cout: i64, stride: i64) -> Self {
+        Conv2d {
+            name: name.into(),
+            cin,
+            cout,
+            stride,
+            dilation: 1,
+            start: Start::Default,
+        }
+    }
+    fn starting(mut self, start: Start) -> Self {
+        self.start = start;
+        self
+    }
+    pub fn weight_name(&self) -> String {
+        format!("{}.weight", self.name)
+    }
+    pub fn bias_name(&self) -> String {
+        format!("{}.bias", self.name)
+    }
+    pub fn weight_shape(&self) -> [i64; 4] {
+        [self.cout, self.cin, Self::KERNEL, Self::KERNEL]
+    }
+}
+
+/// A 3-D convolution over [N, C, T, h, w], depthwise (3x3x3, one filter per channel) or pointwise
+/// (1x1x1); padding keeps the size.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Conv3d {
+    pub name: String,
+    pub channels: i64,
+    pub depthwise: bool,
+    pub start: Start,
+}
+
+impl Conv3d {
+    pub fn kernel(&self) -> i64 {
+        if self.depthwise { 3 } else { 1 }
+    }
+    pub fn padding(&self) -> i64 {
+        self.kernel() / 2
+    }
+    pub fn groups(&self) -> i64 {
+        if self.depthwise { self.channels } else { 1 }
+    }
+    pub fn weight_name(&self) -> String {
+        format!("{}.weight", self.name)
+    }
+    pub fn bias_name(&self) -> String {
+        format!("{}.bias", self.name)
+    }
+    pub fn weight_shape(&self) -> [i64; 5] {
+        let k = self.kernel();
+        [self.channels, self.channels / self.groups(), k, k, k]
+    }
+}
+
+/// A bidirectional single-layer LSTM, parameters named and laid out as PyTorch's (gates i, f, g,
+/// o): `NAME.weight_ih` [4H, input], `NAME.weight_hh` [4H, H], `NAME.bias_ih`, `NAME.bias_hh`
+/// [4H], then the same with `_reverse`. Uniform in +-1/sqrt(H).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BiLstm {
+    pub name: String,
+    pub input: i64,
+    pub hidden: i64,
+}
+
+impl BiLstm {
+    /// The eight parameter names and shapes in PyTorch's order (forward, then reverse).
+    pub fn params(&self) -> Vec<(String, Vec<i64>)> {
+        let (i, h) = (self.input, self.hidden);
+        let mut v = Vec::new();
+        for suffix in ["", "_reverse"] {
+            v.push((format!("{}.weight_ih{suffix}", self.name), vec![4 * h, i]));
+            v.push((format!("{}.weight_hh{suffix}", self.name), vec![4 * h, h]));
+            v.push((format!("{}.bias_ih{suffix}", self.name), vec![4 * h]));
+            v.push((format!("{}.bias_hh{suffix}", self.name), vec![4 * h]));
+        }
+        v
+    }
+}
+
+/// One layer, for interpreters that create or read parameters.
+#[derive(Clone, Copy, Debug)]
+pub enum Layer<'a> {
+    Conv2d(&'a Conv2d),
+    Conv3d(&'a Conv3d),
+    Lstm(&'a BiLstm),
+}
+
+/// The operations a forward pass needs. `V` is whatever the interpreter computes with: a tensor,
+/// the name of an ONNX value, a shape.
+pub trait Ops {
+    type V;
+    /// The network's input as a batch of frames [B, 3, H, W]: the frame model's input as it is,
+    /// a window [N, T, 3, H, W] with time folded into the batch (the interpreter remembers N, T).
+    fn frames(&mut self, input: &Self::V, temporal: bool) -> Self::V;
+    /// The inverse of `frames` for an output [N*T, C, H, W] (temporal) or [N, C, H, W].
+    fn unframes(&mut self, x: &Self::V, temporal: bool) -> Self::V;
+    /// Into the precision the convolutions run in (bfloat16 while training with `--bf16`).
+    fn compute(&mut self, x: &Self::V) -> Self::V;
+    /// Back to f32 (the temporal block, the output and the highlight map the losses see).
+    fn full(&mut self, x: &Self::V) -> Self::V;
+    fn conv2d(&mut self, c: &Conv2d, x: &Self::V) -> Self::V;
+    fn relu(&mut self, x: &Self::V) -> Self::V;
+    fn sigmoid(&mut self, x: &Self::V) -> Self::V;
+    fn add(&mut self, a: &Self::V, b: &Self::V) -> Self::V;
+    fn mul(&mut self, a: &Self::V, b: &Self::V) -> Self::V;
+    /// Concatenation along channels.
+    fn cat(&mut self, xs: &[&Self::V]) -> Self::V;
+    /// Nearest-neighbour 2x upsampling (PyTorch's `upsample_nearest2d`).
+    fn up2(&mut self, x: &Self::V) -> Self::V;
+    /// [N*T, C, h, w] -> [N, C, T, h, w], for 3-D convolutions over time.
+    fn time_as_depth(&mut self, x: &Self::V) -> Self::V;
+    /// [N, C, T, h, w] -> [N*T, C, h, w].
+    fn depth_as_time(&mut self, x: &Self::V) -> Self::V;
+    fn conv3d(&mut self, c: &Conv3d, x: &Self::V) -> Self::V;
+    /// [N*T, C, h, w] -> [T, N*h*w, C]: every location a sequence over the window.
+    fn cells_as_sequences(&mut self, x: &Self::V) -> Self::V;
+    /// [T, N*h*w, C] -> [N*T, C, h, w], the spatial size taken from `like`.
+    fn sequences_as_cells(&mut self, y: &Self::V, like: &Self::V) -> Self::V;
+    /// [T, B, input] -> [T, B, 2 * hidden], zero initial states.
+    fn bilstm(&mut self, l: &BiLstm, seq: &Self::V) -> Self::V;
+}
+
+/// The highlight feature extractor: x -> sigmoid highlight map [B, 1, H, W].
+#[derive(Clone, Debug, PartialEq)]
+pub struct HighlightExtractor {
+    pub hfe1: Conv2d,
+    /// Stride 2.
+    pub hfe2: Conv2d,
+    pub hfe3: Conv2d,
+    /// On [up(hfe3), hfe1].
+    pub hfe4: Conv2d,
+    /// To one channel; starts almost off (sigmoid(-3) = 0.05): highlights cover few pixels.
+    pub hfe5: Conv2d,
+}
+
+impl HighlightExtractor {
+    fn new(ch: i64) -> Self {
+        HighlightExtractor {
+            hfe1: Conv2d::new("hfe1", 3, ch, 1),
+            hfe2: Conv2d::new("hfe2", ch, 2 * ch, 2),
+            hfe3: Conv2d::new("hfe3", 2 * ch, 2 * ch, 1),
+            hfe4: Conv2d::new("hfe4", 3 * ch, ch, 1),
+            hfe5: Conv2d::new("hfe5", ch, 1, 1).starting(Start::Bias(-3.0)),
+        }
+    }
+    fn layers(&self) -> Vec<&Conv2d> {
+        vec![&self.hfe1, &self.hfe2, &self.hfe3, &self.hfe4, &self.hfe5]
+    }
+    pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V) -> O::V {
+        let c = o.conv2d(&self.hfe1, x);
+        let h1 = o.relu(&c);
+        let c = o.conv2d(&self.hfe2, &h1);
+        let h2 = o.relu(&c);
+        let c = o.conv2d(&self.hfe3, &h2);
+        let h3 = o.relu(&c);
+        let u = o.up2(&h3);
+        let skip = o.cat(&[&u, &h1]);
+        let c = o.conv2d(&self.hfe4, &skip);
+        let h4 = o.relu(&c);
+        let c = o.conv2d(&self.hfe5, &h4);
+        o.sigmoid(&c)
+    }
+}
+
+/// [x, h] down to the bottleneck at 1/4 resolution; returns the three levels (full, 1/2, 1/4).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Encoder {
+    pub enc1: Conv2d,
+    /// Stride 2.
+    pub enc2: Conv2d,
+    /// Stride 2: the bottleneck.
+    pub enc3: Conv2d,
+    /// The context block: residual 3x3 convolutions dilated 2, 4 and 8 at the bottleneck (each
+    /// `z + conv(relu(z))`, zero-initialised); empty without `ModelConfig::context`.
+    pub context: Vec<Conv2d>,
+}
+
+impl Encoder {
+    fn new(c: i64, context: bool) -> Self {
+        let context = if context {
+            ModelConfig::CONTEXT_DILATIONS
+                .iter()
+                .enumerate()
+                .map(|(i, &d)| Conv2d {
+                    dilation: d,
+                    ..Conv2d::new(&format!("ctx{}", i + 1), 4 * c, 4 * c, 1).starting(Start::Zero)
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Encoder {
+            enc1: Conv2d::new("enc1", 4, c, 1),
+            enc2: Conv2d::new("enc2", c, 2 * c, 2),
+            enc3: Conv2d::new("enc3", 2 * c, 4 * c, 2),
+            context,
+        }
+    }
+    pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V, hmap: &O::V) -> (O::V, O::V, O::V) {
+        let xh = o.cat(&[x, hmap]);
+        let c = o.conv2d(&self.enc1, &xh);
+        let e1 = o.relu(&c);
+        let c = o.conv2d(&self.enc2, &e1);
+        let e2 = o.relu(&c);
+        let c = o.conv2d(&self.enc3, &e2);
+        let mut e3 = o.relu(&c);
+        for conv in &self.context {
+            let r = o.relu(&e3);
+            let y = o.conv2d(conv, &r);
+            e3 = o.add(&e3, &y);
+        }
+        (e1, e2, e3)
+    }
+}
+
+/// The `conv3d` temporal block over [N, C, T, h, w]: depthwise 3x3x3, pointwise, ReLU, depthwise
+/// 3x3x3, pointwise (no ReLU after it: its gradient at zero would be zero); the last pointwise
+/// convolution starts at zero, so the residual block starts as identity.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TemporalConv {
+    pub dw1: Conv3d,
+    pub pw1: Conv3d,
+    pub dw2: Conv3d,
+    pub pw2: Conv3d,
+}
+
+impl TemporalConv {
+    fn new(c: i64) -> Self {
+        let conv = |name: &str, depthwise, start| Conv3d {
+            name: format!("tmix.{name}"),
+            channels: c,
+            depthwise,
+            start,
+        };
+        TemporalConv {
+            dw1: conv("dw1", true, Start::Default),
+            pw1: conv("pw1", false, Start::Default),
+            dw2: conv("dw2", true, Start::Default),
+            pw2: conv("pw2", false, Start::Zero),
+        }
+    }
+    pub fn forward<O: Ops>(&self, o: &mut O, v: &O::V) -> O::V {
+        let a = o.conv3d(&self.dw1, v);
+        let a = o.conv3d(&self.pw1, &a);
+        let a = o.relu(&a);
+        let a = o.conv3d(&self.dw2, &a);
+        o.conv3d(&self.pw2, &a)
+    }
+}
+
+/// What runs across the frames of a window at the bottleneck, as a residual `z = e3 + block(e3)`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Block {
+    /// Nothing: the `temporal-nolstm` ablation (a temporal network whose frames never meet).
+    Identity,
+    /// The thesis's per-location bidirectional LSTM: every bottleneck cell a sequence over T.
+    Lstm(BiLstm),
+    /// Two depthwise-separable 3x3x3 convolutions over (time, height, width).
+    Conv3d(TemporalConv),
+}
+
+impl Block {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Block::Identity => "none",
+            Block::Lstm(_) => "lstm",
+            Block::Conv3d(_) => "conv3d",
+        }
+    }
+}
+
+/// Whether the network sees one frame or a window, and what a window does at the bottleneck.
+// One per network, built once: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, PartialEq)]
+pub enum Time {
+    /// The frame model: input [N, 3, H, W].
+    Frame,
+    /// A temporal model: input [N, T, 3, H, W].
+    Window(Block),
+}
+
+impl Time {
+    pub fn is_window(&self) -> bool {
+        matches!(self, Time::Window(_))
+    }
+    pub fn block(&self) -> Option<&Block> {
+        match self {
+            Time::Frame => None,
+            Time::Window(b) => Some(b),
+        }
+    }
+    pub fn forward<O: Ops>(&self, o: &mut O, e3: O::V) -> O::V {
+        let block = match self {
+            Time::Frame | Time::Window(Block::Identity) => return e3,
+            Time::Window(b) => b,
+        };
+        // The block runs in f32 (also when the convolutions run in bfloat16).
+        let e3 = o.full(&e3);
+        let y = match block {
+            Block::Identity => unreachable!("returned above"),
+            Block::Lstm(l) => {
+                let seq = o.cells_as_sequences(&e3);
+                let y = o.bilstm(l, &seq);
+                o.sequences_as_cells(&y, &e3)
+            }
+            Block::Conv3d(tm) => {
+                let v = o.time_as_depth(&e3);
+                let y = tm.forward(o, &v);
+                o.depth_as_time(&y)
+            }
+        };
+        let z = o.add(&e3, &y);
+        o.compute(&z)
+    }
+}
+
+/// The bottleneck back up to full resolution with skips; returns the coarse image x + residual.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decoder {
+    /// On [up(z), e2]: 1/2 resolution.
+    pub dec2: Conv2d,
+    /// On [up(dec2), e1]: full resolution.
+    pub dec1: Conv2d,
+    /// To the coarse residual image.
+    pub dec0: Conv2d,
+}
+
+impl Decoder {
+    fn new(c: i64) -> Self {
+        Decoder {
+            dec2: Conv2d::new("dec2", 6 * c, 2 * c, 1),
+            dec1: Conv2d::new("dec1", 3 * c, c, 1),
+            dec0: Conv2d::new("dec0", c, 3, 1),
+        }
+    }
+    pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V, z: &O::V, e2: &O::V, e1: &O::V) -> O::V {
+        let u = o.up2(z);
+        let s = o.cat(&[&u, e2]);
+        let c = o.conv2d(&self.dec2, &s);
+        let d2 = o.relu(&c);
+        let u = o.up2(&d2);
+        let s = o.cat(&[&u, e1]);
+        let c = o.conv2d(&self.dec1, &s);
+        let d1 = o.relu(&c);
+        let r = o.conv2d(&self.dec0, &d1);
+        o.add(x, &r)
+    }
+}
+
+/// Two gated convolutions over [x, h, coarse], then the correction `delta` (starts small).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Gates {
+    pub gate1_feat: Conv2d,
+    pub gate1_gate: Conv2d,
+    pub gate2_feat: Conv2d,
+    pub gate2_gate: Conv2d,
+    pub out: Conv2d,
+}
+
+impl Gates {
+    fn new(c: i64) -> Self {
+        Gates {
+            gate1_feat: Conv2d::new("gate1_feat", 7, c, 1),
+            gate1_gate: Conv2d::new("gate1_gate", 7, c, 1),
+            gate2_feat: Conv2d::new("gate2_feat", c, c, 1),
+            gate2_gate: Conv2d::new("gate2_gate", c, c, 1),
+            out: Conv2d::new("out", c, 3, 1).starting(Start::ScaleWeight(0.1)),
+        }
+    }
+    pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V, hmap: &O::V, coarse: &O::V) -> O::V {
+        let g_in = o.cat(&[x, hmap, coarse]);
+        let g1 = gated(o, &self.gate1_feat, &self.gate1_gate, &g_in);
+        let g2 = gated(o, &self.gate2_feat, &self.gate2_gate, &g1);
+        o.conv2d(&self.out, &g2)
+    }
+}
+
+/// relu(feat(x)) * sigmoid(gate(x)).
+fn gated<O: Ops>(o: &mut O, feat: &Conv2d, gate: &Conv2d, x: &O::V) -> O::V {
+    let f = o.conv2d(feat, x);
+    let f = o.relu(&f);
+    let g = o.conv2d(gate, x);
+    let g = o.sigmoid(&g);
+    o.mul(&f, &g)
+}
+
+/// The whole network.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Network {
+    pub hfe: HighlightExtractor,
+    pub enc: Encoder,
+    pub time: Time,
+    pub dec: Decoder,
+    pub gates: Gates,
+}
+
+/// The network's two outputs.
+pub struct Out<V> {
+    /// [N, 3, H, W] or [N, T, 3, H, W].
+    pub diffuse: V,
+    /// [N, 1, H, W] or [N, T, 1, H, W], in [0, 1].
+    pub highlight: V,
+}
+
+impl Network {
+    pub fn new(config: &ModelConfig) -> Self {
+        let c = config.width;
+        let time = match config.arch {
+            Arch::Frame => Time::Frame,
+            Arch::TemporalNolstm => Time::Window(Block::Identity),
+            Arch::Temporal => Time::Window(match config.temporal_block {
+                TemporalBlock::Lstm => Block::Lstm(BiLstm {
+                    name: "lstm".into(),
+                    input: 4 * c,
+                    hidden: 2 * c,
+                }),
+                TemporalBlock::Conv3d => Block::Conv3d(TemporalConv::new(4 * c)),
+            }),
+        };
+        Network {
+            hfe: HighlightExtractor::new(config.hfe_width),
+            enc: Encoder::new(c, config.context),
+            time,
+            dec: Decoder::new(c),
+            gates: Gates::new(c),
+        }
+    }
+
+    /// Frame model: x [N, 3, H, W]; temporal models: x [N, T, 3, H, W] (H, W multiples of
+    /// `ModelConfig::STRIDE`).
+    pub fn forward<O: Ops>(&self, o: &mut O, input: &O::V) -> Out<O::V> {
+        let temporal = self.time.is_window();
+        let x = o.frames(input, temporal);
+        let xk = o.compute(&x);
+        let hmap = self.hfe.forward(o, &xk);
+        let (e1, e2, e3) = self.enc.forward(o, &xk, &hmap);
+        let z = self.time.forward(o, e3);
+        let coarse = self.dec.forward(o, &xk, &z, &e2, &e1);
+        let delta = self.gates.forward(o, &xk, &hmap, &coarse);
+        let delta = o.full(&delta);
+        let hmap = o.full(&hmap);
+        let hd = o.mul(&hmap, &delta);
+        let diffuse = o.add(&x, &hd);
+        Out {
+            diffuse: o.unframes(&diffuse, temporal),
+            highlight: o.unframes(&hmap, temporal),
+        }
+    }
+
+    /// Every layer, in the order their parameters are created (which fixes the random
+    /// initialisation for a seed).
+    pub fn layers(&self) -> Vec<Layer<'_>> {
+        let mut v: Vec<Layer> = self.hfe.layers().into_iter().map(Layer::Conv2d).collect();
+        v.extend([&self.enc.enc1, &self.enc.enc2, &self.enc.enc3].map(Layer::Conv2d));
+        v.extend(self.enc.context.iter().map(Layer::Conv2d));
+        match self.time.block() {
+            Some(Block::Lstm(l)) => v.push(Layer::Lstm(l)),
+            Some(Block::Conv3d(tm)) => v.extend([&tm.dw1, &tm.pw1, &tm.dw2, &tm.pw2].map(Layer::Conv3d)),
+            Some(Block::Identity) | None => {}
+        }
+        v.extend([&self.dec.dec2, &self.dec.dec1, &self.dec.dec0].map(Layer::Conv2d));
+        let g = &self.gates;
+        v.extend([&g.gate1_feat, &g.gate2_feat, &g.gate1_gate, &g.gate2_gate, &g.out].map(Layer::Conv2d));
+        v
+    }
+
+    /// The 2-D convolutions (the layers a channels-last layout applies to).
+    pub fn convs2d(&self) -> Vec<&Conv2d> {
+        self.layers()
+            .into_iter()
+            .filter_map(|l| match l {
+                Layer::Conv2d(c) => Some(c),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Name prefixes of the blocks that start as identity, so that a checkpoint without them
+    /// (a frame checkpoint for a temporal model, one without the context block) is a warm start.
+    pub fn identity_blocks(&self) -> Vec<String> {
+        let mut v: Vec<String> = self.enc.context.iter().map(|c| format!("{}.", c.name)).collect();
+        match self.time.block() {
+            Some(Block::Lstm(l)) => v.push(format!("{}.", l.name)),
+            Some(Block::Conv3d(_)) => v.push("tmix.".into()),
+            _ => {}
+        }
+        v
+    }
+
+    /// Parameters and multiply-adds per frame at H x W, counted by running the forward on shapes.
+    pub fn cost(&self, h: i64, w: i64) -> (i64, i64) {
+        let mut c = Counter::default();
+        let t = if self.time.is_window() { 2 } else { 1 };
+        let input = if self.time.is_window() {
+            vec![1, t, 3, h, w]
+        } else {
+            vec![1, 3, h, w]
+        };
+        let _ = self.forward(&mut c, &input);
+        (c.params, c.macs / t)
+    }
+}
+
+/// The third interpreter: shapes in, parameters and multiply-adds counted.
+#[derive(Debug, Default)]
+pub struct Counter {
+    pub params: i64,
+    pub macs: i64,
+    nt: (i64, i64),
+}
+
+type Shape = Vec<i64>;
+
+impl Ops for Counter {
+    type V = Shape;
+    fn frames(&mut self, x: &Shape, temporal: bool) -> Shape {
+        if temporal {
+            self.nt = (x[0], x[1]);
+            vec![x[0] * x[1], x[2], x[3], x[4]]
+        } else {
+            self.nt = (x[0], 1);
+            x.clone()
+        }
+    }
+    fn unframes(&mut self, x: &Shape, temporal: bool) -> Shape {
+        if temporal {
+            vec![self.nt.0, self.nt.1, x[1], x[2], x[3]]
+        } else {
+            x.clone()
+        }
+    }
+    fn compute(&mut self, x: &Shape) -> Shape {
+        x.clone()
+    }
+    fn full(&mut self, x: &Shape) -> Shape {
+        x.clone()
+    }
+    fn conv2d(&mut self, c: &Conv2d, x: &Shape) -> Shape {
+        assert_eq!(x[1], c.cin, "{}: input channels", c.name);
+        let k = Conv2d::KERNEL;
+        let out = |n: i64| (n + 2 * c.dilation - c.dilation * (k - 1) - 1) / c.stride + 1;
+        let (h, w) = (out(x[2]), out(x[3]));
+        self.params += c.cin * c.cout * k * k + c.cout;
+        self.macs += x[0] * c.cin * c.cout * k * k * h * w;
+        vec![x[0], c.cout, h, w]
+    }
+    fn relu(&mut self, x: &Shape) -> Shape {
+        x.clone()
+    }
+    fn sigmoid(&mut self, x: &Shape) -> Shape {
+        x.clone()
+    }
+    fn add(&mut self, a: &Shape, b: &Shape) -> Shape {
+        assert_eq!(a, b);
+        a.clone()
+    }
+    fn mul(&mut self, a: &Shape, b: &Shape) -> Shape {
+        // Broadcast over channels (the highlight map times the correction).
+        a.iter().zip(b).map(|(x, y)| *x.max(y)).collect()
+    }
+    fn cat(&mut self, xs: &[&Shape]) -> Shape {
+        let mut s = xs[0].clone();
+        s[1] = xs.iter().map(|x| x[1]).sum();
+        s
+    }
+    fn up2(&mut self, x: &Shape) -> Shape {
+        vec![x[0], x[1], 2 * x[2], 2 * x[3]]
+    }
+    fn time_as_depth(&mut self, x: &Shape) -> Shape {
+        vec![self.nt.0, x[1], self.nt.1, x[2], x[3]]
+    }
+    fn depth_as_time(&mut self, x: &Shape) -> Shape {
+        vec![x[0] * x[2], x[1], x[3], x[4]]
+    }
+    fn conv3d(&mut self, c: &Conv3d, x: &Shape) -> Shape {
+        let [cout, cin_g, k, _, _] = c.weight_shape();
+        self.params += cout * cin_g * k * k * k + cout;
+        self.macs += x.iter().product::<i64>() / x[1] * cout * cin_g * k * k * k;
+        x.clone()
+    }
+    fn cells_as_sequences(&mut self, x: &Shape) -> Shape {
+        let (n, t) = self.nt;
+        vec![t, n * x[2] * x[3], x[1]]
+    }
+    fn sequences_as_cells(&mut self, y: &Shape, like: &Shape) -> Shape {
+        vec![like[0], y[2], like[2], like[3]]
+    }
+    fn bilstm(&mut self, l: &BiLstm, seq: &Shape) -> Shape {
+        let (i, h) = (l.input, l.hidden);
+        self.params += 2 * (4 * h * (i + h) + 8 * h);
+        self.macs += 2 * 4 * h * (i + h) * seq[0] * seq[1];
+        vec![seq[0], seq[1], 2 * h]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn net(arch: Arch, block: TemporalBlock, context: bool) -> Network {
+        Network::new(&ModelConfig {
+            arch,
+            width: 48,
+            hfe_width: 24,
+            temporal_block: block,
+            context,
+        })
+    }
+
+    #[test]
+    fn counted_cost_matches_the_closed_forms() {
+        // The shipped models' metadata (models/*.onnx, counted by the old name-matching counter):
+        // frame 618583 parameters / 3623878656 MACs, temporal 841303 / 3850371072 per 128x128 frame.
+        let (p, m) = net(Arch::Frame, TemporalBlock::Lstm, false).cost(128, 128);
+        assert_eq!((p, m), (618_583, 3_623_878_656));
+        let (p, m) = net(Arch::Temporal, TemporalBlock::Lstm, false).cost(128, 128);
+        assert_eq!((p, m), (841_303, 3_850_371_072));
+        // The LSTM by hand: 2 directions x 4 gates x hidden x (input + hidden), per bottleneck cell.
+        let (c, h) = (192, 96);
+        let (pf, mf) = net(Arch::Frame, TemporalBlock::Lstm, false).cost(128, 128);
+        assert_eq!(p - pf, 2 * (4 * h * (c + h) + 8 * h));
+        assert_eq!(m - mf, 2 * 4 * h * (c + h) * 32 * 32);
+        // temporal-nolstm computes exactly the frame network.
+        assert_eq!(
+            net(Arch::TemporalNolstm, TemporalBlock::Lstm, false).cost(64, 96),
+            net(Arch::Frame, TemporalBlock::Lstm, false).cost(64, 96)
+        );
+        // The context block: three 192 -> 192 3x3 convolutions at 1/4 resolution.
+        let (pc, mc) = net(Arch::Frame, TemporalBlock::Lstm, true).cost(128, 128);
+        assert_eq!(pc - pf, 3 * (192 * 192 * 9 + 192));
+        assert_eq!(mc - mf, 3 * 192 * 192 * 9 * 32 * 32);
+        // conv3d: depthwise 27 taps and pointwise C x C, twice.
+        let (p3, m3) = net(Arch::Temporal, TemporalBlock::Conv3d, false).cost(128, 128);
+        assert_eq!(p3 - pf, 2 * (c * 27 + c + c * c + c));
+        assert_eq!(m3 - mf, 2 * (c * 27 + c * c) * 32 * 32);
+    }
+
+    #[test]
+    fn every_layer_has_a_unique_name_and_identity_blocks_are_its_own() {
+        let n = net(Arch::Temporal, TemporalBlock::Conv3d, true);
+        let names: Vec<String> = n
+            .layers()
+            .iter()
+            .map(|l| match l {
+                Layer::Conv2d(c) => c.name.clone(),
+                Layer::Conv3d(c) => c.name.clone(),
+                Layer::Lstm(l) => l.name.clone(),
+            })
+            .collect();
+        let unique: std::collections::HashSet<_> = names.iter().collect();
+        assert_eq!(unique.len(), names.len(), "{names:?}");
+        assert_eq!(n.identity_blocks(), ["ctx1.", "ctx2.", "ctx3.", "tmix."]);
+        assert!(net(Arch::Frame, TemporalBlock::Lstm, false).identity_blocks().is_empty());
+        assert_eq!(net(Arch::Temporal, TemporalBlock::Lstm, false).identity_blocks(), ["lstm."]);
+    }
+}

@@ -28,10 +28,11 @@ lint: bootstrap-full
 	$(CARGO) fmt --all --check
 	$(CARGO) clippy --workspace --all-targets -j $(JOBS) -- -D warnings
 
-## make bench: criterion benchmarks: metrics at 256 and 512; per-frame inference (identity, yang2010,
-## frame, temporal windows 4/8/16) at 128/256/512; video decode/encode; one training step per arch.
+## make bench: plain cargo bench (default members: every crate): metrics at 256 and 512; per-frame
+## inference (identity, yang2010, frame, temporal windows 4/8/16) at 128/256/512; video decode/encode;
+## one training step per arch; the root's end-to-end benches (benches/e2e.rs).
 bench: bootstrap-full
-	$(CARGO) bench -j $(JOBS) --workspace
+	$(CARGO) bench -j $(JOBS)
 
 ## make bench-peers: the same work by scikit-image, Python onnxruntime (session and an imageio-ffmpeg
 ## pipeline) and PyTorch, in one run, as ratios; the sgemm peak; writes docs/performance_tables.md.

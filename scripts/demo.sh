@@ -9,7 +9,7 @@ mkdir -p "$OUT"
 CLIP="$REPO/assets/demo/input.mp4"
 GT="$REPO/assets/demo/ground_truth.mp4"
 
-psnr() { "$BIN/spade-report" score --json --pred "$1" --target "$GT" | python3 -c 'import json,sys; s=json.load(sys.stdin)["sequence"]; print("%s dB" % (s["psnr"] if isinstance(s["psnr"], str) else "%.2f" % s["psnr"]))'; }
+psnr() { printf '%.2f dB' "$("$BIN/spade-report" score --pred "$1" --target "$GT" | sed -n 's/^sequence: .* PSNR \([^ ]*\) dB.*/\1/p')"; }
 
 echo "demo: spade-infer $CLIP --temporal"
 if "$BIN/spade-infer" "$CLIP" --temporal -o "$OUT/temporal.mp4" --force; then

@@ -29,9 +29,9 @@ done
   echo
   echo "### Paired differences"
   echo
-  python3 "$REPO/scripts/paired.py" "$RESULTS"
+  "$BIN/spade-report" paired --results "$RESULTS" --data "$HELDOUT"
   echo
-  echo "### What would separate the intervals (scripts/separation.py: a what-if on the metallic objects)"
-  for m in frame temporal; do echo; python3 "$REPO/scripts/separation.py" "$RESULTS" "$m" identity metallic; done
+  echo "### What would separate the intervals (spade-report separation: a what-if on the metallic objects)"
+  for m in frame temporal; do echo; "$BIN/spade-report" separation --results "$RESULTS" --data "$HELDOUT" --method "$m" --baseline identity --class metallic; done
 } > "$REPO/docs/results_heldout.md"
 echo "results: docs/results_heldout.md"

@@ -1,4 +1,4 @@
-//! The dataset on disk (see DESIGN.md, "Data on disk"): `manifest.json` at the root lists the
+//! The dataset on disk (the contract in docs/architecture.md): `manifest.json` at the root lists the
 //! sequences with their split; each `<seq>/meta.json` records how the sequence was made.
 //! Everything is validated on load: paths are relative and stay inside the dataset, splits are
 //! known and by object, frame counts match what is on disk.

@@ -1,4 +1,4 @@
-//! An ONNX highlight-removal model in ONNX Runtime, checked against the contract of DESIGN.md:
+//! An ONNX highlight-removal model in ONNX Runtime, checked against the model contract of docs/architecture.md:
 //! input `specular` [N,3,H,W] (frame) or [N,T,3,H,W] (temporal); outputs `diffuse` and
 //! `highlight` of the same layout with 3 and 1 channels. ONNX Runtime always loads and checks the
 //! file; `Backend::OpenVino` then runs it with OpenVINO instead.

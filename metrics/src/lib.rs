@@ -13,6 +13,7 @@
 //!   warping error of Lai et al. 2018 with exact flow and a forward-backward occlusion mask.
 //! - [`highlight_error`]: the thesis's highlight-region error (sum over mask pixels *and channels*).
 //! - [`score`]: a streaming scorer for whole sequences.
+pub mod analysis;
 pub mod plots;
 pub mod records;
 pub mod report;

@@ -1,5 +1,6 @@
 //! spade-report: score predictions against ground truth and report the thesis tables.
 
+use anyhow::Context;
 use clap::{Parser, Subcommand};
 use spade_core::FrameSource;
 use spade_core::flow::Flow;
@@ -67,6 +68,139 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Paired differences A - B over the sequences both methods scored (95% interval of the mean
+    /// difference, the tables' bootstrap; how many sequences A is better on), as markdown.
+    Paired {
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// Only the results of this dataset.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Pairs A:B added to the default ones (the shipped models, try and engine variants).
+        pairs: Vec<String>,
+    },
+    /// What one class would have to reach for METHOD's unpaired interval to clear BASELINE's
+    /// (a what-if on the results, not a result), for PSNR and SSIM, as markdown.
+    Separation {
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        #[arg(long)]
+        data: Option<PathBuf>,
+        #[arg(long, default_value = "frame")]
+        method: String,
+        #[arg(long, default_value = "identity")]
+        baseline: String,
+        #[arg(long, default_value = "metallic")]
+        class: String,
+    },
+    /// An ORACLE bound, not a method: METAL's records on metallic sequences, OTHER's on the rest,
+    /// chosen by the ground-truth label, written as OUT/DATASET_ID/LABEL.jsonl.
+    OracleRoute {
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        #[arg(long)]
+        metal: String,
+        #[arg(long)]
+        other: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        label: String,
+    },
+}
+
+fn dataset_id(data: Option<&PathBuf>) -> anyhow::Result<Option<String>> {
+    Ok(data.map(spade_core::dataset::Manifest::load).transpose()?.map(|m| m.dataset_id))
+}
+
+fn paired(results: PathBuf, data: Option<PathBuf>, pairs: Vec<String>) -> anyhow::Result<()> {
+    use spade_metrics::analysis::{default_pairs, paired_markdown};
+    let records = spade_metrics::report::load_results(&results, dataset_id(data.as_ref())?.as_deref())?;
+    let mut methods: Vec<String> = records.iter().map(|r| r.method.clone()).collect();
+    methods.sort();
+    methods.dedup();
+    let mut extra = Vec::new();
+    for p in &pairs {
+        let (a, b) = p
+            .split_once(':')
+            .filter(|(a, b)| methods.iter().any(|m| m == a) && methods.iter().any(|m| m == b))
+            .with_context(|| {
+                format!(
+                    "{p}: expected A:B, two methods with results in {} (have: {})",
+                    results.display(),
+                    methods.join(", ")
+                )
+            })?;
+        extra.push((a.to_string(), b.to_string()));
+    }
+    print!("{}", paired_markdown(&records, &default_pairs(&methods, &extra)));
+    Ok(())
+}
+
+fn separation(results: PathBuf, data: Option<PathBuf>, method: String, baseline: String, class: String) -> anyhow::Result<()> {
+    use spade_metrics::analysis::{separation, separation_markdown};
+    let class: spade_core::dataset::MaterialClass = class.parse().map_err(|e| anyhow::anyhow!("--class {class}: {e}"))?;
+    let records = spade_metrics::report::load_results(&results, dataset_id(data.as_ref())?.as_deref())?;
+    let rows = separation(&records, &method, &baseline, class)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| results.display().to_string())?;
+    let base: Vec<_> = records.iter().filter(|r| r.method == baseline).collect();
+    let both: Vec<_> = records
+        .iter()
+        .filter(|r| r.method == method && base.iter().any(|b| b.sequence == r.sequence && b.dataset_id == r.dataset_id))
+        .collect();
+    let n_class = both
+        .iter()
+        .filter(|r| base.iter().any(|b| b.sequence == r.sequence && b.material == class))
+        .count();
+    print!(
+        "{}",
+        separation_markdown(
+            &results.display().to_string(),
+            &method,
+            &baseline,
+            class,
+            both.len(),
+            n_class,
+            &rows
+        )
+    );
+    Ok(())
+}
+
+fn oracle_route(results: PathBuf, metal: String, other: String, out: PathBuf, label: String) -> anyhow::Result<()> {
+    use spade_metrics::records::{Record, read_records};
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&results)
+        .with_context(|| results.display().to_string())?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort();
+    anyhow::ensure!(!dirs.is_empty(), "{}: no dataset folders of results", results.display());
+    for d in dirs {
+        let file = |m: &str| d.join(format!("{m}.jsonl"));
+        for m in [&metal, &other] {
+            anyhow::ensure!(file(m).exists(), "{}: need {metal}.jsonl and {other}.jsonl", d.display());
+        }
+        let routed =
+            spade_metrics::analysis::oracle_route(&read_records(&file(&metal))?, &read_records(&file(&other))?, &label, &metal, &other);
+        let ds = d.file_name().context("a dataset folder")?;
+        let dst = out.join(ds).join(format!("{label}.jsonl"));
+        std::fs::create_dir_all(dst.parent().unwrap()).with_context(|| dst.display().to_string())?;
+        let mut text = String::new();
+        for r in &routed {
+            text.push_str(&serde_json::to_string(r)?);
+            text.push('\n');
+        }
+        // Written whole under a temporary name, then renamed: never a torn results file.
+        let tmp = dst.with_extension(format!("jsonl.part-{}", std::process::id()));
+        std::fs::write(&tmp, text)
+            .and_then(|_| std::fs::rename(&tmp, &dst))
+            .with_context(|| dst.display().to_string())?;
+        let n = routed.iter().filter(|r| matches!(r, Record::Sequence(_))).count();
+        println!("{}: {n} sequences", dst.display());
+    }
+    Ok(())
 }
 
 fn fmt_opt(v: Option<f64>) -> String {
@@ -272,6 +406,21 @@ fn main() -> ExitCode {
             gaussian_ssim,
             json,
         }) => score(pred, target, input, flow, gaussian_ssim, json),
+        Some(Cmd::Paired { results, data, pairs }) => paired(results, data, pairs),
+        Some(Cmd::Separation {
+            results,
+            data,
+            method,
+            baseline,
+            class,
+        }) => separation(results, data, method, baseline, class),
+        Some(Cmd::OracleRoute {
+            results,
+            metal,
+            other,
+            out,
+            label,
+        }) => oracle_route(results, metal, other, out, label),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

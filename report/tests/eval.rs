@@ -248,10 +248,10 @@ fn eval_runs_model_files_under_their_label_and_window() {
 }
 
 #[test]
-fn separation_script_draws_spade_reports_bootstrap() {
-    // scripts/separation.py re-implements bootstrap_mean (SplitMix64, file order) so that its
-    // intervals are the report's. Pinned on 40 spread-out synthetic sequences, where the interval
-    // ends depend on every draw (on 3 sequences any generator gives the same ends).
+fn separation_draws_the_tables_bootstrap() {
+    // `spade-report separation` prints the tables' intervals (bootstrap_mean) and a threshold that
+    // suffices and is the smallest at its resolution. Pinned on 40 spread-out synthetic
+    // sequences, where the interval ends depend on every draw.
     let d = tempfile::tempdir().unwrap();
     let ds = d.path().join("synthetic-40");
     std::fs::create_dir(&ds).unwrap();
@@ -270,14 +270,13 @@ fn separation_script_draws_spade_reports_bootstrap() {
         }
         std::fs::write(ds.join(format!("{method}.jsonl")), text).unwrap();
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let run = |args: &[&str]| {
-        std::process::Command::new("python3")
-            .arg(root.join("../scripts/separation.py"))
-            .arg(d.path())
-            .args(args)
-            .output()
-            .expect("python3, which runs the scripts/, must be installed")
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"));
+        c.arg("separation").arg("--results").arg(d.path());
+        for (flag, v) in ["--method", "--baseline", "--class"].iter().zip(args) {
+            c.arg(flag).arg(v);
+        }
+        c.output().unwrap()
     };
     let out = run(&["model", "identity", "metallic"]);
     let text = String::from_utf8(out.stdout).unwrap();
@@ -324,7 +323,7 @@ fn separation_script_draws_spade_reports_bootstrap() {
     );
     // Bad input names what is missing and fails.
     let out = run(&["frame", "identity"]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence records of method 'frame'"));
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence records of frame"));
     let out = run(&["model", "identity", "wood_organic"]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence of class 'wood_organic'"));
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence of class wood/organic"));
 }

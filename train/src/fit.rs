@@ -362,6 +362,8 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     let cfg_path = dir.join("config.json");
     // The perceptual term is on exactly when VGG16 weights are given (weight 0.1, recorded).
     cfg.loss.perceptual = if cfg.vgg_weights.is_some() { 0.1 } else { 0.0 };
+    // Loaded before anything is written: a bad file leaves no run behind.
+    let vgg = cfg.vgg_weights.as_deref().map(crate::vgg::Vgg16::load).transpose()?;
     let mut state = State::default();
     let mut vs = nn::VarStore::new(Device::Cpu);
     tch::manual_seed(cfg.seed as i64);
@@ -405,7 +407,6 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
     // After loading (checkpoints are NCHW) and before the optimiser sees the variables.
     model.set_channels_last(cfg.channels_last);
     model.bf16 = cfg.bf16;
-    let vgg = cfg.vgg_weights.as_deref().map(crate::vgg::Vgg16::load).transpose()?;
     let mut opt = nn::Adam {
         beta1: 0.9,
         beta2: 0.999,

@@ -1,6 +1,7 @@
 //! spade-train: trains the frame and temporal models with tch (libtorch) and exports them to ONNX.
 //!
 //! This crate is the only one in the workspace that links libtorch; `spade-infer` never does.
+pub mod card;
 pub mod data;
 pub mod export;
 pub mod fit;

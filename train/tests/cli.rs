@@ -86,3 +86,29 @@ fn fit_on_some_materials_records_them_and_bad_or_absent_classes_are_named() {
     assert_eq!(st.status.code(), Some(2), "{err}");
     assert!(err.contains("--materials gold: not a material class"), "{err}");
 }
+
+#[test]
+fn vgg_weights_reach_the_trainer_and_a_bad_file_is_named() {
+    // The perceptual term is implemented (spade_train::vgg); the CLI passes the file on: a file
+    // that is not VGG16 safetensors is refused by the loader, naming the file, and no run is left.
+    let d = tempfile::tempdir().unwrap();
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny");
+    let bad = d.path().join("vgg16.safetensors");
+    std::fs::write(&bad, b"not safetensors").unwrap();
+    for (file, want) in [(bad.clone(), "not a readable safetensors file"), (d.path().join("absent.safetensors"), "no such file")] {
+        let out = bin()
+            .args(["fit", "--arch", "frame", "--epochs", "1", "--steps", "1", "--crop", "32", "--batch", "4", "--width", "8", "-q", "--data"])
+            .arg(&fixture)
+            .arg("--out")
+            .arg(d.path().join("run"))
+            .arg("--vgg-weights")
+            .arg(&file)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(&*file.to_string_lossy()) && err.contains(want), "{err}");
+        assert!(!err.contains("not implemented"), "{err}");
+        assert!(!d.path().join("run/config.json").exists(), "a refused run left its config behind");
+    }
+}

@@ -570,3 +570,26 @@ fn a_context_block_warm_started_from_a_checkpoint_without_it_starts_as_the_check
         }
     }
 }
+
+#[test]
+fn the_card_names_the_architecture_its_cost_and_the_warm_start_chain() {
+    let d = tempfile::tempdir().unwrap();
+    let mut a = cfg(Arch::Frame);
+    a.epochs = 1;
+    a.steps_per_epoch = 1;
+    fit(&d.path().join("a"), a, false, true).unwrap();
+    let mut b = cfg(Arch::Temporal);
+    b.epochs = 1;
+    b.steps_per_epoch = 1;
+    b.init = Some(d.path().join("a/best.safetensors"));
+    fit(&d.path().join("b"), b.clone(), false, true).unwrap();
+    let card = spade_train::card::card(&d.path().join("b")).unwrap();
+    let vs = nn::VarStore::new(Device::Cpu);
+    let (p, m) = Remover::new(&vs.root(), &b.model).cost(128, 128);
+    assert!(card.starts_with("# temporal model card\n"), "{card}");
+    assert!(card.contains(&format!("{p} parameters; {:.3} GMAC", m as f64 / 1e9)), "{card}");
+    assert!(card.contains("- warm-start chain: `") && card.contains("a/best.safetensors` (frame,"), "{card}");
+    assert!(card.contains("## Epochs (epochs.csv)"), "{card}");
+    let e = spade_train::card::card(&d.path().join("nope")).unwrap_err().to_string();
+    assert!(e.contains("nope") && e.contains("config.json"), "{e}");
+}

@@ -3,6 +3,12 @@
 //! Writers write to a hidden temporary sibling (`.NAME.part-PID.EXT`, same folder so the rename is
 //! atomic) and rename it at `commit`. Dropping an uncommitted `AtomicPath` removes the temporary,
 //! so a failed run leaves nothing under the final name.
+//!
+//! Two ways to commit: [`AtomicPath::commit_new`] never replaces anything (what appeared under the
+//! final name meanwhile is kept; this run's output is kept too, under a visible sibling name the
+//! error gives), and [`AtomicPath::commit`] replaces a file, or a folder only if it carries the
+//! [`OUTPUT_MARKER`] that spade's folder writers put in every folder they write: a folder
+//! nobody here wrote (holding the input, say) is never removed.
 
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
@@ -51,14 +57,98 @@ impl AtomicPath {
         &self.final_path
     }
 
-    /// Move the finished temporary to the final name (replacing a folder too).
+    /// Move the finished temporary to the final name, replacing a file there, or a folder that
+    /// spade wrote (one with the [`OUTPUT_MARKER`]); any other folder is refused and kept.
     pub fn commit(mut self) -> Result<PathBuf> {
-        if self.temp_path.is_dir() && self.final_path.is_dir() {
-            std::fs::remove_dir_all(&self.final_path).map_err(|e| Error::io(&self.final_path, e))?;
+        if self.final_path.is_dir() {
+            replaceable_folder(&self.final_path)?;
+            if self.temp_path.is_dir() {
+                std::fs::remove_dir_all(&self.final_path).map_err(|e| Error::io(&self.final_path, e))?;
+            }
         }
         std::fs::rename(&self.temp_path, &self.final_path).map_err(|e| Error::io(&self.final_path, e))?;
         self.committed = true;
         Ok(self.final_path.clone())
+    }
+
+    /// Move the finished temporary to the final name only if nothing is there: an atomic
+    /// no-replace rename, so an output that appeared meanwhile (another run's) is kept. Then this
+    /// run's output is kept as well, renamed to a visible `NAME.spade-PID.EXT` beside it, and the
+    /// error names both.
+    pub fn commit_new(mut self) -> Result<PathBuf> {
+        match rename_noreplace(&self.temp_path, &self.final_path) {
+            Ok(()) => {
+                self.committed = true;
+                Ok(self.final_path.clone())
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                let kept = self.visible_sibling();
+                let kept_ok = rename_noreplace(&self.temp_path, &kept).is_ok();
+                self.committed = kept_ok;
+                Err(Error::format(
+                    &self.final_path,
+                    if kept_ok {
+                        format!(
+                            "appeared while this run was writing (another run?); it is kept, and this run's output is at {}",
+                            kept.display()
+                        )
+                    } else {
+                        "appeared while this run was writing (another run?); it is kept".to_string()
+                    },
+                ))
+            }
+            Err(e) => Err(Error::io(&self.final_path, e)),
+        }
+    }
+
+    fn visible_sibling(&self) -> PathBuf {
+        let name = self.final_path.file_name().unwrap_or_default().to_string_lossy().into_owned();
+        let (stem, ext) = match name.rfind('.') {
+            Some(i) if i > 0 => (&name[..i], &name[i..]),
+            _ => (name.as_str(), ""),
+        };
+        self.final_path.with_file_name(format!("{stem}.spade-{}{ext}", std::process::id()))
+    }
+}
+
+/// The file spade's folder writers put in every output folder: a folder with it may be replaced
+/// by `--force`; a folder without it never is.
+pub const OUTPUT_MARKER: &str = ".spade-output";
+
+/// Ok if `dir` is a folder spade wrote (it holds the [`OUTPUT_MARKER`]); an error naming it
+/// otherwise.
+pub fn replaceable_folder(dir: &Path) -> Result<()> {
+    if dir.join(OUTPUT_MARKER).is_file() {
+        Ok(())
+    } else {
+        Err(Error::format(
+            dir,
+            format!(
+                "is a folder spade did not write (no {OUTPUT_MARKER} in it): not replaced, even with --force; remove it yourself or choose another output"
+            ),
+        ))
+    }
+}
+
+/// rename(2) that fails with `AlreadyExists` instead of replacing: renameat2(RENAME_NOREPLACE)
+/// on Linux; elsewhere a check before the rename (not atomic).
+fn rename_noreplace(from: &Path, to: &Path) -> std::io::Result<()> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::ffi::CString;
+        use std::os::unix::ffi::OsStrExt;
+        let c = |p: &Path| CString::new(p.as_os_str().as_bytes()).map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput));
+        let (a, b) = (c(from)?, c(to)?);
+        // SAFETY: both are valid NUL-terminated paths; AT_FDCWD resolves them like rename(2).
+        let r = unsafe { libc::renameat2(libc::AT_FDCWD, a.as_ptr(), libc::AT_FDCWD, b.as_ptr(), libc::RENAME_NOREPLACE) };
+        if r == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        if to.symlink_metadata().is_ok() {
+            return Err(std::io::Error::from(std::io::ErrorKind::AlreadyExists));
+        }
+        std::fs::rename(from, to)
     }
 }
 
@@ -80,4 +170,62 @@ pub fn write_atomic(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
     std::fs::write(a.temp(), bytes).map_err(|e| Error::io(a.temp(), e))?;
     a.commit()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commit_new_keeps_what_appeared_and_this_runs_output_too() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("out.txt");
+        let a = AtomicPath::new(&out).unwrap();
+        std::fs::write(a.temp(), b"ours").unwrap();
+        std::fs::write(&out, b"theirs").unwrap(); // another run finished first
+        let e = a.commit_new().unwrap_err().to_string();
+        assert_eq!(std::fs::read(&out).unwrap(), b"theirs");
+        let kept = d.path().join(format!("out.spade-{}.txt", std::process::id()));
+        assert_eq!(std::fs::read(&kept).unwrap(), b"ours", "{e}");
+        assert!(
+            e.contains("appeared while this run was writing") && e.contains(&*kept.to_string_lossy()),
+            "{e}"
+        );
+        // Nothing there: it lands.
+        let b = AtomicPath::new(d.path().join("new.txt")).unwrap();
+        std::fs::write(b.temp(), b"x").unwrap();
+        assert_eq!(b.commit_new().unwrap(), d.path().join("new.txt"));
+        // A folder that appeared, even empty, is not replaced (rename(2) would replace an empty one).
+        let f = d.path().join("frames");
+        let c = AtomicPath::new(&f).unwrap();
+        std::fs::create_dir(c.temp()).unwrap();
+        std::fs::create_dir(&f).unwrap();
+        assert!(c.commit_new().is_err());
+        assert!(f.is_dir() && std::fs::read_dir(&f).unwrap().next().is_none());
+    }
+
+    #[test]
+    fn commit_replaces_files_and_only_folders_spade_wrote() {
+        let d = tempfile::tempdir().unwrap();
+        let user = d.path().join("holiday");
+        std::fs::create_dir(&user).unwrap();
+        std::fs::write(user.join("clip.mp4"), b"the input").unwrap();
+        let a = AtomicPath::new(&user).unwrap();
+        std::fs::create_dir(a.temp()).unwrap();
+        let e = a.commit().unwrap_err().to_string();
+        assert!(e.contains("holiday") && e.contains(OUTPUT_MARKER), "{e}");
+        assert_eq!(std::fs::read(user.join("clip.mp4")).unwrap(), b"the input");
+        // With the marker it is replaced.
+        std::fs::write(user.join(OUTPUT_MARKER), b"").unwrap();
+        let b = AtomicPath::new(&user).unwrap();
+        std::fs::create_dir(b.temp()).unwrap();
+        std::fs::write(b.temp().join("0001.png"), b"new").unwrap();
+        b.commit().unwrap();
+        assert!(user.join("0001.png").is_file() && !user.join("clip.mp4").exists());
+        // A file is replaced.
+        let f = d.path().join("out.txt");
+        std::fs::write(&f, b"old").unwrap();
+        write_atomic(&f, b"new").unwrap();
+        assert_eq!(std::fs::read(&f).unwrap(), b"new");
+    }
 }

@@ -165,6 +165,13 @@ impl FolderWriter {
     pub fn create(dir: impl AsRef<Path>, format: FolderFormat) -> Result<Self> {
         let out = AtomicPath::new(dir.as_ref())?;
         std::fs::create_dir_all(out.temp()).map_err(|e| Error::io(out.temp(), e))?;
+        // Marks the folder as spade's own output: `--force` may replace it later, nothing else.
+        let marker = out.temp().join(crate::atomic::OUTPUT_MARKER);
+        std::fs::write(
+            &marker,
+            b"written by spade; a folder with this file may be replaced by spade-infer --force\n",
+        )
+        .map_err(|e| Error::io(&marker, e))?;
         Ok(FolderWriter { out, format, count: 0 })
     }
 
@@ -180,8 +187,14 @@ impl FolderWriter {
         self.count
     }
 
+    /// Rename into place, replacing a folder spade wrote (`--force`).
     pub fn finish(self) -> Result<PathBuf> {
         self.out.commit()
+    }
+
+    /// Rename into place only if nothing is there (see `AtomicPath::commit_new`).
+    pub fn finish_new(self) -> Result<PathBuf> {
+        self.out.commit_new()
     }
 }
 

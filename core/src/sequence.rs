@@ -1,6 +1,7 @@
 //! One entry point for "frames from somewhere" and "frames to somewhere": a video file, a
 //! numbered image folder, or a single image, chosen from the path.
 
+use crate::atomic::AtomicPath;
 use crate::error::{Error, Result};
 use crate::folder::{FolderFormat, FolderWriter, ImageFolder};
 use crate::frame::Frame;
@@ -152,7 +153,11 @@ pub fn sink_kind(path: &Path) -> SinkKind {
 pub enum FrameSink {
     Video(VideoWriter),
     Folder(FolderWriter),
-    Image { path: PathBuf, written: bool },
+    /// One frame, written under a temporary name (the `AtomicPath`) once it is given.
+    Image {
+        path: PathBuf,
+        written: Option<AtomicPath>,
+    },
 }
 
 impl FrameSink {
@@ -169,7 +174,7 @@ impl FrameSink {
             SinkKind::Folder => FrameSink::Folder(FolderWriter::create(path, folder_format)?),
             SinkKind::Image => FrameSink::Image {
                 path: path.to_path_buf(),
-                written: false,
+                written: None,
             },
         })
     }
@@ -179,33 +184,59 @@ impl FrameSink {
             FrameSink::Video(v) => v.write(frame),
             FrameSink::Folder(f) => f.write(frame),
             FrameSink::Image { path, written } => {
-                if *written {
+                if written.is_some() {
                     return Err(Error::format(
                         &*path,
                         "an image output holds one frame; name a folder or a video for more",
                     ));
                 }
-                *written = true;
+                let a = AtomicPath::new(&*path)?;
                 match ImageKind::of(path) {
-                    Some(ImageKind::Exr) => image_io::write_exr(&*path, frame, ExrPrecision::Float),
-                    Some(ImageKind::Png) => image_io::write_png(&*path, frame, PngDepth::Eight),
-                    _ => Err(Error::format(&*path, "images are written as .png or .exr")),
+                    Some(ImageKind::Exr) => image_io::write_exr(a.temp(), frame, ExrPrecision::Float)?,
+                    Some(ImageKind::Png) => image_io::write_png(a.temp(), frame, PngDepth::Eight)?,
+                    _ => return Err(Error::format(&*path, "images are written as .png or .exr")),
                 }
+                *written = Some(a);
+                Ok(())
             }
         }
     }
 
+    /// Put the output in place, replacing what spade may replace (`--force`: a file, or a folder
+    /// spade wrote).
     pub fn finish(self) -> Result<PathBuf> {
+        self.finish_as(true)
+    }
+
+    /// Put the output in place only if nothing appeared under its name meanwhile.
+    pub fn finish_new(self) -> Result<PathBuf> {
+        self.finish_as(false)
+    }
+
+    pub fn finish_as(self, replace: bool) -> Result<PathBuf> {
         match self {
-            FrameSink::Video(v) => v.finish(),
-            FrameSink::Folder(f) => f.finish(),
-            FrameSink::Image { path, written } => {
-                if written {
-                    Ok(path)
+            FrameSink::Video(v) => {
+                if replace {
+                    v.finish()
                 } else {
-                    Err(Error::format(path, "no frame written"))
+                    v.finish_new()
                 }
             }
+            FrameSink::Folder(f) => {
+                if replace {
+                    f.finish()
+                } else {
+                    f.finish_new()
+                }
+            }
+            FrameSink::Image { written: Some(a), .. } => {
+                if replace {
+                    a.commit()
+                } else {
+                    a.commit_new()
+                }
+            }
+            FrameSink::Image { path, written: None } => Err(Error::format(path, "no frame written")),
         }
     }
 }
@@ -255,10 +286,15 @@ impl WriteBehind {
         Ok(())
     }
 
-    pub fn finish(mut self) -> Result<PathBuf> {
+    pub fn finish(self) -> Result<PathBuf> {
+        self.finish_as(true)
+    }
+
+    /// `finish` (replace: `--force`) or `finish_new` of the sink, after the queue drains.
+    pub fn finish_as(mut self, replace: bool) -> Result<PathBuf> {
         let (sink, r) = self.join();
         r?;
-        sink.finish()
+        sink.finish_as(replace)
     }
 }
 

@@ -485,7 +485,18 @@ impl VideoWriter {
         self.written
     }
 
-    pub fn finish(mut self) -> Result<PathBuf> {
+    /// Finish encoding and rename into place, replacing a file there (`--force`).
+    pub fn finish(self) -> Result<PathBuf> {
+        self.finish_with(AtomicPath::commit)
+    }
+
+    /// Finish encoding and rename into place only if nothing is there (see
+    /// `AtomicPath::commit_new`).
+    pub fn finish_new(self) -> Result<PathBuf> {
+        self.finish_with(AtomicPath::commit_new)
+    }
+
+    fn finish_with(mut self, commit: fn(AtomicPath) -> Result<PathBuf>) -> Result<PathBuf> {
         drop(self.stdin.take());
         let status = self.child.take().and_then(|mut c| c.wait().ok());
         let err = self.stderr.lock().unwrap().clone();
@@ -495,7 +506,7 @@ impl VideoWriter {
         if !status.is_some_and(|s| s.success()) {
             return Err(Error::format(self.path(), format!("encoding failed: {}", last_line(&err))));
         }
-        self.out.take().unwrap().commit()
+        commit(self.out.take().unwrap())
     }
 }
 

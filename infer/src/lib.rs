@@ -1,6 +1,7 @@
 //! spade-infer: remove specular highlights from video with ONNX Runtime or OpenVINO (library half; the CLI
 //! in `main.rs` is a thin layer over it).
 pub mod baselines;
+pub mod cli;
 pub mod methods;
 pub mod model;
 pub mod onnx_method;

@@ -397,3 +397,168 @@ fn openvino_runs_the_embedded_frame_model_end_to_end_close_to_onnx_runtime() {
         }
     }
 }
+
+#[cfg(unix)]
+#[test]
+fn a_path_that_is_not_utf8_runs_with_json_and_keeps_its_name() {
+    // Issue 20, case 3: this panicked after writing the output (exit 101) with --json, and
+    // without it the default output name was mangled (U+FFFD).
+    use std::os::unix::ffi::OsStrExt;
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join(std::ffi::OsStr::from_bytes(b"caf\xe9.mp4"));
+    make_clip(&clip, 4);
+    for json in [true, false] {
+        let mut c = bin();
+        c.arg(&clip).args(["--method", "identity", "--force", "-q"]);
+        if json {
+            c.arg("--json");
+        }
+        let out = c.output().unwrap();
+        assert!(out.status.success(), "json {json}: {}", String::from_utf8_lossy(&out.stderr));
+        let produced = d.path().join(std::ffi::OsStr::from_bytes(b"caf\xe9_diffuse.mp4"));
+        assert_eq!(spade_core::video::probe(&produced).unwrap().frames, Some(4), "json {json}");
+        if json {
+            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            assert_eq!(v["frames"], 4);
+        }
+    }
+    let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 2, "nothing mangled or left behind: {names:?}");
+}
+
+fn make_frames(dir: &Path, n: usize) {
+    std::fs::create_dir_all(dir).unwrap();
+    for i in 1..=n {
+        let f = spade_core::Frame::filled(16, 12, [0.2, 0.5, 0.9]);
+        spade_core::image_io::write_png(dir.join(format!("{i:04}.png")), &f, spade_core::image_io::PngDepth::Eight).unwrap();
+    }
+}
+
+fn listing(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = walk(dir)
+        .into_iter()
+        .map(|p| p.strip_prefix(dir).unwrap().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        }
+        out.push(p);
+    }
+    out
+}
+
+#[test]
+fn force_never_reaches_the_input_nor_a_folder_spade_did_not_write() {
+    // Issue 20, case 1: `spade-infer DIR/frames -o DIR --force` replaced DIR, input and all.
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path().join("project");
+    make_frames(&dir.join("frames"), 3);
+    make_clip(&dir.join("clip.mp4"), 3);
+    std::fs::write(dir.join("notes.txt"), b"unrelated").unwrap();
+    let before = listing(&dir);
+    for input in [dir.join("frames"), dir.join("clip.mp4")] {
+        let out = bin()
+            .arg(&input)
+            .arg("-o")
+            .arg(&dir)
+            .args(["--method", "identity", "--force"])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("holds the input") && err.contains("project"), "{err}");
+        assert_eq!(listing(&dir), before, "the input's folder changed");
+    }
+    // A folder the user made (not holding the input) is not replaced by --force either.
+    let other = d.path().join("photos");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("keep.jpg"), b"mine").unwrap();
+    let out = bin()
+        .arg(dir.join("frames"))
+        .arg("-o")
+        .arg(&other)
+        .args(["--method", "identity", "--force"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("spade did not write"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(std::fs::read(other.join("keep.jpg")).unwrap(), b"mine");
+    // spade-infer's own output folder is replaced by --force.
+    let own = d.path().join("diffuse");
+    for _ in 0..2 {
+        let out = bin()
+            .arg(dir.join("frames"))
+            .arg("-o")
+            .arg(&own)
+            .args(["--method", "identity", "--force", "-q"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    assert_eq!(listing(&own), [".spade-output", "0001.png", "0002.png", "0003.png"]);
+    assert_eq!(spade_core::folder::ImageFolder::open(&own).unwrap().len(), 3);
+    assert_eq!(listing(&dir), before);
+}
+
+#[test]
+fn an_output_that_appears_during_the_run_is_kept_and_so_is_this_runs() {
+    // Issue 20, case 6: a second run to the same output (no --force) silently replaced the first's.
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("clip.mp4");
+    let out = Command::new("ffmpeg")
+        .args([
+            "-v",
+            "error",
+            "-y",
+            "-nostdin",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=320x240:rate=25",
+            "-frames:v",
+            "250",
+        ])
+        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p"])
+        .arg(&clip)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let dst = d.path().join("out.mp4");
+    let child = bin()
+        .arg(&clip)
+        .arg("-o")
+        .arg(&dst)
+        .args(["--method", "identity", "-q"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Once its temporary exists, the run is past its checks: another "run" finishes first.
+    let pid = child.id();
+    let part = d.path().join(format!(".out.part-{pid}.mp4"));
+    let t0 = std::time::Instant::now();
+    while !part.exists() {
+        assert!(t0.elapsed().as_secs() < 60, "no temporary appeared");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    std::fs::write(&dst, b"the other run's output").unwrap();
+    let res = child.wait_with_output().unwrap();
+    assert_eq!(res.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("appeared while this run was writing"), "{err}");
+    assert_eq!(std::fs::read(&dst).unwrap(), b"the other run's output");
+    let kept = d.path().join(format!("out.spade-{pid}.mp4"));
+    assert!(err.contains(&*kept.to_string_lossy()), "{err}");
+    assert_eq!(spade_core::video::probe(&kept).unwrap().frames, Some(250));
+}

@@ -66,7 +66,12 @@ pub fn card(run: &Path) -> anyhow::Result<String> {
             }
         }
         chain.reverse();
-        writeln!(c, "- warm-start chain: {}; total wall time {:.0} s on this machine", chain.join(" -> "), total)?;
+        writeln!(
+            c,
+            "- warm-start chain: {}; total wall time {:.0} s on this machine",
+            chain.join(" -> "),
+            total
+        )?;
     }
     if !cfg.train_only.is_empty() {
         writeln!(

@@ -95,9 +95,14 @@ fn vgg_weights_reach_the_trainer_and_a_bad_file_is_named() {
     let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny");
     let bad = d.path().join("vgg16.safetensors");
     std::fs::write(&bad, b"not safetensors").unwrap();
-    for (file, want) in [(bad.clone(), "not a readable safetensors file"), (d.path().join("absent.safetensors"), "no such file")] {
+    for (file, want) in [
+        (bad.clone(), "not a readable safetensors file"),
+        (d.path().join("absent.safetensors"), "no such file"),
+    ] {
         let out = bin()
-            .args(["fit", "--arch", "frame", "--epochs", "1", "--steps", "1", "--crop", "32", "--batch", "4", "--width", "8", "-q", "--data"])
+            .args([
+                "fit", "--arch", "frame", "--epochs", "1", "--steps", "1", "--crop", "32", "--batch", "4", "--width", "8", "-q", "--data",
+            ])
             .arg(&fixture)
             .arg("--out")
             .arg(d.path().join("run"))

@@ -588,7 +588,10 @@ fn the_card_names_the_architecture_its_cost_and_the_warm_start_chain() {
     let (p, m) = Remover::new(&vs.root(), &b.model).cost(128, 128);
     assert!(card.starts_with("# temporal model card\n"), "{card}");
     assert!(card.contains(&format!("{p} parameters; {:.3} GMAC", m as f64 / 1e9)), "{card}");
-    assert!(card.contains("- warm-start chain: `") && card.contains("a/best.safetensors` (frame,"), "{card}");
+    assert!(
+        card.contains("- warm-start chain: `") && card.contains("a/best.safetensors` (frame,"),
+        "{card}"
+    );
     assert!(card.contains("## Epochs (epochs.csv)"), "{card}");
     let e = spade_train::card::card(&d.path().join("nope")).unwrap_err().to_string();
     assert!(e.contains("nope") && e.contains("config.json"), "{e}");

@@ -1,0 +1,407 @@
+//! The `spade-infer` command as a library: [`Args`] (what the command line parses into), [`run`]
+//! (open the input, the method and the output sinks, run the pipeline, finish the outputs) and
+//! [`RunReport`] (the run summary the CLI prints as text or JSON). `main.rs` only parses, installs
+//! the Ctrl-C handler and prints.
+
+use crate::methods::{MethodKind, MethodOptions, open_method_with};
+use crate::model::Backend;
+use crate::pipeline::{self, Emitted, RunError, RunOptions};
+use spade_core::Frame;
+use spade_core::folder::FolderFormat;
+use spade_core::image_io::{ExrPrecision, PngDepth};
+use spade_core::sequence::{FrameSink, FrameSource, SinkKind, sink_kind};
+use spade_core::video::{Rational, VideoCodec, VideoWriterOptions};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use crate::onnx_method::MAX_PIXELS_PER_CALL;
+
+#[derive(clap::Parser, Debug, Clone)]
+#[command(name = "spade-infer", version, about = "Remove specular highlights from video")]
+pub struct Args {
+    /// A video ffmpeg can decode, a folder of numbered frames, or one image.
+    pub input: PathBuf,
+    /// Output: .mp4/.mkv/.mov, a folder (PNG or EXR frames) or an image. Default: INPUT_diffuse.EXT beside the input.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    /// Use the temporal model (same as --method temporal).
+    #[arg(long)]
+    pub temporal: bool,
+    /// frame | temporal | yang2010 | identity
+    #[arg(long, default_value = "frame")]
+    pub method: String,
+    /// An ONNX model instead of the embedded default.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Frames per temporal window.
+    #[arg(long, default_value_t = 16)]
+    pub window: usize,
+    /// Frames shared by consecutive windows (cross-faded); at most half the window.
+    #[arg(long, default_value_t = 4)]
+    pub overlap: usize,
+    /// Run models on overlapping SIZE x SIZE tiles (for large frames).
+    #[arg(long)]
+    pub tile: Option<usize>,
+    /// Also write the highlight maps (models only).
+    #[arg(long)]
+    pub mask_out: Option<PathBuf>,
+    /// Also write input | output side by side.
+    #[arg(long)]
+    pub side_by_side: Option<PathBuf>,
+    /// Pass frames (windows) whose brightest pixel is below THRESHOLD (0-1, channel mean) through untouched.
+    #[arg(long)]
+    pub skip_clean: Option<f32>,
+    /// Threads the model runs on.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Engine for the models: ort (ONNX Runtime) | openvino (faster on Intel CPUs).
+    #[arg(long, default_value = "ort")]
+    pub backend: String,
+    /// Arithmetic inside the model: f32 | bf16 (OpenVINO only; 3-5x faster on CPUs with AMX,
+    /// outputs within about 0.01 of f32: see docs/performance.md).
+    #[arg(long, default_value = "f32")]
+    pub precision: String,
+    /// Frames written into a folder output: png | exr.
+    #[arg(long, default_value = "png")]
+    pub format: String,
+    /// Replace an existing output.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress output.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// INPUT_diffuse.EXT beside the input (a folder: INPUT_diffuse beside it). Works on the raw
+/// file name, so a name that is not UTF-8 is kept as it is.
+pub fn default_output(input: &Path) -> PathBuf {
+    use std::ffi::OsString;
+    let parent = input.parent().unwrap_or(Path::new("."));
+    let suffixed = |stem: &std::ffi::OsStr| {
+        let mut name = OsString::from(stem);
+        name.push("_diffuse");
+        name
+    };
+    if input.is_dir() {
+        return parent.join(suffixed(input.file_name().unwrap_or("output".as_ref())));
+    }
+    let mut name = suffixed(input.file_stem().unwrap_or("output".as_ref()));
+    if let Some(ext) = input.extension() {
+        name.push(".");
+        name.push(ext);
+    }
+    parent.join(name)
+}
+
+/// Refuse, before any work, an output that would reach the input: the input itself, or a
+/// folder that holds it; an existing output without `force`; and with `force`, a folder that spade
+/// did not write (`--force` replaces only spade's own outputs).
+pub fn check_output(input: &Path, out: &Path, force: bool) -> anyhow::Result<()> {
+    if let (Ok(a), Ok(b)) = (input.canonicalize(), out.canonicalize()) {
+        if a == b {
+            anyhow::bail!("{}: output would overwrite the input; choose another path", out.display());
+        }
+        if a.starts_with(&b) {
+            anyhow::bail!(
+                "{}: the output folder holds the input {}; writing it would replace the input (--force never does); choose another path",
+                out.display(),
+                input.display()
+            );
+        }
+    }
+    if out.symlink_metadata().is_ok() {
+        if !force {
+            anyhow::bail!("{}: output exists; pass --force to replace it", out.display());
+        }
+        if out.is_dir() {
+            spade_core::atomic::replaceable_folder(out)?;
+        }
+    }
+    Ok(())
+}
+
+/// Why a run did not finish.
+#[derive(Debug)]
+pub enum Failure {
+    Error(anyhow::Error),
+    Interrupted,
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure::Error(e.into())
+    }
+}
+
+/// Run the command; the caller prints the report. `interrupted` (set by a signal handler) stops
+/// the run at the next window with nothing left under the output names.
+pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
+    let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
+    let backend = Backend::parse(&cli.backend, &cli.precision).map_err(|e| anyhow::anyhow!(e))?;
+    if cli.overlap * 2 > cli.window {
+        return Err(anyhow::anyhow!("--overlap {} is more than half of --window {}", cli.overlap, cli.window).into());
+    }
+    let folder_format = match cli.format.as_str() {
+        "png" => FolderFormat::Png(PngDepth::Eight),
+        "exr" => FolderFormat::Exr(ExrPrecision::Half),
+        f => return Err(anyhow::anyhow!("--format {f}: expected png or exr").into()),
+    };
+    let output = cli.output.clone().unwrap_or_else(|| default_output(&cli.input));
+    check_output(&cli.input, &output, cli.force)?;
+    for extra in [&cli.mask_out, &cli.side_by_side].into_iter().flatten() {
+        check_output(&cli.input, extra, cli.force)?;
+    }
+    let t0 = Instant::now();
+    let source = FrameSource::open(&cli.input)?;
+    let info = source.info().clone();
+    let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
+    let per_call = |side_w: usize, side_h: usize| side_w * side_h * if kind == MethodKind::Temporal { cli.window } else { 1 };
+    if is_model {
+        let (tw, th) = match cli.tile {
+            Some(t) => (t.min(info.width), t.min(info.height)),
+            None => (info.width, info.height),
+        };
+        if per_call(tw, th) > MAX_PIXELS_PER_CALL {
+            let what = if cli.tile.is_some() { "tiles" } else { "frames" };
+            return Err(anyhow::anyhow!(
+                "{}: {what} of {tw}x{th}{} are too large for one pass of the model (more than {} pixels); {}",
+                cli.input.display(),
+                if kind == MethodKind::Temporal {
+                    format!(" x a window of {}", cli.window)
+                } else {
+                    String::new()
+                },
+                MAX_PIXELS_PER_CALL,
+                if cli.tile.is_some() {
+                    "use a smaller --tile or --window"
+                } else {
+                    "add --tile 512 (overlapping tiles)"
+                }
+            )
+            .into());
+        }
+    }
+    let mut method = open_method_with(
+        kind,
+        &MethodOptions {
+            model: cli.model.clone(),
+            threads: cli.threads,
+            tile: cli.tile,
+            label: None,
+            backend,
+        },
+    )?;
+    method.set_highlights(cli.mask_out.is_some());
+    if cli.mask_out.is_some() && !is_model {
+        return Err(anyhow::anyhow!("--mask-out: the {} method makes no highlight map (models do)", kind.name()).into());
+    }
+    let vopts = |audio: bool| VideoWriterOptions {
+        fps: info.fps.unwrap_or(Rational::new(30, 1)),
+        codec: VideoCodec::H264 { crf: 18 },
+        audio_from: (audio && info.has_audio).then(|| cli.input.clone()),
+    };
+    let sink = FrameSink::create(
+        &output,
+        info.width,
+        info.height,
+        &vopts(sink_kind(&output) == SinkKind::Video),
+        folder_format,
+    )?;
+    // Encode the previous frame while the model computes the next.
+    let mut sink = spade_core::sequence::WriteBehind::new(sink, 2);
+    let mut mask_sink = cli
+        .mask_out
+        .as_ref()
+        .map(|p| FrameSink::create(p, info.width, info.height, &vopts(false), folder_format))
+        .transpose()?;
+    let mut sbs_sink = cli
+        .side_by_side
+        .as_ref()
+        .map(|p| FrameSink::create(p, info.width * 2, info.height, &vopts(true), folder_format))
+        .transpose()?;
+    let show = !cli.quiet && !cli.json && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let bar = if show {
+        let b = info
+            .frames
+            .map(indicatif::ProgressBar::new)
+            .unwrap_or_else(indicatif::ProgressBar::no_length);
+        b.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} frames, {per_sec}, ETA {eta}").unwrap());
+        Some(b)
+    } else {
+        None
+    };
+    let opts = RunOptions {
+        window: cli.window,
+        overlap: cli.overlap,
+        skip_clean: cli.skip_clean,
+    };
+    // Decode two frames ahead while the model runs.
+    let mut source = spade_core::sequence::Prefetch::new(source, 2);
+    let result = pipeline::run(&mut source, method.as_mut(), &opts, interrupted, &mut |e: Emitted| {
+        let io = |r: spade_core::Result<()>| r.map_err(|e| RunError::Io(e.to_string()));
+        io(sink.write(e.output.clone()))?;
+        if let (Some(m), Some(h)) = (mask_sink.as_mut(), e.highlight) {
+            io(m.write(h))?;
+        }
+        if let Some(s) = sbs_sink.as_mut() {
+            let (w, h) = e.input.dims();
+            let mut f = Frame::new(2 * w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    f.set_pixel(x, y, e.input.pixel(x, y));
+                    f.set_pixel(w + x, y, e.output.pixel(x, y));
+                }
+            }
+            io(s.write(&f))?;
+        }
+        if let Some(b) = &bar {
+            b.set_position(e.index + 1);
+        }
+        Ok(())
+    });
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let summary = match result {
+        Ok(s) => s,
+        Err(RunError::Interrupted) => return Err(Failure::Interrupted),
+        Err(RunError::Io(msg)) => return Err(anyhow::anyhow!("{}: {msg}", cli.input.display()).into()),
+        Err(e) => return Err(anyhow::anyhow!("{}: {e}", cli.input.display()).into()),
+    };
+    if summary.frames == 0 {
+        return Err(anyhow::anyhow!("{}: zero frames", cli.input.display()).into());
+    }
+    // Without --force, nothing that appeared under an output name meanwhile is replaced.
+    let out = sink.finish_as(cli.force)?;
+    if let Some(m) = mask_sink {
+        m.finish_as(cli.force)?;
+    }
+    if let Some(s) = sbs_sink {
+        s.finish_as(cli.force)?;
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let n = summary.frames as f64;
+    Ok(RunReport {
+        input: cli.input.clone(),
+        output: out,
+        method: method.id(),
+        backend: backend.name(),
+        frames: summary.frames,
+        ms_per_frame: secs * 1e3 / n,
+        model_ms_per_frame: summary.method_ms / n,
+        windows: summary.windows,
+        skipped: summary.skipped,
+        seconds: secs,
+        max_frames_held: summary.max_frames_held,
+    })
+}
+
+/// What a finished run reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunReport {
+    pub input: PathBuf,
+    pub output: PathBuf,
+    /// The method's id (model hash for models).
+    pub method: String,
+    pub backend: String,
+    pub frames: u64,
+    /// Wall time per frame, decode to encode.
+    pub ms_per_frame: f64,
+    /// Time inside the method per frame.
+    pub model_ms_per_frame: f64,
+    pub windows: u64,
+    pub skipped: u64,
+    pub seconds: f64,
+    pub max_frames_held: usize,
+}
+
+impl RunReport {
+    /// The `--json` line. Paths that are not UTF-8 are written lossily (JSON strings are UTF-8);
+    /// the files themselves keep their names.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "input": self.input.to_string_lossy(), "output": self.output.to_string_lossy(),
+            "method": self.method, "backend": self.backend,
+            "frames": self.frames,
+            "ms_per_frame": self.ms_per_frame, "model_ms_per_frame": self.model_ms_per_frame,
+            "windows": self.windows, "skipped": self.skipped, "seconds": self.seconds,
+            "max_frames_held": self.max_frames_held
+        })
+    }
+
+    /// The one-line summary printed without `--json`.
+    pub fn to_text(&self) -> String {
+        format!(
+            "spade-infer: {} frames, {:.1} ms/frame ({:.1} in the method), {} windows, {} skipped; {} -> {}",
+            self.frames,
+            self.ms_per_frame,
+            self.model_ms_per_frame,
+            self.windows,
+            self.skipped,
+            self.method,
+            self.output.display()
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_output_keeps_the_raw_name() {
+        assert_eq!(default_output(Path::new("/v/clip.mp4")), Path::new("/v/clip_diffuse.mp4"));
+        assert_eq!(default_output(Path::new("photo")), Path::new("photo_diffuse"));
+        let d = tempfile::tempdir().unwrap();
+        assert_eq!(
+            default_output(d.path()),
+            d.path()
+                .parent()
+                .unwrap()
+                .join(format!("{}_diffuse", d.path().file_name().unwrap().to_str().unwrap()))
+        );
+        #[cfg(unix)]
+        {
+            use std::os::unix::ffi::OsStrExt;
+            let raw = std::ffi::OsStr::from_bytes(b"/v/caf\xe9.mp4");
+            let out = default_output(Path::new(raw));
+            assert_eq!(out.as_os_str().as_bytes(), b"/v/caf\xe9_diffuse.mp4");
+        }
+    }
+
+    #[test]
+    fn the_report_json_takes_any_path() {
+        #[cfg(unix)]
+        let input = {
+            use std::os::unix::ffi::OsStrExt;
+            PathBuf::from(std::ffi::OsStr::from_bytes(b"/v/caf\xe9.mp4"))
+        };
+        #[cfg(not(unix))]
+        let input = PathBuf::from("/v/clip.mp4");
+        let r = RunReport {
+            input,
+            output: PathBuf::from("/v/out.mp4"),
+            method: "frame@abc".into(),
+            backend: "ort".into(),
+            frames: 4,
+            ms_per_frame: 2.5,
+            model_ms_per_frame: 2.0,
+            windows: 0,
+            skipped: 1,
+            seconds: 0.01,
+            max_frames_held: 3,
+        };
+        let j = r.to_json();
+        assert_eq!(j["frames"], 4);
+        assert_eq!(j["output"], "/v/out.mp4");
+        assert!(j["input"].as_str().unwrap().starts_with("/v/caf"));
+        assert!(
+            r.to_text()
+                .contains("4 frames, 2.5 ms/frame (2.0 in the method), 0 windows, 1 skipped; frame@abc -> /v/out.mp4")
+        );
+    }
+}

@@ -166,8 +166,12 @@ impl Drop for AtomicPath {
 
 /// Write bytes atomically.
 pub fn write_atomic(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
     let a = AtomicPath::new(path)?;
-    std::fs::write(a.temp(), bytes).map_err(|e| Error::io(a.temp(), e))?;
+    // Synced before the rename: after a crash the name holds the old bytes or the new, whole.
+    std::fs::File::create(a.temp())
+        .and_then(|mut f| f.write_all(bytes).and_then(|_| f.sync_all()))
+        .map_err(|e| Error::io(a.temp(), e))?;
     a.commit()?;
     Ok(())
 }

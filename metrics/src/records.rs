@@ -76,21 +76,102 @@ pub fn results_file(results: &Path, dataset_id: &str, method: &str) -> PathBuf {
     results.join(dataset_id).join(format!("{method}.jsonl"))
 }
 
-/// Read every record of a results file; a torn last line (interrupted write) is ignored,
-/// anything else malformed is an error naming the line.
-pub fn read_records(path: &Path) -> anyhow::Result<Vec<Record>> {
+/// A results file as read: its complete blocks (each sequence's frame records, then its sequence
+/// record), and what follows the last complete block, if anything (an interrupted write).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordsFile {
+    pub records: Vec<Record>,
+    /// Bytes of the file that hold the complete blocks.
+    pub complete_bytes: usize,
+    /// What comes after them: a torn line, or frame records whose sequence record never came.
+    pub incomplete: Option<Incomplete>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Incomplete {
+    /// 1-based line where the incomplete tail starts.
+    pub line: usize,
+    pub bytes: usize,
+    /// The sequence whose block it was, when a line of it parses.
+    pub sequence: Option<String>,
+}
+
+/// Read a results file, separating complete blocks from an incomplete tail (a run killed while
+/// appending). A malformed line anywhere but the tail is an error naming the line.
+pub fn read_records_file(path: &Path) -> anyhow::Result<RecordsFile> {
     let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let lines: Vec<&str> = text.lines().collect();
-    let mut out = Vec::new();
-    for (i, line) in lines.iter().enumerate() {
+    let mut records = Vec::new();
+    let mut pending: Vec<Record> = Vec::new();
+    let (mut offset, mut complete_bytes, mut tail_line) = (0usize, 0usize, None::<usize>);
+    let mut tail_seq = None;
+    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    for (i, raw) in lines.iter().enumerate() {
+        offset += raw.len();
+        let line = raw.trim_end_matches('\n');
         if line.trim().is_empty() {
+            if pending.is_empty() {
+                complete_bytes = offset;
+            }
             continue;
         }
+        let last = i + 1 == lines.len();
         match serde_json::from_str::<Record>(line) {
-            Ok(r) => out.push(r),
-            Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => {}
+            Ok(Record::Sequence(s)) if raw.ends_with('\n') || !last => {
+                if let Some(Record::Frame(f)) = pending.iter().find(|r| matches!(r, Record::Frame(f) if f.sequence != s.sequence)) {
+                    anyhow::bail!(
+                        "{}: line {}: sequence record of {} after frame records of {}",
+                        path.display(),
+                        i + 1,
+                        s.sequence,
+                        f.sequence
+                    );
+                }
+                records.append(&mut pending);
+                records.push(Record::Sequence(s));
+                complete_bytes = offset;
+                tail_line = None;
+                tail_seq = None;
+            }
+            Ok(Record::Frame(f)) if raw.ends_with('\n') || !last => {
+                if pending.is_empty() {
+                    tail_line = Some(i + 1);
+                    tail_seq = Some(f.sequence.clone());
+                }
+                pending.push(Record::Frame(f));
+            }
+            // The last line without its newline: cut while written.
+            Ok(_) | Err(_) if last && !raw.ends_with('\n') => {
+                tail_line.get_or_insert(i + 1);
+            }
+            Ok(_) => unreachable!("a complete line is matched above"),
             Err(e) => anyhow::bail!("{}: line {}: {e}", path.display(), i + 1),
         }
     }
-    Ok(out)
+    let incomplete = (complete_bytes < text.len()).then(|| Incomplete {
+        line: tail_line.unwrap_or(text[..complete_bytes].lines().count() + 1),
+        bytes: text.len() - complete_bytes,
+        sequence: tail_seq,
+    });
+    Ok(RecordsFile {
+        records,
+        complete_bytes,
+        incomplete,
+    })
+}
+
+/// Read every record of a results file. An incomplete tail (a run killed while writing) is
+/// refused, naming the file, the line and the sequence, and saying how to repair it: tables over a
+/// silently different set of sequences would carry the same title.
+pub fn read_records(path: &Path) -> anyhow::Result<Vec<Record>> {
+    let f = read_records_file(path)?;
+    if let Some(t) = &f.incomplete {
+        anyhow::bail!(
+            "{}: line {} onwards ({} bytes{}) is an incomplete block, left by an interrupted run; rerun the same `spade-report eval` (it removes the block and evaluates that sequence again) or delete those lines",
+            path.display(),
+            t.line,
+            t.bytes,
+            t.sequence.as_ref().map(|s| format!(", sequence {s}")).unwrap_or_default()
+        );
+    }
+    Ok(f.records)
 }

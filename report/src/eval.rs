@@ -8,10 +8,9 @@ use spade_core::folder::ImageFolder;
 use spade_infer::methods::Method;
 use spade_infer::pipeline::{self, RunError, RunOptions};
 use spade_metrics::SsimKind;
-use spade_metrics::records::{FrameRecord, Record, SequenceRecord, read_records, results_file};
+use spade_metrics::records::{FrameRecord, Record, SequenceRecord, read_records_file, results_file};
 use spade_metrics::score::SequenceScorer;
 use std::collections::HashSet;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
@@ -33,8 +32,24 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
     let file = results_file(results, &manifest.dataset_id, name);
     std::fs::create_dir_all(file.parent().unwrap()).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     let mut done = HashSet::new();
+    // The file's complete blocks; each finished sequence rewrites the file with its block added,
+    // under a temporary name renamed into place, so the file only ever holds complete blocks.
+    let mut content = String::new();
     if file.exists() {
-        for r in read_records(&file)? {
+        let f = read_records_file(&file)?;
+        let text = std::fs::read_to_string(&file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+        content = text[..f.complete_bytes].to_string();
+        if let Some(t) = &f.incomplete {
+            spade_core::atomic::write_atomic(&file, content.as_bytes())?;
+            eprintln!(
+                "eval {name}: {}: removed an incomplete block from line {} ({} bytes{}), left by an interrupted run; evaluating it again",
+                file.display(),
+                t.line,
+                t.bytes,
+                t.sequence.as_ref().map(|s| format!(", sequence {s}")).unwrap_or_default()
+            );
+        }
+        for r in f.records {
             if let Record::Sequence(s) = r {
                 anyhow::ensure!(
                     s.method_id == method.id(),
@@ -104,14 +119,8 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
         ));
         block.push_str(&serde_json::to_string(&rec)?);
         block.push('\n');
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&file)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-        f.write_all(block.as_bytes())
-            .and_then(|_| f.sync_data())
-            .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+        content.push_str(&block);
+        spade_core::atomic::write_atomic(&file, content.as_bytes())?;
         if !opts.quiet {
             eprintln!(
                 "eval {name}: {}/{} {} ({} frames, {:.1} ms/frame)",

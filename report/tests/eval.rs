@@ -103,9 +103,9 @@ fn eval_caches_resumes_and_reports() {
         eval_method(&data, &results, m.as_mut(), &opts).unwrap();
         assert_eq!(std::fs::read_to_string(&file).unwrap(), before);
     }
-    // Regenerate the committed fixture: SPADE_WRITE_FIXTURE=1 cargo test -p spade-metrics --test eval
+    // Regenerate the committed fixture: SPADE_WRITE_FIXTURE=1 cargo test -p spade-report --test eval
     if std::env::var_os("SPADE_WRITE_FIXTURE").is_some() {
-        let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results/synthetic-3");
+        let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../metrics/tests/fixtures/results/synthetic-3");
         std::fs::create_dir_all(&fx).unwrap();
         for m in ["identity", "yang2010"] {
             std::fs::copy(results.join(format!("synthetic-3/{m}.jsonl")), fx.join(format!("{m}.jsonl"))).unwrap();
@@ -326,4 +326,66 @@ fn separation_draws_the_tables_bootstrap() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence records of frame"));
     let out = run(&["model", "identity", "wood_organic"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no sequence of class wood/organic"));
+}
+
+#[test]
+fn a_results_file_cut_mid_write_is_refused_by_the_report_and_repaired_by_eval() {
+    // Issue 20, case 4: a cut last line was dropped without a word, and the tables averaged a
+    // different set of sequences under the same title.
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    let results = d.path().join("results");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let opts = EvalOptions {
+        split: Split::Test,
+        ssim: SsimKind::Uniform7,
+        quiet: true,
+        window: 8,
+        overlap: 2,
+    };
+    let mut m = open_method(MethodKind::Identity).unwrap();
+    let file = eval_method(&data, &results, m.as_mut(), &opts).unwrap();
+    let whole = std::fs::read_to_string(&file).unwrap();
+    let lines: Vec<&str> = whole.lines().collect();
+    // Cut at several points: inside the last sequence line, after the last frame line of a block
+    // (its sequence line never came), inside a frame line.
+    let last_block_start = whole.len() - lines.iter().rev().take(5).map(|l| l.len() + 1).sum::<usize>();
+    for cut in [
+        whole.len() - 10,
+        whole.len() - lines.last().unwrap().len() - 1,
+        last_block_start + 7,
+    ] {
+        std::fs::write(&file, &whole[..cut]).unwrap();
+        let e = load_results(&results, None).unwrap_err().to_string();
+        assert!(
+            e.contains("incomplete block") && e.contains("identity.jsonl") && e.contains("rerun"),
+            "cut {cut}: {e}"
+        );
+        // Rerunning eval removes the incomplete block, evaluates that sequence again and leaves
+        // the file as an uninterrupted run writes it (times aside).
+        eval_method(&data, &results, m.as_mut(), &opts).unwrap();
+        let repaired = read_records(&file).unwrap();
+        let want = read_records(&{
+            let p = d.path().join("whole.jsonl");
+            std::fs::write(&p, &whole).unwrap();
+            p
+        })
+        .unwrap();
+        assert_eq!(repaired.len(), want.len(), "cut {cut}");
+        let seqs = |r: &[Record]| -> Vec<(String, f64)> {
+            r.iter()
+                .filter_map(|x| match x {
+                    Record::Sequence(s) => Some((s.sequence.clone(), s.psnr)),
+                    _ => None,
+                })
+                .collect()
+        };
+        assert_eq!(seqs(&repaired), seqs(&want), "cut {cut}");
+        assert_eq!(load_results(&results, None).unwrap().len(), 3);
+    }
+    // A malformed line that is not the tail is an error naming the line.
+    std::fs::write(&file, format!("{{oops\n{whole}")).unwrap();
+    let e = load_results(&results, None).unwrap_err().to_string();
+    assert!(e.contains("line 1"), "{e}");
 }

@@ -173,21 +173,45 @@ pub struct Failure {
     pub reason: String,
 }
 
+/// What makes a manifest invalid (`Manifest::load` and `save` name the file around it).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ManifestError {
+    #[error("manifest version {0} is not supported (this build reads version {MANIFEST_VERSION})")]
+    Version(u32),
+    #[error("sequence id `{0}` appears twice")]
+    DuplicateId(String),
+    #[error("sequence `{id}`: {path}")]
+    Path { id: String, path: PathError },
+    #[error("sequence `{0}`: zero frames or zero size")]
+    Empty(String),
+    #[error("sequence `{id}`: {msg}")]
+    Motion { id: String, msg: String },
+    #[error("object `{object}` is in two splits ({a:?} and {b:?}); splits must be by object")]
+    TwoSplits { object: String, a: Split, b: Split },
+}
+
+/// Why a path in a manifest is refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PathError {
+    #[error("empty path")]
+    Empty,
+    #[error("path `{0}` leaves the dataset folder (`..`)")]
+    LeavesRoot(String),
+    #[error("path `{0}` is absolute; paths must be relative to the dataset")]
+    Absolute(String),
+}
+
 /// A relative path that stays inside its root: no absolute paths, no `..`, not empty.
-pub fn check_relative(path: &str) -> std::result::Result<PathBuf, String> {
+pub fn check_relative(path: &str) -> std::result::Result<PathBuf, PathError> {
     let p = Path::new(path);
     if path.is_empty() {
-        return Err("empty path".into());
+        return Err(PathError::Empty);
     }
     for c in p.components() {
         match c {
             Component::Normal(_) | Component::CurDir => {}
-            Component::ParentDir => {
-                return Err(format!("path `{path}` leaves the dataset folder (`..`)"));
-            }
-            Component::RootDir | Component::Prefix(_) => {
-                return Err(format!("path `{path}` is absolute; paths must be relative to the dataset"));
-            }
+            Component::ParentDir => return Err(PathError::LeavesRoot(path.into())),
+            Component::RootDir | Component::Prefix(_) => return Err(PathError::Absolute(path.into())),
         }
     }
     Ok(p.to_path_buf())
@@ -199,42 +223,43 @@ impl Manifest {
         let path = dataset.as_ref().join(MANIFEST_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
         let m: Manifest = serde_json::from_str(&text).map_err(|e| Error::format(&path, format!("invalid manifest: {e}")))?;
-        m.validate().map_err(|msg| Error::format(&path, msg))?;
+        m.validate().map_err(|e| Error::format(&path, e.to_string()))?;
         Ok(m)
     }
 
     pub fn save(&self, dataset: impl AsRef<Path>) -> Result<()> {
         let path = dataset.as_ref().join(MANIFEST_FILE);
-        self.validate().map_err(|msg| Error::format(&path, msg))?;
+        self.validate().map_err(|e| Error::format(&path, e.to_string()))?;
         let text = serde_json::to_string_pretty(self).expect("manifest serializes");
         write_atomic(&path, text.as_bytes())
     }
 
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    pub fn validate(&self) -> std::result::Result<(), ManifestError> {
         if self.version != MANIFEST_VERSION {
-            return Err(format!(
-                "manifest version {} is not supported (this build reads version {MANIFEST_VERSION})",
-                self.version
-            ));
+            return Err(ManifestError::Version(self.version));
         }
         let mut ids = HashSet::new();
         let mut object_split: HashMap<&str, Split> = HashMap::new();
         for s in &self.sequences {
             if !ids.insert(s.id.as_str()) {
-                return Err(format!("sequence id `{}` appears twice", s.id));
+                return Err(ManifestError::DuplicateId(s.id.clone()));
             }
-            check_relative(&s.path).map_err(|e| format!("sequence `{}`: {e}", s.id))?;
+            check_relative(&s.path).map_err(|path| ManifestError::Path { id: s.id.clone(), path })?;
             if s.frames == 0 || s.width == 0 || s.height == 0 {
-                return Err(format!("sequence `{}`: zero frames or zero size", s.id));
+                return Err(ManifestError::Empty(s.id.clone()));
             }
-            s.motion_bin().map_err(|e| format!("sequence `{}`: {e}", s.id))?;
+            s.motion_bin().map_err(|e| ManifestError::Motion {
+                id: s.id.clone(),
+                msg: e.to_string(),
+            })?;
             if let Some(prev) = object_split.insert(&s.object_id, s.split)
                 && prev != s.split
             {
-                return Err(format!(
-                    "object `{}` is in two splits ({prev:?} and {:?}); splits must be by object",
-                    s.object_id, s.split
-                ));
+                return Err(ManifestError::TwoSplits {
+                    object: s.object_id.clone(),
+                    a: prev,
+                    b: s.split,
+                });
             }
         }
         Ok(())
@@ -433,7 +458,7 @@ mod tests {
     #[test]
     fn an_object_in_two_splits_is_refused() {
         let m = manifest(vec![entry("a", "a", Split::Train, "obj"), entry("b", "b", Split::Test, "obj")]);
-        assert!(m.validate().unwrap_err().contains("two splits"));
+        assert!(m.validate().unwrap_err().to_string().contains("two splits"));
     }
 
     #[test]

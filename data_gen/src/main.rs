@@ -180,12 +180,7 @@ fn main() -> ExitCode {
             timeout,
             quiet,
         } => (|| {
-            let shard = shard
-                .as_deref()
-                .map(render::parse_shard)
-                .transpose()
-                .map_err(anyhow::Error::msg)?
-                .unwrap_or((0, 1));
+            let shard = shard.as_deref().map(render::parse_shard).transpose()?.unwrap_or((0, 1));
             let job = render::RenderJob {
                 out,
                 settings: settings.settings()?,
@@ -211,7 +206,7 @@ fn main() -> ExitCode {
         }
         Cmd::Plan { index, settings } => settings
             .settings()
-            .and_then(|s| plan::plan(&s, index).map_err(anyhow::Error::msg))
+            .and_then(|s| Ok(plan::plan(&s, index)?))
             .map(|p| println!("{}", serde_json::to_string_pretty(&p).unwrap())),
     };
     match r {

@@ -358,10 +358,17 @@ pub fn distance_for_fill(dims: [f64; 3], az: f64, polar: f64, half_fov_tan: f64,
     0.5 * (lo + hi)
 }
 
+/// Why a scene plan was rejected (recorded in the manifest's failures; rendering goes on).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("framing failed: fill ranges {min:.2}..{max:.2} at 80% first-view fill and no distance factor keeps it in [0.30, 1.00]")]
+    Framing { min: f64, max: f64 },
+}
+
 /// Framing: 80% fill from the first viewpoint; every frame must keep at least 30% fill and stay
 /// inside the frame, else retry with a smaller (or, if it overflows, larger) distance by the
 /// factors 0.8, 0.6, 0.4; else reject with the reason.
-pub fn frame_camera(dims: [f64; 3], frames: &[[f64; 2]], half_fov_tan: f64) -> Result<(f64, f64, f64, f64, f64), String> {
+pub fn frame_camera(dims: [f64; 3], frames: &[[f64; 2]], half_fov_tan: f64) -> Result<(f64, f64, f64, f64, f64), PlanError> {
     let d0 = distance_for_fill(dims, frames[0][0], frames[0][1], half_fov_tan, TARGET_FILL);
     let eval = |d: f64| {
         let fills: Vec<f64> = frames.iter().map(|f| fill(dims, f[0], f[1], d, half_fov_tan)).collect();
@@ -382,9 +389,7 @@ pub fn frame_camera(dims: [f64; 3], frames: &[[f64; 2]], half_fov_tan: f64) -> R
             return Ok((d, c, a, b, if mn < MIN_FILL { f } else { 1.0 / f }));
         }
     }
-    Err(format!(
-        "framing failed: fill ranges {mn:.2}..{mx:.2} at 80% first-view fill and no distance factor keeps it in [0.30, 1.00]"
-    ))
+    Err(PlanError::Framing { min: mn, max: mx })
 }
 
 /// Split by object from a seeded permutation of all indices: 80/10/10.
@@ -627,7 +632,7 @@ pub const LENS_MM: f64 = 50.0;
 pub const SENSOR_MM: f64 = 36.0;
 
 /// The complete plan of sequence `index`, or why it was rejected.
-pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, String> {
+pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     let mut rng = Rng::for_sequence(settings.seed, index as u64);
     let mut object = plan_object(&mut rng);
     let (object_id, split) = if settings.assets.is_empty() {
@@ -817,7 +822,7 @@ mod tests {
         let r = frame_camera([2.0, 0.02, 0.02], &frames, t);
         match r {
             Ok((_, _, mn, mx, f)) => assert!(mn >= MIN_FILL && mx <= 1.0 && f != 1.0),
-            Err(reason) => assert!(reason.contains("framing failed"), "{reason}"),
+            Err(reason) => assert!(reason.to_string().contains("framing failed"), "{reason}"),
         }
     }
 

@@ -14,6 +14,38 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// Why one sequence (or the job) could not be rendered; a sequence's reason is recorded in the
+/// manifest's failures.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("--shard {0}")]
+    Shard(String),
+    #[error("{}: cannot run Blender ({source}); run `scripts/bootstrap.sh full` or pass --blender PATH", path.display())]
+    NoBlender { path: PathBuf, source: std::io::Error },
+    #[error("Blender timed out after {0} s")]
+    Timeout(u64),
+    #[error("Blender failed ({status}): {tail}")]
+    Blender { status: String, tail: String },
+    #[error("Blender wrote no blender.json: {0}")]
+    NoInfo(std::io::Error),
+    #[error("blender.json: {0}")]
+    Info(#[from] serde_json::Error),
+    #[error("{}: no `{channel}` channel", file.display())]
+    Channel { file: PathBuf, channel: String },
+    #[error("frame {frame}: Blender produced a non-finite value {value} at x={x}, y={y}, channel {c}")]
+    NonFinite {
+        frame: usize,
+        value: f32,
+        x: usize,
+        y: usize,
+        c: usize,
+    },
+    #[error(transparent)]
+    Core(#[from] spade_core::Error),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
 pub const SCENE_SCRIPT: &str = include_str!("../blender/render_scene.py");
 
 #[derive(Clone, Debug)]
@@ -46,20 +78,24 @@ pub fn manifest_name(shard: (usize, usize)) -> String {
 
 /// Shard from `--shard`: `I/N`, or `N` alone with I from SLURM_ARRAY_TASK_ID or
 /// JOB_COMPLETION_INDEX (Slurm arrays and Kubernetes Indexed Jobs).
-pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+pub fn parse_shard(s: &str) -> Result<(usize, usize), RenderError> {
     let (i, n) = match s.split_once('/') {
         Some((i, n)) => (i.trim().to_string(), n.trim().to_string()),
         None => {
             let i = std::env::var("SLURM_ARRAY_TASK_ID")
                 .or_else(|_| std::env::var("JOB_COMPLETION_INDEX"))
-                .map_err(|_| format!("--shard {s}: give I/N, or set SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX"))?;
+                .map_err(|_| RenderError::Shard(format!("{s}: give I/N, or set SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX")))?;
             (i, s.trim().to_string())
         }
     };
-    let i: usize = i.parse().map_err(|_| format!("--shard: `{i}` is not a shard index"))?;
-    let n: usize = n.parse().map_err(|_| format!("--shard: `{n}` is not a shard count"))?;
+    let i: usize = i
+        .parse()
+        .map_err(|_| RenderError::Shard(format!("{s}: `{i}` is not a shard index")))?;
+    let n: usize = n
+        .parse()
+        .map_err(|_| RenderError::Shard(format!("{s}: `{n}` is not a shard count")))?;
     if n == 0 || i >= n {
-        return Err(format!("--shard {i}/{n}: the index must be below the count"));
+        return Err(RenderError::Shard(format!("{i}/{n}: the index must be below the count")));
     }
     Ok((i, n))
 }
@@ -76,19 +112,20 @@ fn dataset_id(s: &Settings) -> String {
     )
 }
 
-fn blender_version(blender: &Path) -> Result<String, String> {
-    let out = Command::new(blender).arg("--version").output().map_err(|e| {
-        format!(
-            "{}: cannot run Blender ({e}); run `scripts/bootstrap.sh full` or pass --blender PATH",
-            blender.display()
-        )
-    })?;
+fn blender_version(blender: &Path) -> Result<String, RenderError> {
+    let out = Command::new(blender)
+        .arg("--version")
+        .output()
+        .map_err(|source| RenderError::NoBlender {
+            path: blender.to_path_buf(),
+            source,
+        })?;
     let text = String::from_utf8_lossy(&out.stdout);
     Ok(text.lines().next().unwrap_or("").trim().to_string())
 }
 
 /// Run Blender on one plan, killing it after `timeout`.
-fn run_blender(job: &RenderJob, script: &Path, plan_path: &Path, raw: &Path) -> Result<serde_json::Value, String> {
+fn run_blender(job: &RenderJob, script: &Path, plan_path: &Path, raw: &Path) -> Result<serde_json::Value, RenderError> {
     let mut child = Command::new(&job.blender)
         .args(["--background", "--factory-startup", "--python-exit-code", "3", "--python"])
         .arg(script)
@@ -99,20 +136,23 @@ fn run_blender(job: &RenderJob, script: &Path, plan_path: &Path, raw: &Path) -> 
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .map_err(|e| format!("{}: cannot start Blender: {e}", job.blender.display()))?;
+        .map_err(|source| RenderError::NoBlender {
+            path: job.blender.clone(),
+            source,
+        })?;
     let stdout = child.stdout.take().unwrap();
     let stderr = child.stderr.take().unwrap();
     let out_t = std::thread::spawn(move || std::io::read_to_string(stdout).unwrap_or_default());
     let err_t = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
     let t0 = Instant::now();
     let status = loop {
-        if let Some(s) = child.try_wait().map_err(|e| e.to_string())? {
+        if let Some(s) = child.try_wait()? {
             break s;
         }
         if t0.elapsed() > job.timeout {
             let _ = child.kill();
             let _ = child.wait();
-            return Err(format!("Blender timed out after {} s", job.timeout.as_secs()));
+            return Err(RenderError::Timeout(job.timeout.as_secs()));
         }
         std::thread::sleep(Duration::from_millis(50));
     };
@@ -120,20 +160,26 @@ fn run_blender(job: &RenderJob, script: &Path, plan_path: &Path, raw: &Path) -> 
     if !status.success() {
         let tail: Vec<&str> = out.lines().chain(err.lines()).filter(|l| !l.starts_with("Fra:")).collect();
         let tail = tail[tail.len().saturating_sub(6)..].join(" | ");
-        return Err(format!("Blender failed ({status}): {tail}"));
+        return Err(RenderError::Blender {
+            status: status.to_string(),
+            tail,
+        });
     }
-    let info = std::fs::read_to_string(raw.join("blender.json")).map_err(|e| format!("Blender wrote no blender.json: {e}"))?;
-    serde_json::from_str(&info).map_err(|e| e.to_string())
+    let info = std::fs::read_to_string(raw.join("blender.json")).map_err(RenderError::NoInfo)?;
+    Ok(serde_json::from_str(&info)?)
 }
 
-fn channel<'a>(chs: &'a BTreeMap<String, Vec<f32>>, suffix: &str, file: &Path) -> Result<&'a [f32], String> {
+fn channel<'a>(chs: &'a BTreeMap<String, Vec<f32>>, suffix: &str, file: &Path) -> Result<&'a [f32], RenderError> {
     chs.iter()
         .find(|(k, _)| k.ends_with(suffix))
         .map(|(_, v)| v.as_slice())
-        .ok_or_else(|| format!("{}: no `{suffix}` channel", file.display()))
+        .ok_or_else(|| RenderError::Channel {
+            file: file.to_path_buf(),
+            channel: suffix.to_string(),
+        })
 }
 
-fn rgb(chs: &BTreeMap<String, Vec<f32>>, pass: &str, w: usize, h: usize, file: &Path) -> Result<Frame, String> {
+fn rgb(chs: &BTreeMap<String, Vec<f32>>, pass: &str, w: usize, h: usize, file: &Path) -> Result<Frame, RenderError> {
     let (r, g, b) = (
         channel(chs, &format!("{pass}.R"), file)?,
         channel(chs, &format!("{pass}.G"), file)?,
@@ -143,7 +189,7 @@ fn rgb(chs: &BTreeMap<String, Vec<f32>>, pass: &str, w: usize, h: usize, file: &
     for i in 0..w * h {
         data.extend_from_slice(&[r[i], g[i], b[i]]);
     }
-    Frame::from_vec(w, h, data).map_err(|e| e.to_string())
+    Ok(Frame::from_vec(w, h, data)?)
 }
 
 /// Linear light to the 8-bit sRGB the dataset stores (Blender's "Standard" view transform).
@@ -161,22 +207,20 @@ pub fn vector_to_flow(x: &[f32], y: &[f32], z: &[f32], w_: &[f32], w: usize, h: 
     f
 }
 
-fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<(), String> {
-    let io = |e: std::io::Error| e.to_string();
-    let core = |e: spade_core::Error| e.to_string();
+fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<(), RenderError> {
     for sub in ["specular", "diffuse", "mask"] {
-        std::fs::create_dir_all(dst.join(sub)).map_err(io)?;
+        std::fs::create_dir_all(dst.join(sub))?;
     }
     if plan.render.flow {
-        std::fs::create_dir_all(dst.join("flow")).map_err(io)?;
+        std::fs::create_dir_all(dst.join("flow"))?;
     }
     if plan.render.exr {
-        std::fs::create_dir_all(dst.join("linear/specular")).map_err(io)?;
-        std::fs::create_dir_all(dst.join("linear/diffuse")).map_err(io)?;
+        std::fs::create_dir_all(dst.join("linear/specular"))?;
+        std::fs::create_dir_all(dst.join("linear/diffuse"))?;
     }
     for f in 1..=plan.frames {
         let sp = raw.join(format!("specular_{f:04}.exr"));
-        let (w, h, chs) = read_exr_channels(&sp).map_err(core)?;
+        let (w, h, chs) = read_exr_channels(&sp)?;
         let spec = rgb(&chs, "Combined", w, h, &sp)?;
         let diff = if plan.render.gt == GtMode::Passes {
             let gd = rgb(&chs, "GlossDir", w, h, &sp)?;
@@ -188,36 +232,33 @@ fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<(), String> {
                 .zip(gi.data())
                 .map(|((c, a), b)| (c - a - b).max(0.0))
                 .collect();
-            Frame::from_vec(w, h, d).map_err(core)?
+            Frame::from_vec(w, h, d)?
         } else {
             let dp = raw.join(format!("diffuse_{f:04}.exr"));
-            let (_, _, dchs) = read_exr_channels(&dp).map_err(core)?;
+            let (_, _, dchs) = read_exr_channels(&dp)?;
             rgb(&dchs, "Combined", w, h, &dp)?
         };
         if let Some((x, y, c, v)) = spec.first_non_finite().or(diff.first_non_finite()) {
-            return Err(format!(
-                "frame {f}: Blender produced a non-finite value {v} at x={x}, y={y}, channel {c}"
-            ));
+            return Err(RenderError::NonFinite {
+                frame: f,
+                value: v,
+                x,
+                y,
+                c,
+            });
         }
-        write_png(dst.join(format!("specular/{f:04}.png")), &to_display(&spec), PngDepth::Eight).map_err(core)?;
-        write_png(dst.join(format!("diffuse/{f:04}.png")), &to_display(&diff), PngDepth::Eight).map_err(core)?;
+        write_png(dst.join(format!("specular/{f:04}.png")), &to_display(&spec), PngDepth::Eight)?;
+        write_png(dst.join(format!("diffuse/{f:04}.png")), &to_display(&diff), PngDepth::Eight)?;
         let idx = channel(&chs, "IndexOB.X", &sp)?;
         let mask: Vec<f32> = idx.iter().flat_map(|&v| [if v > 0.5 { 1.0 } else { 0.0 }; 3]).collect();
-        write_png(
-            dst.join(format!("mask/{f:04}.png")),
-            &Frame::from_vec(w, h, mask).map_err(core)?,
-            PngDepth::Eight,
-        )
-        .map_err(core)?;
+        write_png(dst.join(format!("mask/{f:04}.png")), &Frame::from_vec(w, h, mask)?, PngDepth::Eight)?;
         if plan.render.flow {
             let v = |c: &str| channel(&chs, &format!("Vector.{c}"), &sp);
-            vector_to_flow(v("X")?, v("Y")?, v("Z")?, v("W")?, w, h)
-                .write(dst.join(format!("flow/{f:04}.exr")))
-                .map_err(core)?;
+            vector_to_flow(v("X")?, v("Y")?, v("Z")?, v("W")?, w, h).write(dst.join(format!("flow/{f:04}.exr")))?;
         }
         if plan.render.exr {
-            write_exr(dst.join(format!("linear/specular/{f:04}.exr")), &spec, ExrPrecision::Half).map_err(core)?;
-            write_exr(dst.join(format!("linear/diffuse/{f:04}.exr")), &diff, ExrPrecision::Half).map_err(core)?;
+            write_exr(dst.join(format!("linear/specular/{f:04}.exr")), &spec, ExrPrecision::Half)?;
+            write_exr(dst.join(format!("linear/diffuse/{f:04}.exr")), &diff, ExrPrecision::Half)?;
         }
     }
     Ok(())
@@ -372,7 +413,8 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
         let result = run_blender(job, &script, &plan_path, &raw).and_then(|info| {
             let tp = Instant::now();
             convert(&plan, &raw, &tmp)?;
-            meta(&plan, &info, tp.elapsed().as_secs_f64()).save(&tmp).map_err(|e| e.to_string())
+            meta(&plan, &info, tp.elapsed().as_secs_f64()).save(&tmp)?;
+            Ok(())
         });
         match result {
             Ok(()) => {
@@ -396,7 +438,7 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
                 manifest.failures.push(Failure {
                     index: index as u64,
                     id: id.clone(),
-                    reason,
+                    reason: reason.to_string(),
                 });
                 save(&manifest)?;
                 summary.failed += 1;

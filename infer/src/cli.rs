@@ -141,7 +141,7 @@ impl<E: Into<anyhow::Error>> From<E> for Failure {
 /// the run at the next window with nothing left under the output names.
 pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
-    let backend = Backend::parse(&cli.backend, &cli.precision).map_err(|e| anyhow::anyhow!(e))?;
+    let backend = Backend::parse(&cli.backend, &cli.precision)?;
     if cli.overlap * 2 > cli.window {
         return Err(anyhow::anyhow!("--overlap {} is more than half of --window {}", cli.overlap, cli.window).into());
     }

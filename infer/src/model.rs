@@ -35,15 +35,26 @@ pub enum Backend {
     OpenVino(Precision),
 }
 
+/// A `--backend` / `--precision` pair that does not name an engine.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BackendError {
+    #[error("--backend {0}: expected ort or openvino")]
+    Unknown(String),
+    #[error("--precision {0}: expected f32 or bf16")]
+    Precision(String),
+    #[error("--precision bf16 needs --backend openvino (ONNX Runtime runs f32 here)")]
+    Bf16NeedsOpenVino,
+}
+
 impl Backend {
     /// From the CLI's `--backend` and `--precision`; bf16 needs OpenVINO.
-    pub fn parse(backend: &str, precision: &str) -> Result<Backend, String> {
+    pub fn parse(backend: &str, precision: &str) -> Result<Backend, BackendError> {
         let p: Precision = precision.parse()?;
         match (backend, p) {
             ("ort", Precision::F32) => Ok(Backend::Ort),
-            ("ort", Precision::Bf16) => Err("--precision bf16 needs --backend openvino (ONNX Runtime runs f32 here)".into()),
+            ("ort", Precision::Bf16) => Err(BackendError::Bf16NeedsOpenVino),
             ("openvino", p) => Ok(Backend::OpenVino(p)),
-            (o, _) => Err(format!("--backend {o}: expected ort or openvino")),
+            (o, _) => Err(BackendError::Unknown(o.into())),
         }
     }
 

@@ -36,12 +36,12 @@ impl Precision {
 }
 
 impl std::str::FromStr for Precision {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = crate::model::BackendError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "f32" => Ok(Precision::F32),
             "bf16" => Ok(Precision::Bf16),
-            o => Err(format!("--precision {o}: expected f32 or bf16")),
+            o => Err(crate::model::BackendError::Precision(o.into())),
         }
     }
 }
@@ -221,7 +221,7 @@ mod tests {
         for p in [Precision::F32, Precision::Bf16] {
             assert_eq!(p.name().parse::<Precision>().unwrap(), p);
         }
-        assert!("fp16".parse::<Precision>().unwrap_err().contains("--precision fp16"));
+        assert!("fp16".parse::<Precision>().unwrap_err().to_string().contains("--precision fp16"));
     }
 
     #[test]

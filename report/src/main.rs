@@ -319,7 +319,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         backend,
         precision,
     } = a;
-    let backend = Backend::parse(&backend, &precision).map_err(|e| anyhow::anyhow!(e))?;
+    let backend = Backend::parse(&backend, &precision)?;
     for spec in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (head, model) = match spec.split_once('=') {
             Some((h, m)) => (h, Some(PathBuf::from(m))),

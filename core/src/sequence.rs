@@ -140,12 +140,34 @@ pub enum SinkKind {
     Image,
 }
 
-/// What a path names as an output: by extension, a video or an image; no extension, a folder.
-pub fn sink_kind(path: &Path) -> SinkKind {
-    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
-        Some("mp4" | "mkv" | "mov" | "avi" | "webm") => SinkKind::Video,
-        Some("png" | "exr" | "jpg" | "jpeg") => SinkKind::Image,
-        _ => SinkKind::Folder,
+/// The outputs spade writes, for messages.
+pub const SUPPORTED_OUTPUTS: &str =
+    "a video (.mp4, .mkv, .mov, .avi: H.264), an image (.png, .exr), or a folder (a path without an extension, or an existing folder)";
+
+/// What a path names as an output: by extension, a video or an image; no extension (or an
+/// existing folder), a folder. Anything else is refused here, before any work, naming what is
+/// supported.
+pub fn sink_kind(path: &Path) -> Result<SinkKind> {
+    if path.is_dir() {
+        return Ok(SinkKind::Folder);
+    }
+    let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    match ext.as_deref() {
+        None => Ok(SinkKind::Folder),
+        Some("mp4" | "mkv" | "mov" | "avi") => Ok(SinkKind::Video),
+        Some("png" | "exr") => Ok(SinkKind::Image),
+        Some("webm") => Err(Error::format(
+            path,
+            format!("WebM cannot hold the H.264 spade writes; write {SUPPORTED_OUTPUTS}"),
+        )),
+        Some("jpg" | "jpeg") => Err(Error::format(
+            path,
+            format!("JPEG output is not written (lossy, 8-bit, no alpha); write {SUPPORTED_OUTPUTS}"),
+        )),
+        Some(e) => Err(Error::format(
+            path,
+            format!("unknown output format `.{e}`; write {SUPPORTED_OUTPUTS}"),
+        )),
     }
 }
 
@@ -169,7 +191,7 @@ impl FrameSink {
         folder_format: FolderFormat,
     ) -> Result<Self> {
         let path = path.as_ref();
-        Ok(match sink_kind(path) {
+        Ok(match sink_kind(path)? {
             SinkKind::Video => FrameSink::Video(VideoWriter::create(path, width, height, video)?),
             SinkKind::Folder => FrameSink::Folder(FolderWriter::create(path, folder_format)?),
             SinkKind::Image => FrameSink::Image {

@@ -151,8 +151,11 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         f => return Err(anyhow::anyhow!("--format {f}: expected png or exr").into()),
     };
     let output = cli.output.clone().unwrap_or_else(|| default_output(&cli.input));
+    // Every output checked before any work: its format, and that it reaches nothing it must not.
+    let output_kind = sink_kind(&output)?;
     check_output(&cli.input, &output, cli.force)?;
     for extra in [&cli.mask_out, &cli.side_by_side].into_iter().flatten() {
+        sink_kind(extra)?;
         check_output(&cli.input, extra, cli.force)?;
     }
     let t0 = Instant::now();
@@ -208,7 +211,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         &output,
         info.width,
         info.height,
-        &vopts(sink_kind(&output) == SinkKind::Video),
+        &vopts(output_kind == SinkKind::Video),
         folder_format,
     )?;
     // Encode the previous frame while the model computes the next.
@@ -223,6 +226,16 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         .as_ref()
         .map(|p| FrameSink::create(p, info.width * 2, info.height, &vopts(true), folder_format))
         .transpose()?;
+    if output_kind == SinkKind::Video && (info.width % 2 == 1 || info.height % 2 == 1) && !cli.quiet {
+        eprintln!(
+            "spade-infer: note: {}x{} has an odd side; H.264 (4:2:0) needs even sizes, so {} is padded to {}x{} with a black row or column (a folder or .png output keeps the size)",
+            info.width,
+            info.height,
+            output.display(),
+            info.width.div_ceil(2) * 2,
+            info.height.div_ceil(2) * 2
+        );
+    }
     let show = !cli.quiet && !cli.json && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let bar = if show {
         let b = info
@@ -268,7 +281,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     }
     let summary = match result {
         Ok(s) => s,
-        Err(RunError::Interrupted) => return Err(Failure::Interrupted),
+        Err(RunError::Interrupted | RunError::Method(crate::methods::MethodError::Interrupted)) => return Err(Failure::Interrupted),
         Err(RunError::Io(msg)) => return Err(anyhow::anyhow!("{}: {msg}", cli.input.display()).into()),
         Err(e) => return Err(anyhow::anyhow!("{}: {e}", cli.input.display()).into()),
     };

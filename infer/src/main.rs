@@ -12,8 +12,12 @@ fn main() -> ExitCode {
     let (json, quiet) = (args.json, args.quiet);
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = interrupted.clone();
-    // Ctrl-C: stop at the next window; unfinished outputs are removed on the way out.
-    let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
+    // Ctrl-C and SIGTERM: stop at the next window or tile; unfinished outputs are removed on the
+    // way out.
+    let _ = ctrlc::set_handler(move || {
+        flag.store(true, Ordering::Relaxed);
+        spade_infer::interrupt::request();
+    });
     match run(args, &interrupted) {
         Ok(report) => {
             if json {

@@ -38,6 +38,9 @@ impl MethodKind {
 
 #[derive(Debug, thiserror::Error)]
 pub enum MethodError {
+    /// A signal asked the run to stop (checked between model calls: windows and tiles).
+    #[error("interrupted")]
+    Interrupted,
     #[error("unknown method `{0}` (expected frame, temporal, yang2010 or identity)")]
     Unknown(String),
     #[error(

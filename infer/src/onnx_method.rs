@@ -88,6 +88,9 @@ pub fn run_tiled(
     let mut with_h = true;
     for &y0 in &ys {
         for &x0 in &xs {
+            if crate::interrupt::requested() {
+                return Err(MethodError::Interrupted);
+            }
             let crops: Vec<Frame> = frames.iter().map(|fr| crop(fr, x0, y0, tw, th)).collect();
             let (d, hl) = f(&crops)?;
             // No highlight maps when the method was told to skip them.

@@ -342,25 +342,60 @@ fn ctrl_c_leaves_nothing_under_the_final_name() {
         .status()
         .unwrap();
     assert!(st.success());
-    let mut child = bin().arg(&clip).args(["--method", "yang2010", "-q"]).spawn().unwrap();
-    // Wait until the run is under way (its temporary output exists), then interrupt it.
-    let t0 = std::time::Instant::now();
-    while !std::fs::read_dir(d.path())
-        .unwrap()
-        .any(|e| e.unwrap().file_name().to_string_lossy().contains(".part"))
-    {
-        assert!(t0.elapsed().as_secs() < 30);
-        std::thread::sleep(std::time::Duration::from_millis(20));
+    // SIGINT and (issue 20, case 5) SIGTERM, which left `.NAME.part-PID.mp4` behind.
+    for signal in ["-INT", "-TERM"] {
+        let mut child = bin().arg(&clip).args(["--method", "yang2010", "-q"]).spawn().unwrap();
+        // Wait until the run is under way (its temporary output exists), then signal it.
+        let t0 = std::time::Instant::now();
+        while !std::fs::read_dir(d.path())
+            .unwrap()
+            .any(|e| e.unwrap().file_name().to_string_lossy().contains(".part"))
+        {
+            assert!(t0.elapsed().as_secs() < 30);
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        Command::new("kill").args([signal, &child.id().to_string()]).status().unwrap();
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(130), "{signal}");
+        let names: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, vec!["long.mp4".to_string()], "{signal}: only the input remains");
     }
-    std::thread::sleep(std::time::Duration::from_millis(300));
+}
+
+#[test]
+fn an_interrupt_in_tile_mode_stops_between_tiles() {
+    // Issue 20, case 5: with --tile on a large frame SIGINT waited for every tile of the frame.
+    // One 1536x1536 frame in 128-pixel tiles is well over a hundred model calls; the run must stop
+    // at the next tile (exit 130), not finish the frame (exit 0).
+    if spade_infer::onnx_method::embedded::FRAME.is_none() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let img = d.path().join("big.png");
+    let mut f = spade_core::Frame::new(1536, 1536);
+    for (i, v) in f.data_mut().iter_mut().enumerate() {
+        *v = ((i * 7919) % 1000) as f32 / 999.0;
+    }
+    spade_core::image_io::write_png(&img, &f, spade_core::image_io::PngDepth::Eight).unwrap();
+    let mut child = bin()
+        .arg(&img)
+        .args(["--method", "frame", "--tile", "128", "--threads", "1", "-q"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
     Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
     let status = child.wait().unwrap();
-    assert_eq!(status.code(), Some(130));
+    assert_eq!(status.code(), Some(130), "the run finished instead of stopping at the next tile");
     let names: Vec<_> = std::fs::read_dir(d.path())
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
-    assert_eq!(names, vec!["long.mp4".to_string()], "only the input remains");
+    assert_eq!(names, vec!["big.png".to_string()]);
 }
 
 #[test]
@@ -561,4 +596,69 @@ fn an_output_that_appears_during_the_run_is_kept_and_so_is_this_runs() {
     let kept = d.path().join(format!("out.spade-{pid}.mp4"));
     assert!(err.contains(&*kept.to_string_lossy()), "{err}");
     assert_eq!(spade_core::video::probe(&kept).unwrap().frames, Some(250));
+}
+
+#[test]
+fn unsupported_output_formats_are_refused_before_any_work_naming_what_is_supported() {
+    // Issue 20, case 7: `-o out.xyz` silently wrote a folder of PNGs, `.webm` failed after
+    // decoding, `.jpg` was refused only after the model had run.
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("clip.mp4");
+    make_clip(&clip, 3);
+    for (name, want) in [
+        ("out.xyz", "unknown output format `.xyz`"),
+        ("out.webm", "WebM"),
+        ("out.jpg", "JPEG"),
+    ] {
+        let out = bin()
+            .arg(&clip)
+            .arg("-o")
+            .arg(d.path().join(name))
+            .args(["--method", "frame"])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{name}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(name) && err.contains(want) && err.contains(".mp4, .mkv, .mov"),
+            "{name}: {err}"
+        );
+        // The mask output is checked as well.
+        let out = bin()
+            .arg(&clip)
+            .arg("--mask-out")
+            .arg(d.path().join(name))
+            .args(["--method", "frame", "-o"])
+            .arg(d.path().join("ok.mp4"))
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "--mask-out {name}");
+    }
+    let mut names: Vec<_> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    names.sort();
+    assert_eq!(names, ["clip.mp4"], "nothing written");
+    // An odd size into H.264 is padded, and the run says so.
+    let odd = d.path().join("odd.mp4");
+    let st = Command::new("ffmpeg")
+        .args([
+            "-v",
+            "error",
+            "-y",
+            "-nostdin",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=64x48:rate=25",
+            "-frames:v",
+            "2",
+        ])
+        .args(["-vf", "crop=63:47", "-c:v", "libx264rgb"])
+        .arg(&odd)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let out = bin().arg(&odd).args(["--method", "identity"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("63x47 has an odd side") && err.contains("64x48"), "{err}");
 }

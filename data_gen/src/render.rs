@@ -468,10 +468,18 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
 
 /// Merge shard manifests (and whole shard folders) into the first folder's manifest.json.
 /// Order independent: sequences are sorted by id; settings must agree.
+/// Merge shard manifests (and, for shards in other folders, their sequence folders) into the
+/// first folder. Everything is validated first (every manifest parses and is valid, paths stay
+/// inside their dataset, settings agree, every listed folder exists, one id never names two
+/// different sequences); only then are folders moved and the manifest written, so a refused merge
+/// leaves every folder where it was.
 pub fn merge(dirs: &[PathBuf]) -> anyhow::Result<Manifest> {
     anyhow::ensure!(!dirs.is_empty(), "merge: name at least one folder");
     let root = &dirs[0];
     let mut merged: Option<Manifest> = None;
+    // Where each id came from (manifest file, sequence folder), to name both sides of a conflict.
+    let mut origin: BTreeMap<String, (PathBuf, PathBuf)> = BTreeMap::new();
+    let mut moves: Vec<(PathBuf, PathBuf)> = Vec::new();
     for dir in dirs {
         let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
@@ -485,23 +493,54 @@ pub fn merge(dirs: &[PathBuf]) -> anyhow::Result<Manifest> {
         files.sort();
         anyhow::ensure!(!files.is_empty(), "{}: no manifest.json or manifest.shard-*.json", dir.display());
         for f in files {
-            let m: Manifest = serde_json::from_str(&std::fs::read_to_string(&f)?).map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+            let m: Manifest = serde_json::from_str(&std::fs::read_to_string(&f).map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+            m.validate().map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+            if let Some(acc) = &merged {
+                anyhow::ensure!(
+                    acc.generator["settings"] == m.generator["settings"],
+                    "{}: made with other settings than the rest",
+                    f.display()
+                );
+            }
             for e in &m.sequences {
-                if dir != root {
-                    let (src, dst) = (dir.join(&e.path), root.join(&e.path));
-                    if !dst.exists() {
-                        std::fs::rename(&src, &dst).map_err(|err| anyhow::anyhow!("{} -> {}: {err}", src.display(), dst.display()))?;
-                    }
+                let src = dir.join(&e.path);
+                let dst = root.join(&e.path);
+                let here = if src.is_dir() {
+                    src.clone()
+                } else if dst.is_dir() {
+                    dst.clone() // moved by an earlier merge
+                } else {
+                    anyhow::bail!("{}: sequence {} lists {}, which does not exist", f.display(), e.id, src.display());
+                };
+                if let Some((f0, at0)) = origin.get(&e.id) {
+                    let first = merged.as_ref().and_then(|acc| acc.sequences.iter().find(|x| x.id == e.id));
+                    let same_meta = std::fs::read(at0.join("meta.json")).ok() == std::fs::read(here.join("meta.json")).ok();
+                    anyhow::ensure!(
+                        first.is_none_or(|x| x == e) && same_meta,
+                        "sequence {} differs between {} ({}) and {} ({}): refusing to pick one; remove one of them",
+                        e.id,
+                        f0.display(),
+                        at0.display(),
+                        f.display(),
+                        here.display()
+                    );
+                    continue;
+                }
+                origin.insert(e.id.clone(), (f.clone(), here.clone()));
+                if here != dst {
+                    anyhow::ensure!(
+                        !dst.exists(),
+                        "{}: already exists in {} and is not listed by its manifests; move it away before merging",
+                        dst.display(),
+                        root.display()
+                    );
+                    moves.push((here, dst));
                 }
             }
             match &mut merged {
                 None => merged = Some(m),
                 Some(acc) => {
-                    anyhow::ensure!(
-                        acc.generator["settings"] == m.generator["settings"],
-                        "{}: made with other settings than the rest",
-                        f.display()
-                    );
                     for e in m.sequences {
                         if !acc.sequences.iter().any(|x| x.id == e.id) {
                             acc.sequences.push(e);
@@ -516,10 +555,18 @@ pub fn merge(dirs: &[PathBuf]) -> anyhow::Result<Manifest> {
             }
         }
     }
-    let mut m = merged.unwrap();
+    let mut m = merged.expect("at least one manifest");
     m.sequences.sort_by(|a, b| a.id.cmp(&b.id));
     m.failures.sort_by_key(|f| f.index);
     m.failures.retain(|f| !m.sequences.iter().any(|s| s.id == f.id));
+    m.validate().map_err(|e| anyhow::anyhow!("merged manifest: {e}"))?;
+    // Validated: now move, then write the manifest.
+    for (src, dst) in &moves {
+        if let Some(parent) = dst.parent() {
+            std::fs::create_dir_all(parent).map_err(|e| anyhow::anyhow!("{}: {e}", parent.display()))?;
+        }
+        std::fs::rename(src, dst).map_err(|err| anyhow::anyhow!("{} -> {}: {err}", src.display(), dst.display()))?;
+    }
     m.save(root)?;
     Ok(m)
 }

@@ -113,8 +113,13 @@ pub fn probe(path: impl AsRef<Path>) -> Result<VideoInfo> {
     if !out.status.success() {
         return Err(Error::format(path, format!("not a video ffmpeg can read: {}", last_line(&stderr))));
     }
-    let v: serde_json::Value =
-        serde_json::from_slice(&out.stdout).map_err(|e| Error::format(path, format!("unreadable ffprobe output: {e}")))?;
+    parse_probe(path, &out.stdout)
+}
+
+/// `VideoInfo` from ffprobe's JSON (`-show_streams -show_format`) for `path` (named in errors).
+/// Any bytes give a value or an error, never a panic (fuzzed in core/tests/readers.rs).
+pub fn parse_probe(path: &Path, json: &[u8]) -> Result<VideoInfo> {
+    let v: serde_json::Value = serde_json::from_slice(json).map_err(|e| Error::format(path, format!("unreadable ffprobe output: {e}")))?;
     let streams = v["streams"].as_array().cloned().unwrap_or_default();
     let is_pic = |s: &serde_json::Value| s["disposition"]["attached_pic"].as_i64() == Some(1);
     let video = streams

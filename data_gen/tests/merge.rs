@@ -13,7 +13,11 @@ fn copy_dir(src: &Path, dst: &Path) {
     for e in std::fs::read_dir(src).unwrap() {
         let p = e.unwrap().path();
         let q = dst.join(p.file_name().unwrap());
-        if p.is_dir() { copy_dir(&p, &q) } else { std::fs::copy(&p, &q).map(|_| ()).unwrap() }
+        if p.is_dir() {
+            copy_dir(&p, &q)
+        } else {
+            std::fs::copy(&p, &q).map(|_| ()).unwrap()
+        }
     }
 }
 
@@ -61,7 +65,11 @@ fn listing(dir: &Path) -> Vec<String> {
 }
 
 fn merge(dirs: &[&Path]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_spade-datagen")).arg("merge").args(dirs).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_spade-datagen"))
+        .arg("merge")
+        .args(dirs)
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -100,12 +108,17 @@ fn one_id_with_two_different_contents_is_refused_naming_both() {
     shard(&b, &["seq_00001"], None);
     // b's seq_00001 was rendered differently (another plan, another time).
     let meta = b.join("seq_00001/meta.json");
-    let text = std::fs::read_to_string(&meta).unwrap().replacen('{', "{\"note\": \"other render\",", 1);
+    let text = std::fs::read_to_string(&meta)
+        .unwrap()
+        .replacen('{', "{\"note\": \"other render\",", 1);
     std::fs::write(&meta, text).unwrap();
     let out = merge(&[&root, &a, &b]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("seq_00001 differs between") && err.contains("/a/") && err.contains("/b/"), "{err}");
+    assert!(
+        err.contains("seq_00001 differs between") && err.contains("/a/") && err.contains("/b/"),
+        "{err}"
+    );
     assert!(a.join("seq_00001").is_dir() && b.join("seq_00001").is_dir() && !root.join("seq_00001").exists());
     // The same sequence twice (identical) is fine, and a valid merge moves and lists everything.
     std::fs::remove_dir_all(&b).unwrap();
@@ -113,7 +126,10 @@ fn one_id_with_two_different_contents_is_refused_naming_both() {
     let out = merge(&[&root, &a, &b]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let m = spade_core::dataset::Manifest::load(&root).unwrap();
-    assert_eq!(m.sequences.iter().map(|s| s.id.as_str()).collect::<Vec<_>>(), ["seq_00000", "seq_00001", "seq_00002"]);
+    assert_eq!(
+        m.sequences.iter().map(|s| s.id.as_str()).collect::<Vec<_>>(),
+        ["seq_00000", "seq_00001", "seq_00002"]
+    );
     m.check_files(&root).unwrap();
     assert!(!a.join("seq_00001").exists(), "moved into the root");
 }

@@ -141,7 +141,10 @@ pub fn load_all(results: &Path, dataset_id: Option<&str>) -> anyhow::Result<AllR
             }
             for f in std::fs::read_dir(&p)? {
                 let f = f?.path();
-                if f.extension().is_some_and(|x| x == "jsonl") {
+                // Hidden files are writers' temporaries (`.METHOD.part-PID.jsonl`, left by a
+                // killed `eval`), never results.
+                let hidden = f.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'));
+                if f.extension().is_some_and(|x| x == "jsonl") && !hidden {
                     files.push(f);
                 }
             }

@@ -13,6 +13,15 @@ fn report_of_the_committed_results_fixture_matches_expected_text() {
         let want = std::fs::read_to_string(fx.join(name)).unwrap();
         assert_eq!(got, want, "{name}");
     }
+    // A writer's temporary left by a killed eval is not a results file.
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("synthetic-3");
+    std::fs::create_dir(&ds).unwrap();
+    for m in ["identity", "yang2010"] {
+        std::fs::copy(fx.join(format!("results/synthetic-3/{m}.jsonl")), ds.join(format!("{m}.jsonl"))).unwrap();
+    }
+    std::fs::copy(fx.join("results/synthetic-3/identity.jsonl"), ds.join(".identity.part-99.jsonl")).unwrap();
+    assert_eq!(load_results(d.path(), None).unwrap(), recs);
     let csv = build(&recs, GroupBy::None).render(Format::Csv);
     assert!(csv.starts_with("group,metric,method,mean,ci_lo,ci_hi,n,change_pct\n"));
     assert_eq!(csv.lines().count(), 1 + 7 * 2);
@@ -57,4 +66,52 @@ fn frame_records_keep_their_flat_json_layout() {
     assert_eq!(serde_json::to_string(&r).unwrap(), line);
     // A misspelt infinity is an error, not a number.
     assert!(serde_json::from_str::<Record>(&line.replace("\"inf\"", "\"infinity\"")).is_err());
+}
+
+#[test]
+fn the_results_reader_never_panics_and_never_takes_a_torn_block() {
+    // Seeded mutations of a committed results file (issue 20's reader fuzzing): the reader
+    // returns records or an error; when it returns records, every frame record has its
+    // sequence record (no incomplete block is ever averaged in).
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/results/synthetic-3/identity.jsonl");
+    let bytes = std::fs::read(&fx).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("m.jsonl");
+    let mut rng = spade_core::rng::Rng::new(11);
+    let n: usize = std::env::var("SPADE_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(500);
+    for k in 0..n {
+        let mut v = bytes.clone();
+        match rng.below(3) {
+            0 => v.truncate(rng.below(v.len() + 1)),
+            1 => {
+                let i = rng.below(v.len());
+                v[i] ^= 1 << rng.below(8);
+            }
+            _ => {
+                let i = rng.below(v.len());
+                v.insert(i, b"\n{}\"x"[rng.below(5)]);
+            }
+        }
+        std::fs::write(&p, &v).unwrap();
+        let r = std::panic::catch_unwind(|| read_records(&p));
+        let Ok(r) = r else { panic!("case {k} panicked") };
+        if let Ok(recs) = r {
+            let seqs: Vec<&str> = recs
+                .iter()
+                .filter_map(|r| match r {
+                    Record::Sequence(s) => Some(s.sequence.as_str()),
+                    _ => None,
+                })
+                .collect();
+            for r in &recs {
+                if let Record::Frame(f) = r {
+                    assert!(
+                        seqs.contains(&f.sequence.as_str()),
+                        "case {k}: frame of {} without its sequence",
+                        f.sequence
+                    );
+                }
+            }
+        }
+    }
 }

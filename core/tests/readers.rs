@@ -189,7 +189,7 @@ fn frame_folder_listing_never_panics() {
     for k in 0..cases(200) {
         let d = tempfile::tempdir().unwrap();
         for n in names {
-            if rng.next_u64() % 2 == 0 {
+            if rng.next_u64().is_multiple_of(2) {
                 std::fs::write(d.path().join(n), b"not an image").unwrap();
             }
         }

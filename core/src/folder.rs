@@ -176,9 +176,14 @@ impl FolderWriter {
     }
 
     pub fn write(&mut self, frame: &Frame) -> Result<()> {
+        self.write_alpha(frame, None)
+    }
+
+    /// The next frame, with an alpha channel where given (PNG frames keep it; EXR frames are RGB).
+    pub fn write_alpha(&mut self, frame: &Frame, alpha: Option<&[f32]>) -> Result<()> {
         self.count += 1;
         match self.format {
-            FolderFormat::Png(d) => image_io::write_png(self.out.temp().join(format!("{:04}.png", self.count)), frame, d),
+            FolderFormat::Png(d) => image_io::write_png_alpha(self.out.temp().join(format!("{:04}.png", self.count)), frame, alpha, d),
             FolderFormat::Exr(p) => image_io::write_exr(self.out.temp().join(format!("{:04}.exr", self.count)), frame, p),
         }
     }

@@ -86,17 +86,72 @@ fn read_raster(path: &Path) -> Result<Frame> {
     }
 }
 
+/// What a PNG or JPEG holds beyond 8-bit RGB, from its header: (16-bit samples, an alpha channel).
+pub fn raster_format(path: impl AsRef<Path>) -> Result<(bool, bool)> {
+    use image::ImageDecoder;
+    let path = path.as_ref();
+    let dec = image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .into_decoder()
+        .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?;
+    let c = dec.color_type();
+    Ok((c.bytes_per_pixel() / c.channel_count().max(1) >= 2, c.has_alpha()))
+}
+
+/// The alpha channel of a PNG, in [0, 1], row-major; `None` when it has none.
+pub fn read_alpha(path: impl AsRef<Path>) -> Result<Option<Vec<f32>>> {
+    let path = path.as_ref();
+    let img = image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .decode()
+        .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?;
+    if !img.color().has_alpha() {
+        return Ok(None);
+    }
+    Ok(Some(img.to_rgba32f().pixels().map(|p| p.0[3]).collect()))
+}
+
 /// Write a PNG atomically. Values are clamped to [0, 1] and rounded.
 pub fn write_png(path: impl AsRef<Path>, frame: &Frame, depth: PngDepth) -> Result<()> {
+    write_png_alpha(path, frame, None, depth)
+}
+
+/// Write a PNG atomically, RGBA when `alpha` (one value per pixel, [0, 1]) is given.
+pub fn write_png_alpha(path: impl AsRef<Path>, frame: &Frame, alpha: Option<&[f32]>, depth: PngDepth) -> Result<()> {
     let path = path.as_ref();
     let out = AtomicPath::new(path)?;
     let (w, h) = (frame.width() as u32, frame.height() as u32);
-    let res = match depth {
-        PngDepth::Eight => {
-            image::RgbImage::from_raw(w, h, frame.to_rgb8()).map(|i| i.save_with_format(out.temp(), image::ImageFormat::Png))
+    if let Some(a) = alpha
+        && a.len() != frame.width() * frame.height()
+    {
+        return Err(Error::format(path, format!("alpha has {} values for {w}x{h} pixels", a.len())));
+    }
+    let q8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    let q16 = |v: f32| (v.clamp(0.0, 1.0) * 65535.0).round() as u16;
+    let fmt = image::ImageFormat::Png;
+    let res = match (depth, alpha) {
+        (PngDepth::Eight, None) => image::RgbImage::from_raw(w, h, frame.to_rgb8()).map(|i| i.save_with_format(out.temp(), fmt)),
+        (PngDepth::Sixteen, None) => {
+            image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(w, h, frame.to_rgb16()).map(|i| i.save_with_format(out.temp(), fmt))
         }
-        PngDepth::Sixteen => image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(w, h, frame.to_rgb16())
-            .map(|i| i.save_with_format(out.temp(), image::ImageFormat::Png)),
+        (PngDepth::Eight, Some(a)) => {
+            let rgb = frame.to_rgb8();
+            let v: Vec<u8> = rgb.chunks_exact(3).zip(a).flat_map(|(p, &al)| [p[0], p[1], p[2], q8(al)]).collect();
+            image::RgbaImage::from_raw(w, h, v).map(|i| i.save_with_format(out.temp(), fmt))
+        }
+        (PngDepth::Sixteen, Some(a)) => {
+            let rgb = frame.to_rgb16();
+            let v: Vec<u16> = rgb
+                .chunks_exact(3)
+                .zip(a)
+                .flat_map(|(p, &al)| [p[0], p[1], p[2], q16(al)])
+                .collect();
+            image::ImageBuffer::<image::Rgba<u16>, _>::from_raw(w, h, v).map(|i| i.save_with_format(out.temp(), fmt))
+        }
     };
     match res {
         Some(Ok(())) => out.commit().map(|_| ()),

@@ -179,6 +179,8 @@ pub enum FrameSink {
     Image {
         path: PathBuf,
         written: Option<AtomicPath>,
+        /// Sample depth of a PNG image.
+        depth: PngDepth,
     },
 }
 
@@ -197,15 +199,25 @@ impl FrameSink {
             SinkKind::Image => FrameSink::Image {
                 path: path.to_path_buf(),
                 written: None,
+                depth: match folder_format {
+                    FolderFormat::Png(d) => d,
+                    FolderFormat::Exr(_) => PngDepth::Eight,
+                },
             },
         })
     }
 
     pub fn write(&mut self, frame: &Frame) -> Result<()> {
+        self.write_alpha(frame, None)
+    }
+
+    /// The next frame with its alpha channel where the output keeps one (PNG images and PNG
+    /// frame folders); videos and EXR are RGB.
+    pub fn write_alpha(&mut self, frame: &Frame, alpha: Option<&[f32]>) -> Result<()> {
         match self {
             FrameSink::Video(v) => v.write(frame),
-            FrameSink::Folder(f) => f.write(frame),
-            FrameSink::Image { path, written } => {
+            FrameSink::Folder(f) => f.write_alpha(frame, alpha),
+            FrameSink::Image { path, written, depth } => {
                 if written.is_some() {
                     return Err(Error::format(
                         &*path,
@@ -215,7 +227,7 @@ impl FrameSink {
                 let a = AtomicPath::new(&*path)?;
                 match ImageKind::of(path) {
                     Some(ImageKind::Exr) => image_io::write_exr(a.temp(), frame, ExrPrecision::Float)?,
-                    Some(ImageKind::Png) => image_io::write_png(a.temp(), frame, PngDepth::Eight)?,
+                    Some(ImageKind::Png) => image_io::write_png_alpha(a.temp(), frame, alpha, *depth)?,
                     _ => return Err(Error::format(&*path, "images are written as .png or .exr")),
                 }
                 *written = Some(a);
@@ -258,7 +270,7 @@ impl FrameSink {
                     a.commit_new()
                 }
             }
-            FrameSink::Image { path, written: None } => Err(Error::format(path, "no frame written")),
+            FrameSink::Image { path, written: None, .. } => Err(Error::format(path, "no frame written")),
         }
     }
 }
@@ -268,16 +280,16 @@ impl FrameSink {
 /// error comes back from the next `write` or from `finish`; dropping it unfinished drops the sink
 /// (which removes its partial output).
 pub struct WriteBehind {
-    tx: Option<std::sync::mpsc::SyncSender<Frame>>,
+    tx: Option<std::sync::mpsc::SyncSender<(Frame, Option<Vec<f32>>)>>,
     worker: Option<std::thread::JoinHandle<(FrameSink, Result<()>)>>,
 }
 
 impl WriteBehind {
     pub fn new(mut sink: FrameSink, depth: usize) -> WriteBehind {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Frame>(depth.max(1));
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(Frame, Option<Vec<f32>>)>(depth.max(1));
         let worker = std::thread::spawn(move || {
-            for f in rx {
-                if let Err(e) = sink.write(&f) {
+            for (f, a) in rx {
+                if let Err(e) = sink.write_alpha(&f, a.as_deref()) {
                     return (sink, Err(e));
                 }
             }
@@ -299,8 +311,12 @@ impl WriteBehind {
     }
 
     pub fn write(&mut self, frame: Frame) -> Result<()> {
+        self.write_alpha(frame, None)
+    }
+
+    pub fn write_alpha(&mut self, frame: Frame, alpha: Option<Vec<f32>>) -> Result<()> {
         let tx = self.tx.as_ref().expect("not finished");
-        if tx.send(frame).is_err() {
+        if tx.send((frame, alpha)).is_err() {
             // The writer stopped: it failed.
             let (_, r) = self.join();
             return Err(r.err().unwrap_or_else(|| Error::Invalid("the sink's writer stopped".into())));

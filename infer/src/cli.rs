@@ -9,7 +9,7 @@ use crate::pipeline::{self, Emitted, RunError, RunOptions};
 use spade_core::Frame;
 use spade_core::folder::FolderFormat;
 use spade_core::image_io::{ExrPrecision, PngDepth};
-use spade_core::sequence::{FrameSink, FrameSource, SinkKind, sink_kind};
+use spade_core::sequence::{FrameSink, FrameSource, SinkKind, SourceKind, sink_kind};
 use spade_core::video::{Rational, VideoCodec, VideoWriterOptions};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -145,7 +145,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     if cli.overlap * 2 > cli.window {
         return Err(anyhow::anyhow!("--overlap {} is more than half of --window {}", cli.overlap, cli.window).into());
     }
-    let folder_format = match cli.format.as_str() {
+    let mut folder_format = match cli.format.as_str() {
         "png" => FolderFormat::Png(PngDepth::Eight),
         "exr" => FolderFormat::Exr(ExrPrecision::Half),
         f => return Err(anyhow::anyhow!("--format {f}: expected png or exr").into()),
@@ -161,6 +161,46 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     let t0 = Instant::now();
     let source = FrameSource::open(&cli.input)?;
     let info = source.info().clone();
+    // What the input's frames hold beyond 8-bit RGB (frame folders and images, from the first
+    // file): 16-bit samples are written 16-bit where the output can hold them, alpha is passed
+    // through untouched; where the output cannot, the run says what is reduced.
+    let input_files: Vec<PathBuf> = match info.kind {
+        SourceKind::Folder => spade_core::folder::ImageFolder::open(&cli.input)?.files().to_vec(),
+        SourceKind::Image => vec![cli.input.clone()],
+        SourceKind::Video => Vec::new(),
+    };
+    let (sixteen, alpha) = match input_files.first() {
+        Some(f) if spade_core::image_io::ImageKind::of(f) != Some(spade_core::image_io::ImageKind::Exr) => {
+            spade_core::image_io::raster_format(f)?
+        }
+        _ => (false, false),
+    };
+    let png_out = output_kind != SinkKind::Video
+        && matches!(folder_format, FolderFormat::Png(_))
+        && !output.extension().is_some_and(|e| e.eq_ignore_ascii_case("exr"));
+    if sixteen && png_out {
+        folder_format = FolderFormat::Png(PngDepth::Sixteen);
+    }
+    let keep_alpha = alpha && png_out;
+    let note = |msg: String| {
+        if !cli.quiet {
+            eprintln!("spade-infer: note: {msg}");
+        }
+    };
+    if sixteen && !png_out {
+        note(format!(
+            "{} has 16-bit samples; {} holds 8 (write PNG frames or a .png to keep 16)",
+            cli.input.display(),
+            output.display()
+        ));
+    }
+    if alpha && !keep_alpha {
+        note(format!(
+            "{} has an alpha channel; {} has none, so it is dropped (write PNG frames or a .png to keep it)",
+            cli.input.display(),
+            output.display()
+        ));
+    }
     let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
     let per_call = |side_w: usize, side_h: usize| side_w * side_h * if kind == MethodKind::Temporal { cli.window } else { 1 };
     if is_model {
@@ -256,7 +296,15 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     let mut source = spade_core::sequence::Prefetch::new(source, 2);
     let result = pipeline::run(&mut source, method.as_mut(), &opts, interrupted, &mut |e: Emitted| {
         let io = |r: spade_core::Result<()>| r.map_err(|e| RunError::Io(e.to_string()));
-        io(sink.write(e.output.clone()))?;
+        let a = if keep_alpha {
+            let f = input_files
+                .get(e.index as usize)
+                .ok_or_else(|| RunError::Io(format!("no input file for frame {}", e.index + 1)))?;
+            spade_core::image_io::read_alpha(f).map_err(|err| RunError::Io(err.to_string()))?
+        } else {
+            None
+        };
+        io(sink.write_alpha(e.output.clone(), a))?;
         if let (Some(m), Some(h)) = (mask_sink.as_mut(), e.highlight) {
             io(m.write(h))?;
         }

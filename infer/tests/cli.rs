@@ -662,3 +662,54 @@ fn unsupported_output_formats_are_refused_before_any_work_naming_what_is_support
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("63x47 has an odd side") && err.contains("64x48"), "{err}");
 }
+
+#[test]
+fn sixteen_bit_and_alpha_are_kept_where_the_output_can_hold_them_and_named_where_not() {
+    // Issue 20, case 7: 16-bit PNG input came out 8-bit and RGBA lost its alpha, without a word.
+    let d = tempfile::tempdir().unwrap();
+    let frames = d.path().join("frames");
+    std::fs::create_dir(&frames).unwrap();
+    for i in 1..=2u16 {
+        // 16-bit RGBA with a gradient alpha and values that 8 bits cannot hold.
+        let img = image::ImageBuffer::<image::Rgba<u16>, _>::from_fn(16, 8, |x, y| {
+            image::Rgba([1000 * i + 3, 40000 + x as u16, 257 * y as u16 + 1, 4096 * x as u16])
+        });
+        img.save(frames.join(format!("{i:04}.png"))).unwrap();
+    }
+    let out = d.path().join("out");
+    let r = bin()
+        .arg(&frames)
+        .arg("-o")
+        .arg(&out)
+        .args(["--method", "identity"])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for i in 1..=2u16 {
+        let a = image::open(frames.join(format!("{i:04}.png"))).unwrap();
+        let b = image::open(out.join(format!("{i:04}.png"))).unwrap();
+        assert_eq!(b.color(), image::ColorType::Rgba16, "frame {i}");
+        // Identity through the f32 path: alpha exactly, RGB within a 16-bit step.
+        let (a, b) = (a.to_rgba16(), b.to_rgba16());
+        for (p, q) in a.pixels().zip(b.pixels()) {
+            assert_eq!(p.0[3], q.0[3]);
+            for c in 0..3 {
+                assert!((p.0[c] as i32 - q.0[c] as i32).abs() <= 1, "{p:?} {q:?}");
+            }
+        }
+    }
+    // Into a video: both reductions are said.
+    let r = bin()
+        .arg(&frames)
+        .arg("-o")
+        .arg(d.path().join("v.mp4"))
+        .args(["--method", "identity"])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("16-bit samples") && err.contains("alpha channel") && err.contains("dropped"),
+        "{err}"
+    );
+}

@@ -184,13 +184,19 @@ fn real_inputs() -> Vec<(String, usize, usize, usize, Vec<f32>)> {
         out.push((format!("fixture {seq}"), t, h, w, v));
     }
     let clip = root.join("assets/demo/input.mp4");
+    // The first 8 frames by default; SPADE_DEMO_FRAMES=60 checks the whole clip.
+    let n: usize = std::env::var("SPADE_DEMO_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(8);
+    // In windows of 8, as spade-infer runs the temporal model (60 frames of 256x256 in one
+    // call take more than this machine's 24 GB in tch).
     let frames: Vec<_> = spade_core::video::VideoReader::open(&clip)
         .unwrap()
-        .take(8)
+        .take(n)
         .map(|f| f.unwrap())
         .collect();
-    let (t, h, w, v) = planar(frames);
-    out.push(("demo clip, frames 1-8".into(), t, h, w, v));
+    for (k, chunk) in frames.chunks(8).enumerate() {
+        let (t, h, w, v) = planar(chunk.to_vec());
+        out.push((format!("demo clip, frames {}-{}", 8 * k + 1, 8 * k + t), t, h, w, v));
+    }
     out
 }
 

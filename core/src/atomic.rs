@@ -40,6 +40,7 @@ impl AtomicPath {
             Some(i) if i > 0 => (&name[..i], &name[i..]),
             _ => (name.as_str(), ""),
         };
+        remove_stale_temporaries(dir, stem, ext);
         let temp_path = dir.join(format!(".{stem}.part-{}{ext}", std::process::id()));
         Ok(AtomicPath {
             final_path,
@@ -108,6 +109,34 @@ impl AtomicPath {
             _ => (name.as_str(), ""),
         };
         self.final_path.with_file_name(format!("{stem}.spade-{}{ext}", std::process::id()))
+    }
+}
+
+/// Remove `.STEM.part-PID.EXT` temporaries beside the output whose process is gone (a writer
+/// killed with SIGKILL cannot remove its own). Linux only (`/proc/PID`); a live PID is left alone.
+fn remove_stale_temporaries(dir: &Path, stem: &str, ext: &str) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let prefix = format!(".{stem}.part-");
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix(&prefix)
+            .and_then(|r| r.strip_suffix(ext))
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let p = e.path();
+            let _ = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+        }
     }
 }
 
@@ -206,6 +235,20 @@ mod tests {
         std::fs::create_dir(&f).unwrap();
         assert!(c.commit_new().is_err());
         assert!(f.is_dir() && std::fs::read_dir(&f).unwrap().next().is_none());
+    }
+
+    #[test]
+    fn temporaries_of_dead_writers_are_removed_and_live_ones_kept() {
+        let d = tempfile::tempdir().unwrap();
+        // PID 1 is alive; 4194304 is above Linux's pid_max, so never a live process.
+        let (live, dead) = (d.path().join(".out.part-1.mp4"), d.path().join(".out.part-4194304.mp4"));
+        let other = d.path().join(".other.part-4194304.mp4");
+        for p in [&live, &dead, &other] {
+            std::fs::write(p, b"x").unwrap();
+        }
+        let a = AtomicPath::new(d.path().join("out.mp4")).unwrap();
+        assert!(live.exists() && !dead.exists() && other.exists());
+        drop(a);
     }
 
     #[test]

@@ -133,3 +133,27 @@ fn one_id_with_two_different_contents_is_refused_naming_both() {
     m.check_files(&root).unwrap();
     assert!(!a.join("seq_00001").exists(), "moved into the root");
 }
+
+#[test]
+fn a_merge_killed_between_moves_is_finished_by_running_it_again() {
+    // merge moves folders, then writes the manifest. Killed after any number of moves (here: the
+    // state it leaves, made by hand), the same command finishes the job and loses nothing.
+    for moved in 0..=2 {
+        let d = tempfile::tempdir().unwrap();
+        let (root, a) = (d.path().join("root"), d.path().join("a"));
+        shard(&root, &["seq_00000"], None);
+        shard(&a, &["seq_00001", "seq_00002"], None);
+        for id in ["seq_00001", "seq_00002"].iter().take(moved) {
+            std::fs::rename(a.join(id), root.join(id)).unwrap();
+        }
+        let out = merge(&[&root, &a]);
+        assert!(
+            out.status.success(),
+            "after {moved} moves: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let m = spade_core::dataset::Manifest::load(&root).unwrap();
+        assert_eq!(m.sequences.len(), 3, "after {moved} moves");
+        m.check_files(&root).unwrap();
+    }
+}

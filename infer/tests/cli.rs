@@ -713,3 +713,51 @@ fn sixteen_bit_and_alpha_are_kept_where_the_output_can_hold_them_and_named_where
         "{err}"
     );
 }
+
+#[test]
+fn killed_at_any_point_nothing_under_the_final_name_and_the_next_run_works() {
+    // SIGKILL, which no handler sees, at several moments: never a partial file under the final
+    // name, the input untouched; the next run (no --force) succeeds and clears the dead run's
+    // hidden temporary.
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("clip.mp4");
+    make_clip(&clip, 60);
+    let input = std::fs::read(&clip).unwrap();
+    let dst = d.path().join("out.mp4");
+    for delay_ms in [0u64, 50, 150, 400] {
+        let mut child = bin()
+            .arg(&clip)
+            .arg("-o")
+            .arg(&dst)
+            .args(["--method", "yang2010", "-q"])
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let _ = child.kill();
+        let status = child.wait().unwrap();
+        if status.success() {
+            // Finished before the kill: a whole file.
+            assert_eq!(spade_core::video::probe(&dst).unwrap().frames, Some(60));
+            std::fs::remove_file(&dst).unwrap();
+            continue;
+        }
+        assert!(!dst.exists(), "kill at {delay_ms} ms left a file under the final name");
+        assert_eq!(std::fs::read(&clip).unwrap(), input);
+        let out = bin()
+            .arg(&clip)
+            .arg("-o")
+            .arg(&dst)
+            .args(["--method", "identity", "-q"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(spade_core::video::probe(&dst).unwrap().frames, Some(60));
+        let mut names: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["clip.mp4", "out.mp4"], "kill at {delay_ms} ms");
+        std::fs::remove_file(&dst).unwrap();
+    }
+}

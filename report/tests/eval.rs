@@ -389,3 +389,40 @@ fn a_results_file_cut_mid_write_is_refused_by_the_report_and_repaired_by_eval() 
     let e = load_results(&results, None).unwrap_err().to_string();
     assert!(e.contains("line 1"), "{e}");
 }
+
+#[test]
+fn eval_killed_at_any_point_resumes_to_what_an_uninterrupted_run_writes() {
+    // SIGKILL (no clean-up possible) at several moments of `spade-report eval`, each followed by
+    // the same command again: wherever it landed, the results are those of an uninterrupted run
+    // and the report reads them.
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let eval = |out: &Path| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"));
+        c.args(["eval", "--split", "test", "--methods", "identity,yang2010", "--quiet", "--data"])
+            .arg(&data)
+            .arg("--out")
+            .arg(out);
+        c
+    };
+    let clean = d.path().join("clean");
+    assert!(eval(&clean).status().unwrap().success());
+    let want = load_results(&clean, None).unwrap();
+    let key = |r: &spade_metrics::records::SequenceRecord| (r.method.clone(), r.sequence.clone(), r.psnr, r.ssim, r.highlight_error);
+    for (k, delay_ms) in [0u64, 5, 15, 30, 60, 120].into_iter().enumerate() {
+        let out = d.path().join(format!("killed-{k}"));
+        let mut child = eval(&out).spawn().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let _ = child.kill();
+        let _ = child.wait();
+        assert!(eval(&out).status().unwrap().success(), "resume after a kill at {delay_ms} ms");
+        let got = load_results(&out, None).unwrap();
+        assert_eq!(
+            got.iter().map(key).collect::<Vec<_>>(),
+            want.iter().map(key).collect::<Vec<_>>(),
+            "kill at {delay_ms} ms"
+        );
+    }
+}

@@ -468,6 +468,13 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
 
 /// Merge shard manifests (and whole shard folders) into the first folder's manifest.json.
 /// Order independent: sequences are sorted by id; settings must agree.
+/// A sequence's meta.json without its render timings: what makes two renders the same sequence.
+fn scene_of(meta: &Path) -> Option<serde_json::Value> {
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(meta).ok()?).ok()?;
+    v.as_object_mut()?.remove("timings");
+    Some(v)
+}
+
 /// Merge shard manifests (and, for shards in other folders, their sequence folders) into the
 /// first folder. Everything is validated first (every manifest parses and is valid, paths stay
 /// inside their dataset, settings agree, every listed folder exists, one id never names two
@@ -515,7 +522,7 @@ pub fn merge(dirs: &[PathBuf]) -> anyhow::Result<Manifest> {
                 };
                 if let Some((f0, at0)) = origin.get(&e.id) {
                     let first = merged.as_ref().and_then(|acc| acc.sequences.iter().find(|x| x.id == e.id));
-                    let same_meta = std::fs::read(at0.join("meta.json")).ok() == std::fs::read(here.join("meta.json")).ok();
+                    let same_meta = scene_of(&at0.join("meta.json")) == scene_of(&here.join("meta.json"));
                     anyhow::ensure!(
                         first.is_none_or(|x| x == e) && same_meta,
                         "sequence {} differs between {} ({}) and {} ({}): refusing to pick one; remove one of them",

@@ -120,9 +120,14 @@ fn one_id_with_two_different_contents_is_refused_naming_both() {
         "{err}"
     );
     assert!(a.join("seq_00001").is_dir() && b.join("seq_00001").is_dir() && !root.join("seq_00001").exists());
-    // The same sequence twice (identical) is fine, and a valid merge moves and lists everything.
+    // The same sequence twice (rendered again: only its timings differ) is fine, and a valid
+    // merge moves and lists everything.
     std::fs::remove_dir_all(&b).unwrap();
     shard(&b, &["seq_00001", "seq_00002"], None);
+    let meta = b.join("seq_00001/meta.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&meta).unwrap()).unwrap();
+    v["timings"]["total_s"] = 99.0.into();
+    std::fs::write(&meta, serde_json::to_string(&v).unwrap()).unwrap();
     let out = merge(&[&root, &a, &b]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let m = spade_core::dataset::Manifest::load(&root).unwrap();

@@ -67,11 +67,16 @@ pub fn image_dims(path: impl AsRef<Path>) -> Result<(usize, usize)> {
     }
 }
 
-fn read_raster(path: &Path) -> Result<Frame> {
-    let img = image::ImageReader::open(path)
+/// A PNG or JPEG reader, its format guessed from the content.
+fn reader(path: &Path) -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>> {
+    image::ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
+        .map_err(|e| Error::io(path, e))
+}
+
+fn read_raster(path: &Path) -> Result<Frame> {
+    let img = reader(path)?
         .decode()
         .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?;
     let (w, h) = (img.width() as usize, img.height() as usize);
@@ -90,10 +95,7 @@ fn read_raster(path: &Path) -> Result<Frame> {
 pub fn raster_format(path: impl AsRef<Path>) -> Result<(bool, bool)> {
     use image::ImageDecoder;
     let path = path.as_ref();
-    let dec = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
+    let dec = reader(path)?
         .into_decoder()
         .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?;
     let c = dec.color_type();
@@ -103,10 +105,7 @@ pub fn raster_format(path: impl AsRef<Path>) -> Result<(bool, bool)> {
 /// The alpha channel of a PNG, in [0, 1], row-major; `None` when it has none.
 pub fn read_alpha(path: impl AsRef<Path>) -> Result<Option<Vec<f32>>> {
     let path = path.as_ref();
-    let img = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
+    let img = reader(path)?
         .decode()
         .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?;
     if !img.color().has_alpha() {

@@ -8,24 +8,21 @@ fn bin() -> Command {
 }
 
 fn make_clip(p: &Path, frames: u32) {
+    make_clip_sized(p, "64x48", frames);
+}
+
+/// An H.264 test-pattern clip of `size` (WxH) and `frames` frames at 25 fps.
+fn make_clip_sized(p: &Path, size: &str, frames: u32) {
     let out = Command::new("ffmpeg")
-        .args([
-            "-v",
-            "error",
-            "-y",
-            "-nostdin",
-            "-f",
-            "lavfi",
-            "-i",
-            "testsrc=size=64x48:rate=25",
-            "-frames:v",
-        ])
+        .args(["-v", "error", "-y", "-nostdin", "-f", "lavfi", "-i"])
+        .arg(format!("testsrc=size={size}:rate=25"))
+        .arg("-frames:v")
         .arg(frames.to_string())
         .args(["-c:v", "libx264", "-pix_fmt", "yuv420p"])
         .arg(p)
         .output()
         .unwrap();
-    assert!(out.status.success());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 #[test]
@@ -321,27 +318,7 @@ fn bad_models_bad_options_and_huge_frames_are_clear_errors_that_write_nothing() 
 fn ctrl_c_leaves_nothing_under_the_final_name() {
     let d = tempfile::tempdir().unwrap();
     let clip = d.path().join("long.mp4");
-    let st = Command::new("ffmpeg")
-        .args([
-            "-v",
-            "error",
-            "-y",
-            "-nostdin",
-            "-f",
-            "lavfi",
-            "-i",
-            "testsrc=size=320x240:rate=25",
-            "-frames:v",
-            "600",
-            "-c:v",
-            "libx264",
-            "-preset",
-            "ultrafast",
-        ])
-        .arg(&clip)
-        .status()
-        .unwrap();
-    assert!(st.success());
+    make_clip_sized(&clip, "320x240", 600);
     // SIGINT and (issue 20, case 5) SIGTERM, which left `.NAME.part-PID.mp4` behind.
     for signal in ["-INT", "-TERM"] {
         let mut child = bin().arg(&clip).args(["--method", "yang2010", "-q"]).spawn().unwrap();
@@ -552,24 +529,7 @@ fn an_output_that_appears_during_the_run_is_kept_and_so_is_this_runs() {
     // Issue 20, case 6: a second run to the same output (no --force) silently replaced the first's.
     let d = tempfile::tempdir().unwrap();
     let clip = d.path().join("clip.mp4");
-    let out = Command::new("ffmpeg")
-        .args([
-            "-v",
-            "error",
-            "-y",
-            "-nostdin",
-            "-f",
-            "lavfi",
-            "-i",
-            "testsrc=size=320x240:rate=25",
-            "-frames:v",
-            "250",
-        ])
-        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p"])
-        .arg(&clip)
-        .output()
-        .unwrap();
-    assert!(out.status.success());
+    make_clip_sized(&clip, "320x240", 250);
     let dst = d.path().join("out.mp4");
     let child = bin()
         .arg(&clip)

@@ -161,9 +161,18 @@ pub struct Separation {
     pub needed: Option<Option<f64>>,
 }
 
+/// The separation analysis: how many sequences both methods scored, how many of the class, and a
+/// row per metric.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeparationTable {
+    pub n: usize,
+    pub n_class: usize,
+    pub rows: Vec<Separation>,
+}
+
 /// `method` against `baseline` over the sequences both scored, for PSNR and SSIM; the class is
 /// the baseline's record's material.
-pub fn separation(records: &[SequenceRecord], method: &str, baseline: &str, class: MaterialClass) -> Result<Vec<Separation>, String> {
+pub fn separation(records: &[SequenceRecord], method: &str, baseline: &str, class: MaterialClass) -> Result<SeparationTable, String> {
     let ms = of(records, method);
     let bs = of(records, baseline);
     if ms.is_empty() || bs.is_empty() {
@@ -186,7 +195,8 @@ pub fn separation(records: &[SequenceRecord], method: &str, baseline: &str, clas
             .find(|b| b.sequence == r.sequence && b.dataset_id == r.dataset_id)
             .is_some_and(|b| b.material == class)
     };
-    if !m_seqs.iter().any(|r| is_member(r)) {
+    let n_class = m_seqs.iter().filter(|r| is_member(r)).count();
+    if n_class == 0 {
         return Err(format!(
             "no sequence of class {} scored by both {method} and {baseline}",
             class.label()
@@ -237,26 +247,25 @@ pub fn separation(records: &[SequenceRecord], method: &str, baseline: &str, clas
             needed,
         });
     }
-    Ok(rows)
+    Ok(SeparationTable {
+        n: m_seqs.len(),
+        n_class,
+        rows,
+    })
 }
 
 /// The separation table as markdown, headed by what was compared.
-pub fn separation_markdown(
-    what: &str,
-    method: &str,
-    baseline: &str,
-    class: MaterialClass,
-    n: usize,
-    n_class: usize,
-    rows: &[Separation],
-) -> String {
+pub fn separation_markdown(what: &str, method: &str, baseline: &str, class: MaterialClass, table: &SeparationTable) -> String {
     let c = class.label();
-    let mut s = format!("{what}: {method} against {baseline}, {n} sequences, {n_class} of class {c}\n\n");
+    let mut s = format!(
+        "{what}: {method} against {baseline}, {} sequences, {} of class {c}\n\n",
+        table.n, table.n_class
+    );
     s.push_str(&format!(
         "| metric | {baseline} | {method} | apart? | {c}: {baseline} mean | {c}: {method} mean | {method}'s {c} needed for apart intervals |\n"
     ));
     s.push_str("|---|---|---|---|---|---|---|\n");
-    for r in rows {
+    for r in &table.rows {
         let psnr = r.label == "PSNR";
         let ci = |x: &Stat| {
             if psnr {
@@ -401,8 +410,9 @@ mod tests {
     #[test]
     fn the_separation_threshold_is_the_smallest_that_clears() {
         let r = synthetic();
-        let rows = separation(&r, "a", "b", MaterialClass::Metallic).unwrap();
-        let psnr = &rows[0];
+        let table = separation(&r, "a", "b", MaterialClass::Metallic).unwrap();
+        assert_eq!((table.n, table.n_class), (40, 10));
+        let psnr = &table.rows[0];
         let need = psnr.needed.expect("overlapping").expect("reachable");
         // Raising the metals to the printed value separates the intervals; 0.02 dB less does not.
         let b: Vec<f64> = r.iter().filter(|x| x.method == "b").map(|x| x.psnr).collect();
@@ -423,7 +433,7 @@ mod tests {
         };
         assert!(lifted(need) > hi && lifted(need - 0.02) <= hi, "need {need}");
         assert_eq!(psnr.class_baseline_mean, psnr.class_method_mean);
-        let md = separation_markdown("t", "a", "b", MaterialClass::Metallic, 40, 10, &rows);
+        let md = separation_markdown("t", "a", "b", MaterialClass::Metallic, &table);
         assert!(md.contains(&format!("{need:.2}")), "{md}");
         assert!(
             separation(&r, "a", "b", MaterialClass::CeramicStone)

@@ -141,29 +141,12 @@ fn separation(results: PathBuf, data: Option<PathBuf>, method: String, baseline:
     use spade_metrics::analysis::{separation, separation_markdown};
     let class: spade_core::dataset::MaterialClass = class.parse().map_err(|e| anyhow::anyhow!("--class {class}: {e}"))?;
     let records = spade_metrics::report::load_results(&results, dataset_id(data.as_ref())?.as_deref())?;
-    let rows = separation(&records, &method, &baseline, class)
+    let table = separation(&records, &method, &baseline, class)
         .map_err(anyhow::Error::msg)
         .with_context(|| results.display().to_string())?;
-    let base: Vec<_> = records.iter().filter(|r| r.method == baseline).collect();
-    let both: Vec<_> = records
-        .iter()
-        .filter(|r| r.method == method && base.iter().any(|b| b.sequence == r.sequence && b.dataset_id == r.dataset_id))
-        .collect();
-    let n_class = both
-        .iter()
-        .filter(|r| base.iter().any(|b| b.sequence == r.sequence && b.material == class))
-        .count();
     print!(
         "{}",
-        separation_markdown(
-            &results.display().to_string(),
-            &method,
-            &baseline,
-            class,
-            both.len(),
-            n_class,
-            &rows
-        )
+        separation_markdown(&results.display().to_string(), &method, &baseline, class, &table)
     );
     Ok(())
 }

@@ -78,6 +78,17 @@ pub fn make_dataset(root: &Path) {
     m.check_files(root).unwrap();
 }
 
+/// The test split, scikit-image's SSIM, quiet, windows of 8 overlapping by 2.
+fn test_opts() -> EvalOptions {
+    EvalOptions {
+        split: Split::Test,
+        ssim: SsimKind::Uniform7,
+        quiet: true,
+        window: 8,
+        overlap: 2,
+    }
+}
+
 #[test]
 fn eval_caches_resumes_and_reports() {
     let d = tempfile::tempdir().unwrap();
@@ -85,13 +96,7 @@ fn eval_caches_resumes_and_reports() {
     let results = d.path().join("results");
     std::fs::create_dir(&data).unwrap();
     make_dataset(&data);
-    let opts = EvalOptions {
-        split: Split::Test,
-        ssim: SsimKind::Uniform7,
-        quiet: true,
-        window: 8,
-        overlap: 2,
-    };
+    let opts = test_opts();
     for kind in [MethodKind::Identity, MethodKind::Yang2010] {
         let mut m = open_method(kind).unwrap();
         let file = eval_method(&data, &results, m.as_mut(), &opts).unwrap();
@@ -163,13 +168,7 @@ fn a_results_file_of_another_method_version_is_not_mixed_in() {
     std::fs::create_dir(&data).unwrap();
     make_dataset(&data);
     let results = d.path().join("results");
-    let opts = EvalOptions {
-        split: Split::Test,
-        ssim: SsimKind::Uniform7,
-        quiet: true,
-        window: 8,
-        overlap: 2,
-    };
+    let opts = test_opts();
     let mut y = spade_infer::baselines::Yang2010::default();
     eval_method(&data, &results, &mut y, &opts).unwrap();
     let mut other = spade_infer::baselines::Yang2010 {
@@ -337,13 +336,7 @@ fn a_results_file_cut_mid_write_is_refused_by_the_report_and_repaired_by_eval() 
     let results = d.path().join("results");
     std::fs::create_dir(&data).unwrap();
     make_dataset(&data);
-    let opts = EvalOptions {
-        split: Split::Test,
-        ssim: SsimKind::Uniform7,
-        quiet: true,
-        window: 8,
-        overlap: 2,
-    };
+    let opts = test_opts();
     let mut m = open_method(MethodKind::Identity).unwrap();
     let file = eval_method(&data, &results, m.as_mut(), &opts).unwrap();
     let whole = std::fs::read_to_string(&file).unwrap();

@@ -7,7 +7,7 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: demo test lint bootstrap-infer bootstrap-full build bench bench-peers report report-heldout dataset fixture train models
+.PHONY: demo test lint bootstrap-infer bootstrap-full build bench bench-peers report report-heldout dataset dataset-2 fixture train models
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -59,6 +59,19 @@ dataset: bootstrap-full
 	mkdir -p $(dir $(DATASET))
 	$(or $(CARGO_TARGET_DIR),target)/release/spade-datagen render --out $(DATASET) --sequences 250 --frames 32 --res 128 --samples 16 --seed 0 --flow
 	$(or $(CARGO_TARGET_DIR),target)/release/spade-datagen check $(DATASET)
+
+## make dataset-2: render SPADE-2 in the background (scripts/dataset2.sh; log in $(DATASET2).log):
+## 120 sequences x 20 frames at 256x256 with flow and camera artefacts (measured here: about 2 s
+## per frame pair on 2 idle cores, about 80 minutes), then 4 sequences at 1024x1024 and the same 4
+## at 256x256 for the real-resolution check. Resumable (run it again) and shardable (SHARD=I/N).
+DATASET2 ?= data/spade-2
+SEQUENCES2 ?= 120
+FRAMES2 ?= 20
+dataset-2: bootstrap-full
+	$(CARGO) build --release -j $(JOBS) -p spade-datagen
+	mkdir -p $(dir $(DATASET2))
+	DATASET2=$(DATASET2) SEQUENCES2=$(SEQUENCES2) FRAMES2=$(FRAMES2) SHARD=$(SHARD) nohup bash scripts/dataset2.sh > $(DATASET2).log 2>&1 &
+	@echo "rendering SPADE-2 in the background: tail -f $(DATASET2).log; then spade-datagen check $(DATASET2)"
 
 ## make fixture: re-render the committed tiny fixture (4 sequences, 8 frames, 64x64, 16 samples, flow).
 fixture: bootstrap-full

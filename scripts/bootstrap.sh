@@ -112,6 +112,8 @@ fi
 
 # --- full tier --------------------------------------------------------------------------------
 apt_install blender python3-numpy libegl1 libegl-mesa0 libgl1-mesa-dri fonts-dejavu-core
+# SPADE-2's texture pools: photographs (GPL-2+) and more fonts for generated print.
+apt_install mate-backgrounds fonts-liberation2 fonts-freefont-ttf
 
 TORCH_DIR="$DEPS/libtorch-$TORCH_VERSION"
 if [ ! -f "$TORCH_DIR/.ok" ]; then

@@ -20,6 +20,8 @@ pub enum Split {
     Train,
     Val,
     Test,
+    /// SPADE-2's held-out split: objects, textures and environment maps never used in training.
+    Heldout,
 }
 
 impl std::str::FromStr for Split {
@@ -29,7 +31,10 @@ impl std::str::FromStr for Split {
             "train" => Ok(Split::Train),
             "val" => Ok(Split::Val),
             "test" => Ok(Split::Test),
-            _ => Err(Error::Invalid(format!("unknown split `{s}` (expected train, val or test)"))),
+            "heldout" => Ok(Split::Heldout),
+            _ => Err(Error::Invalid(format!(
+                "unknown split `{s}` (expected train, val, test or heldout)"
+            ))),
         }
     }
 }
@@ -142,6 +147,13 @@ pub struct SequenceEntry {
     pub material: MaterialClass,
     /// Total angular displacement of the camera path, degrees.
     pub motion_deg: f64,
+    /// SPADE-2's scene family (print, picture, packaging, lacquer, screen, object); absent in
+    /// SPADE-mini.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
+    /// Glare statistics of the pair (SPADE-2; see [`GlareStats`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub glare: Option<GlareStats>,
 }
 
 impl SequenceEntry {
@@ -317,6 +329,42 @@ pub struct CameraKey {
     pub distance: f64,
 }
 
+/// Glare of one sequence, measured on the pair and the exact flow before any camera artefact.
+/// A pixel is *saturated* when every channel of the 8-bit input is 255 on an object pixel; it is
+/// *recoverable within k* when the surface point under it, followed by the exact flow (forward-
+/// backward consistent, staying on the object), is unsaturated in some frame within +-k.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GlareStats {
+    /// Saturated pixels over object pixels, all frames.
+    pub saturated: f64,
+    /// Share of the saturated pixels that some frame within +-4 shows unsaturated.
+    pub recoverable_4: f64,
+    /// The same within +-8.
+    pub recoverable_8: f64,
+    /// Mean area of a saturated region (4-connected), pixels; 0 without glare.
+    pub mean_highlight_px: f64,
+    /// Median over saturated pixels of the fewest frames (either direction, up to 16) after
+    /// which the camera path shows the surface point unsaturated: how fast the path uncovers what
+    /// the glare hides. None without glare or when most of it stays hidden for 16 frames.
+    #[serde(default)]
+    pub frames_to_uncover: Option<f64>,
+}
+
+impl GlareStats {
+    /// Recoverable-glare bins (a report's column): no glare (< 1% saturated), then by the share
+    /// of the glare that +-8 frames uncover.
+    pub fn bin(&self) -> &'static str {
+        if self.saturated < 0.01 {
+            "no glare"
+        } else if self.recoverable_8 < 0.5 {
+            "glare, <50% recoverable"
+        } else {
+            "glare, >=50% recoverable"
+        }
+    }
+    pub const BINS: [&'static str; 3] = ["no glare", "glare, <50% recoverable", "glare, >=50% recoverable"];
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CameraMeta {
     pub keys: Vec<CameraKey>,
@@ -365,6 +413,14 @@ pub struct SequenceMeta {
     /// The complete scene plan the sequence was rendered from (reproducible from it alone).
     #[serde(default)]
     pub plan: serde_json::Value,
+    /// SPADE-2: the scene family, the glare statistics and the camera artefacts applied to the
+    /// input (the target is clean); absent in SPADE-mini.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub glare: Option<GlareStats>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub artefacts: Option<serde_json::Value>,
 }
 
 impl SequenceMeta {
@@ -409,6 +465,8 @@ mod tests {
             object_id: object.into(),
             material: MaterialClass::Plastic,
             motion_deg: 20.0,
+            scene: None,
+            glare: None,
         }
     }
 

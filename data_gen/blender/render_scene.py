@@ -9,6 +9,7 @@ writes OUTDIR/blender.json with the Blender version and render timings. It decid
 """
 import json
 import math
+import os
 import sys
 import time
 
@@ -115,6 +116,25 @@ def build_object():
     M = bpy.ops.mesh
     if fam == "asset":
         return import_asset(p["file"])
+    if fam == "page":
+        # A sheet (UV-mapped grid), thin, optionally bent out of its plane.
+        o = add(M.primitive_grid_add, x_subdivisions=64, y_subdivisions=48, size=2.0)
+        o.scale = (1.0, 1.0 / 1.414, 1.0)
+        bpy.ops.object.transform_apply(location=False, rotation=False, scale=True)
+        s = o.modifiers.new("solid", "SOLIDIFY")
+        s.thickness = 0.01
+        if p["bend_deg"] > 0:
+            b = o.modifiers.new("bend", "SIMPLE_DEFORM")
+            b.deform_method = "BEND"
+            b.deform_axis = "Y" if p["bend_axis"] == "y" else "X"
+            b.angle = math.radians(p["bend_deg"])
+        return finish_parts([o])
+    if fam in ("board", "phone"):
+        o = add(M.primitive_cube_add)
+        b = o.modifiers.new("bevel", "BEVEL")
+        b.width = p["bevel"]
+        b.segments = 3 if fam == "board" else 6
+        return finish_parts([o])
     if fam in ("vessel", "cup"):
         radii = p["profile_radii"]
         prof = [(0.0, 0.0)] + [(r, i / (len(radii) - 1)) for i, r in enumerate(radii)]
@@ -203,7 +223,26 @@ mix = nt.nodes.new("ShaderNodeMixRGB")
 mix.inputs["Color1"].default_value = (*tx["color_a"], 1.0)
 mix.inputs["Color2"].default_value = (*tx["color_b"], 1.0)
 kind = tx["kind"]
-if kind == "noise":
+if kind == "image":
+    im = tx["image"]
+    path = im["file"] if os.path.isabs(im["file"]) else os.path.join(os.path.dirname(os.path.abspath(argv[0])), im["file"])
+    t = nt.nodes.new("ShaderNodeTexImage")
+    t.image = bpy.data.images.load(path)
+    t.interpolation = "Cubic"
+    mp_i = nt.nodes.new("ShaderNodeMapping")
+    mp_i.inputs["Scale"].default_value = (im["scale"], im["scale"], im["scale"])
+    mp_i.inputs["Location"].default_value = (im["offset"][0], im["offset"][1], 0.0)
+    src = {"uv": "UV", "flat": "Generated", "tube": "Generated", "box": "Object"}[im["projection"]]
+    if im["projection"] == "box":
+        t.projection = "BOX"
+        t.projection_blend = 0.2
+    elif im["projection"] == "tube":
+        t.projection = "TUBE"
+    nt.links.new(coord.outputs[src], mp_i.inputs["Vector"])
+    nt.links.new(mp_i.outputs["Vector"], t.inputs["Vector"])
+    nt.links.new(t.outputs["Color"], bsdf.inputs["Base Color"])
+    fac = None
+elif kind == "noise":
     t = nt.nodes.new("ShaderNodeTexNoise")
     t.inputs["Scale"].default_value = tx["scale"]
     t.inputs["Detail"].default_value = tx["detail"]
@@ -232,17 +271,44 @@ else:  # stripes: a sine wave thresholded
     g.inputs[1].default_value = 0.5
     nt.links.new(t.outputs["Fac"], g.inputs[0])
     fac = g.outputs[0]
-nt.links.new(coord.outputs["Object"], t.inputs["Vector"])
-nt.links.new(fac, mix.inputs["Fac"])
-nt.links.new(mix.outputs["Color"], bsdf.inputs["Base Color"])
+if fac is not None:
+    nt.links.new(coord.outputs["Object"], t.inputs["Vector"])
+    nt.links.new(fac, mix.inputs["Fac"])
+    nt.links.new(mix.outputs["Color"], bsdf.inputs["Base Color"])
 spec_name = "Specular" if "Specular" in bsdf.inputs else "Specular IOR Level"
 obj.data.materials.append(mat)
 
 
-def set_bsdf(b):
+def set_bsdf(b, coat=None):
+    """One variant of the material; a clear coat (SPADE-2) only on the input."""
     bsdf.inputs["Metallic"].default_value = b["metallic"]
     bsdf.inputs[spec_name].default_value = b["specular"]
     bsdf.inputs["Roughness"].default_value = b["roughness"]
+    if "Clearcoat" in bsdf.inputs:
+        bsdf.inputs["Clearcoat"].default_value = coat["clearcoat"] if coat else 0.0
+        bsdf.inputs["Clearcoat Roughness"].default_value = coat["roughness"] if coat else 0.03
+
+
+# --- table (SPADE-2): matte in both renders, not in the mask -------------------------------------
+if plan.get("table"):
+    tp = plan["table"]
+    bpy.ops.mesh.primitive_plane_add(size=60.0, location=(0, 0, tp["z"] - 0.002))
+    table = bpy.context.view_layer.objects.active
+    tm = bpy.data.materials.new("table")
+    tm.use_nodes = True
+    tb = tm.node_tree.nodes["Principled BSDF"]
+    tb.inputs[spec_name].default_value = 0.0
+    tb.inputs["Roughness"].default_value = 1.0
+    tn = tm.node_tree.nodes.new("ShaderNodeTexNoise")
+    tn.inputs["Scale"].default_value = tp["scale"]
+    tn.inputs["Detail"].default_value = 4.0
+    tmix = tm.node_tree.nodes.new("ShaderNodeMixRGB")
+    tmix.inputs["Color1"].default_value = (*tp["color_a"], 1.0)
+    tmix.inputs["Color2"].default_value = (*tp["color_b"], 1.0)
+    tm.node_tree.links.new(tn.outputs["Fac"], tmix.inputs["Fac"])
+    tm.node_tree.links.new(tmix.outputs["Color"], tb.inputs["Base Color"])
+    table.data.materials.append(tm)
+    table.pass_index = 0
 
 
 # --- world ---------------------------------------------------------------------------------
@@ -363,7 +429,7 @@ vl.use_pass_glossy_indirect = passes
 vl.use_pass_z = False
 
 timings = {}
-set_bsdf(mp["specular_bsdf"])
+set_bsdf(mp["specular_bsdf"], mp.get("coat"))
 r.filepath = f"{out}/specular_"
 t0 = time.time()
 bpy.ops.render.render(animation=True)

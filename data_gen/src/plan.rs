@@ -26,6 +26,48 @@ pub struct Settings {
     /// User environment maps (--hdri), sorted; empty: procedural skies and studio gradients.
     #[serde(default)]
     pub hdris: Vec<String>,
+    /// The scene recipe: SPADE-mini's (absent from the manifest, so its settings and plans are
+    /// byte for byte as before) or SPADE-2's.
+    #[serde(default, skip_serializing_if = "Recipe::is_mini")]
+    pub recipe: Recipe,
+    /// Camera artefacts on the input (SPADE-2's default; `--artefacts off`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub artefacts: bool,
+    /// SPADE-2's pools, sorted absolute paths: the environment maps Blender ships (its studio-light
+    /// worlds), photographs from a Debian backgrounds package, and the machine's fonts for print.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub worlds: Vec<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub photos: Vec<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fonts: Vec<String>,
+    /// Where the pools come from and under which licences (recorded in the manifest).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sources: Vec<Source>,
+}
+
+/// In manifests: `spade2` (the CLI's preset is `spade-2`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Recipe {
+    #[default]
+    Mini,
+    Spade2,
+}
+
+impl Recipe {
+    pub fn is_mini(&self) -> bool {
+        *self == Recipe::Mini
+    }
+}
+
+/// One pool's origin: what it is, where it was found, its licence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Source {
+    pub pool: String,
+    pub origin: String,
+    pub licence: String,
+    pub files: usize,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -50,6 +92,12 @@ pub enum Family {
     Teapot,
     /// A user's file from --assets (geometry only; SPADE's materials replace its own).
     Asset,
+    /// SPADE-2: a sheet of paper, flat or bent, lying on a table.
+    Page,
+    /// SPADE-2: a thin board (a framed picture, a lacquered panel) lying on a table.
+    Board,
+    /// SPADE-2: a phone or tablet, screen up.
+    Phone,
 }
 
 impl Family {
@@ -74,11 +122,14 @@ impl Family {
             Family::Blob | Family::Suzanne => "organic",
             Family::Torus => "geometric",
             Family::Asset => "asset",
+            Family::Page => "print",
+            Family::Board => "panel",
+            Family::Phone => "screen",
         }
     }
 
     /// Nominal width, depth, height before jitter.
-    fn aspect(self) -> [f64; 3] {
+    pub(crate) fn aspect(self) -> [f64; 3] {
         match self {
             Family::Vessel => [1.0, 1.0, 1.2],
             Family::Cup => [1.3, 1.0, 0.9],
@@ -91,6 +142,9 @@ impl Family {
             Family::Can => [0.9, 0.9, 1.2],
             Family::Teapot => [1.6, 1.0, 1.1],
             Family::Asset => [2.0, 2.0, 2.0],
+            Family::Page => [1.414, 1.0, 0.01],
+            Family::Board => [1.4, 1.0, 0.05],
+            Family::Phone => [0.5, 1.0, 0.05],
         }
     }
 }
@@ -113,6 +167,29 @@ pub struct TexturePlan {
     pub detail: f64,
     pub color_a: [f64; 3],
     pub color_b: [f64; 3],
+    /// SPADE-2: an image albedo (kind `image`) instead of a procedural pattern.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<ImagePlan>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImagePlan {
+    /// An absolute path (a photograph), or `print.png`: the generated print, written beside the
+    /// plan before Blender runs.
+    pub file: String,
+    /// flat (Generated XY: a page, a board), box (Object, blended box projection), tube (a label
+    /// around a can or bottle)
+    pub projection: String,
+    /// Repeats across the surface, and where the image starts.
+    pub scale: f64,
+    pub offset: [f64; 2],
+}
+
+/// SPADE-2: a clear coat over the base (varnish, lacquer, a screen's glass).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CoatPlan {
+    pub clearcoat: f64,
+    pub roughness: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,6 +209,12 @@ pub struct MaterialPlan {
     pub target_bsdf: BsdfPlan,
     /// Mean albedo luminance, which sets the adaptive specular level.
     pub albedo_luminance: f64,
+    /// SPADE-2: a clear coat on the input only (the target has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coat: Option<CoatPlan>,
+    /// SPADE-2: the generated print this material's image is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub print: Option<crate::print::PrintPlan>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -143,6 +226,9 @@ pub struct WorldPlan {
     pub sun_rotation_deg: f64,
     pub top: [f64; 3],
     pub bottom: [f64; 3],
+    /// SPADE-2: where an environment map came from (blender-studiolight, user).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -183,6 +269,11 @@ pub struct CameraPlan {
     pub fill_max: f64,
     /// Framing retries taken (distance factors tried before acceptance).
     pub framing_factor: f64,
+    /// SPADE-2: the path kind (orbit, arc, handheld) and its hand-held shake, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shake_deg: Option<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -202,6 +293,10 @@ pub struct RenderPlan {
     pub glossy_bounces: u32,
     pub transmission_bounces: u32,
     pub volume_bounces: u32,
+    /// SPADE-2: exposure offset in stops from the auto exposure (the target's 99th-percentile object
+    /// pixel at 0.8 linear), the same gain for input and target; meta.json's render records the gain.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exposure_ev: Option<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -219,6 +314,25 @@ pub struct ScenePlan {
     pub lights: Vec<LightPlan>,
     pub camera: CameraPlan,
     pub render: RenderPlan,
+    /// SPADE-2: the scene family, the table under a flat object (matte in both renders, not in
+    /// the mask), whether the key light was set to clip, and the camera artefacts on the input.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub table: Option<TablePlan>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub glare_light: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub artefacts: Option<crate::artefacts::ArtefactPlan>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TablePlan {
+    pub color_a: [f64; 3],
+    pub color_b: [f64; 3],
+    pub scale: f64,
+    /// Height of the table top (the object's underside).
+    pub z: f64,
 }
 
 pub const POLAR_MIN_DEG: f64 = 36.0; // 0.2 pi
@@ -412,11 +526,11 @@ pub fn split_of(seed: u64, total: usize, index: usize) -> Split {
     }
 }
 
-fn luminance(c: [f64; 3]) -> f64 {
+pub(crate) fn luminance(c: [f64; 3]) -> f64 {
     0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
 }
 
-fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
+pub(crate) fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     let i = (h * 6.0).floor();
     let f = h * 6.0 - i;
     let (p, q, t) = (v * (1.0 - s), v * (1.0 - f * s), v * (1.0 - (1.0 - f) * s));
@@ -430,7 +544,7 @@ fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     }
 }
 
-fn plan_material(rng: &mut Rng, gt: GtMode) -> MaterialPlan {
+pub(crate) fn plan_material(rng: &mut Rng, gt: GtMode) -> MaterialPlan {
     // `passes` separates diffuse from glossy light: only dielectrics have a diffuse component.
     let classes: &[MaterialClass] = if gt == GtMode::Passes {
         &MaterialClass::ALL[1..]
@@ -472,6 +586,7 @@ fn plan_material(rng: &mut Rng, gt: GtMode) -> MaterialPlan {
         detail: rng.range(1.0, 6.0),
         color_a: a,
         color_b: b,
+        image: None,
     };
     let lum = 0.5 * (luminance(a) + luminance(b));
     // The thesis's adaptive rule: a little more specular on very light albedo, less on very dark.
@@ -505,10 +620,12 @@ fn plan_material(rng: &mut Rng, gt: GtMode) -> MaterialPlan {
         },
         target_bsdf,
         albedo_luminance: lum,
+        coat: None,
+        print: None,
     }
 }
 
-fn plan_object(rng: &mut Rng) -> ObjectPlan {
+pub(crate) fn plan_object(rng: &mut Rng) -> ObjectPlan {
     let family = *rng.pick(&Family::ALL);
     let a = family.aspect();
     let raw: Vec<f64> = a.iter().map(|v| v * rng.range(0.85, 1.15)).collect();
@@ -539,6 +656,7 @@ fn plan_object(rng: &mut Rng) -> ObjectPlan {
         Family::Can => serde_json::json!({"bevel": rng.range(0.02, 0.1), "rim": rng.range(0.0, 1.0) > 0.5}),
         Family::Teapot => serde_json::json!({"spout": rng.range(0.5, 0.8), "lid": rng.range(0.2, 0.35)}),
         Family::Asset => unreachable!("assets are planned by plan_asset"),
+        Family::Page | Family::Board | Family::Phone => unreachable!("SPADE-2's flat families are planned by spade2"),
     };
     ObjectPlan {
         family,
@@ -550,7 +668,7 @@ fn plan_object(rng: &mut Rng) -> ObjectPlan {
 
 /// A user asset: scaled uniformly so its largest side is 2 and centred, so it fits the bounding
 /// cube the framing uses (framing is then conservative: the real fill can only be smaller).
-fn plan_asset(file: &str) -> ObjectPlan {
+pub(crate) fn plan_asset(file: &str) -> ObjectPlan {
     ObjectPlan {
         family: Family::Asset,
         category: "asset".into(),
@@ -559,7 +677,7 @@ fn plan_asset(file: &str) -> ObjectPlan {
     }
 }
 
-fn plan_world(rng: &mut Rng, hdris: &[String]) -> WorldPlan {
+pub(crate) fn plan_world(rng: &mut Rng, hdris: &[String]) -> WorldPlan {
     if !hdris.is_empty() {
         return WorldPlan {
             kind: format!("hdri:{}", rng.pick(hdris)),
@@ -568,6 +686,7 @@ fn plan_world(rng: &mut Rng, hdris: &[String]) -> WorldPlan {
             sun_rotation_deg: rng.range(0.0, 360.0),
             top: [0.0; 3],
             bottom: [0.0; 3],
+            source: None,
         };
     }
     if rng.f64() < 0.5 {
@@ -578,6 +697,7 @@ fn plan_world(rng: &mut Rng, hdris: &[String]) -> WorldPlan {
             sun_rotation_deg: rng.range(0.0, 360.0),
             top: [0.0; 3],
             bottom: [0.0; 3],
+            source: None,
         }
     } else {
         let g = rng.range(0.3, 0.9);
@@ -588,13 +708,14 @@ fn plan_world(rng: &mut Rng, hdris: &[String]) -> WorldPlan {
             sun_rotation_deg: 0.0,
             top: [g, g, g * rng.range(0.9, 1.1)],
             bottom: [g * 0.2, g * 0.2, g * 0.22],
+            source: None,
         }
     }
 }
 
 /// Key at about 45 degrees horizontally and 30 vertically from the first camera direction, a
 /// dimmer fill on the other side, a rim light behind.
-fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<LightPlan> {
+pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<LightPlan> {
     let warm = [1.0, rng.range(0.9, 1.0), rng.range(0.8, 0.95)];
     let key_w = rng.range(250.0, 600.0);
     vec![
@@ -633,6 +754,9 @@ pub const SENSOR_MM: f64 = 36.0;
 
 /// The complete plan of sequence `index`, or why it was rejected.
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
+    if settings.recipe == Recipe::Spade2 {
+        return crate::spade2::plan(settings, index);
+    }
     let mut rng = Rng::for_sequence(settings.seed, index as u64);
     let mut object = plan_object(&mut rng);
     let (object_id, split) = if settings.assets.is_empty() {
@@ -687,6 +811,8 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
         fill_min,
         fill_max,
         framing_factor,
+        path: None,
+        shake_deg: None,
     };
     let render = RenderPlan {
         engine: settings.engine,
@@ -703,6 +829,7 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
         glossy_bounces: 2,
         transmission_bounces: 0,
         volume_bounces: 0,
+        exposure_ev: None,
     };
     Ok(ScenePlan {
         id: format!("seq_{index:05}"),
@@ -717,6 +844,10 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
         lights,
         camera,
         render,
+        scene: None,
+        table: None,
+        glare_light: None,
+        artefacts: None,
     })
 }
 
@@ -739,6 +870,12 @@ mod tests {
             keyframes: 16,
             assets: vec![],
             hdris: vec![],
+            recipe: Recipe::Mini,
+            artefacts: false,
+            worlds: vec![],
+            photos: vec![],
+            fonts: vec![],
+            sources: vec![],
         }
     }
 

@@ -5,8 +5,11 @@
 //! one, so an interrupted run leaves a valid dataset and a rerun skips what is done.
 
 use crate::plan::{self, ScenePlan, Settings};
+use crate::{artefacts, glare, print};
 use spade_core::Frame;
-use spade_core::dataset::{CameraKey, CameraMeta, Failure, GtMode, Manifest, MaterialMeta, ObjectMeta, SequenceEntry, SequenceMeta};
+use spade_core::dataset::{
+    CameraKey, CameraMeta, Failure, GlareStats, GtMode, Manifest, MaterialMeta, ObjectMeta, SequenceEntry, SequenceMeta,
+};
 use spade_core::flow::Flow;
 use spade_core::image_io::{ExrPrecision, PngDepth, read_exr_channels, write_exr, write_png};
 use std::collections::BTreeMap;
@@ -30,6 +33,8 @@ pub enum RenderError {
     NoInfo(std::io::Error),
     #[error("blender.json: {0}")]
     Info(#[from] serde_json::Error),
+    #[error("generated print: {0}")]
+    Print(String),
     #[error("{}: no `{channel}` channel", file.display())]
     Channel { file: PathBuf, channel: String },
     #[error("frame {frame}: Blender produced a non-finite value {value} at x={x}, y={y}, channel {c}")]
@@ -45,6 +50,9 @@ pub enum RenderError {
     #[error(transparent)]
     Io(#[from] std::io::Error),
 }
+
+/// The most that SPADE-2's auto exposure brightens a scene.
+pub const MAX_GAIN: f32 = 2.5;
 
 pub const SCENE_SCRIPT: &str = include_str!("../blender/render_scene.py");
 
@@ -207,7 +215,10 @@ pub fn vector_to_flow(x: &[f32], y: &[f32], z: &[f32], w_: &[f32], w: usize, h: 
     f
 }
 
-fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<(), RenderError> {
+/// Blender's EXRs to the sequence folder; SPADE-2 plans also get their glare statistics (on the
+/// clean 8-bit input) and then the camera artefacts on the input. Returns the statistics and the
+/// exposure gain applied.
+fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<Option<(GlareStats, f64)>, RenderError> {
     for sub in ["specular", "diffuse", "mask"] {
         std::fs::create_dir_all(dst.join(sub))?;
     }
@@ -218,6 +229,11 @@ fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<(), RenderError> 
         std::fs::create_dir_all(dst.join("linear/specular"))?;
         std::fs::create_dir_all(dst.join("linear/diffuse"))?;
     }
+    // SPADE-2 keeps the input frames until the whole clip is read (statistics, artefacts).
+    let spade2 = plan.scene.is_some();
+    let mut linear: Vec<(Frame, Frame)> = Vec::new();
+    let mut masks: Vec<Vec<bool>> = Vec::new();
+    let mut flows: Vec<Flow> = Vec::new();
     for f in 1..=plan.frames {
         let sp = raw.join(format!("specular_{f:04}.exr"));
         let (w, h, chs) = read_exr_channels(&sp)?;
@@ -247,27 +263,85 @@ fn convert(plan: &ScenePlan, raw: &Path, dst: &Path) -> Result<(), RenderError> 
                 c,
             });
         }
-        write_png(dst.join(format!("specular/{f:04}.png")), &to_display(&spec), PngDepth::Eight)?;
-        write_png(dst.join(format!("diffuse/{f:04}.png")), &to_display(&diff), PngDepth::Eight)?;
         let idx = channel(&chs, "IndexOB.X", &sp)?;
         let mask: Vec<f32> = idx.iter().flat_map(|&v| [if v > 0.5 { 1.0 } else { 0.0 }; 3]).collect();
         write_png(dst.join(format!("mask/{f:04}.png")), &Frame::from_vec(w, h, mask)?, PngDepth::Eight)?;
         if plan.render.flow {
             let v = |c: &str| channel(&chs, &format!("Vector.{c}"), &sp);
-            vector_to_flow(v("X")?, v("Y")?, v("Z")?, v("W")?, w, h).write(dst.join(format!("flow/{f:04}.exr")))?;
+            let flow = vector_to_flow(v("X")?, v("Y")?, v("Z")?, v("W")?, w, h);
+            flow.write(dst.join(format!("flow/{f:04}.exr")))?;
+            if spade2 {
+                flows.push(flow);
+            }
         }
+        if spade2 {
+            // Kept until the whole clip is read: exposure, statistics and artefacts need it all.
+            masks.push(idx.iter().map(|&v| v > 0.5).collect());
+            linear.push((spec, diff));
+            continue;
+        }
+        write_png(dst.join(format!("specular/{f:04}.png")), &to_display(&spec), PngDepth::Eight)?;
+        write_png(dst.join(format!("diffuse/{f:04}.png")), &to_display(&diff), PngDepth::Eight)?;
         if plan.render.exr {
             write_exr(dst.join(format!("linear/specular/{f:04}.exr")), &spec, ExrPrecision::Half)?;
             write_exr(dst.join(format!("linear/diffuse/{f:04}.exr")), &diff, ExrPrecision::Half)?;
         }
     }
-    Ok(())
+    if !spade2 {
+        return Ok(None);
+    }
+    // Auto exposure, as a camera meters: the target's bright object pixels (99th percentile of
+    // the largest channel) land at 0.8 in linear light, times the plan's offset in stops; the
+    // highlights above that clip, the diffuse surface does not.
+    let mut bright: Vec<f32> = linear
+        .iter()
+        .zip(&masks)
+        .flat_map(|((_, d), m)| {
+            d.data()
+                .chunks(3)
+                .zip(m.iter())
+                .filter(|(_, o)| **o)
+                .map(|(c, _)| c[0].max(c[1]).max(c[2]))
+        })
+        .collect();
+    let gain = if bright.is_empty() {
+        1.0
+    } else {
+        let k = (bright.len() * 99 / 100).min(bright.len() - 1);
+        let p99 = *bright.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1;
+        // Capped: a dark object (a screen that is off) is not metered up until its reflections clip.
+        (0.8 * 2f32.powf(plan.render.exposure_ev.unwrap_or(0.0) as f32) / p99.max(1e-4)).min(MAX_GAIN)
+    };
+    let mut inputs = Vec::with_capacity(linear.len());
+    for (i, (spec, diff)) in linear.iter().enumerate() {
+        let (spec, diff) = (spec.map(|v| v * gain), diff.map(|v| v * gain));
+        write_png(dst.join(format!("diffuse/{:04}.png", i + 1)), &to_display(&diff), PngDepth::Eight)?;
+        if plan.render.exr {
+            write_exr(dst.join(format!("linear/specular/{:04}.exr", i + 1)), &spec, ExrPrecision::Half)?;
+            write_exr(dst.join(format!("linear/diffuse/{:04}.exr", i + 1)), &diff, ExrPrecision::Half)?;
+        }
+        // Quantised as the PNG will be, so "saturated" means 255 in the file.
+        inputs.push(Frame::from_rgb8(spec.width(), spec.height(), &to_display(&spec).to_rgb8())?);
+    }
+    let flows = (!flows.is_empty()).then_some(flows.as_slice());
+    let stats = glare::stats(&inputs, &masks, flows);
+    if let Some(a) = &plan.artefacts {
+        inputs = artefacts::apply(a, &inputs, flows, plan.render.fps, raw)?;
+    }
+    for (i, f) in inputs.iter().enumerate() {
+        write_png(dst.join(format!("specular/{:04}.png", i + 1)), f, PngDepth::Eight)?;
+    }
+    Ok(Some((stats, gain as f64)))
 }
 
-fn meta(plan: &ScenePlan, blender: &serde_json::Value, post_s: f64) -> SequenceMeta {
+fn meta(plan: &ScenePlan, blender: &serde_json::Value, post_s: f64, glare: Option<(GlareStats, f64)>) -> SequenceMeta {
     let v = |x: &dyn erased::Ser| x.value();
     let mut timings = blender["timings"].clone();
     timings["convert_s"] = serde_json::json!(post_s);
+    let mut render = v(&plan.render);
+    if let Some((_, gain)) = &glare {
+        render["exposure_gain"] = serde_json::json!(gain);
+    }
     SequenceMeta {
         id: plan.id.clone(),
         seed: plan.seed,
@@ -300,11 +374,14 @@ fn meta(plan: &ScenePlan, blender: &serde_json::Value, post_s: f64) -> SequenceM
             angular_displacement_deg: plan.camera.angular_displacement_deg,
             lens_mm: Some(plan.camera.lens_mm),
         },
-        render: v(&plan.render),
+        render,
         gt_mode: plan.render.gt,
         blender_version: blender["blender_version"].as_str().map(String::from),
         timings,
         plan: v(plan),
+        scene: plan.scene.clone(),
+        glare: glare.map(|g| g.0),
+        artefacts: plan.artefacts.as_ref().map(|a| v(a)),
     }
 }
 
@@ -319,7 +396,7 @@ mod erased {
     }
 }
 
-fn entry(plan: &ScenePlan) -> SequenceEntry {
+fn entry(plan: &ScenePlan, glare: Option<GlareStats>) -> SequenceEntry {
     SequenceEntry {
         id: plan.id.clone(),
         path: plan.id.clone(),
@@ -330,6 +407,8 @@ fn entry(plan: &ScenePlan) -> SequenceEntry {
         object_id: plan.object_id.clone(),
         material: plan.material.class,
         motion_deg: plan.camera.angular_displacement_deg,
+        scene: plan.scene.clone(),
+        glare,
     }
 }
 
@@ -409,23 +488,31 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
         std::fs::create_dir_all(&raw)?;
         let plan_path = tmp.join("plan.json");
         std::fs::write(&plan_path, serde_json::to_string_pretty(&plan)?)?;
+        let print_path = tmp.join("print.png");
         let t0 = Instant::now();
-        let result = run_blender(job, &script, &plan_path, &raw).and_then(|info| {
-            let tp = Instant::now();
-            convert(&plan, &raw, &tmp)?;
-            meta(&plan, &info, tp.elapsed().as_secs_f64()).save(&tmp)?;
-            Ok(())
-        });
+        let result = plan
+            .material
+            .print
+            .as_ref()
+            .map_or(Ok(()), |p| print::write(p, &print_path).map_err(RenderError::Print))
+            .and_then(|()| run_blender(job, &script, &plan_path, &raw))
+            .and_then(|info| {
+                let tp = Instant::now();
+                let glare = convert(&plan, &raw, &tmp)?;
+                meta(&plan, &info, tp.elapsed().as_secs_f64(), glare.clone()).save(&tmp)?;
+                Ok(glare.map(|g| g.0))
+            });
         match result {
-            Ok(()) => {
+            Ok(glare) => {
                 let _ = std::fs::remove_dir_all(&raw);
                 let _ = std::fs::remove_file(&plan_path);
+                let _ = std::fs::remove_file(&print_path);
                 if final_dir.exists() {
                     std::fs::remove_dir_all(&final_dir)?; // a stale folder the manifest did not list
                 }
                 std::fs::rename(&tmp, &final_dir)?;
                 manifest.sequences.retain(|e| e.id != id);
-                manifest.sequences.push(entry(&plan));
+                manifest.sequences.push(entry(&plan, glare));
                 manifest.sequences.sort_by(|a, b| a.id.cmp(&b.id));
                 save(&manifest)?;
                 summary.rendered += 1;

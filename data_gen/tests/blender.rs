@@ -259,3 +259,142 @@ fn user_assets_are_imported_centred_and_split_by_asset() {
     let covered = mask[0].data().iter().filter(|v| **v > 0.5).count() / 3;
     assert!(covered > 32 * 32 / 10, "the asset is in view: {covered} pixels");
 }
+
+/// The SPADE-mini recipe is byte for byte what it was: the committed fixture's first sequence
+/// (`make fixture`: seed 1, 64x64, 8 frames, 16 samples, flow), rendered again, has the same
+/// PNG files and the same meta.json but for the render timings.
+#[test]
+fn the_spade_mini_recipe_renders_the_committed_fixture_byte_for_byte() {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny");
+    let d = tempfile::tempdir().unwrap();
+    // Only sequence 0 of the fixture's 4: shard 0/4 renders indices 0 (the split permutation
+    // still sees 4 sequences).
+    let st = datagen()
+        .args(["render", "--out"])
+        .arg(d.path())
+        .args([
+            "--sequences",
+            "4",
+            "--frames",
+            "8",
+            "--res",
+            "64",
+            "--samples",
+            "16",
+            "--seed",
+            "1",
+            "--flow",
+            "-q",
+        ])
+        .args(["--shard", "0/4"])
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let (a, b) = (fx.join("seq_00000"), d.path().join("seq_00000"));
+    for sub in ["specular", "diffuse", "mask"] {
+        for f in 1..=8 {
+            let name = format!("{sub}/{f:04}.png");
+            assert!(
+                std::fs::read(a.join(&name)).unwrap() == std::fs::read(b.join(&name)).unwrap(),
+                "{name} differs from the fixture's"
+            );
+        }
+    }
+    let meta = |p: &Path| {
+        let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(p.join("meta.json")).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("timings");
+        // The fixture predates the plan's object_id (the manifest had it); nothing else may differ.
+        v["plan"].as_object_mut().unwrap().remove("object_id");
+        v
+    };
+    assert_eq!(meta(&a), meta(&b));
+}
+
+fn render_spade2(out: &Path, sequences: usize, extra: &[&str]) {
+    let st = datagen()
+        .args(["render", "--preset", "spade-2", "--out"])
+        .arg(out)
+        .args([
+            "--sequences",
+            &sequences.to_string(),
+            "--frames",
+            "6",
+            "--res",
+            "48",
+            "--samples",
+            "4",
+            "--seed",
+            "3",
+            "-q",
+        ])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+}
+
+/// `--preset spade-2` on this machine: Blender's worlds, the photographs and fonts found and
+/// named in the manifest; every sequence with its scene family, glare statistics, camera
+/// artefacts and exposure in meta.json; `check` prints the glare summary; flags override the
+/// preset (here --frames, --res, --sequences) and `--artefacts off` renders the input clean.
+#[test]
+fn spade2_preset_renders_scene_families_with_glare_statistics_and_artefacts() {
+    let d = tempfile::tempdir().unwrap();
+    let (on, off) = (d.path().join("on"), d.path().join("off"));
+    render_spade2(&on, 3, &[]);
+    let m = Manifest::load(&on).unwrap();
+    m.check_files(&on).unwrap();
+    let settings = &m.generator["settings"];
+    assert_eq!(settings["recipe"], "spade2");
+    assert_eq!((settings["frames"].as_u64(), settings["res"].as_u64()), (Some(6), Some(48)));
+    for pool in ["worlds", "photos", "fonts"] {
+        assert!(!settings[pool].as_array().unwrap().is_empty(), "{pool} found on this machine");
+    }
+    let sources: Vec<&str> = settings["sources"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["licence"].as_str().unwrap())
+        .collect();
+    assert!(sources[0].contains("CC0") && sources[1].contains("GPL-2+"), "{sources:?}");
+    for s in &m.sequences {
+        let g = s.glare.as_ref().expect("glare statistics in the manifest");
+        assert!((0.0..=1.0).contains(&g.saturated) && g.recoverable_4 <= g.recoverable_8);
+        let meta = spade_core::dataset::SequenceMeta::load(on.join(&s.path)).unwrap();
+        assert_eq!(meta.glare.as_ref(), Some(g));
+        assert_eq!(meta.scene, s.scene);
+        assert!(meta.artefacts.is_some());
+        assert!(meta.render["exposure_gain"].as_f64().unwrap() > 0.0);
+        assert_eq!(frames(&on.join(&s.path).join("specular")).len(), 6);
+        assert!(on.join(&s.path).join("flow/0006.exr").exists(), "spade-2 always writes flow");
+    }
+    let out = datagen().arg("check").arg(&on).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("scene:") && text.contains("frames to uncover"),
+        "{text}"
+    );
+    // Artefacts off: the same scenes; the target and mask identical, the input clean (differs).
+    render_spade2(&off, 3, &["--artefacts", "off"]);
+    let m2 = Manifest::load(&off).unwrap();
+    let mut input_differs = false;
+    for (a, b) in m.sequences.iter().zip(&m2.sequences) {
+        assert_eq!((&a.scene, &a.glare), (&b.scene, &b.glare), "artefacts come after the statistics");
+        for sub in ["diffuse", "mask"] {
+            assert_eq!(
+                frames(&on.join(&a.path).join(sub)),
+                frames(&off.join(&b.path).join(sub)),
+                "{} {sub}",
+                a.id
+            );
+        }
+        input_differs |= frames(&on.join(&a.path).join("specular")) != frames(&off.join(&b.path).join("specular"));
+        assert!(
+            spade_core::dataset::SequenceMeta::load(off.join(&b.path))
+                .unwrap()
+                .artefacts
+                .is_none()
+        );
+    }
+    assert!(input_differs, "the artefacts change the input");
+}

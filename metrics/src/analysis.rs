@@ -348,6 +348,8 @@ mod tests {
             warping_error: None,
             highlight_error: Some(0.1),
             ms_per_frame: 1.0,
+            scene: None,
+            glare: None,
         }
     }
 

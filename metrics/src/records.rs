@@ -39,6 +39,11 @@ pub struct SequenceRecord {
     pub warping_error: Option<f64>,
     pub highlight_error: Option<f64>,
     pub ms_per_frame: f64,
+    /// SPADE-2: the sequence's scene family and glare statistics, from the manifest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub glare: Option<spade_core::dataset::GlareStats>,
 }
 
 impl SequenceRecord {
@@ -61,6 +66,8 @@ impl SequenceRecord {
             warping_error: s.warping_error,
             highlight_error: s.highlight_error,
             ms_per_frame,
+            scene: seq.scene.clone(),
+            glare: seq.glare.clone(),
         }
     }
 }

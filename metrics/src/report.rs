@@ -17,6 +17,11 @@ pub enum GroupBy {
     Metal,
     Motion,
     Object,
+    /// SPADE-2's scene families (print, picture, packaging, lacquer, screen, object).
+    Scene,
+    /// SPADE-2's recoverable-glare bins: no glare (< 1% of the object saturated), glare of which
+    /// +-8 frames uncover less than half, glare of which they uncover half or more.
+    Glare,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -184,7 +189,31 @@ fn group_key(r: &SequenceRecord, by: GroupBy) -> String {
             .map(|b| b.label().to_string())
             .unwrap_or_else(|_| "invalid".into()),
         GroupBy::Object => r.object_id.clone(),
+        GroupBy::Scene => r.scene.clone().unwrap_or_else(|| "no scene family (SPADE-mini)".into()),
+        GroupBy::Glare => r.glare.as_ref().map_or("no glare statistics (SPADE-mini)", |g| g.bin()).into(),
     }
+}
+
+/// The glare of a group's sequences (each once): mean saturated share and mean share
+/// recoverable within +-8 frames, where the dataset measured them.
+fn glare_note(rs: &[&SequenceRecord]) -> Option<String> {
+    let mut seen = std::collections::BTreeMap::new();
+    for r in rs {
+        if let Some(g) = &r.glare {
+            seen.insert(r.sequence.as_str(), g);
+        }
+    }
+    if seen.is_empty() {
+        return None;
+    }
+    let n = seen.len() as f64;
+    let sat = seen.values().map(|g| g.saturated).sum::<f64>() / n;
+    let rec = seen.values().map(|g| g.recoverable_8).sum::<f64>() / n;
+    Some(format!(
+        "{:.2}% of the object saturated, {:.0}% of that recoverable within ±8 frames",
+        100.0 * sat,
+        100.0 * rec
+    ))
 }
 
 pub fn method_rank(m: &str) -> (usize, String) {
@@ -206,6 +235,8 @@ pub struct Report {
     pub by: GroupBy,
     pub methods: Vec<String>,
     pub groups: Vec<(String, usize)>,
+    /// Per group, its glare (SPADE-2 datasets): printed under the group's title.
+    pub notes: Vec<(String, String)>,
     pub cells: Vec<Cell>,
 }
 
@@ -216,19 +247,23 @@ pub fn build(records: &[SequenceRecord], by: GroupBy) -> Report {
     let mut groups: BTreeMap<(usize, String), Vec<&SequenceRecord>> = BTreeMap::new();
     for r in records {
         let key = group_key(r, by);
-        // Motion bins in their natural order, not alphabetical.
-        let rank = MotionBin::ALL
-            .iter()
-            .position(|b| b.label() == key)
-            .filter(|_| by == GroupBy::Motion)
-            .unwrap_or(0);
+        // Motion and glare bins in their natural order, not alphabetical.
+        let rank = match by {
+            GroupBy::Motion => MotionBin::ALL.iter().position(|b| b.label() == key).unwrap_or(0),
+            GroupBy::Glare => spade_core::dataset::GlareStats::BINS.iter().position(|b| *b == key).unwrap_or(9),
+            _ => 0,
+        };
         groups.entry((rank, key)).or_default().push(r);
     }
     let mut cells = Vec::new();
     let mut group_list = Vec::new();
+    let mut notes = Vec::new();
     for ((_, g), rs) in &groups {
         let seqs: std::collections::BTreeSet<&str> = rs.iter().map(|r| r.sequence.as_str()).collect();
         group_list.push((g.clone(), seqs.len()));
+        if let Some(n) = glare_note(rs) {
+            notes.push((g.clone(), n));
+        }
         for m in &METRICS {
             let mut base: Option<f64> = None;
             for (k, method) in methods.iter().enumerate() {
@@ -258,6 +293,7 @@ pub fn build(records: &[SequenceRecord], by: GroupBy) -> Report {
         by,
         methods,
         groups: group_list,
+        notes,
         cells,
     }
 }
@@ -350,10 +386,13 @@ impl Report {
             Format::Table | Format::Markdown => {
                 for (g, n) in &self.groups {
                     let (header, rows) = self.rows(g);
-                    let title = match self.by {
+                    let mut title = match self.by {
                         GroupBy::None => format!("All sequences ({n})"),
                         by => format!("{}: {g} ({n} sequences)", format!("{by:?}").to_lowercase()),
                     };
+                    if let Some((_, note)) = self.notes.iter().find(|(k, _)| k == g) {
+                        title.push_str(&format!("; {note}"));
+                    }
                     if format == Format::Markdown {
                         out.push_str(&format!(
                             "### {title}\n\n| {} |\n|{}|\n",
@@ -412,5 +451,65 @@ mod tests {
         let c = bootstrap_mean(&[0.5; 7]).unwrap();
         assert_eq!((c.lo, c.hi), (0.5, 0.5));
         assert!(bootstrap_mean(&[]).is_none());
+    }
+
+    fn rec(seq: &str, scene: Option<&str>, saturated: f64, recoverable_8: f64, psnr: f64) -> SequenceRecord {
+        SequenceRecord {
+            dataset_id: "d".into(),
+            method: "identity".into(),
+            method_id: "identity".into(),
+            sequence: seq.into(),
+            object_id: seq.into(),
+            material: spade_core::dataset::MaterialClass::Other,
+            motion_deg: 20.0,
+            frames: 4,
+            psnr,
+            psnr_infinite_frames: 0,
+            ssim: 0.9,
+            temporal_consistency: None,
+            temporal_consistency_vs_target: None,
+            warping_error: None,
+            highlight_error: None,
+            ms_per_frame: 1.0,
+            scene: scene.map(String::from),
+            glare: scene.map(|_| spade_core::dataset::GlareStats {
+                saturated,
+                recoverable_4: recoverable_8 / 2.0,
+                recoverable_8,
+                mean_highlight_px: 10.0,
+                frames_to_uncover: None,
+            }),
+        }
+    }
+
+    #[test]
+    fn scene_and_glare_groups_come_in_bin_order_with_their_glare_in_the_title() {
+        let rs = vec![
+            rec("a", Some("print"), 0.05, 0.9, 20.0),
+            rec("b", Some("print"), 0.03, 0.2, 22.0),
+            rec("c", Some("screen"), 0.001, 0.0, 30.0),
+            rec("m", None, 0.0, 0.0, 25.0),
+        ];
+        let by_glare = build(&rs, GroupBy::Glare);
+        let names: Vec<&str> = by_glare.groups.iter().map(|(g, _)| g.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "no glare",
+                "glare, <50% recoverable",
+                "glare, >=50% recoverable",
+                "no glare statistics (SPADE-mini)"
+            ]
+        );
+        let by_scene = build(&rs, GroupBy::Scene);
+        let md = by_scene.render(Format::Markdown);
+        assert!(
+            md.contains("scene: print (2 sequences); 4.00% of the object saturated, 55% of that recoverable within ±8 frames"),
+            "{md}"
+        );
+        assert!(
+            md.contains("scene: no scene family (SPADE-mini) (1 sequences)\n"),
+            "no glare note without statistics: {md}"
+        );
     }
 }

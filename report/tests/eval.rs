@@ -64,6 +64,8 @@ pub fn make_dataset(root: &Path) {
             object_id: obj.to_string(),
             material: *mat,
             motion_deg: *motion,
+            scene: None,
+            glare: None,
         });
     }
     let m = Manifest {

@@ -1,0 +1,594 @@
+//! The SPADE-2 recipe: real light (Blender's own environment maps, key lights that clip), real
+//! texture (photographs, generated print), scene families where glare over detail is the
+//! everyday case, camera paths that uncover what the glare hides, and camera artefacts on the
+//! input. Like SPADE-mini's, every choice is made here from (seed, index) and saved in the plan.
+//!
+//! Held out: a quarter of every pool (sorted, every fourth from the fourth: 2 of Blender's 8
+//! worlds, 3 of 12 photographs, a quarter of the fonts) is only ever used by the `heldout` split,
+//! whose sequences use only those; train, val and test use the other three quarters.
+
+use crate::artefacts::ArtefactPlan;
+use crate::plan::*;
+use crate::print::{PrintKind, PrintPlan};
+use spade_core::dataset::{MaterialClass, Split};
+use spade_core::rng::Rng;
+
+/// The scene families and their shares of SPADE-2.
+pub const SCENES: [(&str, f64); 6] = [
+    ("print", 0.25),
+    ("picture", 0.15),
+    ("packaging", 0.20),
+    ("lacquer", 0.10),
+    ("screen", 0.10),
+    ("object", 0.20),
+];
+
+/// Share of sequences whose key light is set to clip (the rest can still clip on bright worlds).
+pub const GLARE_SHARE: f64 = 0.7;
+
+/// The held-out quarter of a sorted pool (or the rest); a pool too small to split is shared.
+pub fn pool(items: &[String], heldout: bool) -> Vec<String> {
+    if items.len() < 4 {
+        return items.to_vec();
+    }
+    items
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| (i % 4 == 3) == heldout)
+        .map(|(_, s)| s.clone())
+        .collect()
+}
+
+/// Split by object from a seeded permutation of all indices: 70/10/10/10 train, val, test, heldout.
+pub fn split_of(seed: u64, total: usize, index: usize) -> Split {
+    let mut order: Vec<usize> = (0..total).collect();
+    let mut rng = Rng::new(seed ^ 0x5ADE_0002);
+    for i in (1..order.len()).rev() {
+        let j = rng.below(i + 1);
+        order.swap(i, j);
+    }
+    let pos = order.iter().position(|&o| o == index).unwrap_or(0);
+    let tenth = ((total as f64 * 0.1).round() as usize).max(if total >= 4 { 1 } else { 0 });
+    if pos < tenth {
+        Split::Test
+    } else if pos < 2 * tenth {
+        Split::Val
+    } else if pos < 3 * tenth {
+        Split::Heldout
+    } else {
+        Split::Train
+    }
+}
+
+fn pick_scene(rng: &mut Rng) -> &'static str {
+    let u = rng.f64();
+    let mut acc = 0.0;
+    for (name, share) in SCENES {
+        acc += share;
+        if u < acc {
+            return name;
+        }
+    }
+    SCENES[SCENES.len() - 1].0
+}
+
+fn flat(family: Family) -> bool {
+    matches!(family, Family::Page | Family::Board | Family::Phone)
+}
+
+fn object_of(family: Family, rng: &mut Rng) -> ObjectPlan {
+    let a = family.aspect();
+    let mut raw: Vec<f64> = a.iter().map(|v| v * rng.range(0.9, 1.1)).collect();
+    let bend_deg = if rng.f64() < 0.5 { 0.0 } else { rng.range(15.0, 70.0) };
+    let bend_axis = *rng.pick(&["x", "y"]);
+    if family == Family::Page && bend_deg > 0.0 {
+        // A sheet of length L bent by angle t: chord 2 (L/t) sin(t/2), rise (L/t)(1 - cos(t/2)).
+        let i = if bend_axis == "y" { 0 } else { 1 };
+        let (l, t) = (raw[i], bend_deg.to_radians());
+        raw[i] = 2.0 * l / t * (t / 2.0).sin();
+        raw[2] = l / t * (1.0 - (t / 2.0).cos()) + a[2];
+    }
+    let m = raw[0].max(raw[1]).max(raw[2]);
+    let dims = [2.0 * raw[0] / m, 2.0 * raw[1] / m, 2.0 * raw[2] / m];
+    let params = match family {
+        Family::Page => serde_json::json!({"bend_deg": bend_deg, "bend_axis": bend_axis}),
+        Family::Board => serde_json::json!({"bevel": rng.range(0.005, 0.02)}),
+        Family::Phone => serde_json::json!({"bevel": rng.range(0.03, 0.08)}),
+        _ => unreachable!("only flat families are planned here"),
+    };
+    ObjectPlan {
+        family,
+        category: family.category().into(),
+        dims,
+        params,
+    }
+}
+
+fn photo_texture(rng: &mut Rng, photos: &[String], projection: &str) -> Option<ImagePlan> {
+    if photos.is_empty() {
+        return None;
+    }
+    Some(ImagePlan {
+        file: rng.pick(photos).clone(),
+        projection: projection.into(),
+        scale: if matches!(projection, "flat" | "uv") {
+            1.0
+        } else {
+            rng.range(0.5, 1.2)
+        },
+        offset: [rng.f64(), rng.f64()],
+    })
+}
+
+fn print_plan(rng: &mut Rng, fonts: &[String], kind: PrintKind) -> Option<PrintPlan> {
+    if fonts.is_empty() {
+        return None;
+    }
+    let (width, height) = match kind {
+        PrintKind::Page => (768, 1086),
+        PrintKind::Receipt => (512, 1024),
+        _ => (1024, 768),
+    };
+    let light = rng.range(0.82, 0.97);
+    let tint = [light, light * rng.range(0.96, 1.0), light * rng.range(0.9, 1.0)];
+    let ink_v = rng.range(0.02, 0.15);
+    let h = rng.f64();
+    Some(PrintPlan {
+        kind,
+        font: rng.pick(fonts).clone(),
+        heading_font: rng.pick(fonts).clone(),
+        width,
+        height,
+        paper: tint,
+        ink: [ink_v, ink_v, ink_v * rng.range(1.0, 2.0)],
+        accent: hsv(h, rng.range(0.5, 0.95), rng.range(0.35, 0.8)),
+        body_px: rng.range(14.0, 28.0),
+        seed: rng.next_u64(),
+    })
+}
+
+fn print_image(projection: &str) -> ImagePlan {
+    ImagePlan {
+        file: "print.png".into(),
+        projection: projection.into(),
+        scale: 1.0,
+        offset: [0.0, 0.0],
+    }
+}
+
+fn bsdf(metallic: f64, specular: f64, roughness: f64) -> BsdfPlan {
+    BsdfPlan {
+        metallic,
+        specular,
+        roughness,
+    }
+}
+
+fn image_material(
+    class: MaterialClass,
+    image: ImagePlan,
+    print: Option<PrintPlan>,
+    spec: BsdfPlan,
+    coat: Option<CoatPlan>,
+    lum: f64,
+) -> MaterialPlan {
+    MaterialPlan {
+        class,
+        texture: TexturePlan {
+            kind: "image".into(),
+            scale: image.scale,
+            detail: 0.0,
+            color_a: [0.5; 3],
+            color_b: [0.5; 3],
+            image: Some(image),
+        },
+        target_bsdf: bsdf(0.0, 0.0, spec.roughness),
+        specular_bsdf: spec,
+        albedo_luminance: lum,
+        coat,
+        print,
+    }
+}
+
+/// The material of a scene family; `photos` and `fonts` are the split's pools.
+fn plan_scene_material(rng: &mut Rng, scene: &str, family: Family, photos: &[String], fonts: &[String]) -> MaterialPlan {
+    match scene {
+        "print" => {
+            let kind = *rng.pick(&[PrintKind::Page, PrintKind::Page, PrintKind::Receipt, PrintKind::Ticket]);
+            let gloss = bsdf(0.0, rng.range(0.5, 0.9), rng.range(0.06, 0.22));
+            match (rng.f64() < 0.35, photo_texture(rng, photos, "uv")) {
+                (true, Some(img)) => image_material(MaterialClass::Other, img, None, gloss, None, 0.4),
+                _ => match print_plan(rng, fonts, kind) {
+                    Some(p) => image_material(MaterialClass::Other, print_image("uv"), Some(p), gloss, None, 0.85),
+                    None => plan_material(rng, spade_core::dataset::GtMode::SameRoughness),
+                },
+            }
+        }
+        "picture" => {
+            let coat = Some(CoatPlan {
+                clearcoat: 1.0,
+                roughness: rng.range(0.01, 0.06),
+            });
+            let base = bsdf(0.0, rng.range(0.2, 0.5), rng.range(0.3, 0.6));
+            match photo_texture(rng, photos, "flat") {
+                Some(img) => image_material(MaterialClass::Other, img, None, base, coat, 0.4),
+                None => plan_material(rng, spade_core::dataset::GtMode::SameRoughness),
+            }
+        }
+        "packaging" => {
+            let projection = if matches!(family, Family::Can | Family::Bottle) {
+                "tube"
+            } else {
+                "box"
+            };
+            let gloss = bsdf(0.0, rng.range(0.6, 1.0), rng.range(0.04, 0.18));
+            let kind = *rng.pick(&[PrintKind::Label, PrintKind::Label, PrintKind::Ticket]);
+            match print_plan(rng, fonts, kind) {
+                Some(p) => image_material(MaterialClass::Plastic, print_image(projection), Some(p), gloss, None, 0.6),
+                None => plan_material(rng, spade_core::dataset::GtMode::SameRoughness),
+            }
+        }
+        "lacquer" => {
+            let a = hsv(rng.range(0.05, 0.1), rng.range(0.5, 0.8), rng.range(0.35, 0.65));
+            let b = a.map(|v| v * rng.range(0.45, 0.7));
+            let roughness = rng.range(0.25, 0.5);
+            MaterialPlan {
+                class: MaterialClass::WoodOrganic,
+                texture: TexturePlan {
+                    kind: "wave".into(),
+                    scale: rng.range(1.5, 5.0),
+                    detail: rng.range(2.0, 6.0),
+                    color_a: a,
+                    color_b: b,
+                    image: None,
+                },
+                specular_bsdf: bsdf(0.0, 0.3, roughness),
+                target_bsdf: bsdf(0.0, 0.0, roughness),
+                albedo_luminance: 0.3,
+                coat: Some(CoatPlan {
+                    clearcoat: 1.0,
+                    roughness: rng.range(0.02, 0.08),
+                }),
+                print: None,
+            }
+        }
+        "screen" => {
+            let v = rng.range(0.01, 0.04);
+            MaterialPlan {
+                class: MaterialClass::Other,
+                texture: TexturePlan {
+                    kind: "noise".into(),
+                    scale: rng.range(20.0, 60.0),
+                    detail: 2.0,
+                    color_a: [v, v, v * 1.2],
+                    color_b: [v * 0.8, v * 0.8, v],
+                    image: None,
+                },
+                specular_bsdf: bsdf(0.0, 0.5, rng.range(0.02, 0.08)),
+                target_bsdf: bsdf(0.0, 0.0, 0.05),
+                albedo_luminance: v,
+                coat: Some(CoatPlan {
+                    clearcoat: 1.0,
+                    roughness: 0.01,
+                }),
+                print: None,
+            }
+        }
+        _ => {
+            // Today's procedural library, metals included; a photograph on a share of the rest.
+            let mut m = plan_material(rng, spade_core::dataset::GtMode::SameRoughness);
+            if m.class != MaterialClass::Metallic
+                && rng.f64() < 0.4
+                && let Some(img) = photo_texture(rng, photos, "box")
+            {
+                m.texture.kind = "image".into();
+                m.texture.scale = img.scale;
+                m.texture.image = Some(img);
+            }
+            m
+        }
+    }
+}
+
+/// A camera path that uncovers: orbit (steady turn), arc (turn and rise), handheld (drift with
+/// shake); every one with a smooth hand-held shake on top. Flat objects are seen from above.
+fn plan_path(rng: &mut Rng, frames: usize, is_flat: bool) -> (String, f64, Vec<[f64; 2]>) {
+    let (pmin, pmax) = if is_flat { (12.0, 62.0) } else { (POLAR_MIN_DEG, POLAR_MAX_DEG) };
+    let az0 = rng.range(0.0, 360.0);
+    let p0 = if is_flat { rng.range(20.0, 50.0) } else { rng.range(60.0, 110.0) };
+    let sign = if rng.f64() < 0.5 { -1.0 } else { 1.0 };
+    let kind = *rng.pick(&["orbit", "orbit", "arc", "handheld"]);
+    let (daz, dp, shake) = match kind {
+        "orbit" => (sign * rng.range(1.5, 4.0), rng.range(-0.3, 0.3), rng.range(0.1, 0.4)),
+        "arc" => (
+            sign * rng.range(0.8, 2.5),
+            if rng.f64() < 0.5 { -1.0 } else { 1.0 } * rng.range(0.8, 1.8),
+            rng.range(0.1, 0.4),
+        ),
+        _ => (sign * rng.range(1.0, 2.5), rng.range(-0.5, 0.5), rng.range(0.4, 1.0)),
+    };
+    let (f1, f2) = (rng.range(0.04, 0.12), rng.range(0.18, 0.33));
+    let ph: [f64; 4] = std::array::from_fn(|_| rng.range(0.0, std::f64::consts::TAU));
+    let mut out = Vec::with_capacity(frames);
+    let mut polar = p0;
+    for t in 0..frames {
+        let tf = t as f64;
+        let wob = |a: f64, b: f64| {
+            shake * (0.65 * (std::f64::consts::TAU * f1 * tf + a).sin() + 0.35 * (std::f64::consts::TAU * f2 * tf + b).sin())
+        };
+        let az = az0 + daz * tf + wob(ph[0], ph[1]);
+        let p = (polar + wob(ph[2], ph[3])).clamp(pmin, pmax);
+        out.push([az, p]);
+        polar = (polar + dp).clamp(pmin + 2.0, pmax - 2.0);
+    }
+    (kind.into(), shake, out)
+}
+
+fn plan_lights2(rng: &mut Rng, cam: [f64; 2], is_flat: bool, glare: bool) -> Vec<LightPlan> {
+    let mut lights = plan_lights(rng, cam[0], 90.0 - cam[1]);
+    let key = &mut lights[0];
+    if is_flat {
+        // The key where a flat surface mirrors it into the first view, a little off so the
+        // highlight starts on the surface and the path carries it across.
+        key.azimuth_deg = cam[0] + 180.0 + rng.range(-12.0, 12.0);
+        key.elevation_deg = (90.0 - cam[1] + rng.range(-8.0, 8.0)).clamp(20.0, 80.0);
+    }
+    if glare {
+        // A small source: the same light on the diffuse surface, a far brighter mirror image
+        // (radiance grows as 1/size^2), so the highlight clips while the target does not.
+        key.energy_w *= rng.range(0.8, 1.5);
+        key.size = rng.range(0.1, 0.3);
+    }
+    lights
+}
+
+pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
+    let mut rng = Rng::for_sequence(settings.seed, index as u64);
+    let split = split_of(settings.seed, settings.sequences, index);
+    let heldout = split == Split::Heldout;
+    let (worlds, photos, fonts) = (
+        pool(&settings.worlds, heldout),
+        pool(&settings.photos, heldout),
+        pool(&settings.fonts, heldout),
+    );
+    let scene = pick_scene(&mut rng);
+    let family = match scene {
+        "print" => Family::Page,
+        "picture" | "lacquer" => Family::Board,
+        "screen" => Family::Phone,
+        "packaging" => *rng.pick(&[Family::BevelBox, Family::Can, Family::Bottle]),
+        _ => *rng.pick(&Family::ALL),
+    };
+    let mut object = if flat(family) {
+        object_of(family, &mut rng)
+    } else {
+        plan_object(&mut rng)
+    };
+    if !flat(family) && object.family != family {
+        // Packaging: today's generator, for the chosen family.
+        let mut r2 = Rng::new(rng.next_u64());
+        loop {
+            let o = plan_object(&mut r2);
+            if o.family == family {
+                object = o;
+                break;
+            }
+        }
+    }
+    let is_flat = flat(object.family);
+    let material = plan_scene_material(&mut rng, scene, object.family, &photos, &fonts);
+    let user_hdri = !settings.hdris.is_empty() && rng.f64() < 0.3;
+    let mut world = if user_hdri {
+        let mut w = plan_world(&mut rng, &settings.hdris);
+        w.source = Some("user".into());
+        w
+    } else if !worlds.is_empty() && rng.f64() < 0.75 {
+        WorldPlan {
+            kind: format!("hdri:{}", rng.pick(&worlds)),
+            strength: rng.range(0.25, 0.9),
+            sun_elevation_deg: 0.0,
+            sun_rotation_deg: rng.range(0.0, 360.0),
+            top: [0.0; 3],
+            bottom: [0.0; 3],
+            source: Some("blender-studiolight".into()),
+        }
+    } else {
+        plan_world(&mut rng, &[])
+    };
+    if world.kind == "sky" {
+        world.strength = rng.range(0.04, 0.1);
+    }
+    let (path, shake, frames) = plan_path(&mut rng, settings.frames.max(1), is_flat);
+    let half_fov_tan = SENSOR_MM / 2.0 / LENS_MM;
+    let (distance, fill_first, fill_min, fill_max, framing_factor) = frame_camera(object.dims, &frames, half_fov_tan)?;
+    let positions = frames
+        .iter()
+        .map(|f| {
+            let d = direction(f[0], f[1]);
+            [d[0] * distance, d[1] * distance, d[2] * distance]
+        })
+        .collect();
+    let glare = rng.f64() < GLARE_SHARE;
+    let lights = plan_lights2(&mut rng, frames[0], is_flat, glare);
+    let table = (is_flat || rng.f64() < 0.3).then(|| {
+        let g = rng.range(0.15, 0.6);
+        let c = hsv(rng.range(0.0, 0.15), rng.range(0.1, 0.5), g);
+        TablePlan {
+            color_a: c,
+            color_b: c.map(|v| v * rng.range(0.6, 0.9)),
+            scale: rng.range(2.0, 8.0),
+            z: -object.dims[2] / 2.0,
+        }
+    });
+    let keys: Vec<CameraKeyPlan> = frames
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| i % 4 == 0 || *i + 1 == frames.len())
+        .map(|(i, f)| CameraKeyPlan {
+            time: i as f64,
+            azimuth_deg: f[0],
+            polar_deg: f[1],
+        })
+        .collect();
+    let camera = CameraPlan {
+        lens_mm: LENS_MM,
+        sensor_mm: SENSOR_MM,
+        distance,
+        keys,
+        angular_displacement_deg: angular_displacement(&frames),
+        path_length_deg: path_length(&frames),
+        frames,
+        positions,
+        fill_first,
+        fill_min,
+        fill_max,
+        framing_factor,
+        path: Some(path),
+        shake_deg: Some(shake),
+    };
+    let exposure = rng.range(-0.4, 0.15);
+    let artefacts = ArtefactPlan::random(&mut rng);
+    let render = RenderPlan {
+        engine: settings.engine,
+        samples: settings.samples,
+        seed: (rng.next_u64() & 0x7fff_ffff) as u32,
+        gt: settings.gt,
+        width: settings.res,
+        height: settings.res,
+        fps: settings.fps,
+        flow: settings.flow,
+        exr: settings.exr,
+        max_bounces: 4,
+        diffuse_bounces: 2,
+        glossy_bounces: 2,
+        transmission_bounces: 0,
+        volume_bounces: 0,
+        exposure_ev: Some(exposure),
+    };
+    Ok(ScenePlan {
+        id: format!("seq_{index:05}"),
+        index: index as u64,
+        seed: settings.seed,
+        frames: settings.frames,
+        split,
+        object_id: format!("obj_{index:05}"),
+        object,
+        material,
+        world,
+        lights,
+        camera,
+        render,
+        scene: Some(scene.into()),
+        table,
+        glare_light: Some(glare),
+        artefacts: settings.artefacts.then_some(artefacts),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings() -> Settings {
+        Settings {
+            sequences: 200,
+            frames: 24,
+            res: 256,
+            samples: 16,
+            seed: 0,
+            gt: spade_core::dataset::GtMode::SameRoughness,
+            engine: Engine::Cycles,
+            flow: true,
+            exr: false,
+            fps: 30,
+            keyframes: 16,
+            assets: vec![],
+            hdris: vec![],
+            recipe: Recipe::Spade2,
+            artefacts: true,
+            worlds: (0..8).map(|i| format!("/w/world{i}.exr")).collect(),
+            photos: (0..12).map(|i| format!("/p/photo{i:02}.jpg")).collect(),
+            fonts: (0..20).map(|i| format!("/f/font{i:02}.ttf")).collect(),
+            sources: vec![],
+        }
+    }
+
+    fn files_of(p: &ScenePlan) -> Vec<String> {
+        let mut v = vec![];
+        if let Some(w) = p.world.kind.strip_prefix("hdri:") {
+            v.push(w.to_string());
+        }
+        if let Some(i) = &p.material.texture.image {
+            v.push(i.file.clone());
+        }
+        if let Some(pr) = &p.material.print {
+            v.push(pr.font.clone());
+            v.push(pr.heading_font.clone());
+        }
+        v
+    }
+
+    #[test]
+    fn heldout_sequences_use_only_heldout_textures_worlds_and_fonts_and_no_other_split_does() {
+        let s = settings();
+        let held: Vec<String> = [pool(&s.worlds, true), pool(&s.photos, true), pool(&s.fonts, true)].concat();
+        assert_eq!(held.len(), 2 + 3 + 5);
+        let mut n_held = 0;
+        for i in 0..s.sequences {
+            let Ok(p) = plan(&s, i) else { continue };
+            for f in files_of(&p).iter().filter(|f| f.starts_with('/')) {
+                assert_eq!(held.contains(f), p.split == Split::Heldout, "{} ({:?}) uses {f}", p.id, p.split);
+            }
+            n_held += (p.split == Split::Heldout) as usize;
+        }
+        assert_eq!(n_held, 20, "a tenth of the sequences are held out");
+    }
+
+    #[test]
+    fn every_scene_family_occurs_and_flat_ones_lie_on_a_table_seen_from_above() {
+        let s = settings();
+        let mut seen = std::collections::BTreeMap::new();
+        let mut glare = 0;
+        for i in 0..s.sequences {
+            let Ok(p) = plan(&s, i) else { continue };
+            *seen.entry(p.scene.clone().unwrap()).or_insert(0) += 1;
+            glare += p.glare_light.unwrap() as usize;
+            if matches!(p.object.family, Family::Page | Family::Board | Family::Phone) {
+                assert!(p.table.is_some(), "{}", p.id);
+                assert!(p.camera.frames.iter().all(|f| f[1] < 65.0), "{}: seen from above", p.id);
+            }
+            assert!(p.artefacts.is_some());
+            assert!(p.render.exposure_ev.is_some());
+        }
+        assert_eq!(seen.len(), SCENES.len(), "{seen:?}");
+        let share = glare as f64 / s.sequences as f64;
+        assert!((share - GLARE_SHARE).abs() < 0.12, "glare share {share}");
+    }
+
+    #[test]
+    fn paths_move_enough_to_uncover_and_are_smooth() {
+        let mut rng = Rng::new(4);
+        for _ in 0..200 {
+            let is_flat = rng.f64() < 0.5;
+            let (kind, shake, f) = plan_path(&mut rng, 24, is_flat);
+            assert!(path_length(&f[..9]) > 2.0, "{kind}: moves in 8 frames");
+            for w in f.windows(2) {
+                // At most 4 deg/frame of turn plus the shake's own speed.
+                assert!((w[1][0] - w[0][0]).abs() < 4.0 + 3.0 * shake + 1e-9, "{kind} {w:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn spade2_plans_are_deterministic_and_artefacts_switch_off() {
+        let mut s = settings();
+        assert_eq!(plan(&s, 5), plan(&s, 5));
+        s.artefacts = false;
+        assert!(plan(&s, 5).unwrap().artefacts.is_none());
+        // The resolution does not change the scene: the same sequence at 256 and 1024.
+        let mut big = settings();
+        big.res = 1024;
+        let (a, b) = (plan(&settings(), 7).unwrap(), plan(&big, 7).unwrap());
+        assert_eq!((a.object, a.material, a.world, a.camera), (b.object, b.material, b.world, b.camera));
+    }
+}

@@ -24,7 +24,7 @@ done
   for split in test heldout; do
     echo
     echo "## $split split"
-    for by in none scene metal glare motion; do
+    for by in none scene material metal glare motion; do
       echo
       echo "### $split, by $by"
       echo

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # SPADE-2 contact sheets, one per scene family: rows input | target, every 3rd frame, of the
 # sequence of that family (in SPLITS) with the most recoverable glare (saturated share times
-# the share recoverable within +-8 frames).
+# the share recoverable within +-8 frames); metals left out (their target is a re-rendering).
 #   scripts/contact_sheet_2.sh data/spade-2 docs [SPLITS=test,heldout]
 set -euo pipefail
 DATA="$1"; OUT="$2"; SPLITS="${3:-test,heldout}"
@@ -12,7 +12,7 @@ m = json.load(open(sys.argv[1] + "/manifest.json"))
 splits = sys.argv[2].split(",")
 best = {}
 for s in m["sequences"]:
-    if s["split"] not in splits or "glare" not in s:
+    if s["split"] not in splits or "glare" not in s or s["material"] == "metallic":
         continue
     g = s["glare"]
     score = g["saturated"] * g["recoverable_8"]

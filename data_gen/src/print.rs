@@ -153,8 +153,9 @@ impl Canvas {
             }
         }
     }
-    /// Text from (x, baseline y); returns the advance. Stops at `max_x`.
-    fn text(&mut self, font: &FontVec, size: f64, x: f64, y: f64, max_x: f64, s: &str, c: [f64; 3]) -> f64 {
+    /// Text from `at` = (x, baseline y); returns the advance. Stops at `max_x`.
+    fn text(&mut self, font: &FontVec, size: f64, at: (f64, f64), max_x: f64, s: &str, c: [f64; 3]) -> f64 {
+        let (x, y) = at;
         let sf = font.as_scaled(PxScale::from(size as f32));
         let mut pen = x as f32;
         let mut prev = None;
@@ -200,7 +201,7 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
     match plan.kind {
         PrintKind::Page => {
             let mut y = margin + bp * 3.0;
-            cv.text(&head, bp * 2.6, margin, y, wf - margin, &sentence(&mut rng, 3), plan.ink);
+            cv.text(&head, bp * 2.6, (margin, y), wf - margin, &sentence(&mut rng, 3), plan.ink);
             y += bp * 1.6;
             cv.rect(margin, y, wf - margin, y + bp * 0.18, plan.accent);
             y += bp * 1.8;
@@ -217,7 +218,7 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
                     y += ph + bp;
                 }
                 while y < hf - margin {
-                    cv.text(&body, bp, x0, y, x0 + col_w, &sentence(&mut rng, 12), plan.ink);
+                    cv.text(&body, bp, (x0, y), x0 + col_w, &sentence(&mut rng, 12), plan.ink);
                     y += bp * 1.35;
                     if rng.f64() < 0.12 {
                         y += bp * 0.9; // paragraph
@@ -234,21 +235,20 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
             cv.text(
                 &head,
                 (band1 - band0) * 0.6,
-                margin,
-                band1 - (band1 - band0) * 0.25,
+                (margin, band1 - (band1 - band0) * 0.25),
                 wf - margin,
                 &brand,
                 plan.paper,
             );
             let mut y = margin + bp;
             while y < band0 - bp * 0.5 {
-                cv.text(&body, bp, margin, y, wf - margin, &sentence(&mut rng, 14), plan.ink);
+                cv.text(&body, bp, (margin, y), wf - margin, &sentence(&mut rng, 14), plan.ink);
                 y += bp * 1.3;
             }
             y = band1 + bp * 1.5;
             let bar_x = wf * rng.range(0.55, 0.7);
             while y < hf - margin {
-                cv.text(&body, bp, margin, y, bar_x - bp, &sentence(&mut rng, 10), plan.ink);
+                cv.text(&body, bp, (margin, y), bar_x - bp, &sentence(&mut rng, 10), plan.ink);
                 y += bp * 1.3;
             }
             let (bx0, by0, by1) = (bar_x, band1 + bp * 2.0, (band1 + hf * 0.3).min(hf - margin));
@@ -267,8 +267,7 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
             cv.text(
                 &head,
                 hf * 0.1,
-                margin,
-                hf * 0.13,
+                (margin, hf * 0.13),
                 wf - margin,
                 &sentence(&mut rng, 2).to_uppercase(),
                 plan.paper,
@@ -293,14 +292,13 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
                     cv.text(
                         &body,
                         bp * 0.8,
-                        x0 + bp * 0.4,
-                        y0 + bp * 1.2,
+                        (x0 + bp * 0.4, y0 + bp * 1.2),
                         x1 - bp * 0.3,
                         &sentence(&mut rng, 2),
                         plan.ink,
                     );
                     let num = format!("{}", rng.below(100000));
-                    cv.text(&head, bp * 1.8, x0 + bp * 0.4, y1 - bp * 0.6, x1 - bp * 0.3, &num, plan.ink);
+                    cv.text(&head, bp * 1.8, (x0 + bp * 0.4, y1 - bp * 0.6), x1 - bp * 0.3, &num, plan.ink);
                 }
             }
             let px = wf * 0.78;
@@ -311,7 +309,7 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
             }
             let mut y = hf * 0.3;
             while y < hf - margin {
-                cv.text(&body, bp * 0.9, px + bp, y, wf - bp * 0.5, &sentence(&mut rng, 3), plan.ink);
+                cv.text(&body, bp * 0.9, (px + bp, y), wf - bp * 0.5, &sentence(&mut rng, 3), plan.ink);
                 y += bp * 1.4;
             }
         }
@@ -320,8 +318,7 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
             cv.text(
                 &head,
                 bp * 2.0,
-                margin,
-                y,
+                (margin, y),
                 wf - margin,
                 &sentence(&mut rng, 2).to_uppercase(),
                 plan.ink,
@@ -330,9 +327,9 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
             while y < hf - margin {
                 let n = 1 + rng.below(3);
                 let item = sentence(&mut rng, n);
-                cv.text(&body, bp, margin, y, wf * 0.7, &item, plan.ink);
+                cv.text(&body, bp, (margin, y), wf * 0.7, &item, plan.ink);
                 let price = format!("{}.{:02}", rng.below(200), rng.below(100));
-                cv.text(&body, bp, wf * 0.75, y, wf - margin, &price, plan.ink);
+                cv.text(&body, bp, (wf * 0.75, y), wf - margin, &price, plan.ink);
                 y += bp * 1.25;
                 if rng.f64() < 0.1 {
                     let mut x = margin;

@@ -33,7 +33,7 @@ done
     echo
     echo "### $split: paired differences against the frame model (the same sequences)"
     echo
-    "$BIN/spade-report" paired --results "$RES/$split" identity:frame yang2010:frame temporal:frame | sed 's/^#/##/'
+    "$BIN/spade-report" paired --results "$RES/$split" identity:frame yang2010:frame | sed 's/^#/##/'
   done
 } > "$OUT.part"
 mv "$OUT.part" "$OUT"

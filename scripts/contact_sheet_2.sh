@@ -27,6 +27,6 @@ while read -r scene path split sat rec; do
     ffmpeg -v error -nostdin -y -framerate 30 -i "$DATA/$path/$sub/%04d.png" \
       -vf "select='not(mod(n\,3))',tile=7x1:padding=2:color=white" -frames:v 1 "$T/$sub.png"
   done
-  ffmpeg -v error -nostdin -y -i "$T/specular.png" -i "$T/diffuse.png" -filter_complex vstack=inputs=2 "$OUT/spade2_contact_$scene.png"
-  echo "$OUT/spade2_contact_$scene.png: $path ($split), $sat% of the object saturated, $rec% of it recoverable within +-8 frames (rows: input, target; frames 1, 4, 7, ...)"
+  ffmpeg -v error -nostdin -y -i "$T/specular.png" -i "$T/diffuse.png" -filter_complex vstack=inputs=2 -q:v 2 "$OUT/spade2_contact_$scene.jpg"
+  echo "$OUT/spade2_contact_$scene.jpg: $path ($split), $sat% of the object saturated, $rec% of it recoverable within +-8 frames (rows: input, target; frames 1, 4, 7, ...)"
 done < "$T/pick.txt"

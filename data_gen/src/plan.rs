@@ -752,6 +752,39 @@ pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<Ligh
 pub const LENS_MM: f64 = 50.0;
 pub const SENSOR_MM: f64 = 36.0;
 
+/// Camera positions at `distance` along each frame's (azimuth, polar).
+pub(crate) fn positions(frames: &[[f64; 2]], distance: f64) -> Vec<[f64; 3]> {
+    frames
+        .iter()
+        .map(|f| {
+            let d = direction(f[0], f[1]);
+            [d[0] * distance, d[1] * distance, d[2] * distance]
+        })
+        .collect()
+}
+
+/// The render settings of a plan; its seed is the next draw of `rng`. Bounces are what the
+/// materials use (no transmission, volume or caustics).
+pub(crate) fn render_plan(settings: &Settings, rng: &mut Rng, exposure_ev: Option<f64>) -> RenderPlan {
+    RenderPlan {
+        engine: settings.engine,
+        samples: settings.samples,
+        seed: (rng.next_u64() & 0x7fff_ffff) as u32,
+        gt: settings.gt,
+        width: settings.res,
+        height: settings.res,
+        fps: settings.fps,
+        flow: settings.flow,
+        exr: settings.exr,
+        max_bounces: 4,
+        diffuse_bounces: 2,
+        glossy_bounces: 2,
+        transmission_bounces: 0,
+        volume_bounces: 0,
+        exposure_ev,
+    }
+}
+
 /// The complete plan of sequence `index`, or why it was rejected.
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     if settings.recipe == Recipe::Spade2 {
@@ -777,13 +810,7 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     let frames = interpolate(&keys, settings.frames.max(1));
     let half_fov_tan = SENSOR_MM / 2.0 / LENS_MM;
     let (distance, fill_first, fill_min, fill_max, framing_factor) = frame_camera(object.dims, &frames, half_fov_tan)?;
-    let positions = frames
-        .iter()
-        .map(|f| {
-            let d = direction(f[0], f[1]);
-            [d[0] * distance, d[1] * distance, d[2] * distance]
-        })
-        .collect();
+    let positions = positions(&frames, distance);
     let lights = plan_lights(&mut rng, keys[0][0], 90.0 - keys[0][1]);
     let n_keys = keys.len();
     let camera = CameraPlan {
@@ -814,23 +841,7 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
         path: None,
         shake_deg: None,
     };
-    let render = RenderPlan {
-        engine: settings.engine,
-        samples: settings.samples,
-        seed: (rng.next_u64() & 0x7fff_ffff) as u32,
-        gt: settings.gt,
-        width: settings.res,
-        height: settings.res,
-        fps: settings.fps,
-        flow: settings.flow,
-        exr: settings.exr,
-        max_bounces: 4,
-        diffuse_bounces: 2,
-        glossy_bounces: 2,
-        transmission_bounces: 0,
-        volume_bounces: 0,
-        exposure_ev: None,
-    };
+    let render = render_plan(settings, &mut rng, None);
     Ok(ScenePlan {
         id: format!("seq_{index:05}"),
         index: index as u64,

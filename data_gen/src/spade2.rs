@@ -401,13 +401,7 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     let (path, shake, frames) = plan_path(&mut rng, settings.frames.max(1), is_flat);
     let half_fov_tan = SENSOR_MM / 2.0 / LENS_MM;
     let (distance, fill_first, fill_min, fill_max, framing_factor) = frame_camera(object.dims, &frames, half_fov_tan)?;
-    let positions = frames
-        .iter()
-        .map(|f| {
-            let d = direction(f[0], f[1]);
-            [d[0] * distance, d[1] * distance, d[2] * distance]
-        })
-        .collect();
+    let positions = positions(&frames, distance);
     let glare = rng.f64() < GLARE_SHARE;
     let lights = plan_lights2(&mut rng, frames[0], is_flat, glare);
     let table = (is_flat || rng.f64() < 0.3).then(|| {
@@ -448,23 +442,7 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     };
     let exposure = rng.range(-0.4, 0.15);
     let artefacts = ArtefactPlan::random(&mut rng);
-    let render = RenderPlan {
-        engine: settings.engine,
-        samples: settings.samples,
-        seed: (rng.next_u64() & 0x7fff_ffff) as u32,
-        gt: settings.gt,
-        width: settings.res,
-        height: settings.res,
-        fps: settings.fps,
-        flow: settings.flow,
-        exr: settings.exr,
-        max_bounces: 4,
-        diffuse_bounces: 2,
-        glossy_bounces: 2,
-        transmission_bounces: 0,
-        volume_bounces: 0,
-        exposure_ev: Some(exposure),
-    };
+    let render = render_plan(settings, &mut rng, Some(exposure));
     Ok(ScenePlan {
         id: format!("seq_{index:05}"),
         index: index as u64,

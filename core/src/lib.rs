@@ -3,12 +3,14 @@
 //! - [`Frame`]: one RGB f32 image (layout in [`frame`]);
 //! - [`image_io`]: PNG 8/16-bit, JPEG, OpenEXR half/float;
 //! - [`flow`]: optical flow between frames (convention documented there);
+//! - [`align`]: flow estimated from the frames themselves, warping, composition, validity;
 //! - [`folder`]: numbered image folders, read in order with gaps and mixed sizes refused;
 //! - [`video`]: any video through the `ffmpeg` program, streamed;
 //! - [`sequence`]: one entry point choosing among them by path;
 //! - [`dataset`]: `manifest.json` / `meta.json` of a SPADE dataset, validated on load;
 //! - [`rng`]: the shared, stable SplitMix64 generator;
 //! - [`atomic`]: outputs that appear under their final name only when complete.
+pub mod align;
 pub mod atomic;
 pub mod dataset;
 pub mod error;

@@ -28,12 +28,19 @@ pub struct Args {
     /// Use the temporal model (same as --method temporal).
     #[arg(long)]
     pub temporal: bool,
-    /// frame | temporal | yang2010 | identity
+    /// frame | temporal | aligned | yang2010 | identity
     #[arg(long, default_value = "frame")]
     pub method: String,
-    /// An ONNX model instead of the embedded default.
+    /// An ONNX model instead of the embedded default (`--method aligned`: its fusion stage, from
+    /// spade-train export-fusion).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// `--method aligned`: the frame model it starts from (default: the embedded frame model).
+    #[arg(long)]
+    pub frame_model: Option<PathBuf>,
+    /// `--method aligned`: frames fused per output frame (default: the fusion file's).
+    #[arg(long, default_value_t = 0)]
+    pub fuse_window: usize,
     /// Frames per temporal window.
     #[arg(long, default_value_t = 16)]
     pub window: usize,
@@ -201,7 +208,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
             output.display()
         ));
     }
-    let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
+    let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
     let per_call = |side_w: usize, side_h: usize| side_w * side_h * if kind == MethodKind::Temporal { cli.window } else { 1 };
     if is_model {
         let (tw, th) = match cli.tile {
@@ -236,6 +243,8 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
             tile: cli.tile,
             label: None,
             backend,
+            frame_model: cli.frame_model.clone(),
+            fusion_window: cli.fuse_window,
         },
     )?;
     method.set_highlights(cli.mask_out.is_some());

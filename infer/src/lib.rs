@@ -1,5 +1,6 @@
 //! spade-infer: remove specular highlights from video with ONNX Runtime or OpenVINO (library half; the CLI
 //! in `main.rs` is a thin layer over it).
+pub mod aligned;
 pub mod baselines;
 
 /// A process-wide stop request (Ctrl-C, SIGTERM), checked between model calls, including

@@ -10,6 +10,8 @@ pub enum MethodKind {
     Yang2010,
     Frame,
     Temporal,
+    /// The aligned temporal model: frame model, estimated flow, warping, fusion.
+    Aligned,
 }
 
 impl std::str::FromStr for MethodKind {
@@ -20,6 +22,7 @@ impl std::str::FromStr for MethodKind {
             "yang2010" => Ok(MethodKind::Yang2010),
             "frame" => Ok(MethodKind::Frame),
             "temporal" => Ok(MethodKind::Temporal),
+            "aligned" => Ok(MethodKind::Aligned),
             other => Err(MethodError::Unknown(other.to_string())),
         }
     }
@@ -32,6 +35,7 @@ impl MethodKind {
             MethodKind::Yang2010 => "yang2010",
             MethodKind::Frame => "frame",
             MethodKind::Temporal => "temporal",
+            MethodKind::Aligned => "aligned",
         }
     }
 }
@@ -41,7 +45,7 @@ pub enum MethodError {
     /// A signal asked the run to stop (checked between model calls: windows and tiles).
     #[error("interrupted")]
     Interrupted,
-    #[error("unknown method `{0}` (expected frame, temporal, yang2010 or identity)")]
+    #[error("unknown method `{0}` (expected frame, temporal, aligned, yang2010 or identity)")]
     Unknown(String),
     #[error(
         "no trained {0} model is embedded in this build (models/{0}.onnx did not exist when it was built); pass --model FILE.onnx, or use --method yang2010 or identity"
@@ -120,6 +124,11 @@ pub struct MethodOptions {
     pub label: Option<String>,
     /// The engine that runs models.
     pub backend: crate::model::Backend,
+    /// The aligned model's frame model (default: the embedded frame model); `model` is then its
+    /// fusion stage.
+    pub frame_model: Option<std::path::PathBuf>,
+    /// The aligned model's window (frames fused per output frame); 0: the fusion file's own.
+    pub fusion_window: usize,
 }
 
 /// FNV-1a of the model bytes: identifies a model in cached results.
@@ -142,43 +151,75 @@ pub fn open_method(kind: MethodKind) -> Result<Box<dyn Method>, MethodError> {
     )
 }
 
+fn read_model(p: &std::path::Path) -> Result<Vec<u8>, MethodError> {
+    std::fs::read(p).map_err(|e| MethodError::Model(format!("{}: cannot read model: {e}", p.display())))
+}
+
 pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {
-    use crate::onnx_method::{OnnxMethod, embedded};
     match kind {
-        MethodKind::Identity => Ok(Box::new(Identity)),
-        MethodKind::Yang2010 => Ok(Box::new(Yang2010::default())),
-        MethodKind::Frame | MethodKind::Temporal => {
-            let (bytes, what): (std::borrow::Cow<[u8]>, String) = match &opts.model {
-                Some(p) => (
-                    std::fs::read(p)
-                        .map_err(|e| MethodError::Model(format!("{}: cannot read model: {e}", p.display())))?
-                        .into(),
-                    p.display().to_string(),
-                ),
-                None => {
-                    let e = if kind == MethodKind::Frame {
-                        embedded::FRAME
-                    } else {
-                        embedded::TEMPORAL
-                    };
-                    let name = kind.name();
-                    (e.ok_or(MethodError::NoModel(name))?.into(), format!("embedded {name} model"))
-                }
+        MethodKind::Aligned => {
+            let fusion_path = opts.model.as_ref().ok_or(MethodError::NoModel("aligned"))?;
+            let fusion_bytes = read_model(fusion_path)?;
+            let frame = open_onnx(
+                MethodKind::Frame,
+                &MethodOptions {
+                    model: opts.frame_model.clone(),
+                    label: None,
+                    ..opts.clone()
+                },
+            )?;
+            let fusion = crate::model::OnnxModel::from_bytes_on(
+                &fusion_bytes,
+                &fusion_path.display().to_string(),
+                opts.threads.max(1),
+                opts.backend,
+            )
+            .map_err(|e| MethodError::Model(e.to_string()))?;
+            let window = match opts.fusion_window {
+                0 => fusion.metadata.get("window").and_then(|w| w.parse().ok()).unwrap_or(5),
+                w => w,
             };
-            let model = crate::model::OnnxModel::from_bytes_on(&bytes, &what, opts.threads.max(1), opts.backend)
-                .map_err(|e| MethodError::Model(e.to_string()))?;
-            // ONNX Runtime keeps the id results were cached under; another engine gets its own.
-            let id = match opts.backend {
-                crate::model::Backend::Ort => format!("{}@{}", kind.name(), model_hash(&bytes)),
-                b => format!("{}@{}+{}", kind.name(), model_hash(&bytes), b.name()),
-            };
-            let mut m = OnnxMethod::new(model, kind, id, opts.tile)?;
+            let frame_id = frame.id();
+            let id = format!("aligned@{}+{frame_id}+w{window}", model_hash(&fusion_bytes));
+            let mut m = crate::aligned::AlignedMethod::new(frame, fusion, window, id)?;
             if let Some(l) = &opts.label {
                 m.set_label(l);
             }
             Ok(Box::new(m))
         }
+        MethodKind::Identity => Ok(Box::new(Identity)),
+        MethodKind::Yang2010 => Ok(Box::new(Yang2010::default())),
+        MethodKind::Frame | MethodKind::Temporal => Ok(Box::new(open_onnx(kind, opts)?)),
     }
+}
+
+/// The frame or temporal model (`opts.model`, else the embedded one) as an ONNX method.
+fn open_onnx(kind: MethodKind, opts: &MethodOptions) -> Result<crate::onnx_method::OnnxMethod, MethodError> {
+    use crate::onnx_method::{OnnxMethod, embedded};
+    let (bytes, what): (std::borrow::Cow<[u8]>, String) = match &opts.model {
+        Some(p) => (read_model(p)?.into(), p.display().to_string()),
+        None => {
+            let e = if kind == MethodKind::Frame {
+                embedded::FRAME
+            } else {
+                embedded::TEMPORAL
+            };
+            let name = kind.name();
+            (e.ok_or(MethodError::NoModel(name))?.into(), format!("embedded {name} model"))
+        }
+    };
+    let model = crate::model::OnnxModel::from_bytes_on(&bytes, &what, opts.threads.max(1), opts.backend)
+        .map_err(|e| MethodError::Model(e.to_string()))?;
+    // ONNX Runtime keeps the id results were cached under; another engine gets its own.
+    let id = match opts.backend {
+        crate::model::Backend::Ort => format!("{}@{}", kind.name(), model_hash(&bytes)),
+        b => format!("{}@{}+{}", kind.name(), model_hash(&bytes), b.name()),
+    };
+    let mut m = OnnxMethod::new(model, kind, id, opts.tile)?;
+    if let Some(l) = &opts.label {
+        m.set_label(l);
+    }
+    Ok(m)
 }
 
 /// Refuse NaN/Inf input before any method sees it.

@@ -74,8 +74,29 @@ pub fn spinning() -> bool {
     std::env::var("SPADE_ORT_SPINNING").map(|v| v.trim() != "0").unwrap_or(true)
 }
 
+/// The tensor names of a model contract: a highlight remover (`specular` -> `diffuse`,
+/// `highlight`) or the aligned model's fusion stage (`candidates` -> `diffuse`, `weights`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Names {
+    pub input: &'static str,
+    pub second: &'static str,
+}
+
+impl Names {
+    pub const REMOVER: Names = Names {
+        input: "specular",
+        second: "highlight",
+    };
+    pub const FUSION: Names = Names {
+        input: "candidates",
+        second: "weights",
+    };
+}
+
 pub struct OnnxModel {
     what: String,
+    /// Which contract the file follows.
+    pub names: Names,
     session: Session,
     openvino: Option<OvModel>,
     /// True when the input has a time axis (rank 5).
@@ -87,6 +108,7 @@ pub struct OnnxModel {
 pub struct ModelOutput {
     pub shape: Vec<i64>,
     pub diffuse: Vec<f32>,
+    /// The highlight map (a remover) or the candidates' weights (a fusion stage).
     pub highlight: Vec<f32>,
 }
 
@@ -119,20 +141,24 @@ impl OnnxModel {
             .map_err(load)?;
         let contract = |msg: String| ModelError::Contract { what: what.into(), msg };
         let inputs = session.inputs();
-        if inputs.len() != 1 || inputs[0].name() != "specular" {
-            return Err(contract(format!(
-                "inputs are {:?}",
-                inputs.iter().map(|i| i.name().to_string()).collect::<Vec<_>>()
-            )));
-        }
+        let kind = match inputs.first().map(|i| i.name()) {
+            Some("specular") if inputs.len() == 1 => Names::REMOVER,
+            Some("candidates") if inputs.len() == 1 => Names::FUSION,
+            _ => {
+                return Err(contract(format!(
+                    "inputs are {:?}",
+                    inputs.iter().map(|i| i.name().to_string()).collect::<Vec<_>>()
+                )));
+            }
+        };
         let rank = inputs[0].dtype().tensor_shape().map(|s| s.len()).unwrap_or(0);
-        let temporal = match rank {
-            4 => false,
-            5 => true,
-            r => return Err(contract(format!("input `specular` has rank {r}"))),
+        let temporal = match (rank, kind == Names::FUSION) {
+            (4, false) => false,
+            (5, _) => true,
+            (r, _) => return Err(contract(format!("input `{}` has rank {r}", kind.input))),
         };
         let names: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
-        for want in ["diffuse", "highlight"] {
+        for want in ["diffuse", kind.second] {
             if !names.iter().any(|n| n == want) {
                 return Err(contract(format!("no output `{want}` (outputs: {names:?})")));
             }
@@ -154,6 +180,7 @@ impl OnnxModel {
         };
         Ok(OnnxModel {
             what: what.into(),
+            names: kind,
             session,
             openvino,
             temporal,
@@ -172,7 +199,7 @@ impl OnnxModel {
     /// Run on a planar f32 tensor of the given shape.
     pub fn run(&mut self, shape: &[i64], data: &[f32]) -> Result<ModelOutput, ModelError> {
         if let Some(ov) = self.openvino.as_mut() {
-            return Ok(ov.run(shape, data)?);
+            return Ok(ov.run(shape, data, self.names)?);
         }
         let err = |e: ort::Error| ModelError::Run {
             what: self.what.clone(),
@@ -180,7 +207,7 @@ impl OnnxModel {
         };
         let t = TensorRef::from_array_view((shape.to_vec(), data)).map_err(err)?;
         let what = self.what.clone();
-        let outs = self.session.run(ort::inputs!["specular" => t]).map_err(|e| ModelError::Run {
+        let outs = self.session.run(ort::inputs![self.names.input => t]).map_err(|e| ModelError::Run {
             what: what.clone(),
             msg: e.to_string(),
         })?;
@@ -188,7 +215,7 @@ impl OnnxModel {
             what: what.clone(),
             msg: e.to_string(),
         })?;
-        let (_, h) = outs["highlight"].try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
+        let (_, h) = outs[self.names.second].try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
             what: what.clone(),
             msg: e.to_string(),
         })?;

@@ -154,6 +154,11 @@ impl OnnxMethod {
 
     pub fn new(model: OnnxModel, kind: MethodKind, id: String, tile: Option<usize>) -> Result<OnnxMethod, MethodError> {
         let want_temporal = kind == MethodKind::Temporal;
+        if model.names != crate::model::Names::REMOVER {
+            return Err(MethodError::Model(format!(
+                "{id}: is the aligned temporal model's fusion stage (input `candidates`), not a highlight remover"
+            )));
+        }
         if model.temporal != want_temporal {
             return Err(MethodError::Model(format!(
                 "{id}: is a {} model but --method {} needs a {} model",

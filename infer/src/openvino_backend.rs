@@ -159,7 +159,7 @@ impl OvModel {
     }
 
     /// Run on a planar f32 tensor of the given shape.
-    pub fn run(&mut self, shape: &[i64], data: &[f32]) -> Result<ModelOutput, OvError> {
+    pub fn run(&mut self, shape: &[i64], data: &[f32], names: crate::model::Names) -> Result<ModelOutput, OvError> {
         let what = self.what.clone();
         let err = |e: openvino::InferenceError| OvError::Engine {
             what: what.clone(),
@@ -176,10 +176,10 @@ impl OvModel {
         }
         dst.copy_from_slice(data);
         let request = self.request(shape)?;
-        request.set_tensor("specular", &input).map_err(err)?;
+        request.set_tensor(names.input, &input).map_err(err)?;
         request.infer().map_err(err)?;
         let d = request.get_tensor("diffuse").map_err(err)?;
-        let h = request.get_tensor("highlight").map_err(err)?;
+        let h = request.get_tensor(names.second).map_err(err)?;
         Ok(ModelOutput {
             shape: d.get_shape().map_err(err)?.get_dimensions().to_vec(),
             diffuse: d.get_data::<f32>().map_err(err)?.to_vec(),

@@ -286,7 +286,14 @@ struct EvalArgs {
     /// f32 | bf16 (OpenVINO only).
     #[arg(long, default_value = "f32")]
     precision: String,
+    /// The frame model aligned methods (labels starting with `aligned`, MODEL their fusion stage)
+    /// start from (default: the embedded frame model).
+    #[arg(long)]
+    frame_model: Option<PathBuf>,
 }
+
+/// Frames an aligned method gets per call in evaluation: longer than every dataset's sequences.
+const ALIGNED_CHUNK: usize = 64;
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
@@ -301,6 +308,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         overlap,
         backend,
         precision,
+        frame_model,
     } = a;
     let backend = Backend::parse(&backend, &precision)?;
     for spec in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
@@ -322,6 +330,8 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         // frame-kind one.
         let kind: MethodKind = if label.starts_with("temporal") {
             MethodKind::Temporal
+        } else if label.starts_with("aligned") {
+            MethodKind::Aligned
         } else if label.starts_with("frame-") {
             MethodKind::Frame
         } else {
@@ -331,7 +341,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             Some(w) => format!("{label}-w{w}"),
             None => label.to_string(),
         };
-        let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal);
+        let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
         if is_model && backend != Backend::Ort {
             file_label = format!("{file_label}-{}", backend.name());
         }
@@ -341,15 +351,25 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             tile: None,
             label: Some(file_label.clone()),
             backend,
+            frame_model: frame_model.clone(),
+            // An aligned method's :W is its fusion window.
+            fusion_window: if kind == MethodKind::Aligned { win.unwrap_or(0) } else { 0 },
         };
         let mut m = open_method_with(kind, &opts)?;
         let w = win.unwrap_or(window);
+        // An aligned method sees each sequence whole (every frame's window centred on it);
+        // unaligned temporal models run on windows of w frames.
+        let (w, o) = if kind == MethodKind::Aligned {
+            (ALIGNED_CHUNK, 0)
+        } else {
+            (w, overlap.min(w / 2))
+        };
         let ev = EvalOptions {
             split: split.parse()?,
             ssim: SsimKind::Uniform7,
             quiet,
             window: w,
-            overlap: overlap.min(w / 2),
+            overlap: o,
         };
         let file = eval_method(&data, &out, m.as_mut(), &ev)?;
         if !quiet {

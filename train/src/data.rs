@@ -50,6 +50,18 @@ impl Data {
         Data::load_only(root, &[])
     }
 
+    /// `root`'s train and val splits joined by those of `mix` (the dataset id `a+b+...`).
+    pub fn load_mixed(root: &Path, mix: &[std::path::PathBuf], only: &[MaterialClass]) -> anyhow::Result<Data> {
+        let mut d = Data::load_only(root, only)?;
+        for m in mix {
+            let e = Data::load_only(m, only)?;
+            d.dataset_id = format!("{}+{}", d.dataset_id, e.dataset_id);
+            d.train.extend(e.train);
+            d.val.extend(e.val);
+        }
+        Ok(d)
+    }
+
     /// The train and val splits restricted to sequences of the given material classes (empty: all).
     pub fn load_only(root: &Path, only: &[MaterialClass]) -> anyhow::Result<Data> {
         let m = Manifest::load(root)?;

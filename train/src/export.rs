@@ -40,6 +40,8 @@ pub struct OnnxWriter<'a> {
     vars: &'a HashMap<String, Tensor>,
     /// The input's [N, T] (temporal models), as an int64 vector value.
     nt: Option<String>,
+    /// Float constants written so far (their initializer names).
+    consts: usize,
 }
 
 impl OnnxWriter<'_> {
@@ -201,6 +203,37 @@ impl Ops for OnnxWriter<'_> {
         let shp = self.g.constant_i64(&[0, 0, -1]);
         self.g.reshape(&y, &shp)
     }
+    fn channels(&mut self, x: &String, from: i64, to: i64) -> String {
+        let starts = self.g.constant_i64(&[from]);
+        let ends = self.g.constant_i64(&[to]);
+        let axes = self.g.constant_i64(&[1]);
+        self.g.node("Slice", &[x, &starts, &ends, &axes], vec![])
+    }
+    fn affine(&mut self, x: &String, a: f32, b: f32) -> String {
+        self.consts += 1;
+        let ka = self.g.init(&format!("affine{}.a", self.consts), &[1], &[a]);
+        let kb = self.g.init(&format!("affine{}.b", self.consts), &[1], &[b]);
+        let y = self.g.binary("Mul", x, &ka);
+        self.g.binary("Add", &y, &kb)
+    }
+    fn softmax_time(&mut self, x: &String) -> String {
+        let nt = self.nt();
+        let chw = self.dims(x, &[1, 2, 3]);
+        let shp = self.g.concat(&[&nt, &chw], 0);
+        let a = self.g.reshape(x, &shp);
+        let sm = self.g.node("Softmax", &[&a], vec![attr_int("axis", 1)]);
+        let m1 = self.g.constant_i64(&[-1]);
+        let back = self.g.concat(&[&m1, &chw], 0);
+        self.g.reshape(&sm, &back)
+    }
+    fn sum_time(&mut self, x: &String) -> String {
+        let nt = self.nt();
+        let chw = self.dims(x, &[1, 2, 3]);
+        let shp = self.g.concat(&[&nt, &chw], 0);
+        let a = self.g.reshape(x, &shp);
+        let axes = self.g.constant_i64(&[1]);
+        self.g.node("ReduceSum", &[&a, &axes], vec![attr_int("keepdims", 0)])
+    }
 }
 
 pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
@@ -210,6 +243,7 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
         g: Graph::new(&format!("spade_{}", cfg.arch.name())),
         vars: &model.vars,
         nt: None,
+        consts: 0,
     };
     let dims = |c: i64| -> Vec<Dim> {
         if temporal {
@@ -238,6 +272,55 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
         ("lstm".into(), matches!(block, Some(Block::Lstm(_))).to_string()),
         ("context_block".into(), (!model.net.enc.context.is_empty()).to_string()),
         ("temporal_block".into(), block.map_or("none", Block::name).into()),
+    ];
+    w.g.to_bytes(&md)
+}
+
+/// The aligned model's fusion stage as ONNX: input `candidates` [N, K, 9, H, W] (see
+/// `net::Fusion`), outputs `diffuse` [N, 3, H, W] and `weights` [N, K, 1, H, W]. `flow` says
+/// which flow aligned its training candidates (`estimated`, `exact`).
+pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &str) -> Vec<u8> {
+    let mut w = OnnxWriter {
+        g: Graph::new(&format!("spade_{}", model.config.arch_name())),
+        vars: &model.vars,
+        nt: None,
+        consts: 0,
+    };
+    let input = w.g.input(
+        "candidates",
+        &[
+            Dim::Param("N"),
+            Dim::Param("K"),
+            Dim::Fixed(crate::net::Fusion::CHANNELS),
+            Dim::Param("H"),
+            Dim::Param("W"),
+        ],
+    );
+    let out = model.net.forward(&mut w, &input);
+    w.g.output(
+        &out.diffuse,
+        "diffuse",
+        &[Dim::Param("N"), Dim::Fixed(3), Dim::Param("H"), Dim::Param("W")],
+    );
+    w.g.output(
+        &out.weights,
+        "weights",
+        &[Dim::Param("N"), Dim::Param("K"), Dim::Fixed(1), Dim::Param("H"), Dim::Param("W")],
+    );
+    let (params, macs) = model.net.cost(meta.window + 1, 128, 128);
+    let md = vec![
+        ("architecture".to_string(), model.config.arch_name().to_string()),
+        ("stage".into(), "fusion".into()),
+        ("stride".into(), "2".into()),
+        ("window".into(), meta.window.to_string()),
+        ("flow".into(), flow.to_string()),
+        ("training_data".into(), meta.training_data.clone()),
+        ("training_epochs".into(), meta.epochs.to_string()),
+        ("commit".into(), meta.commit.clone()),
+        ("width".into(), model.config.width.to_string()),
+        ("parameters".into(), params.to_string()),
+        ("macs_per_frame_128".into(), macs.to_string()),
+        ("lstm".into(), model.config.lstm.to_string()),
     ];
     w.g.to_bytes(&md)
 }

@@ -101,6 +101,10 @@ pub struct FitConfig {
     /// older runs' config.json: all.
     #[serde(default)]
     pub materials: Vec<spade_core::dataset::MaterialClass>,
+    /// More datasets whose train and val splits join `data`'s (one sequence drawn uniformly from
+    /// all of them per window). Absent from older runs: none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mix: Vec<PathBuf>,
 }
 
 fn channels_last_default() -> bool {
@@ -133,6 +137,7 @@ impl FitConfig {
             channels_last: true,
             bf16: false,
             materials: Vec::new(),
+            mix: Vec::new(),
         }
     }
 }
@@ -238,7 +243,7 @@ pub fn ssim_map(p: &Tensor, g: &Tensor) -> Tensor {
     num / den
 }
 
-fn psnr(a: &Tensor, b: &Tensor) -> f64 {
+pub(crate) fn psnr(a: &Tensor, b: &Tensor) -> f64 {
     let mse = (a - b).square().mean(Kind::Float).double_value(&[]);
     if mse == 0.0 { f64::INFINITY } else { 10.0 * (1.0 / mse).log10() }
 }
@@ -338,12 +343,12 @@ pub struct Run {
     pub config: FitConfig,
 }
 
-fn write_json(path: &Path, v: &impl Serialize) -> anyhow::Result<()> {
+pub(crate) fn write_json(path: &Path, v: &impl Serialize) -> anyhow::Result<()> {
     spade_core::atomic::write_atomic(path, serde_json::to_string_pretty(v)?.as_bytes())?;
     Ok(())
 }
 
-fn save_vs(vs: &nn::VarStore, path: &Path) -> anyhow::Result<()> {
+pub(crate) fn save_vs(vs: &nn::VarStore, path: &Path) -> anyhow::Result<()> {
     let tmp = path.with_extension("part.safetensors");
     // Channels-last weights are saved in the usual (contiguous NCHW) order.
     let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().map(|(k, v)| (k, v.contiguous())).collect();
@@ -356,7 +361,7 @@ fn save_vs(vs: &nn::VarStore, path: &Path) -> anyhow::Result<()> {
 /// Train (or, with `resume`, continue) a run. Returns the final state.
 pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow::Result<State> {
     tch::set_num_threads(cfg.threads);
-    let data = std::sync::Arc::new(Data::load_only(&cfg.data, &cfg.materials)?);
+    let data = std::sync::Arc::new(Data::load_mixed(&cfg.data, &cfg.mix, &cfg.materials)?);
     cfg.dataset_id = data.dataset_id.clone();
     std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
     let cfg_path = dir.join("config.json");
@@ -541,9 +546,16 @@ pub fn freeze_except(vs: &nn::VarStore, prefixes: &[String]) -> anyhow::Result<u
 /// the warm-started temporal network computes what the checkpoint's frame network computed. The g
 /// rows still receive gradients (dL/dc = dL/dh * o), so the LSTM starts learning at the first step.
 pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow::Result<()> {
+    // An ONNX file this project exported (a shipped model whose run is gone): its initializers,
+    // read back by `export::import`, through a temporary checkpoint.
+    let from_onnx = init.extension().is_some_and(|e| e == "onnx");
+    let tmp = tempfile_checkpoint(init, from_onnx)?;
     let missing = vs
-        .load_partial(init)
+        .load_partial(tmp.as_deref().unwrap_or(init))
         .map_err(|e| anyhow::anyhow!("--init {}: {e}", init.display()))?;
+    if let Some(t) = &tmp {
+        let _ = std::fs::remove_file(t);
+    }
     if missing.is_empty() {
         return Ok(());
     }
@@ -576,6 +588,19 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
         });
     }
     Ok(())
+}
+
+/// `init`'s weights as a safetensors file next to the system's temp folder (ONNX input only).
+fn tempfile_checkpoint(init: &Path, from_onnx: bool) -> anyhow::Result<Option<PathBuf>> {
+    if !from_onnx {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(init).map_err(|e| anyhow::anyhow!("--init {}: {e}", init.display()))?;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let _ = crate::export::import(&vs.root(), &bytes).map_err(|e| anyhow::anyhow!("--init {}: {e}", init.display()))?;
+    let path = std::env::temp_dir().join(format!("spade-init-{}.safetensors", std::process::id()));
+    vs.save(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(Some(path))
 }
 
 /// A run's settings and state (config.json, state.json), without its weights.

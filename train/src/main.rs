@@ -23,6 +23,9 @@ enum Cmd {
         arch: Arch,
         #[arg(long)]
         data: PathBuf,
+        /// More datasets mixed into the training and validation sets (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        mix: Vec<PathBuf>,
         #[arg(long)]
         out: PathBuf,
         #[arg(long, default_value_t = 40)]
@@ -50,8 +53,8 @@ enum Cmd {
         /// VGG16 weights (safetensors) for the perceptual loss; without it the term is off.
         #[arg(long)]
         vgg_weights: Option<PathBuf>,
-        /// Warm start from a checkpoint (e.g. RUN/best.safetensors of a frame run): variables of the
-        /// same name are loaded; a temporal model's LSTM starts with a zero residual.
+        /// Warm start from a checkpoint (e.g. RUN/best.safetensors of a frame run, or an ONNX file
+        /// this project exported, such as models/frame.onnx): variables of the same name are loaded; a temporal model's LSTM starts with a zero residual.
         #[arg(long)]
         init: Option<PathBuf>,
         /// Train only variables whose names start with one of these prefixes (comma-separated,
@@ -104,6 +107,60 @@ enum Cmd {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Train the aligned temporal model's fusion stage on a dataset with a frame-model cache
+    /// (scripts/aligned_cache.sh): neighbours warped by estimated (or exact) flow, fused.
+    Fuse {
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, value_delimiter = ',')]
+        mix: Vec<PathBuf>,
+        /// The frame-model cache's name under each dataset's cache/.
+        #[arg(long)]
+        cache: String,
+        #[arg(long, value_enum, default_value = "estimated")]
+        flow: spade_train::fuse::FlowSource,
+        #[arg(long)]
+        out: PathBuf,
+        /// Without the LSTM across the candidates (the ablation).
+        #[arg(long)]
+        no_lstm: bool,
+        #[arg(long, default_value_t = 16)]
+        width: i64,
+        #[arg(long, default_value_t = 2)]
+        radius: usize,
+        #[arg(long, default_value_t = 4)]
+        epochs: usize,
+        #[arg(long, default_value_t = 300)]
+        steps: usize,
+        #[arg(long, default_value_t = 64)]
+        crop: usize,
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: i32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 5e-4)]
+        lr: f64,
+        #[arg(long, default_value_t = 3.0)]
+        ssim_weight: f64,
+        #[arg(long, default_value_t = 1.0)]
+        highlight_weight: f64,
+        #[arg(long, default_value_t = 0.15)]
+        drop: f32,
+        #[arg(long)]
+        bf16: bool,
+        #[arg(long)]
+        resume: bool,
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Export a fusion run (spade-train fuse) to ONNX.
+    ExportFusion {
+        run: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
     /// Export a run's best checkpoint to ONNX.
@@ -114,11 +171,22 @@ enum Cmd {
     },
 }
 
+/// The checkout's short commit (empty outside git).
+fn commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_default()
+}
+
 fn main() -> ExitCode {
     let r = match Cli::parse().cmd {
         Cmd::Fit {
             arch,
             data,
+            mix,
             out,
             epochs,
             steps,
@@ -187,6 +255,7 @@ fn main() -> ExitCode {
                 anyhow::ensure!(i.is_file(), "--init {}: no such checkpoint file", i.display());
             }
             cfg.init = init;
+            cfg.mix = mix;
             cfg.train_only = train_only;
             if let Some(v) = &vgg_weights {
                 anyhow::ensure!(v.is_file(), "--vgg-weights {}: no such file", v.display());
@@ -204,15 +273,84 @@ fn main() -> ExitCode {
             );
             Ok(())
         })(),
+        Cmd::Fuse {
+            data,
+            mix,
+            cache,
+            flow,
+            out,
+            no_lstm,
+            width,
+            radius,
+            epochs,
+            steps,
+            crop,
+            batch,
+            threads,
+            seed,
+            lr,
+            ssim_weight,
+            highlight_weight,
+            drop,
+            bf16,
+            resume,
+            quiet,
+        } => (|| {
+            anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
+            anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
+            let cfg = spade_train::fuse::FuseConfig {
+                fusion: spade_train::model::FusionConfig { width, lstm: !no_lstm },
+                data,
+                mix,
+                cache,
+                flow,
+                radius,
+                epochs,
+                steps_per_epoch: steps,
+                crop,
+                batch,
+                threads,
+                seed,
+                lr,
+                ssim_weight,
+                highlight_weight,
+                drop,
+                bf16,
+                dataset_id: String::new(),
+            };
+            let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
+            eprintln!(
+                "spade-train: {} epochs in {:.0} s, best epoch {} (val {:.2}); checkpoints in {}",
+                s.epoch,
+                s.seconds,
+                s.best_epoch,
+                s.best_val_psnr,
+                out.display()
+            );
+            Ok(())
+        })(),
+        Cmd::ExportFusion { run, out } => (|| {
+            let (_vs, model, cfg, state) = spade_train::fuse::load_fusion_run(&run)?;
+            let meta = spade_train::export::Metadata {
+                training_data: cfg.dataset_id.clone(),
+                epochs: state.epoch,
+                window: (2 * cfg.radius + 1) as i64,
+                commit: commit(),
+            };
+            let bytes = spade_train::export::export_fusion(&model, &meta, cfg.flow.name());
+            spade_core::atomic::write_atomic(&out, &bytes)?;
+            eprintln!(
+                "spade-train: exported {} ({} flow) to {}",
+                cfg.fusion.arch_name(),
+                cfg.flow.name(),
+                out.display()
+            );
+            Ok(())
+        })(),
         Cmd::Card { run } => spade_train::card::card(&run).map(|c| print!("{c}")),
         Cmd::Export { run, out } => (|| {
             let (_vs, model, cfg, state) = load_run(&run)?;
-            let commit = std::process::Command::new("git")
-                .args(["rev-parse", "--short", "HEAD"])
-                .output()
-                .ok()
-                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-                .unwrap_or_default();
+            let commit = commit();
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),
                 epochs: state.epoch,

@@ -119,50 +119,69 @@ fn start(s: Start, w: &Tensor, b: &Tensor) {
     });
 }
 
+/// Create the layers' parameters under `vs`, in order (which fixes the random initialisation for
+/// a seed), each started as its spec says; returned by checkpoint name.
+fn create_vars(vs: &nn::Path, layers: &[Layer]) -> HashMap<String, Tensor> {
+    let mut vars = HashMap::new();
+    for layer in layers {
+        match *layer {
+            Layer::Conv2d(c) => {
+                let cfg = nn::ConvConfig {
+                    stride: c.stride,
+                    padding: c.dilation,
+                    dilation: c.dilation,
+                    ..Default::default()
+                };
+                let conv = nn::conv2d(sub(vs, &c.name), c.cin, c.cout, Conv2d::KERNEL, cfg);
+                let bias = conv.bs.expect("conv bias");
+                start(c.start, &conv.ws, &bias);
+                vars.insert(c.weight_name(), conv.ws);
+                vars.insert(c.bias_name(), bias);
+            }
+            Layer::Conv3d(c) => {
+                let cfg = nn::ConvConfig {
+                    padding: c.padding(),
+                    groups: c.groups(),
+                    ..Default::default()
+                };
+                let conv = nn::conv3d(sub(vs, &c.name), c.channels, c.channels, c.kernel(), cfg);
+                let bias = conv.bs.expect("conv bias");
+                start(c.start, &conv.ws, &bias);
+                vars.insert(c.weight_name(), conv.ws);
+                vars.insert(c.bias_name(), bias);
+            }
+            Layer::Lstm(l) => {
+                let k = 1.0 / (l.hidden as f64).sqrt();
+                let init = nn::Init::Uniform { lo: -k, up: k };
+                let p = sub(vs, &l.name);
+                for (name, shape) in l.params() {
+                    let leaf = name.rsplit('.').next().expect("dotted name");
+                    vars.insert(name.clone(), p.var(leaf, &shape, init));
+                }
+            }
+        }
+    }
+    vars
+}
+
+/// Lay the 2-D convolution weights out channels-last (or back), in place: the variables keep
+/// their names, shapes and values, so optimisers and checkpoints see the same parameters.
+fn lay_out(vars: &HashMap<String, Tensor>, convs: &[&Conv2d], on: bool) {
+    tch::no_grad(|| {
+        for c in convs {
+            let w = &vars[&c.weight_name()];
+            let laid = if on { to_channels_last(w) } else { w.contiguous() };
+            w.shallow_clone().set_data(&laid);
+        }
+    });
+}
+
 impl Remover {
     /// Create the network's parameters under `vs`, in `Network::layers` order (so a seed gives
     /// the same initialisation as it always has), each started as its spec says.
     pub fn new(vs: &nn::Path, config: &ModelConfig) -> Remover {
         let net = Network::new(config);
-        let mut vars = HashMap::new();
-        for layer in net.layers() {
-            match layer {
-                Layer::Conv2d(c) => {
-                    let cfg = nn::ConvConfig {
-                        stride: c.stride,
-                        padding: c.dilation,
-                        dilation: c.dilation,
-                        ..Default::default()
-                    };
-                    let conv = nn::conv2d(sub(vs, &c.name), c.cin, c.cout, Conv2d::KERNEL, cfg);
-                    let bias = conv.bs.expect("conv bias");
-                    start(c.start, &conv.ws, &bias);
-                    vars.insert(c.weight_name(), conv.ws);
-                    vars.insert(c.bias_name(), bias);
-                }
-                Layer::Conv3d(c) => {
-                    let cfg = nn::ConvConfig {
-                        padding: c.padding(),
-                        groups: c.groups(),
-                        ..Default::default()
-                    };
-                    let conv = nn::conv3d(sub(vs, &c.name), c.channels, c.channels, c.kernel(), cfg);
-                    let bias = conv.bs.expect("conv bias");
-                    start(c.start, &conv.ws, &bias);
-                    vars.insert(c.weight_name(), conv.ws);
-                    vars.insert(c.bias_name(), bias);
-                }
-                Layer::Lstm(l) => {
-                    let k = 1.0 / (l.hidden as f64).sqrt();
-                    let init = nn::Init::Uniform { lo: -k, up: k };
-                    let p = sub(vs, &l.name);
-                    for (name, shape) in l.params() {
-                        let leaf = name.rsplit('.').next().expect("dotted name");
-                        vars.insert(name.clone(), p.var(leaf, &shape, init));
-                    }
-                }
-            }
-        }
+        let vars = create_vars(vs, &net.layers());
         Remover {
             channels_last: false,
             bf16: false,
@@ -188,13 +207,7 @@ impl Remover {
     /// Lay the 2-D convolution weights out channels-last (or back), in place: the variables keep
     /// their names, shapes and values, so optimisers and checkpoints see the same parameters.
     pub fn set_channels_last(&mut self, on: bool) {
-        tch::no_grad(|| {
-            for c in self.net.convs2d() {
-                let w = self.var(&c.weight_name());
-                let laid = if on { to_channels_last(w) } else { w.contiguous() };
-                w.shallow_clone().set_data(&laid);
-            }
-        });
+        lay_out(&self.vars, &self.net.convs2d(), on);
         self.channels_last = on;
     }
 
@@ -224,6 +237,59 @@ impl Remover {
     /// Parameters and multiply-adds per frame at H x W.
     pub fn cost(&self, h: i64, w: i64) -> (i64, i64) {
         self.net.cost(h, w)
+    }
+}
+
+/// The aligned model's fusion stage (`net::Fusion`): its width and whether the LSTM runs across
+/// the candidates.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FusionConfig {
+    pub width: i64,
+    pub lstm: bool,
+}
+
+impl FusionConfig {
+    pub fn arch_name(&self) -> &'static str {
+        if self.lstm { "aligned" } else { "aligned-nolstm" }
+    }
+}
+
+/// The fusion network with its parameters in libtorch.
+pub struct FusionModel {
+    pub config: FusionConfig,
+    pub net: crate::net::Fusion,
+    pub vars: HashMap<String, Tensor>,
+    pub bf16: bool,
+    pub channels_last: bool,
+}
+
+impl FusionModel {
+    pub fn new(vs: &nn::Path, config: &FusionConfig) -> FusionModel {
+        let net = crate::net::Fusion::new(config.width, config.lstm);
+        let vars = create_vars(vs, &net.layers());
+        FusionModel {
+            config: config.clone(),
+            net,
+            vars,
+            bf16: false,
+            channels_last: false,
+        }
+    }
+    pub fn set_channels_last(&mut self, on: bool) {
+        lay_out(&self.vars, &self.net.convs2d(), on);
+        self.channels_last = on;
+    }
+    /// x [N, K, 9, H, W] -> (diffuse [N, 3, H, W], weights [N, K, 1, H, W]).
+    pub fn forward(&self, x: &Tensor) -> (Tensor, Tensor) {
+        assert_eq!(x.dim(), 5, "the fusion network takes [N, K, 9, H, W]");
+        let mut ops = Tch {
+            vars: &self.vars,
+            bf16: self.bf16,
+            channels_last: self.channels_last,
+            nt: (0, 0),
+        };
+        let o = self.net.forward(&mut ops, x);
+        (o.diffuse, o.weights)
     }
 }
 
@@ -295,6 +361,24 @@ impl Ops for Tch<'_> {
     }
     fn sigmoid(&mut self, x: &Tensor) -> Tensor {
         x.sigmoid()
+    }
+    fn channels(&mut self, x: &Tensor, from: i64, to: i64) -> Tensor {
+        x.narrow(1, from, to - from)
+    }
+    fn affine(&mut self, x: &Tensor, a: f32, b: f32) -> Tensor {
+        x * a as f64 + b as f64
+    }
+    fn softmax_time(&mut self, x: &Tensor) -> Tensor {
+        let s = x.size();
+        let (n, t) = self.nt;
+        x.reshape([n, t, s[1], s[2], s[3]])
+            .softmax(1, Kind::Float)
+            .reshape([n * t, s[1], s[2], s[3]])
+    }
+    fn sum_time(&mut self, x: &Tensor) -> Tensor {
+        let s = x.size();
+        let (n, t) = self.nt;
+        x.reshape([n, t, s[1], s[2], s[3]]).sum_dim_intlist(1, false, Kind::Float)
     }
     fn add(&mut self, a: &Tensor, b: &Tensor) -> Tensor {
         a + b

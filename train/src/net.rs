@@ -169,6 +169,14 @@ pub trait Ops {
     fn sequences_as_cells(&mut self, y: &Self::V, like: &Self::V) -> Self::V;
     /// [T, B, input] -> [T, B, 2 * hidden], zero initial states.
     fn bilstm(&mut self, l: &BiLstm, seq: &Self::V) -> Self::V;
+    /// Channels [from, to).
+    fn channels(&mut self, x: &Self::V, from: i64, to: i64) -> Self::V;
+    /// a * x + b.
+    fn affine(&mut self, x: &Self::V, a: f32, b: f32) -> Self::V;
+    /// [N*T, C, H, W]: softmax across the T members of each window, per location and channel.
+    fn softmax_time(&mut self, x: &Self::V) -> Self::V;
+    /// [N*T, C, H, W] -> [N, C, H, W]: the sum over each window's T members.
+    fn sum_time(&mut self, x: &Self::V) -> Self::V;
 }
 
 /// The highlight feature extractor: x -> sigmoid highlight map [B, 1, H, W].
@@ -553,6 +561,119 @@ impl Network {
     }
 }
 
+/// The aligned temporal model's second stage: per-pixel fusion of candidates already aligned to
+/// the centre frame (the warping by estimated flow happens before it, in Rust: docs/aligned.md).
+///
+/// Input [N, K, 9, H, W]: K candidates for every pixel of the centre frame, each
+/// `[rgb 3, highlight 1, valid 1, centre estimate 3, is-estimate 1]`: the window's frames warped
+/// into the centre's coordinates (rgb: the input frame; highlight: its frame-model highlight
+/// map, warped; valid: 1 where the flow is forward-backward consistent and stays in view), the
+/// centre frame itself, and the frame model's highlight-free estimate of the centre (flag 1).
+/// Every candidate goes through the same convolutions (full and 1/2 resolution), the thesis's
+/// bidirectional LSTM runs across the K candidates of each 1/2-resolution cell (or nothing: the
+/// no-LSTM ablation), and a per-pixel score becomes a softmax over the candidates, invalid ones
+/// masked out (score - 30). The output is the weighted sum of the candidates' rgb: a pixel that
+/// glare hides in the centre frame is taken from a frame where it is not, or from the estimate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Fusion {
+    pub fus1: Conv2d,
+    /// Stride 2.
+    pub fus2: Conv2d,
+    pub fus3: Conv2d,
+    /// Across the candidates at 1/2 resolution: `Window(Lstm)` or `Window(Identity)`.
+    pub time: Time,
+    /// On [up(fus3 + time), fus1].
+    pub fus4: Conv2d,
+    /// The candidate's score.
+    pub fus5: Conv2d,
+}
+
+/// The fusion network's two outputs.
+pub struct FusionOut<V> {
+    /// [N, 3, H, W].
+    pub diffuse: V,
+    /// [N, K, 1, H, W]: each candidate's weight (they sum to 1 per pixel).
+    pub weights: V,
+}
+
+impl Fusion {
+    /// Channels per candidate.
+    pub const CHANNELS: i64 = 9;
+    /// Index of the validity channel.
+    pub const VALID: i64 = 4;
+    /// What an invalid candidate's score loses: e^-30 of the weight.
+    pub const MASK_PENALTY: f32 = 30.0;
+
+    pub fn new(width: i64, lstm: bool) -> Self {
+        let c = width;
+        let time = Time::Window(if lstm {
+            Block::Lstm(BiLstm {
+                name: "fuse_lstm".into(),
+                input: 2 * c,
+                hidden: c,
+            })
+        } else {
+            Block::Identity
+        });
+        Fusion {
+            fus1: Conv2d::new("fus1", Self::CHANNELS, c, 1),
+            fus2: Conv2d::new("fus2", c, 2 * c, 2),
+            fus3: Conv2d::new("fus3", 2 * c, 2 * c, 1),
+            time,
+            fus4: Conv2d::new("fus4", 3 * c, c, 1),
+            fus5: Conv2d::new("fus5", c, 1, 1),
+        }
+    }
+
+    pub fn forward<O: Ops>(&self, o: &mut O, input: &O::V) -> FusionOut<O::V> {
+        let x = o.frames(input, true);
+        let xk = o.compute(&x);
+        let c = o.conv2d(&self.fus1, &xk);
+        let f1 = o.relu(&c);
+        let c = o.conv2d(&self.fus2, &f1);
+        let f2 = o.relu(&c);
+        let c = o.conv2d(&self.fus3, &f2);
+        let f3 = o.relu(&c);
+        let z = self.time.forward(o, f3);
+        let u = o.up2(&z);
+        let s = o.cat(&[&u, &f1]);
+        let c = o.conv2d(&self.fus4, &s);
+        let f4 = o.relu(&c);
+        let score = o.conv2d(&self.fus5, &f4);
+        let score = o.full(&score);
+        let valid = o.channels(&x, Self::VALID, Self::VALID + 1);
+        let penalty = o.affine(&valid, Self::MASK_PENALTY, -Self::MASK_PENALTY);
+        let score = o.add(&score, &penalty);
+        let w = o.softmax_time(&score);
+        let rgb = o.channels(&x, 0, 3);
+        let wr = o.mul(&w, &rgb);
+        FusionOut {
+            diffuse: o.sum_time(&wr),
+            weights: o.unframes(&w, true),
+        }
+    }
+
+    pub fn layers(&self) -> Vec<Layer<'_>> {
+        let mut v: Vec<Layer> = [&self.fus1, &self.fus2, &self.fus3].map(Layer::Conv2d).to_vec();
+        if let Some(Block::Lstm(l)) = self.time.block() {
+            v.push(Layer::Lstm(l));
+        }
+        v.extend([&self.fus4, &self.fus5].map(Layer::Conv2d));
+        v
+    }
+
+    pub fn convs2d(&self) -> Vec<&Conv2d> {
+        vec![&self.fus1, &self.fus2, &self.fus3, &self.fus4, &self.fus5]
+    }
+
+    /// Parameters and multiply-adds per output frame at H x W with K candidates.
+    pub fn cost(&self, k: i64, h: i64, w: i64) -> (i64, i64) {
+        let mut c = Counter::default();
+        let _ = self.forward(&mut c, &vec![1, k, Self::CHANNELS, h, w]);
+        (c.params, c.macs)
+    }
+}
+
 /// The third interpreter: shapes in, parameters and multiply-adds counted.
 #[derive(Debug, Default)]
 pub struct Counter {
@@ -643,6 +764,19 @@ impl Ops for Counter {
         self.macs += 2 * 4 * h * (i + h) * seq[0] * seq[1];
         vec![seq[0], seq[1], 2 * h]
     }
+    fn channels(&mut self, x: &Shape, from: i64, to: i64) -> Shape {
+        assert!(0 <= from && from < to && to <= x[1], "channels {from}..{to} of {}", x[1]);
+        vec![x[0], to - from, x[2], x[3]]
+    }
+    fn affine(&mut self, x: &Shape, _a: f32, _b: f32) -> Shape {
+        x.clone()
+    }
+    fn softmax_time(&mut self, x: &Shape) -> Shape {
+        x.clone()
+    }
+    fn sum_time(&mut self, x: &Shape) -> Shape {
+        vec![self.nt.0, x[1], x[2], x[3]]
+    }
 }
 
 #[cfg(test)]
@@ -685,6 +819,17 @@ mod tests {
         let (p3, m3) = net(Arch::Temporal, TemporalBlock::Conv3d, false).cost(128, 128);
         assert_eq!(p3 - pf, 2 * (c * 27 + c + c * c + c));
         assert_eq!(m3 - mf, 2 * (c * 27 + c * c) * 32 * 32);
+    }
+
+    #[test]
+    fn the_fusion_network_counts_its_lstm_per_candidate_and_half_resolution_cell() {
+        let (p, m) = Fusion::new(16, true).cost(6, 64, 64);
+        let (p0, m0) = Fusion::new(16, false).cost(6, 64, 64);
+        let (i, h) = (32, 16);
+        assert_eq!(p - p0, 2 * (4 * h * (i + h) + 8 * h));
+        assert_eq!(m - m0, 2 * 4 * h * (i + h) * 6 * 32 * 32);
+        // Linear in the number of candidates.
+        assert_eq!(Fusion::new(16, false).cost(12, 64, 64).1, 2 * m0);
     }
 
     #[test]

@@ -285,3 +285,38 @@ fn import_refuses_files_that_are_not_this_network() {
         .to_string();
     assert!(e.contains("shape") && e.contains("enc1.weight"), "{e}");
 }
+
+/// The aligned model's fusion stage (Slice, Softmax over the candidates, ReduceSum, the LSTM
+/// across candidates) runs in ONNX Runtime as in tch, for two candidate counts and sizes, and
+/// its weights are a softmax: positive, summing to 1, invalid candidates near 0.
+#[test]
+fn the_fusion_stage_in_onnx_runtime_matches_tch() {
+    use spade_train::model::{FusionConfig, FusionModel};
+    for lstm in [true, false] {
+        tch::manual_seed(5);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
+        let bytes = spade_train::export::export_fusion(&m, &meta(), "estimated");
+        let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
+        assert_eq!(ort.names, spade_infer::model::Names::FUSION);
+        for (k, h, w) in [(4i64, 16i64, 24i64), (7, 32, 20)] {
+            let x = Tensor::rand([1, k, 9, h, w], (Kind::Float, Device::Cpu));
+            // Every candidate valid but candidate 1, invalid everywhere.
+            let _ = x.narrow(2, 4, 1).shallow_clone().fill_(1.0);
+            let _ = x.narrow(1, 1, 1).narrow(2, 4, 1).shallow_clone().fill_(0.0);
+            let (d, wt) = tch::no_grad(|| m.forward(&x));
+            let out = ort.run(&[1, k, 9, h, w], &to_vec(&x)).unwrap();
+            assert_eq!(out.shape, vec![1, 3, h, w]);
+            let dd = max_diff(&out.diffuse, &to_vec(&d));
+            let dw = max_diff(&out.highlight, &to_vec(&wt));
+            assert!(dd < 1e-5 && dw < 1e-5, "lstm {lstm} k {k}: diffuse {dd}, weights {dw}");
+            let sums = wt.sum_dim_intlist(1, false, Kind::Float);
+            assert!(max_diff(&to_vec(&sums), &vec![1.0; (h * w) as usize]) < 1e-5);
+            assert!(wt.narrow(1, 1, 1).max().double_value(&[]) < 1e-9);
+        }
+        // A fusion stage is not a highlight remover.
+        let e = spade_infer::methods::MethodKind::Frame;
+        let r = spade_infer::onnx_method::OnnxMethod::new(ort, e, "f".into(), None);
+        assert!(r.err().unwrap().to_string().contains("fusion stage"));
+    }
+}

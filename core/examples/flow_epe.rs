@@ -1,0 +1,126 @@
+//! End-point error and speed of the estimated flow (`spade_core::align::estimate`) against a SPADE
+//! dataset's exact flow, frames t -> t+1 of the test split, estimated three ways: on the input
+//! (glare included), on the frame model's highlight-free estimate with the highlight map
+//! down-weighting (what `--method aligned` does; needs DATA/cache/NAME from
+//! scripts/aligned_cache.sh), and on the glare-free target (a bound). Scored where Blender wrote a
+//! vector (geometry; the world behind the scene has none), overall and on pixels saturated in the
+//! input (every channel >= 250/255). Usage:
+//! `cargo run --release -p spade-core --example flow_epe -- DATA CACHE_NAME [SEQUENCES]`
+use spade_core::align::{Field, FlowParams, Grey, estimate};
+use spade_core::dataset::{Manifest, Split};
+use spade_core::flow::Flow;
+use spade_core::folder::ImageFolder;
+use std::time::Instant;
+
+#[derive(Default)]
+struct Acc {
+    all: f64,
+    sat: f64,
+    n: usize,
+    nsat: usize,
+    ms: f64,
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let root = std::path::PathBuf::from(&args[1]);
+    let cache = root.join("cache").join(&args[2]);
+    let limit: usize = args.get(3).map_or(usize::MAX, |s| s.parse().unwrap());
+    let m = Manifest::load(&root)?;
+    // FLOW="radius,iterations,lambda,smooth,robust,min_side" overrides the defaults (a sweep).
+    let mut p = FlowParams::default();
+    if let Ok(v) = std::env::var("FLOW") {
+        let f: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
+        p = FlowParams {
+            radius: f[0] as usize,
+            iterations: f[1] as usize,
+            lambda: f[2] as f32,
+            smooth: f[3] as usize,
+            robust: f[4] as f32,
+            min_side: f[5] as usize,
+        };
+    }
+    let only_estimate = std::env::var("ONLY_ESTIMATE").is_ok();
+    let names = ["input", "frame-model estimate (inference)", "target (bound)", "zero flow"];
+    let mut acc: Vec<Acc> = (0..4).map(|_| Acc::default()).collect();
+    let (mut sat_frac, mut frames) = (0.0, 0usize);
+    for e in m.split(Split::Test).take(limit) {
+        let dir = root.join(&e.path);
+        let sp = ImageFolder::open(dir.join("specular"))?;
+        let df = ImageFolder::open(dir.join("diffuse"))?;
+        let es = ImageFolder::open(cache.join(&e.id).join("estimate"))?;
+        let hl = ImageFolder::open(cache.join(&e.id).join("highlight"))?;
+        let conf = |i: usize| -> Result<Grey, Box<dyn std::error::Error>> {
+            let g = Grey::luma(&hl.read(i)?);
+            Ok(Grey {
+                data: g.data.iter().map(|v| 1.0 - v).collect(),
+                ..g
+            })
+        };
+        for t in 0..sp.len() - 1 {
+            let exact = Field::from_flow(&Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1)))?, true);
+            let geo: Vec<bool> = exact.u.iter().zip(&exact.v).map(|(u, v)| *u != 0.0 || *v != 0.0).collect();
+            let input = sp.read(t)?;
+            let sat: Vec<bool> = input
+                .data()
+                .chunks_exact(3)
+                .zip(&geo)
+                .map(|(px, g)| *g && px.iter().all(|&c| c >= 250.0 / 255.0))
+                .collect();
+            sat_frac += sat.iter().filter(|&&s| s).count() as f64 / geo.iter().filter(|&&g| g).count().max(1) as f64;
+            frames += 1;
+            let pairs = [
+                (Grey::luma(&input), Grey::luma(&sp.read(t + 1)?), None),
+                (
+                    Grey::luma(&es.read(t)?),
+                    Grey::luma(&es.read(t + 1)?),
+                    Some((conf(t)?, conf(t + 1)?)),
+                ),
+                (Grey::luma(&df.read(t)?), Grey::luma(&df.read(t + 1)?), None),
+            ];
+            for (k, (a, b, c)) in pairs.iter().enumerate() {
+                if only_estimate && k != 1 {
+                    continue;
+                }
+                let t0 = Instant::now();
+                let f = estimate(a, b, c.as_ref().map(|c| &c.0), c.as_ref().map(|c| &c.1), &p);
+                acc[k].ms += t0.elapsed().as_secs_f64() * 1e3;
+                score(&mut acc[k], &f, &exact, &geo, &sat);
+            }
+            score(&mut acc[3], &Field::zeros(exact.width, exact.height), &exact, &geo, &sat);
+        }
+    }
+    println!("| flow estimated on | EPE (px), geometry | EPE (px), saturated input pixels | ms per flow |");
+    println!("|---|---|---|---|");
+    for (k, a) in acc.iter().enumerate() {
+        if a.n == 0 {
+            continue;
+        }
+        let ms = if k < 3 { format!("{:.1}", a.ms / a.n as f64) } else { "-".into() };
+        println!(
+            "| {} | {:.3} | {:.3} | {ms} |",
+            names[k],
+            a.all / a.n as f64,
+            a.sat / a.nsat.max(1) as f64
+        );
+    }
+    println!(
+        "\n{frames} frame pairs; saturated pixels are {:.2}% of the geometry on average",
+        100.0 * sat_frac / frames.max(1) as f64
+    );
+    Ok(())
+}
+
+/// Mean EPE over a frame's geometry (one value per frame), and the per-pixel EPE summed over
+/// saturated pixels.
+fn score(a: &mut Acc, f: &Field, exact: &Field, geo: &[bool], sat: &[bool]) {
+    a.all += f.epe(exact, Some(geo));
+    a.n += 1;
+    for (i, _) in sat.iter().enumerate().filter(|(_, s)| **s) {
+        {
+            let (du, dv) = (f.u[i] - exact.u[i], f.v[i] - exact.v[i]);
+            a.sat += ((du * du + dv * dv) as f64).sqrt();
+            a.nsat += 1;
+        }
+    }
+}

@@ -1,0 +1,687 @@
+//! Aligning neighbouring frames: dense optical flow estimated from the video itself, bilinear
+//! warping, composition of flows, and forward-backward validity.
+//!
+//! A [`Field`] from frame A to frame B says, for the centre of pixel (x, y) of A, where the same
+//! surface point lies in B: at (x + u, y + v) (the convention of [`crate::flow`]; pixel centres
+//! at integer coordinates). Warping B by it ([`warp`]) gives B seen in A's coordinates.
+//!
+//! The estimator ([`estimate`]) is pyramidal Lucas-Kanade made dense: at every pyramid level
+//! (halving until the short side is below `min_side`), a few Gauss-Newton steps each solve, per
+//! pixel, the 2x2 normal equations of brightness constancy summed over a (2r+1)^2 box (Tikhonov
+//! term `lambda` so flat regions keep the coarser level's flow), followed by a 3x3 median of the
+//! flow (robustness to outliers, Sun, Roth and Black 2010). Optional per-pixel confidences (for
+//! instance 1 - the highlight map) weight the sums, so that highlights, which move with the
+//! light and not with the surface, do not drag the flow.
+
+use crate::Frame;
+use crate::flow::Flow;
+
+/// One channel, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Grey {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl Grey {
+    pub fn new(width: usize, height: usize, value: f32) -> Self {
+        Grey {
+            width,
+            height,
+            data: vec![value; width * height],
+        }
+    }
+    /// Rec. 709 luma of the frame's (sRGB-encoded) values.
+    pub fn luma(f: &Frame) -> Self {
+        let (width, height) = f.dims();
+        let data = f
+            .data()
+            .chunks_exact(3)
+            .map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2])
+            .collect();
+        Grey { width, height, data }
+    }
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+    /// Half size: 2x2 means (an odd last row/column is dropped).
+    fn half(&self) -> Grey {
+        let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            let (y0, y1) = ((2 * y).min(self.height - 1), (2 * y + 1).min(self.height - 1));
+            for x in 0..w {
+                let (x0, x1) = ((2 * x).min(self.width - 1), (2 * x + 1).min(self.width - 1));
+                data.push(0.25 * (self.at(x0, y0) + self.at(x1, y0) + self.at(x0, y1) + self.at(x1, y1)));
+            }
+        }
+        Grey { width: w, height: h, data }
+    }
+    /// Bilinear sample at a continuous position (clamped to the border).
+    #[inline]
+    pub fn sample(&self, x: f32, y: f32) -> f32 {
+        let (w, h) = (self.width, self.height);
+        let x = x.clamp(0.0, (w - 1) as f32);
+        let y = y.clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let top = self.at(x0, y0) * (1.0 - fx) + self.at(x1, y0) * fx;
+        let bottom = self.at(x0, y1) * (1.0 - fx) + self.at(x1, y1) * fx;
+        top * (1.0 - fy) + bottom * fy
+    }
+}
+
+/// A displacement per pixel from one frame to another.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Field {
+    pub width: usize,
+    pub height: usize,
+    pub u: Vec<f32>,
+    pub v: Vec<f32>,
+}
+
+impl Field {
+    pub fn zeros(width: usize, height: usize) -> Self {
+        Field {
+            width,
+            height,
+            u: vec![0.0; width * height],
+            v: vec![0.0; width * height],
+        }
+    }
+    /// A dataset flow's forward (frame t to t+1) or backward (t to t-1) half.
+    pub fn from_flow(f: &Flow, forward: bool) -> Self {
+        let k = if forward { 2 } else { 0 };
+        Field {
+            width: f.width,
+            height: f.height,
+            u: f.data.iter().map(|p| p[k]).collect(),
+            v: f.data.iter().map(|p| p[k + 1]).collect(),
+        }
+    }
+    /// The displacement at a continuous position, bilinear (clamped to the border).
+    #[inline]
+    fn sample(&self, x: f32, y: f32) -> (f32, f32) {
+        let (w, h) = (self.width, self.height);
+        let x = x.clamp(0.0, (w - 1) as f32);
+        let y = y.clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let s = |c: &[f32]| {
+            let top = c[y0 * w + x0] * (1.0 - fx) + c[y0 * w + x1] * fx;
+            let bottom = c[y1 * w + x0] * (1.0 - fx) + c[y1 * w + x1] * fx;
+            top * (1.0 - fy) + bottom * fy
+        };
+        (s(&self.u), s(&self.v))
+    }
+    /// Twice the size, displacements doubled (for the next finer pyramid level).
+    fn upsample_to(&self, width: usize, height: usize) -> Field {
+        let mut out = Field::zeros(width, height);
+        let (sx, sy) = (self.width as f32 / width as f32, self.height as f32 / height as f32);
+        for y in 0..height {
+            for x in 0..width {
+                let (u, v) = self.sample((x as f32 + 0.5) * sx - 0.5, (y as f32 + 0.5) * sy - 0.5);
+                out.u[y * width + x] = u / sx;
+                out.v[y * width + x] = v / sy;
+            }
+        }
+        out
+    }
+    /// Mean end-point error against another field over the pixels where `mask` (if any) is set.
+    pub fn epe(&self, other: &Field, mask: Option<&[bool]>) -> f64 {
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for i in 0..self.u.len() {
+            if mask.is_some_and(|m| !m[i]) {
+                continue;
+            }
+            let (du, dv) = (self.u[i] - other.u[i], self.v[i] - other.v[i]);
+            sum += ((du * du + dv * dv) as f64).sqrt();
+            n += 1;
+        }
+        if n == 0 { 0.0 } else { sum / n as f64 }
+    }
+    /// The largest displacement length.
+    pub fn max_len(&self) -> f32 {
+        self.u.iter().zip(&self.v).map(|(u, v)| (u * u + v * v).sqrt()).fold(0.0, f32::max)
+    }
+}
+
+/// The estimator's settings ([`Default`]: those measured in docs/aligned.md).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FlowParams {
+    /// Coarsest level: halve while the short side stays at or above this.
+    pub min_side: usize,
+    /// Gauss-Newton steps per level.
+    pub iterations: usize,
+    /// Box radius of the normal equations' sums.
+    pub radius: usize,
+    /// Tikhonov weight relative to the window's pixel count (flat areas keep the coarse flow).
+    pub lambda: f32,
+    /// Box blur radius applied to both frames first (sensor noise, compression blocks).
+    pub smooth: usize,
+    /// Scale of the robust (Cauchy) weighting of brightness-constancy residuals, re-weighted at
+    /// every step: residuals much above it (occlusion boundaries, moving highlights) count less.
+    /// 0: plain least squares.
+    pub robust: f32,
+}
+
+impl Default for FlowParams {
+    fn default() -> Self {
+        FlowParams {
+            min_side: 8,
+            iterations: 6,
+            radius: 5,
+            lambda: 1e-3,
+            smooth: 2,
+            robust: 0.03,
+        }
+    }
+}
+
+fn pyramid(g: &Grey, min_side: usize) -> Vec<Grey> {
+    let mut levels = vec![g.clone()];
+    while levels.last().unwrap().width.min(levels.last().unwrap().height) / 2 >= min_side.max(2) {
+        let next = levels.last().unwrap().half();
+        levels.push(next);
+    }
+    levels
+}
+
+/// Box sums of radius r of several planes at once (clamped window at the borders), in place.
+fn box_sum(planes: &mut [Vec<f32>], w: usize, h: usize, r: usize) {
+    let mut tmp = vec![0.0f32; w.max(h)];
+    for p in planes.iter_mut() {
+        // Rows.
+        for y in 0..h {
+            let row = &mut p[y * w..(y + 1) * w];
+            let mut acc: f32 = row[..=r.min(w - 1)].iter().sum();
+            for x in 0..w {
+                tmp[x] = acc;
+                if x + r + 1 < w {
+                    acc += row[x + r + 1];
+                }
+                if x >= r {
+                    acc -= row[x - r];
+                }
+            }
+            row.copy_from_slice(&tmp[..w]);
+        }
+        // Columns.
+        for x in 0..w {
+            let mut acc = 0.0f32;
+            for y in 0..=r.min(h - 1) {
+                acc += p[y * w + x];
+            }
+            for y in 0..h {
+                tmp[y] = acc;
+                if y + r + 1 < h {
+                    acc += p[(y + r + 1) * w + x];
+                }
+                if y >= r {
+                    acc -= p[(y - r) * w + x];
+                }
+            }
+            for y in 0..h {
+                p[y * w + x] = tmp[y];
+            }
+        }
+    }
+}
+
+fn median3(c: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let mut out = vec![0.0; c.len()];
+    let mut win = [0.0f32; 9];
+    for y in 0..h {
+        for x in 0..w {
+            let mut k = 0;
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
+                    let xx = (x as i64 + dx).clamp(0, w as i64 - 1) as usize;
+                    win[k] = c[yy * w + xx];
+                    k += 1;
+                }
+            }
+            win.sort_unstable_by(|a, b| a.total_cmp(b));
+            out[y * w + x] = win[4];
+        }
+    }
+    out
+}
+
+// Per-pixel arithmetic over parallel planes reads clearest indexed.
+#[allow(clippy::needless_range_loop)]
+/// Dense flow from `a` to `b` (where each pixel of `a` lies in `b`). `conf_a`, `conf_b`: optional
+/// per-pixel confidences in [0, 1] weighting the data term (e.g. 1 - highlight map).
+pub fn estimate(a: &Grey, b: &Grey, conf_a: Option<&Grey>, conf_b: Option<&Grey>, p: &FlowParams) -> Field {
+    assert_eq!((a.width, a.height), (b.width, b.height), "estimate: frames of different sizes");
+    let blur = |g: &Grey| {
+        if p.smooth == 0 {
+            return g.clone();
+        }
+        let mut planes = vec![g.data.clone(), vec![1.0; g.data.len()]];
+        box_sum(&mut planes, g.width, g.height, p.smooth);
+        let data = planes[0].iter().zip(&planes[1]).map(|(s, n)| s / n).collect();
+        Grey { data, ..g.clone() }
+    };
+    let pa = pyramid(&blur(a), p.min_side);
+    let pb = pyramid(&blur(b), p.min_side);
+    let ca = conf_a.map(|c| pyramid(c, p.min_side));
+    let cb = conf_b.map(|c| pyramid(c, p.min_side));
+    let coarsest = pa.last().unwrap();
+    let mut f = Field::zeros(coarsest.width, coarsest.height);
+    for level in (0..pa.len()).rev() {
+        let (ga, gb) = (&pa[level], &pb[level]);
+        let (w, h) = (ga.width, ga.height);
+        if (f.width, f.height) != (w, h) {
+            f = f.upsample_to(w, h);
+        }
+        let n = w * h;
+        let win = ((2 * p.radius + 1) * (2 * p.radius + 1)) as f32;
+        // Gradients of a (central differences), once per level.
+        let (mut ax, mut ay) = (vec![0.0f32; n], vec![0.0f32; n]);
+        for y in 0..h {
+            for x in 0..w {
+                let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                ax[y * w + x] = (ga.at(xr, y) - ga.at(xl, y)) / (xr - xl).max(1) as f32;
+                ay[y * w + x] = (ga.at(x, yd) - ga.at(x, yu)) / (yd - yu).max(1) as f32;
+            }
+        }
+        let mut bw = vec![0.0f32; n];
+        let mut wt = vec![0.0f32; n];
+        for _ in 0..p.iterations {
+            // b warped into a's frame, and where the sample is valid (inside b, confident).
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let (px, py) = (x as f32 + f.u[i], y as f32 + f.v[i]);
+                    bw[i] = gb.sample(px, py);
+                    let inside = px >= 0.0 && py >= 0.0 && px <= (w - 1) as f32 && py <= (h - 1) as f32;
+                    let mut c = if inside { 1.0 } else { 0.0 };
+                    if let Some(ca) = &ca {
+                        c *= ca[level].data[i];
+                    }
+                    if let Some(cb) = &cb {
+                        c *= cb[level].sample(px, py);
+                    }
+                    wt[i] = c;
+                }
+            }
+            let mut sums = vec![vec![0.0f32; n]; 5];
+            for y in 0..h {
+                let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                for x in 0..w {
+                    let i = y * w + x;
+                    let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                    // The gradient of the warped b by differences, averaged with a's.
+                    let bx = (bw[y * w + xr] - bw[y * w + xl]) / (xr - xl).max(1) as f32;
+                    let by = (bw[yd * w + x] - bw[yu * w + x]) / (yd - yu).max(1) as f32;
+                    let (gx, gy) = (0.5 * (ax[i] + bx), 0.5 * (ay[i] + by));
+                    let it = bw[i] - ga.data[i];
+                    let c = if p.robust > 0.0 {
+                        let r = it / p.robust;
+                        wt[i] / (1.0 + r * r)
+                    } else {
+                        wt[i]
+                    };
+                    sums[0][i] = c * gx * gx;
+                    sums[1][i] = c * gx * gy;
+                    sums[2][i] = c * gy * gy;
+                    sums[3][i] = c * gx * it;
+                    sums[4][i] = c * gy * it;
+                }
+            }
+            box_sum(&mut sums, w, h, p.radius);
+            let reg = p.lambda * win;
+            for i in 0..n {
+                let (a11, a12, a22) = (sums[0][i] + reg, sums[1][i], sums[2][i] + reg);
+                let (b1, b2) = (-sums[3][i], -sums[4][i]);
+                let det = a11 * a22 - a12 * a12;
+                if det > 1e-12 {
+                    let du = (a22 * b1 - a12 * b2) / det;
+                    let dv = (a11 * b2 - a12 * b1) / det;
+                    // A step is at most one pixel of this level: the linearisation holds no further.
+                    f.u[i] += du.clamp(-1.0, 1.0);
+                    f.v[i] += dv.clamp(-1.0, 1.0);
+                }
+            }
+        }
+        f.u = median3(&f.u, w, h);
+        f.v = median3(&f.v, w, h);
+    }
+    f
+}
+
+/// Bilinear sample of an interleaved image with `ch` channels at (px, py), clamped to the
+/// border, appended to `out`.
+#[inline]
+fn sample_into(src: &[f32], sw: usize, sh: usize, ch: usize, px: f32, py: f32, out: &mut Vec<f32>) {
+    let px = px.clamp(0.0, (sw - 1) as f32);
+    let py = py.clamp(0.0, (sh - 1) as f32);
+    let (xa, ya) = (px.floor() as usize, py.floor() as usize);
+    let (xb, yb) = ((xa + 1).min(sw - 1), (ya + 1).min(sh - 1));
+    let (fx, fy) = (px - xa as f32, py - ya as f32);
+    for c in 0..ch {
+        let at = |xx: usize, yy: usize| src[(yy * sw + xx) * ch + c];
+        let top = at(xa, ya) * (1.0 - fx) + at(xb, ya) * fx;
+        let bottom = at(xa, yb) * (1.0 - fx) + at(xb, yb) * fx;
+        out.push(top * (1.0 - fy) + bottom * fy);
+    }
+}
+
+/// `src` (interleaved, `ch` channels, sw x sh) seen from the frame the field starts in, over the
+/// field's own extent placed at `origin` in that frame: out(x) = src(origin + x + f(x)),
+/// bilinear. Returns the warped values and, per pixel, whether the sample lies inside `src`.
+pub fn warp_region(src: &[f32], sw: usize, sh: usize, ch: usize, f: &Field, origin: (usize, usize)) -> (Vec<f32>, Vec<bool>) {
+    assert_eq!(src.len(), sw * sh * ch, "warp_region: source size");
+    let mut out = Vec::with_capacity(f.width * f.height * ch);
+    let mut inside = Vec::with_capacity(f.width * f.height);
+    for y in 0..f.height {
+        for x in 0..f.width {
+            let i = y * f.width + x;
+            let (px, py) = ((origin.0 + x) as f32 + f.u[i], (origin.1 + y) as f32 + f.v[i]);
+            inside.push(px >= -0.5 && py >= -0.5 && px <= sw as f32 - 0.5 && py <= sh as f32 - 0.5);
+            sample_into(src, sw, sh, ch, px, py, &mut out);
+        }
+    }
+    (out, inside)
+}
+
+/// The whole frame warped: out(x) = src(x + f(x)), and where the sample fell inside `src`.
+pub fn warp(src: &Frame, f: &Field) -> (Frame, Vec<bool>) {
+    let (sw, sh) = src.dims();
+    let (data, inside) = warp_region(src.data(), sw, sh, 3, f, (0, 0));
+    (Frame::from_vec(f.width, f.height, data).expect("sized by the field"), inside)
+}
+
+/// One frame of a window as the aligned model's fusion stage sees it: the input (interleaved RGB)
+/// and the frame model's highlight map, both `width` x `height`.
+#[derive(Clone, Copy)]
+pub struct View<'a> {
+    pub input: &'a [f32],
+    pub highlight: &'a [f32],
+}
+
+/// A neighbour of the centre frame: its view, the field from the centre to it over the region,
+/// and where that field is valid (forward-backward consistent; in view is checked here).
+pub struct Neighbour<'a> {
+    pub view: View<'a>,
+    pub field: &'a Field,
+    pub valid: &'a [bool],
+}
+
+/// Channels per candidate, in this order: rgb, highlight, valid, centre estimate rgb, is-estimate.
+pub const CANDIDATE_CHANNELS: usize = 9;
+
+/// The fusion stage's input for one region of the centre frame, planar [K, 9, h, w] with
+/// K = slots + 1: each slot of the window in time order (`None`: the centre itself; `Some(None)`:
+/// a neighbour beyond the video's ends, filled with the centre and marked invalid; `Some(Some)`:
+/// a neighbour warped into the centre's coordinates), then the frame model's estimate of the
+/// centre (valid, flagged). `region` = (x0, y0, w, h) in the frame (w x h = the fields' extent).
+pub fn candidates(
+    frame: (usize, usize),
+    centre: View,
+    estimate: &[f32],
+    slots: &[Option<Option<Neighbour>>],
+    region: (usize, usize, usize, usize),
+) -> Vec<f32> {
+    let (fw, fh) = frame;
+    let (x0, y0, w, h) = region;
+    let n = w * h;
+    let k = slots.len() + 1;
+    let mut out = vec![0.0f32; k * CANDIDATE_CHANNELS * n];
+    let crop = |src: &[f32], ch: usize| -> Vec<f32> {
+        let mut v = Vec::with_capacity(n * ch);
+        for y in y0..y0 + h {
+            v.extend_from_slice(&src[(y * fw + x0) * ch..(y * fw + x0 + w) * ch]);
+        }
+        v
+    };
+    let (c_in, c_hl, c_est) = (crop(centre.input, 3), crop(centre.highlight, 1), crop(estimate, 3));
+    let mut put = |slot: usize, rgb: &[f32], hl: &[f32], valid: &dyn Fn(usize) -> f32, flag: f32| {
+        let base = slot * CANDIDATE_CHANNELS * n;
+        for i in 0..n {
+            for c in 0..3 {
+                out[base + c * n + i] = rgb[i * 3 + c];
+                out[base + (5 + c) * n + i] = c_est[i * 3 + c];
+            }
+            out[base + 3 * n + i] = hl[i];
+            out[base + 4 * n + i] = valid(i);
+            out[base + 8 * n + i] = flag;
+        }
+    };
+    for (s, slot) in slots.iter().enumerate() {
+        match slot {
+            None => put(s, &c_in, &c_hl, &|_| 1.0, 0.0),
+            Some(None) => put(s, &c_in, &c_hl, &|_| 0.0, 0.0),
+            Some(Some(nb)) => {
+                assert_eq!((nb.field.width, nb.field.height), (w, h), "candidates: field extent");
+                let (rgb, inside) = warp_region(nb.view.input, fw, fh, 3, nb.field, (x0, y0));
+                let (hl, _) = warp_region(nb.view.highlight, fw, fh, 1, nb.field, (x0, y0));
+                let ok = |i: usize| if inside[i] && nb.valid[i] { 1.0 } else { 0.0 };
+                put(s, &rgb, &hl, &ok, 0.0);
+            }
+        }
+    }
+    put(k - 1, &c_est, &c_hl, &|_| 1.0, 1.0);
+    out
+}
+
+impl Field {
+    /// The part of the field over [x0, x0 + w) x [y0, y0 + h).
+    pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Field {
+        let mut out = Field::zeros(w, h);
+        for y in 0..h {
+            let s = (y0 + y) * self.width + x0;
+            out.u[y * w..(y + 1) * w].copy_from_slice(&self.u[s..s + w]);
+            out.v[y * w..(y + 1) * w].copy_from_slice(&self.v[s..s + w]);
+        }
+        out
+    }
+}
+
+/// A grey image warped the same way (values outside are the border's).
+pub fn warp_grey(src: &Grey, f: &Field) -> Grey {
+    let mut out = Grey::new(f.width, f.height, 0.0);
+    for y in 0..f.height {
+        for x in 0..f.width {
+            let i = y * f.width + x;
+            out.data[i] = src.sample(x as f32 + f.u[i], y as f32 + f.v[i]);
+        }
+    }
+    out
+}
+
+/// A to C through B: ac(x) = ab(x) + bc(x + ab(x)).
+pub fn compose(ab: &Field, bc: &Field) -> Field {
+    let mut out = ab.clone();
+    for y in 0..ab.height {
+        for x in 0..ab.width {
+            let i = y * ab.width + x;
+            let (u, v) = bc.sample(x as f32 + ab.u[i], y as f32 + ab.v[i]);
+            out.u[i] += u;
+            out.v[i] += v;
+        }
+    }
+    out
+}
+
+/// Where the forward field A->B and the backward B->A agree (Sundaram, Brox and Keutzer 2010:
+/// |ab + ba(x + ab)|^2 <= 0.01 (|ab|^2 + |ba|^2) + 0.5) and the point stays inside B: pixels of
+/// A visible in B. Occluded and out-of-view pixels fail.
+pub fn consistent(ab: &Field, ba: &Field) -> Vec<bool> {
+    let (w, h) = (ab.width, ab.height);
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let (px, py) = (x as f32 + ab.u[i], y as f32 + ab.v[i]);
+            let inside = px >= -0.5 && py >= -0.5 && px <= w as f32 - 0.5 && py <= h as f32 - 0.5;
+            let (bu, bv) = ba.sample(px, py);
+            let (su, sv) = (ab.u[i] + bu, ab.v[i] + bv);
+            let mag = ab.u[i] * ab.u[i] + ab.v[i] * ab.v[i] + bu * bu + bv * bv;
+            out.push(inside && su * su + sv * sv <= 0.01 * mag + 0.5);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth texture with detail at several scales.
+    fn texture(w: usize, h: usize, dx: f32, dy: f32) -> Grey {
+        let mut g = Grey::new(w, h, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                let (xf, yf) = (x as f32 - dx, y as f32 - dy);
+                g.data[y * w + x] = 0.5
+                    + 0.2 * (xf * 0.21).sin() * (yf * 0.17).cos()
+                    + 0.15 * ((xf + 2.0 * yf) * 0.07).sin()
+                    + 0.1 * ((xf * 0.5).sin() * (yf * 0.43).sin());
+            }
+        }
+        g
+    }
+
+    fn interior(w: usize, h: usize, m: usize) -> Vec<bool> {
+        (0..w * h)
+            .map(|i| (i % w) >= m && (i % w) < w - m && (i / w) >= m && (i / w) < h - m)
+            .collect()
+    }
+
+    #[test]
+    fn a_translation_is_recovered_to_a_tenth_of_a_pixel() {
+        // b is a shifted by (+5.5, -3.25): the point at x in a is at x + (5.5, -3.25) in b.
+        let (w, h) = (96, 80);
+        let a = texture(w, h, 0.0, 0.0);
+        let b = texture(w, h, 5.5, -3.25);
+        let f = estimate(&a, &b, None, None, &FlowParams::default());
+        let truth = Field {
+            width: w,
+            height: h,
+            u: vec![5.5; w * h],
+            v: vec![-3.25; w * h],
+        };
+        let e = f.epe(&truth, Some(&interior(w, h, 10)));
+        assert!(e < 0.1, "end-point error {e}");
+    }
+
+    #[test]
+    fn no_motion_gives_zero_flow_and_flat_frames_do_not_blow_up() {
+        let a = texture(64, 48, 0.0, 0.0);
+        let f = estimate(&a, &a, None, None, &FlowParams::default());
+        assert!(f.max_len() < 1e-4, "{}", f.max_len());
+        // Stiff case: no texture at all (the normal equations are singular but for lambda).
+        let flat = Grey::new(64, 48, 0.5);
+        let f = estimate(&flat, &Grey::new(64, 48, 0.7), None, None, &FlowParams::default());
+        assert!(f.u.iter().chain(&f.v).all(|v| v.is_finite()));
+        assert!(f.max_len() < 1e-3, "{}", f.max_len());
+        // Zero confidence everywhere: no data term, the flow stays zero.
+        let b = texture(64, 48, 3.0, 0.0);
+        let zero = Grey::new(64, 48, 0.0);
+        let f = estimate(&a, &b, Some(&zero), None, &FlowParams::default());
+        assert_eq!(f.max_len(), 0.0);
+    }
+
+    #[test]
+    fn warping_by_the_estimated_flow_aligns_and_composition_adds() {
+        let (w, h) = (64, 64);
+        let a = texture(w, h, 0.0, 0.0);
+        let b = texture(w, h, 2.0, 1.0);
+        let f = estimate(&a, &b, None, None, &FlowParams::default());
+        let back = warp_grey(&b, &f);
+        let m = interior(w, h, 8);
+        let err: f32 =
+            (0..w * h).filter(|&i| m[i]).map(|i| (back.data[i] - a.data[i]).abs()).sum::<f32>() / m.iter().filter(|&&x| x).count() as f32;
+        assert!(err < 0.01, "mean abs error after warping {err}");
+        // Constant fields compose by addition; a field and its inverse are consistent.
+        let c = |u: f32, v: f32| Field {
+            width: w,
+            height: h,
+            u: vec![u; w * h],
+            v: vec![v; w * h],
+        };
+        let ac = compose(&c(1.5, -2.0), &c(0.5, 1.0));
+        assert!(ac.u.iter().all(|&u| (u - 2.0).abs() < 1e-6) && ac.v.iter().all(|&v| (v + 1.0).abs() < 1e-6));
+        let ok = consistent(&c(3.0, 0.0), &c(-3.0, 0.0));
+        // Visible except the 3 columns that leave the frame on the right.
+        assert_eq!(ok.iter().filter(|&&x| !x).count(), 3 * h);
+        let bad = consistent(&c(3.0, 0.0), &c(3.0, 0.0));
+        assert!(bad.iter().all(|&x| !x));
+    }
+
+    #[test]
+    fn candidates_put_the_window_in_time_order_then_the_estimate() {
+        let (w, h) = (4, 2);
+        let centre: Vec<f32> = (0..w * h * 3).map(|i| i as f32).collect();
+        let hl = vec![0.5; w * h];
+        let est = vec![7.0; w * h * 3];
+        let right: Vec<f32> = centre.iter().map(|v| v + 100.0).collect();
+        // The neighbour moved left by one pixel: centre pixel x is at x - 1 there.
+        let f = Field {
+            width: 2,
+            height: 1,
+            u: vec![-1.0; 2],
+            v: vec![0.0; 2],
+        };
+        let nb = Neighbour {
+            view: View {
+                input: &right,
+                highlight: &hl,
+            },
+            field: &f,
+            valid: &[true, true],
+        };
+        let c = candidates(
+            (w, h),
+            View {
+                input: &centre,
+                highlight: &hl,
+            },
+            &est,
+            &[Some(None), None, Some(Some(nb))],
+            (1, 1, 2, 1),
+        );
+        let n = 2;
+        let plane = |k: usize, ch: usize| c[(k * CANDIDATE_CHANNELS + ch) * n..(k * CANDIDATE_CHANNELS + ch + 1) * n].to_vec();
+        assert_eq!(c.len(), 4 * CANDIDATE_CHANNELS * n);
+        // Slot 0: beyond the video, the centre marked invalid; slot 1: the centre (pixels 5, 6).
+        assert_eq!(plane(0, 0), vec![15.0, 18.0]);
+        assert_eq!(plane(0, 4), vec![0.0, 0.0]);
+        assert_eq!(plane(1, 0), vec![15.0, 18.0]);
+        assert_eq!(plane(1, 4), vec![1.0, 1.0]);
+        // Slot 2: the neighbour's pixels 4 and 5 (one to the left), valid.
+        assert_eq!(plane(2, 0), vec![112.0, 115.0]);
+        assert_eq!(plane(2, 4), vec![1.0, 1.0]);
+        // Last: the estimate, flagged; every candidate carries the centre estimate.
+        assert_eq!(plane(3, 0), vec![7.0, 7.0]);
+        assert_eq!(plane(3, 8), vec![1.0, 1.0]);
+        assert_eq!(plane(2, 5), vec![7.0, 7.0]);
+        assert_eq!(plane(2, 8), vec![0.0, 0.0]);
+    }
+
+    #[test]
+    fn warp_samples_bilinearly_and_flags_outside() {
+        let mut src = Frame::new(4, 1);
+        for x in 0..4 {
+            src.set_pixel(x, 0, [x as f32, 0.0, 1.0]);
+        }
+        let f = Field {
+            width: 4,
+            height: 1,
+            u: vec![0.5, 0.25, 0.0, 2.0],
+            v: vec![0.0; 4],
+        };
+        let (out, inside) = warp(&src, &f);
+        let r: Vec<f32> = (0..4).map(|x| out.pixel(x, 0)[0]).collect();
+        assert_eq!(r, vec![0.5, 1.25, 2.0, 3.0]);
+        assert_eq!(inside, vec![true, true, true, false]);
+    }
+}

@@ -1,0 +1,190 @@
+//! The aligned temporal model: the frame model on every frame, flow estimated between the frame
+//! model's highlight-free estimates (highlights down-weighted: they move with the light, not the
+//! surface), each neighbour of a window warped into the centre frame, then the fusion stage (an
+//! ONNX graph, `candidates` -> `diffuse`) weighs the candidates per pixel. Flow, warping and
+//! candidate assembly are Rust (`spade_core::align`) between the two ONNX graphs.
+//!
+//! Within one `process` call (a chunk of the video) every frame's window is centred on it; at the
+//! chunk's (and the video's) ends the missing neighbours are marked invalid, so the output there
+//! leans on fewer frames, down to the frame model's own estimate.
+
+use crate::methods::{Method, MethodError, MethodKind};
+use crate::model::OnnxModel;
+use crate::onnx_method::{OnnxMethod, crop, pad_reflect};
+use spade_core::Frame;
+use spade_core::align::{self, Field, FlowParams, Grey, Neighbour, View};
+use std::collections::HashMap;
+use std::time::Instant;
+
+pub struct AlignedMethod {
+    frame: OnnxMethod,
+    fusion: OnnxModel,
+    /// Neighbours before and after the centre.
+    before: usize,
+    after: usize,
+    params: FlowParams,
+    id: String,
+    label: Option<String>,
+    highlights: bool,
+    last_highlight: Vec<Frame>,
+    /// Milliseconds spent in the frame model, the flow and the fusion stage, summed over calls.
+    pub timing: [f64; 3],
+}
+
+/// Neighbours before and after the centre for a window of `w` frames (w >= 1).
+pub fn window_sides(w: usize) -> (usize, usize) {
+    let w = w.max(1);
+    let before = (w - 1) / 2;
+    (before, w - 1 - before)
+}
+
+impl AlignedMethod {
+    /// `window`: frames fused per output frame (centre included).
+    pub fn new(frame: OnnxMethod, fusion: OnnxModel, window: usize, id: String) -> Result<AlignedMethod, MethodError> {
+        if fusion.names != crate::model::Names::FUSION {
+            return Err(MethodError::Model(format!(
+                "{id}: the fusion stage must take `candidates` (a spade-train export-fusion file)"
+            )));
+        }
+        if frame.is_temporal() {
+            return Err(MethodError::Model(format!(
+                "{id}: the aligned model's first stage must be a frame model"
+            )));
+        }
+        let (before, after) = window_sides(window);
+        let mut frame = frame;
+        frame.set_highlights(true);
+        Ok(AlignedMethod {
+            frame,
+            fusion,
+            before,
+            after,
+            params: FlowParams::default(),
+            id,
+            label: None,
+            highlights: true,
+            last_highlight: Vec::new(),
+            timing: [0.0; 3],
+        })
+    }
+    pub fn set_label(&mut self, l: &str) {
+        self.label = Some(l.into());
+    }
+    pub fn window(&self) -> usize {
+        self.before + 1 + self.after
+    }
+}
+
+/// The first channel of a grey map held in an RGB frame.
+fn plane(f: &Frame) -> Vec<f32> {
+    f.data().chunks_exact(3).map(|p| p[0]).collect()
+}
+
+impl Method for AlignedMethod {
+    fn kind(&self) -> MethodKind {
+        MethodKind::Aligned
+    }
+    fn id(&self) -> String {
+        self.id.clone()
+    }
+    fn name(&self) -> String {
+        self.label.clone().unwrap_or_else(|| "aligned".into())
+    }
+    fn is_temporal(&self) -> bool {
+        true
+    }
+    fn take_highlight(&mut self) -> Option<Vec<Frame>> {
+        self.highlights.then(|| std::mem::take(&mut self.last_highlight))
+    }
+    fn set_highlights(&mut self, on: bool) {
+        self.highlights = on;
+    }
+    fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
+        if frames.is_empty() {
+            return Ok(Vec::new());
+        }
+        let t0 = Instant::now();
+        let estimates = self.frame.process(frames)?;
+        let maps = self.frame.take_highlight().unwrap_or_default();
+        if maps.len() != frames.len() {
+            return Err(MethodError::Model(format!("{}: the frame model gave no highlight maps", self.id)));
+        }
+        self.timing[0] += t0.elapsed().as_secs_f64() * 1e3;
+        let (w, h) = frames[0].dims();
+        // The fusion stage halves once: even sizes (reflected), cropped back at the end.
+        let (pw, ph) = (w.div_ceil(2) * 2, h.div_ceil(2) * 2);
+        let pad = |f: &Frame| if (pw, ph) == (w, h) { f.clone() } else { pad_reflect(f, pw, ph) };
+        let inputs: Vec<Frame> = frames.iter().map(pad).collect();
+        let ests: Vec<Frame> = estimates.iter().map(pad).collect();
+        let hls: Vec<Vec<f32>> = maps.iter().map(|m| plane(&pad(m))).collect();
+        let t1 = Instant::now();
+        let greys: Vec<Grey> = ests.iter().map(Grey::luma).collect();
+        let confs: Vec<Grey> = hls
+            .iter()
+            .map(|h| Grey {
+                width: pw,
+                height: ph,
+                data: h.iter().map(|v| 1.0 - v.clamp(0.0, 1.0)).collect(),
+            })
+            .collect();
+        let n = frames.len();
+        let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
+        let flow_of = |a: usize, b: usize, fields: &mut HashMap<(usize, usize), Field>| {
+            fields
+                .entry((a, b))
+                .or_insert_with(|| align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &self.params));
+        };
+        let mut out = Vec::with_capacity(n);
+        let mut fusion_ms = 0.0;
+        for t in 0..n {
+            let lo = t.saturating_sub(self.before);
+            let hi = (t + self.after).min(n - 1);
+            for j in lo..=hi {
+                if j != t {
+                    flow_of(t, j, &mut fields);
+                    flow_of(j, t, &mut fields);
+                }
+            }
+            let valid: HashMap<usize, Vec<bool>> = (lo..=hi)
+                .filter(|&j| j != t)
+                .map(|j| (j, align::consistent(&fields[&(t, j)], &fields[&(j, t)])))
+                .collect();
+            let view = |j: usize| View {
+                input: inputs[j].data(),
+                highlight: &hls[j],
+            };
+            let mut slots: Vec<Option<Option<Neighbour>>> = Vec::with_capacity(self.window());
+            for o in -(self.before as i64)..=self.after as i64 {
+                let j = t as i64 + o;
+                slots.push(if o == 0 {
+                    None
+                } else if j < 0 || j as usize >= n {
+                    Some(None)
+                } else {
+                    let j = j as usize;
+                    Some(Some(Neighbour {
+                        view: view(j),
+                        field: &fields[&(t, j)],
+                        valid: &valid[&j],
+                    }))
+                });
+            }
+            let cand = align::candidates((pw, ph), view(t), ests[t].data(), &slots, (0, 0, pw, ph));
+            let k = slots.len() as i64 + 1;
+            let tf = Instant::now();
+            let r = self
+                .fusion
+                .run(&[1, k, align::CANDIDATE_CHANNELS as i64, ph as i64, pw as i64], &cand)
+                .map_err(|e| MethodError::Model(e.to_string()))?;
+            fusion_ms += tf.elapsed().as_secs_f64() * 1e3;
+            let d = Frame::from_planar(pw, ph, &r.diffuse).map_err(|e| MethodError::Model(e.to_string()))?;
+            out.push(if (pw, ph) == (w, h) { d } else { crop(&d, 0, 0, w, h) });
+            // Fields no later centre needs are dropped (memory stays bounded by the window).
+            fields.retain(|&(a, b), _| a.max(b) + self.before > t);
+        }
+        self.timing[1] += t1.elapsed().as_secs_f64() * 1e3 - fusion_ms;
+        self.timing[2] += fusion_ms;
+        self.last_highlight = if self.highlights { maps } else { Vec::new() };
+        Ok(out)
+    }
+}

@@ -1,0 +1,614 @@
+//! Training the aligned temporal model's fusion stage (`net::Fusion`).
+//!
+//! Its input is built the way spade-infer builds it at inference: the frame model's estimate and
+//! highlight map of every frame (from DATA/cache/NAME, written by scripts/aligned_cache.sh with
+//! the shipped frame model's ONNX file), neighbours warped into the centre frame by flow, and the
+//! candidates assembled by `spade_core::align::candidates`. The flow is either **estimated** from
+//! the frame model's estimates (`spade_core::align::estimate`, highlights down-weighted, as at
+//! inference) or the dataset's **exact** flow (the oracle arm); both with forward-backward
+//! validity. Flows are computed once per dataset and kept in DATA/cache/NAME/SEQ/flow-*.bin.
+
+use crate::fit::{MaskMode, State, pair_mask, psnr, save_vs, ssim_map, write_json};
+use crate::model::{FusionConfig, FusionModel};
+use half::f16;
+use serde::{Deserialize, Serialize};
+use spade_core::align::{self, Field, FlowParams, Grey, Neighbour, View};
+use spade_core::dataset::{Manifest, Split};
+use spade_core::folder::ImageFolder;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
+
+/// Which flow aligns the neighbours.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum FlowSource {
+    /// Estimated from the frame model's highlight-free estimates (what inference can do).
+    Estimated,
+    /// The dataset's exact flow (an oracle bound), composed across frames.
+    Exact,
+}
+
+impl FlowSource {
+    pub fn name(self) -> &'static str {
+        match self {
+            FlowSource::Estimated => "estimated",
+            FlowSource::Exact => "exact",
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FuseConfig {
+    pub fusion: FusionConfig,
+    pub data: PathBuf,
+    #[serde(default)]
+    pub mix: Vec<PathBuf>,
+    /// The cache folder's name under each dataset's `cache/`.
+    pub cache: String,
+    pub flow: FlowSource,
+    /// Neighbours on each side of the centre (the window is 2 * radius + 1 frames).
+    pub radius: usize,
+    pub epochs: usize,
+    pub steps_per_epoch: usize,
+    pub crop: usize,
+    pub batch: usize,
+    pub threads: i32,
+    pub seed: u64,
+    pub lr: f64,
+    pub ssim_weight: f64,
+    pub highlight_weight: f64,
+    /// Chance that a neighbour is dropped (marked invalid) in training, so that the model copes
+    /// with missing ones (ends of the video, occlusions, cuts).
+    pub drop: f32,
+    pub bf16: bool,
+    #[serde(default)]
+    pub dataset_id: String,
+}
+
+/// A field from one frame to another at half precision, with its validity.
+struct Link {
+    u: Vec<f16>,
+    v: Vec<f16>,
+    valid: Vec<bool>,
+}
+
+impl Link {
+    fn new(f: &Field, valid: Vec<bool>) -> Link {
+        Link {
+            u: f.u.iter().map(|&x| f16::from_f32(x)).collect(),
+            v: f.v.iter().map(|&x| f16::from_f32(x)).collect(),
+            valid,
+        }
+    }
+    fn crop(&self, width: usize, x0: usize, y0: usize, w: usize, h: usize) -> (Field, Vec<bool>) {
+        let mut f = Field::zeros(w, h);
+        let mut valid = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let i = (y0 + y) * width + x0 + x;
+                f.u[y * w + x] = self.u[i].to_f32();
+                f.v[y * w + x] = self.v[i].to_f32();
+                valid.push(self.valid[i]);
+            }
+        }
+        (f, valid)
+    }
+}
+
+/// One sequence with everything the fusion stage's input is built from (8-bit, as on disk).
+pub struct AlignedSeq {
+    pub id: String,
+    pub frames: usize,
+    pub width: usize,
+    pub height: usize,
+    specular: Vec<u8>,
+    diffuse: Vec<u8>,
+    estimate: Vec<u8>,
+    highlight: Vec<u8>,
+    /// links[t][slot]: centre t to t + offset(slot), offsets -radius..=radius without 0.
+    links: Vec<Vec<Option<Link>>>,
+}
+
+fn offsets(radius: usize) -> Vec<i64> {
+    (-(radius as i64)..=radius as i64).filter(|&o| o != 0).collect()
+}
+
+fn to_f32(b: &[u8]) -> Vec<f32> {
+    b.iter().map(|&v| v as f32 / 255.0).collect()
+}
+
+impl AlignedSeq {
+    fn frame_len(&self) -> usize {
+        self.width * self.height
+    }
+    fn rgb(buf: &[u8], t: usize, n: usize) -> &[u8] {
+        &buf[t * n * 3..(t + 1) * n * 3]
+    }
+}
+
+fn read_rgb(folder: &Path, what: &str) -> anyhow::Result<(Vec<u8>, usize)> {
+    let f = ImageFolder::open(folder).map_err(|e| anyhow::anyhow!("{what} {}: {e}", folder.display()))?;
+    let mut v = Vec::new();
+    for i in 0..f.len() {
+        v.extend(f.read(i)?.to_rgb8());
+    }
+    Ok((v, f.len()))
+}
+
+fn grey_of(rgb: &[u8], w: usize, h: usize) -> Grey {
+    let data = rgb
+        .chunks_exact(3)
+        .map(|p| (0.2126 * p[0] as f32 + 0.7152 * p[1] as f32 + 0.0722 * p[2] as f32) / 255.0)
+        .collect();
+    Grey { width: w, height: h, data }
+}
+
+/// Links of one sequence (flows t -> t+o and their validity), estimated or exact.
+fn compute_links(
+    dir: &Path,
+    (frames, w, h): (usize, usize, usize),
+    estimate: &[u8],
+    highlight: &[u8],
+    radius: usize,
+    flow: FlowSource,
+) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+    let n = w * h;
+    let offs = offsets(radius);
+    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
+    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
+    match flow {
+        FlowSource::Estimated => {
+            let grey: Vec<Grey> = (0..frames).map(|t| grey_of(AlignedSeq::rgb(estimate, t, n), w, h)).collect();
+            let conf: Vec<Grey> = (0..frames)
+                .map(|t| Grey {
+                    width: w,
+                    height: h,
+                    data: highlight[t * n * 3..(t + 1) * n * 3]
+                        .chunks_exact(3)
+                        .map(|p| 1.0 - p[0] as f32 / 255.0)
+                        .collect(),
+                })
+                .collect();
+            let p = FlowParams::default();
+            for t in 0..frames {
+                for d in 1..=radius {
+                    let j = t + d;
+                    if j >= frames {
+                        break;
+                    }
+                    let tj = align::estimate(&grey[t], &grey[j], Some(&conf[t]), Some(&conf[j]), &p);
+                    let jt = align::estimate(&grey[j], &grey[t], Some(&conf[j]), Some(&conf[t]), &p);
+                    links[t][slot(d as i64)] = Some(Link::new(&tj, align::consistent(&tj, &jt)));
+                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, align::consistent(&jt, &tj)));
+                }
+            }
+        }
+        FlowSource::Exact => {
+            let flows: Vec<spade_core::flow::Flow> = (0..frames)
+                .map(|t| spade_core::flow::Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
+                .collect::<Result<_, _>>()?;
+            let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
+            let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+            // Blender writes no vector where there is no geometry (the world behind the scene, which
+            // moves when the camera turns): there the exact flow is unknown, marked invalid.
+            let geometry = |f: &Field| -> Vec<bool> { f.u.iter().zip(&f.v).map(|(u, v)| *u != 0.0 || *v != 0.0).collect() };
+            for t in 0..frames {
+                let mut tj = fwd[t].clone();
+                for d in 1..=radius {
+                    let j = t + d;
+                    if j >= frames {
+                        break;
+                    }
+                    if d > 1 {
+                        tj = align::compose(&tj, &fwd[j - 1]);
+                    }
+                    // j -> t: back one frame at a time from j.
+                    let jt = if d == 1 {
+                        bwd[j].clone()
+                    } else {
+                        align::compose(&bwd[j], &jt_shift(&bwd, j, d))
+                    };
+                    let moving = fwd[t].max_len() > 0.0 || bwd[j].max_len() > 0.0;
+                    let (gt, gj) = (geometry(&fwd[t]), geometry(&bwd[j]));
+                    let vt: Vec<bool> = align::consistent(&tj, &jt)
+                        .iter()
+                        .zip(&gt)
+                        .map(|(c, g)| *c && (*g || !moving))
+                        .collect();
+                    let vj: Vec<bool> = align::consistent(&jt, &tj)
+                        .iter()
+                        .zip(&gj)
+                        .map(|(c, g)| *c && (*g || !moving))
+                        .collect();
+                    links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
+                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
+                }
+            }
+        }
+    }
+    Ok(links)
+}
+
+/// The exact field from frame j - 1 back to frame j - d (d >= 2), composed of backward steps.
+fn jt_shift(bwd: &[Field], j: usize, d: usize) -> Field {
+    let mut f = bwd[j - 1].clone();
+    for k in 2..d {
+        f = align::compose(&f, &bwd[j - k]);
+    }
+    f
+}
+
+const MAGIC: &[u8; 8] = b"SPDLNK01";
+
+fn write_links(path: &Path, links: &[Vec<Option<Link>>]) -> anyhow::Result<()> {
+    let mut b = Vec::new();
+    b.extend_from_slice(MAGIC);
+    for row in links {
+        for l in row {
+            match l {
+                None => b.push(0),
+                Some(l) => {
+                    b.push(1);
+                    b.extend(l.u.iter().flat_map(|x| x.to_le_bytes()));
+                    b.extend(l.v.iter().flat_map(|x| x.to_le_bytes()));
+                    b.extend(l.valid.iter().map(|&x| x as u8));
+                }
+            }
+        }
+    }
+    spade_core::atomic::write_atomic(path, &b)?;
+    Ok(())
+}
+
+fn read_links(path: &Path, frames: usize, slots: usize, n: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+    let b = std::fs::read(path)?;
+    anyhow::ensure!(b.starts_with(MAGIC), "{}: not a SPADE flow cache", path.display());
+    let mut p = MAGIC.len();
+    let mut out = Vec::with_capacity(frames);
+    let bad = || anyhow::anyhow!("{}: truncated flow cache (delete it to recompute)", path.display());
+    for _ in 0..frames {
+        let mut row = Vec::with_capacity(slots);
+        for _ in 0..slots {
+            let tag = *b.get(p).ok_or_else(bad)?;
+            p += 1;
+            if tag == 0 {
+                row.push(None);
+                continue;
+            }
+            anyhow::ensure!(b.len() >= p + n * 5, bad());
+            let half = |s: &[u8]| s.chunks_exact(2).map(|c| f16::from_le_bytes([c[0], c[1]])).collect::<Vec<_>>();
+            let u = half(&b[p..p + 2 * n]);
+            let v = half(&b[p + 2 * n..p + 4 * n]);
+            let valid = b[p + 4 * n..p + 5 * n].iter().map(|&x| x != 0).collect();
+            p += 5 * n;
+            row.push(Some(Link { u, v, valid }));
+        }
+        out.push(row);
+    }
+    anyhow::ensure!(p == b.len(), bad());
+    Ok(out)
+}
+
+/// Load a split of a dataset with its cache; flows computed (in `threads` threads) if not cached.
+pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyhow::Result<(String, Vec<AlignedSeq>)> {
+    let m = Manifest::load(root)?;
+    let cache = root.join("cache").join(&cfg.cache);
+    anyhow::ensure!(
+        cache.is_dir(),
+        "{}: no frame-model cache (run scripts/aligned_cache.sh {} FRAME.onnx {})",
+        cache.display(),
+        root.display(),
+        cfg.cache
+    );
+    let entries: Vec<_> = m.split(split).cloned().collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|s| {
+        for _ in 0..threads.max(1) {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(e) = entries.get(i) else { break };
+                    let r = (|| -> anyhow::Result<AlignedSeq> {
+                        let dir = root.join(&e.path);
+                        let (specular, frames) = read_rgb(&dir.join("specular"), "input")?;
+                        let (diffuse, _) = read_rgb(&dir.join("diffuse"), "target")?;
+                        let c = cache.join(&e.id);
+                        let (estimate, fe) = read_rgb(&c.join("estimate"), "frame-model estimate")?;
+                        let (highlight, fh) = read_rgb(&c.join("highlight"), "frame-model highlight map")?;
+                        anyhow::ensure!(
+                            fe == frames && fh == frames,
+                            "{}: cache has {fe}/{fh} frames, the sequence {frames}",
+                            c.display()
+                        );
+                        let (w, h) = (e.width, e.height);
+                        let lp = c.join(format!("flow-{}-r{}.bin", cfg.flow.name(), cfg.radius));
+                        let slots = offsets(cfg.radius).len();
+                        let links = match read_links(&lp, frames, slots, w * h) {
+                            Ok(l) => l,
+                            Err(_) => {
+                                let l = compute_links(&dir, (frames, w, h), &estimate, &highlight, cfg.radius, cfg.flow)?;
+                                write_links(&lp, &l)?;
+                                l
+                            }
+                        };
+                        Ok(AlignedSeq {
+                            id: e.id.clone(),
+                            frames,
+                            width: w,
+                            height: h,
+                            specular,
+                            diffuse,
+                            estimate,
+                            highlight,
+                            links,
+                        })
+                    })();
+                    results.lock().unwrap().push((i, r));
+                }
+            });
+        }
+    });
+    let mut r = results.into_inner().unwrap();
+    r.sort_by_key(|(i, _)| *i);
+    let seqs = r.into_iter().map(|(_, s)| s).collect::<anyhow::Result<Vec<_>>>()?;
+    Ok((m.dataset_id, seqs))
+}
+
+/// The fusion input of one region of centre frame t: planar [K, 9, h, w], and the region's
+/// input and target (planar RGB).
+pub fn region_input(
+    s: &AlignedSeq,
+    t: usize,
+    radius: usize,
+    region: (usize, usize, usize, usize),
+    dropped: &dyn Fn(usize) -> bool,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let n = s.frame_len();
+    let (x0, y0, w, h) = region;
+    let offs = offsets(radius);
+    let lo = t.saturating_sub(radius);
+    let hi = (t + radius).min(s.frames - 1);
+    let inputs: Vec<Vec<f32>> = (lo..=hi).map(|j| to_f32(AlignedSeq::rgb(&s.specular, j, n))).collect();
+    let hls: Vec<Vec<f32>> = (lo..=hi)
+        .map(|j| {
+            s.highlight[j * n * 3..(j + 1) * n * 3]
+                .chunks_exact(3)
+                .map(|p| p[0] as f32 / 255.0)
+                .collect()
+        })
+        .collect();
+    let est = to_f32(AlignedSeq::rgb(&s.estimate, t, n));
+    let view = |j: usize| View {
+        input: &inputs[j - lo],
+        highlight: &hls[j - lo],
+    };
+    let crops: Vec<Option<(Field, Vec<bool>)>> = offs
+        .iter()
+        .enumerate()
+        .map(|(k, _)| s.links[t][k].as_ref().map(|l| l.crop(s.width, x0, y0, w, h)))
+        .collect();
+    let mut slots: Vec<Option<Option<Neighbour>>> = Vec::with_capacity(offs.len() + 1);
+    let mut k = 0;
+    for o in -(radius as i64)..=radius as i64 {
+        if o == 0 {
+            slots.push(None);
+            continue;
+        }
+        let j = t as i64 + o;
+        let nb = match (&crops[k], j >= 0 && (j as usize) < s.frames && !dropped(k)) {
+            (Some((f, valid)), true) => Some(Neighbour {
+                view: view(j as usize),
+                field: f,
+                valid,
+            }),
+            _ => None,
+        };
+        slots.push(Some(nb));
+        k += 1;
+    }
+    let cand = align::candidates((s.width, s.height), view(t), &est, &slots, region);
+    let planar = |buf: &[u8]| -> Vec<f32> {
+        let mut v = vec![0.0; 3 * w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let i = ((y0 + y) * s.width + x0 + x) * 3 + t * n * 3;
+                for c in 0..3 {
+                    v[c * w * h + y * w + x] = buf[i + c] as f32 / 255.0;
+                }
+            }
+        }
+        v
+    };
+    (cand, planar(&s.specular), planar(&s.diffuse))
+}
+
+struct FuseBatch {
+    cand: Tensor,
+    input: Tensor,
+    target: Tensor,
+}
+
+fn sample(seqs: &[AlignedSeq], cfg: &FuseConfig, rng: &mut crate::data::Rng) -> FuseBatch {
+    let crop = cfg.crop.min(seqs.iter().map(|s| s.width.min(s.height)).min().unwrap()) / 4 * 4;
+    let k = 2 * cfg.radius + 2;
+    let (mut cand, mut inp, mut tgt) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..cfg.batch {
+        let s = &seqs[rng.below(seqs.len())];
+        let t = rng.below(s.frames);
+        let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
+        let drops: Vec<bool> = (0..2 * cfg.radius).map(|_| rng.f32() < cfg.drop).collect();
+        let (c, i, g) = region_input(s, t, cfg.radius, (x0, y0, crop, crop), &|k| drops[k]);
+        let flip = rng.below(2) == 1;
+        let fl = |v: Vec<f32>| -> Vec<f32> {
+            if !flip {
+                return v;
+            }
+            let mut o = v.clone();
+            for (p, row) in v.chunks_exact(crop).enumerate() {
+                for x in 0..crop {
+                    o[p * crop + x] = row[crop - 1 - x];
+                }
+            }
+            o
+        };
+        cand.extend(fl(c));
+        inp.extend(fl(i));
+        tgt.extend(fl(g));
+    }
+    let (b, c) = (cfg.batch as i64, crop as i64);
+    FuseBatch {
+        cand: Tensor::from_slice(&cand).reshape([b, k as i64, align::CANDIDATE_CHANNELS as i64, c, c]),
+        input: Tensor::from_slice(&inp).reshape([b, 3, c, c]),
+        target: Tensor::from_slice(&tgt).reshape([b, 3, c, c]),
+    }
+}
+
+fn loss(model: &FusionModel, cfg: &FuseConfig, b: &FuseBatch) -> (Tensor, [f64; 3]) {
+    let (out, _) = model.forward(&b.cand);
+    let err = (&out - &b.target).abs();
+    let l1 = err.mean(Kind::Float);
+    let mask = pair_mask(&b.input, &b.target, 0.1, MaskMode::Brighter, 1);
+    let hl = (&err * &mask).sum(Kind::Float) / (mask.sum(Kind::Float) * 3.0 + 1.0);
+    let ssim: Tensor = 1.0 - ssim_map(&out, &b.target).mean(Kind::Float);
+    let total = &l1 + &hl * cfg.highlight_weight + &ssim * cfg.ssim_weight;
+    let parts = [l1.double_value(&[]), hl.double_value(&[]), ssim.double_value(&[])];
+    (total, parts)
+}
+
+/// Validation: mean PSNR over every 4th frame (whole frames) of the val sequences, of the fused
+/// output and of the frame model's estimate (what the fusion has to beat).
+fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64, f64) {
+    let (mut a, mut e, mut n) = (0.0, 0.0, 0);
+    tch::no_grad(|| {
+        for s in seqs {
+            for t in (0..s.frames).step_by(4) {
+                let (w, h) = (s.width / 2 * 2, s.height / 2 * 2);
+                let (c, _, g) = region_input(s, t, cfg.radius, (0, 0, w, h), &|_| false);
+                let k = (2 * cfg.radius + 2) as i64;
+                let cand = Tensor::from_slice(&c).reshape([1, k, align::CANDIDATE_CHANNELS as i64, h as i64, w as i64]);
+                let tgt = Tensor::from_slice(&g).reshape([1, 3, h as i64, w as i64]);
+                let (out, _) = model.forward(&cand);
+                a += psnr(&out.clamp(0.0, 1.0), &tgt);
+                // The estimate is the last candidate's rgb.
+                let est = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+                e += psnr(&est, &tgt);
+                n += 1;
+            }
+        }
+    });
+    (a / n.max(1) as f64, e / n.max(1) as f64)
+}
+
+/// Train (or with `resume`, continue) a fusion run in `dir`.
+pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) -> anyhow::Result<State> {
+    tch::set_num_threads(cfg.threads);
+    let t_load = Instant::now();
+    let mut train = Vec::new();
+    let mut val = Vec::new();
+    let mut ids = Vec::new();
+    for root in std::iter::once(&cfg.data).chain(&cfg.mix) {
+        let (id, tr) = load(root, Split::Train, &cfg, 2)?;
+        let (_, va) = load(root, Split::Val, &cfg, 2)?;
+        ids.push(id);
+        train.extend(tr);
+        val.extend(va);
+    }
+    anyhow::ensure!(!train.is_empty(), "no training sequences");
+    cfg.dataset_id = ids.join("+");
+    if !quiet {
+        eprintln!(
+            "fuse: {} train / {} val sequences with {} flow loaded in {:.0} s",
+            train.len(),
+            val.len(),
+            cfg.flow.name(),
+            t_load.elapsed().as_secs_f64()
+        );
+    }
+    std::fs::create_dir_all(dir)?;
+    let cfg_path = dir.join("config.json");
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    tch::manual_seed(cfg.seed as i64);
+    let mut model = FusionModel::new(&vs.root(), &cfg.fusion);
+    let mut state = State::default();
+    if resume && dir.join("state.json").is_file() {
+        let saved: FuseConfig = serde_json::from_str(&std::fs::read_to_string(&cfg_path)?)?;
+        let mut a = saved.clone();
+        a.epochs = cfg.epochs;
+        anyhow::ensure!(
+            a == cfg,
+            "{}: --resume needs the same settings (only --epochs may change)",
+            cfg_path.display()
+        );
+        state = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+        vs.load(dir.join("last.safetensors"))?;
+    } else {
+        write_json(&cfg_path, &cfg)?;
+        std::fs::write(
+            dir.join("epochs.csv"),
+            "epoch,train_loss,l1,highlight_l1,ssim,val_psnr,val_psnr_estimate,seconds\n",
+        )?;
+    }
+    model.bf16 = cfg.bf16;
+    model.set_channels_last(true);
+    let mut opt = nn::Adam::default().build(&vs, cfg.lr)?;
+    while state.epoch < cfg.epochs {
+        let epoch = state.epoch + 1;
+        let t0 = Instant::now();
+        let mut rng = crate::data::Rng::new(cfg.seed.wrapping_add(epoch as u64 * 7919));
+        let (mut sum, mut parts) = (0.0, [0.0; 3]);
+        for step in 0..cfg.steps_per_epoch {
+            let b = sample(&train, &cfg, &mut rng);
+            let (l, p) = loss(&model, &cfg, &b);
+            let v = l.double_value(&[]);
+            crate::fit::check_loss(v, epoch, step, dir)?;
+            opt.backward_step(&l);
+            sum += v;
+            for i in 0..3 {
+                parts[i] += p[i];
+            }
+        }
+        let steps = cfg.steps_per_epoch.max(1) as f64;
+        let (val_psnr, est_psnr) = validate(&model, &cfg, &val);
+        let secs = t0.elapsed().as_secs_f64();
+        state.epoch = epoch;
+        state.seconds += secs;
+        save_vs(&vs, &dir.join("last.safetensors"))?;
+        if val_psnr > state.best_val_psnr || epoch == 1 {
+            state.best_val_psnr = val_psnr;
+            state.best_epoch = epoch;
+            save_vs(&vs, &dir.join("best.safetensors"))?;
+        }
+        let line = format!(
+            "{epoch},{:.6},{:.6},{:.6},{:.6},{val_psnr:.4},{est_psnr:.4},{secs:.2}\n",
+            sum / steps,
+            parts[0] / steps,
+            parts[1] / steps,
+            parts[2] / steps
+        );
+        let mut csv = std::fs::read_to_string(dir.join("epochs.csv"))?;
+        csv.push_str(&line);
+        spade_core::atomic::write_atomic(dir.join("epochs.csv"), csv.as_bytes())?;
+        write_json(&dir.join("state.json"), &state)?;
+        if !quiet {
+            eprintln!(
+                "{} epoch {epoch}/{}: loss {:.4}, val PSNR {val_psnr:.2} dB (frame estimate {est_psnr:.2}), {secs:.1} s",
+                cfg.fusion.arch_name(),
+                cfg.epochs,
+                sum / steps
+            );
+        }
+    }
+    Ok(state)
+}
+
+/// A fusion run's model from its best checkpoint, with its settings.
+pub fn load_fusion_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FusionModel, FuseConfig, State)> {
+    let cfg: FuseConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json"))?)?;
+    let state: State = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let model = FusionModel::new(&vs.root(), &cfg.fusion);
+    vs.load(dir.join("best.safetensors"))?;
+    Ok((vs, model, cfg, state))
+}

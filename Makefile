@@ -7,7 +7,7 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: demo test lint bootstrap-infer bootstrap-full build bench bench-peers report report-heldout dataset dataset-2 fixture train models
+.PHONY: aligned demo test lint bootstrap-infer bootstrap-full build bench bench-peers report report-heldout dataset dataset-2 fixture train models
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -72,6 +72,15 @@ dataset-2: bootstrap-full
 	mkdir -p $(dir $(DATASET2))
 	DATASET2=$(DATASET2) SEQUENCES2=$(SEQUENCES2) FRAMES2=$(FRAMES2) SHARD=$(SHARD) nohup bash scripts/dataset2.sh > $(DATASET2).log 2>&1 &
 	@echo "rendering SPADE-2 in the background: tail -f $(DATASET2).log; then spade-datagen check $(DATASET2)"
+
+## make aligned: the aligned temporal model (docs/aligned.md): frame model fine-tuned on SPADE-2, its
+## outputs cached, today's temporal model, the fusion stage with estimated and exact flow and without
+## the LSTM (scripts/aligned.sh, resumable), then the ablation tables (scripts/aligned_eval.sh).
+## Needs data/spade-2 and data/spade-mini. About 90 minutes of training here.
+aligned: bootstrap-full
+	$(CARGO) build --release -j $(JOBS) -p spade-train -p spade-infer -p spade-report
+	scripts/aligned.sh
+	scripts/aligned_eval.sh
 
 ## make fixture: re-render the committed tiny fixture (4 sequences, 8 frames, 64x64, 16 samples, flow).
 fixture: bootstrap-full

@@ -44,6 +44,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let names = ["input", "frame-model estimate (inference)", "target (bound)", "zero flow"];
     let mut acc: Vec<Acc> = (0..4).map(|_| Acc::default()).collect();
     let (mut sat_frac, mut frames) = (0.0, 0usize);
+    // Saturated pixels whose neighbour t+1 is trusted: forward-backward only, and with the
+    // photometric test (align::valid), and the EPE of the trusted ones.
+    let (mut n_sat, mut n_fb, mut n_valid, mut epe_valid) = (0usize, 0usize, 0usize, 0.0f64);
     for e in m.split(Split::Test).take(limit) {
         let dir = root.join(&e.path);
         let sp = ImageFolder::open(dir.join("specular"))?;
@@ -86,6 +89,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let f = estimate(a, b, c.as_ref().map(|c| &c.0), c.as_ref().map(|c| &c.1), &p);
                 acc[k].ms += t0.elapsed().as_secs_f64() * 1e3;
                 score(&mut acc[k], &f, &exact, &geo, &sat);
+                if k == 1 {
+                    let back = estimate(b, a, c.as_ref().map(|c| &c.1), c.as_ref().map(|c| &c.0), &p);
+                    let fb = spade_core::align::consistent(&f, &back);
+                    let ok = spade_core::align::valid(a, b, &f, &back);
+                    for i in (0..sat.len()).filter(|&i| sat[i]) {
+                        n_sat += 1;
+                        n_fb += fb[i] as usize;
+                        if ok[i] {
+                            n_valid += 1;
+                            let (du, dv) = (f.u[i] - exact.u[i], f.v[i] - exact.v[i]);
+                            epe_valid += ((du * du + dv * dv) as f64).sqrt();
+                        }
+                    }
+                }
             }
             score(&mut acc[3], &Field::zeros(exact.width, exact.height), &exact, &geo, &sat);
         }
@@ -108,6 +125,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "\n{frames} frame pairs; saturated pixels are {:.2}% of the geometry on average",
         100.0 * sat_frac / frames.max(1) as f64
     );
+    if n_sat > 0 {
+        println!(
+            "saturated pixels with a trusted t+1 (flow on the estimate): forward-backward {:.1}%, with the photometric test {:.1}% (EPE of those {:.3} px)",
+            100.0 * n_fb as f64 / n_sat as f64,
+            100.0 * n_valid as f64 / n_sat as f64,
+            epe_valid / n_valid.max(1) as f64
+        );
+    }
     Ok(())
 }
 

@@ -531,6 +531,61 @@ pub fn consistent(ab: &Field, ba: &Field) -> Vec<bool> {
     out
 }
 
+/// The exact field from frame `t` to frame `j` (t != j) composed of a dataset's single steps:
+/// `fwd[k]` from k to k+1, `bwd[k]` from k to k-1 ([`Field::from_flow`]).
+pub fn chain(fwd: &[Field], bwd: &[Field], t: usize, j: usize) -> Field {
+    if j > t {
+        fwd[t + 1..j].iter().fold(fwd[t].clone(), |f, step| compose(&f, step))
+    } else {
+        bwd[j + 1..t].iter().rev().fold(bwd[t].clone(), |f, step| compose(&f, step))
+    }
+}
+
+/// Where an exact field from t (its steps `fwd_t`, `bwd_t`) can be trusted: forward-backward
+/// consistent with `back`, and where Blender wrote a vector. It writes none where no geometry is
+/// (the world behind the scene, which does move when the camera turns), and a pixel whose vector
+/// is exactly zero both ways may be that: unknown, not static, so never trusted (a truly still
+/// shot then leans on the centre frame alone, which costs nothing there).
+pub fn exact_valid(tj: &Field, back: &Field, fwd_t: &Field, bwd_t: &Field) -> Vec<bool> {
+    consistent(tj, back)
+        .into_iter()
+        .enumerate()
+        .map(|(i, c)| c && (fwd_t.u[i] != 0.0 || fwd_t.v[i] != 0.0 || bwd_t.u[i] != 0.0 || bwd_t.v[i] != 0.0))
+        .collect()
+}
+
+/// Tolerance of [`valid`]'s photometric test (luma, on values in [0, 1]).
+pub const PHOTOMETRIC_TOLERANCE: f32 = 0.1;
+
+/// Where frame A's pixel can be taken from frame B: the forward-backward check ([`consistent`])
+/// and, since flow between unrelated pictures (a cut between shots) can be small and consistent,
+/// a photometric one: B's grey image warped by `ab` within [`PHOTOMETRIC_TOLERANCE`] of A's. Run
+/// it on highlight-free images (the frame model's estimates), so that glare, which moves with the
+/// light, does not fail it.
+pub fn valid(a: &Grey, b: &Grey, ab: &Field, ba: &Field) -> Vec<bool> {
+    valid_waived(a, b, ab, ba, None)
+}
+
+/// [`valid`], with the photometric test waived where either frame's highlight map (`maps`: A's,
+/// and B's warped by `ab`) exceeds `waiver`: there the frame model's estimate may still hold
+/// glare it could not remove, which is exactly where a neighbour is needed, so only the
+/// forward-backward check decides.
+pub fn valid_waived(a: &Grey, b: &Grey, ab: &Field, ba: &Field, maps: Option<(&Grey, &Grey, f32)>) -> Vec<bool> {
+    let warped = warp_grey(b, ab);
+    let hb = maps.map(|(_, hb, _)| warp_grey(hb, ab));
+    consistent(ab, ba)
+        .into_iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let waived = match (maps, &hb) {
+                (Some((ha, _, t)), Some(hb)) => ha.data[i] > t || hb.data[i] > t,
+                _ => false,
+            };
+            c && (waived || (warped.data[i] - a.data[i]).abs() <= PHOTOMETRIC_TOLERANCE)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -615,6 +670,16 @@ mod tests {
         assert_eq!(ok.iter().filter(|&&x| !x).count(), 3 * h);
         let bad = consistent(&c(3.0, 0.0), &c(3.0, 0.0));
         assert!(bad.iter().all(|&x| !x));
+        // Exact flow chained over frames; a zero vector both ways is unknown (the world behind
+        // the scene), never trusted.
+        let (fwd, bwd) = (vec![c(1.0, 0.5); 4], vec![c(-1.0, -0.5); 4]);
+        let (f03, f30) = (chain(&fwd, &bwd, 0, 3), chain(&fwd, &bwd, 3, 0));
+        assert!(f03.u.iter().all(|&u| (u - 3.0).abs() < 1e-5) && f03.v.iter().all(|&v| (v - 1.5).abs() < 1e-5));
+        assert!(f30.u.iter().all(|&u| (u + 3.0).abs() < 1e-5));
+        let ok = exact_valid(&f03, &f30, &fwd[0], &bwd[0]);
+        assert_eq!(ok.iter().filter(|&&x| x).count(), (w - 3) * (h - 1));
+        let none = exact_valid(&c(0.0, 0.0), &c(0.0, 0.0), &c(0.0, 0.0), &c(0.0, 0.0));
+        assert!(none.iter().all(|&x| !x));
     }
 
     #[test]
@@ -665,6 +730,54 @@ mod tests {
         assert_eq!(plane(3, 8), vec![1.0, 1.0]);
         assert_eq!(plane(2, 5), vec![7.0, 7.0]);
         assert_eq!(plane(2, 8), vec![0.0, 0.0]);
+    }
+
+    fn share(v: &[bool]) -> f64 {
+        v.iter().filter(|&&x| x).count() as f64 / v.len() as f64
+    }
+
+    /// Stiff cases, and what happens: a cut between shots and motion beyond what the pyramid can
+    /// follow both fail the forward-backward check on most pixels, so the fusion stage sees those
+    /// neighbours as invalid and falls back on the frames it can align (or the frame estimate).
+    #[test]
+    fn a_cut_and_motion_too_large_to_follow_are_marked_invalid() {
+        let (w, h) = (64, 64);
+        let a = texture(w, h, 0.0, 0.0);
+        // A different shot: another texture altogether.
+        let mut other = Grey::new(w, h, 0.0);
+        for (i, v) in other.data.iter_mut().enumerate() {
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            *v = 0.5 + 0.3 * (x * 0.9 + y * 0.13).sin() * (y * 0.71).cos();
+        }
+        let p = FlowParams::default();
+        let (ab, ba) = (estimate(&a, &other, None, None, &p), estimate(&other, &a, None, None, &p));
+        let cut_fb = share(&consistent(&ab, &ba));
+        let cut = share(&valid(&a, &other, &ab, &ba));
+        // Motion the same scene makes, small: consistent almost everywhere.
+        let b = texture(w, h, 2.0, 1.0);
+        let (sb, bs) = (estimate(&a, &b, None, None, &p), estimate(&b, &a, None, None, &p));
+        let small = share(&valid(&a, &b, &sb, &bs));
+        assert!(small > 0.8, "small motion: {small:.2} valid");
+        // The forward-backward check alone lets most of a cut through: flow between unrelated
+        // pictures is small and consistent. The photometric test stops it.
+        assert!(cut_fb > 0.5, "{cut_fb:.2}");
+        assert!(cut < 0.35, "a cut: {cut:.2} of the pixels pass the check");
+        // 30 pixels in a 64-pixel frame: beyond the coarsest level's reach, not recovered.
+        let far = texture(w, h, 30.0, 0.0);
+        let (fa, af) = (estimate(&a, &far, None, None, &p), estimate(&far, &a, None, None, &p));
+        let truth = Field {
+            width: w,
+            height: h,
+            u: vec![30.0; w * h],
+            v: vec![0.0; w * h],
+        };
+        let ok = valid(&a, &far, &fa, &af);
+        let right: Vec<bool> = (0..w * h)
+            .map(|i| ((fa.u[i] - 30.0).powi(2) + fa.v[i].powi(2)).sqrt() < 1.0)
+            .collect();
+        let wrongly_trusted = ok.iter().zip(&right).filter(|(o, r)| **o && !**r).count() as f64 / (w * h) as f64;
+        assert!(fa.epe(&truth, None) > 5.0, "not expected to follow 30 px");
+        assert!(wrongly_trusted < 0.3, "{wrongly_trusted:.2} of the pixels wrongly pass the check");
     }
 
     #[test]

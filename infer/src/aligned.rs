@@ -29,6 +29,13 @@ pub struct AlignedMethod {
     last_highlight: Vec<Frame>,
     /// Milliseconds spent in the frame model, the flow and the fusion stage, summed over calls.
     pub timing: [f64; 3],
+    /// Align by the dataset's exact flow (`set_exact_flow`) instead of estimating it: the oracle
+    /// bound of the ablation, for evaluation only.
+    pub oracle: bool,
+    exact: Option<(Vec<Field>, Vec<Field>)>,
+    /// The photometric validity test is waived where a highlight map exceeds this (the fusion
+    /// file's `highlight_waiver`, as it was trained; 0: never).
+    waiver: f32,
 }
 
 /// Neighbours before and after the centre for a window of `w` frames (w >= 1).
@@ -52,6 +59,7 @@ impl AlignedMethod {
             )));
         }
         let (before, after) = window_sides(window);
+        let waiver = fusion.metadata.get("highlight_waiver").and_then(|v| v.parse().ok()).unwrap_or(0.0);
         let mut frame = frame;
         frame.set_highlights(true);
         Ok(AlignedMethod {
@@ -65,6 +73,9 @@ impl AlignedMethod {
             highlights: true,
             last_highlight: Vec::new(),
             timing: [0.0; 3],
+            oracle: false,
+            exact: None,
+            waiver,
         })
     }
     pub fn set_label(&mut self, l: &str) {
@@ -99,6 +110,13 @@ impl Method for AlignedMethod {
     fn set_highlights(&mut self, on: bool) {
         self.highlights = on;
     }
+    fn set_exact_flow(&mut self, flows: Option<Vec<spade_core::flow::Flow>>) {
+        self.exact = flows.filter(|_| self.oracle).map(|f| {
+            let fwd = f.iter().map(|x| Field::from_flow(x, true)).collect();
+            let bwd = f.iter().map(|x| Field::from_flow(x, false)).collect();
+            (fwd, bwd)
+        });
+    }
     fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
         if frames.is_empty() {
             return Ok(Vec::new());
@@ -119,6 +137,14 @@ impl Method for AlignedMethod {
         let hls: Vec<Vec<f32>> = maps.iter().map(|m| plane(&pad(m))).collect();
         let t1 = Instant::now();
         let greys: Vec<Grey> = ests.iter().map(Grey::luma).collect();
+        let hmaps: Vec<Grey> = hls
+            .iter()
+            .map(|h| Grey {
+                width: pw,
+                height: ph,
+                data: h.clone(),
+            })
+            .collect();
         let confs: Vec<Grey> = hls
             .iter()
             .map(|h| Grey {
@@ -128,11 +154,25 @@ impl Method for AlignedMethod {
             })
             .collect();
         let n = frames.len();
+        if self.oracle {
+            let ok = self
+                .exact
+                .as_ref()
+                .is_some_and(|(f, _)| f.len() == n && f[0].width == pw && f[0].height == ph);
+            if !ok {
+                return Err(MethodError::Model(format!(
+                    "{}: the exact-flow oracle needs the dataset's flow of the whole sequence (even frame sizes) in one call",
+                    self.id
+                )));
+            }
+        }
+        let exact = self.exact.as_ref();
         let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
         let flow_of = |a: usize, b: usize, fields: &mut HashMap<(usize, usize), Field>| {
-            fields
-                .entry((a, b))
-                .or_insert_with(|| align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &self.params));
+            fields.entry((a, b)).or_insert_with(|| match exact {
+                Some((fwd, bwd)) => align::chain(fwd, bwd, a, b),
+                None => align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &self.params),
+            });
         };
         let mut out = Vec::with_capacity(n);
         let mut fusion_ms = 0.0;
@@ -145,9 +185,22 @@ impl Method for AlignedMethod {
                     flow_of(j, t, &mut fields);
                 }
             }
+            // As the fusion stage was trained: exact flow (the oracle) where Blender wrote a
+            // vector; estimated flow forward-backward and photometrically consistent (waived on
+            // highlights if the file says so).
             let valid: HashMap<usize, Vec<bool>> = (lo..=hi)
                 .filter(|&j| j != t)
-                .map(|j| (j, align::consistent(&fields[&(t, j)], &fields[&(j, t)])))
+                .map(|j| {
+                    let (tj, jt) = (&fields[&(t, j)], &fields[&(j, t)]);
+                    let v = match exact {
+                        Some((fwd, bwd)) => align::exact_valid(tj, jt, &fwd[t], &bwd[t]),
+                        None => {
+                            let m = (self.waiver > 0.0).then(|| (&hmaps[t], &hmaps[j], self.waiver));
+                            align::valid_waived(&greys[t], &greys[j], tj, jt, m)
+                        }
+                    };
+                    (j, v)
+                })
                 .collect();
             let view = |j: usize| View {
                 input: inputs[j].data(),

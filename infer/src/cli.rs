@@ -245,6 +245,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
             backend,
             frame_model: cli.frame_model.clone(),
             fusion_window: cli.fuse_window,
+            exact_flow: false,
         },
     )?;
     method.set_highlights(cli.mask_out.is_some());

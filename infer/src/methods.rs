@@ -88,6 +88,9 @@ pub trait Method: Send {
     fn is_temporal(&self) -> bool {
         false
     }
+    /// The dataset's exact flow of the sequence about to be processed (one per frame, whole
+    /// sequence in one call), for oracle methods; others ignore it.
+    fn set_exact_flow(&mut self, _flows: Option<Vec<spade_core::flow::Flow>>) {}
 }
 
 pub struct Identity;
@@ -129,6 +132,8 @@ pub struct MethodOptions {
     pub frame_model: Option<std::path::PathBuf>,
     /// The aligned model's window (frames fused per output frame); 0: the fusion file's own.
     pub fusion_window: usize,
+    /// The aligned model aligns by the dataset's exact flow (an oracle; evaluation only).
+    pub exact_flow: bool,
 }
 
 /// FNV-1a of the model bytes: identifies a model in cached results.
@@ -181,7 +186,9 @@ pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dy
             };
             let frame_id = frame.id();
             let id = format!("aligned@{}+{frame_id}+w{window}", model_hash(&fusion_bytes));
+            let id = if opts.exact_flow { format!("{id}+exact-flow") } else { id };
             let mut m = crate::aligned::AlignedMethod::new(frame, fusion, window, id)?;
+            m.oracle = opts.exact_flow;
             if let Some(l) = &opts.label {
                 m.set_label(l);
             }

@@ -75,6 +75,12 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
         );
         let mut scorer = SequenceScorer::new(opts.ssim);
         let mut recs: Vec<FrameRecord> = Vec::new();
+        // Oracle methods get the sequence's exact flow (others ignore it).
+        let exact = match &flows {
+            Some(f) if method.name().contains("exact") => Some(f.files().iter().map(Flow::read).collect::<Result<Vec<_>, _>>()?),
+            _ => None,
+        };
+        method.set_exact_flow(exact);
         let mut src = (0..inputs.len()).map(|i| inputs.read(i));
         let run_opts = RunOptions {
             window: opts.window,

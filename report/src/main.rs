@@ -354,6 +354,8 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             frame_model: frame_model.clone(),
             // An aligned method's :W is its fusion window.
             fusion_window: if kind == MethodKind::Aligned { win.unwrap_or(0) } else { 0 },
+            // `aligned-exact...`: the oracle, aligned by the dataset's exact flow.
+            exact_flow: kind == MethodKind::Aligned && label.starts_with("aligned-exact"),
         };
         let mut m = open_method_with(kind, &opts)?;
         let w = win.unwrap_or(window);

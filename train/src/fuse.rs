@@ -64,6 +64,10 @@ pub struct FuseConfig {
     pub bf16: bool,
     #[serde(default)]
     pub dataset_id: String,
+    /// Estimated flow: the photometric validity test is waived where a highlight map exceeds
+    /// this (`align::valid_waived`); 0: never waived (runs from before the field).
+    #[serde(default)]
+    pub highlight_waiver: f32,
 }
 
 /// A field from one frame to another at half precision, with its validity.
@@ -152,6 +156,7 @@ fn compute_links(
     highlight: &[u8],
     radius: usize,
     flow: FlowSource,
+    waiver: f32,
 ) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let n = w * h;
     let offs = offsets(radius);
@@ -171,6 +176,17 @@ fn compute_links(
                 })
                 .collect();
             let p = FlowParams::default();
+            let maps: Vec<Grey> = conf
+                .iter()
+                .map(|c| Grey {
+                    data: c.data.iter().map(|v| 1.0 - v).collect(),
+                    ..c.clone()
+                })
+                .collect();
+            let check = |t: usize, j: usize, tj: &Field, jt: &Field| {
+                let m = (waiver > 0.0).then(|| (&maps[t], &maps[j], waiver));
+                align::valid_waived(&grey[t], &grey[j], tj, jt, m)
+            };
             for t in 0..frames {
                 for d in 1..=radius {
                     let j = t + d;
@@ -179,8 +195,8 @@ fn compute_links(
                     }
                     let tj = align::estimate(&grey[t], &grey[j], Some(&conf[t]), Some(&conf[j]), &p);
                     let jt = align::estimate(&grey[j], &grey[t], Some(&conf[j]), Some(&conf[t]), &p);
-                    links[t][slot(d as i64)] = Some(Link::new(&tj, align::consistent(&tj, &jt)));
-                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, align::consistent(&jt, &tj)));
+                    links[t][slot(d as i64)] = Some(Link::new(&tj, check(t, j, &tj, &jt)));
+                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, check(j, t, &jt, &tj)));
                 }
             }
         }
@@ -190,37 +206,15 @@ fn compute_links(
                 .collect::<Result<_, _>>()?;
             let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
             let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
-            // Blender writes no vector where there is no geometry (the world behind the scene, which
-            // moves when the camera turns): there the exact flow is unknown, marked invalid.
-            let geometry = |f: &Field| -> Vec<bool> { f.u.iter().zip(&f.v).map(|(u, v)| *u != 0.0 || *v != 0.0).collect() };
             for t in 0..frames {
-                let mut tj = fwd[t].clone();
                 for d in 1..=radius {
                     let j = t + d;
                     if j >= frames {
                         break;
                     }
-                    if d > 1 {
-                        tj = align::compose(&tj, &fwd[j - 1]);
-                    }
-                    // j -> t: back one frame at a time from j.
-                    let jt = if d == 1 {
-                        bwd[j].clone()
-                    } else {
-                        align::compose(&bwd[j], &jt_shift(&bwd, j, d))
-                    };
-                    let moving = fwd[t].max_len() > 0.0 || bwd[j].max_len() > 0.0;
-                    let (gt, gj) = (geometry(&fwd[t]), geometry(&bwd[j]));
-                    let vt: Vec<bool> = align::consistent(&tj, &jt)
-                        .iter()
-                        .zip(&gt)
-                        .map(|(c, g)| *c && (*g || !moving))
-                        .collect();
-                    let vj: Vec<bool> = align::consistent(&jt, &tj)
-                        .iter()
-                        .zip(&gj)
-                        .map(|(c, g)| *c && (*g || !moving))
-                        .collect();
+                    let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
+                    let vt = align::exact_valid(&tj, &jt, &fwd[t], &bwd[t]);
+                    let vj = align::exact_valid(&jt, &tj, &fwd[j], &bwd[j]);
                     links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
                     links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
                 }
@@ -228,15 +222,6 @@ fn compute_links(
         }
     }
     Ok(links)
-}
-
-/// The exact field from frame j - 1 back to frame j - d (d >= 2), composed of backward steps.
-fn jt_shift(bwd: &[Field], j: usize, d: usize) -> Field {
-    let mut f = bwd[j - 1].clone();
-    for k in 2..d {
-        f = align::compose(&f, &bwd[j - k]);
-    }
-    f
 }
 
 const MAGIC: &[u8; 8] = b"SPDLNK01";
@@ -323,12 +308,25 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                             c.display()
                         );
                         let (w, h) = (e.width, e.height);
-                        let lp = c.join(format!("flow-{}-r{}.bin", cfg.flow.name(), cfg.radius));
+                        let waived = if cfg.flow == FlowSource::Estimated && cfg.highlight_waiver > 0.0 {
+                            format!("-w{}", cfg.highlight_waiver)
+                        } else {
+                            String::new()
+                        };
+                        let lp = c.join(format!("flow-{}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));
                         let slots = offsets(cfg.radius).len();
                         let links = match read_links(&lp, frames, slots, w * h) {
                             Ok(l) => l,
                             Err(_) => {
-                                let l = compute_links(&dir, (frames, w, h), &estimate, &highlight, cfg.radius, cfg.flow)?;
+                                let l = compute_links(
+                                    &dir,
+                                    (frames, w, h),
+                                    &estimate,
+                                    &highlight,
+                                    cfg.radius,
+                                    cfg.flow,
+                                    cfg.highlight_waiver,
+                                )?;
                                 write_links(&lp, &l)?;
                                 l
                             }

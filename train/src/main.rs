@@ -148,6 +148,9 @@ enum Cmd {
         highlight_weight: f64,
         #[arg(long, default_value_t = 0.15)]
         drop: f32,
+        /// Waive the photometric validity test where a highlight map exceeds this (0: never).
+        #[arg(long, default_value_t = 0.0)]
+        highlight_waiver: f32,
         #[arg(long)]
         bf16: bool,
         #[arg(long)]
@@ -292,6 +295,7 @@ fn main() -> ExitCode {
             ssim_weight,
             highlight_weight,
             drop,
+            highlight_waiver,
             bf16,
             resume,
             quiet,
@@ -317,6 +321,7 @@ fn main() -> ExitCode {
                 drop,
                 bf16,
                 dataset_id: String::new(),
+                highlight_waiver,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -337,7 +342,7 @@ fn main() -> ExitCode {
                 window: (2 * cfg.radius + 1) as i64,
                 commit: commit(),
             };
-            let bytes = spade_train::export::export_fusion(&model, &meta, cfg.flow.name());
+            let bytes = spade_train::export::export_fusion(&model, &meta, cfg.flow.name(), cfg.highlight_waiver);
             spade_core::atomic::write_atomic(&out, &bytes)?;
             eprintln!(
                 "spade-train: exported {} ({} flow) to {}",

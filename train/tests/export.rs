@@ -296,7 +296,7 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
         tch::manual_seed(5);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
-        let bytes = spade_train::export::export_fusion(&m, &meta(), "estimated");
+        let bytes = spade_train::export::export_fusion(&m, &meta(), "estimated", 0.0);
         let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
         assert_eq!(ort.names, spade_infer::model::Names::FUSION);
         for (k, h, w) in [(4i64, 16i64, 24i64), (7, 32, 20)] {
@@ -319,4 +319,61 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
         let r = spade_infer::onnx_method::OnnxMethod::new(ort, e, "f".into(), None);
         assert!(r.err().unwrap().to_string().contains("fusion stage"));
     }
+}
+
+/// `--method aligned` end to end on a still shot (one fixture frame repeated): the flow between
+/// identical frames is zero and valid, so every candidate is the frame itself but the last (the
+/// frame model's estimate), and the output, a per-pixel convex combination of the candidates,
+/// lies between the input and the frame model's output, pixel by pixel. At the ends of a
+/// 2-frame clip a window of 5 has missing neighbours: the output is still finite and sized.
+#[test]
+fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FusionConfig, FusionModel};
+    tch::manual_seed(9);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
+    let d = tempfile::tempdir().unwrap();
+    let fusion = d.path().join("fusion.onnx");
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "estimated", 0.0)).unwrap();
+    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    let opts = |w: usize| MethodOptions {
+        model: Some(fusion.clone()),
+        frame_model: Some(frame_model.clone()),
+        fusion_window: w,
+        threads: 1,
+        ..Default::default()
+    };
+    let mut aligned = open_method_with(MethodKind::Aligned, &opts(5)).unwrap();
+    assert!(aligned.is_temporal());
+    let mut frame = open_method_with(
+        MethodKind::Frame,
+        &MethodOptions {
+            model: Some(frame_model.clone()),
+            threads: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny/seq_00000/specular");
+    let folder = spade_core::folder::ImageFolder::open(&dir).unwrap();
+    let x = folder.read(3).unwrap();
+    let still = vec![x.clone(); 4];
+    let out = aligned.process(&still).unwrap();
+    let est = frame.process(&still[..1]).unwrap().remove(0);
+    assert_eq!(out.len(), 4);
+    for o in &out {
+        assert_eq!(o.dims(), x.dims());
+        for ((v, a), b) in o.data().iter().zip(x.data()).zip(est.data()) {
+            assert!(v.is_finite());
+            assert!(*v >= a.min(*b) - 1e-4 && *v <= a.max(*b) + 1e-4, "{v} outside [{a}, {b}]");
+        }
+    }
+    // Ends of the video: two frames, a window of 5 (two neighbours missing on each side).
+    let short = open_method_with(MethodKind::Aligned, &opts(5))
+        .unwrap()
+        .process(&still[..2])
+        .unwrap();
+    assert_eq!(short.len(), 2);
+    assert!(short.iter().all(|f| f.data().iter().all(|v| v.is_finite())));
 }

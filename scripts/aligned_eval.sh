@@ -42,8 +42,13 @@ fi
     echo
     echo "### $split: paired differences"
     echo
-    "$R" paired --results "$RES/$split" aligned-w5:frame aligned-w5:temporal aligned-exact-w5:aligned-w5 aligned-w5:aligned-nolstm-w5 \
-      aligned-w3:frame aligned-w8:frame aligned-w16:frame frame:identity | awk '!seen[$0]++' | sed 's/^#/##/'
+    pairs=()
+    for p in aligned-w5:frame aligned-w5:temporal aligned-exact-w5:frame aligned-exact-w5:aligned-w5 aligned-w5:aligned-nolstm-w5 \
+      aligned-w3:frame aligned-w8:frame aligned-w16:frame temporal:frame frame:identity frame:frame-mini; do
+      # Only pairs whose two methods have results in this split.
+      ls "$RES/$split"/*/"${p%%:*}.jsonl" "$RES/$split"/*/"${p##*:}.jsonl" > /dev/null 2>&1 && pairs+=("$p")
+    done
+    "$R" paired --results "$RES/$split" "${pairs[@]}" | awk '!seen[$0]++' | sed 's/^#/##/'
     for by in none scene material metal glare motion; do
       [ "$split" = mini ] && [ "$by" = scene ] && continue
       [ "$split" = mini ] && [ "$by" = glare ] && continue

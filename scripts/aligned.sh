@@ -9,6 +9,8 @@
 #   4. the fusion stage, FUSE_EPOCHS x 300 steps each, SPADE-2 with SPADE-mini mixed in:
 #      aligned (estimated flow, LSTM), aligned-exact (exact flow, LSTM: the oracle),
 #      aligned-nolstm (estimated flow, no LSTM)                           -> RUNS/aligned-*(.onnx)
+# Measured (docs/aligned.md): stage 1 without SPADE-mini mixed in lost 2.3 dB on SPADE-mini's test
+# split against the shipped frame model; the next run should give it --mix "$DM" as stages 3-4 have.
 # Needs data/spade-2 (make dataset-2) and data/spade-mini (make dataset). Resumable: finished
 # runs are skipped, unfinished ones continue (--resume); flows are cached per sequence.
 set -euo pipefail

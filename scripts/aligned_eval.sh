@@ -35,7 +35,7 @@ fi
   echo "# The aligned temporal model: ablation tables"
   echo
   echo "Intervals: the 95% bootstrap of the mean over sequences; paired differences on the same sequences."
-  echo "Metals are re-renderings, scored apart (by metal). ms / frame: this machine, one thread, ONNX Runtime f32."
+  echo "Metals are re-renderings, scored apart (by metal). ms / frame: the eval's own timing (this machine, one thread, ONNX Runtime f32), taken while other jobs shared the two cores: not a speed measurement (docs/aligned.md)."
   for split in test heldout mini; do
     echo
     echo "## $split"

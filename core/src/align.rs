@@ -472,6 +472,35 @@ pub fn candidates(
     out
 }
 
+/// The slots of [`candidates`] for centre `t` of an `n`-frame clip with `before` and `after`
+/// neighbours, in time order: the centre itself, neighbours beyond the clip's ends (invalid), and
+/// the others from `neighbour(j, k)` (frame j, the k-th neighbour of the window counting those
+/// beyond the ends; `None`: not usable, as beyond the ends).
+pub fn window_slots<'a>(
+    t: usize,
+    n: usize,
+    before: usize,
+    after: usize,
+    mut neighbour: impl FnMut(usize, usize) -> Option<Neighbour<'a>>,
+) -> Vec<Option<Option<Neighbour<'a>>>> {
+    let mut k = 0;
+    let mut slots = Vec::with_capacity(before + after + 1);
+    for o in -(before as i64)..=after as i64 {
+        if o == 0 {
+            slots.push(None);
+            continue;
+        }
+        let j = t as i64 + o;
+        slots.push(Some(if j >= 0 && (j as usize) < n {
+            neighbour(j as usize, k)
+        } else {
+            None
+        }));
+        k += 1;
+    }
+    slots
+}
+
 impl Field {
     /// The part of the field over [x0, x0 + w) x [y0, y0 + h).
     pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Field {
@@ -778,6 +807,35 @@ mod tests {
         let wrongly_trusted = ok.iter().zip(&right).filter(|(o, r)| **o && !**r).count() as f64 / (w * h) as f64;
         assert!(fa.epe(&truth, None) > 5.0, "not expected to follow 30 px");
         assert!(wrongly_trusted < 0.3, "{wrongly_trusted:.2} of the pixels wrongly pass the check");
+    }
+
+    #[test]
+    fn window_slots_mark_the_ends_and_number_the_neighbours() {
+        let f = Field::zeros(1, 1);
+        let (input, hl) = ([0.0f32; 3], [0.0f32]);
+        let mut seen = Vec::new();
+        let slots = window_slots(0, 3, 2, 2, |j, k| {
+            seen.push((j, k));
+            (j == 1).then(|| Neighbour {
+                view: View {
+                    input: &input,
+                    highlight: &hl,
+                },
+                field: &f,
+                valid: &[true],
+            })
+        });
+        // -2, -1 beyond the start; the centre; +1 given; +2 refused by the closure.
+        let shape: Vec<&str> = slots
+            .iter()
+            .map(|s| match s {
+                None => "centre",
+                Some(None) => "invalid",
+                Some(Some(_)) => "neighbour",
+            })
+            .collect();
+        assert_eq!(shape, ["invalid", "invalid", "centre", "neighbour", "invalid"]);
+        assert_eq!(seen, [(1, 2), (2, 3)]);
     }
 
     #[test]

@@ -206,22 +206,13 @@ impl Method for AlignedMethod {
                 input: inputs[j].data(),
                 highlight: &hls[j],
             };
-            let mut slots: Vec<Option<Option<Neighbour>>> = Vec::with_capacity(self.window());
-            for o in -(self.before as i64)..=self.after as i64 {
-                let j = t as i64 + o;
-                slots.push(if o == 0 {
-                    None
-                } else if j < 0 || j as usize >= n {
-                    Some(None)
-                } else {
-                    let j = j as usize;
-                    Some(Some(Neighbour {
-                        view: view(j),
-                        field: &fields[&(t, j)],
-                        valid: &valid[&j],
-                    }))
-                });
-            }
+            let slots = align::window_slots(t, n, self.before, self.after, |j, _| {
+                Some(Neighbour {
+                    view: view(j),
+                    field: &fields[&(t, j)],
+                    valid: &valid[&j],
+                })
+            });
             let cand = align::candidates((pw, ph), view(t), ests[t].data(), &slots, (0, 0, pw, ph));
             let k = slots.len() as i64 + 1;
             let tf = Instant::now();

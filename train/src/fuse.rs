@@ -387,25 +387,14 @@ pub fn region_input(
         .enumerate()
         .map(|(k, _)| s.links[t][k].as_ref().map(|l| l.crop(s.width, x0, y0, w, h)))
         .collect();
-    let mut slots: Vec<Option<Option<Neighbour>>> = Vec::with_capacity(offs.len() + 1);
-    let mut k = 0;
-    for o in -(radius as i64)..=radius as i64 {
-        if o == 0 {
-            slots.push(None);
-            continue;
-        }
-        let j = t as i64 + o;
-        let nb = match (&crops[k], j >= 0 && (j as usize) < s.frames && !dropped(k)) {
-            (Some((f, valid)), true) => Some(Neighbour {
-                view: view(j as usize),
-                field: f,
-                valid,
-            }),
-            _ => None,
-        };
-        slots.push(Some(nb));
-        k += 1;
-    }
+    let slots = align::window_slots(t, s.frames, radius, radius, |j, k| match &crops[k] {
+        Some((f, valid)) if !dropped(k) => Some(Neighbour {
+            view: view(j),
+            field: f,
+            valid,
+        }),
+        _ => None,
+    });
     let cand = align::candidates((s.width, s.height), view(t), &est, &slots, region);
     let planar = |buf: &[u8]| -> Vec<f32> {
         let mut v = vec![0.0; 3 * w * h];

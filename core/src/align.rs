@@ -816,7 +816,7 @@ mod tests {
         let mut seen = Vec::new();
         let slots = window_slots(0, 3, 2, 2, |j, k| {
             seen.push((j, k));
-            (j == 1).then(|| Neighbour {
+            (j == 1).then_some(Neighbour {
                 view: View {
                     input: &input,
                     highlight: &hl,

@@ -62,15 +62,40 @@ impl Grey {
     /// Bilinear sample at a continuous position (clamped to the border).
     #[inline]
     pub fn sample(&self, x: f32, y: f32) -> f32 {
-        let (w, h) = (self.width, self.height);
+        Taps::at(x, y, self.width, self.height).of(&self.data, 1, 0)
+    }
+}
+
+/// The four pixels around a continuous position (clamped to the border) and the bilinear
+/// weights: one place for every sampler here (grey images, fields, interleaved frames).
+#[derive(Clone, Copy)]
+struct Taps {
+    /// Pixel indices (row-major): top-left, top-right, bottom-left, bottom-right.
+    i: [usize; 4],
+    fx: f32,
+    fy: f32,
+}
+
+impl Taps {
+    #[inline]
+    fn at(x: f32, y: f32, w: usize, h: usize) -> Taps {
         let x = x.clamp(0.0, (w - 1) as f32);
         let y = y.clamp(0.0, (h - 1) as f32);
         let (x0, y0) = (x.floor() as usize, y.floor() as usize);
         let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let top = self.at(x0, y0) * (1.0 - fx) + self.at(x1, y0) * fx;
-        let bottom = self.at(x0, y1) * (1.0 - fx) + self.at(x1, y1) * fx;
-        top * (1.0 - fy) + bottom * fy
+        Taps {
+            i: [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1],
+            fx: x - x0 as f32,
+            fy: y - y0 as f32,
+        }
+    }
+    /// Channel `k` of an interleaved image with `ch` channels, interpolated.
+    #[inline]
+    fn of(&self, c: &[f32], ch: usize, k: usize) -> f32 {
+        let v = |n: usize| c[self.i[n] * ch + k];
+        let top = v(0) * (1.0 - self.fx) + v(1) * self.fx;
+        let bottom = v(2) * (1.0 - self.fx) + v(3) * self.fx;
+        top * (1.0 - self.fy) + bottom * self.fy
     }
 }
 
@@ -105,18 +130,8 @@ impl Field {
     /// The displacement at a continuous position, bilinear (clamped to the border).
     #[inline]
     fn sample(&self, x: f32, y: f32) -> (f32, f32) {
-        let (w, h) = (self.width, self.height);
-        let x = x.clamp(0.0, (w - 1) as f32);
-        let y = y.clamp(0.0, (h - 1) as f32);
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let s = |c: &[f32]| {
-            let top = c[y0 * w + x0] * (1.0 - fx) + c[y0 * w + x1] * fx;
-            let bottom = c[y1 * w + x0] * (1.0 - fx) + c[y1 * w + x1] * fx;
-            top * (1.0 - fy) + bottom * fy
-        };
-        (s(&self.u), s(&self.v))
+        let t = Taps::at(x, y, self.width, self.height);
+        (t.of(&self.u, 1, 0), t.of(&self.v, 1, 0))
     }
     /// Twice the size, displacements doubled (for the next finer pyramid level).
     fn upsample_to(&self, width: usize, height: usize) -> Field {
@@ -361,17 +376,8 @@ pub fn estimate(a: &Grey, b: &Grey, conf_a: Option<&Grey>, conf_b: Option<&Grey>
 /// border, appended to `out`.
 #[inline]
 fn sample_into(src: &[f32], sw: usize, sh: usize, ch: usize, px: f32, py: f32, out: &mut Vec<f32>) {
-    let px = px.clamp(0.0, (sw - 1) as f32);
-    let py = py.clamp(0.0, (sh - 1) as f32);
-    let (xa, ya) = (px.floor() as usize, py.floor() as usize);
-    let (xb, yb) = ((xa + 1).min(sw - 1), (ya + 1).min(sh - 1));
-    let (fx, fy) = (px - xa as f32, py - ya as f32);
-    for c in 0..ch {
-        let at = |xx: usize, yy: usize| src[(yy * sw + xx) * ch + c];
-        let top = at(xa, ya) * (1.0 - fx) + at(xb, ya) * fx;
-        let bottom = at(xa, yb) * (1.0 - fx) + at(xb, yb) * fx;
-        out.push(top * (1.0 - fy) + bottom * fy);
-    }
+    let t = Taps::at(px, py, sw, sh);
+    out.extend((0..ch).map(|c| t.of(src, ch, c)));
 }
 
 /// `src` (interleaved, `ch` channels, sw x sh) seen from the frame the field starts in, over the

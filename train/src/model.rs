@@ -221,12 +221,7 @@ impl Remover {
             self.config.arch.name(),
             if rank == 5 { "[N, T, 3, H, W]" } else { "[N, 3, H, W]" }
         );
-        let mut ops = Tch {
-            vars: &self.vars,
-            bf16: self.bf16,
-            channels_last: self.channels_last,
-            nt: (0, 0),
-        };
+        let mut ops = Tch::new(&self.vars, self.bf16, self.channels_last);
         let o = self.net.forward(&mut ops, x);
         Output {
             diffuse: o.diffuse,
@@ -282,12 +277,7 @@ impl FusionModel {
     /// x [N, K, 9, H, W] -> (diffuse [N, 3, H, W], weights [N, K, 1, H, W]).
     pub fn forward(&self, x: &Tensor) -> (Tensor, Tensor) {
         assert_eq!(x.dim(), 5, "the fusion network takes [N, K, 9, H, W]");
-        let mut ops = Tch {
-            vars: &self.vars,
-            bf16: self.bf16,
-            channels_last: self.channels_last,
-            nt: (0, 0),
-        };
+        let mut ops = Tch::new(&self.vars, self.bf16, self.channels_last);
         let o = self.net.forward(&mut ops, x);
         (o.diffuse, o.weights)
     }
@@ -313,7 +303,15 @@ pub struct Tch<'a> {
     nt: (i64, i64),
 }
 
-impl Tch<'_> {
+impl<'a> Tch<'a> {
+    pub fn new(vars: &'a HashMap<String, Tensor>, bf16: bool, channels_last: bool) -> Tch<'a> {
+        Tch {
+            vars,
+            bf16,
+            channels_last,
+            nt: (0, 0),
+        }
+    }
     fn var(&self, name: &str) -> &Tensor {
         self.vars.get(name).unwrap_or_else(|| panic!("the network has no parameter {name}"))
     }

@@ -47,6 +47,7 @@ fn clip(c: &mut Criterion) {
                     window,
                     overlap: window / 4,
                     skip_clean: None,
+                    ..Default::default()
                 };
                 run(&mut src, m.as_mut(), &run_opts, &AtomicBool::new(false), &mut |e| {
                     writer

@@ -27,6 +27,7 @@ fn through_pipeline(m: &mut dyn Method, frames: &[Frame], window: usize) {
             window,
             overlap: window / 4,
             skip_clean: None,
+            ..Default::default()
         },
         &AtomicBool::new(false),
         &mut |_| Ok(()),

@@ -104,6 +104,9 @@ impl Method for AlignedMethod {
     fn is_temporal(&self) -> bool {
         true
     }
+    fn training_side(&self) -> Option<usize> {
+        self.frame.training_side()
+    }
     fn take_highlight(&mut self) -> Option<Vec<Frame>> {
         self.highlights.then(|| std::mem::take(&mut self.last_highlight))
     }

@@ -47,9 +47,21 @@ pub struct Args {
     /// Frames shared by consecutive windows (cross-faded); at most half the window.
     #[arg(long, default_value_t = 4)]
     pub overlap: usize,
-    /// Run models on overlapping SIZE x SIZE tiles (for large frames).
+    /// Run models on overlapping SIZE x SIZE tiles of the working frame.
     #[arg(long)]
     pub tile: Option<usize>,
+    /// Working resolution: auto (frames reduced until their short side is the model's training
+    /// side, so highlights look as they did in training; the correction comes back to full
+    /// resolution guided by the input) or a factor in (0, 1] (1: run on full-resolution frames).
+    #[arg(long, default_value = "auto")]
+    pub scale: String,
+    /// Highlight candidates: pixels whose largest channel reaches THRESHOLD (0-1); tiles of the
+    /// working frame with none within the network's reach skip the model.
+    #[arg(long, default_value_t = crate::working::CANDIDATE_THRESHOLD)]
+    pub candidates: f32,
+    /// Run the model on every tile (no sparse tiles).
+    #[arg(long)]
+    pub dense: bool,
     /// Also write the highlight maps (models only).
     #[arg(long)]
     pub mask_out: Option<PathBuf>,
@@ -62,16 +74,24 @@ pub struct Args {
     /// Threads the model runs on.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Engine for the models: ort (ONNX Runtime) | openvino (faster on Intel CPUs).
-    #[arg(long, default_value = "ort")]
+    /// Engine for the models: auto (the fastest measured equivalent here: OpenVINO bf16 where the
+    /// CPU has bf16 units, else ONNX Runtime f32; --verbose says which and why) | ort | openvino.
+    #[arg(long, default_value = "auto")]
     pub backend: String,
-    /// Arithmetic inside the model: f32 | bf16 (OpenVINO only; 3-5x faster on CPUs with AMX,
-    /// outputs within about 0.01 of f32: see docs/performance.md).
-    #[arg(long, default_value = "f32")]
+    /// Arithmetic inside the model: auto | f32 | bf16 (OpenVINO only; 3-5x faster on CPUs with
+    /// AMX, outputs within about 0.01 of f32: see docs/performance.md).
+    #[arg(long, default_value = "auto")]
     pub precision: String,
+    /// Say which engine runs and why, the working size, and the tiles left out.
+    #[arg(long, short)]
+    pub verbose: bool,
     /// Frames written into a folder output: png | exr.
     #[arg(long, default_value = "png")]
     pub format: String,
+    /// Frames held in memory at once are kept within this many GB (the temporal window shrinks
+    /// for very large frames, with a note).
+    #[arg(long, default_value_t = 1.5)]
+    pub max_memory: f64,
     /// Replace an existing output.
     #[arg(long)]
     pub force: bool,
@@ -131,6 +151,73 @@ pub fn check_output(input: &Path, out: &Path, force: bool) -> anyhow::Result<()>
     Ok(())
 }
 
+/// Windows and chunks that keep the frames a run holds within a memory budget.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MemoryFit {
+    pub window: usize,
+    pub overlap: usize,
+    /// Frames per call of a frame method.
+    pub chunk: usize,
+    /// What was reduced, for the user.
+    pub note: Option<String>,
+}
+
+/// Full-resolution frames a run holds at once for a window (or chunk) of `w`: the window's
+/// inputs and outputs, the overlap carried over, two decoded ahead and two being encoded.
+pub fn frames_held(w: usize, overlap: usize) -> usize {
+    2 * w + overlap + 4
+}
+
+/// Memory bounded by design: the temporal window (and a frame method's chunk) shrinks until the
+/// frames held fit `budget_gb` (f32 RGB), down to 2 frames (1 for a chunk); a note says so.
+pub fn fit_memory(width: usize, height: usize, window: usize, overlap: usize, temporal: bool, budget_gb: f64) -> MemoryFit {
+    let frame = (width * height * 3 * 4) as f64;
+    let fits = |w: usize, o: usize| frames_held(w, o) as f64 * frame <= budget_gb * 1e9;
+    if temporal {
+        let (mut w, mut o) = (window.max(1), overlap);
+        while w > 2 && !fits(w, o.min(w / 2)) {
+            w -= 1;
+        }
+        o = o.min(w / 2);
+        let note = (w < window).then(|| {
+            format!(
+                "windows of {window} frames of {width}x{height} would hold about {:.1} GB of frames; using windows of {w} (overlap {o}) to stay within --max-memory {budget_gb} GB",
+                frames_held(window, overlap) as f64 * frame / 1e9
+            )
+        });
+        MemoryFit {
+            window: w,
+            overlap: o,
+            chunk: 4,
+            note,
+        }
+    } else {
+        let chunk = (1..=4).rev().find(|&c| fits(c, 0)).unwrap_or(1);
+        MemoryFit {
+            window,
+            overlap,
+            chunk,
+            note: None,
+        }
+    }
+}
+
+/// Seconds between progress lines when stderr is not a terminal.
+pub const PROGRESS_EVERY_S: f64 = 10.0;
+
+/// `done/total frames, F fps, T left` (total and time left when the frame count is known).
+pub fn progress_line(done: u64, total: Option<u64>, seconds: f64) -> String {
+    let fps = if seconds > 0.0 { done as f64 / seconds } else { 0.0 };
+    match total {
+        Some(t) if t >= done && fps > 0.0 => {
+            let left = (t - done) as f64 / fps;
+            let (m, s) = ((left / 60.0).floor(), left % 60.0);
+            format!("{done}/{t} frames, {fps:.1} fps, {m:.0} min {s:02.0} s left")
+        }
+        _ => format!("{done} frames, {fps:.1} fps"),
+    }
+}
+
 /// Why a run did not finish.
 #[derive(Debug)]
 pub enum Failure {
@@ -148,7 +235,15 @@ impl<E: Into<anyhow::Error>> From<E> for Failure {
 /// the run at the next window with nothing left under the output names.
 pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
-    let backend = Backend::parse(&cli.backend, &cli.precision)?;
+    let (backend, why) = Backend::choose(&cli.backend, &cli.precision)?;
+    let verbose = |msg: &str| {
+        if cli.verbose {
+            eprintln!("spade-infer: {msg}");
+        }
+    };
+    for w in &why {
+        verbose(w);
+    }
     if cli.overlap * 2 > cli.window {
         return Err(anyhow::anyhow!("--overlap {} is more than half of --window {}", cli.overlap, cli.window).into());
     }
@@ -209,14 +304,69 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         ));
     }
     let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
-    let per_call = |side_w: usize, side_h: usize| side_w * side_h * if kind == MethodKind::Temporal { cli.window } else { 1 };
+    let scale: crate::working::Scale = cli.scale.parse()?;
+    // Sparse tiles are the working frame's tiles (--tile sets their size); --dense hands --tile
+    // to the model itself.
+    let sparse = (!cli.dense).then_some(crate::working::Sparse {
+        threshold: cli.candidates,
+        tile: cli.tile.unwrap_or(crate::working::SPARSE_TILE),
+        whole_when_dense: cli.tile.is_none(),
+        ..Default::default()
+    });
+    let method_opts = |backend: Backend| MethodOptions {
+        model: cli.model.clone(),
+        threads: cli.threads,
+        tile: if cli.dense { cli.tile } else { None },
+        label: None,
+        backend,
+        frame_model: cli.frame_model.clone(),
+        fusion_window: cli.fuse_window,
+        exact_flow: false,
+        scale: Some(scale),
+        sparse,
+    };
+    let (mut method, backend) = match open_method_with(kind, &method_opts(backend)) {
+        Ok(m) => (m, backend),
+        // The automatic choice falls back to ONNX Runtime when OpenVINO cannot take the model.
+        Err(e) if cli.backend == "auto" && backend != Backend::Ort => {
+            verbose(&format!("{} failed ({e}): falling back to ONNX Runtime f32", backend.name()));
+            (open_method_with(kind, &method_opts(Backend::Ort))?, Backend::Ort)
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let factor = match (scale, method.training_side()) {
+        (crate::working::Scale::Factor(f), _) => f,
+        (crate::working::Scale::Auto, Some(t)) => crate::working::auto_factor(info.width, info.height, t),
+        (crate::working::Scale::Auto, None) => 1.0,
+    };
+    let (ww, wh) = crate::working::working_dims(info.width, info.height, factor);
     if is_model {
-        let (tw, th) = match cli.tile {
-            Some(t) => (t.min(info.width), t.min(info.height)),
-            None => (info.width, info.height),
+        verbose(&format!(
+            "{}x{} frames run at {ww}x{wh} (--scale {}; the model was trained at {}){}",
+            info.width,
+            info.height,
+            cli.scale,
+            method
+                .training_side()
+                .map_or("an unstated size".to_string(), |t| format!("{t}x{t}")),
+            match sparse {
+                Some(s) => format!(
+                    "; tiles of {} without a candidate (a pixel at {} or more standing {} above its surroundings) are left out",
+                    s.tile, s.threshold, s.contrast
+                ),
+                None => "; every tile runs (--dense)".into(),
+            }
+        ));
+    }
+    let per_call = |side_w: usize, side_h: usize| side_w * side_h * if kind == MethodKind::Temporal { cli.window } else { 1 };
+    let call_tile = sparse.map(|s| s.tile).or(cli.tile);
+    if is_model {
+        let (tw, th) = match call_tile {
+            Some(t) => (t.min(ww), t.min(wh)),
+            None => (ww, wh),
         };
         if per_call(tw, th) > MAX_PIXELS_PER_CALL {
-            let what = if cli.tile.is_some() { "tiles" } else { "frames" };
+            let what = if call_tile.is_some() { "tiles" } else { "working frames" };
             return Err(anyhow::anyhow!(
                 "{}: {what} of {tw}x{th}{} are too large for one pass of the model (more than {} pixels); {}",
                 cli.input.display(),
@@ -226,28 +376,15 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
                     String::new()
                 },
                 MAX_PIXELS_PER_CALL,
-                if cli.tile.is_some() {
+                if call_tile.is_some() {
                     "use a smaller --tile or --window"
                 } else {
-                    "add --tile 512 (overlapping tiles)"
+                    "add --tile 512 (overlapping tiles) or leave out --dense"
                 }
             )
             .into());
         }
     }
-    let mut method = open_method_with(
-        kind,
-        &MethodOptions {
-            model: cli.model.clone(),
-            threads: cli.threads,
-            tile: cli.tile,
-            label: None,
-            backend,
-            frame_model: cli.frame_model.clone(),
-            fusion_window: cli.fuse_window,
-            exact_flow: false,
-        },
-    )?;
     method.set_highlights(cli.mask_out.is_some());
     if cli.mask_out.is_some() && !is_model {
         return Err(anyhow::anyhow!("--mask-out: the {} method makes no highlight map (models do)", kind.name()).into());
@@ -297,11 +434,26 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     } else {
         None
     };
+    let fit = fit_memory(
+        info.width,
+        info.height,
+        cli.window,
+        cli.overlap,
+        method.is_temporal(),
+        cli.max_memory,
+    );
+    if let Some(msg) = &fit.note {
+        note(msg.clone());
+    }
     let opts = RunOptions {
-        window: cli.window,
-        overlap: cli.overlap,
+        window: fit.window,
+        overlap: fit.overlap,
         skip_clean: cli.skip_clean,
+        frame_chunk: fit.chunk,
     };
+    let log_progress = !cli.quiet && !cli.json && bar.is_none();
+    let mut last_log = Instant::now();
+    let t_run = Instant::now();
     // Decode two frames ahead while the model runs.
     let mut source = spade_core::sequence::Prefetch::new(source, 2);
     let result = pipeline::run(&mut source, method.as_mut(), &opts, interrupted, &mut |e: Emitted| {
@@ -331,6 +483,13 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         }
         if let Some(b) = &bar {
             b.set_position(e.index + 1);
+        } else if log_progress && last_log.elapsed().as_secs_f64() >= PROGRESS_EVERY_S {
+            // Not a terminal (a log file, a pipe): a line now and then instead of a bar.
+            last_log = Instant::now();
+            eprintln!(
+                "spade-infer: {}",
+                progress_line(e.index + 1, info.frames, t_run.elapsed().as_secs_f64())
+            );
         }
         Ok(())
     });
@@ -368,6 +527,9 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         skipped: summary.skipped,
         seconds: secs,
         max_frames_held: summary.max_frames_held,
+        size: (info.width, info.height),
+        working: (ww, wh),
+        tiles: method.tile_stats(),
     })
 }
 
@@ -388,6 +550,30 @@ pub struct RunReport {
     pub skipped: u64,
     pub seconds: f64,
     pub max_frames_held: usize,
+    /// The frames' size, and the working size the model ran at.
+    pub size: (usize, usize),
+    pub working: (usize, usize),
+    /// Tiles of the working frames the model ran on and left out (sparse tiles; `None`: dense).
+    pub tiles: Option<crate::working::TileStats>,
+}
+
+impl RunReport {
+    /// Frames per second, decode to encode.
+    pub fn fps(&self) -> f64 {
+        if self.seconds > 0.0 {
+            self.frames as f64 / self.seconds
+        } else {
+            0.0
+        }
+    }
+
+    /// Share of working-frame tiles left out (0 when dense).
+    pub fn skipped_share(&self) -> f64 {
+        match self.tiles {
+            Some(t) if t.run + t.skipped > 0 => t.skipped as f64 / (t.run + t.skipped) as f64,
+            _ => 0.0,
+        }
+    }
 }
 
 impl RunReport {
@@ -400,15 +586,35 @@ impl RunReport {
             "frames": self.frames,
             "ms_per_frame": self.ms_per_frame, "model_ms_per_frame": self.model_ms_per_frame,
             "windows": self.windows, "skipped": self.skipped, "seconds": self.seconds,
-            "max_frames_held": self.max_frames_held
+            "fps": self.fps(),
+            "max_frames_held": self.max_frames_held,
+            "size": [self.size.0, self.size.1], "working_size": [self.working.0, self.working.1],
+            "tiles_run": self.tiles.map(|t| t.run), "tiles_skipped": self.tiles.map(|t| t.skipped),
         })
     }
 
     /// The one-line summary printed without `--json`.
     pub fn to_text(&self) -> String {
+        let tiles = match self.tiles {
+            Some(t) => format!(
+                ", {} of {} tiles left out ({:.0}%)",
+                t.skipped,
+                t.run + t.skipped,
+                100.0 * self.skipped_share()
+            ),
+            None => String::new(),
+        };
+        let working = if self.working != self.size {
+            format!(" at {}x{}", self.working.0, self.working.1)
+        } else {
+            String::new()
+        };
         format!(
-            "spade-infer: {} frames, {:.1} ms/frame ({:.1} in the method), {} windows, {} skipped; {} -> {}",
+            "spade-infer: {} frames of {}x{}{working}, {:.2} fps, {:.1} ms/frame ({:.1} in the method), {} windows, {} skipped{tiles}; {} -> {}",
             self.frames,
+            self.size.0,
+            self.size.1,
+            self.fps(),
             self.ms_per_frame,
             self.model_ms_per_frame,
             self.windows,
@@ -445,6 +651,27 @@ mod tests {
     }
 
     #[test]
+    fn progress_lines_give_frames_fps_and_time_left() {
+        assert_eq!(progress_line(50, Some(18000), 10.0), "50/18000 frames, 5.0 fps, 59 min 50 s left");
+        assert_eq!(progress_line(7, None, 2.0), "7 frames, 3.5 fps");
+        assert_eq!(progress_line(0, Some(10), 0.0), "0 frames, 0.0 fps");
+    }
+
+    #[test]
+    fn memory_fit_shrinks_windows_only_for_large_frames() {
+        let hd = fit_memory(1920, 1080, 16, 4, true, 1.5);
+        assert_eq!((hd.window, hd.overlap, hd.note), (16, 4, None));
+        let uhd = fit_memory(3840, 2160, 16, 4, true, 1.5);
+        assert!(uhd.window < 16 && uhd.window >= 2 && uhd.overlap * 2 <= uhd.window, "{uhd:?}");
+        assert!(frames_held(uhd.window, uhd.overlap) as f64 * 3840.0 * 2160.0 * 12.0 <= 1.5e9);
+        assert!(uhd.note.unwrap().contains("windows of 16"));
+        // 8K: down to the floor of 2 frames, never 0.
+        assert_eq!(fit_memory(7680, 4320, 16, 4, true, 1.5).window, 2);
+        assert_eq!(fit_memory(1920, 1080, 16, 4, false, 1.5).chunk, 4);
+        assert_eq!(fit_memory(7680, 4320, 16, 4, false, 1.5).chunk, 1);
+    }
+
+    #[test]
     fn the_report_json_takes_any_path() {
         #[cfg(unix)]
         let input = {
@@ -465,6 +692,9 @@ mod tests {
             skipped: 1,
             seconds: 0.01,
             max_frames_held: 3,
+            size: (64, 48),
+            working: (64, 48),
+            tiles: None,
         };
         let j = r.to_json();
         assert_eq!(j["frames"], 4);
@@ -472,7 +702,7 @@ mod tests {
         assert!(j["input"].as_str().unwrap().starts_with("/v/caf"));
         assert!(
             r.to_text()
-                .contains("4 frames, 2.5 ms/frame (2.0 in the method), 0 windows, 1 skipped; frame@abc -> /v/out.mp4")
+                .contains("4 frames of 64x48, 400.00 fps, 2.5 ms/frame (2.0 in the method), 0 windows, 1 skipped; frame@abc -> /v/out.mp4")
         );
     }
 }

@@ -22,3 +22,4 @@ pub mod onnx_method;
 pub mod openvino_backend;
 pub mod pipeline;
 pub mod runtime;
+pub mod working;

@@ -91,6 +91,15 @@ pub trait Method: Send {
     /// The dataset's exact flow of the sequence about to be processed (one per frame, whole
     /// sequence in one call), for oracle methods; others ignore it.
     fn set_exact_flow(&mut self, _flows: Option<Vec<spade_core::flow::Flow>>) {}
+    /// The frame side the method's model was trained at (its working resolution's reference);
+    /// `None` for methods without one.
+    fn training_side(&self) -> Option<usize> {
+        None
+    }
+    /// Tiles run and left out so far, for methods that leave tiles out.
+    fn tile_stats(&self) -> Option<crate::working::TileStats> {
+        None
+    }
 }
 
 pub struct Identity;
@@ -134,6 +143,10 @@ pub struct MethodOptions {
     pub fusion_window: usize,
     /// The aligned model aligns by the dataset's exact flow (an oracle; evaluation only).
     pub exact_flow: bool,
+    /// Run at a working resolution (`None`: at the frames' own, no wrapper).
+    pub scale: Option<crate::working::Scale>,
+    /// Leave out tiles without highlight candidates (`None`: run every tile).
+    pub sparse: Option<crate::working::Sparse>,
 }
 
 /// FNV-1a of the model bytes: identifies a model in cached results.
@@ -161,6 +174,22 @@ fn read_model(p: &std::path::Path) -> Result<Vec<u8>, MethodError> {
 }
 
 pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {
+    let m = open_bare(kind, opts)?;
+    // Working resolution and sparse tiles are for the models; identity and yang2010 run as they are.
+    let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
+    if !is_model || (opts.scale.is_none() && opts.sparse.is_none()) {
+        return Ok(m);
+    }
+    let side = m.training_side();
+    Ok(Box::new(crate::working::Working::new(
+        m,
+        opts.scale.unwrap_or(crate::working::Scale::Factor(1.0)),
+        side,
+        opts.sparse,
+    )))
+}
+
+fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {
     match kind {
         MethodKind::Aligned => {
             let fusion_path = opts.model.as_ref().ok_or(MethodError::NoModel("aligned"))?;
@@ -170,6 +199,8 @@ pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dy
                 &MethodOptions {
                     model: opts.frame_model.clone(),
                     label: None,
+                    scale: None,
+                    sparse: None,
                     ..opts.clone()
                 },
             )?;

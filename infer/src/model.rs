@@ -38,7 +38,7 @@ pub enum Backend {
 /// A `--backend` / `--precision` pair that does not name an engine.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BackendError {
-    #[error("--backend {0}: expected ort or openvino")]
+    #[error("--backend {0}: expected auto, ort or openvino")]
     Unknown(String),
     #[error("--precision {0}: expected f32 or bf16")]
     Precision(String),
@@ -58,6 +58,56 @@ impl Backend {
         }
     }
 
+    /// `--backend` / `--precision` with `auto` allowed in either: the engine, and why it was
+    /// chosen (what `--verbose` prints). `auto` is the fastest engine measured equivalent on this
+    /// machine (docs/performance.md): OpenVINO bf16 where the CPU has bf16 units (AMX or
+    /// AVX512-BF16) and the OpenVINO library loads; ONNX Runtime f32 elsewhere.
+    pub fn choose(backend: &str, precision: &str) -> Result<(Backend, Vec<String>), BackendError> {
+        let bf16 = cpu_bf16();
+        let bf16_why = match &bf16 {
+            Some(flags) => format!("the CPU has bf16 units ({flags})"),
+            None => "the CPU has no bf16 units (no amx_bf16 or avx512_bf16 flag)".to_string(),
+        };
+        match (backend, precision) {
+            ("auto", p) => {
+                let precision_asked: Option<Precision> = if p == "auto" { None } else { Some(p.parse()?) };
+                let mut why = vec![
+                    "--backend auto: the order tried is OpenVINO bf16 (where the CPU has bf16 units), then ONNX Runtime f32".to_string(),
+                ];
+                if precision_asked == Some(Precision::F32) {
+                    why.push("--precision f32 asked: ONNX Runtime f32 (bit-identical to Python onnxruntime)".into());
+                    return Ok((Backend::Ort, why));
+                }
+                if bf16.is_none() {
+                    why.push(format!("{bf16_why}: ONNX Runtime f32"));
+                    return Ok((Backend::Ort, why));
+                }
+                match crate::openvino_backend::load() {
+                    Ok(path) => {
+                        why.push(format!(
+                            "{bf16_why} and OpenVINO loads ({}): OpenVINO bf16 (outputs within about 0.01 of f32, docs/performance.md)",
+                            path.display()
+                        ));
+                        Ok((Backend::OpenVino(Precision::Bf16), why))
+                    }
+                    Err(e) => {
+                        why.push(format!("{bf16_why} but OpenVINO does not load ({e}): ONNX Runtime f32"));
+                        Ok((Backend::Ort, why))
+                    }
+                }
+            }
+            ("openvino", "auto") => {
+                let p = if bf16.is_some() { Precision::Bf16 } else { Precision::F32 };
+                Ok((Backend::OpenVino(p), vec![format!("--backend openvino: {bf16_why}: {}", p.name())]))
+            }
+            ("ort", "auto") => Ok((Backend::Ort, vec!["--backend ort: ONNX Runtime f32".into()])),
+            (b, p) => {
+                let p = if p == "auto" { "f32" } else { p };
+                Ok((Backend::parse(b, p)?, vec![format!("--backend {b} --precision {p}")]))
+            }
+        }
+    }
+
     /// Short name for results and summaries: `ort`, `openvino-f32`, `openvino-bf16`.
     pub fn name(self) -> String {
         match self {
@@ -65,6 +115,21 @@ impl Backend {
             Backend::OpenVino(p) => format!("openvino-{}", p.name()),
         }
     }
+}
+
+/// The CPU's bf16 flags (`amx_bf16`, `avx512_bf16`) from /proc/cpuinfo, or `None` when it has
+/// neither (or the file cannot be read). `SPADE_NO_BF16=1` hides them (to try the fallback).
+pub fn cpu_bf16() -> Option<String> {
+    if std::env::var("SPADE_NO_BF16").is_ok_and(|v| v.trim() == "1") {
+        return None;
+    }
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let flags = info.lines().find(|l| l.starts_with("flags"))?;
+    let found: Vec<&str> = flags
+        .split_whitespace()
+        .filter(|f| *f == "amx_bf16" || *f == "avx512_bf16")
+        .collect();
+    (!found.is_empty()).then(|| found.join(", "))
 }
 
 /// Whether ONNX Runtime's intra-op threads spin between calls: `SPADE_ORT_SPINNING=0|1`, default

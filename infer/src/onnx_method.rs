@@ -73,14 +73,63 @@ pub fn run_tiled(
     tile: Option<usize>,
     f: &mut dyn FnMut(&[Frame]) -> Result<Processed, MethodError>,
 ) -> Result<Processed, MethodError> {
+    run_tiled_sparse(frames, tile, None, f)
+}
+
+/// The tiles [`run_tiled_sparse`] cuts a `w` x `h` frame into for tiles of `t` (one when it fits).
+pub fn tile_rects(w: usize, h: usize, t: usize) -> Vec<TileRect> {
+    if w <= t && h <= t {
+        return vec![TileRect { x0: 0, y0: 0, w, h }];
+    }
+    let ov = (t / 8).max(4).min(t / 2);
+    let (tw, th) = (t.min(w), t.min(h));
+    let (xs, ys) = (origins(w, tw, ov), origins(h, th, ov));
+    ys.iter()
+        .flat_map(|&y0| xs.iter().map(move |&x0| TileRect { x0, y0, w: tw, h: th }))
+        .collect()
+}
+
+/// A tile's place in the frame: origin and size, in pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TileRect {
+    pub x0: usize,
+    pub y0: usize,
+    pub w: usize,
+    pub h: usize,
+}
+
+/// [`run_tiled`] that leaves out tiles: where `keep` says no, `f` is not called and the tile's
+/// output is its input (its highlight map zero). With `keep` and no tiling the whole frame is one
+/// tile.
+pub fn run_tiled_sparse(
+    frames: &[Frame],
+    tile: Option<usize>,
+    keep: Option<&mut dyn FnMut(TileRect) -> bool>,
+    f: &mut dyn FnMut(&[Frame]) -> Result<Processed, MethodError>,
+) -> Result<Processed, MethodError> {
     let (w, h) = frames[0].dims();
+    let mut keep = keep;
     let t = match tile {
         Some(t) if w > t || h > t => t,
-        _ => return f(frames),
+        _ => {
+            let whole = TileRect { x0: 0, y0: 0, w, h };
+            let kept = keep.as_mut().is_none_or(|k| k(whole));
+            return if kept { f(frames) } else { Ok(passed_through(frames)) };
+        }
     };
     let ov = (t / 8).max(4).min(t / 2);
     let (xs, ys) = (origins(w, t.min(w), ov), origins(h, t.min(h), ov));
     let (tw, th) = (t.min(w), t.min(h));
+    // Which tiles run, decided up front: when none does the frames come back exactly.
+    let decisions: Vec<bool> = ys
+        .iter()
+        .flat_map(|&y0| xs.iter().map(move |&x0| TileRect { x0, y0, w: tw, h: th }))
+        .map(|r| keep.as_mut().is_none_or(|k| k(r)))
+        .collect();
+    if !decisions.iter().any(|&d| d) {
+        return Ok(passed_through(frames));
+    }
+    let mut decision = decisions.into_iter();
     let n = frames.len();
     let mut acc_d = vec![vec![0.0f32; w * h * 3]; n];
     let mut acc_h = vec![vec![0.0f32; w * h * 3]; n];
@@ -92,9 +141,20 @@ pub fn run_tiled(
                 return Err(MethodError::Interrupted);
             }
             let crops: Vec<Frame> = frames.iter().map(|fr| crop(fr, x0, y0, tw, th)).collect();
-            let (d, hl) = f(&crops)?;
-            // No highlight maps when the method was told to skip them.
-            with_h = !hl.is_empty();
+            let kept = decision.next().unwrap_or(true);
+            let (d, hl) = if kept {
+                let (d, hl) = f(&crops)?;
+                // No highlight maps when the method was told to skip them.
+                with_h = !hl.is_empty();
+                (d, hl)
+            } else {
+                let (d, hl) = passed_through(&crops);
+                (d, if with_h { hl } else { Vec::new() })
+            };
+            if with_h && hl.is_empty() {
+                // An earlier skipped tile assumed maps; this method makes none.
+                with_h = false;
+            }
             for y in 0..th {
                 for x in 0..tw {
                     let wt = ramp(x, tw, ov) * ramp(y, th, ov);
@@ -128,6 +188,12 @@ pub fn run_tiled(
     };
     let hl = if with_h { finish(acc_h) } else { Vec::new() };
     Ok((finish(acc_d), hl))
+}
+
+/// Frames passed through untouched, with zero highlight maps.
+fn passed_through(frames: &[Frame]) -> Processed {
+    let zeros = frames.iter().map(|f| Frame::new(f.width(), f.height())).collect();
+    (frames.to_vec(), zeros)
 }
 
 /// Pixels one ONNX call may hold (frames x height x width). Measured on this model family: a
@@ -268,6 +334,9 @@ impl Method for OnnxMethod {
     }
     fn is_temporal(&self) -> bool {
         self.model.temporal
+    }
+    fn training_side(&self) -> Option<usize> {
+        crate::working::training_side(&self.model.metadata)
     }
 }
 

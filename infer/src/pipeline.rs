@@ -13,6 +13,8 @@ pub struct RunOptions {
     pub overlap: usize,
     /// Pass frames (windows) whose brightest pixel (channel mean) is below this through untouched.
     pub skip_clean: Option<f32>,
+    /// Frames per call of a frame method (0: 4).
+    pub frame_chunk: usize,
 }
 
 impl Default for RunOptions {
@@ -21,6 +23,7 @@ impl Default for RunOptions {
             window: 16,
             overlap: 4,
             skip_clean: None,
+            frame_chunk: 4,
         }
     }
 }
@@ -77,7 +80,7 @@ pub fn run(
     let (w, o) = if temporal {
         (opts.window.max(1), opts.overlap.min(opts.window / 2))
     } else {
-        (4, 0)
+        (if opts.frame_chunk == 0 { 4 } else { opts.frame_chunk }, 0)
     };
     let mut s = Summary::default();
     let mut buf: Vec<Frame> = Vec::with_capacity(w);
@@ -236,6 +239,7 @@ mod tests {
                     window: w,
                     overlap: o,
                     skip_clean: None,
+                    ..Default::default()
                 },
                 &AtomicBool::new(false),
                 &mut |e| {
@@ -265,6 +269,7 @@ mod tests {
                 window: 16,
                 overlap: 4,
                 skip_clean: None,
+                ..Default::default()
             },
             &AtomicBool::new(false),
             &mut |_| {
@@ -288,6 +293,7 @@ mod tests {
                 window: 4,
                 overlap: 0,
                 skip_clean: Some(0.8),
+                ..Default::default()
             },
             &AtomicBool::new(false),
             &mut |_| Ok(()),

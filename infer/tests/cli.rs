@@ -290,28 +290,32 @@ fn bad_models_bad_options_and_huge_frames_are_clear_errors_that_write_nothing() 
         &["does not exist"],
     );
     assert_fails_cleanly(
-        &[&inp, &os("--precision"), &os("bf16")],
+        &[&inp, &os("--backend"), &os("ort"), &os("--precision"), &os("bf16")],
         p,
         &["--precision bf16 needs --backend openvino"],
     );
     assert_fails_cleanly(
         &[&inp, &os("--backend"), &os("tensorrt")],
         p,
-        &["--backend tensorrt: expected ort or openvino"],
+        &["--backend tensorrt: expected auto, ort or openvino"],
     );
     assert_fails_cleanly(
         &[&inp, &os("--backend"), &os("openvino"), &os("--precision"), &os("fp8")],
         p,
         &["--precision fp8"],
     );
-    // A 4K frame without --tile.
-    let big = p.join("big.png");
-    spade_core::image_io::write_png(&big, &spade_core::Frame::new(3840, 2160), spade_core::image_io::PngDepth::Eight).unwrap();
-    assert_fails_cleanly(
-        &[big.as_os_str(), &os("--model"), &path("garbage.onnx")],
-        p,
-        &["3840x2160", "--tile"],
-    );
+    // A 4K frame at full resolution, every tile (--scale 1 --dense) and no --tile: one pass of
+    // the model would not fit. (By default it runs at working resolution: no flag needed.)
+    if spade_infer::onnx_method::embedded::FRAME.is_some() {
+        let big = p.join("big.png");
+        spade_core::image_io::write_png(&big, &spade_core::Frame::new(3840, 2160), spade_core::image_io::PngDepth::Eight).unwrap();
+        assert_fails_cleanly(
+            &[big.as_os_str(), &os("--scale"), &os("1"), &os("--dense")],
+            p,
+            &["3840x2160", "--tile"],
+        );
+        std::fs::remove_file(&big).unwrap();
+    }
 }
 
 #[test]
@@ -347,7 +351,8 @@ fn ctrl_c_leaves_nothing_under_the_final_name() {
 fn an_interrupt_in_tile_mode_stops_between_tiles() {
     // Issue 20, case 5: with --tile on a large frame SIGINT waited for every tile of the frame.
     // One 1536x1536 frame in 128-pixel tiles is well over a hundred model calls; the run must stop
-    // at the next tile (exit 130), not finish the frame (exit 0).
+    // at the next tile (exit 130), not finish the frame (exit 0). At full resolution (--scale 1):
+    // the working resolution would make it one tile.
     if spade_infer::onnx_method::embedded::FRAME.is_none() {
         return;
     }
@@ -360,7 +365,7 @@ fn an_interrupt_in_tile_mode_stops_between_tiles() {
     spade_core::image_io::write_png(&img, &f, spade_core::image_io::PngDepth::Eight).unwrap();
     let mut child = bin()
         .arg(&img)
-        .args(["--method", "frame", "--tile", "128", "--threads", "1", "-q"])
+        .args(["--method", "frame", "--scale", "1", "--tile", "128", "--threads", "1", "-q"])
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -398,8 +403,16 @@ fn openvino_runs_the_embedded_frame_model_end_to_end_close_to_onnx_runtime() {
         assert_eq!(v["frames"], 3);
         (v["backend"].as_str().unwrap().to_string(), folder_frames(&p.join(out)))
     };
-    let (b0, ort) = run("ort", &[]);
-    let (b1, f32) = run("ov32", &["--backend", "openvino"]);
+    let (b0, ort) = run("ort", &["--backend", "ort"]);
+    let (b1, f32) = run("ov32", &["--backend", "openvino", "--precision", "f32"]);
+    // The default is the automatic choice: OpenVINO bf16 where the CPU has bf16 units.
+    let (auto, _) = run("auto", &[]);
+    let want = if spade_infer::model::cpu_bf16().is_some() {
+        "openvino-bf16"
+    } else {
+        "ort"
+    };
+    assert_eq!(auto, want);
     let (b2, bf16) = run("ovbf", &["--backend", "openvino", "--precision", "bf16"]);
     assert_eq!((b0.as_str(), b1.as_str(), b2.as_str()), ("ort", "openvino-f32", "openvino-bf16"));
     for (name, got, levels) in [("f32", &f32, 1), ("bf16", &bf16, 4)] {

@@ -86,6 +86,7 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
             window: opts.window,
             overlap: opts.overlap,
             skip_clean: None,
+            ..Default::default()
         };
         let summary = pipeline::run(&mut src, method, &run_opts, &AtomicBool::new(false), &mut |e| {
             let i = e.index as usize;

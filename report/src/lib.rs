@@ -3,3 +3,4 @@
 //! tables them. The numerics (PSNR, SSIM, temporal metrics, the bootstrap, the tables) live in
 //! spade-metrics, which links no inference engine.
 pub mod eval;
+pub mod realworld;

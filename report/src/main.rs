@@ -93,6 +93,10 @@ enum Cmd {
         #[arg(long, default_value = "metallic")]
         class: String,
     },
+    /// Methods on real footage, where there is no ground truth: the share of saturated pixels
+    /// removed, the change away from highlight candidates (PSNR against the input), flicker along
+    /// the input's own estimated flow, and ms per frame (spade_report::realworld).
+    Realworld(RealworldArgs),
     /// An ORACLE bound, not a method: METAL's records on metallic sequences, OTHER's on the rest,
     /// chosen by the ground-truth label, written as OUT/DATASET_ID/LABEL.jsonl.
     OracleRoute {
@@ -290,6 +294,133 @@ struct EvalArgs {
     /// start from (default: the embedded frame model).
     #[arg(long)]
     frame_model: Option<PathBuf>,
+    /// Run the models at a working resolution: auto (from the frame size and the model's training
+    /// resolution) or a factor in (0, 1]; results are filed under LABEL-scale-S.
+    #[arg(long)]
+    scale: Option<String>,
+    /// Leave out tiles with no pixel reaching THRESHOLD (spade-infer's sparse tiles); results
+    /// are filed under LABEL-sparse-T.
+    #[arg(long)]
+    sparse: Option<f32>,
+}
+
+#[derive(clap::Args)]
+struct RealworldArgs {
+    /// Clips: videos ffmpeg can decode, frame folders or images.
+    #[arg(required = true)]
+    clips: Vec<PathBuf>,
+    /// Methods as in `eval` (LABEL or LABEL=MODEL.onnx; LABEL:W a temporal window).
+    #[arg(long, default_value = "identity,frame,temporal")]
+    methods: String,
+    /// Working resolution, as spade-infer's --scale (auto, or a factor in (0, 1]).
+    #[arg(long, default_value = "auto")]
+    scale: String,
+    /// Run every tile (no sparse tiles).
+    #[arg(long)]
+    dense: bool,
+    /// At most this many frames per clip.
+    #[arg(long, default_value_t = 30)]
+    frames: usize,
+    /// Engine, as spade-infer's --backend (auto: the fastest measured equivalent here).
+    #[arg(long, default_value = "auto")]
+    backend: String,
+    #[arg(long, default_value = "auto")]
+    precision: String,
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Also write the rows as JSON lines here (appended).
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// The method kind a results label names: temporal-nolstm is a temporal-kind model, frame-w48 a
+/// frame-kind one.
+fn label_kind(label: &str) -> anyhow::Result<spade_infer::methods::MethodKind> {
+    use spade_infer::methods::MethodKind;
+    Ok(if label.starts_with("temporal") {
+        MethodKind::Temporal
+    } else if label.starts_with("aligned") {
+        MethodKind::Aligned
+    } else if label.starts_with("frame-") {
+        MethodKind::Frame
+    } else {
+        label.parse()?
+    })
+}
+
+fn realworld(a: RealworldArgs) -> anyhow::Result<()> {
+    use spade_infer::methods::{MethodOptions, open_method_with};
+    use spade_report::realworld::{RealworldOptions, markdown, score_clip};
+    let (backend, _) = spade_infer::model::Backend::choose(&a.backend, &a.precision)?;
+    let scale: spade_infer::working::Scale = a.scale.parse()?;
+    let mut rows = Vec::new();
+    for clip in &a.clips {
+        for spec in a.methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let (head, model) = match spec.split_once('=') {
+                Some((h, m)) => (h, Some(PathBuf::from(m))),
+                None => (spec, None),
+            };
+            let (label, win) = match head.split_once(':') {
+                Some((l, w)) => (
+                    l,
+                    Some(
+                        w.parse::<usize>()
+                            .with_context(|| format!("--methods {spec}: `{w}` is not a window"))?,
+                    ),
+                ),
+                None => (head, None),
+            };
+            let kind = label_kind(label)?;
+            let is_model = matches!(
+                kind,
+                spade_infer::methods::MethodKind::Frame
+                    | spade_infer::methods::MethodKind::Temporal
+                    | spade_infer::methods::MethodKind::Aligned
+            );
+            // Models are filed with the scale they ran at: frame@auto, frame@1.
+            let label = if is_model {
+                format!("{label}@{}", a.scale)
+            } else {
+                label.to_string()
+            };
+            let mut m = open_method_with(
+                kind,
+                &MethodOptions {
+                    model,
+                    threads: a.threads,
+                    label: Some(label),
+                    backend,
+                    fusion_window: if kind == spade_infer::methods::MethodKind::Aligned {
+                        win.unwrap_or(0)
+                    } else {
+                        0
+                    },
+                    scale: Some(scale),
+                    sparse: (!a.dense).then(spade_infer::working::Sparse::default),
+                    ..Default::default()
+                },
+            )?;
+            let opts = RealworldOptions {
+                frames: a.frames,
+                window: win.unwrap_or(16),
+                ..Default::default()
+            };
+            let row = score_clip(clip, m.as_mut(), &opts).with_context(|| format!("{}: {spec}", clip.display()))?;
+            eprintln!("realworld: {} {}: {:.0} ms/frame", row.clip, row.method, row.ms_per_frame);
+            if let Some(j) = &a.json {
+                use std::io::Write;
+                let mut f = std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(j)
+                    .with_context(|| format!("{}: cannot open", j.display()))?;
+                writeln!(f, "{}", serde_json::to_string(&row)?).with_context(|| format!("{}: cannot write", j.display()))?;
+            }
+            rows.push(row);
+        }
+    }
+    print!("{}", markdown(&rows));
+    Ok(())
 }
 
 /// Frames an aligned method gets per call in evaluation: longer than every dataset's sequences.
@@ -309,8 +440,15 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         backend,
         precision,
         frame_model,
+        scale: scale_arg,
+        sparse: sparse_arg,
     } = a;
     let backend = Backend::parse(&backend, &precision)?;
+    let scale: Option<spade_infer::working::Scale> = scale_arg.as_deref().map(str::parse).transpose()?;
+    let sparse = sparse_arg.map(|t| spade_infer::working::Sparse {
+        threshold: t,
+        ..Default::default()
+    });
     for spec in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (head, model) = match spec.split_once('=') {
             Some((h, m)) => (h, Some(PathBuf::from(m))),
@@ -328,15 +466,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         };
         // The label picks the method kind: temporal-nolstm is a temporal-kind model, frame-w48 a
         // frame-kind one.
-        let kind: MethodKind = if label.starts_with("temporal") {
-            MethodKind::Temporal
-        } else if label.starts_with("aligned") {
-            MethodKind::Aligned
-        } else if label.starts_with("frame-") {
-            MethodKind::Frame
-        } else {
-            label.parse()?
-        };
+        let kind: MethodKind = label_kind(label)?;
         let mut file_label = match win {
             Some(w) => format!("{label}-w{w}"),
             None => label.to_string(),
@@ -344,6 +474,12 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
         if is_model && backend != Backend::Ort {
             file_label = format!("{file_label}-{}", backend.name());
+        }
+        if let Some(s) = &scale_arg {
+            file_label = format!("{file_label}-scale-{s}");
+        }
+        if let Some(t) = sparse_arg {
+            file_label = format!("{file_label}-sparse-{t}");
         }
         let opts = MethodOptions {
             model,
@@ -356,6 +492,8 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             fusion_window: if kind == MethodKind::Aligned { win.unwrap_or(0) } else { 0 },
             // `aligned-exact...`: the oracle, aligned by the dataset's exact flow.
             exact_flow: kind == MethodKind::Aligned && label.starts_with("aligned-exact"),
+            scale,
+            sparse,
         };
         let mut m = open_method_with(kind, &opts)?;
         let w = win.unwrap_or(window);
@@ -412,6 +550,7 @@ fn main() -> ExitCode {
             json,
         }) => score(pred, target, input, flow, gaussian_ssim, json),
         Some(Cmd::Paired { results, data, pairs }) => paired(results, data, pairs),
+        Some(Cmd::Realworld(a)) => realworld(a),
         Some(Cmd::Separation {
             results,
             data,

@@ -1,0 +1,265 @@
+//! `spade-report realworld`: methods scored on real footage, where there is no ground truth.
+//!
+//! Per clip and method, from the input and the output alone:
+//! - **saturated pixels removed**: of the input's saturated pixels (every channel >= `saturated`,
+//!   0.95 by default: clipped glare), the share whose grey level the output brings down by at
+//!   least 0.15, and the mean fall in grey level over all of them;
+//! - **outside**: PSNR of the output against the input over the pixels far from any highlight
+//!   candidate (largest channel below 0.5, widened by 2% of the short side): a remover should
+//!   leave them as they were (infinite PSNR: untouched);
+//! - **flicker**: the warping error of the output along the input's own estimated flow
+//!   (`spade_core::align::estimate`, frames t-1 -> t at 320 pixels on the short side, where
+//!   forward and backward flow agree), beside the input's own: above the input's, the method
+//!   adds flicker;
+//! - **ms per frame**, decode to the last metric (the run-time side of error against run time).
+
+use spade_core::Frame;
+use spade_core::align::{self, FlowParams, Grey};
+use spade_infer::methods::Method;
+use spade_infer::pipeline::{self, RunOptions};
+use spade_infer::working::resize_area;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+#[derive(Clone, Debug)]
+pub struct RealworldOptions {
+    /// Every channel at least this: a saturated pixel.
+    pub saturated: f32,
+    /// At most this many frames of each clip.
+    pub frames: usize,
+    pub window: usize,
+    pub overlap: usize,
+}
+
+impl Default for RealworldOptions {
+    fn default() -> Self {
+        RealworldOptions {
+            saturated: 0.95,
+            frames: 30,
+            window: 16,
+            overlap: 4,
+        }
+    }
+}
+
+/// One clip through one method.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct RealworldRow {
+    pub clip: String,
+    pub width: usize,
+    pub height: usize,
+    pub method: String,
+    pub frames: u64,
+    /// Share of all pixels that are saturated in the input.
+    pub saturated_share: f64,
+    /// Share of saturated pixels brought down by 0.15 or more.
+    pub removed: f64,
+    /// Mean fall in grey level over saturated pixels.
+    pub mean_drop: f64,
+    /// PSNR against the input away from highlight candidates (dB; `None`: untouched, infinite).
+    pub psnr_outside: Option<f64>,
+    pub flicker_output: f64,
+    pub flicker_input: f64,
+    pub ms_per_frame: f64,
+}
+
+#[derive(Default)]
+struct Acc {
+    px: f64,
+    sat: f64,
+    removed: f64,
+    drop: f64,
+    out_sq: f64,
+    out_n: f64,
+    flick_o: f64,
+    flick_i: f64,
+    flick_n: f64,
+}
+
+const FLOW_SIDE: usize = 320;
+const REMOVED_DROP: f32 = 0.15;
+const CANDIDATE: f32 = 0.5;
+
+fn grey(p: &[f32]) -> f32 {
+    (p[0] + p[1] + p[2]) / 3.0
+}
+
+/// Far from any pixel whose largest channel reaches `CANDIDATE`: true where nothing within
+/// `r` pixels does.
+fn far_from_candidates(f: &Frame, r: usize) -> Vec<bool> {
+    let (w, h) = f.dims();
+    let bright: Vec<bool> = f.data().chunks_exact(3).map(|p| p[0].max(p[1]).max(p[2]) >= CANDIDATE).collect();
+    // Separable dilation by r (row runs then column runs).
+    let mut rows = vec![false; w * h];
+    for y in 0..h {
+        let mut last: Option<usize> = None;
+        let mut next = vec![usize::MAX; w];
+        let mut n = usize::MAX;
+        for x in (0..w).rev() {
+            if bright[y * w + x] {
+                n = x;
+            }
+            next[x] = n;
+        }
+        for x in 0..w {
+            if bright[y * w + x] {
+                last = Some(x);
+            }
+            let near_left = last.is_some_and(|l| x - l <= r);
+            let near_right = next[x] != usize::MAX && next[x] - x <= r;
+            rows[y * w + x] = near_left || near_right;
+        }
+    }
+    let mut far = vec![true; w * h];
+    for x in 0..w {
+        let mut last: Option<usize> = None;
+        let mut next = vec![usize::MAX; h];
+        let mut n = usize::MAX;
+        for y in (0..h).rev() {
+            if rows[y * w + x] {
+                n = y;
+            }
+            next[y] = n;
+        }
+        for y in 0..h {
+            if rows[y * w + x] {
+                last = Some(y);
+            }
+            let near = last.is_some_and(|l| y - l <= r) || (next[y] != usize::MAX && next[y] - y <= r);
+            far[y * w + x] = !near;
+        }
+    }
+    far
+}
+
+fn small(f: &Frame) -> Frame {
+    let (w, h) = f.dims();
+    let s = (FLOW_SIDE as f32 / w.min(h) as f32).min(1.0);
+    let (sw, sh) = (((w as f32 * s).round() as usize).max(1), ((h as f32 * s).round() as usize).max(1));
+    resize_area(f, sw, sh)
+}
+
+/// Mean absolute difference of `b` and `a` warped onto `b` where `valid`.
+fn warp_error(a: &Frame, b: &Frame, field: &align::Field, valid: &[bool]) -> (f64, f64) {
+    let (wa, inside) = align::warp(a, field);
+    let mut s = 0.0;
+    let mut n = 0.0;
+    for (i, (p, q)) in wa.data().chunks_exact(3).zip(b.data().chunks_exact(3)).enumerate() {
+        if valid[i] && inside[i] {
+            s += ((p[0] - q[0]).abs() + (p[1] - q[1]).abs() + (p[2] - q[2]).abs()) as f64 / 3.0;
+            n += 1.0;
+        }
+    }
+    (s, n)
+}
+
+/// Run `method` over the first frames of `clip` and score it.
+pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions) -> anyhow::Result<RealworldRow> {
+    let source = spade_core::FrameSource::open(clip)?;
+    let (width, height) = (source.info().width, source.info().height);
+    let mut frames = source.take(opts.frames.max(1));
+    let mut acc = Acc::default();
+    let r = (width.min(height) as f32 * 0.02).round() as usize;
+    let mut prev: Option<(Frame, Frame)> = None; // small input, small output
+    let params = FlowParams::default();
+    let t0 = Instant::now();
+    let run_opts = RunOptions {
+        window: opts.window,
+        overlap: opts.overlap,
+        skip_clean: None,
+        ..Default::default()
+    };
+    let summary = pipeline::run(&mut frames, method, &run_opts, &AtomicBool::new(false), &mut |e| {
+        let (inp, out) = (e.input, e.output);
+        let far = far_from_candidates(inp, r);
+        for (i, (p, q)) in inp.data().chunks_exact(3).zip(out.data().chunks_exact(3)).enumerate() {
+            acc.px += 1.0;
+            if p[0].min(p[1]).min(p[2]) >= opts.saturated {
+                acc.sat += 1.0;
+                let d = grey(p) - grey(q);
+                acc.drop += d as f64;
+                if d >= REMOVED_DROP {
+                    acc.removed += 1.0;
+                }
+            }
+            if far[i] {
+                for c in 0..3 {
+                    acc.out_sq += ((p[c] - q[c]) as f64).powi(2);
+                }
+                acc.out_n += 3.0;
+            }
+        }
+        let (si, so) = (small(inp), small(out));
+        if let Some((pi, po)) = &prev {
+            let (ga, gb) = (Grey::luma(pi), Grey::luma(&si));
+            // Flow from frame t to t-1: out_t(x) is compared with out_{t-1}(x + f(x)).
+            let back = align::estimate(&gb, &ga, None, None, &params);
+            let fwd = align::estimate(&ga, &gb, None, None, &params);
+            let valid = align::consistent(&back, &fwd);
+            let (fo, n) = warp_error(po, &so, &back, &valid);
+            let (fi, _) = warp_error(pi, &si, &back, &valid);
+            acc.flick_o += fo;
+            acc.flick_i += fi;
+            acc.flick_n += n;
+        }
+        prev = Some((si, so));
+        Ok(())
+    });
+    let summary = summary.map_err(|e| anyhow::anyhow!("{}: {e}", clip.display()))?;
+    let ms = t0.elapsed().as_secs_f64() * 1e3 / summary.frames.max(1) as f64;
+    let mse = acc.out_sq / acc.out_n.max(1.0);
+    Ok(RealworldRow {
+        clip: clip.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        width,
+        height,
+        method: method.name(),
+        frames: summary.frames,
+        saturated_share: acc.sat / acc.px.max(1.0),
+        removed: if acc.sat > 0.0 { acc.removed / acc.sat } else { 0.0 },
+        mean_drop: if acc.sat > 0.0 { acc.drop / acc.sat } else { 0.0 },
+        psnr_outside: (mse > 0.0).then(|| 10.0 * (1.0 / mse).log10()),
+        flicker_output: acc.flick_o / acc.flick_n.max(1.0),
+        flicker_input: acc.flick_i / acc.flick_n.max(1.0),
+        ms_per_frame: ms,
+    })
+}
+
+/// The rows as a markdown table.
+pub fn markdown(rows: &[RealworldRow]) -> String {
+    let mut s = String::from(
+        "| clip | size | method | frames | saturated px | removed (fell >= 0.15) | mean fall | PSNR outside (dB) | flicker out / in | ms / frame |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {}x{} | {} | {} | {:.2}% | {:.1}% | {:.3} | {} | {:.4} / {:.4} | {:.0} |\n",
+            r.clip,
+            r.width,
+            r.height,
+            r.method,
+            r.frames,
+            100.0 * r.saturated_share,
+            100.0 * r.removed,
+            r.mean_drop,
+            r.psnr_outside.map_or("untouched".into(), |p| format!("{p:.1}")),
+            r.flicker_output,
+            r.flicker_input,
+            r.ms_per_frame
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn far_from_candidates_is_a_dilation() {
+        let mut f = Frame::filled(20, 10, [0.2, 0.2, 0.2]);
+        f.set_pixel(5, 5, [0.9, 0.9, 0.9]);
+        let far = far_from_candidates(&f, 2);
+        assert!(!far[5 * 20 + 5] && !far[3 * 20 + 7] && !far[7 * 20 + 3]);
+        assert!(far[5 * 20 + 8] && far[2 * 20 + 5] && far[0]);
+    }
+}

@@ -7,7 +7,8 @@ export LIBTORCH := $(DEPS)/libtorch
 CARGO ?= cargo
 JOBS ?= 2
 
-.PHONY: aligned demo test lint bootstrap-infer bootstrap-full build bench bench-peers report report-heldout dataset dataset-2 fixture train models
+PHONY_EXTRA := realworld resolution
+.PHONY: $(PHONY_EXTRA) aligned demo test lint bootstrap-infer bootstrap-full build bench bench-peers report report-heldout dataset dataset-2 fixture train models
 
 bootstrap-infer:
 	scripts/bootstrap.sh infer
@@ -63,7 +64,7 @@ dataset: bootstrap-full
 ## make dataset-2: render SPADE-2 in the background (scripts/dataset2.sh; log in $(DATASET2).log):
 ## 120 sequences x 20 frames at 256x256 with flow and camera artefacts (measured here: about 2 s
 ## per frame pair on 2 idle cores, about 80 minutes), then 4 sequences at 1024x1024 and the same 4
-## at 256x256 for the real-resolution check. Resumable (run it again) and shardable (SHARD=I/N).
+## at 512x512 and 256x256 for the real-resolution check (about 60 minutes more). Resumable (run it again) and shardable (SHARD=I/N).
 DATASET2 ?= data/spade-2
 SEQUENCES2 ?= 120
 FRAMES2 ?= 20
@@ -111,3 +112,17 @@ models:
 	  $(or $(CARGO_TARGET_DIR),target)/release/spade-train card $(RUNS)/stage3/$$a > models/$$a.md; \
 	done
 	$(or $(CARGO_TARGET_DIR),target)/release/spade-train export $(RUNS)/stage3/temporal-nolstm --out $(RUNS)/temporal-nolstm.onnx
+
+## make realworld: real clips (OpenCV's cup and box videos from Debian's opencv-doc, scikit-image's
+## espresso photograph panned; installed and sha256-checked by the script) at 480p-4K through every
+## method (spade-report realworld) -> docs/realworld_tables.md, then docs/realworld_contact.jpg.
+realworld: bootstrap-infer
+	$(CARGO) build --release -j $(JOBS) -p spade-infer -p spade-report
+	scripts/realworld.sh
+	scripts/contact_sheet_realworld.sh
+
+## make resolution: working resolution on SPADE-2's 1024/512/256 renders of the same scenes
+## (needs make dataset-2's large sets and runs2/frame.onnx from make aligned) -> docs/resolution.md.
+resolution: bootstrap-full
+	$(CARGO) build --release -j $(JOBS) -p spade-report
+	scripts/resolution_check.sh

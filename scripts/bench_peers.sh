@@ -53,11 +53,13 @@ for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temp
     # Alternate them so that drifting machine load hits all alike.
     if [ "$model" = temporal ]; then extra=(--temporal --window 8 --overlap 0); else extra=(); fi
     t0=$(date +%s.%N)
-    spade "$OUT/rs.json"
+    # The full frame on each engine, as the Python pipeline does (spade-infer's defaults, working
+    # resolution and the automatic engine, are measured at 720p/1080p by scripts/bench_realres.sh).
+    spade "$OUT/rs.json" --backend ort --scale 1 --dense
     t1=$(date +%s.%N)
-    spade "$OUT/rs_ov32.json" --backend openvino
+    spade "$OUT/rs_ov32.json" --backend openvino --precision f32 --scale 1 --dense
     t2=$(date +%s.%N)
-    spade "$OUT/rs_ov16.json" --backend openvino --precision bf16
+    spade "$OUT/rs_ov16.json" --backend openvino --precision bf16 --scale 1 --dense
     t3=$(date +%s.%N)
     "$PY" scripts/peers/ort_pipeline.py "$clip" "$OUT/py_$model.mp4" "models/$model.onnx" "$THREADS" 8 > "$OUT/py.json"
     t4=$(date +%s.%N)
@@ -75,6 +77,9 @@ PYEOF
     tail -1 "$E2E" >&2
   done
 done
+
+log "real resolutions: spade-infer's defaults vs the Python pipeline at 720p and 1080p"
+PY="$PY" OUT="$OUT" THREADS="$THREADS" REPS="$REPS" bash scripts/bench_realres.sh
 
 log "training step: tch vs PyTorch (1 thread), and the sgemm peak"
 cargo bench -q -j "$JOBS" -p spade-train --bench peers -- "$OUT" 1 10

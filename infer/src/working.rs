@@ -142,22 +142,30 @@ impl Plane {
         }
     }
 
-    /// Mean over the (2r+1)^2 window, clamped at the edges (separable running sums).
+    /// Mean over the (2r+1)^2 window, clamped at the edges (separable prefix sums: constant time
+    /// per pixel whatever the radius).
     fn box_mean(&self, r: usize) -> Plane {
         let (w, h) = (self.w, self.h);
         let mut tmp = vec![0.0f32; w * h];
+        let mut prefix = vec![0.0f64; w.max(h) + 1];
         for y in 0..h {
             let row = &self.v[y * w..(y + 1) * w];
             for x in 0..w {
+                prefix[x + 1] = prefix[x] + row[x] as f64;
+            }
+            for x in 0..w {
                 let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
-                tmp[y * w + x] = row[a..b].iter().sum::<f32>() / (b - a) as f32;
+                tmp[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
             }
         }
         let mut out = vec![0.0f32; w * h];
         for x in 0..w {
             for y in 0..h {
+                prefix[y + 1] = prefix[y] + tmp[y * w + x] as f64;
+            }
+            for y in 0..h {
                 let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
-                out[y * w + x] = (a..b).map(|yy| tmp[yy * w + x]).sum::<f32>() / (b - a) as f32;
+                out[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
             }
         }
         Plane { w, h, v: out }
@@ -488,11 +496,21 @@ impl Working {
             Some(sp) => {
                 let cands = Candidates::new(&low, &sp);
                 let rects = tile_rects(lw, lh, sp.tile);
-                let kept = rects.iter().filter(|&&r| cands.count(r) > 0).count();
-                self.stats.run += kept as u64;
-                self.stats.skipped += (rects.len() - kept) as u64;
-                if sp.whole_when_dense && kept == rects.len() && lw * lh * frames.len() <= MAX_PIXELS_PER_CALL {
-                    // Nothing to leave out: one call on the whole frame (no seams, no overlap).
+                let kept: Vec<&TileRect> = rects.iter().filter(|&&r| cands.count(r) > 0).collect();
+                self.stats.run += kept.len() as u64;
+                self.stats.skipped += (rects.len() - kept.len()) as u64;
+                let kept_area: usize = kept.iter().map(|r| r.w * r.h).sum();
+                if kept.is_empty() {
+                    // Nothing shines: the model is not run; zero highlight maps if asked for.
+                    let zeros = if self.highlights {
+                        low.iter().map(|_| Frame::new(lw, lh)).collect()
+                    } else {
+                        Vec::new()
+                    };
+                    (low.clone(), zeros)
+                } else if sp.whole_when_dense && 2 * kept_area >= lw * lh && lw * lh * frames.len() <= MAX_PIXELS_PER_CALL {
+                    // Tiles would cover half the frame or more: one call on the whole frame is
+                    // faster (measured: benches/working.rs) and has no seams.
                     run(&low)?
                 } else {
                     let mut keep = |r: TileRect| cands.count(r) > 0;
@@ -695,6 +713,30 @@ mod tests {
         let mut m = Working::new(Box::new(Count(0)), Scale::Factor(1.0), None, Some(Sparse::default()));
         m.process(&[dark.clone(), lit.clone(), dark.clone()]).unwrap();
         assert_eq!(m.stats.run, 1);
+    }
+
+    #[test]
+    fn box_mean_matches_the_direct_sum() {
+        let f = ramp(37, 23);
+        let p = Plane::channel(&f, 1);
+        for r in [0, 1, 5, 40] {
+            let m = p.box_mean(r);
+            for (x, y) in [(0usize, 0usize), (36, 22), (18, 11), (3, 20)] {
+                let (x0, x1, y0, y1) = (x.saturating_sub(r), (x + r + 1).min(37), y.saturating_sub(r), (y + r + 1).min(23));
+                let mut s = 0.0;
+                for yy in y0..y1 {
+                    for xx in x0..x1 {
+                        s += p.v[yy * 37 + xx];
+                    }
+                }
+                let want = s / ((x1 - x0) * (y1 - y0)) as f32;
+                assert!(
+                    (m.v[y * 37 + x] - want).abs() < 1e-5,
+                    "r={r} ({x},{y}): {} vs {want}",
+                    m.v[y * 37 + x]
+                );
+            }
+        }
     }
 
     #[test]

@@ -515,6 +515,17 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         if !quiet {
             eprintln!("eval {file_label}: results in {}", file.display());
         }
+        // Sparse tiles: how many this run left out (sequences evaluated now, not cached ones).
+        if let Some(t) = m.tile_stats()
+            && t.run + t.skipped > 0
+        {
+            eprintln!(
+                "eval {file_label}: tiles run {}, left out {} ({:.1}%)",
+                t.run,
+                t.skipped,
+                100.0 * t.skipped as f64 / (t.run + t.skipped) as f64
+            );
+        }
     }
     Ok(())
 }

@@ -4,6 +4,9 @@
 //! - **saturated pixels removed**: of the input's saturated pixels (every channel >= `saturated`,
 //!   0.95 by default: clipped glare), the share whose grey level the output brings down by at
 //!   least 0.15, and the mean fall in grey level over all of them;
+//! - **bright spots removed**: highlights that need not clip (largest channel >= 0.5, grey level
+//!   0.15 or more above the mean of a window 20% of the short side across): the share brought
+//!   down by 0.1 or more, and their mean fall;
 //! - **outside**: PSNR of the output against the input over the pixels far from any highlight
 //!   candidate (largest channel below 0.5, widened by 2% of the short side): a remover should
 //!   leave them as they were (infinite PSNR: untouched);
@@ -57,6 +60,12 @@ pub struct RealworldRow {
     pub removed: f64,
     /// Mean fall in grey level over saturated pixels.
     pub mean_drop: f64,
+    /// Share of all pixels that are bright spots: largest channel >= 0.5 and grey level 0.15 or
+    /// more above the mean of a window 20% of the short side across (highlights that need not clip).
+    pub spot_share: f64,
+    /// Share of bright-spot pixels brought down by 0.1 or more, and their mean fall.
+    pub spot_removed: f64,
+    pub spot_drop: f64,
     /// PSNR against the input away from highlight candidates (dB; `None`: untouched, infinite).
     pub psnr_outside: Option<f64>,
     pub flicker_output: f64,
@@ -70,6 +79,9 @@ struct Acc {
     sat: f64,
     removed: f64,
     drop: f64,
+    spot: f64,
+    spot_removed: f64,
+    spot_drop: f64,
     out_sq: f64,
     out_n: f64,
     flick_o: f64,
@@ -133,6 +145,39 @@ fn far_from_candidates(f: &Frame, r: usize) -> Vec<bool> {
     far
 }
 
+/// Bright spots: largest channel >= 0.5 and grey level `SPOT_CONTRAST` or more above the mean of
+/// the (2r+1)^2 window around it (a summed-area table; clamped at the edges).
+fn bright_spots(f: &Frame, r: usize) -> Vec<bool> {
+    let (w, h) = f.dims();
+    let g: Vec<f64> = f.data().chunks_exact(3).map(|p| grey(p) as f64).collect();
+    let mut sat = vec![0.0f64; (w + 1) * (h + 1)];
+    for y in 0..h {
+        let mut row = 0.0;
+        for x in 0..w {
+            row += g[y * w + x];
+            sat[(y + 1) * (w + 1) + x + 1] = sat[y * (w + 1) + x + 1] + row;
+        }
+    }
+    let mut out = vec![false; w * h];
+    for y in 0..h {
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+        for x in 0..w {
+            let p = &f.data()[(y * w + x) * 3..(y * w + x) * 3 + 3];
+            if p[0].max(p[1]).max(p[2]) < CANDIDATE {
+                continue;
+            }
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let s = sat[y1 * (w + 1) + x1] + sat[y0 * (w + 1) + x0] - sat[y0 * (w + 1) + x1] - sat[y1 * (w + 1) + x0];
+            let mean = s / ((x1 - x0) * (y1 - y0)) as f64;
+            out[y * w + x] = g[y * w + x] - mean >= SPOT_CONTRAST as f64;
+        }
+    }
+    out
+}
+
+const SPOT_CONTRAST: f32 = 0.15;
+const SPOT_DROP: f32 = 0.1;
+
 fn small(f: &Frame) -> Frame {
     let (w, h) = f.dims();
     let s = (FLOW_SIDE as f32 / w.min(h) as f32).min(1.0);
@@ -173,6 +218,7 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
     let summary = pipeline::run(&mut frames, method, &run_opts, &AtomicBool::new(false), &mut |e| {
         let (inp, out) = (e.input, e.output);
         let far = far_from_candidates(inp, r);
+        let spots = bright_spots(inp, (width.min(height) as f32 * 0.1).round().max(1.0) as usize);
         for (i, (p, q)) in inp.data().chunks_exact(3).zip(out.data().chunks_exact(3)).enumerate() {
             acc.px += 1.0;
             if p[0].min(p[1]).min(p[2]) >= opts.saturated {
@@ -181,6 +227,14 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
                 acc.drop += d as f64;
                 if d >= REMOVED_DROP {
                     acc.removed += 1.0;
+                }
+            }
+            if spots[i] {
+                acc.spot += 1.0;
+                let d = grey(p) - grey(q);
+                acc.spot_drop += d as f64;
+                if d >= SPOT_DROP {
+                    acc.spot_removed += 1.0;
                 }
             }
             if far[i] {
@@ -218,6 +272,9 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
         saturated_share: acc.sat / acc.px.max(1.0),
         removed: if acc.sat > 0.0 { acc.removed / acc.sat } else { 0.0 },
         mean_drop: if acc.sat > 0.0 { acc.drop / acc.sat } else { 0.0 },
+        spot_share: acc.spot / acc.px.max(1.0),
+        spot_removed: if acc.spot > 0.0 { acc.spot_removed / acc.spot } else { 0.0 },
+        spot_drop: if acc.spot > 0.0 { acc.spot_drop / acc.spot } else { 0.0 },
         psnr_outside: (mse > 0.0).then(|| 10.0 * (1.0 / mse).log10()),
         flicker_output: acc.flick_o / acc.flick_n.max(1.0),
         flicker_input: acc.flick_i / acc.flick_n.max(1.0),
@@ -228,11 +285,11 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
 /// The rows as a markdown table.
 pub fn markdown(rows: &[RealworldRow]) -> String {
     let mut s = String::from(
-        "| clip | size | method | frames | saturated px | removed (fell >= 0.15) | mean fall | PSNR outside (dB) | flicker out / in | ms / frame |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| clip | size | method | frames | saturated px | removed (fell >= 0.15) | mean fall | bright spots | removed (fell >= 0.1) | mean fall | PSNR outside (dB) | flicker out / in | ms / frame |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {}x{} | {} | {} | {:.2}% | {:.1}% | {:.3} | {} | {:.4} / {:.4} | {:.0} |\n",
+            "| {} | {}x{} | {} | {} | {:.2}% | {:.1}% | {:.3} | {:.2}% | {:.1}% | {:.3} | {} | {:.4} / {:.4} | {:.0} |\n",
             r.clip,
             r.width,
             r.height,
@@ -241,6 +298,9 @@ pub fn markdown(rows: &[RealworldRow]) -> String {
             100.0 * r.saturated_share,
             100.0 * r.removed,
             r.mean_drop,
+            100.0 * r.spot_share,
+            100.0 * r.spot_removed,
+            r.spot_drop,
             r.psnr_outside.map_or("untouched".into(), |p| format!("{p:.1}")),
             r.flicker_output,
             r.flicker_input,
@@ -253,6 +313,59 @@ pub fn markdown(rows: &[RealworldRow]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bright_spots_stand_out_from_their_surroundings() {
+        // A dark frame with a 3x3 spot, and a uniformly white half (a wall, not a highlight).
+        let mut f = Frame::filled(40, 20, [0.1, 0.1, 0.1]);
+        for y in 0..20 {
+            for x in 30..40 {
+                f.set_pixel(x, y, [0.9, 0.9, 0.9]);
+            }
+        }
+        for y in 9..12 {
+            for x in 9..12 {
+                f.set_pixel(x, y, [0.8, 0.7, 0.7]);
+            }
+        }
+        let s = bright_spots(&f, 4);
+        assert!(s[10 * 40 + 10]);
+        assert!(!s[10 * 40 + 38] && !s[0] && !s[10 * 40 + 20]);
+    }
+
+    #[test]
+    fn a_method_that_removes_spots_scores_and_one_that_does_not_does_not() {
+        let d = tempfile::tempdir().unwrap();
+        let dir = d.path().join("clip");
+        std::fs::create_dir(&dir).unwrap();
+        for i in 0..3 {
+            let mut f = Frame::filled(64, 48, [0.2, 0.15, 0.1]);
+            for y in 20..26 {
+                for x in 20 + i..26 + i {
+                    f.set_pixel(x, y, [1.0, 1.0, 1.0]);
+                }
+            }
+            spade_core::image_io::write_png(dir.join(format!("{:04}.png", i + 1)), &f, spade_core::image_io::PngDepth::Eight).unwrap();
+        }
+        struct Flatten;
+        impl Method for Flatten {
+            fn kind(&self) -> spade_infer::methods::MethodKind {
+                spade_infer::methods::MethodKind::Frame
+            }
+            fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, spade_infer::methods::MethodError> {
+                Ok(frames.iter().map(|f| f.map(|v| v.min(0.3))).collect())
+            }
+        }
+        let opts = RealworldOptions::default();
+        let id = score_clip(&dir, &mut spade_infer::methods::Identity, &opts).unwrap();
+        assert_eq!((id.frames, id.removed, id.spot_removed, id.psnr_outside), (3, 0.0, 0.0, None));
+        assert!(id.saturated_share > 0.01 && id.spot_share > 0.01);
+        let fl = score_clip(&dir, &mut Flatten, &opts).unwrap();
+        assert_eq!((fl.removed, fl.spot_removed), (1.0, 1.0));
+        assert!((fl.mean_drop - 0.7).abs() < 1e-3, "{}", fl.mean_drop);
+        // Away from the spot nothing changed (all below 0.3 already).
+        assert_eq!(fl.psnr_outside, None);
+    }
 
     #[test]
     fn far_from_candidates_is_a_dilation() {

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# End-to-end speed (decode to encode) and peak memory of spade-infer's defaults on the real clips
+# (scripts/realworld.sh builds them) at 720p, 1080p and 4K, frame and --temporal; with LONG=1 also
+# a 10-minute 1080p clip (the cup clip looped to 18000 frames). Peak RSS from GNU time.
+#   CLIPS=data/realworld LONG=1 scripts/speed_memory.sh > docs/speed_memory.md
+set -euo pipefail
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+B="${CARGO_TARGET_DIR:-$REPO/target}/release/spade-infer"
+CLIPS="${CLIPS:-$REPO/data/realworld}"
+W="$(mktemp -d)"
+trap 'rm -rf "$W"' EXIT
+row() { # CLIP LABEL ARGS...
+  local clip=$1 label=$2; shift 2
+  /usr/bin/time -f "%e %M" -o "$W/time" "$B" "$clip" -o "$W/out.mp4" --force --json "$@" > "$W/j.json"
+  python3 - "$W/j.json" "$W/time" "$(basename "$clip")" "$label" <<'PYEOF'
+import json, sys
+j = json.load(open(sys.argv[1])); wall, kb = open(sys.argv[2]).read().split()[-2:]
+tiles = "-" if j["tiles_run"] is None else f'{j["tiles_skipped"]}/{j["tiles_run"] + j["tiles_skipped"]}'
+print(f'| {sys.argv[3]} | {j["size"][0]}x{j["size"][1]} | {sys.argv[4]} | {j["frames"]} | {j["working_size"][0]}x{j["working_size"][1]} | {j["backend"]} | '
+      f'{j["fps"]:.2f} | {j["ms_per_frame"]:.0f} | {j["model_ms_per_frame"]:.0f} | {tiles} | {int(kb) / 1024:.0f} |')
+PYEOF
+}
+echo "| clip | size | method | frames | working size | engine | fps (decode to encode) | ms/frame | in the method | tiles left out | peak RSS (MB) |"
+echo "|---|---|---|---|---|---|---|---|---|---|---|"
+for size in 720 1080 2160; do
+  for c in cup coffee; do
+    row "$CLIPS/${c}_${size}.mp4" frame
+    row "$CLIPS/${c}_${size}.mp4" temporal --temporal
+  done
+done
+if [ "${LONG:-0}" = 1 ]; then
+  long="$W/cup_10min_1080.mp4"
+  ffmpeg -v error -y -stream_loop 600 -i "$CLIPS/cup_1080.mp4" -frames:v 18000 -c:v libx264 -preset ultrafast -crf 20 -pix_fmt yuv420p "$long"
+  row "$long" frame
+fi

@@ -497,9 +497,12 @@ impl Working {
                 let cands = Candidates::new(&low, &sp);
                 let rects = tile_rects(lw, lh, sp.tile);
                 let kept: Vec<&TileRect> = rects.iter().filter(|&&r| cands.count(r) > 0).collect();
-                self.stats.run += kept.len() as u64;
-                self.stats.skipped += (rects.len() - kept.len()) as u64;
                 let kept_area: usize = kept.iter().map(|r| r.w * r.h).sum();
+                let whole = sp.whole_when_dense && 2 * kept_area >= lw * lh && lw * lh * frames.len() <= MAX_PIXELS_PER_CALL;
+                // What actually runs: every tile when the whole frame does.
+                let ran = if whole { rects.len() } else { kept.len() };
+                self.stats.run += ran as u64;
+                self.stats.skipped += (rects.len() - ran) as u64;
                 if kept.is_empty() {
                     // Nothing shines: the model is not run; zero highlight maps if asked for.
                     let zeros = if self.highlights {
@@ -508,7 +511,7 @@ impl Working {
                         Vec::new()
                     };
                     (low.clone(), zeros)
-                } else if sp.whole_when_dense && 2 * kept_area >= lw * lh && lw * lh * frames.len() <= MAX_PIXELS_PER_CALL {
+                } else if whole {
                     // Tiles would cover half the frame or more: one call on the whole frame is
                     // faster (measured: benches/working.rs) and has no seams.
                     run(&low)?

@@ -318,6 +318,9 @@ struct RealworldArgs {
     /// Run every tile (no sparse tiles).
     #[arg(long)]
     dense: bool,
+    /// Highlight-candidate level of the sparse tiles, as spade-infer's --candidates.
+    #[arg(long, default_value_t = spade_infer::working::CANDIDATE_THRESHOLD)]
+    candidates: f32,
     /// At most this many frames per clip.
     #[arg(long, default_value_t = 30)]
     frames: usize,
@@ -378,10 +381,13 @@ fn realworld(a: RealworldArgs) -> anyhow::Result<()> {
                     | spade_infer::methods::MethodKind::Aligned
             );
             // Models are filed with the scale they ran at: frame@auto, frame@1.
-            let label = if is_model {
-                format!("{label}@{}", a.scale)
-            } else {
-                label.to_string()
+            let label = match (is_model, a.dense) {
+                (false, _) => label.to_string(),
+                (true, true) => format!("{label}@{} dense", a.scale),
+                (true, false) if a.candidates != spade_infer::working::CANDIDATE_THRESHOLD => {
+                    format!("{label}@{} candidates {}", a.scale, a.candidates)
+                }
+                (true, false) => format!("{label}@{}", a.scale),
             };
             let mut m = open_method_with(
                 kind,
@@ -396,7 +402,10 @@ fn realworld(a: RealworldArgs) -> anyhow::Result<()> {
                         0
                     },
                     scale: Some(scale),
-                    sparse: (!a.dense).then(spade_infer::working::Sparse::default),
+                    sparse: (!a.dense).then_some(spade_infer::working::Sparse {
+                        threshold: a.candidates,
+                        ..Default::default()
+                    }),
                     ..Default::default()
                 },
             )?;

@@ -71,6 +71,8 @@ pub struct RealworldRow {
     pub flicker_output: f64,
     pub flicker_input: f64,
     pub ms_per_frame: f64,
+    /// Share of working-frame tiles the model left out (`None`: a method without sparse tiles).
+    pub tiles_left_out: Option<f64>,
 }
 
 #[derive(Default)]
@@ -279,17 +281,21 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
         flicker_output: acc.flick_o / acc.flick_n.max(1.0),
         flicker_input: acc.flick_i / acc.flick_n.max(1.0),
         ms_per_frame: ms,
+        tiles_left_out: method
+            .tile_stats()
+            .filter(|t| t.run + t.skipped > 0)
+            .map(|t| t.skipped as f64 / (t.run + t.skipped) as f64),
     })
 }
 
 /// The rows as a markdown table.
 pub fn markdown(rows: &[RealworldRow]) -> String {
     let mut s = String::from(
-        "| clip | size | method | frames | saturated px | removed (fell >= 0.15) | mean fall | bright spots | removed (fell >= 0.1) | mean fall | PSNR outside (dB) | flicker out / in | ms / frame |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| clip | size | method | frames | saturated px | removed (fell >= 0.15) | mean fall | bright spots | removed (fell >= 0.1) | mean fall | PSNR outside (dB) | flicker out / in | ms / frame | tiles left out |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {}x{} | {} | {} | {:.2}% | {:.1}% | {:.3} | {:.2}% | {:.1}% | {:.3} | {} | {:.4} / {:.4} | {:.0} |\n",
+            "| {} | {}x{} | {} | {} | {:.2}% | {:.1}% | {:.3} | {:.2}% | {:.1}% | {:.3} | {} | {:.4} / {:.4} | {:.0} | {} |\n",
             r.clip,
             r.width,
             r.height,
@@ -304,7 +310,8 @@ pub fn markdown(rows: &[RealworldRow]) -> String {
             r.psnr_outside.map_or("untouched".into(), |p| format!("{p:.1}")),
             r.flicker_output,
             r.flicker_input,
-            r.ms_per_frame
+            r.ms_per_frame,
+            r.tiles_left_out.map_or("-".into(), |t| format!("{:.0}%", 100.0 * t))
         ));
     }
     s

@@ -42,18 +42,25 @@ for size in 720 1080; do
       a=$(date +%s.%N)
       target/release/spade-infer "$clip" -o "$OUT/rs.mp4" --model "models/$model.onnx" --threads "$THREADS" "${t[@]}" --force --json > "$OUT/rs.json"
       b=$(date +%s.%N)
+      # The temporal window of 8 full frames is over one call's pixel budget: tiles of 512, as the
+      # refusal says.
+      full=(); [ "$model" = temporal ] && full=(--tile 512)
       target/release/spade-infer "$clip" -o "$OUT/rs_full.mp4" --model "models/$model.onnx" --threads "$THREADS" "${t[@]}" \
-        --backend ort --scale 1 --dense --force --json > "$OUT/rs_full.json"
+        --backend ort --scale 1 --dense "${full[@]}" --force --json > "$OUT/rs_full.json"
       c=$(date +%s.%N)
-      "$PY" scripts/peers/ort_pipeline.py "$clip" "$OUT/py.mp4" "models/$model.onnx" "$THREADS" 8 > "$OUT/py.json"
-      d=$(date +%s.%N)
+      # Python's temporal window of 8 at 1080p (16.6M pixels in one call) exhausts 24 GB here
+      # (measured on this model family): with more than 3 frames it is not run.
+      if [ "$model" = temporal ] && [ "$size" = 1080 ] && [ "$FRAMES" -gt 3 ]; then d=$c; else
+        "$PY" scripts/peers/ort_pipeline.py "$clip" "$OUT/py.mp4" "models/$model.onnx" "$THREADS" 8 > "$OUT/py.json"
+        d=$(date +%s.%N)
+      fi
       python3 - "$OUT" "$a" "$b" "$c" "$d" "$model" "$size" "$rep" >> "$J" <<'PYEOF'
 import json, sys, os
 o = sys.argv[1]
 rs, full = (json.load(open(os.path.join(o, f))) for f in ["rs.json", "rs_full.json"])
 a, b, c, d = map(float, sys.argv[2:6])
 print(json.dumps({"model": sys.argv[6], "height": int(sys.argv[7]), "rep": int(sys.argv[8]), "frames": rs["frames"],
-                  "spade_default_s": b - a, "spade_full_ort_s": c - b, "python_full_s": d - c,
+                  "spade_default_s": b - a, "spade_full_ort_s": c - b, "python_full_s": (d - c) if d > c else None,
                   "spade_default_backend": rs["backend"], "working_size": rs["working_size"]}))
 PYEOF
       tail -1 "$J" >&2
@@ -69,6 +76,10 @@ for key in sorted({(r["height"], r["model"]) for r in rows}):
     rs = [r for r in rows if (r["height"], r["model"]) == key]
     m = lambda k: st.median(r[k] for r in rs)
     n = rs[0]["frames"]
-    print(f"| cup {key[0]}p | {key[1]} | {n} | {m('spade_default_s'):.2f} ({n / m('spade_default_s'):.1f}; {rs[0]['spade_default_backend']}, {rs[0]['working_size'][0]}x{rs[0]['working_size'][1]}) | "
-          f"{m('spade_full_ort_s'):.1f} | {m('python_full_s'):.1f} | {m('python_full_s') / m('spade_default_s'):.1f}x faster | {m('python_full_s') / m('spade_full_ort_s'):.2f}x |")
+    head = (f"| cup {key[0]}p | {key[1]} | {n} | {m('spade_default_s'):.2f} ({n / m('spade_default_s'):.1f} fps; {rs[0]['spade_default_backend']}, "
+            f"{rs[0]['working_size'][0]}x{rs[0]['working_size'][1]}) | {m('spade_full_ort_s'):.1f} | ")
+    if rs[0]["python_full_s"] is None:
+        print(head + "not run (over 24 GB) | - | - |")
+    else:
+        print(head + f"{m('python_full_s'):.1f} | {m('python_full_s') / m('spade_default_s'):.1f}x faster | {m('python_full_s') / m('spade_full_ort_s'):.2f}x |")
 PYEOF

@@ -55,8 +55,9 @@ pub struct Args {
     /// resolution guided by the input) or a factor in (0, 1] (1: run on full-resolution frames).
     #[arg(long, default_value = "auto")]
     pub scale: String,
-    /// Highlight candidates: pixels whose largest channel reaches THRESHOLD (0-1); tiles of the
-    /// working frame with none within the network's reach skip the model.
+    /// Highlight candidates: pixels whose largest channel reaches THRESHOLD (0-1) and whose grey
+    /// level stands 0.03 above their surroundings (or that are saturated); tiles of the working
+    /// frame with none within the network's reach skip the model.
     #[arg(long, default_value_t = crate::working::CANDIDATE_THRESHOLD)]
     pub candidates: f32,
     /// Run the model on every tile (no sparse tiles).

@@ -304,7 +304,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
             output.display()
         ));
     }
-    let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
+    let is_model = kind.is_model();
     let scale: crate::working::Scale = cli.scale.parse()?;
     // Sparse tiles are the working frame's tiles (--tile sets their size); --dense hands --tile
     // to the model itself.
@@ -335,11 +335,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         }
         Err(e) => return Err(e.into()),
     };
-    let factor = match (scale, method.training_side()) {
-        (crate::working::Scale::Factor(f), _) => f,
-        (crate::working::Scale::Auto, Some(t)) => crate::working::auto_factor(info.width, info.height, t),
-        (crate::working::Scale::Auto, None) => 1.0,
-    };
+    let factor = crate::working::factor_for(scale, method.training_side(), info.width, info.height);
     let (ww, wh) = crate::working::working_dims(info.width, info.height, factor);
     if is_model {
         verbose(&format!(

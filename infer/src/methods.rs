@@ -29,6 +29,11 @@ impl std::str::FromStr for MethodKind {
 }
 
 impl MethodKind {
+    /// A trained model (frame, temporal, aligned), as opposed to a classical method.
+    pub fn is_model(self) -> bool {
+        matches!(self, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             MethodKind::Identity => "identity",
@@ -176,8 +181,7 @@ fn read_model(p: &std::path::Path) -> Result<Vec<u8>, MethodError> {
 pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {
     let m = open_bare(kind, opts)?;
     // Working resolution and sparse tiles are for the models; identity and yang2010 run as they are.
-    let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
-    if !is_model || (opts.scale.is_none() && opts.sparse.is_none()) {
+    if !kind.is_model() || (opts.scale.is_none() && opts.sparse.is_none()) {
         return Ok(m);
     }
     let side = m.training_side();

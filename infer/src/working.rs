@@ -51,6 +51,16 @@ pub fn auto_factor(w: usize, h: usize, train_side: usize) -> f32 {
     (AUTO_SIDE_RATIO * train_side as f32 / short).min(1.0)
 }
 
+/// Working size over full size for a `w` x `h` frame under `scale`, for a model trained on
+/// `train_side` frames (`None`: no stated side, so `auto` keeps the full size).
+pub fn factor_for(scale: Scale, train_side: Option<usize>, w: usize, h: usize) -> f32 {
+    match (scale, train_side) {
+        (Scale::Factor(f), _) => f,
+        (Scale::Auto, Some(t)) => auto_factor(w, h, t),
+        (Scale::Auto, None) => 1.0,
+    }
+}
+
 /// The working size for `factor` (each side at least 1 pixel).
 pub fn working_dims(w: usize, h: usize, factor: f32) -> (usize, usize) {
     if factor >= 1.0 {
@@ -539,11 +549,7 @@ impl Working {
 
     /// Working size over full size for frames of `w` x `h`.
     pub fn factor(&self, w: usize, h: usize) -> f32 {
-        match (self.scale, self.train_side) {
-            (Scale::Factor(f), _) => f,
-            (Scale::Auto, Some(t)) => auto_factor(w, h, t),
-            (Scale::Auto, None) => 1.0,
-        }
+        factor_for(self.scale, self.train_side, w, h)
     }
 }
 

@@ -336,6 +336,23 @@ struct RealworldArgs {
     json: Option<PathBuf>,
 }
 
+/// One `--methods` entry: `LABEL[:W][=MODEL.onnx]` -> (label, window, model file).
+fn parse_spec(spec: &str) -> anyhow::Result<(&str, Option<usize>, Option<PathBuf>)> {
+    let (head, model) = match spec.split_once('=') {
+        Some((h, m)) => (h, Some(PathBuf::from(m))),
+        None => (spec, None),
+    };
+    match head.split_once(':') {
+        Some((l, w)) => {
+            let w = w
+                .parse::<usize>()
+                .map_err(|_| anyhow::anyhow!("--methods {spec}: `{w}` is not a window length"))?;
+            Ok((l, Some(w), model))
+        }
+        None => Ok((head, None, model)),
+    }
+}
+
 /// The method kind a results label names: temporal-nolstm is a temporal-kind model, frame-w48 a
 /// frame-kind one.
 fn label_kind(label: &str) -> anyhow::Result<spade_infer::methods::MethodKind> {
@@ -359,27 +376,9 @@ fn realworld(a: RealworldArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     for clip in &a.clips {
         for spec in a.methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-            let (head, model) = match spec.split_once('=') {
-                Some((h, m)) => (h, Some(PathBuf::from(m))),
-                None => (spec, None),
-            };
-            let (label, win) = match head.split_once(':') {
-                Some((l, w)) => (
-                    l,
-                    Some(
-                        w.parse::<usize>()
-                            .with_context(|| format!("--methods {spec}: `{w}` is not a window"))?,
-                    ),
-                ),
-                None => (head, None),
-            };
+            let (label, win, model) = parse_spec(spec)?;
             let kind = label_kind(label)?;
-            let is_model = matches!(
-                kind,
-                spade_infer::methods::MethodKind::Frame
-                    | spade_infer::methods::MethodKind::Temporal
-                    | spade_infer::methods::MethodKind::Aligned
-            );
+            let is_model = kind.is_model();
             // Models are filed with the scale they ran at: frame@auto, frame@1.
             let label = match (is_model, a.dense) {
                 (false, _) => label.to_string(),
@@ -459,20 +458,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         ..Default::default()
     });
     for spec in methods.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let (head, model) = match spec.split_once('=') {
-            Some((h, m)) => (h, Some(PathBuf::from(m))),
-            None => (spec, None),
-        };
-        let (label, win) = match head.split_once(':') {
-            Some((l, w)) => (
-                l,
-                Some(
-                    w.parse::<usize>()
-                        .map_err(|_| anyhow::anyhow!("--methods {spec}: `{w}` is not a window length"))?,
-                ),
-            ),
-            None => (head, None),
-        };
+        let (label, win, model) = parse_spec(spec)?;
         // The label picks the method kind: temporal-nolstm is a temporal-kind model, frame-w48 a
         // frame-kind one.
         let kind: MethodKind = label_kind(label)?;
@@ -480,7 +466,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             Some(w) => format!("{label}-w{w}"),
             None => label.to_string(),
         };
-        let is_model = matches!(kind, MethodKind::Frame | MethodKind::Temporal | MethodKind::Aligned);
+        let is_model = kind.is_model();
         if is_model && backend != Backend::Ort {
             file_label = format!("{file_label}-{}", backend.name());
         }

@@ -20,7 +20,7 @@ use spade_core::Frame;
 use spade_core::align::{self, FlowParams, Grey};
 use spade_infer::methods::Method;
 use spade_infer::pipeline::{self, RunOptions};
-use spade_infer::working::resize_area;
+use spade_infer::working::{resize_area, working_dims};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -99,82 +99,70 @@ fn grey(p: &[f32]) -> f32 {
     (p[0] + p[1] + p[2]) / 3.0
 }
 
+/// A summed-area table of one value per pixel: window sums in constant time.
+struct Sat {
+    w: usize,
+    h: usize,
+    s: Vec<f64>,
+}
+
+impl Sat {
+    fn new(w: usize, h: usize, v: impl Iterator<Item = f64>) -> Sat {
+        let mut s = vec![0.0f64; (w + 1) * (h + 1)];
+        for (i, x) in v.enumerate() {
+            let (px, py) = (i % w, i / w);
+            s[(py + 1) * (w + 1) + px + 1] = x;
+        }
+        for y in 1..=h {
+            let mut row = 0.0;
+            for x in 1..=w {
+                row += s[y * (w + 1) + x];
+                s[y * (w + 1) + x] = s[(y - 1) * (w + 1) + x] + row;
+            }
+        }
+        Sat { w, h, s }
+    }
+
+    /// Sum and pixel count of the (2r+1)^2 window around (x, y), clamped at the edges.
+    fn window(&self, x: usize, y: usize, r: usize) -> (f64, usize) {
+        let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(self.w));
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(self.h));
+        let at = |x: usize, y: usize| self.s[y * (self.w + 1) + x];
+        (at(x1, y1) + at(x0, y0) - at(x1, y0) - at(x0, y1), (x1 - x0) * (y1 - y0))
+    }
+}
+
 /// Far from any pixel whose largest channel reaches `CANDIDATE`: true where nothing within
-/// `r` pixels does.
+/// `r` pixels (a (2r+1)^2 window) does.
 fn far_from_candidates(f: &Frame, r: usize) -> Vec<bool> {
     let (w, h) = f.dims();
-    let bright: Vec<bool> = f.data().chunks_exact(3).map(|p| p[0].max(p[1]).max(p[2]) >= CANDIDATE).collect();
-    // Separable dilation by r (row runs then column runs).
-    let mut rows = vec![false; w * h];
-    for y in 0..h {
-        let mut last: Option<usize> = None;
-        let mut next = vec![usize::MAX; w];
-        let mut n = usize::MAX;
-        for x in (0..w).rev() {
-            if bright[y * w + x] {
-                n = x;
-            }
-            next[x] = n;
-        }
-        for x in 0..w {
-            if bright[y * w + x] {
-                last = Some(x);
-            }
-            let near_left = last.is_some_and(|l| x - l <= r);
-            let near_right = next[x] != usize::MAX && next[x] - x <= r;
-            rows[y * w + x] = near_left || near_right;
-        }
-    }
-    let mut far = vec![true; w * h];
-    for x in 0..w {
-        let mut last: Option<usize> = None;
-        let mut next = vec![usize::MAX; h];
-        let mut n = usize::MAX;
-        for y in (0..h).rev() {
-            if rows[y * w + x] {
-                n = y;
-            }
-            next[y] = n;
-        }
-        for y in 0..h {
-            if rows[y * w + x] {
-                last = Some(y);
-            }
-            let near = last.is_some_and(|l| y - l <= r) || (next[y] != usize::MAX && next[y] - y <= r);
-            far[y * w + x] = !near;
-        }
-    }
-    far
+    let bright = Sat::new(
+        w,
+        h,
+        f.data()
+            .chunks_exact(3)
+            .map(|p| (p[0].max(p[1]).max(p[2]) >= CANDIDATE) as u8 as f64),
+    );
+    (0..w * h).map(|i| bright.window(i % w, i / w, r).0 < 0.5).collect()
 }
 
 /// Bright spots: largest channel >= 0.5 and grey level `SPOT_CONTRAST` or more above the mean of
-/// the (2r+1)^2 window around it (a summed-area table; clamped at the edges).
+/// the (2r+1)^2 window around it (clamped at the edges).
 fn bright_spots(f: &Frame, r: usize) -> Vec<bool> {
     let (w, h) = f.dims();
     let g: Vec<f64> = f.data().chunks_exact(3).map(|p| grey(p) as f64).collect();
-    let mut sat = vec![0.0f64; (w + 1) * (h + 1)];
-    for y in 0..h {
-        let mut row = 0.0;
-        for x in 0..w {
-            row += g[y * w + x];
-            sat[(y + 1) * (w + 1) + x + 1] = sat[y * (w + 1) + x + 1] + row;
-        }
-    }
-    let mut out = vec![false; w * h];
-    for y in 0..h {
-        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-        for x in 0..w {
-            let p = &f.data()[(y * w + x) * 3..(y * w + x) * 3 + 3];
+    let sat = Sat::new(w, h, g.iter().copied());
+    f.data()
+        .chunks_exact(3)
+        .enumerate()
+        .map(|(i, p)| {
             if p[0].max(p[1]).max(p[2]) < CANDIDATE {
-                continue;
+                return false;
             }
-            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
-            let s = sat[y1 * (w + 1) + x1] + sat[y0 * (w + 1) + x0] - sat[y0 * (w + 1) + x1] - sat[y1 * (w + 1) + x0];
-            let mean = s / ((x1 - x0) * (y1 - y0)) as f64;
-            out[y * w + x] = g[y * w + x] - mean >= SPOT_CONTRAST as f64;
-        }
-    }
-    out
+            let (s, n) = sat.window(i % w, i / w, r);
+            g[i] - s / n as f64 >= SPOT_CONTRAST as f64
+        })
+        .collect()
 }
 
 const SPOT_CONTRAST: f32 = 0.15;
@@ -182,8 +170,7 @@ const SPOT_DROP: f32 = 0.1;
 
 fn small(f: &Frame) -> Frame {
     let (w, h) = f.dims();
-    let s = (FLOW_SIDE as f32 / w.min(h) as f32).min(1.0);
-    let (sw, sh) = (((w as f32 * s).round() as usize).max(1), ((h as f32 * s).round() as usize).max(1));
+    let (sw, sh) = working_dims(w, h, FLOW_SIDE as f32 / w.min(h) as f32);
     resize_area(f, sw, sh)
 }
 

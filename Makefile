@@ -74,10 +74,11 @@ dataset-2: bootstrap-full
 	DATASET2=$(DATASET2) SEQUENCES2=$(SEQUENCES2) FRAMES2=$(FRAMES2) SHARD=$(SHARD) nohup bash scripts/dataset2.sh > $(DATASET2).log 2>&1 &
 	@echo "rendering SPADE-2 in the background: tail -f $(DATASET2).log; then spade-datagen check $(DATASET2)"
 
-## make aligned: the aligned temporal model (docs/aligned.md): frame model fine-tuned on SPADE-2, its
-## outputs cached, today's temporal model, the fusion stage with estimated and exact flow and without
+## make aligned: the aligned temporal model (docs/aligned.md): the shipped frame model's outputs
+## cached, the learned flow refinement, the fusion stage on the learned and the exact flow and without
 ## the LSTM (scripts/aligned.sh, resumable), then the ablation tables (scripts/aligned_eval.sh).
-## Needs data/spade-2 and data/spade-mini. About 90 minutes of training here.
+## Needs data/spade-2 (data/spade-mini mixed in when present). Not yet run end to end with the
+## learned flow: its network does not learn yet (docs/aligned.md).
 aligned: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-train -p spade-infer -p spade-report
 	scripts/aligned.sh

@@ -1,55 +1,63 @@
 #!/usr/bin/env bash
 # make aligned: the aligned temporal model's recipe and its ablation (issue 18; docs/aligned.md).
-#   1. the frame model fine-tuned on SPADE-2 from the shipped SPADE-mini frame model
-#      (models/frame.onnx), FRAME_EPOCHS x 300 steps                     -> RUNS/frame, RUNS/frame.onnx
-#   2. its estimates and highlight maps of every frame of SPADE-2 and SPADE-mini
-#      (scripts/aligned_cache.sh)                                         -> DATA/cache/frame2
-#   3. today's unaligned temporal model from 1 (LSTM, decoder, gates, output; windows of 4)
-#                                                                          -> RUNS/temporal(.onnx)
-#   4. the fusion stage, FUSE_EPOCHS x 300 steps each, SPADE-2 with SPADE-mini mixed in:
-#      aligned (estimated flow, LSTM), aligned-exact (exact flow, LSTM: the oracle),
-#      aligned-nolstm (estimated flow, no LSTM)                           -> RUNS/aligned-*(.onnx)
-# Measured (docs/aligned.md): stage 1 without SPADE-mini mixed in lost 2.3 dB on SPADE-mini's test
-# split against the shipped frame model; the next run should give it --mix "$DM" as stages 3-4 have.
-# Needs data/spade-2 (make dataset-2) and data/spade-mini (make dataset). Resumable: finished
-# runs are skipped, unfinished ones continue (--resume); flows are cached per sequence.
+#   1. the frame stage is the shipped frame model (models/frame.onnx): the model the aligned one
+#      must beat, unchanged (a first try fine-tuned it on SPADE-2 alone and lost 2.3 dB on SPADE-mini)
+#   2. its estimates and highlight maps of every frame of SPADE-2 (and SPADE-mini when present)
+#      (scripts/aligned_cache.sh)                                         -> DATA/cache/frame-mini
+#   3. the learned flow: Lucas-Kanade on the input refined by a small U-Net, supervised by
+#      SPADE-2's exact flow, pairs up to 2 frames apart, FLOW_EPOCHS x 250 steps -> RUNS/flow(.onnx)
+#   4. the fusion stage, FUSE_EPOCHS x 300 steps each, on SPADE-2 (SPADE-mini mixed in when
+#      present): ARMS of aligned (learned flow, LSTM), aligned-exact (exact flow, LSTM: the oracle),
+#      aligned-nolstm (learned flow, no LSTM), aligned-lk (Lucas-Kanade on the frame model's
+#      estimates, the first estimator, LSTM)                              -> RUNS/ARM(.onnx)
+# Status (2026-12-17): stages 2-3 run, the flow network does not learn yet (docs/aligned.md, "A
+# learned flow"), so stage 4 with the learned flow has not been run; ARMS=aligned-lk gives the
+# previous session's estimator. Resumable: finished runs are skipped, unfinished ones continue (--resume); flows are cached
+# per sequence. THREADS=N: libtorch threads per run (1 is fastest per core here).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
 D2="${DATASET2:-data/spade-2}"
 DM="${DATASET:-data/spade-mini}"
 RUNS="${RUNS:-runs/aligned}"
-FRAME_EPOCHS="${FRAME_EPOCHS:-5}"
+FRAME="${FRAME:-models/frame.onnx}"
+FLOW_EPOCHS="${FLOW_EPOCHS:-6}"
 FUSE_EPOCHS="${FUSE_EPOCHS:-6}"
+ARMS="${ARMS:-aligned aligned-exact aligned-nolstm}"
+THREADS="${THREADS:-1}"
 T="${CARGO_TARGET_DIR:-target}/release"
 mkdir -p "$RUNS"
 done_run() { [ -f "$1/state.json" ] && grep -Eq "\"epoch\": $2,|\"stopped_early\": true" "$1/state.json"; }
 resume() { [ -f "$1/config.json" ] && echo --resume || true; }
+MIX=()
+[ -f "$DM/manifest.json" ] && MIX=(--mix "$DM")
 
-if ! done_run "$RUNS/frame" "$FRAME_EPOCHS"; then
-  "$T/spade-train" fit --arch frame --data "$D2" --out "$RUNS/frame" --epochs "$FRAME_EPOCHS" --steps 300 --crop 64 \
-    --batch 16 --threads 1 --width 48 --bf16 --window 8 --seed 4 --lr 1e-4 --ssim-weight 3.0 --highlight-weight 1.0 \
-    --init models/frame.onnx $(resume "$RUNS/frame") >> "$RUNS/frame.log" 2>&1
+if [ -z "${SKIP_CACHE:-}" ]; then
+  scripts/aligned_cache.sh "$D2" "$FRAME" frame-mini
+  [ ${#MIX[@]} -gt 0 ] && scripts/aligned_cache.sh "$DM" "$FRAME" frame-mini
 fi
-[ -f "$RUNS/frame.onnx" ] || "$T/spade-train" export "$RUNS/frame" --out "$RUNS/frame.onnx"
-for d in "$D2" "$DM"; do scripts/aligned_cache.sh "$d" "$RUNS/frame.onnx" frame2; done
 
-if ! done_run "$RUNS/temporal" 3; then
-  "$T/spade-train" fit --arch temporal --data "$D2" --mix "$DM" --out "$RUNS/temporal" --epochs 3 --steps 300 --crop 64 \
-    --batch 16 --threads 1 --width 48 --bf16 --window 4 --seed 2 --lr 1e-4 --ssim-weight 3.0 --highlight-weight 1.0 \
-    --train-only "lstm.,dec,gate,out" --init "$RUNS/frame/best.safetensors" $(resume "$RUNS/temporal") >> "$RUNS/temporal.log" 2>&1
+if ! done_run "$RUNS/flow" "$FLOW_EPOCHS"; then
+  "$T/spade-train" flow --data "$D2" --out "$RUNS/flow" --epochs "$FLOW_EPOCHS" --steps 250 --crop 96 --batch 8 \
+    --threads "$THREADS" --max-offset 2 --seed 3 $(resume "$RUNS/flow") >> "$RUNS/flow.log" 2>&1
 fi
-[ -f "$RUNS/temporal.onnx" ] || "$T/spade-train" export "$RUNS/temporal" --out "$RUNS/temporal.onnx"
+[ -f "$RUNS/flow.onnx" ] || "$T/spade-train" export-flow "$RUNS/flow" --out "$RUNS/flow.onnx"
 
 fuse() {
   local name="$1"; shift
   if ! done_run "$RUNS/$name" "$FUSE_EPOCHS"; then
-    "$T/spade-train" fuse --data "$D2" --mix "$DM" --cache frame2 --out "$RUNS/$name" --epochs "$FUSE_EPOCHS" --steps 300 \
-      --seed 1 "$@" $(resume "$RUNS/$name") >> "$RUNS/$name.log" 2>&1
+    "$T/spade-train" fuse --data "$D2" "${MIX[@]}" --cache frame-mini --out "$RUNS/$name" --epochs "$FUSE_EPOCHS" --steps 300 \
+      --threads "$THREADS" --seed 1 "$@" $(resume "$RUNS/$name") >> "$RUNS/$name.log" 2>&1
   fi
   [ -f "$RUNS/$name.onnx" ] || "$T/spade-train" export-fusion "$RUNS/$name" --out "$RUNS/$name.onnx"
 }
-fuse aligned --flow estimated
-fuse aligned-exact --flow exact
-fuse aligned-nolstm --flow estimated --no-lstm
+for arm in $ARMS; do
+  case "$arm" in
+    aligned) fuse aligned --flow learned --flow-run "$RUNS/flow" ;;
+    aligned-exact) fuse aligned-exact --flow exact ;;
+    aligned-nolstm) fuse aligned-nolstm --flow learned --flow-run "$RUNS/flow" --no-lstm ;;
+    aligned-lk) fuse aligned-lk --flow estimated ;;
+    *) echo "aligned.sh: unknown arm $arm" >&2; exit 2 ;;
+  esac
+done
 echo "aligned: done; evaluate with scripts/aligned_eval.sh" >&2

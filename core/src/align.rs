@@ -405,6 +405,102 @@ pub fn warp(src: &Frame, f: &Field) -> (Frame, Vec<bool>) {
     (Frame::from_vec(f.width, f.height, data).expect("sized by the field"), inside)
 }
 
+/// Displacements the learned refinement's cost volume tries around the initial flow: every
+/// integer offset within this radius (both axes).
+pub const COST_RADIUS: usize = 3;
+/// Box radius over which the cost volume's absolute luma differences are averaged.
+pub const COST_BOX: usize = 2;
+/// Cost planes: one per offset, (2 * COST_RADIUS + 1)^2.
+pub const COST_PLANES: usize = (2 * COST_RADIUS + 1) * (2 * COST_RADIUS + 1);
+/// The cost volume's values are scaled by this (a luma difference of 0.1 reads 1).
+pub const COST_GAIN: f32 = 10.0;
+/// Channels of the learned flow refinement's input (`refine_input`): the frame the flow starts
+/// in (RGB), the other frame warped into it by the initial flow (RGB), the initial flow divided by
+/// [`FLOW_SCALE`] (u, v), whether the warped sample fell inside the other frame, then the local
+/// cost volume ([`COST_PLANES`] planes: for each integer offset d within [`COST_RADIUS`], the
+/// mean absolute luma difference between A and B at initial flow + d over a
+/// (2 [`COST_BOX`] + 1)^2 box, times [`COST_GAIN`]). A convolution finds correspondences poorly
+/// by itself; the cost volume hands it the matching evidence, as in PWC-Net and RAFT.
+pub const REFINE_CHANNELS: usize = 9 + COST_PLANES;
+/// The learned flow refinement sees and predicts flow in units of this many pixels.
+pub const FLOW_SCALE: f32 = 4.0;
+/// The refinement network halves three times: its input's sides are multiples of this.
+pub const REFINE_STRIDE: usize = 8;
+
+/// The learned flow refinement's input for the flow `init` from frame A to frame B (both
+/// interleaved RGB, `sw` x `sh`): planar [[`REFINE_CHANNELS`], h, w] (see the constant).
+/// The network (spade-train's `net::FlowRefine`) returns the refined flow in pixels.
+///
+/// `init` may cover a region of the frames placed at `origin` (a training crop); the cost
+/// volume's boxes are then clamped at the region's edges.
+pub fn refine_input(a: &[f32], b: &[f32], (sw, sh): (usize, usize), init: &Field, origin: (usize, usize)) -> Vec<f32> {
+    let (w, h) = (init.width, init.height);
+    let n = w * h;
+    assert_eq!(a.len(), sw * sh * 3, "refine_input: frame A's size");
+    assert_eq!(b.len(), sw * sh * 3, "refine_input: frame B's size");
+    assert!(origin.0 + w <= sw && origin.1 + h <= sh, "refine_input: region outside the frame");
+    let (warped, inside) = warp_region(b, sw, sh, 3, init, origin);
+    let mut out = vec![0.0f32; REFINE_CHANNELS * n];
+    let luma = |p: &[f32]| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2];
+    let mut la = vec![0.0f32; n];
+    for i in 0..n {
+        let src = ((origin.1 + i / w) * sw + origin.0 + i % w) * 3;
+        for c in 0..3 {
+            out[c * n + i] = a[src + c];
+            out[(3 + c) * n + i] = warped[i * 3 + c];
+        }
+        out[6 * n + i] = init.u[i] / FLOW_SCALE;
+        out[7 * n + i] = init.v[i] / FLOW_SCALE;
+        out[8 * n + i] = inside[i] as u8 as f32;
+        la[i] = luma(&a[src..src + 3]);
+    }
+    let lb = Grey {
+        width: sw,
+        height: sh,
+        data: b.chunks_exact(3).map(luma).collect(),
+    };
+    let r = COST_RADIUS as i64;
+    let mut planes: Vec<Vec<f32>> = Vec::with_capacity(COST_PLANES + 1);
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let mut d = vec![0.0f32; n];
+            for (i, v) in d.iter_mut().enumerate() {
+                let (x, y) = ((origin.0 + i % w) as f32, (origin.1 + i / w) as f32);
+                let s = lb.sample(x + init.u[i] + dx as f32, y + init.v[i] + dy as f32);
+                *v = (la[i] - s).abs();
+            }
+            planes.push(d);
+        }
+    }
+    planes.push(vec![1.0; n]);
+    box_sum(&mut planes, w, h, COST_BOX);
+    let count = planes.pop().expect("the count plane");
+    for (k, p) in planes.iter().enumerate() {
+        let base = (9 + k) * n;
+        for i in 0..n {
+            out[base + i] = COST_GAIN * p[i] / count[i];
+        }
+    }
+    out
+}
+
+/// The initial flow the learned refinement starts from: this estimator on the input frames'
+/// luma (no confidence: the network sees the glare itself).
+pub fn initial_flow(a: &Frame, b: &Frame) -> Field {
+    estimate(&Grey::luma(a), &Grey::luma(b), None, None, &FlowParams::default())
+}
+
+/// A refined flow from the network's planar [2, h, w] output (pixels).
+pub fn field_from_planar(w: usize, h: usize, uv: &[f32]) -> Field {
+    assert_eq!(uv.len(), 2 * w * h, "field_from_planar: size");
+    Field {
+        width: w,
+        height: h,
+        u: uv[..w * h].to_vec(),
+        v: uv[w * h..].to_vec(),
+    }
+}
+
 /// One frame of a window as the aligned model's fusion stage sees it: the input (interleaved RGB)
 /// and the frame model's highlight map, both `width` x `height`.
 #[derive(Clone, Copy)]
@@ -860,5 +956,68 @@ mod tests {
         let r: Vec<f32> = (0..4).map(|x| out.pixel(x, 0)[0]).collect();
         assert_eq!(r, vec![0.5, 1.25, 2.0, 3.0]);
         assert_eq!(inside, vec![true, true, true, false]);
+    }
+
+    /// The learned refinement's input over a region: A's pixels at the region, B warped by the
+    /// region's flow from the region's place in the frame, the flow scaled, and the inside mask;
+    /// the whole frame equals the region at origin (0, 0).
+    #[test]
+    fn refine_input_lays_out_the_region_planar() {
+        let (sw, sh) = (6, 4);
+        let a: Vec<f32> = (0..sw * sh * 3).map(|i| i as f32).collect();
+        let b: Vec<f32> = (0..sw * sh * 3).map(|i| 1000.0 + i as f32).collect();
+        // A 2 x 2 region at (3, 1), flow +1 px right everywhere but the last pixel (+4: outside).
+        let f = Field {
+            width: 2,
+            height: 2,
+            u: vec![1.0, 1.0, 1.0, 4.0],
+            v: vec![0.0; 4],
+        };
+        let x = refine_input(&a, &b, (sw, sh), &f, (3, 1));
+        assert_eq!(x.len(), REFINE_CHANNELS * 4);
+        let px = |xx: usize, yy: usize, c: usize| ((yy * sw + xx) * 3 + c) as f32;
+        // A's red at the region's pixels.
+        assert_eq!(&x[..4], &[px(3, 1, 0), px(4, 1, 0), px(3, 2, 0), px(4, 2, 0)]);
+        // B's green one pixel to the right.
+        assert_eq!(
+            &x[4 * 4..4 * 4 + 3],
+            &[1000.0 + px(4, 1, 1), 1000.0 + px(5, 1, 1), 1000.0 + px(4, 2, 1)]
+        );
+        assert_eq!(&x[6 * 4..7 * 4], &[0.25, 0.25, 0.25, 1.0]);
+        assert_eq!(&x[7 * 4..8 * 4], &[0.0; 4]);
+        assert_eq!(&x[8 * 4..9 * 4], &[1.0, 1.0, 1.0, 0.0]);
+        assert_eq!(x.len(), (9 + COST_PLANES) * 4);
+        let back = field_from_planar(2, 2, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
+        assert_eq!((back.u, back.v), (vec![1.0, 2.0, 3.0, 4.0], vec![5.0, 6.0, 7.0, 8.0]));
+    }
+
+    /// The cost volume is lowest at the offset that corrects the initial flow: B is A shifted 2
+    /// px right, the initial flow is zero, so the plane of offset (+2, 0) is (near) zero inside
+    /// and the others are not.
+    #[test]
+    fn the_cost_volume_points_at_the_correction() {
+        let (w, h) = (32, 24);
+        let ta = texture(w, h, 0.0, 0.0);
+        let tb = texture(w, h, 2.0, 0.0);
+        let rgb = |g: &Grey| g.data.iter().flat_map(|&v| [v, v, v]).collect::<Vec<f32>>();
+        let inp = refine_input(&rgb(&ta), &rgb(&tb), (w, h), &Field::zeros(w, h), (0, 0));
+        let r = COST_RADIUS as i64;
+        let plane = |dx: i64, dy: i64| ((dy + r) * (2 * r + 1) + dx + r) as usize;
+        let n = w * h;
+        let mean = |k: usize| {
+            let (mut s, mut c) = (0.0, 0);
+            for y in 6..h - 6 {
+                for x in 6..w - 6 {
+                    s += inp[(9 + k) * n + y * w + x];
+                    c += 1;
+                }
+            }
+            s / c as f32
+        };
+        let best = mean(plane(2, 0));
+        assert!(best < 1e-4, "{best}");
+        for (dx, dy) in [(0, 0), (1, 0), (3, 0), (2, 1), (-2, 0)] {
+            assert!(mean(plane(dx, dy)) > 10.0 * best.max(1e-3), "({dx}, {dy})");
+        }
     }
 }

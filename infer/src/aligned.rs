@@ -36,6 +36,10 @@ pub struct AlignedMethod {
     /// The photometric validity test is waived where a highlight map exceeds this (the fusion
     /// file's `highlight_waiver`, as it was trained; 0: never).
     waiver: f32,
+    /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
+    /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
+    /// model's estimates.
+    refine: Option<OnnxModel>,
 }
 
 /// Neighbours before and after the centre for a window of `w` frames (w >= 1).
@@ -76,7 +80,24 @@ impl AlignedMethod {
             oracle: false,
             exact: None,
             waiver,
+            refine: None,
         })
+    }
+    /// Align by the learned flow refinement (`pair` -> `flow`); `hash` identifies it in the id.
+    pub fn set_flow_model(&mut self, model: OnnxModel, hash: &str) -> Result<(), MethodError> {
+        if model.names != crate::model::Names::FLOW {
+            return Err(MethodError::Model(format!(
+                "{}: the flow model must take `pair` (a spade-train export-flow file)",
+                self.id
+            )));
+        }
+        self.refine = Some(model);
+        self.id = format!("{}+flow@{hash}", self.id);
+        Ok(())
+    }
+    /// Whether the fusion file was trained on the learned flow (its `flow` metadata).
+    pub fn wants_learned_flow(&self) -> bool {
+        self.fusion.metadata.get("flow").is_some_and(|f| f == "learned")
     }
     pub fn set_label(&mut self, l: &str) {
         self.label = Some(l.into());
@@ -84,6 +105,27 @@ impl AlignedMethod {
     pub fn window(&self) -> usize {
         self.before + 1 + self.after
     }
+}
+
+/// Flow from frame `a` to frame `b` by the learned refinement: Lucas-Kanade on the frames' luma
+/// (`align::initial_flow`), refined by the network; frames reflected out to a multiple of the
+/// network's stride and the field cropped back.
+pub fn learned_flow(model: &mut OnnxModel, a: &Frame, b: &Frame) -> Result<Field, MethodError> {
+    let (w, h) = a.dims();
+    let s = align::REFINE_STRIDE;
+    let (pw, ph) = (w.div_ceil(s) * s, h.div_ceil(s) * s);
+    let (pa, pb) = if (pw, ph) == (w, h) {
+        (a.clone(), b.clone())
+    } else {
+        (pad_reflect(a, pw, ph), pad_reflect(b, pw, ph))
+    };
+    let init = align::initial_flow(&pa, &pb);
+    let x = align::refine_input(pa.data(), pb.data(), (pw, ph), &init, (0, 0));
+    let r = model
+        .run(&[1, align::REFINE_CHANNELS as i64, ph as i64, pw as i64], &x)
+        .map_err(|e| MethodError::Model(e.to_string()))?;
+    let f = align::field_from_planar(pw, ph, &r.diffuse);
+    Ok(if (pw, ph) == (w, h) { f } else { f.crop(0, 0, w, h) })
 }
 
 /// The first channel of a grey map held in an RGB frame.
@@ -171,11 +213,19 @@ impl Method for AlignedMethod {
         }
         let exact = self.exact.as_ref();
         let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
-        let flow_of = |a: usize, b: usize, fields: &mut HashMap<(usize, usize), Field>| {
-            fields.entry((a, b)).or_insert_with(|| match exact {
-                Some((fwd, bwd)) => align::chain(fwd, bwd, a, b),
-                None => align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &self.params),
-            });
+        let mut refine = self.refine.as_mut();
+        let params = self.params;
+        let mut flow_of = |a: usize, b: usize, fields: &mut HashMap<(usize, usize), Field>| -> Result<(), MethodError> {
+            if fields.contains_key(&(a, b)) {
+                return Ok(());
+            }
+            let f = match (exact, refine.as_deref_mut()) {
+                (Some((fwd, bwd)), _) => align::chain(fwd, bwd, a, b),
+                (None, Some(model)) => learned_flow(model, &inputs[a], &inputs[b])?,
+                (None, None) => align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &params),
+            };
+            fields.insert((a, b), f);
+            Ok(())
         };
         let mut out = Vec::with_capacity(n);
         let mut fusion_ms = 0.0;
@@ -184,8 +234,8 @@ impl Method for AlignedMethod {
             let hi = (t + self.after).min(n - 1);
             for j in lo..=hi {
                 if j != t {
-                    flow_of(t, j, &mut fields);
-                    flow_of(j, t, &mut fields);
+                    flow_of(t, j, &mut fields)?;
+                    flow_of(j, t, &mut fields)?;
                 }
             }
             // As the fusion stage was trained: exact flow (the oracle) where Blender wrote a

@@ -38,6 +38,10 @@ pub struct Args {
     /// `--method aligned`: the frame model it starts from (default: the embedded frame model).
     #[arg(long)]
     pub frame_model: Option<PathBuf>,
+    /// `--method aligned`: the learned flow refinement its fusion stage was trained on
+    /// (spade-train export-flow).
+    #[arg(long)]
+    pub flow_model: Option<PathBuf>,
     /// `--method aligned`: frames fused per output frame (default: the fusion file's).
     #[arg(long, default_value_t = 0)]
     pub fuse_window: usize,
@@ -323,6 +327,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         frame_model: cli.frame_model.clone(),
         fusion_window: cli.fuse_window,
         exact_flow: false,
+        flow_model: cli.flow_model.clone(),
         scale: Some(scale),
         sparse,
     };

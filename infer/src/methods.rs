@@ -148,6 +148,9 @@ pub struct MethodOptions {
     pub fusion_window: usize,
     /// The aligned model aligns by the dataset's exact flow (an oracle; evaluation only).
     pub exact_flow: bool,
+    /// The aligned model's learned flow refinement (spade-train export-flow): needed by a fusion
+    /// stage trained on it (metadata `flow` = `learned`), not used by others.
+    pub flow_model: Option<std::path::PathBuf>,
     /// Run at a working resolution (`None`: at the frames' own, no wrapper).
     pub scale: Option<crate::working::Scale>,
     /// Leave out tiles without highlight candidates (`None`: run every tile).
@@ -224,6 +227,20 @@ fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, 
             let id = if opts.exact_flow { format!("{id}+exact-flow") } else { id };
             let mut m = crate::aligned::AlignedMethod::new(frame, fusion, window, id)?;
             m.oracle = opts.exact_flow;
+            // The learned flow goes only to a fusion stage trained on it (others align by
+            // Lucas-Kanade on the frame model's estimates, as they were trained).
+            if m.wants_learned_flow() && !opts.exact_flow {
+                let p = opts.flow_model.as_ref().ok_or_else(|| {
+                    MethodError::Model(format!(
+                        "{}: this fusion stage was trained on the learned flow: give its flow model (--flow-model)",
+                        fusion_path.display()
+                    ))
+                })?;
+                let bytes = read_model(p)?;
+                let flow = crate::model::OnnxModel::from_bytes_on(&bytes, &p.display().to_string(), opts.threads.max(1), opts.backend)
+                    .map_err(|e| MethodError::Model(e.to_string()))?;
+                m.set_flow_model(flow, &model_hash(&bytes))?;
+            }
             if let Some(l) = &opts.label {
                 m.set_label(l);
             }

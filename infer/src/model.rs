@@ -140,21 +140,30 @@ pub fn spinning() -> bool {
 }
 
 /// The tensor names of a model contract: a highlight remover (`specular` -> `diffuse`,
-/// `highlight`) or the aligned model's fusion stage (`candidates` -> `diffuse`, `weights`).
+/// `highlight`), the aligned model's fusion stage (`candidates` -> `diffuse`, `weights`) or its
+/// learned flow refinement (`pair` -> `flow`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Names {
     pub input: &'static str,
-    pub second: &'static str,
+    pub first: &'static str,
+    pub second: Option<&'static str>,
 }
 
 impl Names {
     pub const REMOVER: Names = Names {
         input: "specular",
-        second: "highlight",
+        first: "diffuse",
+        second: Some("highlight"),
     };
     pub const FUSION: Names = Names {
         input: "candidates",
-        second: "weights",
+        first: "diffuse",
+        second: Some("weights"),
+    };
+    pub const FLOW: Names = Names {
+        input: "pair",
+        first: "flow",
+        second: None,
     };
 }
 
@@ -171,9 +180,13 @@ pub struct OnnxModel {
 }
 
 pub struct ModelOutput {
+    /// The first output's shape.
     pub shape: Vec<i64>,
+    /// The first output: the diffuse image (a remover, a fusion stage) or the flow (a flow
+    /// refinement).
     pub diffuse: Vec<f32>,
-    /// The highlight map (a remover) or the candidates' weights (a fusion stage).
+    /// The highlight map (a remover) or the candidates' weights (a fusion stage); empty for a
+    /// flow refinement.
     pub highlight: Vec<f32>,
 }
 
@@ -209,6 +222,7 @@ impl OnnxModel {
         let kind = match inputs.first().map(|i| i.name()) {
             Some("specular") if inputs.len() == 1 => Names::REMOVER,
             Some("candidates") if inputs.len() == 1 => Names::FUSION,
+            Some("pair") if inputs.len() == 1 => Names::FLOW,
             _ => {
                 return Err(contract(format!(
                     "inputs are {:?}",
@@ -223,7 +237,7 @@ impl OnnxModel {
             (r, _) => return Err(contract(format!("input `{}` has rank {r}", kind.input))),
         };
         let names: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
-        for want in ["diffuse", kind.second] {
+        for want in std::iter::once(kind.first).chain(kind.second) {
             if !names.iter().any(|n| n == want) {
                 return Err(contract(format!("no output `{want}` (outputs: {names:?})")));
             }
@@ -276,18 +290,25 @@ impl OnnxModel {
             what: what.clone(),
             msg: e.to_string(),
         })?;
-        let (dshape, d) = outs["diffuse"].try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
+        let (dshape, d) = outs[self.names.first].try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
             what: what.clone(),
             msg: e.to_string(),
         })?;
-        let (_, h) = outs[self.names.second].try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
-            what: what.clone(),
-            msg: e.to_string(),
-        })?;
+        let h = match self.names.second {
+            Some(second) => outs[second]
+                .try_extract_tensor::<f32>()
+                .map_err(|e| ModelError::Run {
+                    what: what.clone(),
+                    msg: e.to_string(),
+                })?
+                .1
+                .to_vec(),
+            None => Vec::new(),
+        };
         Ok(ModelOutput {
             shape: dshape.to_vec(),
             diffuse: d.to_vec(),
-            highlight: h.to_vec(),
+            highlight: h,
         })
     }
 }

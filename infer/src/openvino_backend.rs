@@ -178,12 +178,15 @@ impl OvModel {
         let request = self.request(shape)?;
         request.set_tensor(names.input, &input).map_err(err)?;
         request.infer().map_err(err)?;
-        let d = request.get_tensor("diffuse").map_err(err)?;
-        let h = request.get_tensor(names.second).map_err(err)?;
+        let d = request.get_tensor(names.first).map_err(err)?;
+        let highlight = match names.second {
+            Some(second) => request.get_tensor(second).map_err(err)?.get_data::<f32>().map_err(err)?.to_vec(),
+            None => Vec::new(),
+        };
         Ok(ModelOutput {
             shape: d.get_shape().map_err(err)?.get_dimensions().to_vec(),
             diffuse: d.get_data::<f32>().map_err(err)?.to_vec(),
-            highlight: h.get_data::<f32>().map_err(err)?.to_vec(),
+            highlight,
         })
     }
 }

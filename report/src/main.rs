@@ -294,6 +294,10 @@ struct EvalArgs {
     /// start from (default: the embedded frame model).
     #[arg(long)]
     frame_model: Option<PathBuf>,
+    /// The learned flow refinement (spade-train export-flow) for aligned methods whose fusion
+    /// stage was trained on it (others ignore it).
+    #[arg(long)]
+    flow_model: Option<PathBuf>,
     /// Run the models at a working resolution: auto (from the frame size and the model's training
     /// resolution) or a factor in (0, 1]; results are filed under LABEL-scale-S.
     #[arg(long)]
@@ -448,6 +452,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         backend,
         precision,
         frame_model,
+        flow_model,
         scale: scale_arg,
         sparse: sparse_arg,
     } = a;
@@ -487,6 +492,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             fusion_window: if kind == MethodKind::Aligned { win.unwrap_or(0) } else { 0 },
             // `aligned-exact...`: the oracle, aligned by the dataset's exact flow.
             exact_flow: kind == MethodKind::Aligned && label.starts_with("aligned-exact"),
+            flow_model: flow_model.clone(),
             scale,
             sparse,
         };

@@ -326,6 +326,47 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &
     w.g.to_bytes(&md)
 }
 
+/// The learned flow refinement as ONNX: input `pair` [N, C, H, W]
+/// (`spade_core::align::refine_input`), output `flow` [N, 2, H, W] in pixels.
+pub fn export_flow(model: &crate::model::FlowModel, meta: &Metadata, max_offset: usize) -> Vec<u8> {
+    let mut w = OnnxWriter {
+        g: Graph::new("spade_flow_refine"),
+        vars: &model.vars,
+        nt: None,
+        consts: 0,
+    };
+    let input = w.g.input(
+        "pair",
+        &[
+            Dim::Param("N"),
+            Dim::Fixed(crate::net::FlowRefine::CHANNELS),
+            Dim::Param("H"),
+            Dim::Param("W"),
+        ],
+    );
+    let out = model.net.forward(&mut w, &input);
+    w.g.output(&out, "flow", &[Dim::Param("N"), Dim::Fixed(2), Dim::Param("H"), Dim::Param("W")]);
+    let (params, macs) = model.net.cost(256, 256);
+    let md = vec![
+        ("architecture".to_string(), "flow-refine".to_string()),
+        ("stage".into(), "flow".into()),
+        ("stride".into(), crate::net::FlowRefine::STRIDE.to_string()),
+        ("flow_scale".into(), spade_core::align::FLOW_SCALE.to_string()),
+        (
+            "initial_flow".into(),
+            "spade_core::align::initial_flow (pyramidal Lucas-Kanade on the input's luma)".into(),
+        ),
+        ("max_offset".into(), max_offset.to_string()),
+        ("training_data".into(), meta.training_data.clone()),
+        ("training_epochs".into(), meta.epochs.to_string()),
+        ("commit".into(), meta.commit.clone()),
+        ("width".into(), model.width.to_string()),
+        ("parameters".into(), params.to_string()),
+        ("macs_per_flow_256".into(), macs.to_string()),
+    ];
+    w.g.to_bytes(&md)
+}
+
 /// What [`import`] refuses.
 #[derive(Debug, thiserror::Error)]
 pub enum ImportError {

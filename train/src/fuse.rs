@@ -27,6 +27,9 @@ pub enum FlowSource {
     Estimated,
     /// The dataset's exact flow (an oracle bound), composed across frames.
     Exact,
+    /// Lucas-Kanade on the input frames refined by the learned flow network (`FuseConfig::flow_run`,
+    /// spade-train flow), what `--method aligned --flow-model` does at inference.
+    Learned,
 }
 
 impl FlowSource {
@@ -34,6 +37,7 @@ impl FlowSource {
         match self {
             FlowSource::Estimated => "estimated",
             FlowSource::Exact => "exact",
+            FlowSource::Learned => "learned",
         }
     }
 }
@@ -68,24 +72,27 @@ pub struct FuseConfig {
     /// this (`align::valid_waived`); 0: never waived (runs from before the field).
     #[serde(default)]
     pub highlight_waiver: f32,
+    /// `--flow learned`: the flow run (spade-train flow) whose best checkpoint refines the flow.
+    #[serde(default)]
+    pub flow_run: Option<PathBuf>,
 }
 
 /// A field from one frame to another at half precision, with its validity.
-struct Link {
-    u: Vec<f16>,
-    v: Vec<f16>,
-    valid: Vec<bool>,
+pub(crate) struct Link {
+    pub(crate) u: Vec<f16>,
+    pub(crate) v: Vec<f16>,
+    pub(crate) valid: Vec<bool>,
 }
 
 impl Link {
-    fn new(f: &Field, valid: Vec<bool>) -> Link {
+    pub(crate) fn new(f: &Field, valid: Vec<bool>) -> Link {
         Link {
             u: f.u.iter().map(|&x| f16::from_f32(x)).collect(),
             v: f.v.iter().map(|&x| f16::from_f32(x)).collect(),
             valid,
         }
     }
-    fn crop(&self, width: usize, x0: usize, y0: usize, w: usize, h: usize) -> (Field, Vec<bool>) {
+    pub(crate) fn crop(&self, width: usize, x0: usize, y0: usize, w: usize, h: usize) -> (Field, Vec<bool>) {
         let mut f = Field::zeros(w, h);
         let mut valid = Vec::with_capacity(w * h);
         for y in 0..h {
@@ -114,7 +121,7 @@ pub struct AlignedSeq {
     links: Vec<Vec<Option<Link>>>,
 }
 
-fn offsets(radius: usize) -> Vec<i64> {
+pub(crate) fn offsets(radius: usize) -> Vec<i64> {
     (-(radius as i64)..=radius as i64).filter(|&o| o != 0).collect()
 }
 
@@ -131,7 +138,7 @@ impl AlignedSeq {
     }
 }
 
-fn read_rgb(folder: &Path, what: &str) -> anyhow::Result<(Vec<u8>, usize)> {
+pub(crate) fn read_rgb(folder: &Path, what: &str) -> anyhow::Result<(Vec<u8>, usize)> {
     let f = ImageFolder::open(folder).map_err(|e| anyhow::anyhow!("{what} {}: {e}", folder.display()))?;
     let mut v = Vec::new();
     for i in 0..f.len() {
@@ -157,13 +164,14 @@ fn compute_links(
     radius: usize,
     flow: FlowSource,
     waiver: f32,
+    (specular, refine): (&[u8], Option<&crate::model::FlowModel>),
 ) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let n = w * h;
     let offs = offsets(radius);
     let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
     let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
     match flow {
-        FlowSource::Estimated => {
+        FlowSource::Estimated | FlowSource::Learned => {
             let grey: Vec<Grey> = (0..frames).map(|t| grey_of(AlignedSeq::rgb(estimate, t, n), w, h)).collect();
             let conf: Vec<Grey> = (0..frames)
                 .map(|t| Grey {
@@ -193,8 +201,16 @@ fn compute_links(
                     if j >= frames {
                         break;
                     }
-                    let tj = align::estimate(&grey[t], &grey[j], Some(&conf[t]), Some(&conf[j]), &p);
-                    let jt = align::estimate(&grey[j], &grey[t], Some(&conf[j]), Some(&conf[t]), &p);
+                    let (tj, jt) = match (flow, refine) {
+                        (FlowSource::Learned, Some(model)) => (
+                            crate::flownet::refined_flow(model, specular, (w, h), t, j)?,
+                            crate::flownet::refined_flow(model, specular, (w, h), j, t)?,
+                        ),
+                        _ => (
+                            align::estimate(&grey[t], &grey[j], Some(&conf[t]), Some(&conf[j]), &p),
+                            align::estimate(&grey[j], &grey[t], Some(&conf[j]), Some(&conf[t]), &p),
+                        ),
+                    };
                     links[t][slot(d as i64)] = Some(Link::new(&tj, check(t, j, &tj, &jt)));
                     links[j][slot(-(d as i64))] = Some(Link::new(&jt, check(j, t, &jt, &tj)));
                 }
@@ -226,7 +242,7 @@ fn compute_links(
 
 const MAGIC: &[u8; 8] = b"SPDLNK01";
 
-fn write_links(path: &Path, links: &[Vec<Option<Link>>]) -> anyhow::Result<()> {
+pub(crate) fn write_links(path: &Path, links: &[Vec<Option<Link>>]) -> anyhow::Result<()> {
     let mut b = Vec::new();
     b.extend_from_slice(MAGIC);
     for row in links {
@@ -246,7 +262,7 @@ fn write_links(path: &Path, links: &[Vec<Option<Link>>]) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn read_links(path: &Path, frames: usize, slots: usize, n: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+pub(crate) fn read_links(path: &Path, frames: usize, slots: usize, n: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let b = std::fs::read(path)?;
     anyhow::ensure!(b.starts_with(MAGIC), "{}: not a SPADE flow cache", path.display());
     let mut p = MAGIC.len();
@@ -313,7 +329,18 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         } else {
                             String::new()
                         };
-                        let lp = c.join(format!("flow-{}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));
+                        // Learned flow: the cache names the checkpoint (a retrained network
+                        // gets its own file).
+                        let refine = match (cfg.flow, &cfg.flow_run) {
+                            (FlowSource::Learned, Some(run)) => Some(crate::flownet::load_flow_run(run)?),
+                            (FlowSource::Learned, None) => anyhow::bail!("--flow learned needs --flow-run"),
+                            _ => None,
+                        };
+                        let tag = match &refine {
+                            Some((_, _, _, _, hash)) => format!("-{hash}"),
+                            None => String::new(),
+                        };
+                        let lp = c.join(format!("flow-{}{tag}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));
                         let slots = offsets(cfg.radius).len();
                         let links = match read_links(&lp, frames, slots, w * h) {
                             Ok(l) => l,
@@ -326,6 +353,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                                     cfg.radius,
                                     cfg.flow,
                                     cfg.highlight_waiver,
+                                    (&specular, refine.as_ref().map(|r| &r.1)),
                                 )?;
                                 write_links(&lp, &l)?;
                                 l

@@ -5,6 +5,7 @@ pub mod card;
 pub mod data;
 pub mod export;
 pub mod fit;
+pub mod flownet;
 pub mod fuse;
 pub mod model;
 pub mod net;

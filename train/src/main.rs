@@ -119,6 +119,9 @@ enum Cmd {
         cache: String,
         #[arg(long, value_enum, default_value = "estimated")]
         flow: spade_train::fuse::FlowSource,
+        /// `--flow learned`: the flow run (spade-train flow) that refines the flow.
+        #[arg(long)]
+        flow_run: Option<PathBuf>,
         #[arg(long)]
         out: PathBuf,
         /// Without the LSTM across the candidates (the ablation).
@@ -157,6 +160,47 @@ enum Cmd {
         resume: bool,
         #[arg(long, short)]
         quiet: bool,
+    },
+    /// Train the aligned model's flow estimator (a refinement of the initial Lucas-Kanade flow)
+    /// on datasets with exact flow (SPADE-2): the end-point error against the exact flow.
+    Flow {
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, value_delimiter = ',')]
+        mix: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 16)]
+        width: i64,
+        /// Pairs up to this many frames apart (the fusion stage's --radius).
+        #[arg(long, default_value_t = 2)]
+        max_offset: usize,
+        #[arg(long, default_value_t = 6)]
+        epochs: usize,
+        #[arg(long, default_value_t = 250)]
+        steps: usize,
+        #[arg(long, default_value_t = 96)]
+        crop: usize,
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        #[arg(long, default_value_t = 1)]
+        threads: i32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        #[arg(long)]
+        bf16: bool,
+        #[arg(long)]
+        resume: bool,
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Export a flow run (spade-train flow) to ONNX.
+    ExportFlow {
+        run: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Export a fusion run (spade-train fuse) to ONNX.
     ExportFusion {
@@ -296,10 +340,15 @@ fn main() -> ExitCode {
             highlight_weight,
             drop,
             highlight_waiver,
+            flow_run,
             bf16,
             resume,
             quiet,
         } => (|| {
+            anyhow::ensure!(
+                (flow == spade_train::fuse::FlowSource::Learned) == flow_run.is_some(),
+                "--flow-run goes with --flow learned, and only with it"
+            );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
             let cfg = spade_train::fuse::FuseConfig {
@@ -322,6 +371,7 @@ fn main() -> ExitCode {
                 bf16,
                 dataset_id: String::new(),
                 highlight_waiver,
+                flow_run,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -332,6 +382,64 @@ fn main() -> ExitCode {
                 s.best_val_psnr,
                 out.display()
             );
+            Ok(())
+        })(),
+        Cmd::Flow {
+            data,
+            mix,
+            out,
+            width,
+            max_offset,
+            epochs,
+            steps,
+            crop,
+            batch,
+            threads,
+            seed,
+            lr,
+            bf16,
+            resume,
+            quiet,
+        } => (|| {
+            anyhow::ensure!(max_offset >= 1, "--max-offset {max_offset}: at least 1");
+            let cfg = spade_train::flownet::FlowFitConfig {
+                width,
+                data,
+                mix,
+                max_offset,
+                epochs,
+                steps_per_epoch: steps,
+                crop,
+                batch,
+                threads,
+                seed,
+                lr,
+                bf16,
+                dataset_id: String::new(),
+            };
+            let s = spade_train::flownet::fit_flow(&out, cfg, resume, quiet)?;
+            eprintln!(
+                "spade-train: {} epochs in {:.0} s, best epoch {} (val EPE {:.3} px, initial flow {:.3}); checkpoints in {}",
+                s.epoch,
+                s.seconds,
+                s.best_epoch,
+                s.best_val_epe,
+                s.init_val_epe,
+                out.display()
+            );
+            Ok(())
+        })(),
+        Cmd::ExportFlow { run, out } => (|| {
+            let (_vs, model, cfg, state, _) = spade_train::flownet::load_flow_run(&run)?;
+            let meta = spade_train::export::Metadata {
+                training_data: cfg.dataset_id.clone(),
+                epochs: state.epoch,
+                window: (2 * cfg.max_offset + 1) as i64,
+                commit: commit(),
+            };
+            let bytes = spade_train::export::export_flow(&model, &meta, cfg.max_offset);
+            spade_core::atomic::write_atomic(&out, &bytes)?;
+            eprintln!("spade-train: exported the flow refinement to {}", out.display());
             Ok(())
         })(),
         Cmd::ExportFusion { run, out } => (|| {

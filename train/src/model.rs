@@ -283,6 +283,39 @@ impl FusionModel {
     }
 }
 
+/// The learned flow refinement (`net::FlowRefine`) with its parameters in libtorch.
+pub struct FlowModel {
+    pub width: i64,
+    pub net: crate::net::FlowRefine,
+    pub vars: HashMap<String, Tensor>,
+    pub bf16: bool,
+    pub channels_last: bool,
+}
+
+impl FlowModel {
+    pub fn new(vs: &nn::Path, width: i64) -> FlowModel {
+        let net = crate::net::FlowRefine::new(width);
+        let vars = create_vars(vs, &net.layers());
+        FlowModel {
+            width,
+            net,
+            vars,
+            bf16: false,
+            channels_last: false,
+        }
+    }
+    pub fn set_channels_last(&mut self, on: bool) {
+        lay_out(&self.vars, &self.net.convs2d(), on);
+        self.channels_last = on;
+    }
+    /// x [N, C, H, W] (`spade_core::align::refine_input`) -> flow [N, 2, H, W] in pixels.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        assert_eq!(x.dim(), 4, "the flow network takes [N, C, H, W]");
+        let mut ops = Tch::new(&self.vars, self.bf16, self.channels_last);
+        self.net.forward(&mut ops, x)
+    }
+}
+
 /// `vs / "a" / "b"` for the name "a.b".
 fn sub<'a>(vs: &nn::Path<'a>, dotted: &str) -> nn::Path<'a> {
     let mut parts = dotted.split('.');

@@ -674,6 +674,133 @@ impl Fusion {
     }
 }
 
+/// The learned flow refinement (the aligned model's flow estimator): a U-Net on
+/// `spade_core::align::refine_input`'s channels (frame A, frame B warped into A by the initial
+/// flow, that flow / `FLOW_SCALE`, inside mask, the local cost volume around it) that adds a
+/// correction to the initial flow. Its
+/// last layer starts at zero, so an untrained network returns the initial flow. Output: the
+/// refined flow A -> B in pixels, [N, 2, H, W] (H, W multiples of 8).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlowRefine {
+    /// Full resolution.
+    pub flow0a: Conv2d,
+    pub flow0b: Conv2d,
+    /// Stride 2 (1/2).
+    pub flow1a: Conv2d,
+    pub flow1b: Conv2d,
+    /// Stride 2 (1/4).
+    pub flow2a: Conv2d,
+    pub flow2b: Conv2d,
+    /// Stride 2 (1/8), then two more at 1/8.
+    pub flow3a: Conv2d,
+    pub flow3b: Conv2d,
+    pub flow3c: Conv2d,
+    /// On [up(1/8), 1/4].
+    pub up2: Conv2d,
+    /// On [up(1/4), 1/2].
+    pub up1: Conv2d,
+    /// On [up(1/2), full].
+    pub up0: Conv2d,
+    /// To the correction (u, v) / FLOW_SCALE; starts at zero.
+    pub out: Conv2d,
+}
+
+impl FlowRefine {
+    /// Channels of the input (`spade_core::align::REFINE_CHANNELS`: 9 + the cost volume).
+    pub const CHANNELS: i64 = spade_core::align::REFINE_CHANNELS as i64;
+    /// Where the initial flow's two channels start in the input.
+    pub const FLOW: i64 = 6;
+    /// Input sides are multiples of this.
+    pub const STRIDE: i64 = 8;
+
+    /// `width`: channels at full resolution (x2, x3, x4 at the coarser levels).
+    pub fn new(width: i64) -> Self {
+        let c = width;
+        // He initialisation (libtorch's default bound 1/sqrt(fan_in), times sqrt(6)): with the
+        // default, activations shrink about 2.4x per layer and twelve layers deep the network
+        // barely learns (measured: 1000 steps moved the validation EPE by 0.005 px).
+        let he =
+            |name: &str, cin: i64, cout: i64, stride: i64| Conv2d::new(name, cin, cout, stride).starting(Start::ScaleWeight(6f64.sqrt()));
+        FlowRefine {
+            flow0a: he("flow0a", Self::CHANNELS, c, 1),
+            flow0b: he("flow0b", c, c, 1),
+            flow1a: he("flow1a", c, 2 * c, 2),
+            flow1b: he("flow1b", 2 * c, 2 * c, 1),
+            flow2a: he("flow2a", 2 * c, 3 * c, 2),
+            flow2b: he("flow2b", 3 * c, 3 * c, 1),
+            flow3a: he("flow3a", 3 * c, 4 * c, 2),
+            flow3b: he("flow3b", 4 * c, 4 * c, 1),
+            flow3c: he("flow3c", 4 * c, 4 * c, 1),
+            up2: he("flow_up2", 7 * c, 3 * c, 1),
+            up1: he("flow_up1", 5 * c, 2 * c, 1),
+            up0: he("flow_up0", 3 * c, c, 1),
+            out: Conv2d::new("flow_out", c, 2, 1).starting(Start::Zero),
+        }
+    }
+
+    pub fn forward<O: Ops>(&self, o: &mut O, input: &O::V) -> O::V {
+        let x = o.frames(input, false);
+        let xk = o.compute(&x);
+        let conv_relu = |o: &mut O, c: &Conv2d, v: &O::V| {
+            let y = o.conv2d(c, v);
+            o.relu(&y)
+        };
+        let f0 = conv_relu(o, &self.flow0a, &xk);
+        let f0 = conv_relu(o, &self.flow0b, &f0);
+        let f1 = conv_relu(o, &self.flow1a, &f0);
+        let f1 = conv_relu(o, &self.flow1b, &f1);
+        let f2 = conv_relu(o, &self.flow2a, &f1);
+        let f2 = conv_relu(o, &self.flow2b, &f2);
+        let f3 = conv_relu(o, &self.flow3a, &f2);
+        let f3 = conv_relu(o, &self.flow3b, &f3);
+        let f3 = conv_relu(o, &self.flow3c, &f3);
+        let u = o.up2(&f3);
+        let s = o.cat(&[&u, &f2]);
+        let d2 = conv_relu(o, &self.up2, &s);
+        let u = o.up2(&d2);
+        let s = o.cat(&[&u, &f1]);
+        let d1 = conv_relu(o, &self.up1, &s);
+        let u = o.up2(&d1);
+        let s = o.cat(&[&u, &f0]);
+        let d0 = conv_relu(o, &self.up0, &s);
+        let delta = o.conv2d(&self.out, &d0);
+        let delta = o.full(&delta);
+        let init = o.channels(&x, Self::FLOW, Self::FLOW + 2);
+        let f = o.add(&init, &delta);
+        let f = o.affine(&f, spade_core::align::FLOW_SCALE, 0.0);
+        o.unframes(&f, false)
+    }
+
+    pub fn layers(&self) -> Vec<Layer<'_>> {
+        self.convs2d().into_iter().map(Layer::Conv2d).collect()
+    }
+
+    pub fn convs2d(&self) -> Vec<&Conv2d> {
+        vec![
+            &self.flow0a,
+            &self.flow0b,
+            &self.flow1a,
+            &self.flow1b,
+            &self.flow2a,
+            &self.flow2b,
+            &self.flow3a,
+            &self.flow3b,
+            &self.flow3c,
+            &self.up2,
+            &self.up1,
+            &self.up0,
+            &self.out,
+        ]
+    }
+
+    /// Parameters and multiply-adds per flow at H x W.
+    pub fn cost(&self, h: i64, w: i64) -> (i64, i64) {
+        let mut c = Counter::default();
+        let _ = self.forward(&mut c, &vec![1, Self::CHANNELS, h, w]);
+        (c.params, c.macs)
+    }
+}
+
 /// The third interpreter: shapes in, parameters and multiply-adds counted.
 #[derive(Debug, Default)]
 pub struct Counter {

@@ -377,3 +377,108 @@ fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
     assert_eq!(short.len(), 2);
     assert!(short.iter().all(|f| f.data().iter().all(|v| v.is_finite())));
 }
+
+/// The learned flow refinement runs in ONNX Runtime as in tch (two sizes), and, untrained (its
+/// last layer starts at zero), it returns the initial flow it was given, to the last bit of
+/// `u / FLOW_SCALE * FLOW_SCALE`.
+#[test]
+fn the_flow_refinement_in_onnx_runtime_matches_tch_and_starts_as_the_initial_flow() {
+    use spade_train::model::FlowModel;
+    tch::manual_seed(11);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FlowModel::new(&vs.root(), 4);
+    let zero_start = spade_train::export::export_flow(&m, &meta(), 2);
+    let mut ort = OnnxModel::from_bytes(&zero_start, "flow", 1).unwrap();
+    assert_eq!(ort.names, spade_infer::model::Names::FLOW);
+    let c = spade_core::align::REFINE_CHANNELS as i64;
+    let x = Tensor::rand([1, c, 16, 24], (Kind::Float, Device::Cpu)) - 0.5;
+    let out = ort.run(&[1, c, 16, 24], &to_vec(&x)).unwrap();
+    let init = x.narrow(1, 6, 2) * spade_core::align::FLOW_SCALE as f64;
+    assert!(max_diff(&out.diffuse, &to_vec(&init)) < 1e-6);
+    // Random last layer: the network's correction shows, and both engines agree.
+    tch::no_grad(|| {
+        let w = &m.vars["flow_out.weight"];
+        w.shallow_clone()
+            .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.3));
+    });
+    let bytes = spade_train::export::export_flow(&m, &meta(), 2);
+    let mut ort = OnnxModel::from_bytes(&bytes, "flow", 1).unwrap();
+    for (n, h, w) in [(1i64, 16i64, 24i64), (2, 32, 40)] {
+        let x = Tensor::rand([n, c, h, w], (Kind::Float, Device::Cpu));
+        let f = tch::no_grad(|| m.forward(&x));
+        let out = ort.run(&[n, c, h, w], &to_vec(&x)).unwrap();
+        assert_eq!(out.shape, vec![n, 2, h, w]);
+        assert!(out.highlight.is_empty());
+        let d = max_diff(&out.diffuse, &to_vec(&f));
+        assert!(d < 1e-5, "{n}x{h}x{w}: {d}");
+        let init = x.narrow(1, 6, 2) * spade_core::align::FLOW_SCALE as f64;
+        assert!(max_diff(&out.diffuse, &to_vec(&init)) > 1e-3, "the correction is visible");
+    }
+    // A flow network is not a highlight remover, nor a fusion stage.
+    let r = spade_infer::onnx_method::OnnxMethod::new(ort, spade_infer::methods::MethodKind::Frame, "f".into(), None);
+    assert!(r.is_err());
+}
+
+/// `--method aligned` with the learned flow: a fusion file trained on it (`flow` = `learned`)
+/// refuses to run without its flow model and names the flag; with it, on a still shot, the
+/// output stays between the input and the frame model's estimate (the flow between identical
+/// frames is zero, refined or not), on a frame size that is not a multiple of the network's
+/// stride (reflected out and cropped back).
+#[test]
+fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_still_shot() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FlowModel, FusionConfig, FusionModel};
+    tch::manual_seed(13);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let fusion_net = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: false });
+    let fvs = nn::VarStore::new(Device::Cpu);
+    // Untrained (the correction starts at zero): the refined flow is Lucas-Kanade's.
+    let flow_net = FlowModel::new(&fvs.root(), 4);
+    let d = tempfile::tempdir().unwrap();
+    let fusion = d.path().join("fusion.onnx");
+    std::fs::write(&fusion, spade_train::export::export_fusion(&fusion_net, &meta(), "learned", 0.0)).unwrap();
+    let flow = d.path().join("flow.onnx");
+    std::fs::write(&flow, spade_train::export::export_flow(&flow_net, &meta(), 2)).unwrap();
+    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    let opts = |flow_model: Option<std::path::PathBuf>| MethodOptions {
+        model: Some(fusion.clone()),
+        frame_model: Some(frame_model.clone()),
+        flow_model,
+        fusion_window: 3,
+        threads: 1,
+        ..Default::default()
+    };
+    let e = open_method_with(MethodKind::Aligned, &opts(None)).err().unwrap().to_string();
+    assert!(e.contains("--flow-model") && e.contains("fusion.onnx"), "{e}");
+    let mut aligned = open_method_with(MethodKind::Aligned, &opts(Some(flow.clone()))).unwrap();
+    assert!(aligned.id().contains("+flow@"), "{}", aligned.id());
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny/seq_00000/specular");
+    let x = spade_core::folder::ImageFolder::open(&dir).unwrap().read(3).unwrap();
+    // 30 x 30: neither side a multiple of 8.
+    let x = spade_infer::onnx_method::crop(&x, 1, 1, 30, 30);
+    let est = open_method_with(
+        MethodKind::Frame,
+        &MethodOptions {
+            model: Some(frame_model.clone()),
+            threads: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+    .process(std::slice::from_ref(&x))
+    .unwrap()
+    .remove(0);
+    let out = aligned.process(&vec![x.clone(); 3]).unwrap();
+    assert_eq!(out.len(), 3);
+    for o in &out {
+        assert_eq!(o.dims(), (30, 30));
+        for ((v, a), b) in o.data().iter().zip(x.data()).zip(est.data()) {
+            assert!(*v >= a.min(*b) - 1e-3 && *v <= a.max(*b) + 1e-3, "{v} outside [{a}, {b}]");
+        }
+    }
+    // The flow between two identical frames is zero.
+    let mut fm = OnnxModel::from_bytes(&std::fs::read(&flow).unwrap(), "flow", 1).unwrap();
+    let f = spade_infer::aligned::learned_flow(&mut fm, &x, &x).unwrap();
+    assert_eq!((f.width, f.height), (30, 30));
+    assert!(f.max_len() < 1e-4, "{}", f.max_len());
+}

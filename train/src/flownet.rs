@@ -1,0 +1,538 @@
+//! Training the learned flow refinement (`net::FlowRefine`), the aligned model's flow estimator.
+//!
+//! For every pair of frames t -> j = t + o (0 < |o| <= `max_offset`) of a dataset with exact flow:
+//! the initial flow (`spade_core::align::initial_flow`: pyramidal Lucas-Kanade on the input's
+//! luma, glare included, cached in DATA/cache/flow-init/SEQ-rR.bin), the network's input built by
+//! `align::refine_input` exactly as at inference, and the target: the dataset's exact flow
+//! composed from t to j (`align::chain`), scored only where it can be trusted
+//! (`align::exact_valid`: Blender wrote a vector, forward-backward consistent). The loss is a
+//! robust end-point error there ([`robust_epe`]). The network never sees the exact flow at inference.
+
+use crate::fit::{save_vs, write_json};
+use crate::fuse::{Link, offsets, read_links, read_rgb, write_links};
+use crate::model::FlowModel;
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use spade_core::align::{self, Field};
+use spade_core::dataset::{Manifest, Split};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FlowFitConfig {
+    pub width: i64,
+    pub data: PathBuf,
+    #[serde(default)]
+    pub mix: Vec<PathBuf>,
+    /// Pairs up to this many frames apart (the fusion stage's radius).
+    pub max_offset: usize,
+    pub epochs: usize,
+    pub steps_per_epoch: usize,
+    pub crop: usize,
+    pub batch: usize,
+    pub threads: i32,
+    pub seed: u64,
+    pub lr: f64,
+    pub bf16: bool,
+    #[serde(default)]
+    pub dataset_id: String,
+}
+
+/// Where a flow run stands (`state.json`).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct FlowState {
+    pub epoch: usize,
+    /// Validation end-point error (px) of the refined flow at the best epoch.
+    pub best_val_epe: f64,
+    pub best_epoch: usize,
+    /// The initial flow's validation end-point error (what the refinement has to beat).
+    pub init_val_epe: f64,
+    pub seconds: f64,
+}
+
+/// One sequence: its input frames, and per centre t and offset slot the initial flow and the
+/// exact target (its `valid`: where the target is trusted).
+pub struct FlowSeq {
+    pub id: String,
+    pub frames: usize,
+    pub width: usize,
+    pub height: usize,
+    specular: Vec<u8>,
+    init: Vec<Vec<Option<Link>>>,
+    target: Vec<Vec<Option<Link>>>,
+}
+
+impl FlowSeq {
+    fn frame(&self, t: usize) -> Vec<f32> {
+        let n = self.width * self.height * 3;
+        self.specular[t * n..(t + 1) * n].iter().map(|&v| v as f32 / 255.0).collect()
+    }
+}
+
+fn initial_links(specular: &[u8], (frames, w, h): (usize, usize, usize), radius: usize) -> Vec<Vec<Option<Link>>> {
+    let n = w * h * 3;
+    let offs = offsets(radius);
+    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
+    let frame = |t: usize| {
+        spade_core::Frame::from_vec(w, h, specular[t * n..(t + 1) * n].iter().map(|&v| v as f32 / 255.0).collect()).expect("sized")
+    };
+    let fr: Vec<spade_core::Frame> = (0..frames).map(frame).collect();
+    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
+    for t in 0..frames {
+        for d in 1..=radius {
+            let j = t + d;
+            if j >= frames {
+                break;
+            }
+            let tj = align::initial_flow(&fr[t], &fr[j]);
+            let jt = align::initial_flow(&fr[j], &fr[t]);
+            links[t][slot(d as i64)] = Some(Link::new(&tj, align::consistent(&tj, &jt)));
+            links[j][slot(-(d as i64))] = Some(Link::new(&jt, align::consistent(&jt, &tj)));
+        }
+    }
+    links
+}
+
+fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+    let offs = offsets(radius);
+    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
+    let flows: Vec<spade_core::flow::Flow> = (0..frames)
+        .map(|t| spade_core::flow::Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
+        .collect::<Result<_, _>>()?;
+    let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
+    let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
+    for t in 0..frames {
+        for d in 1..=radius {
+            let j = t + d;
+            if j >= frames {
+                break;
+            }
+            let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
+            let vt = align::exact_valid(&tj, &jt, &fwd[t], &bwd[t]);
+            let vj = align::exact_valid(&jt, &tj, &fwd[j], &bwd[j]);
+            links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
+            links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
+        }
+    }
+    Ok(links)
+}
+
+/// Load a split with its initial flows (computed in `threads` threads where not cached).
+pub fn load(root: &Path, split: Split, radius: usize, threads: usize) -> anyhow::Result<(String, Vec<FlowSeq>)> {
+    let m = Manifest::load(root)?;
+    let cache = root.join("cache").join("flow-init");
+    std::fs::create_dir_all(&cache)?;
+    let entries: Vec<_> = m.split(split).cloned().collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|s| {
+        for _ in 0..threads.max(1) {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(e) = entries.get(i) else { break };
+                    let r = (|| -> anyhow::Result<FlowSeq> {
+                        let dir = root.join(&e.path);
+                        anyhow::ensure!(dir.join("flow").is_dir(), "{}: no exact flow (render with --flow)", dir.display());
+                        let (specular, frames) = read_rgb(&dir.join("specular"), "input")?;
+                        let (w, h) = (e.width, e.height);
+                        let lp = cache.join(format!("{}-r{radius}.bin", e.id));
+                        let slots = offsets(radius).len();
+                        let init = match read_links(&lp, frames, slots, w * h) {
+                            Ok(l) => l,
+                            Err(_) => {
+                                let l = initial_links(&specular, (frames, w, h), radius);
+                                write_links(&lp, &l)?;
+                                l
+                            }
+                        };
+                        let target = exact_links(&dir, frames, radius)?;
+                        Ok(FlowSeq {
+                            id: e.id.clone(),
+                            frames,
+                            width: w,
+                            height: h,
+                            specular,
+                            init,
+                            target,
+                        })
+                    })();
+                    results.lock().unwrap().push((i, r));
+                }
+            });
+        }
+    });
+    let mut r = results.into_inner().unwrap();
+    r.sort_by_key(|(i, _)| *i);
+    let seqs = r.into_iter().map(|(_, s)| s).collect::<anyhow::Result<Vec<_>>>()?;
+    Ok((m.dataset_id, seqs))
+}
+
+/// One training or validation example: the network's input [9, h, w] (the initial flow is in
+/// it), the target [2, h, w] and the mask [h, w] (1 where the target is trusted).
+pub struct Example {
+    pub input: Vec<f32>,
+    pub target: Vec<f32>,
+    pub mask: Vec<f32>,
+}
+
+/// The example of pair (t, slot) over a region of the frames.
+pub fn example(s: &FlowSeq, t: usize, slot: usize, offset: i64, region: (usize, usize, usize, usize)) -> Option<Example> {
+    let (x0, y0, w, h) = region;
+    let init = s.init[t][slot].as_ref()?;
+    let tgt = s.target[t][slot].as_ref()?;
+    let j = (t as i64 + offset) as usize;
+    let (fi, _) = init.crop(s.width, x0, y0, w, h);
+    let (ft, valid) = tgt.crop(s.width, x0, y0, w, h);
+    let input = align::refine_input(&s.frame(t), &s.frame(j), (s.width, s.height), &fi, (x0, y0));
+    let mut target = ft.u;
+    target.extend(ft.v);
+    Some(Example {
+        input,
+        target,
+        mask: valid.iter().map(|&v| v as u8 as f32).collect(),
+    })
+}
+
+/// Mirror planar maps left-right (`flip_x`) and/or top-bottom, negating the u (v) channels of
+/// flows: `flow_u`, `flow_v` name those channel indices.
+fn flip(v: &mut [f32], (w, h): (usize, usize), flip_x: bool, flip_y: bool, flow_u: Option<usize>, flow_v: Option<usize>) {
+    let planes = v.len() / (w * h);
+    for p in 0..planes {
+        let plane = &mut v[p * w * h..(p + 1) * w * h];
+        if flip_x {
+            for row in plane.chunks_exact_mut(w) {
+                row.reverse();
+            }
+            if flow_u == Some(p) {
+                plane.iter_mut().for_each(|x| *x = -*x);
+            }
+        }
+        if flip_y {
+            for y in 0..h / 2 {
+                for x in 0..w {
+                    plane.swap(y * w + x, (h - 1 - y) * w + x);
+                }
+            }
+            if flow_v == Some(p) {
+                plane.iter_mut().for_each(|x| *x = -*x);
+            }
+        }
+    }
+}
+
+/// After a flip, the cost plane of offset (dx, dy) holds what offset (-dx, dy) (left-right) or
+/// (dx, -dy) (top-bottom) measured: swap the planes back into their offsets' places.
+fn mirror_costs(input: &mut [f32], n: usize, flip_x: bool, flip_y: bool) {
+    if !flip_x && !flip_y {
+        return;
+    }
+    let side = 2 * align::COST_RADIUS + 1;
+    let costs = input[9 * n..].to_vec();
+    for dy in 0..side {
+        for dx in 0..side {
+            let sx = if flip_x { side - 1 - dx } else { dx };
+            let sy = if flip_y { side - 1 - dy } else { dy };
+            let (to, from) = (dy * side + dx, sy * side + sx);
+            input[(9 + to) * n..(10 + to) * n].copy_from_slice(&costs[from * n..(from + 1) * n]);
+        }
+    }
+}
+
+struct FlowBatch {
+    input: Tensor,
+    target: Tensor,
+    mask: Tensor,
+}
+
+fn sample(seqs: &[FlowSeq], cfg: &FlowFitConfig, rng: &mut crate::data::Rng) -> FlowBatch {
+    let stride = crate::net::FlowRefine::STRIDE as usize;
+    let crop = cfg.crop.min(seqs.iter().map(|s| s.width.min(s.height)).min().unwrap()) / stride * stride;
+    let offs = offsets(cfg.max_offset);
+    let (mut inp, mut tgt, mut msk) = (Vec::new(), Vec::new(), Vec::new());
+    let mut got = 0;
+    while got < cfg.batch {
+        let s = &seqs[rng.below(seqs.len())];
+        let t = rng.below(s.frames);
+        let slot = rng.below(offs.len());
+        let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
+        let Some(mut e) = example(s, t, slot, offs[slot], (x0, y0, crop, crop)) else {
+            continue;
+        };
+        let (fx, fy) = (rng.below(2) == 1, rng.below(2) == 1);
+        let u = crate::net::FlowRefine::FLOW as usize;
+        flip(&mut e.input, (crop, crop), fx, fy, Some(u), Some(u + 1));
+        mirror_costs(&mut e.input, crop * crop, fx, fy);
+        flip(&mut e.target, (crop, crop), fx, fy, Some(0), Some(1));
+        flip(&mut e.mask, (crop, crop), fx, fy, None, None);
+        inp.extend(e.input);
+        tgt.extend(e.target);
+        msk.extend(e.mask);
+        got += 1;
+    }
+    let (b, c) = (cfg.batch as i64, crop as i64);
+    FlowBatch {
+        input: Tensor::from_slice(&inp).reshape([b, align::REFINE_CHANNELS as i64, c, c]),
+        target: Tensor::from_slice(&tgt).reshape([b, 2, c, c]),
+        mask: Tensor::from_slice(&msk).reshape([b, 1, c, c]),
+    }
+}
+
+/// Mean end-point error of `flow` against `target` over `mask` [N, 1, H, W].
+pub fn masked_epe(flow: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
+    let d = (flow - target).square().sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+    let epe = (d + 1e-6).sqrt();
+    (epe * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
+}
+
+/// The training loss: mean of (EPE + 0.01)^0.4 over `mask` (PWC-Net's robust loss). A plain
+/// mean EPE is ruled by the few pixels Lucas-Kanade gets wholly wrong (7% are off by 8 px or
+/// more on SPADE-2 val), which no local correction can fix; measured: with it the network
+/// learned nothing in 500 steps (docs/aligned.md).
+pub fn robust_epe(flow: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
+    let d = (flow - target).square().sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+    let epe = (d + 1e-6).sqrt();
+    ((epe + 0.01).pow_tensor_scalar(0.4) * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
+}
+
+/// Validation: mean end-point error (px, per pair, over the trusted target) of the refined and
+/// of the initial flow, pairs t -> t + d (d = 1..=max_offset) of every 4th frame, whole frames.
+pub fn validate(model: &FlowModel, seqs: &[FlowSeq], max_offset: usize) -> (f64, f64) {
+    let offs = offsets(max_offset);
+    let (mut refined, mut init, mut n) = (0.0, 0.0, 0usize);
+    tch::no_grad(|| {
+        for s in seqs {
+            let stride = crate::net::FlowRefine::STRIDE as usize;
+            let (w, h) = (s.width / stride * stride, s.height / stride * stride);
+            for t in (0..s.frames).step_by(4) {
+                for (slot, &o) in offs.iter().enumerate().filter(|(_, o)| **o > 0) {
+                    let Some(e) = example(s, t, slot, o, (0, 0, w, h)) else { continue };
+                    if e.mask.iter().all(|&m| m == 0.0) {
+                        continue;
+                    }
+                    let (wi, hi) = (w as i64, h as i64);
+                    let x = Tensor::from_slice(&e.input).reshape([1, align::REFINE_CHANNELS as i64, hi, wi]);
+                    let g = Tensor::from_slice(&e.target).reshape([1, 2, hi, wi]);
+                    let m = Tensor::from_slice(&e.mask).reshape([1, 1, hi, wi]);
+                    let f = model.forward(&x);
+                    refined += masked_epe(&f, &g, &m).double_value(&[]);
+                    let f0 = x.narrow(1, crate::net::FlowRefine::FLOW, 2) * align::FLOW_SCALE as f64;
+                    init += masked_epe(&f0, &g, &m).double_value(&[]);
+                    n += 1;
+                }
+            }
+        }
+    });
+    (refined / n.max(1) as f64, init / n.max(1) as f64)
+}
+
+/// Train (or with `resume`, continue) a flow run in `dir`.
+pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -> anyhow::Result<FlowState> {
+    tch::set_num_threads(cfg.threads);
+    let t_load = Instant::now();
+    let (mut train, mut val, mut ids) = (Vec::new(), Vec::new(), Vec::new());
+    let threads = cfg.threads.max(1) as usize;
+    for root in std::iter::once(&cfg.data).chain(&cfg.mix) {
+        let (id, tr) = load(root, Split::Train, cfg.max_offset, threads)?;
+        let (_, va) = load(root, Split::Val, cfg.max_offset, threads)?;
+        ids.push(id);
+        train.extend(tr);
+        val.extend(va);
+    }
+    anyhow::ensure!(!train.is_empty(), "{}: no training sequences", cfg.data.display());
+    cfg.dataset_id = ids.join("+");
+    if !quiet {
+        eprintln!(
+            "flow: {} train / {} val sequences loaded in {:.0} s",
+            train.len(),
+            val.len(),
+            t_load.elapsed().as_secs_f64()
+        );
+    }
+    std::fs::create_dir_all(dir)?;
+    let cfg_path = dir.join("config.json");
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    tch::manual_seed(cfg.seed as i64);
+    let mut model = FlowModel::new(&vs.root(), cfg.width);
+    let mut state = FlowState::default();
+    if resume && dir.join("state.json").is_file() {
+        let saved: FlowFitConfig = serde_json::from_str(&std::fs::read_to_string(&cfg_path)?)?;
+        let mut a = saved.clone();
+        a.epochs = cfg.epochs;
+        anyhow::ensure!(
+            a == cfg,
+            "{}: --resume needs the same settings (only --epochs may change)",
+            cfg_path.display()
+        );
+        state = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+        vs.load(dir.join("last.safetensors"))?;
+    } else {
+        write_json(&cfg_path, &cfg)?;
+        std::fs::write(dir.join("epochs.csv"), "epoch,train_loss,val_epe,val_epe_initial,seconds\n")?;
+    }
+    model.bf16 = cfg.bf16;
+    model.set_channels_last(true);
+    let mut opt = nn::Adam::default().build(&vs, cfg.lr)?;
+    while state.epoch < cfg.epochs {
+        let epoch = state.epoch + 1;
+        let t0 = Instant::now();
+        let mut rng = crate::data::Rng::new(cfg.seed.wrapping_add(epoch as u64 * 7919));
+        // Step decay: the last third of the epochs at a fifth of the rate.
+        let lr = if epoch * 3 > cfg.epochs * 2 { cfg.lr * 0.2 } else { cfg.lr };
+        opt.set_lr(lr);
+        let mut sum = 0.0;
+        let overfit = std::env::var("SPADE_FLOW_OVERFIT").is_ok().then(|| sample(&train, &cfg, &mut rng));
+        for step in 0..cfg.steps_per_epoch {
+            let fresh;
+            let b = match &overfit {
+                Some(b) => b,
+                None => {
+                    fresh = sample(&train, &cfg, &mut rng);
+                    &fresh
+                }
+            };
+            let f = model.forward(&b.input);
+            let l = robust_epe(&f, &b.target, &b.mask);
+            let v = l.double_value(&[]);
+            if overfit.is_some() && step % 20 == 0 {
+                let init = b.input.narrow(1, crate::net::FlowRefine::FLOW, 2) * align::FLOW_SCALE as f64;
+                eprintln!(
+                    "step {step}: loss {v:.4} (initial flow's {:.4}), EPE {:.3} (initial {:.3})",
+                    robust_epe(&init, &b.target, &b.mask).double_value(&[]),
+                    masked_epe(&f, &b.target, &b.mask).double_value(&[]),
+                    masked_epe(&init, &b.target, &b.mask).double_value(&[])
+                );
+            }
+            crate::fit::check_loss(v, epoch, step, dir)?;
+            opt.backward_step(&l);
+            sum += v;
+        }
+        let train_loss = sum / cfg.steps_per_epoch.max(1) as f64;
+        let (val_epe, init_epe) = validate(&model, &val, cfg.max_offset);
+        let secs = t0.elapsed().as_secs_f64();
+        state.epoch = epoch;
+        state.seconds += secs;
+        state.init_val_epe = init_epe;
+        save_vs(&vs, &dir.join("last.safetensors"))?;
+        if val_epe < state.best_val_epe || state.best_epoch == 0 {
+            state.best_val_epe = val_epe;
+            state.best_epoch = epoch;
+            save_vs(&vs, &dir.join("best.safetensors"))?;
+        }
+        let mut csv = std::fs::read_to_string(dir.join("epochs.csv"))?;
+        csv.push_str(&format!("{epoch},{train_loss:.4},{val_epe:.4},{init_epe:.4},{secs:.2}\n"));
+        spade_core::atomic::write_atomic(dir.join("epochs.csv"), csv.as_bytes())?;
+        write_json(&dir.join("state.json"), &state)?;
+        if !quiet {
+            eprintln!(
+                "flow epoch {epoch}/{}: train loss {train_loss:.3}, val EPE {val_epe:.3} px (initial flow {init_epe:.3}), lr {lr:.1e}, {secs:.1} s",
+                cfg.epochs
+            );
+        }
+    }
+    Ok(state)
+}
+
+/// A flow run's model from its best checkpoint, with its settings and a hash of the checkpoint.
+pub fn load_flow_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FlowModel, FlowFitConfig, FlowState, String)> {
+    let read =
+        |name: &str| std::fs::read_to_string(dir.join(name)).with_context(|| format!("{}: not a flow run", dir.join(name).display()));
+    let cfg: FlowFitConfig = serde_json::from_str(&read("config.json")?)?;
+    let state: FlowState = serde_json::from_str(&read("state.json")?)?;
+    let best = dir.join("best.safetensors");
+    let bytes = std::fs::read(&best).with_context(|| format!("{}", best.display()))?;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in &bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let model = FlowModel::new(&vs.root(), cfg.width);
+    vs.load(&best)?;
+    Ok((vs, model, cfg, state, format!("{:08x}", h >> 32)))
+}
+
+/// The learned flow from frame `t` to frame `j` of a sequence's input frames (8-bit RGB,
+/// `w` x `h`, sides multiples of the network's stride), as inference computes it.
+pub fn refined_flow(model: &FlowModel, specular: &[u8], (w, h): (usize, usize), t: usize, j: usize) -> anyhow::Result<Field> {
+    let s = align::REFINE_STRIDE;
+    anyhow::ensure!(w % s == 0 && h % s == 0, "learned flow: frames of {w}x{h} are not multiples of {s}");
+    let n = w * h * 3;
+    let frame = |k: usize| spade_core::Frame::from_vec(w, h, specular[k * n..(k + 1) * n].iter().map(|&v| v as f32 / 255.0).collect());
+    let (a, b) = (frame(t)?, frame(j)?);
+    let init = align::initial_flow(&a, &b);
+    let x = align::refine_input(a.data(), b.data(), (w, h), &init, (0, 0));
+    let out = tch::no_grad(|| model.forward(&Tensor::from_slice(&x).reshape([1, align::REFINE_CHANNELS as i64, h as i64, w as i64])));
+    let v: Vec<f32> = Vec::try_from(out.flatten(0, -1).to_kind(Kind::Float))?;
+    Ok(align::field_from_planar(w, h, &v))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A flipped example is the example of the flipped frames: flipping the refinement's input
+    /// (planes mirrored, u negated, cost planes re-ordered) gives what `refine_input` computes
+    /// on mirrored frames with the mirrored flow.
+    #[test]
+    fn a_flipped_input_is_the_input_of_the_flipped_frames() {
+        let (w, h) = (16usize, 16usize);
+        let img = |dx: f32| -> Vec<f32> {
+            (0..w * h)
+                .flat_map(|i| {
+                    let (x, y) = ((i % w) as f32 - dx, (i / w) as f32);
+                    let v = 0.5 + 0.3 * (x * 0.7).sin() * (y * 0.4).cos() + 0.1 * (x * 0.3 + y * 0.9).sin();
+                    [v, v * 0.5, 1.0 - v]
+                })
+                .collect()
+        };
+        let (a, b) = (img(0.0), img(1.5));
+        let init = Field {
+            width: w,
+            height: h,
+            u: (0..w * h).map(|i| 0.3 + 0.05 * (i % w) as f32).collect(),
+            v: (0..w * h).map(|i| -0.2 + 0.03 * (i / w) as f32).collect(),
+        };
+        let mut x = align::refine_input(&a, &b, (w, h), &init, (0, 0));
+        flip(&mut x, (w, h), true, false, Some(6), Some(7));
+        mirror_costs(&mut x, w * h, true, false);
+        let mirror_rgb = |v: &[f32]| -> Vec<f32> {
+            let mut o = vec![0.0; v.len()];
+            for y in 0..h {
+                for xx in 0..w {
+                    for c in 0..3 {
+                        o[(y * w + xx) * 3 + c] = v[(y * w + (w - 1 - xx)) * 3 + c];
+                    }
+                }
+            }
+            o
+        };
+        let mirror_field = |f: &Field| -> Field {
+            let mut o = Field::zeros(w, h);
+            for y in 0..h {
+                for xx in 0..w {
+                    o.u[y * w + xx] = -f.u[y * w + (w - 1 - xx)];
+                    o.v[y * w + xx] = f.v[y * w + (w - 1 - xx)];
+                }
+            }
+            o
+        };
+        let y = align::refine_input(&mirror_rgb(&a), &mirror_rgb(&b), (w, h), &mirror_field(&init), (0, 0));
+        let d = x.iter().zip(&y).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+        assert!(d < 1e-4, "{d}");
+    }
+
+    #[test]
+    fn flipping_mirrors_the_planes_and_negates_the_flow_component() {
+        // 2 planes of 3 x 2: plane 0 is u.
+        let mut v: Vec<f32> = (0..12).map(|x| x as f32).collect();
+        flip(&mut v, (3, 2), true, false, Some(0), None);
+        assert_eq!(&v[..6], &[-2.0, -1.0, -0.0, -5.0, -4.0, -3.0]);
+        assert_eq!(&v[6..], &[8.0, 7.0, 6.0, 11.0, 10.0, 9.0]);
+        let mut w: Vec<f32> = (0..6).map(|x| x as f32).collect();
+        flip(&mut w, (3, 2), false, true, None, Some(0));
+        assert_eq!(w, vec![-3.0, -4.0, -5.0, -0.0, -1.0, -2.0]);
+    }
+}

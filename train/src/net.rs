@@ -716,9 +716,9 @@ impl FlowRefine {
     /// `width`: channels at full resolution (x2, x3, x4 at the coarser levels).
     pub fn new(width: i64) -> Self {
         let c = width;
-        // He initialisation (libtorch's default bound 1/sqrt(fan_in), times sqrt(6)): with the
-        // default, activations shrink about 2.4x per layer and twelve layers deep the network
-        // barely learns (measured: 1000 steps moved the validation EPE by 0.005 px).
+        // He initialisation (libtorch's default bound 1/sqrt(fan_in), times sqrt(6)), tried after
+        // runs with the default did not learn; this does not either, and its activations grow
+        // large (docs/aligned.md, "A learned flow": the network is not trainable yet).
         let he =
             |name: &str, cin: i64, cout: i64, stride: i64| Conv2d::new(name, cin, cout, stride).starting(Start::ScaleWeight(6f64.sqrt()));
         FlowRefine {

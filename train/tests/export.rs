@@ -409,8 +409,10 @@ fn the_flow_refinement_in_onnx_runtime_matches_tch_and_starts_as_the_initial_flo
         let out = ort.run(&[n, c, h, w], &to_vec(&x)).unwrap();
         assert_eq!(out.shape, vec![n, 2, h, w]);
         assert!(out.highlight.is_empty());
+        // Relative: He-initialised, twelve layers deep, on inputs in [0, 1] the outputs are large.
         let d = max_diff(&out.diffuse, &to_vec(&f));
-        assert!(d < 1e-5, "{n}x{h}x{w}: {d}");
+        let scale = to_vec(&f).iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        assert!(d < 1e-5 * scale, "{n}x{h}x{w}: {d} (outputs up to {scale})");
         let init = x.narrow(1, 6, 2) * spade_core::align::FLOW_SCALE as f64;
         assert!(max_diff(&out.diffuse, &to_vec(&init)) > 1e-3, "the correction is visible");
     }

@@ -3,8 +3,8 @@
 //! 5), through the product's code: Lucas-Kanade on the input frames (`align::initial_flow`), the
 //! same refined by the learned network (`aligned::learned_flow`, ONNX Runtime, one thread), and
 //! zero flow. Scored where the exact flow is trusted (`align::exact_valid`: Blender wrote a vector,
-//! forward-backward consistent), overall and on pixels saturated in the input (every channel
-//! >= 250/255). Usage:
+//! forward-backward consistent), overall and on pixels saturated in the input (every channel at
+//! 250/255 or above). Usage:
 //! `cargo run --release -p spade-infer --example flow_epe_learned -- DATA FLOW.onnx [SPLIT] [SEQUENCES]`
 use spade_core::align::{self, Field};
 use spade_core::dataset::{Manifest, Split};

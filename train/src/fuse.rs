@@ -159,8 +159,7 @@ fn grey_of(rgb: &[u8], w: usize, h: usize) -> Grey {
 fn compute_links(
     dir: &Path,
     (frames, w, h): (usize, usize, usize),
-    estimate: &[u8],
-    highlight: &[u8],
+    (estimate, highlight): (&[u8], &[u8]),
     radius: usize,
     flow: FlowSource,
     waiver: f32,
@@ -348,8 +347,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                                 let l = compute_links(
                                     &dir,
                                     (frames, w, h),
-                                    &estimate,
-                                    &highlight,
+                                    (&estimate, &highlight),
                                     cfg.radius,
                                     cfg.flow,
                                     cfg.highlight_waiver,

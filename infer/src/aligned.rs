@@ -4,6 +4,10 @@
 //! ONNX graph, `candidates` -> `diffuse`) weighs the candidates per pixel. Flow, warping and
 //! candidate assembly are Rust (`spade_core::align`) between the two ONNX graphs.
 //!
+//! A fusion stage trained on the learned flow (metadata `flow` = `learned`) gets its flow from
+//! [`learned_flow`] instead: Lucas-Kanade on the input frames refined by a third ONNX graph
+//! (experimental: that network does not learn yet, docs/aligned.md).
+//!
 //! Within one `process` call (a chunk of the video) every frame's window is centred on it; at the
 //! chunk's (and the video's) ends the missing neighbours are marked invalid, so the output there
 //! leans on fewer frames, down to the frame model's own estimate.

@@ -289,8 +289,8 @@ pub fn masked_epe(flow: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
 
 /// The training loss: mean of (EPE + 0.01)^0.4 over `mask` (PWC-Net's robust loss). A plain
 /// mean EPE is ruled by the few pixels Lucas-Kanade gets wholly wrong (7% are off by 8 px or
-/// more on SPADE-2 val), which no local correction can fix; measured: with it the network
-/// learned nothing in 500 steps (docs/aligned.md).
+/// more on SPADE-2 val), which no local correction can fix; with it the network learned nothing
+/// in 1000 steps, and with this loss it has not either (docs/aligned.md, "A learned flow").
 pub fn robust_epe(flow: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
     let d = (flow - target).square().sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
     let epe = (d + 1e-6).sqrt();

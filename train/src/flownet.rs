@@ -9,7 +9,7 @@
 //! robust end-point error there ([`robust_epe`]). The network never sees the exact flow at inference.
 
 use crate::fit::{save_vs, write_json};
-use crate::fuse::{Link, offsets, read_links, read_rgb, write_links};
+use crate::fuse::{Link, exact_links, offsets, read_links, read_rgb, write_links};
 use crate::model::FlowModel;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -92,31 +92,6 @@ fn initial_links(specular: &[u8], (frames, w, h): (usize, usize, usize), radius:
         }
     }
     links
-}
-
-fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
-    let offs = offsets(radius);
-    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
-    let flows: Vec<spade_core::flow::Flow> = (0..frames)
-        .map(|t| spade_core::flow::Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
-        .collect::<Result<_, _>>()?;
-    let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
-    let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
-    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
-    for t in 0..frames {
-        for d in 1..=radius {
-            let j = t + d;
-            if j >= frames {
-                break;
-            }
-            let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
-            let vt = align::exact_valid(&tj, &jt, &fwd[t], &bwd[t]);
-            let vj = align::exact_valid(&jt, &tj, &fwd[j], &bwd[j]);
-            links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
-            links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
-        }
-    }
-    Ok(links)
 }
 
 /// Load a split with its initial flows (computed in `threads` threads where not cached).
@@ -443,14 +418,15 @@ pub fn load_flow_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FlowModel, Flo
     let state: FlowState = serde_json::from_str(&read("state.json")?)?;
     let best = dir.join("best.safetensors");
     let bytes = std::fs::read(&best).with_context(|| format!("{}", best.display()))?;
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let model = FlowModel::new(&vs.root(), cfg.width);
+    vs.load(&best)?;
+    // FNV-1a, as spade-infer's model_hash (a dev-dependency only here).
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in &bytes {
         h ^= *b as u64;
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
-    let mut vs = nn::VarStore::new(Device::Cpu);
-    let model = FlowModel::new(&vs.root(), cfg.width);
-    vs.load(&best)?;
     Ok((vs, model, cfg, state, format!("{:08x}", h >> 32)))
 }
 

@@ -215,25 +215,33 @@ fn compute_links(
                 }
             }
         }
-        FlowSource::Exact => {
-            let flows: Vec<spade_core::flow::Flow> = (0..frames)
-                .map(|t| spade_core::flow::Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
-                .collect::<Result<_, _>>()?;
-            let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
-            let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
-            for t in 0..frames {
-                for d in 1..=radius {
-                    let j = t + d;
-                    if j >= frames {
-                        break;
-                    }
-                    let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
-                    let vt = align::exact_valid(&tj, &jt, &fwd[t], &bwd[t]);
-                    let vj = align::exact_valid(&jt, &tj, &fwd[j], &bwd[j]);
-                    links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
-                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
-                }
+        FlowSource::Exact => links = exact_links(dir, frames, radius)?,
+    }
+    Ok(links)
+}
+
+/// The dataset's exact flow t -> t+o (|o| <= radius) composed across frames (`align::chain`),
+/// valid where `align::exact_valid` trusts it: the oracle's links, and the flow network's target.
+pub(crate) fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+    let offs = offsets(radius);
+    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
+    let flows: Vec<spade_core::flow::Flow> = (0..frames)
+        .map(|t| spade_core::flow::Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
+        .collect::<Result<_, _>>()?;
+    let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
+    let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
+    for t in 0..frames {
+        for d in 1..=radius {
+            let j = t + d;
+            if j >= frames {
+                break;
             }
+            let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
+            let vt = align::exact_valid(&tj, &jt, &fwd[t], &bwd[t]);
+            let vj = align::exact_valid(&jt, &tj, &fwd[j], &bwd[j]);
+            links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
+            links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
         }
     }
     Ok(links)

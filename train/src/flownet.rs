@@ -303,6 +303,43 @@ pub fn validate(model: &FlowModel, seqs: &[FlowSeq], max_offset: usize) -> (f64,
     (refined / n.max(1) as f64, init / n.max(1) as f64)
 }
 
+/// Steps of linear warm-up at the start of a run.
+pub const WARMUP_STEPS: usize = 200;
+/// The gradient's norm is clipped to this.
+pub const CLIP_NORM: f64 = 1.0;
+
+/// The rate at `step` of `epoch` (1-based) of `epochs`: a linear warm-up over the first
+/// [`WARMUP_STEPS`] of epoch 1, then `lr`, and a fifth of it for the last third of the epochs.
+/// Without the warm-up and the clipping ([`CLIP_NORM`]) a single batch repeated diverged within
+/// 20 steps even at 2e-5 (docs/aligned.md, "A learned flow").
+pub fn rate(lr: f64, (epoch, epochs): (usize, usize), step: usize) -> f64 {
+    let base = if epoch * 3 > epochs * 2 { lr * 0.2 } else { lr };
+    if epoch == 1 && step < WARMUP_STEPS {
+        base * (step + 1) as f64 / WARMUP_STEPS as f64
+    } else {
+        base
+    }
+}
+
+/// One optimiser step on a batch at rate `lr`: the robust loss, the gradient clipped to
+/// [`CLIP_NORM`]. Returns the loss and the flow it was computed on.
+fn train_step(
+    model: &FlowModel,
+    opt: &mut nn::Optimizer,
+    b: &FlowBatch,
+    lr: f64,
+    dir: &Path,
+    at: (usize, usize),
+) -> anyhow::Result<(f64, Tensor)> {
+    opt.set_lr(lr);
+    let f = model.forward(&b.input);
+    let l = robust_epe(&f, &b.target, &b.mask);
+    let v = l.double_value(&[]);
+    crate::fit::check_loss(v, at.0, at.1, dir)?;
+    opt.backward_step_clip_norm(&l, CLIP_NORM);
+    Ok((v, f))
+}
+
 /// Train (or with `resume`, continue) a flow run in `dir`.
 pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -> anyhow::Result<FlowState> {
     tch::set_num_threads(cfg.threads);
@@ -355,8 +392,6 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
         let t0 = Instant::now();
         let mut rng = crate::data::Rng::new(cfg.seed.wrapping_add(epoch as u64 * 7919));
         // Step decay: the last third of the epochs at a fifth of the rate.
-        let lr = if epoch * 3 > cfg.epochs * 2 { cfg.lr * 0.2 } else { cfg.lr };
-        opt.set_lr(lr);
         let mut sum = 0.0;
         let overfit = std::env::var("SPADE_FLOW_OVERFIT").is_ok().then(|| sample(&train, &cfg, &mut rng));
         for step in 0..cfg.steps_per_epoch {
@@ -368,9 +403,8 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
                     &fresh
                 }
             };
-            let f = model.forward(&b.input);
-            let l = robust_epe(&f, &b.target, &b.mask);
-            let v = l.double_value(&[]);
+            let lr = rate(cfg.lr, (epoch, cfg.epochs), step);
+            let (v, f) = train_step(&model, &mut opt, b, lr, dir, (epoch, step))?;
             if overfit.is_some() && step % 20 == 0 {
                 let init = b.input.narrow(1, crate::net::FlowRefine::FLOW, 2) * align::FLOW_SCALE as f64;
                 eprintln!(
@@ -380,8 +414,6 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
                     masked_epe(&init, &b.target, &b.mask).double_value(&[])
                 );
             }
-            crate::fit::check_loss(v, epoch, step, dir)?;
-            opt.backward_step(&l);
             sum += v;
         }
         let train_loss = sum / cfg.steps_per_epoch.max(1) as f64;
@@ -402,8 +434,9 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
         write_json(&dir.join("state.json"), &state)?;
         if !quiet {
             eprintln!(
-                "flow epoch {epoch}/{}: train loss {train_loss:.3}, val EPE {val_epe:.3} px (initial flow {init_epe:.3}), lr {lr:.1e}, {secs:.1} s",
-                cfg.epochs
+                "flow epoch {epoch}/{}: train loss {train_loss:.3}, val EPE {val_epe:.3} px (initial flow {init_epe:.3}), lr {:.1e}, {secs:.1} s",
+                cfg.epochs,
+                rate(cfg.lr, (epoch, cfg.epochs), usize::MAX)
             );
         }
     }
@@ -498,6 +531,68 @@ mod tests {
         let y = align::refine_input(&mirror_rgb(&a), &mirror_rgb(&b), (w, h), &mirror_field(&init), (0, 0));
         let d = x.iter().zip(&y).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
         assert!(d < 1e-4, "{d}");
+    }
+
+    /// The refinement is trainable: one batch of a known shift (initial flow zero), repeated,
+    /// is fitted by the trainer's own steps (warm-up, clipped gradient) without diverging. Before
+    /// the warm-up, the clipping and the correction's 1-pixel unit, such a batch diverged within
+    /// 20 steps (docs/aligned.md).
+    #[test]
+    fn the_trainer_fits_one_batch_of_a_known_shift_without_diverging() {
+        tch::manual_seed(0);
+        let (w, h) = (32usize, 32usize);
+        let img = |dx: f32, dy: f32| -> Vec<f32> {
+            (0..w * h)
+                .flat_map(|i| {
+                    let (x, y) = ((i % w) as f32 - dx, (i / w) as f32 - dy);
+                    let v = 0.5 + 0.25 * (x * 0.7).sin() * (y * 0.5).cos() + 0.15 * (x * 0.31 + y * 0.83).sin();
+                    [v, v * 0.6, 1.0 - v]
+                })
+                .collect()
+        };
+        // B is A moved by (1.5, -0.75): the flow from A to B is that shift everywhere.
+        let (a, b) = (img(0.0, 0.0), img(1.5, -0.75));
+        let x = align::refine_input(&a, &b, (w, h), &Field::zeros(w, h), (0, 0));
+        let (n, c) = ((w * h) as i64, align::REFINE_CHANNELS as i64);
+        let target: Vec<f32> = std::iter::repeat_n(1.5f32, w * h)
+            .chain(std::iter::repeat_n(-0.75f32, w * h))
+            .collect();
+        let batch = FlowBatch {
+            input: Tensor::from_slice(&x).reshape([1, c, h as i64, w as i64]),
+            target: Tensor::from_slice(&target).reshape([1, 2, h as i64, w as i64]),
+            mask: Tensor::ones([1, 1, h as i64, w as i64], (Kind::Float, Device::Cpu)),
+        };
+        assert_eq!(batch.mask.numel() as i64, n);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let model = FlowModel::new(&vs.root(), 8);
+        let mut opt = nn::Adam::default().build(&vs, 1e-3).unwrap();
+        let epe = |m: &FlowModel| tch::no_grad(|| masked_epe(&m.forward(&batch.input), &batch.target, &batch.mask).double_value(&[]));
+        let start = epe(&model);
+        assert!(
+            (start - (1.5f64.powi(2) + 0.75f64.powi(2)).sqrt()).abs() < 1e-4,
+            "untrained: the initial flow, {start}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let mut worst: f64 = 0.0;
+        for step in 0..300 {
+            let lr = rate(2e-4, (1, 2), step);
+            let _ = train_step(&model, &mut opt, &batch, lr, dir.path(), (1, step)).unwrap();
+            worst = worst.max(epe(&model));
+        }
+        let end = epe(&model);
+        assert!(end < 0.5 * start, "fitted: EPE {start:.3} -> {end:.3}");
+        assert!(worst < 1.5 * start, "diverged on the way: EPE up to {worst:.3} from {start:.3}");
+    }
+
+    #[test]
+    fn the_rate_warms_up_then_decays_for_the_last_third() {
+        assert!((rate(1e-3, (1, 6), 0) - 1e-3 / WARMUP_STEPS as f64).abs() < 1e-12);
+        assert_eq!(rate(1e-3, (1, 6), WARMUP_STEPS), 1e-3);
+        assert_eq!(rate(1e-3, (2, 6), 0), 1e-3);
+        assert_eq!(rate(1e-3, (4, 6), 0), 1e-3);
+        assert!((rate(1e-3, (5, 6), 0) - 2e-4).abs() < 1e-12);
+        // A one-epoch run is all "last third", warmed up.
+        assert!((rate(1e-3, (1, 1), WARMUP_STEPS) - 2e-4).abs() < 1e-12);
     }
 
     #[test]

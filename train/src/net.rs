@@ -712,6 +712,8 @@ impl FlowRefine {
     pub const FLOW: i64 = 6;
     /// Input sides are multiples of this.
     pub const STRIDE: i64 = 8;
+    /// The last layer's output times this is the correction in the input flow's units.
+    pub const DELTA_GAIN: f32 = 1.0 / spade_core::align::FLOW_SCALE;
 
     /// `width`: channels at full resolution (x2, x3, x4 at the coarser levels).
     pub fn new(width: i64) -> Self {
@@ -764,6 +766,8 @@ impl FlowRefine {
         let s = o.cat(&[&u, &f0]);
         let d0 = conv_relu(o, &self.up0, &s);
         let delta = o.conv2d(&self.out, &d0);
+        // The correction's unit is one pixel (the input's flow is in units of FLOW_SCALE pixels).
+        let delta = o.affine(&delta, Self::DELTA_GAIN, 0.0);
         let delta = o.full(&delta);
         let init = o.channels(&x, Self::FLOW, Self::FLOW + 2);
         let f = o.add(&init, &delta);

@@ -10,8 +10,9 @@
 #      present): ARMS of aligned (learned flow, LSTM), aligned-exact (exact flow, LSTM: the oracle),
 #      aligned-nolstm (learned flow, no LSTM), aligned-lk (Lucas-Kanade on the frame model's
 #      estimates, the first estimator, LSTM)                              -> RUNS/ARM(.onnx)
-# Status (2026-12-17): stages 2-3 run, the flow network does not learn yet (docs/aligned.md, "A
-# learned flow"), so stage 4 with the learned flow has not been run; ARMS=aligned-lk gives the
+# Status (2026-12-18): stages 2-3 run; the flow network trains (one batch is fitted) but does not
+# improve on Lucas-Kanade over SPADE-2 (docs/aligned.md, "Where the gap is"), so stage 4 with the
+# learned flow has not been run; ARMS=aligned-lk gives the
 # previous session's estimator. Resumable: finished runs are skipped, unfinished ones continue (--resume); flows are cached
 # per sequence. THREADS=N: libtorch threads per run (1 is fastest per core here).
 set -euo pipefail

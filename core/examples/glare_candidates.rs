@@ -5,7 +5,8 @@
 //! could do (the candidate nearest D_t; the centre's own estimate as the fallback). Flows: the
 //! exact one (validity `align::exact_valid`, the oracle's), Lucas-Kanade on the frame model's
 //! estimates with 1 - h as confidence and `align::valid` (what inference does), the same flow
-//! with the forward-backward check only, and the exact flow with the estimated flow's validity.
+//! with the forward-backward check only, the exact flow with the estimated flow's validity, and
+//! Lucas-Kanade with the +-2 flows chained through +-1 (`align::compose`) rather than direct.
 //! Needs the frame model's cache (scripts/aligned_cache.sh). Usage:
 //! `cargo run --release -p spade-core --example glare_candidates -- DATA [SPLIT] [CACHE]`
 use spade_core::align::{self, Field, FlowParams, Grey};
@@ -28,10 +29,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "LK on estimates, FB + photometric",
         "LK on estimates, FB only",
         "exact flow, LK's validity",
+        "LK, +-2 chained through +-1",
     ];
     let k = names.len();
     let (mut valid, mut cand, mut err, mut best, mut fallback) = (vec![0.0f64; k], 0usize, vec![0.0f64; k], vec![0.0f64; k], 0.0f64);
     let mut npx = 0usize;
+    let (mut epe_lk, mut epe_ch, mut nepe) = (0.0f64, 0.0f64, 0usize);
     let mut seqs = 0;
     for e in m.split(split) {
         let dir = root.join(&e.path);
@@ -92,7 +95,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let b = sp.read(j)?;
                 let (wex, _) = align::warp(&b, &ex);
                 let (wlk, _) = align::warp(&b, &lk);
-                let sets: [(&spade_core::Frame, &Vec<bool>); 4] = [(&wex, &ev), (&wlk, &lv), (&wlk, &lfb), (&wex, &lv)];
+                // +-2 as two steps of +-1 composed (one step: the direct flow).
+                let (ch, chb) = if o.abs() == 2 {
+                    let m = (t as i64 + o / 2) as usize;
+                    let lk1 = |x: usize, y: usize| align::estimate(&grey[x], &grey[y], Some(&conf[x]), Some(&conf[y]), &p);
+                    (align::compose(&lk1(t, m), &lk1(m, j)), align::compose(&lk1(j, m), &lk1(m, t)))
+                } else {
+                    (lk.clone(), lkb.clone())
+                };
+                let chv = align::valid(&grey[t], &grey[j], &ch, &chb);
+                let (wch, _) = align::warp(&b, &ch);
+                for i in 0..w * h {
+                    if sat[i] && ev[i] {
+                        let d = |f: &Field| (((f.u[i] - ex.u[i]).powi(2) + (f.v[i] - ex.v[i]).powi(2)) as f64).sqrt();
+                        epe_lk += d(&lk);
+                        epe_ch += d(&ch);
+                        nepe += 1;
+                    }
+                }
+                let sets: [(&spade_core::Frame, &Vec<bool>); 5] = [(&wex, &ev), (&wlk, &lv), (&wlk, &lfb), (&wex, &lv), (&wch, &chv)];
                 for i in 0..w * h {
                     if !(sat[i] && ev[i]) {
                         continue;
@@ -129,6 +150,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "{:<36} {:>8} {:>16} {:>22}",
         "flow / validity", "valid", "|valid - D|", "best pick (or E) |.-D|"
+    );
+    println!(
+        "EPE against the exact flow there, all offsets: LK direct {:.3} px, +-2 chained through +-1 {:.3} px",
+        epe_lk / nepe as f64,
+        epe_ch / nepe as f64
     );
     for s in 0..k {
         println!(

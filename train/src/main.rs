@@ -187,7 +187,9 @@ enum Cmd {
         threads: i32,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 1e-3)]
+        /// Adam's rate after the 200-step warm-up (a fifth of it for the last third of the
+        /// epochs); at 1e-3 one batch repeated still overshoots (flownet's tests).
+        #[arg(long, default_value_t = 2e-4)]
         lr: f64,
         #[arg(long)]
         bf16: bool,

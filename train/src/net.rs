@@ -718,9 +718,10 @@ impl FlowRefine {
     /// `width`: channels at full resolution (x2, x3, x4 at the coarser levels).
     pub fn new(width: i64) -> Self {
         let c = width;
-        // He initialisation (libtorch's default bound 1/sqrt(fan_in), times sqrt(6)), tried after
-        // runs with the default did not learn; this does not either, and its activations grow
-        // large (docs/aligned.md, "A learned flow": the network is not trainable yet).
+        // He initialisation (libtorch's default bound 1/sqrt(fan_in), times sqrt(6)). With the
+        // correction in 1-pixel units (DELTA_GAIN), a warm-up and a clipped gradient
+        // (flownet::train_step) one batch is fitted without diverging; over the whole of SPADE-2
+        // it has not improved on the initial flow yet (docs/aligned.md, "Where the gap is").
         let he =
             |name: &str, cin: i64, cout: i64, stride: i64| Conv2d::new(name, cin, cout, stride).starting(Start::ScaleWeight(6f64.sqrt()));
         FlowRefine {

@@ -5,9 +5,8 @@
 //! histogram, zero flow's EPE, the EPE of the best integer correction within `COST_RADIUS` (a
 //! bound for a refinement that picks one offset) and of the cost volume's own argmin. Usage:
 //! `cargo run --release -p spade-core --example flow_diag -- DATA [SPLIT]`
-use spade_core::align::{self, Field};
+use spade_core::align;
 use spade_core::dataset::{Manifest, Split};
-use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
@@ -24,11 +23,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let dir = root.join(&e.path);
         let sp = ImageFolder::open(dir.join("specular"))?;
         let nf = sp.len();
-        let flows: Vec<Flow> = (0..nf)
-            .map(|t| Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
-            .collect::<Result<_, _>>()?;
-        let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
-        let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+        let (fwd, bwd) = align::exact_steps(&dir, nf)?;
         for t in (0..nf - 1).step_by(5) {
             let j = t + 1;
             let (a, b) = (sp.read(t)?, sp.read(j)?);

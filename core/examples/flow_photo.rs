@@ -7,7 +7,6 @@
 //! `cargo run --release -p spade-core --example flow_photo -- DATA [SPLIT]`
 use spade_core::align::{self, Field, Grey};
 use spade_core::dataset::{Manifest, Split};
-use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 // Per-pixel arithmetic over parallel planes reads clearest indexed.
 #[allow(clippy::needless_range_loop)]
@@ -38,11 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let sp = ImageFolder::open(dir.join("specular"))?;
         let df = ImageFolder::open(dir.join("diffuse"))?;
         let nf = sp.len();
-        let flows: Vec<Flow> = (0..nf)
-            .map(|t| Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
-            .collect::<Result<_, _>>()?;
-        let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
-        let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+        let (fwd, bwd) = align::exact_steps(&dir, nf)?;
         for t in (0..nf - 1).step_by(5) {
             let j = t + 1;
             let ex = align::chain(&fwd, &bwd, t, j);

@@ -11,7 +11,6 @@
 //! `cargo run --release -p spade-core --example glare_candidates -- DATA [SPLIT] [CACHE]`
 use spade_core::align::{self, Field, FlowParams, Grey};
 use spade_core::dataset::{Manifest, Split};
-use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 // Per-pixel arithmetic over parallel planes reads clearest indexed.
 #[allow(clippy::needless_range_loop)]
@@ -48,11 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let es = ImageFolder::open(cdir.join("estimate"))?;
         let hl = ImageFolder::open(cdir.join("highlight"))?;
         let nf = sp.len();
-        let flows: Vec<Flow> = (0..nf)
-            .map(|t| Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
-            .collect::<Result<_, _>>()?;
-        let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
-        let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+        let (fwd, bwd) = align::exact_steps(&dir, nf)?;
         let est: Vec<_> = (0..nf).map(|t| es.read(t)).collect::<Result<_, _>>()?;
         let grey: Vec<Grey> = est.iter().map(Grey::luma).collect();
         let conf: Vec<Grey> = (0..nf)

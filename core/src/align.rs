@@ -662,6 +662,19 @@ pub fn consistent(ab: &Field, ba: &Field) -> Vec<bool> {
     out
 }
 
+/// A sequence's exact single steps, as [`chain`] takes them: the dataset's flow files
+/// `DIR/flow/0001.exr`.. for `frames` frames, split into forward (t to t+1) and backward (t to
+/// t-1) fields ([`Field::from_flow`]).
+pub fn exact_steps(dir: &std::path::Path, frames: usize) -> crate::error::Result<(Vec<Field>, Vec<Field>)> {
+    let flows: Vec<Flow> = (0..frames)
+        .map(|t| Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
+        .collect::<crate::error::Result<_>>()?;
+    Ok((
+        flows.iter().map(|f| Field::from_flow(f, true)).collect(),
+        flows.iter().map(|f| Field::from_flow(f, false)).collect(),
+    ))
+}
+
 /// The exact field from frame `t` to frame `j` (t != j) composed of a dataset's single steps:
 /// `fwd[k]` from k to k+1, `bwd[k]` from k to k-1 ([`Field::from_flow`]).
 pub fn chain(fwd: &[Field], bwd: &[Field], t: usize, j: usize) -> Field {

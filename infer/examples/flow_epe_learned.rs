@@ -8,7 +8,6 @@
 //! `cargo run --release -p spade-infer --example flow_epe_learned -- DATA FLOW.onnx [SPLIT] [SEQUENCES]`
 use spade_core::align::{self, Field};
 use spade_core::dataset::{Manifest, Split};
-use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
 use std::time::Instant;
 
@@ -72,11 +71,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let dir = root.join(&e.path);
         let sp = ImageFolder::open(dir.join("specular"))?;
         let n = sp.len();
-        let flows: Vec<Flow> = (0..n)
-            .map(|t| Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
-            .collect::<Result<_, _>>()?;
-        let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
-        let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+        let (fwd, bwd) = align::exact_steps(&dir, n)?;
         let frames: Vec<spade_core::Frame> = (0..n).map(|t| sp.read(t)).collect::<Result<_, _>>()?;
         for t in 0..n {
             for d in 1..=2usize {

@@ -225,11 +225,7 @@ fn compute_links(
 pub(crate) fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let offs = offsets(radius);
     let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
-    let flows: Vec<spade_core::flow::Flow> = (0..frames)
-        .map(|t| spade_core::flow::Flow::read(dir.join("flow").join(format!("{:04}.exr", t + 1))))
-        .collect::<Result<_, _>>()?;
-    let fwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, true)).collect();
-    let bwd: Vec<Field> = flows.iter().map(|f| Field::from_flow(f, false)).collect();
+    let (fwd, bwd) = align::exact_steps(dir, frames)?;
     let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
     for t in 0..frames {
         for d in 1..=radius {

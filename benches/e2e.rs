@@ -98,6 +98,7 @@ fn render(c: &mut Criterion) {
                         sources: Vec::new(),
                     },
                     shard: (0, 1),
+                    only: None,
                     blender: blender.clone(),
                     timeout: std::time::Duration::from_secs(300),
                     quiet: true,

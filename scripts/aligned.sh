@@ -4,16 +4,16 @@
 #      must beat, unchanged (a first try fine-tuned it on SPADE-2 alone and lost 2.3 dB on SPADE-mini)
 #   2. its estimates and highlight maps of every frame of SPADE-2 (and SPADE-mini when present)
 #      (scripts/aligned_cache.sh)                                         -> DATA/cache/frame-mini
-#   3. the learned flow: Lucas-Kanade on the input refined by a small U-Net, supervised by
-#      SPADE-2's exact flow, pairs up to 2 frames apart, FLOW_EPOCHS x 250 steps -> RUNS/flow(.onnx)
-#   4. the fusion stage, FUSE_EPOCHS x 300 steps each, on SPADE-2 (SPADE-mini mixed in when
-#      present): ARMS of aligned (learned flow, LSTM), aligned-exact (exact flow, LSTM: the oracle),
-#      aligned-nolstm (learned flow, no LSTM), aligned-lk (Lucas-Kanade on the frame model's
-#      estimates, the first estimator, LSTM)                              -> RUNS/ARM(.onnx)
-# Status (2026-12-18): stages 2-3 run; the flow network trains (one batch is fitted) but does not
-# improve on Lucas-Kanade over SPADE-2 (docs/aligned.md, "Where the gap is"), so stage 4 with the
-# learned flow has not been run; ARMS=aligned-lk gives the
-# previous session's estimator. Resumable: finished runs are skipped, unfinished ones continue (--resume); flows are cached
+#   3. the fusion stage, FUSE_EPOCHS x 300 steps each, on SPADE-2 (SPADE-mini mixed in when
+#      present): ARMS of aligned (the motion model's flow: Lucas-Kanade between neighbouring
+#      frames' estimates, filled under glare by planar models fitted around it, chained to farther
+#      frames; photometric test waived where a frame is under glare; LSTM), aligned-exact (the dataset's
+#      exact flow, LSTM: the oracle), aligned-nolstm (as aligned, no LSTM), aligned-lk (direct
+#      Lucas-Kanade on the frame model's estimates, the first estimator, LSTM), aligned-learned
+#      (Lucas-Kanade on the input refined by the learned flow network, trained first:
+#      FLOW_EPOCHS x 250 steps -> RUNS/flow(.onnx); it does not improve on Lucas-Kanade yet)
+#                                                                         -> RUNS/ARM(.onnx)
+# Resumable: finished runs are skipped, unfinished ones continue (--resume); flows are cached
 # per sequence. THREADS=N: libtorch threads per run (1 is fastest per core here).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -38,11 +38,13 @@ if [ -z "${SKIP_CACHE:-}" ]; then
   [ ${#MIX[@]} -gt 0 ] && scripts/aligned_cache.sh "$DM" "$FRAME" frame-mini
 fi
 
-if ! done_run "$RUNS/flow" "$FLOW_EPOCHS"; then
-  "$T/spade-train" flow --data "$D2" --out "$RUNS/flow" --epochs "$FLOW_EPOCHS" --steps 250 --crop 96 --batch 8 \
-    --threads "$THREADS" --max-offset 2 --seed 3 $(resume "$RUNS/flow") >> "$RUNS/flow.log" 2>&1
+if [[ " $ARMS " == *" aligned-learned "* ]]; then
+  if ! done_run "$RUNS/flow" "$FLOW_EPOCHS"; then
+    "$T/spade-train" flow --data "$D2" --out "$RUNS/flow" --epochs "$FLOW_EPOCHS" --steps 250 --crop 96 --batch 8 \
+      --threads "$THREADS" --max-offset 2 --seed 3 $(resume "$RUNS/flow") >> "$RUNS/flow.log" 2>&1
+  fi
+  [ -f "$RUNS/flow.onnx" ] || "$T/spade-train" export-flow "$RUNS/flow" --out "$RUNS/flow.onnx"
 fi
-[ -f "$RUNS/flow.onnx" ] || "$T/spade-train" export-flow "$RUNS/flow" --out "$RUNS/flow.onnx"
 
 fuse() {
   local name="$1"; shift
@@ -54,10 +56,11 @@ fuse() {
 }
 for arm in $ARMS; do
   case "$arm" in
-    aligned) fuse aligned --flow learned --flow-run "$RUNS/flow" ;;
+    aligned) fuse aligned --flow model ;;
     aligned-exact) fuse aligned-exact --flow exact ;;
-    aligned-nolstm) fuse aligned-nolstm --flow learned --flow-run "$RUNS/flow" --no-lstm ;;
+    aligned-nolstm) fuse aligned-nolstm --flow model --no-lstm ;;
     aligned-lk) fuse aligned-lk --flow estimated ;;
+    aligned-learned) fuse aligned-learned --flow learned --flow-run "$RUNS/flow" ;;
     *) echo "aligned.sh: unknown arm $arm" >&2; exit 2 ;;
   esac
 done

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The aligned model's ablation through spade-report (after scripts/aligned.sh): on SPADE-2 test and
 # heldout, identity, the shipped frame model (the aligned model's first stage), the shipped
-# unaligned temporal model (windows of 8), aligned (learned flow), aligned-exact (the dataset's
-# flow: the oracle), aligned-nolstm, windows of 5; windows of 3, 8 and 16 for aligned on test;
+# unaligned temporal model (windows of 8), aligned (the motion model's flow), aligned-exact (the
+# dataset's flow: the oracle), aligned-nolstm, windows of 5; windows of 3, 8 and 16 for aligned on test;
 # SPADE-mini test (when rendered) for frame and aligned. Tables by scene family, material, metal,
 # glare and motion bin, paired differences, -> docs/aligned_results.md. Cached and resumable.
 #   RUNS=runs/aligned RESULTS=results-aligned scripts/aligned_eval.sh
@@ -20,7 +20,9 @@ FRAME="${FRAME:-models/frame.onnx}"
 ARMS="${ARMS:-aligned aligned-exact aligned-nolstm}"
 SPLITS="${SPLITS:-test heldout}"
 R="$BIN/spade-report"
-F=(--frame-model "$FRAME" --flow-model "$RUNS/flow.onnx" --quiet)
+F=(--frame-model "$FRAME" --quiet)
+# The learned flow's network, for an aligned-learned arm.
+[ -f "$RUNS/flow.onnx" ] && F+=(--flow-model "$RUNS/flow.onnx")
 A=""
 for arm in $ARMS; do A="$A${A:+,}$arm:5=$RUNS/$arm.onnx"; done
 # REPORT_ONLY=1: only the tables, from the results already cached.

@@ -2,7 +2,9 @@
 //! dataset's exact flow, frames t -> t+1 of the test split, estimated three ways: on the input
 //! (glare included), on the frame model's highlight-free estimate with the highlight map
 //! down-weighting (what `--method aligned` does; needs DATA/cache/NAME from
-//! scripts/aligned_cache.sh), and on the glare-free target (a bound). Scored where Blender wrote a
+//! scripts/aligned_cache.sh), the same filled under glare by the motion model
+//! (`spade_core::motion::step`, what `--method aligned` does with a fusion stage trained on it; the
+//! ms are per flow, half a step's two), and on the glare-free target (a bound). Scored where Blender wrote a
 //! vector (geometry; the world behind the scene has none), overall and on pixels saturated in the
 //! input (every channel >= 250/255). Usage:
 //! `cargo run --release -p spade-core --example flow_epe -- DATA CACHE_NAME [SEQUENCES]`
@@ -10,6 +12,7 @@ use spade_core::align::{Field, FlowParams, Grey, estimate};
 use spade_core::dataset::{Manifest, Split};
 use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
+use spade_core::motion;
 use std::time::Instant;
 
 #[derive(Default)]
@@ -41,13 +44,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
     }
     let only_estimate = std::env::var("ONLY_ESTIMATE").is_ok();
-    let names = ["input", "frame-model estimate (inference)", "target (bound)", "zero flow"];
-    let mut acc: Vec<Acc> = (0..4).map(|_| Acc::default()).collect();
+    let names = [
+        "input",
+        "frame-model estimate, direct",
+        "target (bound)",
+        "zero flow",
+        "frame-model estimate, filled under glare by the motion model",
+    ];
+    let mut acc: Vec<Acc> = (0..5).map(|_| Acc::default()).collect();
     let (mut sat_frac, mut frames) = (0.0, 0usize);
     // Saturated pixels whose neighbour t+1 is trusted: forward-backward only, and with the
     // photometric test (align::valid), and the EPE of the trusted ones.
     let (mut n_sat, mut n_fb, mut n_valid, mut epe_valid) = (0usize, 0usize, 0usize, 0.0f64);
     for e in m.split(Split::Test).take(limit) {
+        let before: Vec<(f64, usize, f64, usize)> = acc.iter().map(|a| (a.all, a.n, a.sat, a.nsat)).collect();
         let dir = root.join(&e.path);
         let sp = ImageFolder::open(dir.join("specular"))?;
         let df = ImageFolder::open(dir.join("diffuse"))?;
@@ -105,6 +115,50 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
             }
             score(&mut acc[3], &Field::zeros(exact.width, exact.height), &exact, &geo, &sat);
+            {
+                let (w, h) = input.dims();
+                let (ma, mb) = (hl.read(t)?, hl.read(t + 1)?);
+                let plane = |f: &spade_core::Frame| f.data().chunks_exact(3).map(|p| p[0]).collect::<Vec<f32>>();
+                let ua = motion::unsure(input.data(), &plane(&ma), w, h);
+                let ub = motion::unsure(sp.read(t + 1)?.data(), &plane(&mb), w, h);
+                let (ga, gb) = (Grey::luma(&es.read(t)?), Grey::luma(&es.read(t + 1)?));
+                let (ca, cb) = (conf(t)?, conf(t + 1)?);
+                let t0 = Instant::now();
+                let (f, _) = motion::step(
+                    &motion::StepFrame {
+                        grey: &ga,
+                        conf: &ca,
+                        unsure: &ua,
+                    },
+                    &motion::StepFrame {
+                        grey: &gb,
+                        conf: &cb,
+                        unsure: &ub,
+                    },
+                    &p,
+                    &motion::FillParams::default(),
+                );
+                acc[4].ms += 0.5 * t0.elapsed().as_secs_f64() * 1e3;
+                score(&mut acc[4], &f, &exact, &geo, &sat);
+            }
+        }
+        if std::env::var("PER_SEQUENCE").is_ok() {
+            let d = |k: usize| {
+                (
+                    (acc[k].all - before[k].0) / (acc[k].n - before[k].1).max(1) as f64,
+                    (acc[k].sat - before[k].2) / (acc[k].nsat - before[k].3).max(1) as f64,
+                )
+            };
+            let (a, b) = (d(1), d(4));
+            eprintln!(
+                "{} {}: direct {:.3} / {:.3} px, motion model {:.3} / {:.3} px",
+                e.id,
+                e.scene.as_deref().unwrap_or("-"),
+                a.0,
+                a.1,
+                b.0,
+                b.1
+            );
         }
     }
     println!("| flow estimated on | EPE (px), geometry | EPE (px), saturated input pixels | ms per flow |");
@@ -113,7 +167,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if a.n == 0 {
             continue;
         }
-        let ms = if k < 3 { format!("{:.1}", a.ms / a.n as f64) } else { "-".into() };
+        let ms = if k != 3 { format!("{:.1}", a.ms / a.n as f64) } else { "-".into() };
         println!(
             "| {} | {:.3} | {:.3} | {ms} |",
             names[k],

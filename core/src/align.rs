@@ -678,10 +678,17 @@ pub fn exact_steps(dir: &std::path::Path, frames: usize) -> crate::error::Result
 /// The exact field from frame `t` to frame `j` (t != j) composed of a dataset's single steps:
 /// `fwd[k]` from k to k+1, `bwd[k]` from k to k-1 ([`Field::from_flow`]).
 pub fn chain(fwd: &[Field], bwd: &[Field], t: usize, j: usize) -> Field {
+    chain_by(t, j, |a, b| if b > a { &fwd[a] } else { &bwd[a] })
+}
+
+/// The field from frame `t` to frame `j` (t != j) composed of single steps, `step(a, b)` the
+/// field from a to its neighbour b = a +- 1.
+pub fn chain_by<'a>(t: usize, j: usize, step: impl Fn(usize, usize) -> &'a Field) -> Field {
+    assert_ne!(t, j, "chain: a frame to itself");
     if j > t {
-        fwd[t + 1..j].iter().fold(fwd[t].clone(), |f, step| compose(&f, step))
+        (t + 1..j).fold(step(t, t + 1).clone(), |f, k| compose(&f, step(k, k + 1)))
     } else {
-        bwd[j + 1..t].iter().rev().fold(bwd[t].clone(), |f, step| compose(&f, step))
+        (j + 1..t).rev().fold(step(t, t - 1).clone(), |f, k| compose(&f, step(k, k - 1)))
     }
 }
 

@@ -4,6 +4,7 @@
 //! - [`image_io`]: PNG 8/16-bit, JPEG, OpenEXR half/float;
 //! - [`flow`]: optical flow between frames (convention documented there);
 //! - [`align`]: flow estimated from the frames themselves, warping, composition, validity;
+//! - [`motion`]: planar homographies fitted robustly to a flow, to stand in where it fails;
 //! - [`folder`]: numbered image folders, read in order with gaps and mixed sizes refused;
 //! - [`video`]: any video through the `ffmpeg` program, streamed;
 //! - [`sequence`]: one entry point choosing among them by path;
@@ -18,6 +19,7 @@ pub mod flow;
 pub mod folder;
 pub mod frame;
 pub mod image_io;
+pub mod motion;
 pub mod rng;
 pub mod sequence;
 pub mod video;

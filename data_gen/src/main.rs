@@ -26,6 +26,11 @@ enum Cmd {
         /// I/N, or N with I from SLURM_ARRAY_TASK_ID / JOB_COMPLETION_INDEX.
         #[arg(long)]
         shard: Option<String>,
+        /// Render only the sequences the plan puts in this split (train, val, test, heldout): a
+        /// test split to evaluate on without the training set; the rest renders on a later run
+        /// without the flag.
+        #[arg(long)]
+        split: Option<String>,
         #[arg(long, default_value = "blender")]
         blender: PathBuf,
         /// Seconds one sequence may take in Blender before it is killed and recorded as failed.
@@ -404,15 +409,24 @@ fn main() -> ExitCode {
             out,
             settings,
             shard,
+            split,
             blender,
             timeout,
             quiet,
         } => (|| {
             let shard = shard.as_deref().map(render::parse_shard).transpose()?.unwrap_or((0, 1));
+            let only = split
+                .as_deref()
+                .map(|s| {
+                    s.parse::<spade_core::dataset::Split>()
+                        .map_err(|e| anyhow::anyhow!("--split {s}: {e}"))
+                })
+                .transpose()?;
             let job = render::RenderJob {
                 out,
                 settings: settings.settings(&blender)?,
                 shard,
+                only,
                 blender,
                 timeout: std::time::Duration::from_secs(timeout),
                 quiet,

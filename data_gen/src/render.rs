@@ -62,6 +62,8 @@ pub struct RenderJob {
     pub settings: Settings,
     /// (I, N): this process renders the indices i with i % N == I.
     pub shard: (usize, usize),
+    /// Only the sequences the plan puts in this split (`None`: all).
+    pub only: Option<spade_core::dataset::Split>,
     pub blender: PathBuf,
     pub timeout: Duration,
     pub quiet: bool,
@@ -470,6 +472,7 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
             continue;
         }
         let plan = match plan::plan(s, index) {
+            Ok(p) if job.only.is_some_and(|sp| sp != p.split) => continue,
             Ok(p) => p,
             Err(reason) => {
                 manifest.failures.push(Failure {

@@ -398,3 +398,29 @@ fn spade2_preset_renders_scene_families_with_glare_statistics_and_artefacts() {
     }
     assert!(input_differs, "the artefacts change the input");
 }
+
+#[test]
+fn a_split_alone_renders_only_that_splits_sequences_and_a_bad_one_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("d");
+    render(&out, 5, &["--split", "test"]);
+    let m = Manifest::load(&out).unwrap();
+    let planned: Vec<String> = (0..5)
+        .filter(|&i| spade_datagen::plan::split_of(11, 5, i) == spade_core::dataset::Split::Test)
+        .map(|i| format!("seq_{i:05}"))
+        .collect();
+    assert!(!planned.is_empty());
+    let got: Vec<String> = m.sequences.iter().map(|s| s.id.clone()).collect();
+    assert_eq!(got, planned);
+    assert!(m.sequences.iter().all(|s| s.split == spade_core::dataset::Split::Test));
+    let st = datagen()
+        .args(["render", "--out"])
+        .arg(d.path().join("e"))
+        .args(["--sequences", "2", "--split", "tset"])
+        .args(TINY)
+        .output()
+        .unwrap();
+    assert_eq!(st.status.code(), Some(2), "{}", String::from_utf8_lossy(&st.stderr));
+    assert!(String::from_utf8_lossy(&st.stderr).contains("--split tset"));
+    assert!(!d.path().join("e").join("manifest.json").exists());
+}

@@ -6,7 +6,10 @@
 //!
 //! A fusion stage trained on the learned flow (metadata `flow` = `learned`) gets its flow from
 //! [`learned_flow`] instead: Lucas-Kanade on the input frames refined by a third ONNX graph
-//! (experimental: that network does not learn yet, docs/aligned.md).
+//! (experimental: that network does not learn yet, docs/aligned.md). One trained on the motion
+//! model's flow (`flow` = `model`) gets Lucas-Kanade between neighbouring frames filled under
+//! glare by planar models fitted around it (`spade_core::motion::step`), chained to farther
+//! neighbours (`align::chain_by`).
 //!
 //! Within one `process` call (a chunk of the video) every frame's window is centred on it; at the
 //! chunk's (and the video's) ends the missing neighbours are marked invalid, so the output there
@@ -17,6 +20,7 @@ use crate::model::OnnxModel;
 use crate::onnx_method::{OnnxMethod, crop, pad_reflect};
 use spade_core::Frame;
 use spade_core::align::{self, Field, FlowParams, Grey, Neighbour, View};
+use spade_core::motion;
 use std::collections::HashMap;
 use std::time::Instant;
 
@@ -102,6 +106,10 @@ impl AlignedMethod {
     /// Whether the fusion file was trained on the learned flow (its `flow` metadata).
     pub fn wants_learned_flow(&self) -> bool {
         self.fusion.metadata.get("flow").is_some_and(|f| f == "learned")
+    }
+    /// Whether the fusion file was trained on the motion model's chained flow (`flow` = `model`).
+    pub fn wants_model_flow(&self) -> bool {
+        self.fusion.metadata.get("flow").is_some_and(|f| f == "model")
     }
     pub fn set_label(&mut self, l: &str) {
         self.label = Some(l.into());
@@ -215,17 +223,46 @@ impl Method for AlignedMethod {
                 )));
             }
         }
+        let chained = self.wants_model_flow() && self.exact.is_none();
         let exact = self.exact.as_ref();
         let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
         let mut refine = self.refine.as_mut();
         let params = self.params;
-        let mut flow_of = |a: usize, b: usize, fields: &mut HashMap<(usize, usize), Field>| -> Result<(), MethodError> {
+        // The motion model's single steps (a, a +- 1), computed once and shared by every centre.
+        let unsure: Vec<Vec<bool>> = if chained {
+            inputs.iter().zip(&hls).map(|(f, h)| motion::unsure(f.data(), h, pw, ph)).collect()
+        } else {
+            Vec::new()
+        };
+        let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
+        let fill = motion::FillParams::default();
+        let mut flow_of = |a: usize,
+                           b: usize,
+                           fields: &mut HashMap<(usize, usize), Field>,
+                           steps: &mut HashMap<(usize, usize), Field>|
+         -> Result<(), MethodError> {
             if fields.contains_key(&(a, b)) {
                 return Ok(());
             }
             let f = match (exact, refine.as_deref_mut()) {
                 (Some((fwd, bwd)), _) => align::chain(fwd, bwd, a, b),
                 (None, Some(model)) => learned_flow(model, &inputs[a], &inputs[b])?,
+                (None, None) if chained => {
+                    let (lo, hi) = (a.min(b), a.max(b));
+                    for k in lo..hi {
+                        if !steps.contains_key(&(k, k + 1)) {
+                            let view = |t: usize| motion::StepFrame {
+                                grey: &greys[t],
+                                conf: &confs[t],
+                                unsure: &unsure[t],
+                            };
+                            let (ab, ba) = motion::step(&view(k), &view(k + 1), &params, &fill);
+                            steps.insert((k, k + 1), ab);
+                            steps.insert((k + 1, k), ba);
+                        }
+                    }
+                    align::chain_by(a, b, |x, y| &steps[&(x, y)])
+                }
                 (None, None) => align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &params),
             };
             fields.insert((a, b), f);
@@ -238,8 +275,8 @@ impl Method for AlignedMethod {
             let hi = (t + self.after).min(n - 1);
             for j in lo..=hi {
                 if j != t {
-                    flow_of(t, j, &mut fields)?;
-                    flow_of(j, t, &mut fields)?;
+                    flow_of(t, j, &mut fields, &mut steps)?;
+                    flow_of(j, t, &mut fields, &mut steps)?;
                 }
             }
             // As the fusion stage was trained: exact flow (the oracle) where Blender wrote a
@@ -251,6 +288,7 @@ impl Method for AlignedMethod {
                     let (tj, jt) = (&fields[&(t, j)], &fields[&(j, t)]);
                     let v = match exact {
                         Some((fwd, bwd)) => align::exact_valid(tj, jt, &fwd[t], &bwd[t]),
+                        None if chained => motion::valid(&greys[t], &greys[j], tj, jt, &unsure[t], &unsure[j]),
                         None => {
                             let m = (self.waiver > 0.0).then(|| (&hmaps[t], &hmaps[j], self.waiver));
                             align::valid_waived(&greys[t], &greys[j], tj, jt, m)
@@ -282,6 +320,7 @@ impl Method for AlignedMethod {
             out.push(if (pw, ph) == (w, h) { d } else { crop(&d, 0, 0, w, h) });
             // Fields no later centre needs are dropped (memory stays bounded by the window).
             fields.retain(|&(a, b), _| a.max(b) + self.before > t);
+            steps.retain(|&(a, b), _| a.max(b) + self.before > t);
         }
         self.timing[1] += t1.elapsed().as_secs_f64() * 1e3 - fusion_ms;
         self.timing[2] += fusion_ms;

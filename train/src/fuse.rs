@@ -5,8 +5,9 @@
 //! the shipped frame model's ONNX file), neighbours warped into the centre frame by flow, and the
 //! candidates assembled by `spade_core::align::candidates`. The flow is either **estimated** from
 //! the frame model's estimates (`spade_core::align::estimate`, highlights down-weighted, as at
-//! inference) or the dataset's **exact** flow (the oracle arm); both with forward-backward
-//! validity. Flows are computed once per dataset and kept in DATA/cache/NAME/SEQ/flow-*.bin.
+//! inference), the same filled under glare by planar motion models and chained across frames
+//! (**model**, `spade_core::motion`), or the dataset's **exact** flow (the oracle arm); all with
+//! forward-backward validity. Flows are computed once per dataset and kept in DATA/cache/NAME/SEQ/flow-*.bin.
 
 use crate::fit::{MaskMode, State, pair_mask, psnr, save_vs, ssim_map, write_json};
 use crate::model::{FusionConfig, FusionModel};
@@ -15,6 +16,8 @@ use serde::{Deserialize, Serialize};
 use spade_core::align::{self, Field, FlowParams, Grey, Neighbour, View};
 use spade_core::dataset::{Manifest, Split};
 use spade_core::folder::ImageFolder;
+use spade_core::motion;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
@@ -30,6 +33,10 @@ pub enum FlowSource {
     /// Lucas-Kanade on the input frames refined by the learned flow network (`FuseConfig::flow_run`,
     /// spade-train flow), what `--method aligned --flow-model` does at inference.
     Learned,
+    /// Lucas-Kanade between neighbouring frames' estimates, filled under glare by planar motion
+    /// models fitted around it (`spade_core::motion::step`), chained to farther frames; the
+    /// photometric test waived where either frame is unsure (`spade_core::motion::valid`).
+    Model,
 }
 
 impl FlowSource {
@@ -38,6 +45,7 @@ impl FlowSource {
             FlowSource::Estimated => "estimated",
             FlowSource::Exact => "exact",
             FlowSource::Learned => "learned",
+            FlowSource::Model => "model",
         }
     }
 }
@@ -215,6 +223,54 @@ fn compute_links(
                 }
             }
         }
+        FlowSource::Model => {
+            let grey: Vec<Grey> = (0..frames).map(|t| grey_of(AlignedSeq::rgb(estimate, t, n), w, h)).collect();
+            let maps: Vec<Grey> = (0..frames)
+                .map(|t| Grey {
+                    width: w,
+                    height: h,
+                    data: highlight[t * n * 3..(t + 1) * n * 3]
+                        .chunks_exact(3)
+                        .map(|p| p[0] as f32 / 255.0)
+                        .collect(),
+                })
+                .collect();
+            let conf: Vec<Grey> = maps
+                .iter()
+                .map(|m| Grey {
+                    data: m.data.iter().map(|v| 1.0 - v).collect(),
+                    ..m.clone()
+                })
+                .collect();
+            let unsure: Vec<Vec<bool>> = (0..frames)
+                .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
+                .collect();
+            let view = |t: usize| motion::StepFrame {
+                grey: &grey[t],
+                conf: &conf[t],
+                unsure: &unsure[t],
+            };
+            let (p, fp) = (FlowParams::default(), motion::FillParams::default());
+            let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
+            for t in 0..frames.saturating_sub(1) {
+                let (ab, ba) = motion::step(&view(t), &view(t + 1), &p, &fp);
+                steps.insert((t, t + 1), ab);
+                steps.insert((t + 1, t), ba);
+            }
+            let check = |t: usize, j: usize, tj: &Field, jt: &Field| motion::valid(&grey[t], &grey[j], tj, jt, &unsure[t], &unsure[j]);
+            for t in 0..frames {
+                for d in 1..=radius {
+                    let j = t + d;
+                    if j >= frames {
+                        break;
+                    }
+                    let tj = align::chain_by(t, j, |a, b| &steps[&(a, b)]);
+                    let jt = align::chain_by(j, t, |a, b| &steps[&(a, b)]);
+                    links[t][slot(d as i64)] = Some(Link::new(&tj, check(t, j, &tj, &jt)));
+                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, check(j, t, &jt, &tj)));
+                }
+            }
+        }
         FlowSource::Exact => links = exact_links(dir, frames, radius)?,
     }
     Ok(links)
@@ -342,6 +398,11 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         let tag = match &refine {
                             Some((_, _, _, _, hash)) => format!("-{hash}"),
                             None => String::new(),
+                        };
+                        // The motion model's settings name its cache (a change gets its own file).
+                        let tag = match (cfg.flow, motion::FillParams::default().beyond) {
+                            (FlowSource::Model, Some(tol)) => format!("{tag}-b{tol}"),
+                            _ => tag,
                         };
                         let lp = c.join(format!("flow-{}{tag}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));
                         let slots = offsets(cfg.radius).len();

@@ -151,7 +151,8 @@ enum Cmd {
         highlight_weight: f64,
         #[arg(long, default_value_t = 0.15)]
         drop: f32,
-        /// Waive the photometric validity test where a highlight map exceeds this (0: never).
+        /// `--flow estimated`: waive the photometric validity test where a highlight map exceeds
+        /// this (0: never).
         #[arg(long, default_value_t = 0.0)]
         highlight_waiver: f32,
         #[arg(long)]
@@ -350,6 +351,10 @@ fn main() -> ExitCode {
             anyhow::ensure!(
                 (flow == spade_train::fuse::FlowSource::Learned) == flow_run.is_some(),
                 "--flow-run goes with --flow learned, and only with it"
+            );
+            anyhow::ensure!(
+                highlight_waiver == 0.0 || flow == spade_train::fuse::FlowSource::Estimated,
+                "--highlight-waiver goes with --flow estimated (--flow model waives the photometric test where a frame is unsure, by itself)"
             );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");

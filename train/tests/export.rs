@@ -328,6 +328,13 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
 /// 2-frame clip a window of 5 has missing neighbours: the output is still finite and sized.
 #[test]
 fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
+    // Both estimated flows: direct Lucas-Kanade, and the motion model's chained steps.
+    for (flow, waiver) in [("estimated", 0.0), ("model", 0.2)] {
+        still_shot(flow, waiver);
+    }
+}
+
+fn still_shot(flow: &str, waiver: f32) {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
     tch::manual_seed(9);
@@ -335,7 +342,7 @@ fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
     let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "estimated", 0.0)).unwrap();
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), flow, waiver)).unwrap();
     let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
     let opts = |w: usize| MethodOptions {
         model: Some(fusion.clone()),

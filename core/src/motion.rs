@@ -1,0 +1,834 @@
+//! A model of the motion: planar homographies fitted robustly to a dense flow where it can be
+//! trusted, then used where it cannot (under glare, where the pictures say nothing about where the
+//! surface went, but the surface around it does).
+//!
+//! A camera moving over a plane moves every point of that plane by one homography; the scenes
+//! where glare hides detail (prints, pages, pictures, screens, the faces of boxes) are planar or
+//! nearly so at the scale of a highlight. [`fit`] solves the normalised direct linear transform
+//! (Hartley 1997) with weights, [`ransac`] finds the model most sample points agree with (Fischler
+//! and Bolles 1981) and refits it on them, [`samples`] picks the points worth fitting to (trusted,
+//! textured, out of the highlights), and [`tiled`] fits one model per tile so that curved and
+//! several-faced objects are covered piece by piece.
+
+use crate::align::{Field, Grey};
+use crate::rng::Rng;
+
+/// x' ~ H x in pixel coordinates (row-major 3x3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Homography(pub [f64; 9]);
+
+impl Homography {
+    pub const IDENTITY: Homography = Homography([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+
+    /// Where (x, y) goes; `None` where the point maps to infinity (behind the camera's plane).
+    #[inline]
+    pub fn apply(&self, x: f64, y: f64) -> Option<(f64, f64)> {
+        let h = &self.0;
+        let w = h[6] * x + h[7] * y + h[8];
+        if w.abs() < 1e-9 {
+            return None;
+        }
+        Some(((h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w))
+    }
+
+    /// The displacement at (x, y); a point mapped to infinity gets `fallback`.
+    #[inline]
+    pub fn displacement(&self, x: f64, y: f64, fallback: (f32, f32)) -> (f32, f32) {
+        match self.apply(x, y) {
+            Some((px, py)) if (px - x).abs() < 1e4 && (py - y).abs() < 1e4 => ((px - x) as f32, (py - y) as f32),
+            _ => fallback,
+        }
+    }
+
+    /// The dense field this homography induces over a width x height frame.
+    pub fn field(&self, width: usize, height: usize) -> Field {
+        let mut f = Field::zeros(width, height);
+        for y in 0..height {
+            for x in 0..width {
+                let (u, v) = self.displacement(x as f64, y as f64, (0.0, 0.0));
+                f.u[y * width + x] = u;
+                f.v[y * width + x] = v;
+            }
+        }
+        f
+    }
+
+    fn mul(&self, o: &Homography) -> Homography {
+        let (a, b) = (&self.0, &o.0);
+        let mut c = [0.0; 9];
+        for r in 0..3 {
+            for k in 0..3 {
+                c[r * 3 + k] = (0..3).map(|m| a[r * 3 + m] * b[m * 3 + k]).sum();
+            }
+        }
+        Homography(c)
+    }
+}
+
+/// One correspondence: the point (x, y) of frame A lies at (x + u, y + v) in frame B; `w` its
+/// weight in the fit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    pub x: f64,
+    pub y: f64,
+    pub u: f64,
+    pub v: f64,
+    pub w: f64,
+}
+
+impl Sample {
+    /// How far the model puts B's point from this sample's (pixels).
+    #[inline]
+    pub fn residual(&self, h: &Homography) -> f64 {
+        match h.apply(self.x, self.y) {
+            Some((px, py)) => ((px - self.x - self.u).powi(2) + (py - self.y - self.v).powi(2)).sqrt(),
+            None => f64::INFINITY,
+        }
+    }
+}
+
+/// Similarity taking points to mean 0 and mean distance sqrt 2 (Hartley's normalisation), and its
+/// inverse.
+fn normaliser(pts: impl Iterator<Item = (f64, f64, f64)> + Clone) -> (Homography, Homography) {
+    let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
+    for (x, y, w) in pts.clone() {
+        sx += w * x;
+        sy += w * y;
+        sw += w;
+    }
+    let (cx, cy) = (sx / sw, sy / sw);
+    let d: f64 = pts.map(|(x, y, w)| w * ((x - cx).powi(2) + (y - cy).powi(2)).sqrt()).sum::<f64>() / sw;
+    let s = if d > 1e-12 { std::f64::consts::SQRT_2 / d } else { 1.0 };
+    (
+        Homography([s, 0.0, -s * cx, 0.0, s, -s * cy, 0.0, 0.0, 1.0]),
+        Homography([1.0 / s, 0.0, cx, 0.0, 1.0 / s, cy, 0.0, 0.0, 1.0]),
+    )
+}
+
+/// Solves the n x n system `a` x = `b` (row-major, overwritten) by Gaussian elimination with
+/// partial pivoting; `None` when it is singular to working precision.
+fn solve(a: &mut [f64], b: &mut [f64], n: usize) -> Option<Vec<f64>> {
+    let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
+    for c in 0..n {
+        let p = (c..n).max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))?;
+        if a[p * n + c].abs() < 1e-12 * scale {
+            return None;
+        }
+        if p != c {
+            for k in 0..n {
+                a.swap(p * n + k, c * n + k);
+            }
+            b.swap(p, c);
+        }
+        for r in c + 1..n {
+            let f = a[r * n + c] / a[c * n + c];
+            if f != 0.0 {
+                for k in c..n {
+                    a[r * n + k] -= f * a[c * n + k];
+                }
+                b[r] -= f * b[c];
+            }
+        }
+    }
+    let mut x = vec![0.0; n];
+    for r in (0..n).rev() {
+        let s: f64 = (r + 1..n).map(|k| a[r * n + k] * x[k]).sum();
+        x[r] = (b[r] - s) / a[r * n + r];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// The homography that best explains the samples in the weighted algebraic least-squares sense,
+/// on normalised coordinates (h33 = 1). `None` with fewer than 4 samples of positive weight or a
+/// degenerate configuration (collinear points).
+pub fn fit(samples: &[Sample]) -> Option<Homography> {
+    let live = || samples.iter().filter(|s| s.w > 0.0);
+    if live().count() < 4 {
+        return None;
+    }
+    let (ta, ta_inv) = normaliser(live().map(|s| (s.x, s.y, s.w)));
+    let (tb, tb_inv) = normaliser(live().map(|s| (s.x + s.u, s.y + s.v, s.w)));
+    let _ = ta_inv;
+    let (mut ata, mut atb) = (vec![0.0f64; 64], vec![0.0f64; 8]);
+    for s in live() {
+        let (x, y) = ta.apply(s.x, s.y)?;
+        let (xp, yp) = tb.apply(s.x + s.u, s.y + s.v)?;
+        let rows = [
+            ([x, y, 1.0, 0.0, 0.0, 0.0, -x * xp, -y * xp], xp),
+            ([0.0, 0.0, 0.0, x, y, 1.0, -x * yp, -y * yp], yp),
+        ];
+        for (r, rhs) in rows {
+            for i in 0..8 {
+                atb[i] += s.w * r[i] * rhs;
+                for j in i..8 {
+                    ata[i * 8 + j] += s.w * r[i] * r[j];
+                }
+            }
+        }
+    }
+    for i in 0..8 {
+        for j in 0..i {
+            ata[i * 8 + j] = ata[j * 8 + i];
+        }
+    }
+    let h = solve(&mut ata, &mut atb, 8)?;
+    let hn = Homography([h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0]);
+    let mut out = tb_inv.mul(&hn).mul(&ta);
+    let n = out.0[8];
+    if n.abs() < 1e-12 || !out.0.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    out.0.iter_mut().for_each(|v| *v /= n);
+    Some(out)
+}
+
+/// RANSAC's settings ([`Default`]: those measured in docs/aligned.md).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RansacParams {
+    /// Random 4-point hypotheses tried.
+    pub iterations: usize,
+    /// A sample agrees with a model within this many pixels.
+    pub threshold: f64,
+    /// Seed of the sampling (the result is reproducible).
+    pub seed: u64,
+}
+
+impl Default for RansacParams {
+    fn default() -> Self {
+        RansacParams {
+            iterations: 200,
+            threshold: 1.0,
+            seed: 0x5ade,
+        }
+    }
+}
+
+/// The model most samples agree with (summed weight within `threshold`), refitted on those that
+/// agree, twice; and which samples agree with the final one. `None` when no hypothesis can be
+/// fitted (fewer than 4 samples, all collinear).
+pub fn ransac(samples: &[Sample], p: &RansacParams) -> Option<(Homography, Vec<bool>)> {
+    if samples.len() < 4 {
+        return None;
+    }
+    let mut rng = Rng::new(p.seed);
+    let score = |h: &Homography| -> f64 { samples.iter().filter(|s| s.residual(h) <= p.threshold).map(|s| s.w).sum() };
+    let mut best: Option<(Homography, f64)> = None;
+    for _ in 0..p.iterations {
+        let pick: [usize; 4] = std::array::from_fn(|_| rng.below(samples.len()));
+        if (0..4).any(|a| (a + 1..4).any(|b| pick[a] == pick[b])) {
+            continue;
+        }
+        let four: Vec<Sample> = pick.iter().map(|&i| Sample { w: 1.0, ..samples[i] }).collect();
+        let Some(h) = fit(&four) else { continue };
+        let s = score(&h);
+        if best.as_ref().is_none_or(|(_, b)| s > *b) {
+            best = Some((h, s));
+        }
+    }
+    let (mut h, _) = best?;
+    for _ in 0..2 {
+        let agree: Vec<Sample> = samples.iter().filter(|s| s.residual(&h) <= p.threshold).copied().collect();
+        match fit(&agree) {
+            Some(r) => h = r,
+            None => break,
+        }
+    }
+    let inliers = samples.iter().map(|s| s.residual(&h) <= p.threshold).collect();
+    Some((h, inliers))
+}
+
+/// Points worth fitting a model to, on a grid of `step` pixels: where `trust` holds (the flow
+/// forward-backward consistent, out of the highlights) and the frame is textured (the smaller
+/// eigenvalue of the structure tensor over a 5x5 box at least the median of the trusted grid
+/// points'), since Lucas-Kanade's flow on flat surfaces is the coarse levels' guess.
+pub fn samples(a: &Grey, f: &Field, trust: &[bool], step: usize) -> Vec<Sample> {
+    let (w, h) = (a.width, a.height);
+    let step = step.max(1);
+    let mut pts: Vec<(Sample, f32)> = Vec::new();
+    for y in (3..h.saturating_sub(3)).step_by(step) {
+        for x in (3..w.saturating_sub(3)).step_by(step) {
+            let i = y * w + x;
+            if !trust[i] {
+                continue;
+            }
+            let s = Sample {
+                x: x as f64,
+                y: y as f64,
+                u: f.u[i] as f64,
+                v: f.v[i] as f64,
+                w: 1.0,
+            };
+            pts.push((s, texture_at(a, x, y)));
+        }
+    }
+    if pts.is_empty() {
+        return Vec::new();
+    }
+    let median = median_texture(pts.iter().map(|p| p.1).collect());
+    pts.into_iter().filter(|p| p.1 >= median).map(|p| p.0).collect()
+}
+
+fn median_texture(mut l: Vec<f32>) -> f32 {
+    l.sort_unstable_by(|a, b| a.total_cmp(b));
+    l[l.len() / 2].max(1e-8)
+}
+
+/// The smaller eigenvalue of the structure tensor over the 5x5 box around (x, y) (central
+/// differences; at least 3 pixels from the border): how well the picture pins the flow there.
+fn texture_at(a: &Grey, x: usize, y: usize) -> f32 {
+    let w = a.width;
+    let g = |x: usize, y: usize| a.data[y * w + x];
+    let (mut xx, mut xy, mut yy) = (0.0f32, 0.0f32, 0.0f32);
+    for py in y - 2..=y + 2 {
+        for px in x - 2..=x + 2 {
+            let gx = 0.5 * (g(px + 1, py) - g(px - 1, py));
+            let gy = 0.5 * (g(px, py + 1) - g(px, py - 1));
+            xx += gx * gx;
+            xy += gx * gy;
+            yy += gy * gy;
+        }
+    }
+    let tr = 0.5 * (xx + yy);
+    let det = xx * yy - xy * xy;
+    tr - (tr * tr - det).max(0.0).sqrt()
+}
+
+/// One model per `tile` x `tile` block, each fitted by [`ransac`] to the samples within the
+/// block widened by `tile` / 2 on every side and kept where at least `min_inliers` samples and
+/// [`MIN_SHARE`] of those in reach agree; the whole frame's model (fitted the same way) stands in for a
+/// block without one, and also where it explains the block's samples nearly as well (mean
+/// residual, truncated at the threshold, within 10% + 0.05 px of the block model's: one model
+/// fitted to many points is steadier than one fitted to a few). The field is each block's model
+/// evaluated over the block, and `covered` says where a model was kept: where the block has one
+/// that at least 4 of its samples agree with and it stays within [`RANGE_MARGIN`] of their flows.
+pub fn tiled(samples: &[Sample], width: usize, height: usize, tile: usize, min_inliers: usize, p: &RansacParams) -> (Field, Vec<bool>) {
+    // Mean residual, each truncated at the threshold (an outlier costs the threshold).
+    let cost = |s: &[Sample], h: &Homography| s.iter().map(|q| q.residual(h).min(p.threshold)).sum::<f64>() / s.len().max(1) as f64;
+    let keep = |s: &[Sample]| -> Option<Homography> {
+        let (h, inl) = ransac(s, p)?;
+        let n = inl.iter().filter(|&&b| b).count();
+        (n >= min_inliers && n as f64 >= MIN_SHARE * s.len() as f64).then_some(h)
+    };
+    let global = keep(samples);
+    let mut f = Field::zeros(width, height);
+    let mut covered = vec![false; width * height];
+    let tile = tile.max(1);
+    let half = (tile / 2) as f64;
+    for ty in (0..height).step_by(tile) {
+        for tx in (0..width).step_by(tile) {
+            let (x1, y1) = ((tx + tile).min(width), (ty + tile).min(height));
+            let near: Vec<Sample> = samples
+                .iter()
+                .filter(|s| s.x >= tx as f64 - half && s.x < x1 as f64 + half && s.y >= ty as f64 - half && s.y < y1 as f64 + half)
+                .copied()
+                .collect();
+            let model = match (keep(&near), global) {
+                (Some(l), Some(g)) => Some(if cost(&near, &g) <= 1.1 * cost(&near, &l) + 0.05 { g } else { l }),
+                (l, g) => l.or(g),
+            };
+            let Some(h) = model else { continue };
+            // The model is kept where it interpolates: within RANGE_MARGIN of the range of the
+            // flows it agrees with here. A plane fitted beside the glare and extrapolated across
+            // a surface it does not belong to (a screen whose glare fills it) leaves that range.
+            let agree: Vec<&Sample> = near.iter().filter(|q| q.residual(&h) <= p.threshold).collect();
+            if agree.len() < 4 {
+                continue;
+            }
+            let range = |g: fn(&Sample) -> f64| {
+                let (lo, hi) = agree
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| (lo.min(g(q)), hi.max(g(q))));
+                (lo - RANGE_MARGIN, hi + RANGE_MARGIN)
+            };
+            let ((ulo, uhi), (vlo, vhi)) = (range(|q| q.u), range(|q| q.v));
+            for y in ty..y1 {
+                for x in tx..x1 {
+                    let i = y * width + x;
+                    let (u, v) = h.displacement(x as f64, y as f64, (0.0, 0.0));
+                    if (ulo..=uhi).contains(&(u as f64)) && (vlo..=vhi).contains(&(v as f64)) {
+                        (f.u[i], f.v[i]) = (u, v);
+                        covered[i] = true;
+                    }
+                }
+            }
+        }
+    }
+    (f, covered)
+}
+
+/// The share of a block's samples that must agree with its model for it to be kept ([`tiled`]):
+/// curved and several-faced surfaces fail it and keep Lucas-Kanade's flow (0.5 let a can's label
+/// be modelled by a plane and doubled its error under glare on SPADE-2 test, docs/aligned.md).
+pub const MIN_SHARE: f64 = 0.7;
+
+/// How far (pixels) a block's model may go beyond the flows of the samples it agrees with there
+/// before it counts as extrapolating ([`tiled`]).
+pub const RANGE_MARGIN: f64 = 1.0;
+
+/// The settings of [`fill`] ([`Default`]: those measured in docs/aligned.md).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FillParams {
+    /// Grid step of the samples ([`samples`]).
+    pub step: usize,
+    /// Block size of the models ([`tiled`]).
+    pub tile: usize,
+    /// Samples that must agree for a block's model to be kept.
+    pub min_inliers: usize,
+    pub ransac: RansacParams,
+    /// Where the model replaces the flow besides the unsure pixels: nowhere (`None`), or also
+    /// wherever the picture is flat (Lucas-Kanade's flow there is the coarse levels' guess) or
+    /// the flow is within this many pixels of the model (`Some(tolerance)`): Lucas-Kanade's own
+    /// flow stays only where the picture pins it and it disagrees with the model (another
+    /// surface, an occlusion).
+    pub beyond: Option<f32>,
+}
+
+impl Default for FillParams {
+    fn default() -> Self {
+        FillParams {
+            step: 4,
+            tile: 64,
+            min_inliers: 12,
+            ransac: RansacParams::default(),
+            beyond: Some(1.0),
+        }
+    }
+}
+
+/// The flow `ab` (frame A to B) with the pixels where it is `unsure` (under glare, say) replaced by
+/// the motion model fitted where it is sure: forward-backward consistent with `ba` and textured
+/// in `a` ([`samples`], [`tiled`]). Where no model is kept the flow is left as it was.
+pub fn fill(a: &Grey, ab: &Field, ba: &Field, unsure: &[bool], p: &FillParams) -> Field {
+    let (w, h) = (ab.width, ab.height);
+    let trust: Vec<bool> = crate::align::consistent(ab, ba)
+        .iter()
+        .zip(unsure)
+        .map(|(c, u)| *c && !*u)
+        .collect();
+    let smp = samples(a, ab, &trust, p.step);
+    let (model, covered) = tiled(&smp, w, h, p.tile, p.min_inliers, &p.ransac);
+    let mut out = ab.clone();
+    // The texture below which the picture does not pin the flow: the samples' own median.
+    let flat_below = p.beyond.map(|_| {
+        let t: Vec<f32> = (3..h.saturating_sub(3))
+            .step_by(p.step.max(1))
+            .flat_map(|y| (3..w.saturating_sub(3)).step_by(p.step.max(1)).map(move |x| (x, y)))
+            .filter(|&(x, y)| trust[y * w + x])
+            .map(|(x, y)| texture_at(a, x, y))
+            .collect();
+        if t.is_empty() { f32::INFINITY } else { median_texture(t) }
+    });
+    for i in 0..w * h {
+        if !covered[i] {
+            continue;
+        }
+        let replace = unsure[i]
+            || match (p.beyond, flat_below) {
+                (Some(tol), Some(flat)) => {
+                    let (x, y) = (i % w, i / w);
+                    let inner = x >= 3 && y >= 3 && x + 3 < w && y + 3 < h;
+                    let near = (ab.u[i] - model.u[i]).powi(2) + (ab.v[i] - model.v[i]).powi(2) <= tol * tol;
+                    near || !inner || texture_at(a, x, y) < flat
+                }
+                _ => false,
+            };
+        if replace {
+            out.u[i] = model.u[i];
+            out.v[i] = model.v[i];
+        }
+    }
+    out
+}
+
+/// A pixel is unsure where the input is saturated (any channel at or above this) ...
+pub const SATURATED: f32 = 250.0 / 255.0;
+/// ... or the frame model's highlight map exceeds this, ...
+pub const UNSURE_MAP: f32 = 0.2;
+/// ... widened by this many pixels (Lucas-Kanade's window straddles the glare's edge).
+pub const UNSURE_WIDEN: usize = 4;
+
+/// Where a frame's flow is not to be trusted: under glare ([`SATURATED`], [`UNSURE_MAP`],
+/// widened by [`UNSURE_WIDEN`]). `input`: interleaved RGB in [0, 1]; `map`: the highlight map.
+pub fn unsure(input: &[f32], map: &[f32], width: usize, height: usize) -> Vec<bool> {
+    let raw: Vec<bool> = input
+        .chunks_exact(3)
+        .zip(map)
+        .map(|(p, m)| p.iter().any(|&v| v >= SATURATED) || *m > UNSURE_MAP)
+        .collect();
+    dilate(&raw, width, height, UNSURE_WIDEN)
+}
+
+/// Where `m` holds within `r` pixels (a square window).
+pub fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
+    let mut rows = vec![false; w * h];
+    for y in 0..h {
+        // Distance to the last set pixel on the left and right, in one pass each.
+        let mut last: Option<usize> = None;
+        for x in 0..w {
+            if m[y * w + x] {
+                last = Some(x);
+            }
+            rows[y * w + x] = last.is_some_and(|l| x - l <= r);
+        }
+        let mut next: Option<usize> = None;
+        for x in (0..w).rev() {
+            if m[y * w + x] {
+                next = Some(x);
+            }
+            rows[y * w + x] |= next.is_some_and(|n| n - x <= r);
+        }
+    }
+    let mut out = vec![false; w * h];
+    for x in 0..w {
+        let mut last: Option<usize> = None;
+        for y in 0..h {
+            if rows[y * w + x] {
+                last = Some(y);
+            }
+            out[y * w + x] = last.is_some_and(|l| y - l <= r);
+        }
+        let mut next: Option<usize> = None;
+        for y in (0..h).rev() {
+            if rows[y * w + x] {
+                next = Some(y);
+            }
+            out[y * w + x] |= next.is_some_and(|n| n - y <= r);
+        }
+    }
+    out
+}
+
+/// One frame as [`step`] needs it: the frame model's highlight-free estimate (luma), the
+/// confidence 1 - highlight map, and where its flow is unsure ([`unsure`]).
+pub struct StepFrame<'a> {
+    pub grey: &'a Grey,
+    pub conf: &'a Grey,
+    pub unsure: &'a [bool],
+}
+
+/// The flows between neighbouring frames a and b both ways, a -> b and b -> a: Lucas-Kanade on
+/// the estimates (highlights down-weighted), then each filled under its frame's glare by the
+/// motion model fitted around it ([`fill`]). Flows to farther frames chain these steps
+/// (`align::chain_by`): a planar model stays right over several frames where Lucas-Kanade on
+/// glare does not.
+pub fn step(a: &StepFrame, b: &StepFrame, p: &crate::align::FlowParams, fp: &FillParams) -> (Field, Field) {
+    let ab = crate::align::estimate(a.grey, b.grey, Some(a.conf), Some(b.conf), p);
+    let ba = crate::align::estimate(b.grey, a.grey, Some(b.conf), Some(a.conf), p);
+    (fill(a.grey, &ab, &ba, a.unsure, fp), fill(b.grey, &ba, &ab, b.unsure, fp))
+}
+
+/// Where frame A's pixel can be taken from B along the motion model's flow: forward-backward
+/// consistent and, where neither frame is [`unsure`] there (A's mask, and B's at the point the flow
+/// reaches), photometrically too (`align::valid_waived`). Under glare the frame model's estimate
+/// may still hold the glare a neighbour does not, so the photometric test would reject exactly the
+/// neighbours that see under it; it stays wherever the flow is Lucas-Kanade's own, so a cut
+/// between shots still fails it.
+pub fn valid(a: &Grey, b: &Grey, ab: &Field, ba: &Field, unsure_a: &[bool], unsure_b: &[bool]) -> Vec<bool> {
+    let grey = |m: &[bool]| Grey {
+        width: a.width,
+        height: a.height,
+        data: m.iter().map(|&u| if u { 1.0 } else { 0.0 }).collect(),
+    };
+    crate::align::valid_waived(a, b, ab, ba, Some((&grey(unsure_a), &grey(unsure_b), 0.5)))
+}
+
+#[cfg(test)]
+// Per-pixel checks over parallel planes read clearest indexed.
+#[allow(clippy::needless_range_loop)]
+mod tests {
+    use super::*;
+
+    fn grid(h: &Homography, n: usize) -> Vec<Sample> {
+        let mut s = Vec::new();
+        for y in 0..n {
+            for x in 0..n {
+                let (xf, yf) = (x as f64 * 8.0, y as f64 * 8.0);
+                let (px, py) = h.apply(xf, yf).unwrap();
+                s.push(Sample {
+                    x: xf,
+                    y: yf,
+                    u: px - xf,
+                    v: py - yf,
+                    w: 1.0,
+                });
+            }
+        }
+        s
+    }
+
+    const PERSPECTIVE: Homography = Homography([1.02, 0.03, 3.5, -0.02, 0.99, -2.25, 1e-4, -5e-5, 1.0]);
+
+    #[test]
+    fn fit_recovers_a_perspective_homography_exactly() {
+        let h = fit(&grid(&PERSPECTIVE, 8)).unwrap();
+        for (a, b) in h.0.iter().zip(&PERSPECTIVE.0) {
+            assert!((a - b).abs() < 1e-9, "{:?} vs {:?}", h.0, PERSPECTIVE.0);
+        }
+    }
+
+    #[test]
+    fn fit_refuses_too_few_or_collinear_points() {
+        let s = grid(&PERSPECTIVE, 8);
+        assert!(fit(&s[..3]).is_none());
+        // One row of the grid: all on a line.
+        assert!(fit(&s[..8]).is_none());
+        let zero: Vec<Sample> = s.iter().map(|p| Sample { w: 0.0, ..*p }).collect();
+        assert!(fit(&zero).is_none());
+    }
+
+    #[test]
+    fn ransac_ignores_a_third_of_gross_outliers() {
+        let mut s = grid(&PERSPECTIVE, 12);
+        let mut rng = Rng::new(7);
+        for (k, p) in s.iter_mut().enumerate() {
+            if k % 3 == 0 {
+                p.u += rng.range(-20.0, 20.0);
+                p.v += rng.range(-20.0, 20.0);
+            }
+        }
+        let (h, inl) = ransac(&s, &RansacParams::default()).unwrap();
+        let good = inl.iter().filter(|&&b| b).count();
+        assert!(good >= s.len() * 2 / 3 - 2, "{good} of {}", s.len());
+        // The model's field matches the true one to a hundredth of a pixel over the frame.
+        let (a, b) = (h.field(96, 96), PERSPECTIVE.field(96, 96));
+        assert!(a.epe(&b, None) < 0.01, "{}", a.epe(&b, None));
+    }
+
+    #[test]
+    fn the_identity_is_recovered_from_a_still_shot_and_nothing_from_nothing() {
+        let s = grid(&Homography::IDENTITY, 6);
+        let (h, _) = ransac(&s, &RansacParams::default()).unwrap();
+        assert!(h.field(48, 48).max_len() < 1e-9);
+        assert!(ransac(&[], &RansacParams::default()).is_none());
+        let (f, covered) = tiled(&[], 16, 16, 8, 10, &RansacParams::default());
+        assert!(covered.iter().all(|&c| !c) && f.max_len() == 0.0);
+    }
+
+    #[test]
+    fn dilate_widens_by_exactly_r_and_keeps_nothing_from_nothing() {
+        let (w, h) = (9, 7);
+        let mut m = vec![false; w * h];
+        assert!(dilate(&m, w, h, 3).iter().all(|&b| !b));
+        m[3 * w + 4] = true;
+        let d = dilate(&m, w, h, 2);
+        for y in 0..h {
+            for x in 0..w {
+                let inside = (x as i64 - 4).abs() <= 2 && (y as i64 - 3).abs() <= 2;
+                assert_eq!(d[y * w + x], inside, "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn glare_is_filled_by_the_plane_around_it() {
+        // A textured plane moved by a known homography; Lucas-Kanade's flow is replaced by
+        // garbage inside a disc (as glare would drag it), which `fill` must repair from around it.
+        let (w, h) = (96, 96);
+        let truth = Homography([1.01, 0.02, 1.5, -0.015, 1.0, -0.75, 0.0, 0.0, 1.0]);
+        let exact = truth.field(w, h);
+        let tex = |x: f64, y: f64| (0.5 + 0.25 * (x * 0.7).sin() * (y * 0.45).cos() + 0.2 * ((x + 2.0 * y) * 0.31).sin()) as f32;
+        let a = Grey {
+            width: w,
+            height: h,
+            data: (0..w * h).map(|i| tex((i % w) as f64, (i / w) as f64)).collect(),
+        };
+        let mut ab = exact.clone();
+        // The backward field: the inverse map sampled at B's pixels, close enough for the check.
+        let mut ba = Field::zeros(w, h);
+        for i in 0..w * h {
+            ba.u[i] = -exact.u[i];
+            ba.v[i] = -exact.v[i];
+        }
+        let mut unsure = vec![false; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                if (x as f64 - 48.0).powi(2) + (y as f64 - 40.0).powi(2) < 144.0 {
+                    let i = y * w + x;
+                    unsure[i] = true;
+                    ab.u[i] = -6.0;
+                    ab.v[i] = 5.0;
+                }
+            }
+        }
+        let only = FillParams {
+            beyond: None,
+            ..FillParams::default()
+        };
+        let filled = fill(&a, &ab, &ba, &unsure, &only);
+        let m: Vec<bool> = unsure.clone();
+        assert!(ab.epe(&exact, Some(&m)) > 5.0);
+        assert!(filled.epe(&exact, Some(&m)) < 0.05, "{}", filled.epe(&exact, Some(&m)));
+        // Outside the glare the flow is left exactly as it was.
+        for i in 0..w * h {
+            if !unsure[i] {
+                assert_eq!((filled.u[i], filled.v[i]), (ab.u[i], ab.v[i]));
+            }
+        }
+        // Beyond the glare (the default): a flow 0.5 px off on a flat patch is replaced by the
+        // model; one 4 px off where the picture is strongly textured (another surface) is kept.
+        let mut a2 = a.clone();
+        let mut ab2 = ab.clone();
+        let (flat, other) = (
+            |x: usize, y: usize| (8..20).contains(&x) && (70..84).contains(&y),
+            |x: usize, y: usize| (70..84).contains(&x) && (70..84).contains(&y),
+        );
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if flat(x, y) {
+                    a2.data[i] = 0.5;
+                    ab2.u[i] += 0.5;
+                } else if other(x, y) {
+                    a2.data[i] = if (x / 2 + y / 2) % 2 == 0 { 0.0 } else { 1.0 };
+                    ab2.u[i] += 4.0;
+                }
+            }
+        }
+        let f2 = fill(&a2, &ab2, &ba, &unsure, &FillParams::default());
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if flat(x, y) && x > 10 && x < 18 && y > 72 && y < 82 {
+                    assert!(
+                        (f2.u[i] - exact.u[i]).abs() < 0.05,
+                        "flat ({x}, {y}): {} vs {}",
+                        f2.u[i],
+                        exact.u[i]
+                    );
+                }
+                if other(x, y) && x > 72 && x < 82 && y > 72 && y < 82 {
+                    assert_eq!(f2.u[i], ab2.u[i], "textured ({x}, {y})");
+                }
+            }
+        }
+    }
+
+    fn texture(w: usize, h: usize, dx: f64, dy: f64) -> Grey {
+        let t = |x: f64, y: f64| (0.5 + 0.22 * (x * 0.61).sin() * (y * 0.43).cos() + 0.18 * ((x + 1.7 * y) * 0.29).sin()) as f32;
+        Grey {
+            width: w,
+            height: h,
+            data: (0..w * h).map(|i| t((i % w) as f64 - dx, (i / w) as f64 - dy)).collect(),
+        }
+    }
+
+    #[test]
+    fn a_step_under_still_glare_follows_the_surface_not_the_glare() {
+        // The surface moves by (1.5, -0.75) px; a saturated disc stays where it is in both frames
+        // (glare moves with the light, not the surface), and the highlight map marks it.
+        let (w, h) = (96, 96);
+        let (mut a, mut b) = (texture(w, h, 0.0, 0.0), texture(w, h, 1.5, -0.75));
+        let disc: Vec<bool> = (0..w * h)
+            .map(|i| ((i % w) as f64 - 50.0).powi(2) + ((i / w) as f64 - 44.0).powi(2) < 100.0)
+            .collect();
+        let mut map = vec![0.0f32; w * h];
+        for i in 0..w * h {
+            if disc[i] {
+                a.data[i] = 1.0;
+                b.data[i] = 1.0;
+                map[i] = 1.0;
+            }
+        }
+        let conf = Grey {
+            data: map.iter().map(|m| 1.0 - m).collect(),
+            ..a.clone()
+        };
+        let rgb = |g: &Grey| g.data.iter().flat_map(|&v| [v, v, v]).collect::<Vec<f32>>();
+        let (ua, ub) = (unsure(&rgb(&a), &map, w, h), unsure(&rgb(&b), &map, w, h));
+        let fa = StepFrame {
+            grey: &a,
+            conf: &conf,
+            unsure: &ua,
+        };
+        let fb = StepFrame {
+            grey: &b,
+            conf: &conf,
+            unsure: &ub,
+        };
+        let (ab, ba) = step(&fa, &fb, &crate::align::FlowParams::default(), &FillParams::default());
+        let mut truth = Field::zeros(w, h);
+        truth.u.iter_mut().for_each(|u| *u = 1.5);
+        truth.v.iter_mut().for_each(|v| *v = -0.75);
+        let e = ab.epe(&truth, Some(&disc));
+        let lk = crate::align::estimate(&a, &b, Some(&conf), Some(&conf), &crate::align::FlowParams::default());
+        let e_lk = lk.epe(&truth, Some(&disc));
+        assert!(e < 0.1 && e_lk > 3.0 * e, "EPE under the glare {e}, Lucas-Kanade alone {e_lk}");
+        let back = Field {
+            u: vec![-1.5; w * h],
+            v: vec![0.75; w * h],
+            width: w,
+            height: h,
+        };
+        assert!(ba.epe(&back, Some(&disc)) < 0.1);
+        // Valid there: the photometric test is waived under the glare, the flows agree.
+        let v = valid(&a, &b, &ab, &ba, &ua, &ub);
+        let inner: Vec<usize> = (0..w * h).filter(|&i| disc[i]).collect();
+        assert!(inner.iter().filter(|&&i| v[i]).count() * 10 >= inner.len() * 9);
+    }
+
+    #[test]
+    fn a_cut_fails_the_photometric_test_except_where_unsure() {
+        let (w, h) = (64, 64);
+        let (a, b) = (texture(w, h, 0.0, 0.0), texture(w, h, 17.0, 5.0));
+        let b = Grey {
+            data: b.data.iter().map(|v| 1.0 - v).collect(),
+            ..b
+        };
+        let zero = Field::zeros(w, h);
+        let none = vec![false; w * h];
+        let all = vec![true; w * h];
+        let share = |v: Vec<bool>| v.iter().filter(|&&b| b).count() as f64 / (w * h) as f64;
+        assert!(share(valid(&a, &b, &zero, &zero, &none, &none)) < 0.35);
+        assert_eq!(share(valid(&a, &b, &zero, &zero, &all, &none)), 1.0);
+    }
+
+    #[test]
+    fn a_model_is_not_extrapolated_beyond_the_flows_it_was_fitted_to() {
+        // Samples only in the left quarter, the flow growing to the right (u = 0.2 x): the model
+        // is exact, but far from its samples it would predict flows none of them had.
+        let mut s = Vec::new();
+        for y in (0..64).step_by(2) {
+            for x in (0..16).step_by(2) {
+                s.push(Sample {
+                    x: x as f64,
+                    y: y as f64,
+                    u: 0.2 * x as f64,
+                    v: 0.0,
+                    w: 1.0,
+                });
+            }
+        }
+        let (f, covered) = tiled(&s, 64, 64, 64, 10, &RansacParams::default());
+        assert!(covered[30 * 64 + 10] && (f.u[30 * 64 + 10] - 2.0).abs() < 1e-4);
+        // Within RANGE_MARGIN of the samples' largest flow (2.8 px): x up to 19.
+        assert!(covered[30 * 64 + 18]);
+        assert!(!covered[30 * 64 + 40] && !covered[30 * 64 + 63]);
+    }
+
+    #[test]
+    fn tiles_follow_two_planes_that_one_model_cannot() {
+        // Left half shifted right by 3 px, right half down by 2 px.
+        let mut s = Vec::new();
+        for y in (0..64).step_by(2) {
+            for x in (0..64).step_by(2) {
+                let (u, v) = if x < 32 { (3.0, 0.0) } else { (0.0, 2.0) };
+                s.push(Sample {
+                    x: x as f64,
+                    y: y as f64,
+                    u,
+                    v,
+                    w: 1.0,
+                });
+            }
+        }
+        let (f, covered) = tiled(&s, 64, 64, 16, 10, &RansacParams::default());
+        assert!(covered.iter().all(|&c| c));
+        assert!((f.u[10 * 64 + 5] - 3.0).abs() < 1e-4 && f.v[10 * 64 + 5].abs() < 1e-4);
+        assert!(
+            f.u[10 * 64 + 60].abs() < 1e-4 && (f.v[10 * 64 + 60] - 2.0).abs() < 1e-4,
+            "{} {}",
+            f.u[10 * 64 + 60],
+            f.v[10 * 64 + 60]
+        );
+    }
+}

@@ -75,10 +75,10 @@ dataset-2: bootstrap-full
 	@echo "rendering SPADE-2 in the background: tail -f $(DATASET2).log; then spade-datagen check $(DATASET2)"
 
 ## make aligned: the aligned temporal model (docs/aligned.md): the shipped frame model's outputs
-## cached, the learned flow refinement, the fusion stage on the learned and the exact flow and without
+## cached, the fusion stage on the motion model's flow, on the exact flow (the oracle) and without
 ## the LSTM (scripts/aligned.sh, resumable), then the ablation tables (scripts/aligned_eval.sh).
-## Needs data/spade-2 (data/spade-mini mixed in when present). Not yet run end to end with the
-## learned flow: its network does not learn yet (docs/aligned.md).
+## Needs data/spade-2 (data/spade-mini mixed in when present). Not shipped: it does not yet beat
+## the frame model by the issue's margin (docs/aligned.md).
 aligned: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-train -p spade-infer -p spade-report
 	scripts/aligned.sh

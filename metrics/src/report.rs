@@ -175,7 +175,8 @@ pub fn load_all(results: &Path, dataset_id: Option<&str>) -> anyhow::Result<AllR
     Ok((out, frames))
 }
 
-fn group_key(r: &SequenceRecord, by: GroupBy) -> String {
+/// The group a sequence's record falls in under `by` (its label in the tables).
+pub fn group_key(r: &SequenceRecord, by: GroupBy) -> String {
     match by {
         GroupBy::None => "all".into(),
         GroupBy::Material => r.material.label().into(),

@@ -78,6 +78,9 @@ enum Cmd {
         data: Option<PathBuf>,
         /// Pairs A:B added to the default ones (the shipped models, try and engine variants).
         pairs: Vec<String>,
+        /// One table per group (material, metal, motion, object, scene, glare), as the tables'.
+        #[arg(long, value_enum, default_value = "none")]
+        by: GroupBy,
     },
     /// What one class would have to reach for METHOD's unpaired interval to clear BASELINE's
     /// (a what-if on the results, not a result), for PSNR and SSIM, as markdown.
@@ -117,7 +120,7 @@ fn dataset_id(data: Option<&PathBuf>) -> anyhow::Result<Option<String>> {
     Ok(data.map(spade_core::dataset::Manifest::load).transpose()?.map(|m| m.dataset_id))
 }
 
-fn paired(results: PathBuf, data: Option<PathBuf>, pairs: Vec<String>) -> anyhow::Result<()> {
+fn paired(results: PathBuf, data: Option<PathBuf>, pairs: Vec<String>, by: GroupBy) -> anyhow::Result<()> {
     use spade_metrics::analysis::{default_pairs, paired_markdown};
     let records = spade_metrics::report::load_results(&results, dataset_id(data.as_ref())?.as_deref())?;
     let mut methods: Vec<String> = records.iter().map(|r| r.method.clone()).collect();
@@ -137,7 +140,24 @@ fn paired(results: PathBuf, data: Option<PathBuf>, pairs: Vec<String>) -> anyhow
             })?;
         extra.push((a.to_string(), b.to_string()));
     }
-    print!("{}", paired_markdown(&records, &default_pairs(&methods, &extra)));
+    let pairs = default_pairs(&methods, &extra);
+    if by == GroupBy::None {
+        print!("{}", paired_markdown(&records, &pairs));
+        return Ok(());
+    }
+    let mut groups: Vec<String> = records.iter().map(|r| spade_metrics::report::group_key(r, by)).collect();
+    groups.sort();
+    groups.dedup();
+    for g in groups {
+        let sub: Vec<_> = records
+            .iter()
+            .filter(|r| spade_metrics::report::group_key(r, by) == g)
+            .cloned()
+            .collect();
+        let n: std::collections::BTreeSet<&str> = sub.iter().map(|r| r.sequence.as_str()).collect();
+        println!("\n{g} ({} sequences)\n", n.len());
+        print!("{}", paired_markdown(&sub, &pairs));
+    }
     Ok(())
 }
 
@@ -561,7 +581,7 @@ fn main() -> ExitCode {
             gaussian_ssim,
             json,
         }) => score(pred, target, input, flow, gaussian_ssim, json),
-        Some(Cmd::Paired { results, data, pairs }) => paired(results, data, pairs),
+        Some(Cmd::Paired { results, data, pairs, by }) => paired(results, data, pairs, by),
         Some(Cmd::Realworld(a)) => realworld(a),
         Some(Cmd::Separation {
             results,

@@ -421,3 +421,32 @@ fn eval_killed_at_any_point_resumes_to_what_an_uninterrupted_run_writes() {
         );
     }
 }
+
+#[test]
+fn paired_by_a_group_gives_one_table_per_group_over_its_own_sequences() {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../metrics/tests/fixtures/results");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+        .arg("paired")
+        .arg("--results")
+        .arg(&fx)
+        .args(["--by", "material", "yang2010:identity"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let (ceramic, plastic) = text.split_once("plastic (2 sequences)").expect("a plastic table");
+    assert!(ceramic.contains("ceramic/stone (1 sequences)"), "{text}");
+    let row = |t: &str| t.lines().find(|l| l.starts_with("| yang2010 - identity |")).map(str::to_string);
+    assert!(row(ceramic).unwrap().contains("A better on 1/1") || row(ceramic).unwrap().contains("A better on 0/1"));
+    assert!(row(plastic).unwrap().contains("/2"), "{text}");
+    // Without --by, one table over all three.
+    let all = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+        .arg("paired")
+        .arg("--results")
+        .arg(&fx)
+        .arg("yang2010:identity")
+        .output()
+        .unwrap();
+    let all = String::from_utf8(all.stdout).unwrap();
+    assert!(row(&all).unwrap().contains("/3") && !all.contains("sequences)"), "{all}");
+}

@@ -55,7 +55,7 @@ fi
     echo
     pairs=()
     for p in aligned-w5:frame aligned-w5:temporal aligned-exact-w5:frame aligned-exact-w5:aligned-w5 aligned-w5:aligned-nolstm-w5 \
-      aligned-lk-w5:frame aligned-w5:aligned-lk-w5 \
+      aligned-lk-w5:frame aligned-w5:aligned-lk-w5 aligned-mix-w5:frame \
       aligned-w3:frame aligned-w8:frame aligned-w16:frame temporal:frame frame:identity; do
       # Only pairs whose two methods have results in this split.
       ls "$RES/$split"/*/"${p%%:*}.jsonl" "$RES/$split"/*/"${p##*:}.jsonl" > /dev/null 2>&1 && pairs+=("$p")

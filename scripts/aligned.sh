@@ -13,6 +13,8 @@
 #      (Lucas-Kanade on the input refined by the learned flow network, trained first:
 #      FLOW_EPOCHS x 250 steps -> RUNS/flow(.onnx); it does not improve on Lucas-Kanade yet)
 #                                                                         -> RUNS/ARM(.onnx)
+# BALANCE=1: draw SPADE-2 and SPADE-mini crops equally often and pick the checkpoint by the two
+# datasets' mean validation PSNR (spade-train fuse --balance).
 # Resumable: finished runs are skipped, unfinished ones continue (--resume); flows are cached
 # per sequence. THREADS=N: libtorch threads per run (1 is fastest per core here).
 set -euo pipefail
@@ -32,6 +34,7 @@ done_run() { [ -f "$1/state.json" ] && grep -Eq "\"epoch\": $2,|\"stopped_early\
 resume() { [ -f "$1/config.json" ] && echo --resume || true; }
 MIX=()
 [ -f "$DM/manifest.json" ] && MIX=(--mix "$DM")
+[ -n "${BALANCE:-}" ] && MIX+=(--balance)
 
 if [ -z "${SKIP_CACHE:-}" ]; then
   scripts/aligned_cache.sh "$D2" "$FRAME" frame-mini

@@ -458,44 +458,37 @@ pub fn unsure(input: &[f32], map: &[f32], width: usize, height: usize) -> Vec<bo
     dilate(&raw, width, height, UNSURE_WIDEN)
 }
 
-/// Where `m` holds within `r` pixels (a square window).
+/// Where `m` holds within `r` pixels (a square window): a row pass, then a column pass.
 pub fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     let mut rows = vec![false; w * h];
     for y in 0..h {
-        // Distance to the last set pixel on the left and right, in one pass each.
-        let mut last: Option<usize> = None;
-        for x in 0..w {
-            if m[y * w + x] {
-                last = Some(x);
-            }
-            rows[y * w + x] = last.is_some_and(|l| x - l <= r);
-        }
-        let mut next: Option<usize> = None;
-        for x in (0..w).rev() {
-            if m[y * w + x] {
-                next = Some(x);
-            }
-            rows[y * w + x] |= next.is_some_and(|n| n - x <= r);
-        }
+        spread(m, &mut rows, y * w, 1, w, r);
     }
     let mut out = vec![false; w * h];
     for x in 0..w {
-        let mut last: Option<usize> = None;
-        for y in 0..h {
-            if rows[y * w + x] {
-                last = Some(y);
-            }
-            out[y * w + x] = last.is_some_and(|l| y - l <= r);
-        }
-        let mut next: Option<usize> = None;
-        for y in (0..h).rev() {
-            if rows[y * w + x] {
-                next = Some(y);
-            }
-            out[y * w + x] |= next.is_some_and(|n| n - y <= r);
-        }
+        spread(&rows, &mut out, x, w, h, r);
     }
     out
+}
+
+/// One line of [`dilate`]: the `len` elements from `start` `stride` apart are set in `dst` where
+/// `src` holds within `r` of them, from the distance to the last set one on each side (a pass each).
+fn spread(src: &[bool], dst: &mut [bool], start: usize, stride: usize, len: usize, r: usize) {
+    let at = |i: usize| start + i * stride;
+    let mut last: Option<usize> = None;
+    for i in 0..len {
+        if src[at(i)] {
+            last = Some(i);
+        }
+        dst[at(i)] = last.is_some_and(|l| i - l <= r);
+    }
+    let mut next: Option<usize> = None;
+    for i in (0..len).rev() {
+        if src[at(i)] {
+            next = Some(i);
+        }
+        dst[at(i)] |= next.is_some_and(|n| n - i <= r);
+    }
 }
 
 /// One frame as [`step`] needs it: the frame model's highlight-free estimate (luma), the

@@ -83,6 +83,11 @@ pub struct FuseConfig {
     /// `--flow learned`: the flow run (spade-train flow) whose best checkpoint refines the flow.
     #[serde(default)]
     pub flow_run: Option<PathBuf>,
+    /// Draw crops from each dataset (`data` and every `mix`) equally often and keep the checkpoint
+    /// with the best mean over the datasets of validation PSNR; false (runs from before the field):
+    /// every sequence equally often, validation over the frames pooled.
+    #[serde(default)]
+    pub balance: bool,
 }
 
 /// A field from one frame to another at half precision, with its validity.
@@ -163,6 +168,63 @@ fn grey_of(rgb: &[u8], w: usize, h: usize) -> Grey {
     Grey { width: w, height: h, data }
 }
 
+/// Every pair of frames t < j within `radius` of each other, both ways: `pair(t, j)` gives the
+/// flow t -> j with its validity and j -> t with its own, stored in t's slot +d and j's slot -d.
+fn link_pairs(
+    frames: usize,
+    radius: usize,
+    mut pair: impl FnMut(usize, usize) -> anyhow::Result<((Field, Vec<bool>), (Field, Vec<bool>))>,
+) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+    let offs = offsets(radius);
+    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
+    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
+    for t in 0..frames {
+        for d in 1..=radius {
+            let j = t + d;
+            if j >= frames {
+                break;
+            }
+            let ((tj, vt), (jt, vj)) = pair(t, j)?;
+            links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
+            links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
+        }
+    }
+    Ok(links)
+}
+
+/// What the estimated flows are computed from, per frame: the estimate's luma, the highlight map
+/// (channel 0 of the cached map) and the confidence 1 - map.
+struct Looks {
+    grey: Vec<Grey>,
+    maps: Vec<Grey>,
+    conf: Vec<Grey>,
+}
+
+impl Looks {
+    fn new((frames, w, h): (usize, usize, usize), estimate: &[u8], highlight: &[u8]) -> Looks {
+        let n = w * h;
+        let grey = (0..frames).map(|t| grey_of(AlignedSeq::rgb(estimate, t, n), w, h)).collect();
+        let maps: Vec<Grey> = (0..frames)
+            .map(|t| Grey {
+                width: w,
+                height: h,
+                data: AlignedSeq::rgb(highlight, t, n)
+                    .chunks_exact(3)
+                    .map(|p| p[0] as f32 / 255.0)
+                    .collect(),
+            })
+            .collect();
+        let conf = maps
+            .iter()
+            .map(|m| Grey {
+                data: m.data.iter().map(|v| 1.0 - v).collect(),
+                ..m.clone()
+            })
+            .collect();
+        Looks { grey, maps, conf }
+    }
+}
+
 /// Links of one sequence (flows t -> t+o and their validity), estimated or exact.
 fn compute_links(
     dir: &Path,
@@ -174,74 +236,31 @@ fn compute_links(
     (specular, refine): (&[u8], Option<&crate::model::FlowModel>),
 ) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let n = w * h;
-    let offs = offsets(radius);
-    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
-    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
+    let p = FlowParams::default();
     match flow {
         FlowSource::Estimated | FlowSource::Learned => {
-            let grey: Vec<Grey> = (0..frames).map(|t| grey_of(AlignedSeq::rgb(estimate, t, n), w, h)).collect();
-            let conf: Vec<Grey> = (0..frames)
-                .map(|t| Grey {
-                    width: w,
-                    height: h,
-                    data: highlight[t * n * 3..(t + 1) * n * 3]
-                        .chunks_exact(3)
-                        .map(|p| 1.0 - p[0] as f32 / 255.0)
-                        .collect(),
-                })
-                .collect();
-            let p = FlowParams::default();
-            let maps: Vec<Grey> = conf
-                .iter()
-                .map(|c| Grey {
-                    data: c.data.iter().map(|v| 1.0 - v).collect(),
-                    ..c.clone()
-                })
-                .collect();
+            let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
             let check = |t: usize, j: usize, tj: &Field, jt: &Field| {
                 let m = (waiver > 0.0).then(|| (&maps[t], &maps[j], waiver));
                 align::valid_waived(&grey[t], &grey[j], tj, jt, m)
             };
-            for t in 0..frames {
-                for d in 1..=radius {
-                    let j = t + d;
-                    if j >= frames {
-                        break;
-                    }
-                    let (tj, jt) = match (flow, refine) {
-                        (FlowSource::Learned, Some(model)) => (
-                            crate::flownet::refined_flow(model, specular, (w, h), t, j)?,
-                            crate::flownet::refined_flow(model, specular, (w, h), j, t)?,
-                        ),
-                        _ => (
-                            align::estimate(&grey[t], &grey[j], Some(&conf[t]), Some(&conf[j]), &p),
-                            align::estimate(&grey[j], &grey[t], Some(&conf[j]), Some(&conf[t]), &p),
-                        ),
-                    };
-                    links[t][slot(d as i64)] = Some(Link::new(&tj, check(t, j, &tj, &jt)));
-                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, check(j, t, &jt, &tj)));
-                }
-            }
+            link_pairs(frames, radius, |t, j| {
+                let (tj, jt) = match (flow, refine) {
+                    (FlowSource::Learned, Some(model)) => (
+                        crate::flownet::refined_flow(model, specular, (w, h), t, j)?,
+                        crate::flownet::refined_flow(model, specular, (w, h), j, t)?,
+                    ),
+                    _ => (
+                        align::estimate(&grey[t], &grey[j], Some(&conf[t]), Some(&conf[j]), &p),
+                        align::estimate(&grey[j], &grey[t], Some(&conf[j]), Some(&conf[t]), &p),
+                    ),
+                };
+                let (vt, vj) = (check(t, j, &tj, &jt), check(j, t, &jt, &tj));
+                Ok(((tj, vt), (jt, vj)))
+            })
         }
         FlowSource::Model => {
-            let grey: Vec<Grey> = (0..frames).map(|t| grey_of(AlignedSeq::rgb(estimate, t, n), w, h)).collect();
-            let maps: Vec<Grey> = (0..frames)
-                .map(|t| Grey {
-                    width: w,
-                    height: h,
-                    data: highlight[t * n * 3..(t + 1) * n * 3]
-                        .chunks_exact(3)
-                        .map(|p| p[0] as f32 / 255.0)
-                        .collect(),
-                })
-                .collect();
-            let conf: Vec<Grey> = maps
-                .iter()
-                .map(|m| Grey {
-                    data: m.data.iter().map(|v| 1.0 - v).collect(),
-                    ..m.clone()
-                })
-                .collect();
+            let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
             let unsure: Vec<Vec<bool>> = (0..frames)
                 .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
                 .collect();
@@ -250,7 +269,7 @@ fn compute_links(
                 conf: &conf[t],
                 unsure: &unsure[t],
             };
-            let (p, fp) = (FlowParams::default(), motion::FillParams::default());
+            let fp = motion::FillParams::default();
             let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
             for t in 0..frames.saturating_sub(1) {
                 let (ab, ba) = motion::step(&view(t), &view(t + 1), &p, &fp);
@@ -258,45 +277,27 @@ fn compute_links(
                 steps.insert((t + 1, t), ba);
             }
             let check = |t: usize, j: usize, tj: &Field, jt: &Field| motion::valid(&grey[t], &grey[j], tj, jt, &unsure[t], &unsure[j]);
-            for t in 0..frames {
-                for d in 1..=radius {
-                    let j = t + d;
-                    if j >= frames {
-                        break;
-                    }
-                    let tj = align::chain_by(t, j, |a, b| &steps[&(a, b)]);
-                    let jt = align::chain_by(j, t, |a, b| &steps[&(a, b)]);
-                    links[t][slot(d as i64)] = Some(Link::new(&tj, check(t, j, &tj, &jt)));
-                    links[j][slot(-(d as i64))] = Some(Link::new(&jt, check(j, t, &jt, &tj)));
-                }
-            }
+            link_pairs(frames, radius, |t, j| {
+                let tj = align::chain_by(t, j, |a, b| &steps[&(a, b)]);
+                let jt = align::chain_by(j, t, |a, b| &steps[&(a, b)]);
+                let (vt, vj) = (check(t, j, &tj, &jt), check(j, t, &jt, &tj));
+                Ok(((tj, vt), (jt, vj)))
+            })
         }
-        FlowSource::Exact => links = exact_links(dir, frames, radius)?,
+        FlowSource::Exact => exact_links(dir, frames, radius),
     }
-    Ok(links)
 }
 
 /// The dataset's exact flow t -> t+o (|o| <= radius) composed across frames (`align::chain`),
 /// valid where `align::exact_valid` trusts it: the oracle's links, and the flow network's target.
 pub(crate) fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
-    let offs = offsets(radius);
-    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
     let (fwd, bwd) = align::exact_steps(dir, frames)?;
-    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
-    for t in 0..frames {
-        for d in 1..=radius {
-            let j = t + d;
-            if j >= frames {
-                break;
-            }
-            let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
-            let vt = align::exact_valid(&tj, &jt, &fwd[t], &bwd[t]);
-            let vj = align::exact_valid(&jt, &tj, &fwd[j], &bwd[j]);
-            links[t][slot(d as i64)] = Some(Link::new(&tj, vt));
-            links[j][slot(-(d as i64))] = Some(Link::new(&jt, vj));
-        }
-    }
-    Ok(links)
+    link_pairs(frames, radius, |t, j| {
+        let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
+        let vt = align::exact_valid(&tj, &jt, &fwd[t], &bwd[t]);
+        let vj = align::exact_valid(&jt, &tj, &fwd[j], &bwd[j]);
+        Ok(((tj, vt), (jt, vj)))
+    })
 }
 
 const MAGIC: &[u8; 8] = b"SPDLNK01";
@@ -508,12 +509,29 @@ struct FuseBatch {
     target: Tensor,
 }
 
-fn sample(seqs: &[AlignedSeq], cfg: &FuseConfig, rng: &mut crate::data::Rng) -> FuseBatch {
-    let crop = cfg.crop.min(seqs.iter().map(|s| s.width.min(s.height)).min().unwrap()) / 4 * 4;
+/// One training sequence: a dataset drawn first (each equally often) with `balance`, otherwise
+/// every sequence equally often. `groups` are the datasets' sequences; none is empty.
+fn pick<'a>(groups: &'a [Vec<AlignedSeq>], balance: bool, rng: &mut crate::data::Rng) -> &'a AlignedSeq {
+    if balance {
+        let g = &groups[rng.below(groups.len())];
+        return &g[rng.below(g.len())];
+    }
+    let mut i = rng.below(groups.iter().map(Vec::len).sum());
+    for g in groups {
+        if i < g.len() {
+            return &g[i];
+        }
+        i -= g.len();
+    }
+    unreachable!("the index is below the total")
+}
+
+fn sample(groups: &[Vec<AlignedSeq>], cfg: &FuseConfig, rng: &mut crate::data::Rng) -> FuseBatch {
+    let crop = cfg.crop.min(groups.iter().flatten().map(|s| s.width.min(s.height)).min().unwrap()) / 4 * 4;
     let k = 2 * cfg.radius + 2;
     let (mut cand, mut inp, mut tgt) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..cfg.batch {
-        let s = &seqs[rng.below(seqs.len())];
+        let s = pick(groups, cfg.balance, rng);
         let t = rng.below(s.frames);
         let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
         let drops: Vec<bool> = (0..2 * cfg.radius).map(|_| rng.f32() < cfg.drop).collect();
@@ -555,9 +573,27 @@ fn loss(model: &FusionModel, cfg: &FuseConfig, b: &FuseBatch) -> (Tensor, [f64; 
     (total, parts)
 }
 
-/// Validation: mean PSNR over every 4th frame (whole frames) of the val sequences, of the fused
-/// output and of the frame model's estimate (what the fusion has to beat).
-fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64, f64) {
+/// Validation over the datasets' val sequences: per dataset, the mean PSNR over every 4th frame
+/// (whole frames) of the fused output and of the frame model's estimate (what the fusion has to
+/// beat); and the two figures the run is judged by: with `balance` the datasets' means averaged
+/// (a dataset without val sequences left out), otherwise the frames pooled.
+fn validate_all(model: &FusionModel, cfg: &FuseConfig, groups: &[Vec<AlignedSeq>]) -> (f64, f64, Vec<(f64, f64)>) {
+    let per: Vec<(f64, f64, usize)> = groups.iter().map(|g| validate(model, cfg, g)).collect();
+    let means: Vec<(f64, f64)> = per.iter().map(|&(a, e, n)| (a / n.max(1) as f64, e / n.max(1) as f64)).collect();
+    let (a, e) = if cfg.balance {
+        let used: Vec<&(f64, f64)> = means.iter().zip(&per).filter(|(_, p)| p.2 > 0).map(|(m, _)| m).collect();
+        let k = used.len().max(1) as f64;
+        (used.iter().map(|m| m.0).sum::<f64>() / k, used.iter().map(|m| m.1).sum::<f64>() / k)
+    } else {
+        let n = per.iter().map(|p| p.2).sum::<usize>().max(1) as f64;
+        (per.iter().map(|p| p.0).sum::<f64>() / n, per.iter().map(|p| p.1).sum::<f64>() / n)
+    };
+    (a, e, means)
+}
+
+/// The sums of PSNR over every 4th frame of `seqs`, of the fused output and of the estimate, and
+/// the frame count.
+fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64, f64, usize) {
     let (mut a, mut e, mut n) = (0.0, 0.0, 0);
     tch::no_grad(|| {
         for s in seqs {
@@ -576,7 +612,7 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
             }
         }
     });
-    (a / n.max(1) as f64, e / n.max(1) as f64)
+    (a, e, n)
 }
 
 /// Train (or with `resume`, continue) a fusion run in `dir`.
@@ -589,17 +625,17 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
     for root in std::iter::once(&cfg.data).chain(&cfg.mix) {
         let (id, tr) = load(root, Split::Train, &cfg, 2)?;
         let (_, va) = load(root, Split::Val, &cfg, 2)?;
+        anyhow::ensure!(!tr.is_empty(), "{}: no training sequences", root.display());
         ids.push(id);
-        train.extend(tr);
-        val.extend(va);
+        train.push(tr);
+        val.push(va);
     }
-    anyhow::ensure!(!train.is_empty(), "no training sequences");
     cfg.dataset_id = ids.join("+");
     if !quiet {
         eprintln!(
             "fuse: {} train / {} val sequences with {} flow loaded in {:.0} s",
-            train.len(),
-            val.len(),
+            train.iter().map(Vec::len).sum::<usize>(),
+            val.iter().map(Vec::len).sum::<usize>(),
             cfg.flow.name(),
             t_load.elapsed().as_secs_f64()
         );
@@ -648,7 +684,7 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
             }
         }
         let steps = cfg.steps_per_epoch.max(1) as f64;
-        let (val_psnr, est_psnr) = validate(&model, &cfg, &val);
+        let (val_psnr, est_psnr, per) = validate_all(&model, &cfg, &val);
         let secs = t0.elapsed().as_secs_f64();
         state.epoch = epoch;
         state.seconds += secs;
@@ -676,6 +712,11 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
                 cfg.epochs,
                 sum / steps
             );
+            if per.len() > 1 {
+                for (id, (a, e)) in ids.iter().zip(&per) {
+                    eprintln!("  {id}: val PSNR {a:.2} dB (frame estimate {e:.2})");
+                }
+            }
         }
     }
     Ok(state)
@@ -689,4 +730,37 @@ pub fn load_fusion_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FusionModel,
     let model = FusionModel::new(&vs.root(), &cfg.fusion);
     vs.load(dir.join("best.safetensors"))?;
     Ok((vs, model, cfg, state))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seq(id: &str) -> AlignedSeq {
+        AlignedSeq {
+            id: id.into(),
+            frames: 1,
+            width: 4,
+            height: 4,
+            specular: vec![],
+            diffuse: vec![],
+            estimate: vec![],
+            highlight: vec![],
+            links: vec![],
+        }
+    }
+
+    /// One dataset of 1 sequence beside one of 9: balanced, each is drawn about half the time;
+    /// otherwise the small one about a tenth of the time, as each sequence is drawn alike.
+    #[test]
+    fn balance_draws_each_dataset_equally_often() {
+        let groups = vec![vec![seq("small")], (0..9).map(|i| seq(&format!("big{i}"))).collect()];
+        for (balance, want) in [(true, 0.5), (false, 0.1)] {
+            let mut rng = crate::data::Rng::new(7);
+            let n = 20_000;
+            let small = (0..n).filter(|_| pick(&groups, balance, &mut rng).id == "small").count();
+            let share = small as f64 / n as f64;
+            assert!((share - want).abs() < 0.02, "balance {balance}: small drawn {share}, want {want}");
+        }
+    }
 }

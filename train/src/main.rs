@@ -127,6 +127,11 @@ enum Cmd {
         /// Without the LSTM across the candidates (the ablation).
         #[arg(long)]
         no_lstm: bool,
+        /// Draw training crops from each dataset (--data and every --mix) equally often, and keep
+        /// the checkpoint with the best mean over the datasets of validation PSNR; without it
+        /// every sequence is drawn equally often and validation pools the frames.
+        #[arg(long)]
+        balance: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -330,6 +335,7 @@ fn main() -> ExitCode {
             flow,
             out,
             no_lstm,
+            balance,
             width,
             radius,
             epochs,
@@ -379,6 +385,7 @@ fn main() -> ExitCode {
                 dataset_id: String::new(),
                 highlight_waiver,
                 flow_run,
+                balance,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(

@@ -1,0 +1,146 @@
+//! The fusion stage's trainer (spade-train fuse) on two small synthetic datasets written by the
+//! test, each with a frame-model cache: a tiny run trains, validates per dataset and resumes;
+//! bad settings and a dataset without training sequences are refused with the folder named.
+
+use spade_core::Frame;
+use spade_core::dataset::{Manifest, MaterialClass, SequenceEntry, Split};
+use spade_core::image_io::{PngDepth, write_png};
+use spade_train::fuse::{FlowSource, FuseConfig, fit_fusion};
+use spade_train::model::FusionConfig;
+use std::path::Path;
+
+const W: usize = 32;
+const H: usize = 24;
+const FRAMES: usize = 5;
+
+/// A textured surface moving 1 px a frame under a white highlight moving the other way; the
+/// "frame model's estimate" in the cache is the target blurred by a small offset (imperfect), the
+/// highlight map the highlight itself.
+fn make_dataset(root: &Path, splits: &[Split], colour: [f32; 3]) {
+    let mut seqs = Vec::new();
+    for (i, split) in splits.iter().enumerate() {
+        let id = format!("seq_{i:02}");
+        let dir = root.join(&id);
+        let cache = root.join("cache/test").join(&id);
+        for sub in [
+            dir.join("specular"),
+            dir.join("diffuse"),
+            cache.join("estimate"),
+            cache.join("highlight"),
+        ] {
+            std::fs::create_dir_all(sub).unwrap();
+        }
+        for t in 0..FRAMES {
+            let (mut s, mut d, mut e, mut h) = (Frame::new(W, H), Frame::new(W, H), Frame::new(W, H), Frame::new(W, H));
+            for y in 0..H {
+                for x in 0..W {
+                    let k = ((x + t + i) / 3 + y / 3) % 2;
+                    let c = [colour[0] * (0.6 + 0.4 * k as f32), colour[1], colour[2] * (1.0 - 0.3 * k as f32)];
+                    let cx = 20.0 - 2.0 * t as f32;
+                    let g = 0.7 * (-((x as f32 - cx).powi(2) + (y as f32 - 11.0).powi(2)) / 10.0).exp();
+                    d.set_pixel(x, y, c);
+                    s.set_pixel(x, y, [c[0] + g, c[1] + g, c[2] + g]);
+                    e.set_pixel(x, y, [c[0] + 0.3 * g, c[1] + 0.3 * g, c[2] + 0.3 * g]);
+                    h.set_pixel(x, y, [g.min(1.0); 3]);
+                }
+            }
+            let name = format!("{:04}.png", t + 1);
+            write_png(dir.join("specular").join(&name), &s, PngDepth::Eight).unwrap();
+            write_png(dir.join("diffuse").join(&name), &d, PngDepth::Eight).unwrap();
+            write_png(cache.join("estimate").join(&name), &e, PngDepth::Eight).unwrap();
+            write_png(cache.join("highlight").join(&name), &h, PngDepth::Eight).unwrap();
+        }
+        seqs.push(SequenceEntry {
+            id: id.clone(),
+            path: id,
+            split: *split,
+            frames: FRAMES,
+            width: W,
+            height: H,
+            object_id: format!("obj_{i}"),
+            material: MaterialClass::Plastic,
+            motion_deg: 10.0,
+            scene: None,
+            glare: None,
+        });
+    }
+    let m = Manifest {
+        version: 1,
+        dataset_id: root.file_name().unwrap().to_string_lossy().into_owned(),
+        blender_version: None,
+        generator: serde_json::json!({"by": "train/tests/fuse.rs"}),
+        sequences: seqs,
+        failures: vec![],
+    };
+    m.save(root).unwrap();
+}
+
+fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
+    FuseConfig {
+        fusion: FusionConfig { width: 4, lstm: true },
+        data: data.into(),
+        mix: vec![mix.into()],
+        cache: "test".into(),
+        flow: FlowSource::Estimated,
+        radius: 1,
+        epochs: 1,
+        steps_per_epoch: 3,
+        crop: 16,
+        batch: 2,
+        threads: 1,
+        seed: 1,
+        lr: 5e-4,
+        ssim_weight: 3.0,
+        highlight_weight: 1.0,
+        drop: 0.15,
+        bf16: false,
+        dataset_id: String::new(),
+        highlight_waiver: 0.0,
+        flow_run: None,
+        balance,
+    }
+}
+
+#[test]
+fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("big"), d.path().join("small"));
+    make_dataset(&a, &[Split::Train, Split::Train, Split::Train, Split::Val], [0.7, 0.3, 0.2]);
+    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let run = d.path().join("run");
+    let s = fit_fusion(&run, config(&a, &b, true), false, true).unwrap();
+    assert_eq!((s.epoch, s.best_epoch), (1, 1));
+    assert!(s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0, "val PSNR {}", s.best_val_psnr);
+    let csv = std::fs::read_to_string(run.join("epochs.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 2, "header and one epoch:\n{csv}");
+    let cfg: FuseConfig = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert!(cfg.balance);
+    assert_eq!(cfg.dataset_id, "big+small");
+    // Flows were cached per sequence and dataset.
+    assert!(a.join("cache/test/seq_00/flow-estimated-r1.bin").is_file());
+    assert!(b.join("cache/test/seq_01/flow-estimated-r1.bin").is_file());
+
+    // Resuming with more epochs continues; resuming with another sampling is refused.
+    let mut more = config(&a, &b, true);
+    more.epochs = 2;
+    let s2 = fit_fusion(&run, more, true, true).unwrap();
+    assert_eq!(s2.epoch, 2);
+    let mut other = config(&a, &b, false);
+    other.epochs = 3;
+    let e = fit_fusion(&run, other, true, true)
+        .expect_err("another sampling is refused")
+        .to_string();
+    assert!(e.contains("config.json") && e.contains("--resume"), "{e}");
+}
+
+#[test]
+fn a_mixed_dataset_without_training_sequences_is_refused_by_name() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("big"), d.path().join("valonly"));
+    make_dataset(&a, &[Split::Train, Split::Val], [0.7, 0.3, 0.2]);
+    make_dataset(&b, &[Split::Val], [0.2, 0.3, 0.7]);
+    let e = fit_fusion(&d.path().join("run"), config(&a, &b, true), false, true)
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("valonly") && e.contains("no training sequences"), "{e}");
+}

@@ -6,7 +6,8 @@
 # SPADE-mini test (when rendered) for frame and aligned. Tables by scene family, material, metal,
 # glare and motion bin, paired differences, -> docs/aligned_results.md. Cached and resumable.
 #   RUNS=runs/aligned RESULTS=results-aligned scripts/aligned_eval.sh
-# ARMS (as for scripts/aligned.sh) picks the aligned arms evaluated; WINDOWS=0 skips 3, 8, 16.
+# ARMS (as for scripts/aligned.sh) picks the aligned arms evaluated; WINDOWS=0 skips 3, 8, 16;
+# TAG=-bal labels them ARM-bal (another recipe's runs beside the first's: RUNS=runs/aligned-bal).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
@@ -23,8 +24,9 @@ R="$BIN/spade-report"
 F=(--frame-model "$FRAME" --quiet)
 # The learned flow's network, for an aligned-learned arm.
 [ -f "$RUNS/flow.onnx" ] && F+=(--flow-model "$RUNS/flow.onnx")
+TAG="${TAG:-}"
 A=""
-for arm in $ARMS; do A="$A${A:+,}$arm:5=$RUNS/$arm.onnx"; done
+for arm in $ARMS; do A="$A${A:+,}$arm$TAG:5=$RUNS/$arm.onnx"; done
 # REPORT_ONLY=1: only the tables, from the results already cached.
 if [ -z "${REPORT_ONLY:-}" ]; then
 for split in $SPLITS; do
@@ -34,10 +36,10 @@ for split in $SPLITS; do
 done
 if [ -f "$DM/manifest.json" ]; then
   "$R" eval --data "$DM" --split test --out "$RES/mini" --methods "identity,frame=$FRAME" --quiet
-  "$R" eval --data "$DM" --split test --out "$RES/mini" --methods "aligned:5=$RUNS/aligned.onnx" "${F[@]}"
+  "$R" eval --data "$DM" --split test --out "$RES/mini" --methods "aligned$TAG:5=$RUNS/aligned.onnx" "${F[@]}"
 fi
 if [ "${WINDOWS:-1}" != 0 ]; then
-  "$R" eval --data "$D2" --split test --out "$RES/test" --methods "aligned:3=$RUNS/aligned.onnx,aligned:8=$RUNS/aligned.onnx,aligned:16=$RUNS/aligned.onnx" "${F[@]}"
+  "$R" eval --data "$D2" --split test --out "$RES/test" --methods "aligned$TAG:3=$RUNS/aligned.onnx,aligned$TAG:8=$RUNS/aligned.onnx,aligned$TAG:16=$RUNS/aligned.onnx" "${F[@]}"
 fi
 fi
 {
@@ -56,7 +58,10 @@ fi
     pairs=()
     for p in aligned-w5:frame aligned-w5:temporal aligned-exact-w5:frame aligned-exact-w5:aligned-w5 aligned-w5:aligned-nolstm-w5 \
       aligned-lk-w5:frame aligned-w5:aligned-lk-w5 aligned-mix-w5:frame \
-      aligned-w3:frame aligned-w8:frame aligned-w16:frame temporal:frame frame:identity; do
+      aligned-w3:frame aligned-w8:frame aligned-w16:frame \
+      aligned-bal-w5:frame aligned-exact-bal-w5:frame aligned-nolstm-bal-w5:frame aligned-exact-bal-w5:aligned-bal-w5 \
+      aligned-bal-w5:aligned-nolstm-bal-w5 aligned-bal-w5:aligned-mix-w5 aligned-bal-w3:frame aligned-bal-w8:frame aligned-bal-w16:frame \
+      temporal:frame frame:identity; do
       # Only pairs whose two methods have results in this split.
       ls "$RES/$split"/*/"${p%%:*}.jsonl" "$RES/$split"/*/"${p##*:}.jsonl" > /dev/null 2>&1 && pairs+=("$p")
     done

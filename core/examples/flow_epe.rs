@@ -8,6 +8,7 @@
 //! vector (geometry; the world behind the scene has none), overall and on pixels saturated in the
 //! input (every channel >= 250/255). Usage:
 //! `cargo run --release -p spade-core --example flow_epe -- DATA CACHE_NAME [SEQUENCES]`
+//! (SPLIT=heldout: another split than test; PER_SEQUENCE=1: a line per sequence)
 use spade_core::align::{Field, FlowParams, Grey, estimate};
 use spade_core::dataset::{Manifest, Split};
 use spade_core::flow::Flow;
@@ -56,7 +57,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Saturated pixels whose neighbour t+1 is trusted: forward-backward only, and with the
     // photometric test (align::valid), and the EPE of the trusted ones.
     let (mut n_sat, mut n_fb, mut n_valid, mut epe_valid) = (0usize, 0usize, 0usize, 0.0f64);
-    for e in m.split(Split::Test).take(limit) {
+    let split: Split = std::env::var("SPLIT").map_or(Ok(Split::Test), |s| s.parse())?;
+    for e in m.split(split).take(limit) {
         let before: Vec<(f64, usize, f64, usize)> = acc.iter().map(|a| (a.all, a.n, a.sat, a.nsat)).collect();
         let dir = root.join(&e.path);
         let sp = ImageFolder::open(dir.join("specular"))?;
@@ -149,15 +151,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     (acc[k].sat - before[k].2) / (acc[k].nsat - before[k].3).max(1) as f64,
                 )
             };
-            let (a, b) = (d(1), d(4));
+            let (a, b, z) = (d(1), d(4), d(3));
             eprintln!(
-                "{} {}: direct {:.3} / {:.3} px, motion model {:.3} / {:.3} px",
+                "{} {}: direct {:.3} / {:.3} px, motion model {:.3} / {:.3} px, exact flow's mean length {:.3} / {:.3} px",
                 e.id,
                 e.scene.as_deref().unwrap_or("-"),
                 a.0,
                 a.1,
                 b.0,
-                b.1
+                b.1,
+                z.0,
+                z.1
             );
         }
     }

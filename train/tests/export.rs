@@ -321,6 +321,34 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
     }
 }
 
+/// The fusion stage through OpenVINO's CPU plugin (f32) as through tch, LSTM and not, for two
+/// candidate counts (each shape is compiled on first use): the second engine runs it too.
+#[test]
+fn the_fusion_stage_in_openvino_matches_tch() {
+    use spade_infer::model::Backend;
+    use spade_infer::openvino_backend::Precision;
+    use spade_train::model::{FusionConfig, FusionModel};
+    for lstm in [true, false] {
+        tch::manual_seed(6);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
+        let bytes = spade_train::export::export_fusion(&m, &meta(), "model", 0.0);
+        let mut ov = OnnxModel::from_bytes_on(&bytes, "fusion", 1, Backend::OpenVino(Precision::F32)).unwrap();
+        for (k, h, w) in [(6i64, 16i64, 24i64), (9, 32, 20)] {
+            let x = Tensor::rand([1, k, 9, h, w], (Kind::Float, Device::Cpu));
+            let _ = x.narrow(2, 4, 1).shallow_clone().fill_(1.0);
+            let _ = x.narrow(1, 2, 1).narrow(2, 4, 1).shallow_clone().fill_(0.0);
+            let (d, wt) = tch::no_grad(|| m.forward(&x));
+            let out = ov.run(&[1, k, 9, h, w], &to_vec(&x)).unwrap();
+            assert_eq!(out.shape, vec![1, 3, h, w]);
+            let dd = max_diff(&out.diffuse, &to_vec(&d));
+            let dw = max_diff(&out.highlight, &to_vec(&wt));
+            eprintln!("OpenVINO f32 vs tch, lstm {lstm}, {k} candidates: diffuse {dd:e}, weights {dw:e}");
+            assert!(dd < 1e-4 && dw < 1e-4, "OpenVINO, lstm {lstm} k {k}: diffuse {dd}, weights {dw}");
+        }
+    }
+}
+
 /// `--method aligned` end to end on a still shot (one fixture frame repeated): the flow between
 /// identical frames is zero and valid, so every candidate is the frame itself but the last (the
 /// frame model's estimate), and the output, a per-pixel convex combination of the candidates,

@@ -60,7 +60,7 @@ fi
       aligned-lk-w5:frame aligned-w5:aligned-lk-w5 aligned-mix-w5:frame \
       aligned-w3:frame aligned-w8:frame aligned-w16:frame \
       aligned-bal-w5:frame aligned-exact-bal-w5:frame aligned-nolstm-bal-w5:frame aligned-exact-bal-w5:aligned-bal-w5 \
-      aligned-bal-w5:aligned-nolstm-bal-w5 aligned-bal-w5:aligned-mix-w5 aligned-bal-w3:frame aligned-bal-w8:frame aligned-bal-w16:frame \
+      aligned-bal-w5:aligned-nolstm-bal-w5 aligned-soft-bal-w5:frame aligned-soft-bal-w5:aligned-bal-w5 aligned-exact-bal-w5:aligned-soft-bal-w5 aligned-bal-w5:aligned-mix-w5 aligned-bal-w3:frame aligned-bal-w8:frame aligned-bal-w16:frame \
       temporal:frame frame:identity; do
       # Only pairs whose two methods have results in this split.
       ls "$RES/$split"/*/"${p%%:*}.jsonl" "$RES/$split"/*/"${p##*:}.jsonl" > /dev/null 2>&1 && pairs+=("$p")

@@ -50,6 +50,7 @@ fn bench(c: &mut Criterion) {
                     a.data(),
                     &slots,
                     (0, 0, w, h),
+                    0.0,
                 )
             })
         });

@@ -511,6 +511,7 @@ pub struct View<'a> {
 
 /// A neighbour of the centre frame: its view, the field from the centre to it over the region,
 /// and where that field is valid (forward-backward consistent; in view is checked here).
+#[derive(Clone, Copy)]
 pub struct Neighbour<'a> {
     pub view: View<'a>,
     pub field: &'a Field,
@@ -525,12 +526,17 @@ pub const CANDIDATE_CHANNELS: usize = 9;
 /// a neighbour beyond the video's ends, filled with the centre and marked invalid; `Some(Some)`:
 /// a neighbour warped into the centre's coordinates), then the frame model's estimate of the
 /// centre (valid, flagged). `region` = (x0, y0, w, h) in the frame (w x h = the fields' extent).
+/// `unchecked`: the validity written where a neighbour's pixel is in view but failed the flow's
+/// checks (`Neighbour::valid` false): 0 masks it out of the fusion's softmax; a value v in (0, 1)
+/// costs its score 30 (1 - v) (`net::Fusion::MASK_PENALTY`), a prior the fusion stage can learn to
+/// overrule where the warped colour looks right. Out of view and beyond the clip's ends stay 0.
 pub fn candidates(
     frame: (usize, usize),
     centre: View,
     estimate: &[f32],
     slots: &[Option<Option<Neighbour>>],
     region: (usize, usize, usize, usize),
+    unchecked: f32,
 ) -> Vec<f32> {
     let (fw, fh) = frame;
     let (x0, y0, w, h) = region;
@@ -565,7 +571,11 @@ pub fn candidates(
                 assert_eq!((nb.field.width, nb.field.height), (w, h), "candidates: field extent");
                 let (rgb, inside) = warp_region(nb.view.input, fw, fh, 3, nb.field, (x0, y0));
                 let (hl, _) = warp_region(nb.view.highlight, fw, fh, 1, nb.field, (x0, y0));
-                let ok = |i: usize| if inside[i] && nb.valid[i] { 1.0 } else { 0.0 };
+                let ok = |i: usize| match (inside[i], nb.valid[i]) {
+                    (true, true) => 1.0,
+                    (true, false) => unchecked,
+                    (false, _) => 0.0,
+                };
                 put(s, &rgb, &hl, &ok, 0.0);
             }
         }
@@ -853,18 +863,22 @@ mod tests {
                 highlight: &hl,
             },
             field: &f,
-            valid: &[true, true],
+            valid: &[true, false],
         };
-        let c = candidates(
-            (w, h),
-            View {
-                input: &centre,
-                highlight: &hl,
-            },
-            &est,
-            &[Some(None), None, Some(Some(nb))],
-            (1, 1, 2, 1),
-        );
+        let run = |nb: Neighbour, unchecked: f32| {
+            candidates(
+                (w, h),
+                View {
+                    input: &centre,
+                    highlight: &hl,
+                },
+                &est,
+                &[Some(None), None, Some(Some(nb))],
+                (1, 1, 2, 1),
+                unchecked,
+            )
+        };
+        let (c, soft) = (run(nb, 0.0), run(nb, 0.9));
         let n = 2;
         let plane = |k: usize, ch: usize| c[(k * CANDIDATE_CHANNELS + ch) * n..(k * CANDIDATE_CHANNELS + ch + 1) * n].to_vec();
         assert_eq!(c.len(), 4 * CANDIDATE_CHANNELS * n);
@@ -873,9 +887,16 @@ mod tests {
         assert_eq!(plane(0, 4), vec![0.0, 0.0]);
         assert_eq!(plane(1, 0), vec![15.0, 18.0]);
         assert_eq!(plane(1, 4), vec![1.0, 1.0]);
-        // Slot 2: the neighbour's pixels 4 and 5 (one to the left), valid.
+        // Slot 2: the neighbour's pixels 4 and 5 (one to the left), the first valid, the second
+        // failing the checks: masked, or with `unchecked` 0.9 carried as 0.9; nothing else changes.
         assert_eq!(plane(2, 0), vec![112.0, 115.0]);
-        assert_eq!(plane(2, 4), vec![1.0, 1.0]);
+        assert_eq!(plane(2, 4), vec![1.0, 0.0]);
+        let soft_valid = &soft[(2 * CANDIDATE_CHANNELS + 4) * n..(2 * CANDIDATE_CHANNELS + 5) * n];
+        assert_eq!(soft_valid, [1.0, 0.9]);
+        let differ = soft.iter().zip(&c).filter(|(a, b)| a != b).count();
+        assert_eq!(differ, 1);
+        // Beyond the clip's ends stays 0 whatever `unchecked` says.
+        assert_eq!(soft[4 * n..5 * n], [0.0, 0.0]);
         // Last: the estimate, flagged; every candidate carries the centre estimate.
         assert_eq!(plane(3, 0), vec![7.0, 7.0]);
         assert_eq!(plane(3, 8), vec![1.0, 1.0]);

@@ -44,6 +44,9 @@ pub struct AlignedMethod {
     /// The photometric validity test is waived where a highlight map exceeds this (the fusion
     /// file's `highlight_waiver`, as it was trained; 0: never).
     waiver: f32,
+    /// The validity given to warped pixels in view that failed the checks (the fusion file's
+    /// `unchecked`, as it was trained; 0: masked).
+    unchecked: f32,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -72,6 +75,13 @@ impl AlignedMethod {
         }
         let (before, after) = window_sides(window);
         let waiver = fusion.metadata.get("highlight_waiver").and_then(|v| v.parse().ok()).unwrap_or(0.0);
+        // Files from before the field masked every pixel that failed the checks.
+        let unchecked: f32 = fusion.metadata.get("unchecked").and_then(|v| v.parse().ok()).unwrap_or(0.0);
+        if !(0.0..1.0).contains(&unchecked) {
+            return Err(MethodError::Model(format!(
+                "{id}: the fusion file's `unchecked` validity {unchecked} is not in [0, 1)"
+            )));
+        }
         let mut frame = frame;
         frame.set_highlights(true);
         Ok(AlignedMethod {
@@ -88,6 +98,7 @@ impl AlignedMethod {
             oracle: false,
             exact: None,
             waiver,
+            unchecked,
             refine: None,
         })
     }
@@ -308,7 +319,7 @@ impl Method for AlignedMethod {
                     valid: &valid[&j],
                 })
             });
-            let cand = align::candidates((pw, ph), view(t), ests[t].data(), &slots, (0, 0, pw, ph));
+            let cand = align::candidates((pw, ph), view(t), ests[t].data(), &slots, (0, 0, pw, ph), self.unchecked);
             let k = slots.len() as i64 + 1;
             let tf = Instant::now();
             let r = self

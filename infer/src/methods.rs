@@ -225,7 +225,10 @@ fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, 
             let frame_id = frame.id();
             let id = format!("aligned@{}+{frame_id}+w{window}", model_hash(&fusion_bytes));
             let id = if opts.exact_flow { format!("{id}+exact-flow") } else { id };
-            let mut m = crate::aligned::AlignedMethod::new(frame, fusion, window, id)?;
+            let mut m = crate::aligned::AlignedMethod::new(frame, fusion, window, id).map_err(|e| match e {
+                MethodError::Model(m) => MethodError::Model(format!("{}: {m}", fusion_path.display())),
+                other => other,
+            })?;
             m.oracle = opts.exact_flow;
             // The learned flow goes only to a fusion stage trained on it (others align by
             // Lucas-Kanade on the frame model's estimates, as they were trained).

@@ -279,7 +279,9 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
 /// The aligned model's fusion stage as ONNX: input `candidates` [N, K, 9, H, W] (see
 /// `net::Fusion`), outputs `diffuse` [N, 3, H, W] and `weights` [N, K, 1, H, W]. `flow` says
 /// which flow aligned its training candidates (`estimated`, `exact`).
-pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &str, highlight_waiver: f32) -> Vec<u8> {
+/// `flow`, `highlight_waiver`, `unchecked`: how the run's candidates were built (metadata that
+/// spade-infer builds them by again).
+pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &str, highlight_waiver: f32, unchecked: f32) -> Vec<u8> {
     let mut w = OnnxWriter {
         g: Graph::new(&format!("spade_{}", model.config.arch_name())),
         vars: &model.vars,
@@ -322,6 +324,7 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &
         ("macs_per_frame_128".into(), macs.to_string()),
         ("lstm".into(), model.config.lstm.to_string()),
         ("highlight_waiver".into(), highlight_waiver.to_string()),
+        ("unchecked".into(), unchecked.to_string()),
     ];
     w.g.to_bytes(&md)
 }

@@ -88,6 +88,10 @@ pub struct FuseConfig {
     /// every sequence equally often, validation over the frames pooled.
     #[serde(default)]
     pub balance: bool,
+    /// The validity given to a neighbour's pixel in view that failed the flow's checks
+    /// (`align::candidates`): 0 (runs from before the field) masks it; in (0, 1) a soft prior.
+    #[serde(default)]
+    pub unchecked: f32,
 }
 
 /// A field from one frame to another at half precision, with its validity.
@@ -454,6 +458,7 @@ pub fn region_input(
     radius: usize,
     region: (usize, usize, usize, usize),
     dropped: &dyn Fn(usize) -> bool,
+    unchecked: f32,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let n = s.frame_len();
     let (x0, y0, w, h) = region;
@@ -487,7 +492,7 @@ pub fn region_input(
         }),
         _ => None,
     });
-    let cand = align::candidates((s.width, s.height), view(t), &est, &slots, region);
+    let cand = align::candidates((s.width, s.height), view(t), &est, &slots, region, unchecked);
     let planar = |buf: &[u8]| -> Vec<f32> {
         let mut v = vec![0.0; 3 * w * h];
         for y in 0..h {
@@ -535,7 +540,7 @@ fn sample(groups: &[Vec<AlignedSeq>], cfg: &FuseConfig, rng: &mut crate::data::R
         let t = rng.below(s.frames);
         let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
         let drops: Vec<bool> = (0..2 * cfg.radius).map(|_| rng.f32() < cfg.drop).collect();
-        let (c, i, g) = region_input(s, t, cfg.radius, (x0, y0, crop, crop), &|k| drops[k]);
+        let (c, i, g) = region_input(s, t, cfg.radius, (x0, y0, crop, crop), &|k| drops[k], cfg.unchecked);
         let flip = rng.below(2) == 1;
         let fl = |v: Vec<f32>| -> Vec<f32> {
             if !flip {
@@ -599,7 +604,7 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
         for s in seqs {
             for t in (0..s.frames).step_by(4) {
                 let (w, h) = (s.width / 2 * 2, s.height / 2 * 2);
-                let (c, _, g) = region_input(s, t, cfg.radius, (0, 0, w, h), &|_| false);
+                let (c, _, g) = region_input(s, t, cfg.radius, (0, 0, w, h), &|_| false, cfg.unchecked);
                 let k = (2 * cfg.radius + 2) as i64;
                 let cand = Tensor::from_slice(&c).reshape([1, k, align::CANDIDATE_CHANNELS as i64, h as i64, w as i64]);
                 let tgt = Tensor::from_slice(&g).reshape([1, 3, h as i64, w as i64]);

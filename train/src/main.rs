@@ -132,6 +132,11 @@ enum Cmd {
         /// every sequence is drawn equally often and validation pools the frames.
         #[arg(long)]
         balance: bool,
+        /// The validity channel's value where a warped neighbour is in view but failed the flow's
+        /// forward-backward or photometric check: 0 masks it out of the softmax; v in (0, 1)
+        /// costs its score 30 (1 - v), a prior the fusion stage can learn to overrule.
+        #[arg(long, default_value_t = 0.0)]
+        unchecked: f32,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -336,6 +341,7 @@ fn main() -> ExitCode {
             out,
             no_lstm,
             balance,
+            unchecked,
             width,
             radius,
             epochs,
@@ -364,6 +370,10 @@ fn main() -> ExitCode {
             );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
+            anyhow::ensure!(
+                (0.0..1.0).contains(&unchecked),
+                "--unchecked {unchecked}: from 0 (masked) to below 1 (as valid)"
+            );
             let cfg = spade_train::fuse::FuseConfig {
                 fusion: spade_train::model::FusionConfig { width, lstm: !no_lstm },
                 data,
@@ -386,6 +396,7 @@ fn main() -> ExitCode {
                 highlight_waiver,
                 flow_run,
                 balance,
+                unchecked,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -464,7 +475,7 @@ fn main() -> ExitCode {
                 window: (2 * cfg.radius + 1) as i64,
                 commit: commit(),
             };
-            let bytes = spade_train::export::export_fusion(&model, &meta, cfg.flow.name(), cfg.highlight_waiver);
+            let bytes = spade_train::export::export_fusion(&model, &meta, cfg.flow.name(), cfg.highlight_waiver, cfg.unchecked);
             spade_core::atomic::write_atomic(&out, &bytes)?;
             eprintln!(
                 "spade-train: exported {} ({} flow) to {}",

@@ -296,7 +296,7 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
         tch::manual_seed(5);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
-        let bytes = spade_train::export::export_fusion(&m, &meta(), "estimated", 0.0);
+        let bytes = spade_train::export::export_fusion(&m, &meta(), "estimated", 0.0, 0.0);
         let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
         assert_eq!(ort.names, spade_infer::model::Names::FUSION);
         for (k, h, w) in [(4i64, 16i64, 24i64), (7, 32, 20)] {
@@ -332,7 +332,7 @@ fn the_fusion_stage_in_openvino_matches_tch() {
         tch::manual_seed(6);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
-        let bytes = spade_train::export::export_fusion(&m, &meta(), "model", 0.0);
+        let bytes = spade_train::export::export_fusion(&m, &meta(), "model", 0.0, 0.0);
         let mut ov = OnnxModel::from_bytes_on(&bytes, "fusion", 1, Backend::OpenVino(Precision::F32)).unwrap();
         for (k, h, w) in [(6i64, 16i64, 24i64), (9, 32, 20)] {
             let x = Tensor::rand([1, k, 9, h, w], (Kind::Float, Device::Cpu));
@@ -356,13 +356,34 @@ fn the_fusion_stage_in_openvino_matches_tch() {
 /// 2-frame clip a window of 5 has missing neighbours: the output is still finite and sized.
 #[test]
 fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
-    // Both estimated flows: direct Lucas-Kanade, and the motion model's chained steps.
-    for (flow, waiver) in [("estimated", 0.0), ("model", 0.2)] {
-        still_shot(flow, waiver);
+    // Both estimated flows: direct Lucas-Kanade, and the motion model's chained steps; and pixels
+    // failing the checks kept as a soft prior (`unchecked`).
+    for (flow, waiver, unchecked) in [("estimated", 0.0, 0.0), ("model", 0.2, 0.0), ("model", 0.0, 0.9)] {
+        still_shot(flow, waiver, unchecked);
     }
 }
 
-fn still_shot(flow: &str, waiver: f32) {
+/// A fusion file whose `unchecked` validity is not in [0, 1) is refused, naming the file.
+#[test]
+fn a_fusion_file_with_an_impossible_unchecked_validity_is_refused() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FusionConfig, FusionModel};
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: false });
+    let d = tempfile::tempdir().unwrap();
+    let fusion = d.path().join("odd-fusion.onnx");
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "model", 0.0, 1.5)).unwrap();
+    let opts = MethodOptions {
+        model: Some(fusion.clone()),
+        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        threads: 1,
+        ..Default::default()
+    };
+    let e = open_method_with(MethodKind::Aligned, &opts).err().expect("refused").to_string();
+    assert!(e.contains("odd-fusion.onnx") && e.contains("unchecked"), "{e}");
+}
+
+fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
     tch::manual_seed(9);
@@ -370,7 +391,7 @@ fn still_shot(flow: &str, waiver: f32) {
     let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), flow, waiver)).unwrap();
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), flow, waiver, unchecked)).unwrap();
     let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
     let opts = |w: usize| MethodOptions {
         model: Some(fusion.clone()),
@@ -473,7 +494,11 @@ fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_sti
     let flow_net = FlowModel::new(&fvs.root(), 4);
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&fusion_net, &meta(), "learned", 0.0)).unwrap();
+    std::fs::write(
+        &fusion,
+        spade_train::export::export_fusion(&fusion_net, &meta(), "learned", 0.0, 0.0),
+    )
+    .unwrap();
     let flow = d.path().join("flow.onnx");
     std::fs::write(&flow, spade_train::export::export_flow(&flow_net, &meta(), 2)).unwrap();
     let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");

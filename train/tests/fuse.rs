@@ -98,6 +98,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         highlight_waiver: 0.0,
         flow_run: None,
         balance,
+        unchecked: 0.9,
     }
 }
 
@@ -115,6 +116,7 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
     assert_eq!(csv.lines().count(), 2, "header and one epoch:\n{csv}");
     let cfg: FuseConfig = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
     assert!(cfg.balance);
+    assert_eq!(cfg.unchecked, 0.9);
     assert_eq!(cfg.dataset_id, "big+small");
     // Flows were cached per sequence and dataset.
     assert!(a.join("cache/test/seq_00/flow-estimated-r1.bin").is_file());

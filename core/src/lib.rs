@@ -20,6 +20,7 @@ pub mod folder;
 pub mod frame;
 pub mod image_io;
 pub mod motion;
+pub mod noise;
 pub mod rng;
 pub mod sequence;
 pub mod video;

@@ -66,6 +66,17 @@ fi
       ls "$RES/$split"/*/"${p%%:*}.jsonl" "$RES/$split"/*/"${p##*:}.jsonl" > /dev/null 2>&1 && pairs+=("$p")
     done
     "$R" paired --results "$RES/$split" "${pairs[@]}" | awk '!seen[$0]++' | sed 's/^#/##/'
+    if [ "$split" != mini ]; then
+      gp=()
+      for p in aligned-bal-w5:frame aligned-soft-bal-w5:frame aligned-nolstm-bal-w5:frame aligned-exact-bal-w5:frame; do
+        ls "$RES/$split"/*/"${p%%:*}.jsonl" > /dev/null 2>&1 && gp+=("$p")
+      done
+      if [ ${#gp[@]} -gt 0 ]; then
+        echo
+        echo "### $split: paired differences by glare bin"
+        "$R" paired --results "$RES/$split" --by glare "${gp[@]}" | grep -v "identity\|temporal" | sed 's/^#/####/'
+      fi
+    fi
     for by in none scene material metal glare motion; do
       [ "$split" = mini ] && [ "$by" = scene ] && continue
       [ "$split" = mini ] && [ "$by" = glare ] && continue

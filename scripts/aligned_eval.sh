@@ -6,7 +6,8 @@
 # SPADE-mini test (when rendered) for frame and aligned. Tables by scene family, material, metal,
 # glare and motion bin, paired differences, -> docs/aligned_results.md. Cached and resumable.
 #   RUNS=runs/aligned RESULTS=results-aligned scripts/aligned_eval.sh
-# ARMS (as for scripts/aligned.sh) picks the aligned arms evaluated; WINDOWS=0 skips 3, 8, 16;
+# ARMS (as for scripts/aligned.sh) picks the aligned arms evaluated; WINDOWS=0 skips 3, 8, 16
+# (test; 8 and 16 on heldout too);
 # TAG=-bal labels them ARM-bal (another recipe's runs beside the first's: RUNS=runs/aligned-bal).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -40,6 +41,7 @@ if [ -f "$DM/manifest.json" ]; then
 fi
 if [ "${WINDOWS:-1}" != 0 ]; then
   "$R" eval --data "$D2" --split test --out "$RES/test" --methods "aligned$TAG:3=$RUNS/aligned.onnx,aligned$TAG:8=$RUNS/aligned.onnx,aligned$TAG:16=$RUNS/aligned.onnx" "${F[@]}"
+  "$R" eval --data "$D2" --split heldout --out "$RES/heldout" --methods "aligned$TAG:8=$RUNS/aligned.onnx,aligned$TAG:16=$RUNS/aligned.onnx" "${F[@]}"
 fi
 fi
 {

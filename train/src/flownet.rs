@@ -9,7 +9,7 @@
 //! robust end-point error there ([`robust_epe`]). The network never sees the exact flow at inference.
 
 use crate::fit::{save_vs, write_json};
-use crate::fuse::{Link, exact_links, offsets, read_links, read_rgb, write_links};
+use crate::fuse::{Link, exact_links, link_pairs, offsets, read_links, read_rgb, write_links};
 use crate::model::FlowModel;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -70,28 +70,18 @@ impl FlowSeq {
     }
 }
 
-fn initial_links(specular: &[u8], (frames, w, h): (usize, usize, usize), radius: usize) -> Vec<Vec<Option<Link>>> {
+fn initial_links(specular: &[u8], (frames, w, h): (usize, usize, usize), radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let n = w * h * 3;
-    let offs = offsets(radius);
-    let slot = |o: i64| offs.iter().position(|&x| x == o).expect("an offset");
     let frame = |t: usize| {
         spade_core::Frame::from_vec(w, h, specular[t * n..(t + 1) * n].iter().map(|&v| v as f32 / 255.0).collect()).expect("sized")
     };
     let fr: Vec<spade_core::Frame> = (0..frames).map(frame).collect();
-    let mut links: Vec<Vec<Option<Link>>> = (0..frames).map(|_| (0..offs.len()).map(|_| None).collect()).collect();
-    for t in 0..frames {
-        for d in 1..=radius {
-            let j = t + d;
-            if j >= frames {
-                break;
-            }
-            let tj = align::initial_flow(&fr[t], &fr[j]);
-            let jt = align::initial_flow(&fr[j], &fr[t]);
-            links[t][slot(d as i64)] = Some(Link::new(&tj, align::consistent(&tj, &jt)));
-            links[j][slot(-(d as i64))] = Some(Link::new(&jt, align::consistent(&jt, &tj)));
-        }
-    }
-    links
+    link_pairs(frames, radius, |t, j| {
+        let tj = align::initial_flow(&fr[t], &fr[j]);
+        let jt = align::initial_flow(&fr[j], &fr[t]);
+        let (vt, vj) = (align::consistent(&tj, &jt), align::consistent(&jt, &tj));
+        Ok(((tj, vt), (jt, vj)))
+    })
 }
 
 /// Load a split with its initial flows (computed in `threads` threads where not cached).
@@ -118,7 +108,7 @@ pub fn load(root: &Path, split: Split, radius: usize, threads: usize) -> anyhow:
                         let init = match read_links(&lp, frames, slots, w * h) {
                             Ok(l) => l,
                             Err(_) => {
-                                let l = initial_links(&specular, (frames, w, h), radius);
+                                let l = initial_links(&specular, (frames, w, h), radius)?;
                                 write_links(&lp, &l)?;
                                 l
                             }

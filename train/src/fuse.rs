@@ -174,7 +174,7 @@ fn grey_of(rgb: &[u8], w: usize, h: usize) -> Grey {
 
 /// Every pair of frames t < j within `radius` of each other, both ways: `pair(t, j)` gives the
 /// flow t -> j with its validity and j -> t with its own, stored in t's slot +d and j's slot -d.
-fn link_pairs(
+pub(crate) fn link_pairs(
     frames: usize,
     radius: usize,
     mut pair: impl FnMut(usize, usize) -> anyhow::Result<((Field, Vec<bool>), (Field, Vec<bool>))>,

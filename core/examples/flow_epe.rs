@@ -8,7 +8,11 @@
 //! vector (geometry; the world behind the scene has none), overall and on pixels saturated in the
 //! input (every channel >= 250/255). Usage:
 //! `cargo run --release -p spade-core --example flow_epe -- DATA CACHE_NAME [SEQUENCES]`
-//! (SPLIT=heldout: another split than test; PER_SEQUENCE=1: a line per sequence)
+//! (SPLIT=heldout: another split than test; PER_SEQUENCE=1: a line per sequence, rows numbered
+//! as in the table from 0). The TV-L1 rows
+//! (`spade_core::tvl1`): on the target (a bound), on the estimate with the data term weighted as
+//! Lucas-Kanade's, silent where the motion model calls the flow unsure, and the same with the
+//! motion model's flow as the prior.
 use spade_core::align::{Field, FlowParams, Grey, estimate};
 use spade_core::dataset::{Manifest, Split};
 use spade_core::flow::Flow;
@@ -51,8 +55,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "target (bound)",
         "zero flow",
         "frame-model estimate, filled under glare by the motion model",
+        "TV-L1, target (bound)",
+        "TV-L1, frame-model estimate, data weighted by 1 - highlight map",
+        "TV-L1, frame-model estimate, data silent where unsure",
+        "TV-L1, frame-model estimate, data silent where unsure, motion model as prior",
+        "TV-L1, frame-model estimate, filled under glare by the motion model",
     ];
-    let mut acc: Vec<Acc> = (0..5).map(|_| Acc::default()).collect();
+    // TVL1="lambda,theta,warps,iterations,min_side,smooth,edge" overrides its defaults (a sweep);
+    // NO_TVL1=1 skips its rows.
+    let mut tp = spade_core::tvl1::TvL1Params::default();
+    if let Ok(v) = std::env::var("TVL1") {
+        let f: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
+        tp = spade_core::tvl1::TvL1Params {
+            lambda: f[0] as f32,
+            theta: f[1] as f32,
+            warps: f[2] as usize,
+            iterations: f[3] as usize,
+            min_side: f[4] as usize,
+            smooth: f[5] as usize,
+            edge: f.get(6).map_or(tp.edge, |&e| e as f32),
+            ..tp
+        };
+    }
+    let no_tvl1 = std::env::var("NO_TVL1").is_ok();
+    // ROWS="1,6": only these rows (a sweep; the zero flow always).
+    let rows: Option<Vec<usize>> = std::env::var("ROWS")
+        .ok()
+        .map(|v| v.split(',').map(|x| x.parse().unwrap()).collect());
+    let want = |k: usize| k == 3 || rows.as_ref().is_none_or(|r| r.contains(&k));
+    let mut acc: Vec<Acc> = (0..names.len()).map(|_| Acc::default()).collect();
     let (mut sat_frac, mut frames) = (0.0, 0usize);
     // Saturated pixels whose neighbour t+1 is trusted: forward-backward only, and with the
     // photometric test (align::valid), and the EPE of the trusted ones.
@@ -94,7 +125,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 (Grey::luma(&df.read(t)?), Grey::luma(&df.read(t + 1)?), None),
             ];
             for (k, (a, b, c)) in pairs.iter().enumerate() {
-                if only_estimate && k != 1 {
+                if (only_estimate && k != 1) || !want(k) {
                     continue;
                 }
                 let t0 = Instant::now();
@@ -126,22 +157,71 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (ga, gb) = (Grey::luma(&es.read(t)?), Grey::luma(&es.read(t + 1)?));
                 let (ca, cb) = (conf(t)?, conf(t + 1)?);
                 let t0 = Instant::now();
-                let (f, _) = motion::step(
-                    &motion::StepFrame {
-                        grey: &ga,
-                        conf: &ca,
-                        unsure: &ua,
-                    },
-                    &motion::StepFrame {
-                        grey: &gb,
-                        conf: &cb,
-                        unsure: &ub,
-                    },
-                    &p,
-                    &motion::FillParams::default(),
-                );
-                acc[4].ms += 0.5 * t0.elapsed().as_secs_f64() * 1e3;
-                score(&mut acc[4], &f, &exact, &geo, &sat);
+                let f = want(4).then(|| {
+                    motion::step(
+                        &motion::StepFrame {
+                            grey: &ga,
+                            conf: &ca,
+                            unsure: &ua,
+                        },
+                        &motion::StepFrame {
+                            grey: &gb,
+                            conf: &cb,
+                            unsure: &ub,
+                        },
+                        &p,
+                        &motion::FillParams::default(),
+                    )
+                    .0
+                });
+                if let Some(f) = &f {
+                    acc[4].ms += 0.5 * t0.elapsed().as_secs_f64() * 1e3;
+                    score(&mut acc[4], f, &exact, &geo, &sat);
+                }
+                if !no_tvl1 {
+                    let silent = Grey {
+                        data: ca.data.iter().zip(&ua).map(|(c, u)| if *u { 0.0 } else { *c }).collect(),
+                        ..ca.clone()
+                    };
+                    let silent_b = Grey {
+                        data: cb.data.iter().zip(&ub).map(|(c, u)| if *u { 0.0 } else { *c }).collect(),
+                        ..cb.clone()
+                    };
+                    type Run<'a> = (usize, &'a Grey, &'a Grey, (Option<&'a Grey>, Option<&'a Grey>), Option<&'a Field>);
+                    let (ta, tb) = (Grey::luma(&df.read(t)?), Grey::luma(&df.read(t + 1)?));
+                    let runs: [Run; 4] = [
+                        (5, &ta, &tb, (None, None), None),
+                        (6, &ga, &gb, (Some(&ca), Some(&cb)), None),
+                        (7, &ga, &gb, (Some(&silent), Some(&silent_b)), None),
+                        (8, &ga, &gb, (Some(&silent), Some(&silent_b)), f.as_ref()),
+                    ];
+                    let mut weighted = None;
+                    for (k, a, b, c, prior) in runs {
+                        if (only_estimate && k == 5) || !want(k) || (k == 8 && !want(4)) {
+                            continue;
+                        }
+                        let t0 = Instant::now();
+                        let g = spade_core::tvl1::estimate(a, b, c, prior, &tp);
+                        let ms = t0.elapsed().as_secs_f64() * 1e3;
+                        acc[k].ms += ms;
+                        score(&mut acc[k], &g, &exact, &geo, &sat);
+                        if k == 6 {
+                            weighted = Some((g, ms));
+                        }
+                    }
+                    let Some((ab, ms_ab)) = weighted.filter(|_| want(9)) else {
+                        continue;
+                    };
+                    let t0 = Instant::now();
+                    let ba = spade_core::tvl1::estimate(&gb, &ga, (Some(&cb), Some(&ca)), None, &tp);
+                    let t1 = Instant::now();
+                    let g = motion::fill(&ga, &ab, &ba, &ua, &motion::FillParams::default());
+                    let fill_ms = t1.elapsed().as_secs_f64() * 1e3;
+                    // Per flow, as a step gives two: one estimate (the mean of the two directions')
+                    // and one fill.
+                    acc[9].ms += 0.5 * (ms_ab + (t1 - t0).as_secs_f64() * 1e3) + fill_ms;
+                    score(&mut acc[9], &g, &exact, &geo, &sat);
+                }
             }
         }
         if std::env::var("PER_SEQUENCE").is_ok() {
@@ -151,17 +231,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     (acc[k].sat - before[k].2) / (acc[k].nsat - before[k].3).max(1) as f64,
                 )
             };
-            let (a, b, z) = (d(1), d(4), d(3));
+            let rows: Vec<String> = (0..acc.len())
+                .filter(|&k| acc[k].n > before[k].1)
+                .map(|k| {
+                    let (all, sat) = d(k);
+                    format!("[{k}] {all:.3} / {sat:.3}")
+                })
+                .collect();
             eprintln!(
-                "{} {}: direct {:.3} / {:.3} px, motion model {:.3} / {:.3} px, exact flow's mean length {:.3} / {:.3} px",
+                "{} {}: {} px (row: geometry / saturated)",
                 e.id,
                 e.scene.as_deref().unwrap_or("-"),
-                a.0,
-                a.1,
-                b.0,
-                b.1,
-                z.0,
-                z.1
+                rows.join(", ")
             );
         }
     }

@@ -133,8 +133,29 @@ impl Field {
         let t = Taps::at(x, y, self.width, self.height);
         (t.of(&self.u, 1, 0), t.of(&self.v, 1, 0))
     }
+    /// Half the size (2x2 means, an odd last row/column dropped, as [`Grey`]'s pyramid), the
+    /// displacements scaled with it (for the next coarser pyramid level).
+    pub(crate) fn downsample_to(&self, width: usize, height: usize) -> Field {
+        let half = |c: &[f32], s: f32| {
+            let g = Grey {
+                width: self.width,
+                height: self.height,
+                data: c.to_vec(),
+            }
+            .half();
+            assert_eq!((g.width, g.height), (width, height), "downsample_to: not a halving");
+            g.data.iter().map(|v| v * s).collect::<Vec<f32>>()
+        };
+        let (sx, sy) = (width as f32 / self.width as f32, height as f32 / self.height as f32);
+        Field {
+            width,
+            height,
+            u: half(&self.u, sx),
+            v: half(&self.v, sy),
+        }
+    }
     /// Twice the size, displacements doubled (for the next finer pyramid level).
-    fn upsample_to(&self, width: usize, height: usize) -> Field {
+    pub(crate) fn upsample_to(&self, width: usize, height: usize) -> Field {
         let mut out = Field::zeros(width, height);
         let (sx, sy) = (self.width as f32 / width as f32, self.height as f32 / height as f32);
         for y in 0..height {
@@ -197,7 +218,19 @@ impl Default for FlowParams {
     }
 }
 
-fn pyramid(g: &Grey, min_side: usize) -> Vec<Grey> {
+/// A box blur of radius `r` (the window clamped at the borders; 0: a copy).
+pub(crate) fn box_blur(g: &Grey, r: usize) -> Grey {
+    if r == 0 {
+        return g.clone();
+    }
+    let mut planes = vec![g.data.clone(), vec![1.0; g.data.len()]];
+    box_sum(&mut planes, g.width, g.height, r);
+    let data = planes[0].iter().zip(&planes[1]).map(|(s, n)| s / n).collect();
+    Grey { data, ..g.clone() }
+}
+
+/// The image and its halvings, finest first, while the short side stays at or above `min_side`.
+pub(crate) fn pyramid(g: &Grey, min_side: usize) -> Vec<Grey> {
     let mut levels = vec![g.clone()];
     while levels.last().unwrap().width.min(levels.last().unwrap().height) / 2 >= min_side.max(2) {
         let next = levels.last().unwrap().half();
@@ -247,7 +280,8 @@ fn box_sum(planes: &mut [Vec<f32>], w: usize, h: usize, r: usize) {
     }
 }
 
-fn median3(c: &[f32], w: usize, h: usize) -> Vec<f32> {
+/// 3x3 median (clamped at the borders).
+pub(crate) fn median3(c: &[f32], w: usize, h: usize) -> Vec<f32> {
     let mut out = vec![0.0; c.len()];
     let mut win = [0.0f32; 9];
     for y in 0..h {
@@ -274,17 +308,8 @@ fn median3(c: &[f32], w: usize, h: usize) -> Vec<f32> {
 /// per-pixel confidences in [0, 1] weighting the data term (e.g. 1 - highlight map).
 pub fn estimate(a: &Grey, b: &Grey, conf_a: Option<&Grey>, conf_b: Option<&Grey>, p: &FlowParams) -> Field {
     assert_eq!((a.width, a.height), (b.width, b.height), "estimate: frames of different sizes");
-    let blur = |g: &Grey| {
-        if p.smooth == 0 {
-            return g.clone();
-        }
-        let mut planes = vec![g.data.clone(), vec![1.0; g.data.len()]];
-        box_sum(&mut planes, g.width, g.height, p.smooth);
-        let data = planes[0].iter().zip(&planes[1]).map(|(s, n)| s / n).collect();
-        Grey { data, ..g.clone() }
-    };
-    let pa = pyramid(&blur(a), p.min_side);
-    let pb = pyramid(&blur(b), p.min_side);
+    let pa = pyramid(&box_blur(a, p.smooth), p.min_side);
+    let pb = pyramid(&box_blur(b, p.smooth), p.min_side);
     let ca = conf_a.map(|c| pyramid(c, p.min_side));
     let cb = conf_b.map(|c| pyramid(c, p.min_side));
     let coarsest = pa.last().unwrap();

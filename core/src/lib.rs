@@ -4,6 +4,7 @@
 //! - [`image_io`]: PNG 8/16-bit, JPEG, OpenEXR half/float;
 //! - [`flow`]: optical flow between frames (convention documented there);
 //! - [`align`]: flow estimated from the frames themselves, warping, composition, validity;
+//! - [`tvl1`]: dense variational (TV-L1) flow, confidence-weighted, with an optional prior;
 //! - [`motion`]: planar homographies fitted robustly to a flow, to stand in where it fails;
 //! - [`folder`]: numbered image folders, read in order with gaps and mixed sizes refused;
 //! - [`video`]: any video through the `ffmpeg` program, streamed;
@@ -23,6 +24,7 @@ pub mod motion;
 pub mod noise;
 pub mod rng;
 pub mod sequence;
+pub mod tvl1;
 pub mod video;
 
 pub use error::{Error, Result};

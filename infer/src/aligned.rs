@@ -9,7 +9,8 @@
 //! (experimental: that network does not learn yet, docs/aligned.md). One trained on the motion
 //! model's flow (`flow` = `model`) gets Lucas-Kanade between neighbouring frames filled under
 //! glare by planar models fitted around it (`spade_core::motion::step`), chained to farther
-//! neighbours (`align::chain_by`).
+//! neighbours (`align::chain_by`). One trained on TV-L1 (`flow` = `tvl1`) gets TV-L1 between
+//! neighbouring frames' estimates (`spade_core::tvl1::step`), chained and checked the same way.
 //!
 //! Within one `process` call (a chunk of the video) every frame's window is centred on it; at the
 //! chunk's (and the video's) ends the missing neighbours are marked invalid, so the output there
@@ -60,6 +61,10 @@ pub fn window_sides(w: usize) -> (usize, usize) {
     (before, w - 1 - before)
 }
 
+/// The flows a fusion file's `flow` metadata may name (spade-train's `FlowSource`): `exact` files
+/// align by Lucas-Kanade's direct flow unless `--exact-flow` gives them the dataset's.
+pub const FLOWS: [&str; 5] = ["estimated", "exact", "learned", "model", "tvl1"];
+
 impl AlignedMethod {
     /// `window`: frames fused per output frame (centre included).
     pub fn new(frame: OnnxMethod, fusion: OnnxModel, window: usize, id: String) -> Result<AlignedMethod, MethodError> {
@@ -80,6 +85,16 @@ impl AlignedMethod {
         if !(0.0..1.0).contains(&unchecked) {
             return Err(MethodError::Model(format!(
                 "{id}: the fusion file's `unchecked` validity {unchecked} is not in [0, 1)"
+            )));
+        }
+        // The flow it was trained on decides how this method aligns: one it does not know would
+        // silently get another flow than the one it learned to trust.
+        if let Some(f) = fusion.metadata.get("flow")
+            && !FLOWS.contains(&f.as_str())
+        {
+            return Err(MethodError::Model(format!(
+                "{id}: the fusion file was trained on flow `{f}`, which this spade-infer does not know (it knows {})",
+                FLOWS.join(", ")
             )));
         }
         let mut frame = frame;
@@ -121,6 +136,11 @@ impl AlignedMethod {
     /// Whether the fusion file was trained on the motion model's chained flow (`flow` = `model`).
     pub fn wants_model_flow(&self) -> bool {
         self.fusion.metadata.get("flow").is_some_and(|f| f == "model")
+    }
+    /// Whether the fusion file was trained on TV-L1 between neighbouring frames, chained
+    /// (`flow` = `tvl1`).
+    pub fn wants_tvl1_flow(&self) -> bool {
+        self.fusion.metadata.get("flow").is_some_and(|f| f == "tvl1")
     }
     pub fn set_label(&mut self, l: &str) {
         self.label = Some(l.into());
@@ -234,7 +254,8 @@ impl Method for AlignedMethod {
                 )));
             }
         }
-        let chained = self.wants_model_flow() && self.exact.is_none();
+        let tvl1 = self.wants_tvl1_flow();
+        let chained = (self.wants_model_flow() || tvl1) && self.exact.is_none();
         let exact = self.exact.as_ref();
         let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
         let mut refine = self.refine.as_mut();
@@ -267,7 +288,11 @@ impl Method for AlignedMethod {
                                 conf: &confs[t],
                                 unsure: &unsure[t],
                             };
-                            let (ab, ba) = motion::step(&view(k), &view(k + 1), &params, &fill);
+                            let (ab, ba) = if tvl1 {
+                                spade_core::tvl1::step(&view(k), &view(k + 1), &spade_core::tvl1::TvL1Params::default(), None)
+                            } else {
+                                motion::step(&view(k), &view(k + 1), &params, &fill)
+                            };
                             steps.insert((k, k + 1), ab);
                             steps.insert((k + 1, k), ba);
                         }

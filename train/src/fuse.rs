@@ -6,7 +6,8 @@
 //! candidates assembled by `spade_core::align::candidates`. The flow is either **estimated** from
 //! the frame model's estimates (`spade_core::align::estimate`, highlights down-weighted, as at
 //! inference), the same filled under glare by planar motion models and chained across frames
-//! (**model**, `spade_core::motion`), or the dataset's **exact** flow (the oracle arm); all with
+//! (**model**, `spade_core::motion`), TV-L1 between neighbours chained the same way (**tvl1**,
+//! `spade_core::tvl1`), or the dataset's **exact** flow (the oracle arm); all with
 //! forward-backward validity. Flows are computed once per dataset and kept in DATA/cache/NAME/SEQ/flow-*.bin.
 
 use crate::fit::{MaskMode, State, pair_mask, psnr, save_vs, ssim_map, write_json};
@@ -37,6 +38,9 @@ pub enum FlowSource {
     /// models fitted around it (`spade_core::motion::step`), chained to farther frames; the
     /// photometric test waived where either frame is unsure (`spade_core::motion::valid`).
     Model,
+    /// TV-L1 between neighbouring frames' estimates, the data term weighted by 1 - highlight map
+    /// (`spade_core::tvl1::step`), chained and checked as `Model`.
+    Tvl1,
 }
 
 impl FlowSource {
@@ -46,6 +50,7 @@ impl FlowSource {
             FlowSource::Exact => "exact",
             FlowSource::Learned => "learned",
             FlowSource::Model => "model",
+            FlowSource::Tvl1 => "tvl1",
         }
     }
 }
@@ -263,7 +268,7 @@ fn compute_links(
                 Ok(((tj, vt), (jt, vj)))
             })
         }
-        FlowSource::Model => {
+        FlowSource::Model | FlowSource::Tvl1 => {
             let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
             let unsure: Vec<Vec<bool>> = (0..frames)
                 .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
@@ -276,7 +281,11 @@ fn compute_links(
             let fp = motion::FillParams::default();
             let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
             for t in 0..frames.saturating_sub(1) {
-                let (ab, ba) = motion::step(&view(t), &view(t + 1), &p, &fp);
+                let (ab, ba) = if flow == FlowSource::Tvl1 {
+                    spade_core::tvl1::step(&view(t), &view(t + 1), &spade_core::tvl1::TvL1Params::default(), None)
+                } else {
+                    motion::step(&view(t), &view(t + 1), &p, &fp)
+                };
                 steps.insert((t, t + 1), ab);
                 steps.insert((t + 1, t), ba);
             }

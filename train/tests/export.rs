@@ -356,9 +356,14 @@ fn the_fusion_stage_in_openvino_matches_tch() {
 /// 2-frame clip a window of 5 has missing neighbours: the output is still finite and sized.
 #[test]
 fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
-    // Both estimated flows: direct Lucas-Kanade, and the motion model's chained steps; and pixels
-    // failing the checks kept as a soft prior (`unchecked`).
-    for (flow, waiver, unchecked) in [("estimated", 0.0, 0.0), ("model", 0.2, 0.0), ("model", 0.0, 0.9)] {
+    // The estimated flows: direct Lucas-Kanade, the motion model's chained steps, TV-L1's chained
+    // steps; and pixels failing the checks kept as a soft prior (`unchecked`).
+    for (flow, waiver, unchecked) in [
+        ("estimated", 0.0, 0.0),
+        ("model", 0.2, 0.0),
+        ("model", 0.0, 0.9),
+        ("tvl1", 0.0, 0.0),
+    ] {
         still_shot(flow, waiver, unchecked);
     }
 }
@@ -381,6 +386,27 @@ fn a_fusion_file_with_an_impossible_unchecked_validity_is_refused() {
     };
     let e = open_method_with(MethodKind::Aligned, &opts).err().expect("refused").to_string();
     assert!(e.contains("odd-fusion.onnx") && e.contains("unchecked"), "{e}");
+}
+
+/// A fusion file trained on a flow this spade-infer does not know is refused, naming the file and
+/// the flow (it would otherwise be aligned by another flow than the one it learned to trust).
+#[test]
+fn a_fusion_file_trained_on_an_unknown_flow_is_refused() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FusionConfig, FusionModel};
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: false });
+    let d = tempfile::tempdir().unwrap();
+    let fusion = d.path().join("newer-fusion.onnx");
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "raft", 0.0, 0.0)).unwrap();
+    let opts = MethodOptions {
+        model: Some(fusion.clone()),
+        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        threads: 1,
+        ..Default::default()
+    };
+    let e = open_method_with(MethodKind::Aligned, &opts).err().expect("refused").to_string();
+    assert!(e.contains("newer-fusion.onnx") && e.contains("`raft`"), "{e}");
 }
 
 fn still_shot(flow: &str, waiver: f32, unchecked: f32) {

@@ -135,6 +135,22 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
     assert!(e.contains("config.json") && e.contains("--resume"), "{e}");
 }
 
+/// TV-L1's chained steps as the flow: a tiny run trains and caches its own flow file, beside
+/// (not over) another flow's.
+#[test]
+fn a_run_on_tvl1_flow_trains_and_caches_its_own_links() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("big"), d.path().join("small"));
+    make_dataset(&a, &[Split::Train, Split::Train, Split::Val], [0.7, 0.3, 0.2]);
+    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let mut cfg = config(&a, &b, false);
+    cfg.flow = FlowSource::Tvl1;
+    let s = fit_fusion(&d.path().join("run"), cfg, false, true).unwrap();
+    assert!(s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0, "val PSNR {}", s.best_val_psnr);
+    assert!(a.join("cache/test/seq_00/flow-tvl1-r1.bin").is_file());
+    assert!(!a.join("cache/test/seq_00/flow-estimated-r1.bin").exists());
+}
+
 #[test]
 fn a_mixed_dataset_without_training_sequences_is_refused_by_name() {
     let d = tempfile::tempdir().unwrap();

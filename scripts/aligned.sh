@@ -14,7 +14,7 @@
 #      FLOW_EPOCHS x 250 steps -> RUNS/flow(.onnx); it does not improve on Lucas-Kanade yet)
 #                                                                         -> RUNS/ARM(.onnx)
 # aligned-tvl1: as aligned, the steps between neighbours by TV-L1 (spade_core::tvl1) instead of
-# Lucas-Kanade filled by the motion model.
+# Lucas-Kanade filled by the motion model; aligned-tvl1-model: TV-L1's steps filled by the model.
 # aligned-soft: as aligned, with the neighbours' pixels that fail the flow's checks kept as a soft
 # prior (validity 0.9: their score loses 3) instead of masked (spade-train fuse --unchecked).
 # BALANCE=1: draw SPADE-2 and SPADE-mini crops equally often and pick the checkpoint by the two
@@ -68,6 +68,7 @@ for arm in $ARMS; do
     aligned-nolstm) fuse aligned-nolstm --flow model --no-lstm ;;
     aligned-soft) fuse aligned-soft --flow model --unchecked 0.9 ;;
     aligned-tvl1) fuse aligned-tvl1 --flow tvl1 ;;
+    aligned-tvl1-model) fuse aligned-tvl1-model --flow tvl1-model ;;
     aligned-lk) fuse aligned-lk --flow estimated ;;
     aligned-learned) fuse aligned-learned --flow learned --flow-run "$RUNS/flow" ;;
     *) echo "aligned.sh: unknown arm $arm" >&2; exit 2 ;;

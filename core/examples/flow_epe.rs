@@ -60,6 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "TV-L1, frame-model estimate, data silent where unsure",
         "TV-L1, frame-model estimate, data silent where unsure, motion model as prior",
         "TV-L1, frame-model estimate, filled under glare by the motion model",
+        "TV-L1, frame-model estimate, filled by the motion model only where unsure",
     ];
     // TVL1="lambda,theta,warps,iterations,min_side,smooth,edge" overrides its defaults (a sweep);
     // NO_TVL1=1 skips its rows.
@@ -89,7 +90,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // photometric test (align::valid), and the EPE of the trusted ones.
     let (mut n_sat, mut n_fb, mut n_valid, mut epe_valid) = (0usize, 0usize, 0usize, 0.0f64);
     let split: Split = std::env::var("SPLIT").map_or(Ok(Split::Test), |s| s.parse())?;
-    for e in m.split(split).take(limit) {
+    // ONLY="seq_00026,seq_00080": only these sequences.
+    let only: Option<Vec<String>> = std::env::var("ONLY").ok().map(|v| v.split(',').map(String::from).collect());
+    for e in m
+        .split(split)
+        .filter(|e| only.as_ref().is_none_or(|o| o.contains(&e.id)))
+        .take(limit)
+    {
         let before: Vec<(f64, usize, f64, usize)> = acc.iter().map(|a| (a.all, a.n, a.sat, a.nsat)).collect();
         let dir = root.join(&e.path);
         let sp = ImageFolder::open(dir.join("specular"))?;
@@ -221,6 +228,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     // and one fill.
                     acc[9].ms += 0.5 * (ms_ab + (t1 - t0).as_secs_f64() * 1e3) + fill_ms;
                     score(&mut acc[9], &g, &exact, &geo, &sat);
+                    if want(10) {
+                        let t1 = Instant::now();
+                        let fp = motion::FillParams {
+                            beyond: None,
+                            ..Default::default()
+                        };
+                        let g = motion::fill(&ga, &ab, &ba, &ua, &fp);
+                        acc[10].ms += 0.5 * (ms_ab + (t1 - t0).as_secs_f64() * 1e3 - fill_ms) + t1.elapsed().as_secs_f64() * 1e3;
+                        score(&mut acc[10], &g, &exact, &geo, &sat);
+                    }
                 }
             }
         }

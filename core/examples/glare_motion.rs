@@ -43,6 +43,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "filled steps chained, photo waived where unsure",
         "model beyond glare (flat or within 1 px), chained, waived",
         "exact flow, LK direct's validity",
+        "TV-L1 steps chained, waived (--flow tvl1)",
+        "TV-L1 steps, model beyond glare, chained, waived",
     ];
     let k = names.len();
     let (mut valid, mut cand, mut err, mut best) = (vec![0.0f64; k], 0usize, vec![0.0f64; k], vec![0.0f64; k]);
@@ -127,6 +129,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 z()
             });
         }
+        // TV-L1's single steps, as they are and filled by the model as `gf` / `gb` are.
+        let tp = spade_core::tvl1::TvL1Params::default();
+        let z = || Field::zeros(w, h);
+        let (mut tf, mut tb, mut uf, mut ub) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for t in 0..nf {
+            let view = |t: usize| motion::StepFrame {
+                grey: &grey[t],
+                conf: &conf[t],
+                unsure: &unsure[t],
+            };
+            if t + 1 < nf {
+                let (ab, ba) = spade_core::tvl1::step(&view(t), &view(t + 1), &tp, None);
+                uf.push(motion::fill(&grey[t], &ab, &ba, &unsure[t], &fp2));
+                ub.push(motion::fill(&grey[t + 1], &ba, &ab, &unsure[t + 1], &fp2));
+                tf.push(ab);
+                tb.push(ba);
+            } else {
+                for v in [&mut tf, &mut tb, &mut uf, &mut ub] {
+                    v.push(z());
+                }
+            }
+        }
+        // Backward steps indexed by their start frame (t -> t-1), as `lb`.
+        tb.rotate_right(1);
+        ub.rotate_right(1);
         for t in (0..nf).step_by(3) {
             let d = df.read(t)?;
             let sat: Vec<bool> = input[t]
@@ -160,6 +187,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let cm = align::chain(&lf, &lb, t, j);
                 let (cg, cgb) = (align::chain(&gf, &gb, t, j), align::chain(&gf, &gb, j, t));
                 let wcg = align::warp(&input[j], &cg).0;
+                let (ct, ctb) = (align::chain(&tf, &tb, t, j), align::chain(&tf, &tb, j, t));
+                let (cu, cub) = (align::chain(&uf, &ub, t, j), align::chain(&uf, &ub, j, t));
+                let (wct, wcu) = (align::warp(&input[j], &ct).0, align::warp(&input[j], &cu).0);
                 let photo = |a: &Field, b: &Field| align::valid(&grey[t], &grey[j], a, b);
                 let fbo = |a: &Field, b: &Field| align::consistent(a, b);
                 let lv = photo(&dl, &dlb);
@@ -176,8 +206,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     motion::valid(&grey[t], &grey[j], &cf, &cfb, &unsure[t], &unsure[j]),
                     motion::valid(&grey[t], &grey[j], &cg, &cgb, &unsure[t], &unsure[j]),
                     lv,
+                    motion::valid(&grey[t], &grey[j], &ct, &ctb, &unsure[t], &unsure[j]),
+                    motion::valid(&grey[t], &grey[j], &cu, &cub, &unsure[t], &unsure[j]),
                 ];
-                let imgs = [&wex, &wdl, &wdf, &wdf, &wcf, &wcf, &wcf, &wcg, &wex];
+                let imgs = [&wex, &wdl, &wdf, &wdf, &wcf, &wcf, &wcf, &wcg, &wex, &wct, &wcu];
                 let flows = [&dl, &dfl, &cf, &cm, &cg];
                 for i in 0..w * h {
                     if !ev[i] {

@@ -47,7 +47,7 @@ impl Grey {
         self.data[y * self.width + x]
     }
     /// Half size: 2x2 means (an odd last row/column is dropped).
-    fn half(&self) -> Grey {
+    pub(crate) fn half(&self) -> Grey {
         let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
         let mut data = Vec::with_capacity(w * h);
         for y in 0..h {

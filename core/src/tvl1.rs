@@ -76,12 +76,20 @@ pub fn estimate(a: &Grey, b: &Grey, (conf_a, conf_b): (Option<&Grey>, Option<&Gr
     if let Some(f) = prior {
         assert_eq!((f.width, f.height), (a.width, a.height), "tvl1::estimate: prior size");
     }
+    // Both frames stretched together to [0, 255] (a dark surface's texture counts as much as a
+    // bright one's: the data term is not contrast invariant), then blurred.
+    let (lo, hi) = a
+        .data
+        .iter()
+        .chain(&b.data)
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let gain = if hi - lo > 1e-6 { 255.0 / (hi - lo) } else { 0.0 };
     let scaled = |g: &Grey| Grey {
-        data: crate::align::box_blur(g, p.smooth).data.iter().map(|v| v * 255.0).collect(),
+        data: crate::align::box_blur(g, p.smooth).data.iter().map(|v| (v - lo) * gain).collect(),
         ..g.clone()
     };
-    let pa = crate::align::pyramid(&scaled(a), p.min_side);
-    let pb = crate::align::pyramid(&scaled(b), p.min_side);
+    let pa = smoothed_pyramid(&scaled(a), p.min_side);
+    let pb = smoothed_pyramid(&scaled(b), p.min_side);
     let pc = conf_a.map(|c| crate::align::pyramid(c, p.min_side));
     let pcb = conf_b.map(|c| crate::align::pyramid(c, p.min_side));
     let levels = pa.len();
@@ -204,6 +212,19 @@ pub fn step(a: &StepFrame, b: &StepFrame, p: &TvL1Params, fill: Option<&FillPara
             crate::motion::fill(b.grey, &ba, &ab, b.unsure, fp),
         ),
     }
+}
+
+/// The image and its halvings, each blurred (box, radius 1) before it is halved so that fine
+/// print does not alias into a false coarse motion.
+fn smoothed_pyramid(g: &Grey, min_side: usize) -> Vec<Grey> {
+    let mut levels = vec![g.clone()];
+    while let Some(last) = levels.last()
+        && last.width.min(last.height) / 2 >= min_side.max(2)
+    {
+        let next = crate::align::box_blur(last, 1).half();
+        levels.push(next);
+    }
+    levels
 }
 
 /// Central differences (one-sided at the borders).

@@ -10,7 +10,8 @@
 //! model's flow (`flow` = `model`) gets Lucas-Kanade between neighbouring frames filled under
 //! glare by planar models fitted around it (`spade_core::motion::step`), chained to farther
 //! neighbours (`align::chain_by`). One trained on TV-L1 (`flow` = `tvl1`) gets TV-L1 between
-//! neighbouring frames' estimates (`spade_core::tvl1::step`), chained and checked the same way.
+//! neighbouring frames' estimates (`spade_core::tvl1::step`), chained and checked the same way
+//! (`tvl1-model`: each step also filled by the motion model).
 //!
 //! Within one `process` call (a chunk of the video) every frame's window is centred on it; at the
 //! chunk's (and the video's) ends the missing neighbours are marked invalid, so the output there
@@ -63,7 +64,7 @@ pub fn window_sides(w: usize) -> (usize, usize) {
 
 /// The flows a fusion file's `flow` metadata may name (spade-train's `FlowSource`): `exact` files
 /// align by Lucas-Kanade's direct flow unless `--exact-flow` gives them the dataset's.
-pub const FLOWS: [&str; 5] = ["estimated", "exact", "learned", "model", "tvl1"];
+pub const FLOWS: [&str; 6] = ["estimated", "exact", "learned", "model", "tvl1", "tvl1-model"];
 
 impl AlignedMethod {
     /// `window`: frames fused per output frame (centre included).
@@ -138,9 +139,13 @@ impl AlignedMethod {
         self.fusion.metadata.get("flow").is_some_and(|f| f == "model")
     }
     /// Whether the fusion file was trained on TV-L1 between neighbouring frames, chained
-    /// (`flow` = `tvl1`).
-    pub fn wants_tvl1_flow(&self) -> bool {
-        self.fusion.metadata.get("flow").is_some_and(|f| f == "tvl1")
+    /// (`flow` = `tvl1`), or the same filled by the motion model (`tvl1-model`): `Some(filled)`.
+    pub fn wants_tvl1_flow(&self) -> Option<bool> {
+        match self.fusion.metadata.get("flow").map(String::as_str) {
+            Some("tvl1") => Some(false),
+            Some("tvl1-model") => Some(true),
+            _ => None,
+        }
     }
     pub fn set_label(&mut self, l: &str) {
         self.label = Some(l.into());
@@ -255,7 +260,7 @@ impl Method for AlignedMethod {
             }
         }
         let tvl1 = self.wants_tvl1_flow();
-        let chained = (self.wants_model_flow() || tvl1) && self.exact.is_none();
+        let chained = (self.wants_model_flow() || tvl1.is_some()) && self.exact.is_none();
         let exact = self.exact.as_ref();
         let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
         let mut refine = self.refine.as_mut();
@@ -288,10 +293,10 @@ impl Method for AlignedMethod {
                                 conf: &confs[t],
                                 unsure: &unsure[t],
                             };
-                            let (ab, ba) = if tvl1 {
-                                spade_core::tvl1::step(&view(k), &view(k + 1), &spade_core::tvl1::TvL1Params::default(), None)
-                            } else {
-                                motion::step(&view(k), &view(k + 1), &params, &fill)
+                            let tp = spade_core::tvl1::TvL1Params::default();
+                            let (ab, ba) = match tvl1 {
+                                Some(filled) => spade_core::tvl1::step(&view(k), &view(k + 1), &tp, filled.then_some(&fill)),
+                                None => motion::step(&view(k), &view(k + 1), &params, &fill),
                             };
                             steps.insert((k, k + 1), ab);
                             steps.insert((k + 1, k), ba);

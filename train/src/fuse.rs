@@ -41,6 +41,8 @@ pub enum FlowSource {
     /// TV-L1 between neighbouring frames' estimates, the data term weighted by 1 - highlight map
     /// (`spade_core::tvl1::step`), chained and checked as `Model`.
     Tvl1,
+    /// As `Tvl1`, each step then filled by the motion model as `Model` fills Lucas-Kanade's.
+    Tvl1Model,
 }
 
 impl FlowSource {
@@ -51,6 +53,7 @@ impl FlowSource {
             FlowSource::Learned => "learned",
             FlowSource::Model => "model",
             FlowSource::Tvl1 => "tvl1",
+            FlowSource::Tvl1Model => "tvl1-model",
         }
     }
 }
@@ -268,7 +271,7 @@ fn compute_links(
                 Ok(((tj, vt), (jt, vj)))
             })
         }
-        FlowSource::Model | FlowSource::Tvl1 => {
+        FlowSource::Model | FlowSource::Tvl1 | FlowSource::Tvl1Model => {
             let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
             let unsure: Vec<Vec<bool>> = (0..frames)
                 .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
@@ -281,10 +284,11 @@ fn compute_links(
             let fp = motion::FillParams::default();
             let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
             for t in 0..frames.saturating_sub(1) {
-                let (ab, ba) = if flow == FlowSource::Tvl1 {
-                    spade_core::tvl1::step(&view(t), &view(t + 1), &spade_core::tvl1::TvL1Params::default(), None)
-                } else {
-                    motion::step(&view(t), &view(t + 1), &p, &fp)
+                let tp = spade_core::tvl1::TvL1Params::default();
+                let (ab, ba) = match flow {
+                    FlowSource::Tvl1 => spade_core::tvl1::step(&view(t), &view(t + 1), &tp, None),
+                    FlowSource::Tvl1Model => spade_core::tvl1::step(&view(t), &view(t + 1), &tp, Some(&fp)),
+                    _ => motion::step(&view(t), &view(t + 1), &p, &fp),
                 };
                 steps.insert((t, t + 1), ab);
                 steps.insert((t + 1, t), ba);
@@ -415,7 +419,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         };
                         // The motion model's settings name its cache (a change gets its own file).
                         let tag = match (cfg.flow, motion::FillParams::default().beyond) {
-                            (FlowSource::Model, Some(tol)) => format!("{tag}-b{tol}"),
+                            (FlowSource::Model | FlowSource::Tvl1Model, Some(tol)) => format!("{tag}-b{tol}"),
                             _ => tag,
                         };
                         let lp = c.join(format!("flow-{}{tag}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));

@@ -371,20 +371,7 @@ fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
 /// A fusion file whose `unchecked` validity is not in [0, 1) is refused, naming the file.
 #[test]
 fn a_fusion_file_with_an_impossible_unchecked_validity_is_refused() {
-    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FusionConfig, FusionModel};
-    let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: false });
-    let d = tempfile::tempdir().unwrap();
-    let fusion = d.path().join("odd-fusion.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "model", 0.0, 1.5)).unwrap();
-    let opts = MethodOptions {
-        model: Some(fusion.clone()),
-        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
-        threads: 1,
-        ..Default::default()
-    };
-    let e = open_method_with(MethodKind::Aligned, &opts).err().expect("refused").to_string();
+    let e = refusal("odd-fusion.onnx", "model", 1.5);
     assert!(e.contains("odd-fusion.onnx") && e.contains("unchecked"), "{e}");
 }
 
@@ -392,21 +379,27 @@ fn a_fusion_file_with_an_impossible_unchecked_validity_is_refused() {
 /// the flow (it would otherwise be aligned by another flow than the one it learned to trust).
 #[test]
 fn a_fusion_file_trained_on_an_unknown_flow_is_refused() {
+    let e = refusal("newer-fusion.onnx", "raft", 0.0);
+    assert!(e.contains("newer-fusion.onnx") && e.contains("`raft`"), "{e}");
+}
+
+/// The error `--method aligned` gives for a fusion file `name` exported with this `flow` and
+/// `unchecked` metadata (it must refuse it).
+fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: false });
     let d = tempfile::tempdir().unwrap();
-    let fusion = d.path().join("newer-fusion.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "raft", 0.0, 0.0)).unwrap();
+    let fusion = d.path().join(name);
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), flow, 0.0, unchecked)).unwrap();
     let opts = MethodOptions {
         model: Some(fusion.clone()),
         frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
         threads: 1,
         ..Default::default()
     };
-    let e = open_method_with(MethodKind::Aligned, &opts).err().expect("refused").to_string();
-    assert!(e.contains("newer-fusion.onnx") && e.contains("`raft`"), "{e}");
+    open_method_with(MethodKind::Aligned, &opts).err().expect("refused").to_string()
 }
 
 fn still_shot(flow: &str, waiver: f32, unchecked: f32) {

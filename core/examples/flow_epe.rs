@@ -61,7 +61,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "TV-L1, frame-model estimate, data silent where unsure, motion model as prior",
         "TV-L1, frame-model estimate, filled under glare by the motion model",
         "TV-L1, frame-model estimate, filled by the motion model only where unsure",
+        "TV-L1, frame-model estimate, each glare region filled by its ring's plane",
+        "frame-model estimate, direct, each glare region filled by its ring's plane",
     ];
+    // RING="share,min_width,max_width,step,min_inliers,min_octants" overrides fill_rings' defaults.
+    let mut rp = motion::RingParams::default();
+    if let Ok(v) = std::env::var("RING") {
+        let f: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
+        rp = motion::RingParams {
+            share: f[0],
+            min_width: f[1] as usize,
+            max_width: f[2] as usize,
+            step: f[3] as usize,
+            min_inliers: f[4] as usize,
+            min_octants: f[5] as usize,
+            ..rp
+        };
+    }
     // TVL1="lambda,theta,warps,iterations,min_side,smooth,edge" overrides its defaults (a sweep);
     // NO_TVL1=1 skips its rows.
     let mut tp = spade_core::tvl1::TvL1Params::default();
@@ -137,10 +153,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
                 let t0 = Instant::now();
                 let f = estimate(a, b, c.as_ref().map(|c| &c.0), c.as_ref().map(|c| &c.1), &p);
-                acc[k].ms += t0.elapsed().as_secs_f64() * 1e3;
+                let fwd_ms = t0.elapsed().as_secs_f64() * 1e3;
+                acc[k].ms += fwd_ms;
                 score(&mut acc[k], &f, &exact, &geo, &sat);
                 if k == 1 {
+                    let t1 = Instant::now();
                     let back = estimate(b, a, c.as_ref().map(|c| &c.1), c.as_ref().map(|c| &c.0), &p);
+                    let back_ms = t1.elapsed().as_secs_f64() * 1e3;
+                    if want(12) {
+                        let (w, h) = input.dims();
+                        let hm: Vec<f32> = hl.read(t)?.data().chunks_exact(3).map(|p| p[0]).collect();
+                        let ua = motion::unsure(input.data(), &hm, w, h);
+                        let t2 = Instant::now();
+                        let g = motion::fill_rings(&f, &back, &ua, &rp);
+                        acc[12].ms += 0.5 * (fwd_ms + back_ms) + t2.elapsed().as_secs_f64() * 1e3;
+                        score(&mut acc[12], &g, &exact, &geo, &sat);
+                    }
                     let fb = spade_core::align::consistent(&f, &back);
                     let ok = spade_core::align::valid(a, b, &f, &back);
                     for i in (0..sat.len()).filter(|&i| sat[i]) {
@@ -216,18 +244,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                             weighted = Some((g, ms));
                         }
                     }
-                    let Some((ab, ms_ab)) = weighted.filter(|_| want(9)) else {
+                    let Some((ab, ms_ab)) = weighted.filter(|_| want(9) || want(10) || want(11)) else {
                         continue;
                     };
                     let t0 = Instant::now();
                     let ba = spade_core::tvl1::estimate(&gb, &ga, (Some(&cb), Some(&ca)), None, &tp);
                     let t1 = Instant::now();
-                    let g = motion::fill(&ga, &ab, &ba, &ua, &motion::FillParams::default());
+                    let g = want(9).then(|| motion::fill(&ga, &ab, &ba, &ua, &motion::FillParams::default()));
                     let fill_ms = t1.elapsed().as_secs_f64() * 1e3;
                     // Per flow, as a step gives two: one estimate (the mean of the two directions')
                     // and one fill.
-                    acc[9].ms += 0.5 * (ms_ab + (t1 - t0).as_secs_f64() * 1e3) + fill_ms;
-                    score(&mut acc[9], &g, &exact, &geo, &sat);
+                    if let Some(g) = g {
+                        acc[9].ms += 0.5 * (ms_ab + (t1 - t0).as_secs_f64() * 1e3) + fill_ms;
+                        score(&mut acc[9], &g, &exact, &geo, &sat);
+                    }
+                    if want(11) {
+                        let t1 = Instant::now();
+                        let g = motion::fill_rings(&ab, &ba, &ua, &rp);
+                        acc[11].ms += 0.5 * (ms_ab + (t1 - t0).as_secs_f64() * 1e3 - fill_ms) + t1.elapsed().as_secs_f64() * 1e3;
+                        score(&mut acc[11], &g, &exact, &geo, &sat);
+                    }
                     if want(10) {
                         let t1 = Instant::now();
                         let fp = motion::FillParams {

@@ -45,6 +45,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "exact flow, LK direct's validity",
         "TV-L1 steps chained, waived (--flow tvl1)",
         "TV-L1 steps, model beyond glare, chained, waived",
+        "TV-L1 steps, glare regions by their ring's plane, chained, waived (--flow tvl1-ring)",
     ];
     let k = names.len();
     let (mut valid, mut cand, mut err, mut best) = (vec![0.0f64; k], 0usize, vec![0.0f64; k], vec![0.0f64; k]);
@@ -133,6 +134,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let tp = spade_core::tvl1::TvL1Params::default();
         let z = || Field::zeros(w, h);
         let (mut tf, mut tb, mut uf, mut ub) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut rf, mut rb) = (Vec::new(), Vec::new());
+        let rp = motion::RingParams::default();
         for t in 0..nf {
             let view = |t: usize| motion::StepFrame {
                 grey: &grey[t],
@@ -140,13 +143,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 unsure: &unsure[t],
             };
             if t + 1 < nf {
-                let (ab, ba) = spade_core::tvl1::step(&view(t), &view(t + 1), &tp, None);
+                let (ab, ba) = spade_core::tvl1::step(&view(t), &view(t + 1), &tp, &spade_core::tvl1::StepFill::Plain);
                 uf.push(motion::fill(&grey[t], &ab, &ba, &unsure[t], &fp2));
                 ub.push(motion::fill(&grey[t + 1], &ba, &ab, &unsure[t + 1], &fp2));
+                rf.push(motion::fill_rings(&ab, &ba, &unsure[t], &rp));
+                rb.push(motion::fill_rings(&ba, &ab, &unsure[t + 1], &rp));
                 tf.push(ab);
                 tb.push(ba);
             } else {
-                for v in [&mut tf, &mut tb, &mut uf, &mut ub] {
+                for v in [&mut tf, &mut tb, &mut uf, &mut ub, &mut rf, &mut rb] {
                     v.push(z());
                 }
             }
@@ -154,6 +159,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // Backward steps indexed by their start frame (t -> t-1), as `lb`.
         tb.rotate_right(1);
         ub.rotate_right(1);
+        rb.rotate_right(1);
         for t in (0..nf).step_by(3) {
             let d = df.read(t)?;
             let sat: Vec<bool> = input[t]
@@ -190,6 +196,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (ct, ctb) = (align::chain(&tf, &tb, t, j), align::chain(&tf, &tb, j, t));
                 let (cu, cub) = (align::chain(&uf, &ub, t, j), align::chain(&uf, &ub, j, t));
                 let (wct, wcu) = (align::warp(&input[j], &ct).0, align::warp(&input[j], &cu).0);
+                let (cr, crb) = (align::chain(&rf, &rb, t, j), align::chain(&rf, &rb, j, t));
+                let wcr = align::warp(&input[j], &cr).0;
                 let photo = |a: &Field, b: &Field| align::valid(&grey[t], &grey[j], a, b);
                 let fbo = |a: &Field, b: &Field| align::consistent(a, b);
                 let lv = photo(&dl, &dlb);
@@ -208,8 +216,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     lv,
                     motion::valid(&grey[t], &grey[j], &ct, &ctb, &unsure[t], &unsure[j]),
                     motion::valid(&grey[t], &grey[j], &cu, &cub, &unsure[t], &unsure[j]),
+                    motion::valid(&grey[t], &grey[j], &cr, &crb, &unsure[t], &unsure[j]),
                 ];
-                let imgs = [&wex, &wdl, &wdf, &wdf, &wcf, &wcf, &wcf, &wcg, &wex, &wct, &wcu];
+                let imgs = [&wex, &wdl, &wdf, &wdf, &wcf, &wcf, &wcf, &wcg, &wex, &wct, &wcu, &wcr];
                 let flows = [&dl, &dfl, &cf, &cm, &cg];
                 for i in 0..w * h {
                     if !ev[i] {

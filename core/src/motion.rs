@@ -440,6 +440,180 @@ pub fn fill(a: &Grey, ab: &Field, ba: &Field, unsure: &[bool], p: &FillParams) -
     out
 }
 
+/// The settings of [`fill_rings`] ([`Default`]: those measured in docs/aligned.md).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RingParams {
+    /// The ring around a glare region spans this share of the region's size (the square root of
+    /// its area), clamped to `min_width..=max_width` pixels.
+    pub share: f64,
+    pub min_width: usize,
+    pub max_width: usize,
+    /// Grid step of the ring's samples.
+    pub step: usize,
+    /// Samples that must agree for the region's model to be kept (and [`MIN_SHARE`] of them).
+    pub min_inliers: usize,
+    /// Of the 8 octants around the region's centre, how many must hold agreeing samples: the model
+    /// interpolates across the region, it does not extrapolate from one side of it.
+    pub min_octants: usize,
+    pub ransac: RansacParams,
+}
+
+impl Default for RingParams {
+    fn default() -> Self {
+        RingParams {
+            share: 0.5,
+            min_width: 6,
+            max_width: 24,
+            step: 2,
+            min_inliers: 12,
+            min_octants: 6,
+            ransac: RansacParams::default(),
+        }
+    }
+}
+
+/// The flow `ab` (frame A to B) with each connected region where it is `unsure` (a highlight,
+/// widened) replaced by one homography fitted to the trusted flow in a ring around that region
+/// (forward-backward consistent with `ba`, not unsure), where the ring's samples agree on one
+/// ([`ransac`], [`MIN_SHARE`]) all around it (`min_octants`) and the model stays within
+/// [`RANGE_MARGIN`] of the flows it agrees with. A dense flow (TV-L1) carries its neighbours' flow
+/// into the region as a smooth, nearly constant patch; a plane seen by a moving camera moves by a
+/// homography, whose gradient (rotation, zoom, perspective) the ring pins. Where a ring does not
+/// agree (the region spans two surfaces, a curved one, an edge) the flow is left as it was.
+pub fn fill_rings(ab: &Field, ba: &Field, unsure: &[bool], p: &RingParams) -> Field {
+    let (w, h) = (ab.width, ab.height);
+    let trust: Vec<bool> = crate::align::consistent(ab, ba)
+        .iter()
+        .zip(unsure)
+        .map(|(c, u)| *c && !*u)
+        .collect();
+    let mut out = ab.clone();
+    let mut label = vec![usize::MAX; w * h];
+    let mut stack = Vec::new();
+    let mut region = Vec::new();
+    for start in 0..w * h {
+        if !unsure[start] || label[start] != usize::MAX {
+            continue;
+        }
+        // The 8-connected region of unsure pixels holding `start`.
+        region.clear();
+        label[start] = start;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            region.push(i);
+            let (x, y) = ((i % w) as isize, (i / w) as isize);
+            for dy in -1..=1isize {
+                for dx in -1..=1isize {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx < 0 || ny < 0 || nx >= w as isize || ny >= h as isize {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if unsure[j] && label[j] == usize::MAX {
+                        label[j] = start;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        if let Some(model) = ring_model(&trust, ab, &label, start, &region, (w, h), p) {
+            for (&i, d) in region.iter().zip(model) {
+                (out.u[i], out.v[i]) = d;
+            }
+        }
+    }
+    out
+}
+
+/// [`fill_rings`]'s model of one region (`label` == `id`): the displacement of each of its pixels
+/// in `region`'s order, or `None` where the ring does not agree on a plane.
+fn ring_model(
+    trust: &[bool],
+    ab: &Field,
+    label: &[usize],
+    id: usize,
+    region: &[usize],
+    (w, h): (usize, usize),
+    p: &RingParams,
+) -> Option<Vec<(f32, f32)>> {
+    let width = ((region.len() as f64).sqrt() * p.share)
+        .round()
+        .clamp(p.min_width as f64, p.max_width as f64) as usize;
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+    let (mut cx, mut cy) = (0.0f64, 0.0f64);
+    for &i in region {
+        let (x, y) = (i % w, i / w);
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        cx += x as f64;
+        cy += y as f64;
+    }
+    (cx, cy) = (cx / region.len() as f64, cy / region.len() as f64);
+    let (bx0, by0) = (x0.saturating_sub(width), y0.saturating_sub(width));
+    let (bx1, by1) = ((x1 + width).min(w - 1), (y1 + width).min(h - 1));
+    // The region's mask over its widened box, dilated by the ring's width.
+    let (bw, bh) = (bx1 - bx0 + 1, by1 - by0 + 1);
+    let mask: Vec<bool> = (0..bw * bh).map(|k| label[(by0 + k / bw) * w + bx0 + k % bw] == id).collect();
+    let near = dilate(&mask, bw, bh, width);
+    let step = p.step.max(1);
+    let mut smp = Vec::new();
+    for by in (0..bh).step_by(step) {
+        for bx in (0..bw).step_by(step) {
+            let i = (by0 + by) * w + bx0 + bx;
+            if near[by * bw + bx] && !mask[by * bw + bx] && trust[i] {
+                smp.push(Sample {
+                    x: (bx0 + bx) as f64,
+                    y: (by0 + by) as f64,
+                    u: ab.u[i] as f64,
+                    v: ab.v[i] as f64,
+                    w: 1.0,
+                });
+            }
+        }
+    }
+    let (model, inl) = ransac(&smp, &p.ransac)?;
+    // Between neighbouring frames a plane's homography is nearly affine: its denominator stays
+    // near 1 over the box. One with a pole near the region (which can bend to fit two surfaces
+    // within the threshold) is no plane.
+    let m = &model.0;
+    let corners = [(bx0, by0), (bx1, by0), (bx0, by1), (bx1, by1)];
+    if corners
+        .iter()
+        .any(|&(x, y)| !(0.8..=1.25).contains(&((m[6] * x as f64 + m[7] * y as f64 + m[8]) / m[8])))
+    {
+        return None;
+    }
+    let agree: Vec<&Sample> = smp.iter().zip(&inl).filter(|(_, k)| **k).map(|(s, _)| s).collect();
+    if agree.len() < p.min_inliers || (agree.len() as f64) < MIN_SHARE * smp.len() as f64 {
+        return None;
+    }
+    let mut octants = [false; 8];
+    for s in &agree {
+        let a = (s.y - cy).atan2(s.x - cx);
+        let o = (((a + std::f64::consts::PI) / (std::f64::consts::PI / 4.0)) as usize).min(7);
+        octants[o] = true;
+    }
+    if octants.iter().filter(|&&o| o).count() < p.min_octants {
+        return None;
+    }
+    let range = |g: fn(&Sample) -> f64| {
+        let (lo, hi) = agree
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| (lo.min(g(q)), hi.max(g(q))));
+        (lo - RANGE_MARGIN)..=(hi + RANGE_MARGIN)
+    };
+    let (ur, vr) = (range(|q| q.u), range(|q| q.v));
+    Some(
+        region
+            .iter()
+            .map(|&i| {
+                let (u, v) = model.displacement((i % w) as f64, (i / w) as f64, (ab.u[i], ab.v[i]));
+                let keep = ur.contains(&(u as f64)) && vr.contains(&(v as f64));
+                if keep { (u, v) } else { (ab.u[i], ab.v[i]) }
+            })
+            .collect(),
+    )
+}
+
 /// A pixel is unsure where the input is saturated (any channel at or above this) ...
 pub const SATURATED: f32 = 250.0 / 255.0;
 /// ... or the frame model's highlight map exceeds this, ...
@@ -610,6 +784,86 @@ mod tests {
                 assert_eq!(d[y * w + x], inside, "({x}, {y})");
             }
         }
+    }
+
+    /// A disc of unsure pixels at (cx, cy), radius r, over a w x h frame.
+    fn disc(w: usize, h: usize, cx: f64, cy: f64, r: f64) -> Vec<bool> {
+        (0..w * h)
+            .map(|i| ((i % w) as f64 - cx).powi(2) + ((i / w) as f64 - cy).powi(2) < r * r)
+            .collect()
+    }
+
+    /// The field's inverse, close enough for the forward-backward check.
+    fn negated(f: &Field) -> Field {
+        Field {
+            u: f.u.iter().map(|u| -u).collect(),
+            v: f.v.iter().map(|v| -v).collect(),
+            ..f.clone()
+        }
+    }
+
+    #[test]
+    fn a_glare_region_gets_the_plane_its_ring_agrees_on() {
+        // A plane rotating and zooming: a dense flow smooths a constant patch across the glare
+        // (what TV-L1 leaves there); the ring around it pins the homography.
+        let (w, h) = (96, 96);
+        let truth = Homography([1.03, 0.04, -1.0, -0.04, 1.03, 2.0, 0.0, 0.0, 1.0]);
+        let exact = truth.field(w, h);
+        let unsure = disc(w, h, 48.0, 44.0, 14.0);
+        let mut ab = exact.clone();
+        let c = 44 * w + 48;
+        for i in (0..w * h).filter(|&i| unsure[i]) {
+            (ab.u[i], ab.v[i]) = (exact.u[c], exact.v[c]);
+        }
+        let before = ab.epe(&exact, Some(&unsure));
+        assert!(before > 0.2, "the test's patch must be wrong to begin with: {before}");
+        let out = fill_rings(&ab, &negated(&ab), &unsure, &RingParams::default());
+        let after = out.epe(&exact, Some(&unsure));
+        assert!(after < 0.01, "{before} -> {after}");
+        // Outside the glare nothing changes.
+        assert!(
+            (0..w * h)
+                .filter(|&i| !unsure[i])
+                .all(|i| out.u[i] == ab.u[i] && out.v[i] == ab.v[i])
+        );
+    }
+
+    /// How many pixels two fields differ at.
+    fn changed(a: &Field, b: &Field) -> usize {
+        (0..a.u.len()).filter(|&i| a.u[i] != b.u[i] || a.v[i] != b.v[i]).count()
+    }
+
+    #[test]
+    fn a_ring_over_two_surfaces_or_one_side_leaves_the_flow_alone() {
+        let (w, h) = (96, 96);
+        // Two surfaces meeting at x = 48 under the glare: left still, right moving 8 px.
+        let mut ab = Field::zeros(w, h);
+        for i in (0..w * h).filter(|&i| i % w >= 48) {
+            ab.u[i] = 8.0;
+        }
+        let unsure = disc(w, h, 48.0, 48.0, 12.0);
+        let out = fill_rings(&ab, &negated(&ab), &unsure, &RingParams::default());
+        assert_eq!(changed(&out, &ab), 0, "no plane fits both surfaces");
+        // Glare at the frame's corner: the ring sees it from two octants only.
+        let still = Homography([1.02, 0.0, 0.5, 0.0, 1.02, 0.5, 0.0, 0.0, 1.0]).field(w, h);
+        let mut ab = still.clone();
+        let unsure = disc(w, h, 0.0, 0.0, 20.0);
+        for i in (0..w * h).filter(|&i| unsure[i]) {
+            ab.u[i] = 9.0;
+        }
+        let out = fill_rings(&ab, &negated(&ab), &unsure, &RingParams::default());
+        assert_eq!(changed(&out, &ab), 0, "a corner region is extrapolated from one side: left alone");
+        // Nothing unsure, or everything: the flow as it was, no NaN.
+        let none = vec![false; w * h];
+        assert_eq!(
+            changed(&fill_rings(&still, &negated(&still), &none, &RingParams::default()), &still),
+            0
+        );
+        let all = vec![true; w * h];
+        assert_eq!(
+            changed(&fill_rings(&still, &negated(&still), &all, &RingParams::default()), &still),
+            0
+        );
     }
 
     #[test]

@@ -18,7 +18,7 @@
 //! Images are taken in [0, 1] and scaled to [0, 255] inside, so that [`TvL1Params::default`]'s
 //! `lambda` reads as in the literature.
 use crate::align::{Field, Grey};
-use crate::motion::{FillParams, StepFrame};
+use crate::motion::{FillParams, RingParams, StepFrame};
 
 /// The estimator's settings ([`Default`]: those measured in docs/aligned.md).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -197,19 +197,43 @@ pub fn estimate(a: &Grey, b: &Grey, (conf_a, conf_b): (Option<&Grey>, Option<&Gr
     f
 }
 
+/// What [`step`] does under glare after TV-L1: nothing, the motion model's fill
+/// (`motion::fill`, blocks of planes), or each glare region's ring plane (`motion::fill_rings`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StepFill {
+    Plain,
+    Model(FillParams),
+    Rings(RingParams),
+}
+
+impl TvL1Params {
+    /// A short name of the settings that change the flow, for cache files
+    /// (`l0.15t0.3w2i10m16s1e0`).
+    pub fn tag(&self) -> String {
+        format!(
+            "l{}t{}w{}i{}m{}s{}e{}",
+            self.lambda, self.theta, self.warps, self.iterations, self.min_side, self.smooth, self.edge
+        )
+    }
+}
+
 /// The flows between neighbouring frames a and b both ways, a -> b and b -> a, by TV-L1 on the
 /// frame model's estimates with each frame's confidence (1 - highlight map) on its data term:
 /// what `motion::step` does with Lucas-Kanade, with the total variation carrying the flow
-/// across glare. `fill`: then also filled under each frame's glare by the motion model
-/// (`motion::fill`). Flows to farther frames chain these steps (`align::chain_by`).
-pub fn step(a: &StepFrame, b: &StepFrame, p: &TvL1Params, fill: Option<&FillParams>) -> (Field, Field) {
+/// across glare; then each filled under its frame's glare as `fill` says. Flows to farther
+/// frames chain these steps (`align::chain_by`).
+pub fn step(a: &StepFrame, b: &StepFrame, p: &TvL1Params, fill: &StepFill) -> (Field, Field) {
     let ab = estimate(a.grey, b.grey, (Some(a.conf), Some(b.conf)), None, p);
     let ba = estimate(b.grey, a.grey, (Some(b.conf), Some(a.conf)), None, p);
     match fill {
-        None => (ab, ba),
-        Some(fp) => (
+        StepFill::Plain => (ab, ba),
+        StepFill::Model(fp) => (
             crate::motion::fill(a.grey, &ab, &ba, a.unsure, fp),
             crate::motion::fill(b.grey, &ba, &ab, b.unsure, fp),
+        ),
+        StepFill::Rings(rp) => (
+            crate::motion::fill_rings(&ab, &ba, a.unsure, rp),
+            crate::motion::fill_rings(&ba, &ab, b.unsure, rp),
         ),
     }
 }
@@ -374,6 +398,36 @@ mod tests {
         let seen = err_in_disc(&estimate(&a, &b, (Some(&conf), None), None, &p));
         assert!(seen < 0.5, "with the confidence: {seen} px in the disc");
         assert!(seen < 0.5 * blind, "with {seen} px, without {blind} px");
+        // 2 x 10 iterations (closer on SPADE-2's mean end-point error, docs/aligned.md) carry it
+        // only part of the way into a disc this wide; the ring plane around the disc
+        // (`StepFill::Rings`) takes it the rest.
+        let short_p = TvL1Params {
+            warps: 2,
+            iterations: 10,
+            ..p
+        };
+        let short_blind = err_in_disc(&estimate(&a, &b, (None, None), None, &short_p));
+        let short = err_in_disc(&estimate(&a, &b, (Some(&conf), None), None, &short_p));
+        assert!(short < short_blind, "with {short} px, without {short_blind} px");
+        let unsure: Vec<bool> = (0..w * h).map(|i| disc(i % w, i / w)).collect();
+        let conf_b = Grey {
+            data: vec![1.0; w * h],
+            ..conf.clone()
+        };
+        let (fa, fb) = (
+            crate::motion::StepFrame {
+                grey: &a,
+                conf: &conf,
+                unsure: &unsure,
+            },
+            crate::motion::StepFrame {
+                grey: &b,
+                conf: &conf_b,
+                unsure: &vec![false; w * h],
+            },
+        );
+        let ringed = err_in_disc(&step(&fa, &fb, &short_p, &StepFill::Rings(RingParams::default())).0);
+        assert!(ringed < 0.25, "ring-filled: {ringed} px in the disc (TV-L1 alone {short})");
     }
 
     #[test]

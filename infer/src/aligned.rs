@@ -11,7 +11,8 @@
 //! glare by planar models fitted around it (`spade_core::motion::step`), chained to farther
 //! neighbours (`align::chain_by`). One trained on TV-L1 (`flow` = `tvl1`) gets TV-L1 between
 //! neighbouring frames' estimates (`spade_core::tvl1::step`), chained and checked the same way
-//! (`tvl1-model`: each step also filled by the motion model).
+//! (`tvl1-model`: each step also filled by the motion model; `tvl1-ring`: each glare region of a
+//! step filled by the plane its ring of trusted flow agrees on, `spade_core::motion::fill_rings`).
 //!
 //! Within one `process` call (a chunk of the video) every frame's window is centred on it; at the
 //! chunk's (and the video's) ends the missing neighbours are marked invalid, so the output there
@@ -23,6 +24,7 @@ use crate::onnx_method::{OnnxMethod, crop, pad_reflect};
 use spade_core::Frame;
 use spade_core::align::{self, Field, FlowParams, Grey, Neighbour, View};
 use spade_core::motion;
+use spade_core::tvl1::StepFill;
 use std::collections::HashMap;
 use std::time::Instant;
 
@@ -64,7 +66,7 @@ pub fn window_sides(w: usize) -> (usize, usize) {
 
 /// The flows a fusion file's `flow` metadata may name (spade-train's `FlowSource`): `exact` files
 /// align by Lucas-Kanade's direct flow unless `--exact-flow` gives them the dataset's.
-pub const FLOWS: [&str; 6] = ["estimated", "exact", "learned", "model", "tvl1", "tvl1-model"];
+pub const FLOWS: [&str; 7] = ["estimated", "exact", "learned", "model", "tvl1", "tvl1-model", "tvl1-ring"];
 
 impl AlignedMethod {
     /// `window`: frames fused per output frame (centre included).
@@ -139,11 +141,13 @@ impl AlignedMethod {
         self.fusion.metadata.get("flow").is_some_and(|f| f == "model")
     }
     /// Whether the fusion file was trained on TV-L1 between neighbouring frames, chained
-    /// (`flow` = `tvl1`), or the same filled by the motion model (`tvl1-model`): `Some(filled)`.
-    pub fn wants_tvl1_flow(&self) -> Option<bool> {
+    /// (`flow` = `tvl1`), the same filled by the motion model (`tvl1-model`) or by ring planes
+    /// (`tvl1-ring`): `Some(what fills it)`.
+    pub fn wants_tvl1_flow(&self) -> Option<StepFill> {
         match self.fusion.metadata.get("flow").map(String::as_str) {
-            Some("tvl1") => Some(false),
-            Some("tvl1-model") => Some(true),
+            Some("tvl1") => Some(StepFill::Plain),
+            Some("tvl1-model") => Some(StepFill::Model(motion::FillParams::default())),
+            Some("tvl1-ring") => Some(StepFill::Rings(motion::RingParams::default())),
             _ => None,
         }
     }
@@ -294,8 +298,8 @@ impl Method for AlignedMethod {
                                 unsure: &unsure[t],
                             };
                             let tp = spade_core::tvl1::TvL1Params::default();
-                            let (ab, ba) = match tvl1 {
-                                Some(filled) => spade_core::tvl1::step(&view(k), &view(k + 1), &tp, filled.then_some(&fill)),
+                            let (ab, ba) = match &tvl1 {
+                                Some(filled) => spade_core::tvl1::step(&view(k), &view(k + 1), &tp, filled),
                                 None => motion::step(&view(k), &view(k + 1), &params, &fill),
                             };
                             steps.insert((k, k + 1), ab);

@@ -7,7 +7,8 @@
 //! the frame model's estimates (`spade_core::align::estimate`, highlights down-weighted, as at
 //! inference), the same filled under glare by planar motion models and chained across frames
 //! (**model**, `spade_core::motion`), TV-L1 between neighbours chained the same way (**tvl1**,
-//! `spade_core::tvl1`), or the dataset's **exact** flow (the oracle arm); all with
+//! `spade_core::tvl1`; **tvl1-model** filled by the motion model, **tvl1-ring** by each glare
+//! region's ring plane), or the dataset's **exact** flow (the oracle arm); all with
 //! forward-backward validity. Flows are computed once per dataset and kept in DATA/cache/NAME/SEQ/flow-*.bin.
 
 use crate::fit::{MaskMode, State, pair_mask, psnr, save_vs, ssim_map, write_json};
@@ -18,6 +19,7 @@ use spade_core::align::{self, Field, FlowParams, Grey, Neighbour, View};
 use spade_core::dataset::{Manifest, Split};
 use spade_core::folder::ImageFolder;
 use spade_core::motion;
+use spade_core::tvl1::StepFill;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -43,6 +45,9 @@ pub enum FlowSource {
     Tvl1,
     /// As `Tvl1`, each step then filled by the motion model as `Model` fills Lucas-Kanade's.
     Tvl1Model,
+    /// As `Tvl1`, each glare region of a step then filled by the plane its ring of trusted flow
+    /// agrees on (`spade_core::motion::fill_rings`), left as TV-L1 gave it where no plane fits.
+    Tvl1Ring,
 }
 
 impl FlowSource {
@@ -54,6 +59,7 @@ impl FlowSource {
             FlowSource::Model => "model",
             FlowSource::Tvl1 => "tvl1",
             FlowSource::Tvl1Model => "tvl1-model",
+            FlowSource::Tvl1Ring => "tvl1-ring",
         }
     }
 }
@@ -271,7 +277,7 @@ fn compute_links(
                 Ok(((tj, vt), (jt, vj)))
             })
         }
-        FlowSource::Model | FlowSource::Tvl1 | FlowSource::Tvl1Model => {
+        FlowSource::Model | FlowSource::Tvl1 | FlowSource::Tvl1Model | FlowSource::Tvl1Ring => {
             let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
             let unsure: Vec<Vec<bool>> = (0..frames)
                 .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
@@ -286,8 +292,11 @@ fn compute_links(
             for t in 0..frames.saturating_sub(1) {
                 let tp = spade_core::tvl1::TvL1Params::default();
                 let (ab, ba) = match flow {
-                    FlowSource::Tvl1 => spade_core::tvl1::step(&view(t), &view(t + 1), &tp, None),
-                    FlowSource::Tvl1Model => spade_core::tvl1::step(&view(t), &view(t + 1), &tp, Some(&fp)),
+                    FlowSource::Tvl1 => spade_core::tvl1::step(&view(t), &view(t + 1), &tp, &StepFill::Plain),
+                    FlowSource::Tvl1Model => spade_core::tvl1::step(&view(t), &view(t + 1), &tp, &StepFill::Model(fp)),
+                    FlowSource::Tvl1Ring => {
+                        spade_core::tvl1::step(&view(t), &view(t + 1), &tp, &StepFill::Rings(motion::RingParams::default()))
+                    }
                     _ => motion::step(&view(t), &view(t + 1), &p, &fp),
                 };
                 steps.insert((t, t + 1), ab);
@@ -420,6 +429,13 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         // The motion model's settings name its cache (a change gets its own file).
                         let tag = match (cfg.flow, motion::FillParams::default().beyond) {
                             (FlowSource::Model | FlowSource::Tvl1Model, Some(tol)) => format!("{tag}-b{tol}"),
+                            _ => tag,
+                        };
+                        // So do TV-L1's (the first caches, 5 x 30 iterations, had no tag).
+                        let tag = match cfg.flow {
+                            FlowSource::Tvl1 | FlowSource::Tvl1Model | FlowSource::Tvl1Ring => {
+                                format!("{tag}-{}", spade_core::tvl1::TvL1Params::default().tag())
+                            }
                             _ => tag,
                         };
                         let lp = c.join(format!("flow-{}{tag}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));

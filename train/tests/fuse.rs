@@ -135,19 +135,28 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
     assert!(e.contains("config.json") && e.contains("--resume"), "{e}");
 }
 
-/// TV-L1's chained steps as the flow: a tiny run trains and caches its own flow file, beside
-/// (not over) another flow's.
+/// TV-L1's chained steps as the flow, plain and with the glare regions filled by ring planes:
+/// tiny runs train and cache their own flow files (named by TV-L1's settings), beside (not over)
+/// each other's or another flow's.
 #[test]
 fn a_run_on_tvl1_flow_trains_and_caches_its_own_links() {
     let d = tempfile::tempdir().unwrap();
     let (a, b) = (d.path().join("big"), d.path().join("small"));
     make_dataset(&a, &[Split::Train, Split::Train, Split::Val], [0.7, 0.3, 0.2]);
     make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
-    let mut cfg = config(&a, &b, false);
-    cfg.flow = FlowSource::Tvl1;
-    let s = fit_fusion(&d.path().join("run"), cfg, false, true).unwrap();
-    assert!(s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0, "val PSNR {}", s.best_val_psnr);
-    assert!(a.join("cache/test/seq_00/flow-tvl1-r1.bin").is_file());
+    let tag = spade_core::tvl1::TvL1Params::default().tag();
+    for (flow, name) in [(FlowSource::Tvl1, "tvl1"), (FlowSource::Tvl1Ring, "tvl1-ring")] {
+        let mut cfg = config(&a, &b, false);
+        cfg.flow = flow;
+        let s = fit_fusion(&d.path().join(name), cfg, false, true).unwrap();
+        assert!(
+            s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0,
+            "{name}: val PSNR {}",
+            s.best_val_psnr
+        );
+        let cache = a.join(format!("cache/test/seq_00/flow-{name}-{tag}-r1.bin"));
+        assert!(cache.is_file(), "{}", cache.display());
+    }
     assert!(!a.join("cache/test/seq_00/flow-estimated-r1.bin").exists());
 }
 

@@ -2,6 +2,7 @@
 # Contact sheet of one dataset sequence for the aligned model: rows input | frame model | aligned
 # (estimated flow, window 5) | ground truth, every 4th frame, as JPEG.
 #   RUNS=runs/aligned scripts/contact_sheet_aligned.sh data/spade-2/seq_00013 docs/aligned_contact_print.jpg
+# FUSIONS="A.onnx B.onnx": one aligned row per fusion file, in that order (default: RUNS/aligned.onnx).
 # FRAME: the frame model (default: the shipped one, the aligned recipe's first stage). Both run at
 # the frames' own size on every tile (--scale 1 --dense), as spade-report eval runs them.
 set -euo pipefail
@@ -13,13 +14,20 @@ SEQ="$1"; OUT="$2"
 T="$(mktemp -d)"; trap 'rm -rf "$T"' EXIT
 n="$(ls "$SEQ/specular" | wc -l)"
 "$BIN/spade-infer" "$SEQ/specular" -o "$T/frame" --model "$FRAME" --scale 1 --dense -q
-"$BIN/spade-infer" "$SEQ/specular" -o "$T/aligned" --method aligned --model "$RUNS/aligned.onnx" \
-  --frame-model "$FRAME" --fuse-window 5 --window "$n" --overlap 0 --scale 1 --dense -q
-cols=$(( (n + 3) / 4 ))
-i=0
-for d in "$SEQ/specular" "$T/frame" "$T/aligned" "$SEQ/diffuse"; do
-  ffmpeg -v error -nostdin -y -framerate 30 -i "$d/%04d.png" -vf "select='not(mod(n\,4))',tile=${cols}x1" -frames:v 1 "$T/row$i.png"
-  i=$((i+1))
+rows=("$SEQ/specular" "$T/frame")
+k=0
+for f in ${FUSIONS:-$RUNS/aligned.onnx}; do
+  "$BIN/spade-infer" "$SEQ/specular" -o "$T/aligned$k" --method aligned --model "$f" \
+    --frame-model "$FRAME" --fuse-window 5 --window "$n" --overlap 0 --scale 1 --dense -q
+  rows+=("$T/aligned$k")
+  k=$((k+1))
 done
-ffmpeg -v error -nostdin -y -i "$T/row0.png" -i "$T/row1.png" -i "$T/row2.png" -i "$T/row3.png" -filter_complex vstack=inputs=4 -q:v 3 "$OUT"
-echo "contact sheet: $OUT (rows: input, frame, aligned, ground truth; every 4th frame)"
+rows+=("$SEQ/diffuse")
+cols=$(( (n + 3) / 4 ))
+ins=()
+for i in "${!rows[@]}"; do
+  ffmpeg -v error -nostdin -y -framerate 30 -i "${rows[$i]}/%04d.png" -vf "select='not(mod(n\,4))',tile=${cols}x1" -frames:v 1 "$T/row$i.png"
+  ins+=(-i "$T/row$i.png")
+done
+ffmpeg -v error -nostdin -y "${ins[@]}" -filter_complex vstack=inputs=${#rows[@]} -q:v 3 "$OUT"
+echo "contact sheet: $OUT (rows: input, frame, ${FUSIONS:-$RUNS/aligned.onnx}, ground truth; every 4th frame)"

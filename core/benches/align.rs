@@ -88,9 +88,13 @@ fn bench(c: &mut Criterion) {
             bn.iter(|| motion::step(&fa, &fb, &FlowParams::default(), &FillParams::default()))
         });
         let tp = TvL1Params::default();
-        g.bench_function(format!("step_tvl1_{w}x{h}"), |bn| bn.iter(|| tvl1::step(&fa, &fb, &tp, &StepFill::Plain)));
+        g.bench_function(format!("step_tvl1_{w}x{h}"), |bn| {
+            bn.iter(|| tvl1::step(&fa, &fb, &tp, &StepFill::Plain))
+        });
         let rings = StepFill::Rings(RingParams::default());
-        g.bench_function(format!("step_tvl1_ring_{w}x{h}"), |bn| bn.iter(|| tvl1::step(&fa, &fb, &tp, &rings)));
+        g.bench_function(format!("step_tvl1_ring_{w}x{h}"), |bn| {
+            bn.iter(|| tvl1::step(&fa, &fb, &tp, &rings))
+        });
     }
     let (w, h) = (1920, 1080);
     let (a, b) = (Grey::luma(&texture(w, h, 0.0)), Grey::luma(&texture(w, h, 3.0)));

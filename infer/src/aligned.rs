@@ -12,7 +12,8 @@
 //! neighbours (`align::chain_by`). One trained on TV-L1 (`flow` = `tvl1`) gets TV-L1 between
 //! neighbouring frames' estimates (`spade_core::tvl1::step`), chained and checked the same way
 //! (`tvl1-model`: each step also filled by the motion model; `tvl1-ring`: each glare region of a
-//! step filled by the plane its ring of trusted flow agrees on, `spade_core::motion::fill_rings`).
+//! step filled by the plane its ring of trusted flow agrees on, `spade_core::motion::fill_rings`;
+//! `tvl1-direct`: TV-L1 between the centre and each neighbour directly, no chain).
 //!
 //! Within one `process` call (a chunk of the video) every frame's window is centred on it; at the
 //! chunk's (and the video's) ends the missing neighbours are marked invalid, so the output there
@@ -66,7 +67,16 @@ pub fn window_sides(w: usize) -> (usize, usize) {
 
 /// The flows a fusion file's `flow` metadata may name (spade-train's `FlowSource`): `exact` files
 /// align by Lucas-Kanade's direct flow unless `--exact-flow` gives them the dataset's.
-pub const FLOWS: [&str; 7] = ["estimated", "exact", "learned", "model", "tvl1", "tvl1-model", "tvl1-ring"];
+pub const FLOWS: [&str; 8] = [
+    "estimated",
+    "exact",
+    "learned",
+    "model",
+    "tvl1",
+    "tvl1-model",
+    "tvl1-ring",
+    "tvl1-direct",
+];
 
 impl AlignedMethod {
     /// `window`: frames fused per output frame (centre included).
@@ -150,6 +160,11 @@ impl AlignedMethod {
             Some("tvl1-ring") => Some(StepFill::Rings(motion::RingParams::default())),
             _ => None,
         }
+    }
+    /// Whether the fusion file wants TV-L1 estimated directly between the centre and each
+    /// neighbour (`flow` = `tvl1-direct`), not chained through single steps.
+    pub fn wants_tvl1_direct(&self) -> bool {
+        self.fusion.metadata.get("flow").is_some_and(|f| f == "tvl1-direct")
     }
     pub fn set_label(&mut self, l: &str) {
         self.label = Some(l.into());
@@ -264,7 +279,9 @@ impl Method for AlignedMethod {
             }
         }
         let tvl1 = self.wants_tvl1_flow();
-        let chained = (self.wants_model_flow() || tvl1.is_some()) && self.exact.is_none();
+        let direct = self.wants_tvl1_direct() && self.exact.is_none();
+        // Checked as the motion model's flows are (photometric test waived under glare).
+        let chained = (self.wants_model_flow() || tvl1.is_some() || direct) && self.exact.is_none();
         let exact = self.exact.as_ref();
         let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
         let mut refine = self.refine.as_mut();
@@ -288,6 +305,13 @@ impl Method for AlignedMethod {
             let f = match (exact, refine.as_deref_mut()) {
                 (Some((fwd, bwd)), _) => align::chain(fwd, bwd, a, b),
                 (None, Some(model)) => learned_flow(model, &inputs[a], &inputs[b])?,
+                (None, None) if direct => spade_core::tvl1::estimate(
+                    &greys[a],
+                    &greys[b],
+                    (Some(&confs[a]), Some(&confs[b])),
+                    None,
+                    &spade_core::tvl1::TvL1Params::default(),
+                ),
                 (None, None) if chained => {
                     let (lo, hi) = (a.min(b), a.max(b));
                     for k in lo..hi {

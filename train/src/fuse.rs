@@ -48,6 +48,9 @@ pub enum FlowSource {
     /// As `Tvl1`, each glare region of a step then filled by the plane its ring of trusted flow
     /// agrees on (`spade_core::motion::fill_rings`), left as TV-L1 gave it where no plane fits.
     Tvl1Ring,
+    /// TV-L1 between the centre and each neighbour directly (no chain: a far neighbour's flow does
+    /// not add up the single steps' errors), checked as `Model`.
+    Tvl1Direct,
 }
 
 impl FlowSource {
@@ -60,6 +63,7 @@ impl FlowSource {
             FlowSource::Tvl1 => "tvl1",
             FlowSource::Tvl1Model => "tvl1-model",
             FlowSource::Tvl1Ring => "tvl1-ring",
+            FlowSource::Tvl1Direct => "tvl1-direct",
         }
     }
 }
@@ -310,6 +314,20 @@ fn compute_links(
                 Ok(((tj, vt), (jt, vj)))
             })
         }
+        FlowSource::Tvl1Direct => {
+            let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
+            let unsure: Vec<Vec<bool>> = (0..frames)
+                .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
+                .collect();
+            let tp = spade_core::tvl1::TvL1Params::default();
+            let est = |a: usize, b: usize| spade_core::tvl1::estimate(&grey[a], &grey[b], (Some(&conf[a]), Some(&conf[b])), None, &tp);
+            let check = |t: usize, j: usize, tj: &Field, jt: &Field| motion::valid(&grey[t], &grey[j], tj, jt, &unsure[t], &unsure[j]);
+            link_pairs(frames, radius, |t, j| {
+                let (tj, jt) = (est(t, j), est(j, t));
+                let (vt, vj) = (check(t, j, &tj, &jt), check(j, t, &jt, &tj));
+                Ok(((tj, vt), (jt, vj)))
+            })
+        }
         FlowSource::Exact => exact_links(dir, frames, radius),
     }
 }
@@ -433,7 +451,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         };
                         // So do TV-L1's (the first caches, 5 x 30 iterations, had no tag).
                         let tag = match cfg.flow {
-                            FlowSource::Tvl1 | FlowSource::Tvl1Model | FlowSource::Tvl1Ring => {
+                            FlowSource::Tvl1 | FlowSource::Tvl1Model | FlowSource::Tvl1Ring | FlowSource::Tvl1Direct => {
                                 format!("{tag}-{}", spade_core::tvl1::TvL1Params::default().tag())
                             }
                             _ => tag,

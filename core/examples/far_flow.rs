@@ -1,0 +1,134 @@
+//! Flow to far neighbours, chained against direct: the end-point error of the flow from frame t to
+//! t + k (k = 1, 2, 4, 8), TV-L1 on the frame model's estimates (`spade_core::tvl1`, its default
+//! settings) either chained through single steps (`align::chain_by`, what `--flow tvl1` does) or
+//! estimated directly between t and t + k, against the dataset's exact flow chained the same way,
+//! where that is trusted (`align::exact_valid`) and Blender wrote a vector (geometry), over all those pixels and over those saturated
+//! in t's input. Needs the frame model's cache (scripts/aligned_cache.sh). Usage:
+//! `cargo run --release -p spade-core --example far_flow -- DATA [SPLIT] [CACHE] [SEQUENCES]`
+use spade_core::align::{self, Field, Grey};
+use spade_core::dataset::{Manifest, Split};
+use spade_core::folder::ImageFolder;
+use spade_core::tvl1::{self, TvL1Params};
+
+const OFFSETS: [usize; 4] = [1, 2, 4, 8];
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let Some(root) = args.get(1).map(std::path::PathBuf::from) else {
+        eprintln!("usage: far_flow DATA [SPLIT] [CACHE] [SEQUENCES]");
+        std::process::exit(2);
+    };
+    let split: Split = args.get(2).map_or(Ok(Split::Heldout), |s| s.parse())?;
+    let cache = args.get(3).map_or("frame-mini", |s| s.as_str());
+    let max_seqs: usize = args.get(4).map_or(Ok(usize::MAX), |s| s.parse())?;
+    let m = Manifest::load(&root)?;
+    let tp = TvL1Params::default();
+    // Per offset: [chained, direct] summed EPE and counts, over trusted and saturated pixels.
+    let mut all = [[0.0f64; 2]; OFFSETS.len()];
+    let mut sat = [[0.0f64; 2]; OFFSETS.len()];
+    let (mut n_all, mut n_sat) = ([0usize; OFFSETS.len()], [0usize; OFFSETS.len()]);
+    let mut ms = [0.0f64; 2];
+    // Per offset: sum of chained . exact, exact . exact (the least-squares scale of the estimate
+    // against the truth: 1 when unbiased in length).
+    let mut dot = [[0.0f64; 2]; OFFSETS.len()];
+    let mut seqs = 0;
+    for e in m.split(split) {
+        let dir = root.join(&e.path);
+        let cdir = root.join("cache").join(cache).join(&e.id);
+        if !cdir.join("estimate").is_dir() || seqs == max_seqs {
+            continue;
+        }
+        seqs += 1;
+        let sp = ImageFolder::open(dir.join("specular"))?;
+        let es = ImageFolder::open(cdir.join("estimate"))?;
+        let hl = ImageFolder::open(cdir.join("highlight"))?;
+        let nf = sp.len();
+        let (xf, xb) = align::exact_steps(&dir, nf)?;
+        let grey: Vec<Grey> = (0..nf).map(|t| es.read(t).map(|f| Grey::luma(&f))).collect::<Result<_, _>>()?;
+        let conf: Vec<Grey> = (0..nf)
+            .map(|t| {
+                hl.read(t).map(|f| {
+                    let g = Grey::luma(&f);
+                    Grey {
+                        data: g.data.iter().map(|v| 1.0 - v).collect(),
+                        ..g
+                    }
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        let est = |a: usize, b: usize| tvl1::estimate(&grey[a], &grey[b], (Some(&conf[a]), Some(&conf[b])), None, &tp);
+        let t0 = std::time::Instant::now();
+        let steps: Vec<Field> = (0..nf - 1).map(|t| est(t, t + 1)).collect();
+        ms[0] += t0.elapsed().as_secs_f64() * 1e3 / steps.len().max(1) as f64;
+        let mut sequence = [[0.0f64; 2]; OFFSETS.len()];
+        for t in (0..nf).step_by(4) {
+            let input = sp.read(t)?;
+            let saturated: Vec<bool> = input
+                .data()
+                .chunks_exact(3)
+                .map(|p| p.iter().all(|&c| c >= 250.0 / 255.0))
+                .collect();
+            for (o, &k) in OFFSETS.iter().enumerate() {
+                let j = t + k;
+                if j >= nf {
+                    continue;
+                }
+                let exact = align::chain(&xf, &xb, t, j);
+                // Trusted, and on geometry: Blender writes no vector where the world shows.
+                let trusted: Vec<bool> = align::exact_valid(&exact, &align::chain(&xf, &xb, j, t), &xf[t], &xb[t])
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, v)| v && (xf[t].u[i] != 0.0 || xf[t].v[i] != 0.0))
+                    .collect();
+                let chained = align::chain_by(t, j, |a, _| &steps[a]);
+                let t1 = std::time::Instant::now();
+                let direct = if k == 1 { steps[t].clone() } else { est(t, j) };
+                if k > 1 {
+                    ms[1] += t1.elapsed().as_secs_f64() * 1e3;
+                }
+                for i in (0..trusted.len()).filter(|&i| trusted[i]) {
+                    dot[o][0] += (chained.u[i] * exact.u[i] + chained.v[i] * exact.v[i]) as f64;
+                    dot[o][1] += (exact.u[i] * exact.u[i] + exact.v[i] * exact.v[i]) as f64;
+                }
+                for (f, field) in [&chained, &direct].into_iter().enumerate() {
+                    for i in (0..trusted.len()).filter(|&i| trusted[i]) {
+                        let d = (((field.u[i] - exact.u[i]).powi(2) + (field.v[i] - exact.v[i]).powi(2)) as f64).sqrt();
+                        all[o][f] += d;
+                        sequence[o][f] += d;
+                        if saturated[i] {
+                            sat[o][f] += d;
+                        }
+                    }
+                }
+                n_all[o] += trusted.iter().filter(|&&b| b).count();
+                n_sat[o] += (0..trusted.len()).filter(|&i| trusted[i] && saturated[i]).count();
+            }
+        }
+        eprintln!(
+            "{} {}: sums chained / direct per offset {:?}",
+            e.id,
+            e.scene.as_deref().unwrap_or("-"),
+            sequence.iter().map(|s| format!("{:.0}/{:.0}", s[0], s[1])).collect::<Vec<_>>()
+        );
+    }
+    println!("{seqs} sequences, every 4th frame as t; TV-L1 {tp:?}");
+    println!("| t -> t + k | chained, trusted px | direct, trusted px | chained, saturated px | direct, saturated px |");
+    println!("|---|---|---|---|---|");
+    for (o, k) in OFFSETS.iter().enumerate() {
+        let (na, ns) = (n_all[o].max(1) as f64, n_sat[o].max(1) as f64);
+        println!(
+            "| {k} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            all[o][0] / na,
+            all[o][1] / na,
+            sat[o][0] / ns,
+            sat[o][1] / ns
+        );
+    }
+    println!("saturated trusted pixels per offset: {n_sat:?}");
+    println!(
+        "mean |exact| per offset (px, rms): {:?}; least-squares scale of the chained flow against it: {:?}",
+        (0..OFFSETS.len()).map(|o| format!("{:.2}", (dot[o][1] / n_all[o].max(1) as f64).sqrt())).collect::<Vec<_>>(),
+        (0..OFFSETS.len()).map(|o| format!("{:.3}", dot[o][0] / dot[o][1].max(1e-9))).collect::<Vec<_>>()
+    );
+    Ok(())
+}

@@ -24,6 +24,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "the step read for t - 1",
         "the step read for t + 1",
         "minus the backward step read for t + 1",
+        "exact, both negated",
     ];
     let mut err = vec![0.0f64; names.len()];
     let mut n = 0usize;
@@ -64,6 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 xf[t - 1].clone(),
                 xf[t + 1].clone(),
                 minus(&xb[t + 1]),
+                neg(-1.0, -1.0),
             ];
             for (k, f) in fields.iter().enumerate() {
                 let (wb, inside) = align::warp(&b, f);

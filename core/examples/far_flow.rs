@@ -2,7 +2,7 @@
 //! t + k (k = 1, 2, 4, 8), TV-L1 on the frame model's estimates (`spade_core::tvl1`, its default
 //! settings) either chained through single steps (`align::chain_by`, what `--flow tvl1` does) or
 //! estimated directly between t and t + k, against the dataset's exact flow chained the same way,
-//! where that is trusted (`align::exact_valid`) and Blender wrote a vector (geometry), over all those pixels and over those saturated
+//! where that is trusted (`align::exact_valid`) and on the object (its index mask), over all those pixels and over those saturated
 //! in t's input. Needs the frame model's cache (scripts/aligned_cache.sh). Usage:
 //! `cargo run --release -p spade-core --example far_flow -- DATA [SPLIT] [CACHE] [SEQUENCES]`
 use spade_core::align::{self, Field, Grey};
@@ -40,6 +40,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         seqs += 1;
         let sp = ImageFolder::open(dir.join("specular"))?;
+        let mk = ImageFolder::open(dir.join("mask"))?;
         let es = ImageFolder::open(cdir.join("estimate"))?;
         let hl = ImageFolder::open(cdir.join("highlight"))?;
         let nf = sp.len();
@@ -63,6 +64,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut sequence = [[0.0f64; 2]; OFFSETS.len()];
         for t in (0..nf).step_by(4) {
             let input = sp.read(t)?;
+            let object: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
             let saturated: Vec<bool> = input
                 .data()
                 .chunks_exact(3)
@@ -74,11 +76,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     continue;
                 }
                 let exact = align::chain(&xf, &xb, t, j);
-                // Trusted, and on geometry: Blender writes no vector where the world shows.
+                // Trusted, and on the object (its index mask): off the object SPADE-2's exact flow
+                // warps worse than no flow (flow_convention), so it is no reference there.
                 let trusted: Vec<bool> = align::exact_valid(&exact, &align::chain(&xf, &xb, j, t), &xf[t], &xb[t])
                     .into_iter()
-                    .enumerate()
-                    .map(|(i, v)| v && (xf[t].u[i] != 0.0 || xf[t].v[i] != 0.0))
+                    .zip(&object)
+                    .map(|(v, o)| v && *o)
                     .collect();
                 let chained = align::chain_by(t, j, |a, _| &steps[a]);
                 let t1 = std::time::Instant::now();

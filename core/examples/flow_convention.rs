@@ -28,16 +28,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     ];
     let mut err = vec![0.0f64; names.len()];
     let mut n = 0usize;
+    // The same on the object's pixels (its index mask) and on the rest of the geometry.
+    let (mut err_obj, mut err_rest) = (vec![0.0f64; names.len()], vec![0.0f64; names.len()]);
+    let (mut n_obj, mut n_rest) = (0usize, 0usize);
     let (mut uu, mut ue, mut vv, mut ve) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for e in m.split(split).take(max) {
         let dir = root.join(&e.path);
         let df = ImageFolder::open(dir.join("diffuse"))?;
+        let mk = ImageFolder::open(dir.join("mask"))?;
         let nf = df.len();
         let (xf, xb) = align::exact_steps(&dir, nf)?;
         for t in (1..nf - 2).step_by(3) {
             let (a, b) = (df.read(t)?, df.read(t + 1)?);
             let ex = &xf[t];
             let geo: Vec<bool> = ex.u.iter().zip(&ex.v).map(|(u, v)| *u != 0.0 || *v != 0.0).collect();
+            let obj: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
             let neg = |su: f32, sv: f32| Field {
                 u: ex.u.iter().map(|u| u * su).collect(),
                 v: ex.v.iter().map(|v| v * sv).collect(),
@@ -71,15 +76,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (wb, inside) = align::warp(&b, f);
                 for i in (0..geo.len()).filter(|&i| geo[i] && inside[i]) {
                     let (p, q) = (&wb.data()[i * 3..i * 3 + 3], &a.data()[i * 3..i * 3 + 3]);
-                    err[k] += ((0..3).map(|c| (p[c] - q[c]).abs()).sum::<f32>() / 3.0) as f64;
+                    let d = ((0..3).map(|c| (p[c] - q[c]).abs()).sum::<f32>() / 3.0) as f64;
+                    err[k] += d;
+                    if obj[i] {
+                        err_obj[k] += d;
+                    } else {
+                        err_rest[k] += d;
+                    }
                 }
             }
             n += geo.iter().filter(|&&g| g).count();
+            n_obj += (0..geo.len()).filter(|&i| geo[i] && obj[i]).count();
+            n_rest += (0..geo.len()).filter(|&i| geo[i] && !obj[i]).count();
         }
         eprintln!("{} done", e.id);
     }
+    println!("| warp by | geometry | the object | the rest |\n|---|---|---|---|");
     for (k, name) in names.iter().enumerate() {
-        println!("| {name} | {:.4} |", err[k] / n.max(1) as f64);
+        println!(
+            "| {name} | {:.4} | {:.4} | {:.4} |",
+            err[k] / n.max(1) as f64,
+            err_obj[k] / n_obj.max(1) as f64,
+            err_rest[k] / n_rest.max(1) as f64
+        );
     }
     println!("least-squares scale of TV-L1 against the exact flow: u {:.3}, v {:.3}", uu / ue.max(1e-9), vv / ve.max(1e-9));
     Ok(())

@@ -130,8 +130,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("saturated trusted pixels per offset: {n_sat:?}");
     println!(
         "mean |exact| per offset (px, rms): {:?}; least-squares scale of the chained flow against it: {:?}",
-        (0..OFFSETS.len()).map(|o| format!("{:.2}", (dot[o][1] / n_all[o].max(1) as f64).sqrt())).collect::<Vec<_>>(),
-        (0..OFFSETS.len()).map(|o| format!("{:.3}", dot[o][0] / dot[o][1].max(1e-9))).collect::<Vec<_>>()
+        (0..OFFSETS.len())
+            .map(|o| format!("{:.2}", (dot[o][1] / n_all[o].max(1) as f64).sqrt()))
+            .collect::<Vec<_>>(),
+        (0..OFFSETS.len())
+            .map(|o| format!("{:.3}", dot[o][0] / dot[o][1].max(1e-9)))
+            .collect::<Vec<_>>()
     );
     Ok(())
 }

@@ -100,6 +100,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             err_rest[k] / n_rest.max(1) as f64
         );
     }
-    println!("least-squares scale of TV-L1 against the exact flow: u {:.3}, v {:.3}", uu / ue.max(1e-9), vv / ve.max(1e-9));
+    println!(
+        "least-squares scale of TV-L1 against the exact flow: u {:.3}, v {:.3}",
+        uu / ue.max(1e-9),
+        vv / ve.max(1e-9)
+    );
     Ok(())
 }

@@ -10,6 +10,8 @@ use spade_core::dataset::{Manifest, Split};
 use spade_core::folder::ImageFolder;
 use spade_core::tvl1::{self, TvL1Params};
 
+mod common;
+
 const OFFSETS: [usize; 4] = [1, 2, 4, 8];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -27,7 +29,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut all = [[0.0f64; 2]; OFFSETS.len()];
     let mut sat = [[0.0f64; 2]; OFFSETS.len()];
     let (mut n_all, mut n_sat) = ([0usize; OFFSETS.len()], [0usize; OFFSETS.len()]);
-    let mut ms = [0.0f64; 2];
     // Per offset: sum of chained . exact, exact . exact (the least-squares scale of the estimate
     // against the truth: 1 when unbiased in length).
     let mut dot = [[0.0f64; 2]; OFFSETS.len()];
@@ -46,21 +47,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let nf = sp.len();
         let (xf, xb) = align::exact_steps(&dir, nf)?;
         let grey: Vec<Grey> = (0..nf).map(|t| es.read(t).map(|f| Grey::luma(&f))).collect::<Result<_, _>>()?;
-        let conf: Vec<Grey> = (0..nf)
-            .map(|t| {
-                hl.read(t).map(|f| {
-                    let g = Grey::luma(&f);
-                    Grey {
-                        data: g.data.iter().map(|v| 1.0 - v).collect(),
-                        ..g
-                    }
-                })
-            })
-            .collect::<Result<_, _>>()?;
+        let (_, conf) = common::maps_and_confidence(&hl, nf)?;
         let est = |a: usize, b: usize| tvl1::estimate(&grey[a], &grey[b], (Some(&conf[a]), Some(&conf[b])), None, &tp);
-        let t0 = std::time::Instant::now();
         let steps: Vec<Field> = (0..nf - 1).map(|t| est(t, t + 1)).collect();
-        ms[0] += t0.elapsed().as_secs_f64() * 1e3 / steps.len().max(1) as f64;
         let mut sequence = [[0.0f64; 2]; OFFSETS.len()];
         for t in (0..nf).step_by(4) {
             let input = sp.read(t)?;
@@ -84,11 +73,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .map(|(v, o)| v && *o)
                     .collect();
                 let chained = align::chain_by(t, j, |a, _| &steps[a]);
-                let t1 = std::time::Instant::now();
                 let direct = if k == 1 { steps[t].clone() } else { est(t, j) };
-                if k > 1 {
-                    ms[1] += t1.elapsed().as_secs_f64() * 1e3;
-                }
                 for i in (0..trusted.len()).filter(|&i| trusted[i]) {
                     dot[o][0] += (chained.u[i] * exact.u[i] + chained.v[i] * exact.v[i]) as f64;
                     dot[o][1] += (exact.u[i] * exact.u[i] + exact.v[i] * exact.v[i]) as f64;

@@ -11,6 +11,8 @@ use spade_core::dataset::{Manifest, Split};
 use spade_core::folder::ImageFolder;
 use spade_core::motion::{self, FillParams};
 
+mod common;
+
 // Per-pixel arithmetic over parallel planes reads clearest indexed.
 #[allow(clippy::needless_range_loop)]
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -77,24 +79,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let input: Vec<Frame> = (0..nf).map(|t| sp.read(t)).collect::<Result<_, _>>()?;
         let est: Vec<Frame> = (0..nf).map(|t| es.read(t)).collect::<Result<_, _>>()?;
         let grey: Vec<Grey> = est.iter().map(Grey::luma).collect();
-        let hmap: Vec<Grey> = (0..nf)
-            .map(|t| {
-                let h = hl.read(t)?;
-                let (w, hh) = h.dims();
-                Ok(Grey {
-                    width: w,
-                    height: hh,
-                    data: h.data().chunks_exact(3).map(|p| p[0]).collect(),
-                })
-            })
-            .collect::<Result<_, spade_core::error::Error>>()?;
-        let conf: Vec<Grey> = hmap
-            .iter()
-            .map(|g| Grey {
-                data: g.data.iter().map(|v| 1.0 - v).collect(),
-                ..g.clone()
-            })
-            .collect();
+        let (hmap, conf) = common::maps_and_confidence(&hl, nf)?;
         let (w, h) = input[0].dims();
         let unsure: Vec<Vec<bool>> = (0..nf).map(|t| motion::unsure(input[t].data(), &hmap[t].data, w, h)).collect();
         let lk = |a: usize, b: usize| align::estimate(&grey[a], &grey[b], Some(&conf[a]), Some(&conf[b]), &p);

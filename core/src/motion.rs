@@ -334,18 +334,12 @@ pub fn tiled(samples: &[Sample], width: usize, height: usize, tile: usize, min_i
             if agree.len() < 4 {
                 continue;
             }
-            let range = |g: fn(&Sample) -> f64| {
-                let (lo, hi) = agree
-                    .iter()
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| (lo.min(g(q)), hi.max(g(q))));
-                (lo - RANGE_MARGIN, hi + RANGE_MARGIN)
-            };
-            let ((ulo, uhi), (vlo, vhi)) = (range(|q| q.u), range(|q| q.v));
+            let (ur, vr) = (agreed_range(&agree, |q| q.u), agreed_range(&agree, |q| q.v));
             for y in ty..y1 {
                 for x in tx..x1 {
                     let i = y * width + x;
                     let (u, v) = h.displacement(x as f64, y as f64, (0.0, 0.0));
-                    if (ulo..=uhi).contains(&(u as f64)) && (vlo..=vhi).contains(&(v as f64)) {
+                    if ur.contains(&(u as f64)) && vr.contains(&(v as f64)) {
                         (f.u[i], f.v[i]) = (u, v);
                         covered[i] = true;
                     }
@@ -364,6 +358,24 @@ pub const MIN_SHARE: f64 = 0.7;
 /// How far (pixels) a block's model may go beyond the flows of the samples it agrees with there
 /// before it counts as extrapolating ([`tiled`]).
 pub const RANGE_MARGIN: f64 = 1.0;
+
+/// Where the flow `ab` can be fitted to: forward-backward consistent with `ba` and not `unsure`.
+fn trusted(ab: &Field, ba: &Field, unsure: &[bool]) -> Vec<bool> {
+    crate::align::consistent(ab, ba)
+        .iter()
+        .zip(unsure)
+        .map(|(c, u)| *c && !*u)
+        .collect()
+}
+
+/// The range of one component (`g`) of the flows a model agrees with, widened by
+/// [`RANGE_MARGIN`]: where the model interpolates rather than extrapolates.
+fn agreed_range(agree: &[&Sample], g: fn(&Sample) -> f64) -> std::ops::RangeInclusive<f64> {
+    let (lo, hi) = agree
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| (lo.min(g(q)), hi.max(g(q))));
+    (lo - RANGE_MARGIN)..=(hi + RANGE_MARGIN)
+}
 
 /// The settings of [`fill`] ([`Default`]: those measured in docs/aligned.md).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -400,11 +412,7 @@ impl Default for FillParams {
 /// in `a` ([`samples`], [`tiled`]). Where no model is kept the flow is left as it was.
 pub fn fill(a: &Grey, ab: &Field, ba: &Field, unsure: &[bool], p: &FillParams) -> Field {
     let (w, h) = (ab.width, ab.height);
-    let trust: Vec<bool> = crate::align::consistent(ab, ba)
-        .iter()
-        .zip(unsure)
-        .map(|(c, u)| *c && !*u)
-        .collect();
+    let trust = trusted(ab, ba, unsure);
     let smp = samples(a, ab, &trust, p.step);
     let (model, covered) = tiled(&smp, w, h, p.tile, p.min_inliers, &p.ransac);
     let mut out = ab.clone();
@@ -482,11 +490,7 @@ impl Default for RingParams {
 /// agree (the region spans two surfaces, a curved one, an edge) the flow is left as it was.
 pub fn fill_rings(ab: &Field, ba: &Field, unsure: &[bool], p: &RingParams) -> Field {
     let (w, h) = (ab.width, ab.height);
-    let trust: Vec<bool> = crate::align::consistent(ab, ba)
-        .iter()
-        .zip(unsure)
-        .map(|(c, u)| *c && !*u)
-        .collect();
+    let trust = trusted(ab, ba, unsure);
     let mut out = ab.clone();
     let mut label = vec![usize::MAX; w * h];
     let mut stack = Vec::new();
@@ -595,13 +599,7 @@ fn ring_model(
     if octants.iter().filter(|&&o| o).count() < p.min_octants {
         return None;
     }
-    let range = |g: fn(&Sample) -> f64| {
-        let (lo, hi) = agree
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| (lo.min(g(q)), hi.max(g(q))));
-        (lo - RANGE_MARGIN)..=(hi + RANGE_MARGIN)
-    };
-    let (ur, vr) = (range(|q| q.u), range(|q| q.v));
+    let (ur, vr) = (agreed_range(&agree, |q| q.u), agreed_range(&agree, |q| q.v));
     Some(
         region
             .iter()

@@ -1,0 +1,28 @@
+//! What the flow examples share: a sequence's highlight maps from the frame model's cache
+//! (scripts/aligned_cache.sh) and the confidence 1 - map that weighs the flows' data terms.
+use spade_core::align::Grey;
+use spade_core::folder::ImageFolder;
+
+/// The highlight map of each of the `frames` frames in `highlight` (its first channel), and the
+/// confidence 1 - map.
+pub fn maps_and_confidence(highlight: &ImageFolder, frames: usize) -> Result<(Vec<Grey>, Vec<Grey>), spade_core::error::Error> {
+    let maps: Vec<Grey> = (0..frames)
+        .map(|t| {
+            let h = highlight.read(t)?;
+            let (width, height) = h.dims();
+            Ok(Grey {
+                width,
+                height,
+                data: h.data().chunks_exact(3).map(|p| p[0]).collect(),
+            })
+        })
+        .collect::<Result<_, spade_core::error::Error>>()?;
+    let conf = maps
+        .iter()
+        .map(|g| Grey {
+            data: g.data.iter().map(|v| 1.0 - v).collect(),
+            ..g.clone()
+        })
+        .collect();
+    Ok((maps, conf))
+}

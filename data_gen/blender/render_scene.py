@@ -397,7 +397,10 @@ scene.cycles.device = "CPU"
 scene.cycles.samples = rp["samples"]
 scene.cycles.use_denoising = False
 scene.cycles.seed = rp["seed"]
-scene.cycles.use_animated_seed = False
+# Fixed grain: one seed for every frame and both renders, so the grain stays put on the screen.
+# Independent: Cycles' animated seed (a new one each frame) and another seed for the target.
+independent = rp.get("grain", "fixed") == "independent"
+scene.cycles.use_animated_seed = independent
 scene.cycles.max_bounces = rp["max_bounces"]
 scene.cycles.diffuse_bounces = rp["diffuse_bounces"]
 scene.cycles.glossy_bounces = rp["glossy_bounces"]
@@ -439,6 +442,8 @@ if not passes:
     vl.use_pass_object_index = False
     vl.use_pass_vector = False
     set_bsdf(mp["target_bsdf"])
+    if independent:
+        scene.cycles.seed = (rp["seed"] + 0x2545F491) % 0x7FFFFFFF
     r.filepath = f"{out}/diffuse_"
     t0 = time.time()
     bpy.ops.render.render(animation=True)

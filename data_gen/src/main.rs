@@ -207,6 +207,11 @@ struct SettingsArgs {
     /// Camera artefacts on the input (noise, defocus, motion blur, H.264) [default: off; spade-2: on]
     #[arg(long, value_enum)]
     artefacts: Option<OnOff>,
+    /// The renders' grain: fixed (one seed for every frame and for input and target: it stays put
+    /// on the screen while the scene moves) or independent (a seed per frame, another for the
+    /// target) [default: fixed; spade-2: independent]
+    #[arg(long, value_enum)]
+    grain: Option<plan::Grain>,
     /// Folder of object files (.blend, .obj, .glb, .gltf, .fbx) to use instead of the procedural library.
     #[arg(long)]
     assets: Option<PathBuf>,
@@ -393,6 +398,9 @@ impl SettingsArgs {
             hdris,
             recipe: if spade2 { plan::Recipe::Spade2 } else { plan::Recipe::Mini },
             artefacts: self.artefacts.map_or(spade2, |a| a == OnOff::On),
+            grain: self
+                .grain
+                .unwrap_or(if spade2 { plan::Grain::Independent } else { plan::Grain::Fixed }),
             worlds,
             photos,
             fonts,

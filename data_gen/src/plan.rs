@@ -44,6 +44,33 @@ pub struct Settings {
     /// Where the pools come from and under which licences (recorded in the manifest).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sources: Vec<Source>,
+    /// The renders' Monte-Carlo grain: fixed (one seed for every frame and both renders, absent
+    /// from the manifest, so older datasets resume as they were) or independent (SPADE-2's
+    /// default: a seed per frame, another for the target than for the input).
+    #[serde(default, skip_serializing_if = "Grain::is_fixed")]
+    pub grain: Grain,
+}
+
+/// How the renders draw their Monte-Carlo samples from frame to frame and between the input and
+/// the target. With one seed for everything (`Fixed`) the grain stays put on the screen while the
+/// scene moves (consecutive targets' grain correlates 0.96 on SPADE-2's table, and 0.00 once
+/// warped by the exact flow), so on a textureless surface no flow aligns better than the true one,
+/// and the target's grain is half predictable from the input of the same frame (correlation 0.5):
+/// both favour copying the centre frame over fusing aligned neighbours, which a real camera's
+/// noise, new every frame, does not. `Independent` draws a new seed every frame (Cycles'
+/// animated seed) and renders the target with another seed than the input.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Grain {
+    #[default]
+    Fixed,
+    Independent,
+}
+
+impl Grain {
+    pub fn is_fixed(&self) -> bool {
+        *self == Grain::Fixed
+    }
 }
 
 /// In manifests: `spade2` (the CLI's preset is `spade-2`).
@@ -297,6 +324,9 @@ pub struct RenderPlan {
     /// pixel at 0.8 linear), the same gain for input and target; meta.json's render records the gain.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exposure_ev: Option<f64>,
+    /// The grain ([`Grain`]; absent when fixed).
+    #[serde(default, skip_serializing_if = "Grain::is_fixed")]
+    pub grain: Grain,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -782,6 +812,7 @@ pub(crate) fn render_plan(settings: &Settings, rng: &mut Rng, exposure_ev: Optio
         transmission_bounces: 0,
         volume_bounces: 0,
         exposure_ev,
+        grain: settings.grain,
     }
 }
 
@@ -887,6 +918,7 @@ mod tests {
             photos: vec![],
             fonts: vec![],
             sources: vec![],
+            grain: Grain::Fixed,
         }
     }
 

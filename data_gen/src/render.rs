@@ -112,13 +112,14 @@ pub fn parse_shard(s: &str) -> Result<(usize, usize), RenderError> {
 
 fn dataset_id(s: &Settings) -> String {
     format!(
-        "spade-s{}-n{}-f{}-r{}-spp{}-{}",
+        "spade-s{}-n{}-f{}-r{}-spp{}-{}{}",
         s.seed,
         s.sequences,
         s.frames,
         s.res,
         s.samples,
-        serde_json::to_value(s.gt).unwrap().as_str().unwrap()
+        serde_json::to_value(s.gt).unwrap().as_str().unwrap(),
+        if s.grain.is_fixed() { "" } else { "-grain-indep" }
     )
 }
 

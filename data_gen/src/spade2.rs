@@ -488,6 +488,7 @@ mod tests {
             photos: (0..12).map(|i| format!("/p/photo{i:02}.jpg")).collect(),
             fonts: (0..20).map(|i| format!("/f/font{i:02}.ttf")).collect(),
             sources: vec![],
+            grain: crate::plan::Grain::Independent,
         }
     }
 

@@ -424,3 +424,97 @@ fn a_split_alone_renders_only_that_splits_sequences_and_a_bad_one_is_refused() {
     assert!(String::from_utf8_lossy(&st.stderr).contains("--split tset"));
     assert!(!d.path().join("e").join("manifest.json").exists());
 }
+
+/// Correlation of the grain (each pixel minus its 3x3 mean, luma) of `a` and `b` over the pixels
+/// whose whole 3x3 neighbourhood is object in `mask`.
+fn grain_correlation(a: &Frame, b: &Frame, mask: &Frame) -> f64 {
+    let (w, h) = a.dims();
+    let luma = |f: &Frame, x: usize, y: usize| f.pixel(x, y).iter().sum::<f32>() as f64 / 3.0;
+    let grain = |f: &Frame, x: usize, y: usize| {
+        let mean = (y - 1..=y + 1)
+            .flat_map(|yy| (x - 1..=x + 1).map(move |xx| (xx, yy)))
+            .map(|(xx, yy)| luma(f, xx, yy))
+            .sum::<f64>()
+            / 9.0;
+        luma(f, x, y) - mean
+    };
+    let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            if (y - 1..=y + 1).any(|yy| (x - 1..=x + 1).any(|xx| mask.pixel(xx, yy)[0] < 0.5)) {
+                continue;
+            }
+            let (ga, gb) = (grain(a, x, y), grain(b, x, y));
+            ab += ga * gb;
+            aa += ga * ga;
+            bb += gb * gb;
+        }
+    }
+    ab / (aa * bb).sqrt().max(1e-12)
+}
+
+/// `--grain fixed` (SPADE-mini's default) draws the same samples every frame and for both renders,
+/// so the grain stays put on the screen; `--grain independent` (SPADE-2's) draws new ones each
+/// frame and others for the target. Same plans otherwise; the manifest and the id say which.
+#[test]
+fn independent_grain_is_new_every_frame_and_apart_from_the_input() {
+    let d = tempfile::tempdir().unwrap();
+    let (fixed, indep) = (d.path().join("fixed"), d.path().join("indep"));
+    render(&fixed, 2, &[]);
+    render(&indep, 2, &["--grain", "independent"]);
+    let (mf, mi) = (Manifest::load(&fixed).unwrap(), Manifest::load(&indep).unwrap());
+    assert!(
+        mf.generator["settings"].get("grain").is_none(),
+        "fixed grain is absent from the manifest"
+    );
+    assert_eq!(mi.generator["settings"]["grain"], "independent");
+    assert!(
+        !mf.dataset_id.ends_with("-grain-indep") && mi.dataset_id.ends_with("-grain-indep"),
+        "{} {}",
+        mf.dataset_id,
+        mi.dataset_id
+    );
+    // (frames t and t + 1 of the target, the target and the input of t), per dataset.
+    let mut corr = [[0.0f64; 2]; 2];
+    for (k, (root, m)) in [(&fixed, &mf), (&indep, &mi)].into_iter().enumerate() {
+        let mut n = 0;
+        for s in &m.sequences {
+            let dir = root.join(&s.path);
+            let (sp, df, mk) = (
+                frames(&dir.join("specular")),
+                frames(&dir.join("diffuse")),
+                frames(&dir.join("mask")),
+            );
+            for t in 0..df.len() - 1 {
+                corr[k][0] += grain_correlation(&df[t], &df[t + 1], &mk[t]);
+                corr[k][1] += grain_correlation(&df[t], &sp[t], &mk[t]);
+                n += 1;
+            }
+        }
+        corr[k] = corr[k].map(|c| c / n as f64);
+    }
+    let plans = |root: &Path, m: &Manifest| -> Vec<serde_json::Value> {
+        m.sequences
+            .iter()
+            .map(|s| spade_core::dataset::SequenceMeta::load(root.join(&s.path)).unwrap().plan["camera"].clone())
+            .collect()
+    };
+    assert_eq!(plans(&fixed, &mf), plans(&indep, &mi), "the grain changes nothing else");
+    eprintln!(
+        "grain correlation, target t vs t+1 / target vs input: fixed {:?}, independent {:?}",
+        corr[0], corr[1]
+    );
+    assert!(corr[0][0] > 0.5, "fixed: the grain stays on the screen ({:.3})", corr[0][0]);
+    assert!(
+        corr[1][0] < corr[0][0] - 0.3,
+        "independent: new grain every frame ({:.3} vs {:.3})",
+        corr[1][0],
+        corr[0][0]
+    );
+    assert!(
+        corr[1][1] < corr[0][1] - 0.15,
+        "independent: the target's grain apart from the input's ({:.3} vs {:.3})",
+        corr[1][1],
+        corr[0][1]
+    );
+}

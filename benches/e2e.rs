@@ -96,6 +96,7 @@ fn render(c: &mut Criterion) {
                         photos: Vec::new(),
                         fonts: Vec::new(),
                         sources: Vec::new(),
+                        grain: spade_datagen::plan::Grain::Fixed,
                     },
                     shard: (0, 1),
                     only: None,

@@ -22,7 +22,8 @@
 # BALANCE=1: draw SPADE-2 and SPADE-mini crops equally often and pick the checkpoint by the two
 # datasets' mean validation PSNR (spade-train fuse --balance).
 # Resumable: finished runs are skipped, unfinished ones continue (--resume); flows are cached
-# per sequence. THREADS=N: libtorch threads per run (1 is fastest per core here).
+# per sequence. THREADS=N: libtorch threads per run (1 is fastest per core here). RADIUS=R: the
+# fusion stage's window is 2R + 1 (default 2: window 5; the sixth session's pilots used 4).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
@@ -59,7 +60,7 @@ fuse() {
   local name="$1"; shift
   if ! done_run "$RUNS/$name" "$FUSE_EPOCHS"; then
     "$T/spade-train" fuse --data "$D2" "${MIX[@]}" --cache frame-mini --out "$RUNS/$name" --epochs "$FUSE_EPOCHS" --steps 300 \
-      --threads "$THREADS" --seed 1 "$@" $(resume "$RUNS/$name") >> "$RUNS/$name.log" 2>&1
+      --threads "$THREADS" --seed 1 --radius "${RADIUS:-2}" "$@" $(resume "$RUNS/$name") >> "$RUNS/$name.log" 2>&1
   fi
   [ -f "$RUNS/$name.onnx" ] || "$T/spade-train" export-fusion "$RUNS/$name" --out "$RUNS/$name.onnx"
 }

@@ -5,6 +5,7 @@
 # FUSIONS="A.onnx B.onnx": one aligned row per fusion file, in that order (default: RUNS/aligned.onnx).
 # FRAME: the frame model (default: the shipped one, the aligned recipe's first stage). Both run at
 # the frames' own size on every tile (--scale 1 --dense), as spade-report eval runs them.
+# FUSE_WINDOW: the fusion stage's window (default 5; 9 for one trained at radius 4).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 BIN="${CARGO_TARGET_DIR:-$REPO/target}/release"
@@ -18,7 +19,7 @@ rows=("$SEQ/specular" "$T/frame")
 k=0
 for f in ${FUSIONS:-$RUNS/aligned.onnx}; do
   "$BIN/spade-infer" "$SEQ/specular" -o "$T/aligned$k" --method aligned --model "$f" \
-    --frame-model "$FRAME" --fuse-window 5 --window "$n" --overlap 0 --scale 1 --dense -q
+    --frame-model "$FRAME" --fuse-window "${FUSE_WINDOW:-5}" --window "$n" --overlap 0 --scale 1 --dense -q
   rows+=("$T/aligned$k")
   k=$((k+1))
 done

@@ -17,7 +17,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Render paired specular/diffuse sequences with Blender (resumes; shardable).
+    /// Render paired specular/diffuse sequences with Blender (resumes, retrying failed renders; shardable).
     Render {
         #[arg(long)]
         out: PathBuf,

@@ -110,6 +110,9 @@ pub fn parse_shard(s: &str) -> Result<(usize, usize), RenderError> {
     Ok((i, n))
 }
 
+/// How a rejected plan's failure reason starts (never retried, unlike a failed render).
+const PLAN_REJECTED: &str = "plan rejected: ";
+
 fn dataset_id(s: &Settings) -> String {
     format!(
         "spade-s{}-n{}-f{}-r{}-spp{}-{}{}",
@@ -468,10 +471,13 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
             summary.skipped += 1;
             continue;
         }
-        if manifest.failures.iter().any(|f| f.id == id) {
+        // A rejected plan is final (the same settings give the same plan); a render that failed
+        // (Blender crashed, timed out, was stopped) is tried again, its old record dropped.
+        if manifest.failures.iter().any(|f| f.id == id && f.reason.starts_with(PLAN_REJECTED)) {
             summary.skipped += 1;
             continue;
         }
+        manifest.failures.retain(|f| f.id != id);
         let plan = match plan::plan(s, index) {
             Ok(p) if job.only.is_some_and(|sp| sp != p.split) => continue,
             Ok(p) => p,
@@ -479,7 +485,7 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
                 manifest.failures.push(Failure {
                     index: index as u64,
                     id: id.clone(),
-                    reason: format!("plan rejected: {reason}"),
+                    reason: format!("{PLAN_REJECTED}{reason}"),
                 });
                 save(&manifest)?;
                 summary.failed += 1;

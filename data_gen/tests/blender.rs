@@ -518,3 +518,34 @@ fn independent_grain_is_new_every_frame_and_apart_from_the_input() {
         corr[0][1]
     );
 }
+
+/// A render that failed (here: recorded as timed out, its folder gone) is tried again on the next
+/// run; a rejected plan is not (the same settings give the same plan).
+#[test]
+fn a_failed_render_is_retried_and_a_rejected_plan_is_not() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ds");
+    render(&out, 3, &[]);
+    let path = out.join("manifest.json");
+    let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    m["sequences"].as_array_mut().unwrap().retain(|e| e["id"] == "seq_00000");
+    m["failures"] = serde_json::json!([
+        {"index": 1, "id": "seq_00001", "reason": "Blender timed out after 1800 s"},
+        {"index": 2, "id": "seq_00002", "reason": "plan rejected: for this test"}
+    ]);
+    std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    std::fs::remove_dir_all(out.join("seq_00001")).unwrap();
+    std::fs::remove_dir_all(out.join("seq_00002")).unwrap();
+    render(&out, 3, &[]);
+    let m = Manifest::load(&out).unwrap();
+    let ids: Vec<&str> = m.sequences.iter().map(|e| e.id.as_str()).collect();
+    assert_eq!(ids, ["seq_00000", "seq_00001"], "the timed-out one rendered again");
+    m.check_files(&out).unwrap();
+    let failed: Vec<(&str, &str)> = m.failures.iter().map(|f| (f.id.as_str(), f.reason.as_str())).collect();
+    assert_eq!(
+        failed,
+        [("seq_00002", "plan rejected: for this test")],
+        "the rejected plan stays rejected, the retried one's record is gone"
+    );
+    assert!(!out.join("seq_00002").exists());
+}

@@ -32,14 +32,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Per offset: sum of chained . exact, exact . exact (the least-squares scale of the estimate
     // against the truth: 1 when unbiased in length).
     let mut dot = [[0.0f64; 2]; OFFSETS.len()];
-    let mut seqs = 0;
-    for e in m.split(split) {
-        let dir = root.join(&e.path);
-        let cdir = root.join("cache").join(cache).join(&e.id);
-        if !cdir.join("estimate").is_dir() || seqs == max_seqs {
-            continue;
-        }
-        seqs += 1;
+    let sequences = common::cached_sequences(&m, &root, split, cache, max_seqs);
+    let seqs = sequences.len();
+    for (e, dir, cdir) in sequences {
         let sp = ImageFolder::open(dir.join("specular"))?;
         let mk = ImageFolder::open(dir.join("mask"))?;
         let es = ImageFolder::open(cdir.join("estimate"))?;

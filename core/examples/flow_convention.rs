@@ -68,7 +68,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let ex = &xf[t];
             let geo: Vec<bool> = ex.u.iter().zip(&ex.v).map(|(u, v)| *u != 0.0 || *v != 0.0).collect();
             let obj: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
-            let near = dilate(&obj, ex.width, ex.height, NEAR);
+            let near = spade_core::motion::dilate(&obj, ex.width, ex.height, NEAR);
             let neg = |su: f32, sv: f32| Field {
                 u: ex.u.iter().map(|u| u * su).collect(),
                 v: ex.v.iter().map(|v| v * sv).collect(),
@@ -137,7 +137,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             {
                 let hp = |g: Grey| {
-                    let bl = blur(&g, 1);
+                    let bl = align::box_blur(&g, 1);
                     g.data.iter().zip(&bl.data).map(|(x, y)| x - y).collect::<Vec<f32>>()
                 };
                 let (ha, hb) = (hp(Grey::luma(&a)), hp(Grey::luma(&b)));
@@ -160,7 +160,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             for (k, f) in fields.iter().enumerate() {
                 let (wb, inside) = align::warp(&b, f);
-                let (bw, ba) = (blur(&Grey::luma(&wb), BLUR), blur(&Grey::luma(&a), BLUR));
+                let (bw, ba) = (align::box_blur(&Grey::luma(&wb), BLUR), align::box_blur(&Grey::luma(&a), BLUR));
                 for i in (0..geo.len()).filter(|&i| geo[i] && inside[i]) {
                     let d = (bw.data[i] - ba.data[i]).abs() as f64;
                     if obj[i] {
@@ -242,42 +242,4 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         vv / ve.max(1e-9)
     );
     Ok(())
-}
-
-/// `mask` grown by `r` pixels (a square), separably.
-fn dilate(mask: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
-    let mut rows = vec![false; mask.len()];
-    for y in 0..h {
-        for x in 0..w {
-            let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
-            rows[y * w + x] = (a..=b).any(|xx| mask[y * w + xx]);
-        }
-    }
-    let mut out = vec![false; mask.len()];
-    for y in 0..h {
-        for x in 0..w {
-            let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
-            out[y * w + x] = (a..=b).any(|yy| rows[yy * w + x]);
-        }
-    }
-    out
-}
-
-/// A box blur of radius `r` (the window clipped at the borders).
-fn blur(g: &Grey, r: usize) -> Grey {
-    let (w, h) = (g.width, g.height);
-    let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
-        let mut out = vec![0.0f32; src.len()];
-        for y in 0..h {
-            for x in 0..w {
-                let (c, n) = if horizontal { (x, w) } else { (y, h) };
-                let (a, b) = (c.saturating_sub(r), (c + r).min(n - 1));
-                let at = |k: usize| if horizontal { src[y * w + k] } else { src[k * w + x] };
-                out[y * w + x] = (a..=b).map(at).sum::<f32>() / (b - a + 1) as f32;
-            }
-        }
-        out
-    };
-    let data = pass(&pass(&g.data, true), false);
-    Grey { width: w, height: h, data }
 }

@@ -56,20 +56,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut epe_g, mut epe_a, mut ng, mut na) = ([0.0f64; 5], [0.0f64; 5], 0usize, 0usize);
     // Over every trusted pixel: valid candidates and their summed error, per flow.
     let (mut all_valid, mut all_err, mut all_cand) = (vec![0.0f64; k], vec![0.0f64; k], 0usize);
-    let mut seqs = 0;
     let p = FlowParams::default();
     // Filled under glare only; `fp2` below also beyond it (the default).
     let fp = FillParams {
         beyond: None,
         ..FillParams::default()
     };
-    for e in m.split(split) {
-        let dir = root.join(&e.path);
-        let cdir = root.join("cache").join(cache).join(&e.id);
-        if !cdir.join("estimate").is_dir() || seqs == max_seqs {
-            continue;
-        }
-        seqs += 1;
+    let sequences = common::cached_sequences(&m, &root, split, cache, max_seqs);
+    let seqs = sequences.len();
+    for (e, dir, cdir) in sequences {
         let sp = ImageFolder::open(dir.join("specular"))?;
         let df = ImageFolder::open(dir.join("diffuse"))?;
         let es = ImageFolder::open(cdir.join("estimate"))?;

@@ -219,7 +219,7 @@ impl Default for FlowParams {
 }
 
 /// A box blur of radius `r` (the window clamped at the borders; 0: a copy).
-pub(crate) fn box_blur(g: &Grey, r: usize) -> Grey {
+pub fn box_blur(g: &Grey, r: usize) -> Grey {
     if r == 0 {
         return g.clone();
     }

@@ -1,7 +1,26 @@
-//! What the flow examples share: a sequence's highlight maps from the frame model's cache
-//! (scripts/aligned_cache.sh) and the confidence 1 - map that weighs the flows' data terms.
+//! What the flow examples share: the sequences of a split that have the frame model's cache
+//! (scripts/aligned_cache.sh), a sequence's highlight maps from it and the confidence 1 - map
+//! that weighs the flows' data terms.
 use spade_core::align::Grey;
+use spade_core::dataset::{Manifest, SequenceEntry, Split};
 use spade_core::folder::ImageFolder;
+use std::path::{Path, PathBuf};
+
+/// The first `max` sequences of `split` whose cache `cache` exists under `root`/cache, each with
+/// its folder and its cache folder.
+pub fn cached_sequences<'a>(
+    m: &'a Manifest,
+    root: &Path,
+    split: Split,
+    cache: &str,
+    max: usize,
+) -> Vec<(&'a SequenceEntry, PathBuf, PathBuf)> {
+    m.split(split)
+        .map(|e| (e, root.join(&e.path), root.join("cache").join(cache).join(&e.id)))
+        .filter(|(_, _, cdir)| cdir.join("estimate").is_dir())
+        .take(max)
+        .collect()
+}
 
 /// The highlight map of each of the `frames` frames in `highlight` (its first channel), and the
 /// confidence 1 - map.

@@ -110,6 +110,15 @@ pub fn parse_shard(s: &str) -> Result<(usize, usize), RenderError> {
     Ok((i, n))
 }
 
+/// A setting's value for an error message: absent as `default`, long lists by their length.
+fn short(v: Option<&serde_json::Value>) -> String {
+    match v {
+        None => "default".into(),
+        Some(serde_json::Value::Array(a)) if a.len() > 3 => format!("{} entries", a.len()),
+        Some(v) => v.to_string(),
+    }
+}
+
 /// How a rejected plan's failure reason starts (never retried, unlike a failed render).
 const PLAN_REJECTED: &str = "plan rejected: ";
 
@@ -436,11 +445,22 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
     let mut manifest = if mpath.exists() {
         let text = std::fs::read_to_string(&mpath)?;
         let m: Manifest = serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", mpath.display()))?;
-        anyhow::ensure!(
-            m.generator["settings"] == generator["settings"],
-            "{}: this folder holds a dataset made with other settings; use another --out or the same settings to resume",
-            mpath.display()
-        );
+        let (was, now) = (&m.generator["settings"], &generator["settings"]);
+        if was != now {
+            // Name the settings that differ (a key absent on one side holds its default there).
+            let keys: std::collections::BTreeSet<&String> =
+                [was, now].iter().filter_map(|v| v.as_object()).flat_map(|o| o.keys()).collect();
+            let differ: Vec<String> = keys
+                .into_iter()
+                .filter(|k| was.get(k.as_str()) != now.get(k.as_str()))
+                .map(|k| format!("{k} (folder: {}, now: {})", short(was.get(k.as_str())), short(now.get(k.as_str()))))
+                .collect();
+            anyhow::bail!(
+                "{}: this folder holds a dataset made with other settings: {}; use another --out or the same settings to resume",
+                mpath.display(),
+                differ.join(", ")
+            );
+        }
         m
     } else {
         Manifest {

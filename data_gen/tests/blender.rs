@@ -549,3 +549,49 @@ fn a_failed_render_is_retried_and_a_rejected_plan_is_not() {
     );
     assert!(!out.join("seq_00002").exists());
 }
+
+/// Resuming with other settings is refused, naming the settings that differ; nothing is rendered.
+#[test]
+fn resuming_with_other_settings_names_them() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ds");
+    render(&out, 1, &[]);
+    let before = std::fs::read_to_string(out.join("manifest.json")).unwrap();
+    let st = datagen()
+        .arg("render")
+        .arg("--out")
+        .arg(&out)
+        .args([
+            "--sequences",
+            "2",
+            "--frames",
+            "4",
+            "--res",
+            "32",
+            "--samples",
+            "8",
+            "--seed",
+            "11",
+            "--flow",
+            "-q",
+        ])
+        .args(["--grain", "independent"])
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    for what in [
+        "manifest.json",
+        "other settings",
+        "samples (folder: 4, now: 8)",
+        "sequences (folder: 1, now: 2)",
+        "grain (folder: default, now: \"independent\")",
+    ] {
+        assert!(err.contains(what), "{what:?} not in: {err}");
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("manifest.json")).unwrap(),
+        before,
+        "the manifest is untouched"
+    );
+}

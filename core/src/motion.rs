@@ -53,6 +53,11 @@ impl Homography {
         f
     }
 
+    /// This homography followed by `next` (A -> B, then B -> C: A -> C).
+    pub fn then(&self, next: &Homography) -> Homography {
+        next.mul(self)
+    }
+
     fn mul(&self, o: &Homography) -> Homography {
         let (a, b) = (&self.0, &o.0);
         let mut c = [0.0; 9];

@@ -17,6 +17,8 @@
 # Lucas-Kanade filled by the motion model; aligned-tvl1-model: TV-L1's steps filled by the model;
 # aligned-tvl1-ring: TV-L1's steps with each glare region filled by the plane its ring agrees on;
 # aligned-tvl1-direct: TV-L1 from the centre to each neighbour directly, no chain.
+# aligned-tvl1-plane: TV-L1's steps with ring planes only where the input is saturated, and the
+# centre's saturated pixels moved by the steps' dominant planes composed (seventh session).
 # aligned-soft: as aligned, with the neighbours' pixels that fail the flow's checks kept as a soft
 # prior (validity 0.9: their score loses 3) instead of masked (spade-train fuse --unchecked).
 # BALANCE=1: draw SPADE-2 and SPADE-mini crops equally often and pick the checkpoint by the two
@@ -74,6 +76,7 @@ for arm in $ARMS; do
     aligned-tvl1-model) fuse aligned-tvl1-model --flow tvl1-model ;;
     aligned-tvl1-ring) fuse aligned-tvl1-ring --flow tvl1-ring ;;
     aligned-tvl1-direct) fuse aligned-tvl1-direct --flow tvl1-direct ;;
+    aligned-tvl1-plane) fuse aligned-tvl1-plane --flow tvl1-plane ;;
     aligned-lk) fuse aligned-lk --flow estimated ;;
     aligned-learned) fuse aligned-learned --flow learned --flow-run "$RUNS/flow" ;;
     *) echo "aligned.sh: unknown arm $arm" >&2; exit 2 ;;

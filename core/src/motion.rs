@@ -635,6 +635,56 @@ pub fn unsure(input: &[f32], map: &[f32], width: usize, height: usize) -> Vec<bo
     dilate(&raw, width, height, UNSURE_WIDEN)
 }
 
+/// Where a frame's input is saturated (any channel at or above [`SATURATED`]), widened by
+/// [`UNSURE_WIDEN`]: the pixels whose flow the picture cannot give at all, a small part of
+/// [`unsure`] (which also holds where the frame model merely sees a highlight; on SPADE-2's
+/// heldout scenes 3% of the object against 68%: docs/aligned.md, seventh session).
+pub fn saturated(input: &[f32], width: usize, height: usize) -> Vec<bool> {
+    let raw: Vec<bool> = input.chunks_exact(3).map(|p| p.iter().any(|&v| v >= SATURATED)).collect();
+    dilate(&raw, width, height, UNSURE_WIDEN)
+}
+
+/// The dominant plane of a step a -> b: the homography [`ransac`] finds (default settings) in
+/// `ab` over the textured pixels ([`samples`], every 2nd) where it is forward-backward consistent
+/// with `ba` and not `blind` (saturated). `None` where no model can be fitted.
+pub fn dominant_plane(a: &Grey, ab: &Field, ba: &Field, blind: &[bool]) -> Option<Homography> {
+    let s = samples(a, ab, &trusted(ab, ba, blind), 2);
+    ransac(&s, &RansacParams::default()).map(|r| r.0)
+}
+
+/// The flow from frame `t` to frame `j` (t != j) of single steps chained ([`crate::align::chain_by`],
+/// `step(a, b)` the field from a to its neighbour b = a +- 1), with `t`'s `blind` pixels (where its
+/// input is saturated) moved instead by the steps' dominant planes (`plane(a, b)`) composed as
+/// matrices, where every step on the way has one: a chained dense field drifts under glare with
+/// every step it samples there, a product of homographies does not.
+pub fn chain_planes<'a>(
+    t: usize,
+    j: usize,
+    step: impl Fn(usize, usize) -> &'a Field,
+    plane: impl Fn(usize, usize) -> Option<Homography>,
+    blind: &[bool],
+) -> Field {
+    let mut f = crate::align::chain_by(t, j, &step);
+    let path: Vec<(usize, usize)> = if j > t {
+        (t..j).map(|a| (a, a + 1)).collect()
+    } else {
+        (j + 1..=t).rev().map(|a| (a, a - 1)).collect()
+    };
+    let composed = path
+        .iter()
+        .try_fold(Homography::IDENTITY, |acc, &(a, b)| plane(a, b).map(|h| acc.then(&h)));
+    if let Some(h) = composed {
+        let w = f.width;
+        for i in (0..f.u.len()).filter(|&i| blind[i]) {
+            let fallback = (f.u[i], f.v[i]);
+            let (u, v) = h.displacement((i % w) as f64, (i / w) as f64, fallback);
+            f.u[i] = u;
+            f.v[i] = v;
+        }
+    }
+    f
+}
+
 /// Where `m` holds within `r` pixels (a square window): a row pass, then a column pass.
 pub fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     let mut rows = vec![false; w * h];
@@ -1080,5 +1130,87 @@ mod tests {
             f.u[10 * 64 + 60],
             f.v[10 * 64 + 60]
         );
+    }
+
+    #[test]
+    fn the_dominant_planes_composed_carry_a_saturated_disc_where_the_chain_drifts() {
+        // Three steps of a plane turning and zooming; the dense steps know nothing inside a
+        // saturated disc (zero there, as TV-L1 leaves a region without data at worst).
+        let (w, h) = (96, 96);
+        let hs = [
+            Homography([1.01, 0.02, 2.0, -0.02, 1.01, -1.0, 0.0, 0.0, 1.0]),
+            Homography([1.0, -0.015, 1.5, 0.015, 0.99, 0.5, 2e-5, 0.0, 1.0]),
+            Homography([0.995, 0.01, -1.0, -0.01, 1.005, 2.0, 0.0, -1e-5, 1.0]),
+        ];
+        let blind = disc(w, h, 48.0, 44.0, 14.0);
+        let dense: Vec<Field> = hs
+            .iter()
+            .map(|m| {
+                let mut f = m.field(w, h);
+                for i in (0..w * h).filter(|&i| blind[i]) {
+                    f.u[i] = 0.0;
+                    f.v[i] = 0.0;
+                }
+                f
+            })
+            .collect();
+        // The dominant plane of a step is its homography, found outside the disc.
+        let a = texture(w, h, 0.0, 0.0);
+        let found = dominant_plane(&a, &dense[0], &negated(&dense[0]), &blind).expect("a plane");
+        let (fu, tu) = (found.field(w, h), hs[0].field(w, h));
+        assert!(fu.epe(&tu, None) < 0.05, "dominant plane {} px off", fu.epe(&tu, None));
+        // Composed over three steps: exact under the disc, the chain elsewhere.
+        let truth = |x: f64, y: f64| {
+            let p = hs.iter().fold((x, y), |(x, y), m| m.apply(x, y).unwrap());
+            (p.0 - x, p.1 - y)
+        };
+        let chained = crate::align::chain_by(0, 3, |a, _| &dense[a]);
+        let planes = chain_planes(0, 3, |a, _| &dense[a], |a, _| Some(hs[a]), &blind);
+        let (mut in_plane, mut in_chain, mut n) = (0.0f64, 0.0f64, 0usize);
+        for i in 0..w * h {
+            if blind[i] {
+                let (u, v) = truth((i % w) as f64, (i / w) as f64);
+                in_plane += ((planes.u[i] as f64 - u).powi(2) + (planes.v[i] as f64 - v).powi(2)).sqrt();
+                in_chain += ((chained.u[i] as f64 - u).powi(2) + (chained.v[i] as f64 - v).powi(2)).sqrt();
+                n += 1;
+            } else {
+                assert_eq!(
+                    (planes.u[i], planes.v[i]),
+                    (chained.u[i], chained.v[i]),
+                    "changed outside the disc at {i}"
+                );
+            }
+        }
+        let (in_plane, in_chain) = (in_plane / n as f64, in_chain / n as f64);
+        assert!(in_plane < 1e-3, "composed planes {in_plane} px off in the disc");
+        assert!(in_chain > 1.0, "the chain was expected to drift in the disc ({in_chain} px)");
+        // A step without a plane: the chain alone, everywhere.
+        let gap = chain_planes(0, 3, |a, _| &dense[a], |a, _| (a != 1).then_some(hs[a]), &blind);
+        assert_eq!((gap.u, gap.v), (chained.u.clone(), chained.v.clone()));
+        // Backwards the steps are composed from t down to j, in that order.
+        let order = std::cell::RefCell::new(Vec::new());
+        let back: Vec<Field> = dense.iter().map(negated).collect();
+        chain_planes(
+            3,
+            0,
+            |a, _| &back[a - 1],
+            |a, b| {
+                order.borrow_mut().push((a, b));
+                Some(Homography::IDENTITY)
+            },
+            &blind,
+        );
+        assert_eq!(order.into_inner(), vec![(3, 2), (2, 1), (1, 0)]);
+    }
+
+    #[test]
+    fn saturated_widens_only_the_clipped_pixels() {
+        let (w, h) = (20, 10);
+        let mut input = vec![0.5f32; w * h * 3];
+        input[(5 * w + 10) * 3 + 1] = 1.0;
+        let m = saturated(&input, w, h);
+        assert_eq!(m.iter().filter(|&&b| b).count(), (2 * UNSURE_WIDEN + 1).pow(2));
+        assert!(m[5 * w + 10] && m[(5 + UNSURE_WIDEN) * w + 10 - UNSURE_WIDEN] && !m[5 * w + 10 + UNSURE_WIDEN + 1]);
+        assert!(saturated(&vec![0.97f32; w * h * 3], w, h).iter().all(|&b| !b));
     }
 }

@@ -18,7 +18,7 @@
 //! Images are taken in [0, 1] and scaled to [0, 255] inside, so that [`TvL1Params::default`]'s
 //! `lambda` reads as in the literature.
 use crate::align::{Field, Grey};
-use crate::motion::{FillParams, RingParams, StepFrame};
+use crate::motion::{FillParams, Homography, RingParams, StepFrame};
 
 /// The estimator's settings ([`Default`]: those measured in docs/aligned.md).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -236,6 +236,28 @@ pub fn step(a: &StepFrame, b: &StepFrame, p: &TvL1Params, fill: &StepFill) -> (F
             crate::motion::fill_rings(&ba, &ab, b.unsure, rp),
         ),
     }
+}
+
+/// One step of `--flow tvl1-plane` between neighbouring frames a and b, both ways: TV-L1 as
+/// [`step`] runs it, each direction filled by ring planes only where its frame's input is
+/// saturated (`blind`, `motion::saturated`; not the wider `unsure` of the frame's `StepFrame`,
+/// where TV-L1's own flow is better: docs/aligned.md, seventh session), and each direction's
+/// dominant plane (`motion::dominant_plane`), which `motion::chain_planes` composes under the
+/// centre's glare.
+pub fn plane_step(
+    a: &StepFrame,
+    b: &StepFrame,
+    (blind_a, blind_b): (&[bool], &[bool]),
+    p: &TvL1Params,
+) -> ((Field, Option<Homography>), (Field, Option<Homography>)) {
+    let sa = StepFrame { unsure: blind_a, ..*a };
+    let sb = StepFrame { unsure: blind_b, ..*b };
+    let (ab, ba) = step(&sa, &sb, p, &StepFill::Rings(RingParams::default()));
+    let (pa, pb) = (
+        crate::motion::dominant_plane(a.grey, &ab, &ba, blind_a),
+        crate::motion::dominant_plane(b.grey, &ba, &ab, blind_b),
+    );
+    ((ab, pa), (ba, pb))
 }
 
 /// The image and its halvings, each blurred (box, radius 1) before it is halved so that fine

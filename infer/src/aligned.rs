@@ -11,7 +11,8 @@
 //! glare by planar models fitted around it (`spade_core::motion::step`), chained to farther
 //! neighbours (`align::chain_by`). One trained on TV-L1 (`flow` = `tvl1`) gets TV-L1 between
 //! neighbouring frames' estimates (`spade_core::tvl1::step`), chained and checked the same way
-//! (`tvl1-model`: each step also filled by the motion model; `tvl1-ring`: each glare region of a
+//! (`tvl1-plane`: ring planes only where the input is saturated, and there the steps' dominant
+//! planes composed; `tvl1-model`: each step also filled by the motion model; `tvl1-ring`: each glare region of a
 //! step filled by the plane its ring of trusted flow agrees on, `spade_core::motion::fill_rings`;
 //! `tvl1-direct`: TV-L1 between the centre and each neighbour directly, no chain).
 //!
@@ -67,7 +68,7 @@ pub fn window_sides(w: usize) -> (usize, usize) {
 
 /// The flows a fusion file's `flow` metadata may name (spade-train's `FlowSource`): `exact` files
 /// align by Lucas-Kanade's direct flow unless `--exact-flow` gives them the dataset's.
-pub const FLOWS: [&str; 8] = [
+pub const FLOWS: [&str; 9] = [
     "estimated",
     "exact",
     "learned",
@@ -76,6 +77,7 @@ pub const FLOWS: [&str; 8] = [
     "tvl1-model",
     "tvl1-ring",
     "tvl1-direct",
+    "tvl1-plane",
 ];
 
 impl AlignedMethod {
@@ -160,6 +162,12 @@ impl AlignedMethod {
             Some("tvl1-ring") => Some(StepFill::Rings(motion::RingParams::default())),
             _ => None,
         }
+    }
+    /// Whether the fusion file was trained on TV-L1 steps filled by ring planes where the input is
+    /// saturated, the centre's saturated pixels moved by the steps' dominant planes composed
+    /// (`flow` = `tvl1-plane`: `spade_core::tvl1::plane_step`, `motion::chain_planes`).
+    pub fn wants_tvl1_plane(&self) -> bool {
+        self.fusion.metadata.get("flow").is_some_and(|f| f == "tvl1-plane")
     }
     /// Whether the fusion file wants TV-L1 estimated directly between the centre and each
     /// neighbour (`flow` = `tvl1-direct`), not chained through single steps.
@@ -280,8 +288,9 @@ impl Method for AlignedMethod {
         }
         let tvl1 = self.wants_tvl1_flow();
         let direct = self.wants_tvl1_direct() && self.exact.is_none();
+        let planar = self.wants_tvl1_plane() && self.exact.is_none();
         // Checked as the motion model's flows are (photometric test waived under glare).
-        let chained = (self.wants_model_flow() || tvl1.is_some() || direct) && self.exact.is_none();
+        let chained = (self.wants_model_flow() || tvl1.is_some() || direct || planar) && self.exact.is_none();
         let exact = self.exact.as_ref();
         let mut fields: HashMap<(usize, usize), Field> = HashMap::new();
         let mut refine = self.refine.as_mut();
@@ -292,12 +301,20 @@ impl Method for AlignedMethod {
         } else {
             Vec::new()
         };
+        // Where each input is saturated (`tvl1-plane`: the ring fill and the dominant planes there).
+        let blind: Vec<Vec<bool>> = if planar {
+            inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
+        } else {
+            Vec::new()
+        };
         let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
+        let mut planes: HashMap<(usize, usize), Option<motion::Homography>> = HashMap::new();
         let fill = motion::FillParams::default();
         let mut flow_of = |a: usize,
                            b: usize,
                            fields: &mut HashMap<(usize, usize), Field>,
-                           steps: &mut HashMap<(usize, usize), Field>|
+                           steps: &mut HashMap<(usize, usize), Field>,
+                           planes: &mut HashMap<(usize, usize), Option<motion::Homography>>|
          -> Result<(), MethodError> {
             if fields.contains_key(&(a, b)) {
                 return Ok(());
@@ -323,6 +340,13 @@ impl Method for AlignedMethod {
                             };
                             let tp = spade_core::tvl1::TvL1Params::default();
                             let (ab, ba) = match &tvl1 {
+                                _ if planar => {
+                                    let ((ab, pa), (ba, pb)) =
+                                        spade_core::tvl1::plane_step(&view(k), &view(k + 1), (&blind[k], &blind[k + 1]), &tp);
+                                    planes.insert((k, k + 1), pa);
+                                    planes.insert((k + 1, k), pb);
+                                    (ab, ba)
+                                }
                                 Some(filled) => spade_core::tvl1::step(&view(k), &view(k + 1), &tp, filled),
                                 None => motion::step(&view(k), &view(k + 1), &params, &fill),
                             };
@@ -330,7 +354,11 @@ impl Method for AlignedMethod {
                             steps.insert((k + 1, k), ba);
                         }
                     }
-                    align::chain_by(a, b, |x, y| &steps[&(x, y)])
+                    if planar {
+                        motion::chain_planes(a, b, |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], &blind[a])
+                    } else {
+                        align::chain_by(a, b, |x, y| &steps[&(x, y)])
+                    }
                 }
                 (None, None) => align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &params),
             };
@@ -344,8 +372,8 @@ impl Method for AlignedMethod {
             let hi = (t + self.after).min(n - 1);
             for j in lo..=hi {
                 if j != t {
-                    flow_of(t, j, &mut fields, &mut steps)?;
-                    flow_of(j, t, &mut fields, &mut steps)?;
+                    flow_of(t, j, &mut fields, &mut steps, &mut planes)?;
+                    flow_of(j, t, &mut fields, &mut steps, &mut planes)?;
                 }
             }
             // As the fusion stage was trained: exact flow (the oracle) where Blender wrote a
@@ -390,6 +418,7 @@ impl Method for AlignedMethod {
             // Fields no later centre needs are dropped (memory stays bounded by the window).
             fields.retain(|&(a, b), _| a.max(b) + self.before > t);
             steps.retain(|&(a, b), _| a.max(b) + self.before > t);
+            planes.retain(|&(a, b), _| a.max(b) + self.before > t);
         }
         self.timing[1] += t1.elapsed().as_secs_f64() * 1e3 - fusion_ms;
         self.timing[2] += fusion_ms;

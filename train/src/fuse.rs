@@ -8,7 +8,8 @@
 //! inference), the same filled under glare by planar motion models and chained across frames
 //! (**model**, `spade_core::motion`), TV-L1 between neighbours chained the same way (**tvl1**,
 //! `spade_core::tvl1`; **tvl1-model** filled by the motion model, **tvl1-ring** by each glare
-//! region's ring plane), or the dataset's **exact** flow (the oracle arm); all with
+//! region's ring plane, **tvl1-plane** by ring planes only where saturated and the steps' dominant
+//! planes composed there), or the dataset's **exact** flow (the oracle arm); all with
 //! forward-backward validity. Flows are computed once per dataset and kept in DATA/cache/NAME/SEQ/flow-*.bin.
 
 use crate::fit::{MaskMode, State, pair_mask, psnr, save_vs, ssim_map, write_json};
@@ -51,6 +52,10 @@ pub enum FlowSource {
     /// TV-L1 between the centre and each neighbour directly (no chain: a far neighbour's flow does
     /// not add up the single steps' errors), checked as `Model`.
     Tvl1Direct,
+    /// As `Tvl1Ring`, the ring fill only where the input is saturated (`motion::saturated`), and
+    /// the centre's saturated pixels moved by the steps' dominant planes composed
+    /// (`spade_core::tvl1::plane_step`, `motion::chain_planes`); checked as `Model`.
+    Tvl1Plane,
 }
 
 impl FlowSource {
@@ -64,6 +69,7 @@ impl FlowSource {
             FlowSource::Tvl1Model => "tvl1-model",
             FlowSource::Tvl1Ring => "tvl1-ring",
             FlowSource::Tvl1Direct => "tvl1-direct",
+            FlowSource::Tvl1Plane => "tvl1-plane",
         }
     }
 }
@@ -314,6 +320,37 @@ fn compute_links(
                 Ok(((tj, vt), (jt, vj)))
             })
         }
+        FlowSource::Tvl1Plane => {
+            let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
+            let unsure: Vec<Vec<bool>> = (0..frames)
+                .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
+                .collect();
+            let blind: Vec<Vec<bool>> = (0..frames)
+                .map(|t| motion::saturated(&to_f32(AlignedSeq::rgb(specular, t, n)), w, h))
+                .collect();
+            let view = |t: usize| motion::StepFrame {
+                grey: &grey[t],
+                conf: &conf[t],
+                unsure: &unsure[t],
+            };
+            let tp = spade_core::tvl1::TvL1Params::default();
+            let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
+            let mut planes: HashMap<(usize, usize), Option<motion::Homography>> = HashMap::new();
+            for t in 0..frames.saturating_sub(1) {
+                let ((ab, pa), (ba, pb)) = spade_core::tvl1::plane_step(&view(t), &view(t + 1), (&blind[t], &blind[t + 1]), &tp);
+                steps.insert((t, t + 1), ab);
+                steps.insert((t + 1, t), ba);
+                planes.insert((t, t + 1), pa);
+                planes.insert((t + 1, t), pb);
+            }
+            let check = |t: usize, j: usize, tj: &Field, jt: &Field| motion::valid(&grey[t], &grey[j], tj, jt, &unsure[t], &unsure[j]);
+            link_pairs(frames, radius, |t, j| {
+                let tj = motion::chain_planes(t, j, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[t]);
+                let jt = motion::chain_planes(j, t, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[j]);
+                let (vt, vj) = (check(t, j, &tj, &jt), check(j, t, &jt, &tj));
+                Ok(((tj, vt), (jt, vj)))
+            })
+        }
         FlowSource::Tvl1Direct => {
             let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
             let unsure: Vec<Vec<bool>> = (0..frames)
@@ -451,7 +488,11 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         };
                         // So do TV-L1's (the first caches, 5 x 30 iterations, had no tag).
                         let tag = match cfg.flow {
-                            FlowSource::Tvl1 | FlowSource::Tvl1Model | FlowSource::Tvl1Ring | FlowSource::Tvl1Direct => {
+                            FlowSource::Tvl1
+                            | FlowSource::Tvl1Model
+                            | FlowSource::Tvl1Ring
+                            | FlowSource::Tvl1Direct
+                            | FlowSource::Tvl1Plane => {
                                 format!("{tag}-{}", spade_core::tvl1::TvL1Params::default().tag())
                             }
                             _ => tag,

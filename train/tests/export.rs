@@ -357,13 +357,15 @@ fn the_fusion_stage_in_openvino_matches_tch() {
 #[test]
 fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
     // The estimated flows: direct Lucas-Kanade, the motion model's chained steps, TV-L1's chained
-    // steps (plain and ring-filled), TV-L1 to each neighbour directly; and pixels failing the checks kept as a soft prior (`unchecked`).
+    // steps (plain, ring-filled, and ring planes where saturated with the dominant planes composed
+    // there), TV-L1 to each neighbour directly; and pixels failing the checks kept as a soft prior (`unchecked`).
     for (flow, waiver, unchecked) in [
         ("estimated", 0.0, 0.0),
         ("model", 0.2, 0.0),
         ("model", 0.0, 0.9),
         ("tvl1", 0.0, 0.0),
         ("tvl1-ring", 0.0, 0.0),
+        ("tvl1-plane", 0.0, 0.0),
         ("tvl1-direct", 0.0, 0.0),
     ] {
         still_shot(flow, waiver, unchecked);

@@ -135,7 +135,8 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
     assert!(e.contains("config.json") && e.contains("--resume"), "{e}");
 }
 
-/// TV-L1's chained steps as the flow, plain and with the glare regions filled by ring planes:
+/// TV-L1's chained steps as the flow, plain, with the glare regions filled by ring planes, and
+/// with ring planes only where saturated and the dominant planes composed there:
 /// tiny runs train and cache their own flow files (named by TV-L1's settings), beside (not over)
 /// each other's or another flow's.
 #[test]
@@ -145,7 +146,11 @@ fn a_run_on_tvl1_flow_trains_and_caches_its_own_links() {
     make_dataset(&a, &[Split::Train, Split::Train, Split::Val], [0.7, 0.3, 0.2]);
     make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
     let tag = spade_core::tvl1::TvL1Params::default().tag();
-    for (flow, name) in [(FlowSource::Tvl1, "tvl1"), (FlowSource::Tvl1Ring, "tvl1-ring")] {
+    for (flow, name) in [
+        (FlowSource::Tvl1, "tvl1"),
+        (FlowSource::Tvl1Ring, "tvl1-ring"),
+        (FlowSource::Tvl1Plane, "tvl1-plane"),
+    ] {
         let mut cfg = config(&a, &b, false);
         cfg.flow = flow;
         let s = fit_fusion(&d.path().join(name), cfg, false, true).unwrap();

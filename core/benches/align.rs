@@ -1,7 +1,8 @@
 //! The aligned model's Rust stage: flow estimation (one direction) and candidate assembly for one
 //! centre frame, at 256x256 (SPADE-2) and 640x360; a step between neighbours both ways by
 //! Lucas-Kanade with the motion model's fill (`--flow model`), by TV-L1 plain and with the ring
-//! planes' fill (`tvl1`, `tvl1-ring`), under a disc of glare; one TV-L1 flow at 1920x1080.
+//! planes' fill (`tvl1`, `tvl1-ring`) and with the ring fill and dominant planes where saturated
+//! (`tvl1-plane`), under a disc of glare; one TV-L1 flow at 1920x1080.
 //! `cargo bench -p spade-core --bench align`.
 use criterion::{Criterion, criterion_group, criterion_main};
 use spade_core::Frame;
@@ -94,6 +95,10 @@ fn bench(c: &mut Criterion) {
         let rings = StepFill::Rings(RingParams::default());
         g.bench_function(format!("step_tvl1_ring_{w}x{h}"), |bn| {
             bn.iter(|| tvl1::step(&fa, &fb, &tp, &rings))
+        });
+        // `tvl1-plane`: the disc saturated, ring planes there, and both directions' dominant planes.
+        g.bench_function(format!("step_tvl1_plane_{w}x{h}"), |bn| {
+            bn.iter(|| tvl1::plane_step(&fa, &fb, (&unsure, &unsure), &tp))
         });
     }
     let (w, h) = (1920, 1080);

@@ -49,24 +49,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for t in (0..nf).step_by(4) {
             let input = sp.read(t)?;
             let object: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
-            let saturated: Vec<bool> = input
-                .data()
-                .chunks_exact(3)
-                .map(|p| p.iter().all(|&c| c >= 250.0 / 255.0))
-                .collect();
+            let saturated = common::saturated(&input);
             for (o, &k) in OFFSETS.iter().enumerate() {
                 let j = t + k;
                 if j >= nf {
                     continue;
                 }
-                let exact = align::chain(&xf, &xb, t, j);
-                // Trusted, and on the object (its index mask): off the object SPADE-2's exact flow
-                // warps worse than no flow (flow_convention), so it is no reference there.
-                let trusted: Vec<bool> = align::exact_valid(&exact, &align::chain(&xf, &xb, j, t), &xf[t], &xb[t])
-                    .into_iter()
-                    .zip(&object)
-                    .map(|(v, o)| v && *o)
-                    .collect();
+                let (exact, trusted) = common::exact_on_object(&xf, &xb, t, j, &object);
                 let chained = align::chain_by(t, j, |a, _| &steps[a]);
                 let direct = if k == 1 { steps[t].clone() } else { est(t, j) };
                 for i in (0..trusted.len()).filter(|&i| trusted[i]) {

@@ -109,22 +109,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .or_insert(([[[0.0; 4]; NAMES.len()]; OFFSETS.len()], [[0; 3]; OFFSETS.len()]));
         for t in (0..nf).step_by(4) {
             let object: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
-            let saturated: Vec<bool> = inputs[t]
-                .data()
-                .chunks_exact(3)
-                .map(|p| p.iter().all(|&c| c >= 250.0 / 255.0))
-                .collect();
+            let saturated = common::saturated(&inputs[t]);
             for (o, &k) in OFFSETS.iter().enumerate() {
                 let j = t + k;
                 if j >= nf {
                     continue;
                 }
-                let exact = align::chain(&xf, &xb, t, j);
-                let trusted: Vec<bool> = align::exact_valid(&exact, &align::chain(&xf, &xb, j, t), &xf[t], &xb[t])
-                    .into_iter()
-                    .zip(&object)
-                    .map(|(v, o)| v && *o)
-                    .collect();
+                let (exact, trusted) = common::exact_on_object(&xf, &xb, t, j, &object);
                 let chained = align::chain_by(t, j, |a, _| &plain[a].0);
                 let ringed = align::chain_by(t, j, |a, _| &ring[a].0);
                 let hk = (t + 1..j).fold(hom[t], |acc, s| acc.then(&hom[s]));

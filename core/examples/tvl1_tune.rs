@@ -41,12 +41,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut ns = 0usize;
         for t in (0..nf - 1).step_by(4) {
             let object: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
-            let exact = &xf[t];
-            let trusted: Vec<bool> = align::exact_valid(exact, &xb[t + 1], &xf[t], &xb[t])
-                .into_iter()
-                .zip(&object)
-                .map(|(v, o)| v && *o)
-                .collect();
+            let (exact, trusted) = common::exact_on_object(&xf, &xb, t, t + 1, &object);
+            let exact = &exact;
             let tg = [Grey::luma(&df.read(t)?), Grey::luma(&df.read(t + 1)?)];
             let eg = [Grey::luma(&es.read(t)?), Grey::luma(&es.read(t + 1)?)];
             let ig = [Grey::luma(&sp.read(t)?), Grey::luma(&sp.read(t + 1)?)];

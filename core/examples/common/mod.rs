@@ -1,7 +1,10 @@
 //! What the flow examples share: the sequences of a split that have the frame model's cache
 //! (scripts/aligned_cache.sh), a sequence's highlight maps from it and the confidence 1 - map
 //! that weighs the flows' data terms.
-use spade_core::align::Grey;
+// Each example compiles this module on its own and uses a part of it.
+#![allow(dead_code)]
+use spade_core::Frame;
+use spade_core::align::{self, Field, Grey};
 use spade_core::dataset::{Manifest, SequenceEntry, Split};
 use spade_core::folder::ImageFolder;
 use std::path::{Path, PathBuf};
@@ -44,4 +47,27 @@ pub fn maps_and_confidence(highlight: &ImageFolder, frames: usize) -> Result<(Ve
         })
         .collect();
     Ok((maps, conf))
+}
+
+/// Where every channel of a frame is saturated (at or above 250/255).
+pub fn saturated(input: &Frame) -> Vec<bool> {
+    input
+        .data()
+        .chunks_exact(3)
+        .map(|p| p.iter().all(|&c| c >= 250.0 / 255.0))
+        .collect()
+}
+
+/// The exact flow from t to j chained from a sequence's single steps, and where it is the
+/// reference: trusted (`align::exact_valid`) and on the object (`object`, its index mask; off the
+/// object SPADE-2's vector pass once looked wrong, and the table's flow is not what the examples
+/// ask about).
+pub fn exact_on_object(fwd: &[Field], bwd: &[Field], t: usize, j: usize, object: &[bool]) -> (Field, Vec<bool>) {
+    let exact = align::chain(fwd, bwd, t, j);
+    let trusted = align::exact_valid(&exact, &align::chain(fwd, bwd, j, t), &fwd[t], &bwd[t])
+        .into_iter()
+        .zip(object)
+        .map(|(v, o)| v && *o)
+        .collect();
+    (exact, trusted)
 }

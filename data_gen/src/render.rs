@@ -477,6 +477,9 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
         spade_core::atomic::write_atomic(&mpath, text.as_bytes())?;
         Ok(())
     };
+    // The folder holds a valid manifest from the start (listing what is finished), so a run
+    // stopped at any point leaves one.
+    save(&manifest)?;
     let work = job.out.join(".spade-work");
     std::fs::create_dir_all(&work)?;
     let script = work.join(format!("render_scene-{}.py", std::process::id()));
@@ -512,6 +515,18 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
                 continue;
             }
         };
+        // A finished folder the manifest does not list yet: the run was stopped between moving
+        // it into place and saving the manifest. Its meta.json records the plan it was rendered
+        // from; the same plan adopts it instead of rendering it again.
+        if let Ok(m) = SequenceMeta::load(&final_dir)
+            && m.plan == serde_json::to_value(&plan)?
+        {
+            manifest.sequences.push(entry(&plan, m.glare));
+            manifest.sequences.sort_by(|a, b| a.id.cmp(&b.id));
+            save(&manifest)?;
+            summary.skipped += 1;
+            continue;
+        }
         let tmp = job.out.join(format!(".{id}.part-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&tmp);
         let raw = tmp.join("raw");

@@ -107,6 +107,37 @@ fn two_runs_give_identical_pixels_and_shards_merge_to_one_run() {
     }
 }
 
+/// A run stopped after a finished sequence's folder is in place but before the manifest lists
+/// it: the next run adopts the folder (its meta.json records the same plan) instead of rendering
+/// it again; a folder whose plan differs is rendered again.
+#[test]
+fn a_finished_folder_the_manifest_missed_is_adopted_not_rendered_again() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ds");
+    render(&out, 2, &[]);
+    let full = Manifest::load(&out).unwrap();
+    let mut m = full.clone();
+    m.sequences.retain(|e| e.id != "seq_00001");
+    std::fs::write(out.join("manifest.json"), serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let stamp = |id: &str| std::fs::metadata(out.join(id).join("meta.json")).unwrap().modified().unwrap();
+    let before = stamp("seq_00001");
+    render(&out, 2, &[]);
+    let back = Manifest::load(&out).unwrap();
+    assert_eq!(back.sequences, full.sequences);
+    back.check_files(&out).unwrap();
+    assert_eq!(stamp("seq_00001"), before, "adopted, not rendered again");
+    // The same, but the folder's meta.json names another plan: it is not adopted.
+    std::fs::write(out.join("manifest.json"), serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let meta = out.join("seq_00001/meta.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&meta).unwrap()).unwrap();
+    v["plan"]["seed"] = serde_json::json!(12345);
+    std::fs::write(&meta, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    render(&out, 2, &[]);
+    assert_eq!(Manifest::load(&out).unwrap().sequences, full.sequences);
+    let again: serde_json::Value = serde_json::from_slice(&std::fs::read(&meta).unwrap()).unwrap();
+    assert_ne!(again["plan"]["seed"], serde_json::json!(12345), "rendered again from its own plan");
+}
+
 #[test]
 fn an_interrupted_run_resumes_without_redoing_finished_sequences() {
     let d = tempfile::tempdir().unwrap();
@@ -127,8 +158,10 @@ fn an_interrupted_run_resumes_without_redoing_finished_sequences() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    let m = Manifest::load(&out).unwrap(); // valid after the kill
-    assert!(!m.sequences.is_empty() && m.sequences.len() < 3 || m.sequences.len() == 3);
+    // Valid after the kill, listing only finished sequences (the first may be missing from it if
+    // the kill fell between its folder's move and the manifest's save: the resume adopts it).
+    let m = Manifest::load(&out).unwrap();
+    m.check_files(&out).unwrap();
     let first = std::fs::metadata(out.join("seq_00000/meta.json")).unwrap().modified().unwrap();
     render(&out, 3, &[]);
     let m = Manifest::load(&out).unwrap();

@@ -6,7 +6,7 @@
 //! in t's input. Needs the frame model's cache (scripts/aligned_cache.sh). Usage:
 //! `cargo run --release -p spade-core --example far_flow -- DATA [SPLIT] [CACHE] [SEQUENCES]`
 use spade_core::align::{self, Field, Grey};
-use spade_core::dataset::{Manifest, Split};
+use spade_core::dataset::Manifest;
 use spade_core::folder::ImageFolder;
 use spade_core::tvl1::{self, TvL1Params};
 
@@ -15,14 +15,8 @@ mod common;
 const OFFSETS: [usize; 4] = [1, 2, 4, 8];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().collect();
-    let Some(root) = args.get(1).map(std::path::PathBuf::from) else {
-        eprintln!("usage: far_flow DATA [SPLIT] [CACHE] [SEQUENCES]");
-        std::process::exit(2);
-    };
-    let split: Split = args.get(2).map_or(Ok(Split::Heldout), |s| s.parse())?;
-    let cache = args.get(3).map_or("frame-mini", |s| s.as_str());
-    let max_seqs: usize = args.get(4).map_or(Ok(usize::MAX), |s| s.parse())?;
+    let (root, split, cache, max_seqs) = common::split_args("far_flow")?;
+    let cache = cache.as_str();
     let m = Manifest::load(&root)?;
     let tp = TvL1Params::default();
     // Per offset: [chained, direct] summed EPE and counts, over trusted and saturated pixels.

@@ -11,9 +11,9 @@
 //! (scripts/aligned_cache.sh). Usage:
 //! `cargo run --release -p spade-core --example plane_chain -- DATA [SPLIT] [CACHE] [SEQUENCES]`
 use spade_core::align::{self, Field, Grey};
-use spade_core::dataset::{Manifest, Split};
+use spade_core::dataset::Manifest;
 use spade_core::folder::ImageFolder;
-use spade_core::motion::{self, Homography, RansacParams, RingParams};
+use spade_core::motion::{self, Homography, RingParams};
 use spade_core::tvl1::{self, StepFill, TvL1Params};
 use std::collections::BTreeMap;
 
@@ -22,17 +22,10 @@ mod common;
 const OFFSETS: [usize; 4] = [1, 2, 4, 8];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().collect();
-    let Some(root) = args.get(1).map(std::path::PathBuf::from) else {
-        eprintln!("usage: plane_chain DATA [SPLIT] [CACHE] [SEQUENCES]");
-        std::process::exit(2);
-    };
-    let split: Split = args.get(2).map_or(Ok(Split::Heldout), |s| s.parse())?;
-    let cache = args.get(3).map_or("frame-mini", |s| s.as_str());
-    let max_seqs: usize = args.get(4).map_or(Ok(usize::MAX), |s| s.parse())?;
+    let (root, split, cache, max_seqs) = common::split_args("plane_chain")?;
+    let cache = cache.as_str();
     let m = Manifest::load(&root)?;
     let tp = TvL1Params::default();
-    let rp = RansacParams::default();
     // family -> per offset, per field ([`NAMES`]): EPE sums over [object, unsure at t, saturated
     // at t] and their counts; the targets' warping error over the object.
     const NAMES: [&str; 5] = [
@@ -62,16 +55,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let unsure: Vec<Vec<bool>> = (0..nf).map(|t| motion::unsure(inputs[t].data(), &maps[t].data, w, h)).collect();
         // Unsure only where the input is saturated (widened as `motion::unsure` widens), not
         // where the frame model's map is merely raised.
-        let sat_unsure: Vec<Vec<bool>> = (0..nf)
-            .map(|t| {
-                let raw: Vec<bool> = inputs[t]
-                    .data()
-                    .chunks_exact(3)
-                    .map(|p| p.iter().any(|&v| v >= motion::SATURATED))
-                    .collect();
-                motion::dilate(&raw, w, h, motion::UNSURE_WIDEN)
-            })
-            .collect();
+        let sat_unsure: Vec<Vec<bool>> = (0..nf).map(|t| motion::saturated(inputs[t].data(), w, h)).collect();
         let view = |t: usize| motion::StepFrame {
             grey: &grey[t],
             conf: &conf[t],
@@ -91,17 +75,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let sring: Vec<(Field, Field)> = (0..nf - 1)
             .map(|t| tvl1::step(&sview(t), &sview(t + 1), &tp, &StepFill::Rings(RingParams::default())))
             .collect();
+        // Each step's dominant plane, fitted to plain TV-L1 outside the saturated pixels.
         let hom: Vec<Homography> = (0..nf - 1)
-            .map(|t| {
-                let (ab, ba) = &plain[t];
-                let trust: Vec<bool> = align::consistent(ab, ba)
-                    .into_iter()
-                    .zip(&sat_unsure[t])
-                    .map(|(c, u)| c && !*u)
-                    .collect();
-                let s = motion::samples(&grey[t], ab, &trust, 2);
-                motion::ransac(&s, &rp).map_or(Homography::IDENTITY, |r| r.0)
-            })
+            .map(|t| motion::dominant_plane(&grey[t], &plain[t].0, &plain[t].1, &sat_unsure[t]).unwrap_or(Homography::IDENTITY))
             .collect();
         let family = e.scene.clone().unwrap_or_else(|| "-".into());
         let entry = fam
@@ -118,14 +94,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (exact, trusted) = common::exact_on_object(&xf, &xb, t, j, &object);
                 let chained = align::chain_by(t, j, |a, _| &plain[a].0);
                 let ringed = align::chain_by(t, j, |a, _| &ring[a].0);
-                let hk = (t + 1..j).fold(hom[t], |acc, s| acc.then(&hom[s]));
-                let plane = hk.field(w, h);
                 let sringed = align::chain_by(t, j, |a, _| &sring[a].0);
-                let mut hybrid = sringed.clone();
-                for i in (0..w * h).filter(|&i| sat_unsure[t][i]) {
-                    hybrid.u[i] = plane.u[i];
-                    hybrid.v[i] = plane.v[i];
-                }
+                let hybrid = motion::chain_planes(t, j, |a, _| &sring[a].0, |a, _| Some(hom[a]), &sat_unsure[t]);
                 let idx: Vec<usize> = (0..w * h).filter(|&i| trusted[i]).collect();
                 for (f, field) in [&exact, &chained, &ringed, &sringed, &hybrid].into_iter().enumerate() {
                     let wp = align::warp_grey(&target[j], field);

@@ -6,21 +6,15 @@
 //! (scripts/aligned_cache.sh). Usage:
 //! `cargo run --release -p spade-core --example tvl1_tune -- DATA [SPLIT] [CACHE] [SEQUENCES]`
 use spade_core::align::{self, Grey};
-use spade_core::dataset::{Manifest, Split};
+use spade_core::dataset::Manifest;
 use spade_core::folder::ImageFolder;
 use spade_core::tvl1::{self, TvL1Params};
 
 mod common;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().collect();
-    let Some(root) = args.get(1).map(std::path::PathBuf::from) else {
-        eprintln!("usage: tvl1_tune DATA [SPLIT] [CACHE] [SEQUENCES]");
-        std::process::exit(2);
-    };
-    let split: Split = args.get(2).map_or(Ok(Split::Heldout), |s| s.parse())?;
-    let cache = args.get(3).map_or("frame-mini", |s| s.as_str());
-    let max_seqs: usize = args.get(4).map_or(Ok(usize::MAX), |s| s.parse())?;
+    let (root, split, cache, max_seqs) = common::split_args("tvl1_tune")?;
+    let cache = cache.as_str();
     let m = Manifest::load(&root)?;
     let d = TvL1Params::default();
     let settings: Vec<(&str, TvL1Params)> = vec![("default", d), ("smooth 2", TvL1Params { smooth: 2, ..d })];

@@ -71,3 +71,17 @@ pub fn exact_on_object(fwd: &[Field], bwd: &[Field], t: usize, j: usize, object:
         .collect();
     (exact, trusted)
 }
+
+/// The arguments `DATA [SPLIT] [CACHE] [SEQUENCES]` of the examples that score one split
+/// (defaults: heldout, frame-mini, all); without DATA the usage line and exit status 2.
+pub fn split_args(name: &str) -> Result<(PathBuf, Split, String, usize), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let Some(root) = args.get(1).map(PathBuf::from) else {
+        eprintln!("usage: {name} DATA [SPLIT] [CACHE] [SEQUENCES]");
+        std::process::exit(2);
+    };
+    let split: Split = args.get(2).map_or(Ok(Split::Heldout), |s| s.parse())?;
+    let cache = args.get(3).map_or("frame-mini", |s| s.as_str()).to_string();
+    let max: usize = args.get(4).map_or(Ok(usize::MAX), |s| s.parse())?;
+    Ok((root, split, cache, max))
+}

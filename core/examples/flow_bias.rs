@@ -71,8 +71,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let mut score = |row: usize, f: &Field, a: &Grey| {
                 let wb = align::warp_grey(&b, f);
                 for &i in &idx {
-                    let (du, dv) = (f.u[i] - exact.u[i], f.v[i] - exact.v[i]);
-                    acc[row].epe += ((du * du + dv * dv) as f64).sqrt();
+                    acc[row].epe += end_point(f, &exact, i);
                     acc[row].dot += (f.u[i] * exact.u[i] + f.v[i] * exact.v[i]) as f64;
                     acc[row].resid += (a.data[i] - wb.data[i]).abs() as f64;
                 }
@@ -93,10 +92,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             for (s, (_, p)) in settings.iter().enumerate() {
                 let fr = tvl1::estimate(&a, &b, (None, None), None, p);
                 score(1 + 2 * s, &fr, &a);
-                per_seq[s] += idx
-                    .iter()
-                    .map(|&i| (((fr.u[i] - exact.u[i]).powi(2) + (fr.v[i] - exact.v[i]).powi(2)) as f64).sqrt())
-                    .sum::<f64>();
+                per_seq[s] += idx.iter().map(|&i| end_point(&fr, &exact, i)).sum::<f64>();
                 if s == 0 {
                     // The default's error by texture: the blurred target's gradient above or
                     // below 0.01 grey per pixel (flat: nothing for the data term to hold on to).
@@ -105,11 +101,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         let gx = ab.data[y * ab.width + (x + 1).min(ab.width - 1)] - ab.data[y * ab.width + x.saturating_sub(1)];
                         let gy = ab.data[(y + 1).min(ab.height - 1) * ab.width + x] - ab.data[y.saturating_sub(1) * ab.width + x];
                         let k = usize::from((gx * gx + gy * gy).sqrt() / 2.0 < 0.01);
-                        let (du, dv) = (fr.u[i] - exact.u[i], fr.v[i] - exact.v[i]);
+                        let d = end_point(&fr, &exact, i);
                         let dot = (fr.u[i] * exact.u[i] + fr.v[i] * exact.v[i]) as f64;
                         let e2 = (exact.u[i] * exact.u[i] + exact.v[i] * exact.v[i]) as f64;
                         for t in [&mut tex[k], &mut seq] {
-                            t[0] += ((du * du + dv * dv) as f64).sqrt();
+                            t[0] += d;
                             t[1] += dot;
                             t[2] += e2;
                             t[3] += 1.0;
@@ -161,4 +157,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("| {k} | {:.5} |", line_search[q] / nn);
     }
     Ok(())
+}
+
+/// The end-point error of `f` against `g` at pixel `i`.
+fn end_point(f: &Field, g: &Field, i: usize) -> f64 {
+    let (du, dv) = (f.u[i] - g.u[i], f.v[i] - g.v[i]);
+    ((du * du + dv * dv) as f64).sqrt()
 }

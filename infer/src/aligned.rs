@@ -281,7 +281,7 @@ impl Method for AlignedMethod {
                 .is_some_and(|(f, _)| f.len() == n && f[0].width == pw && f[0].height == ph);
             if !ok {
                 return Err(MethodError::Model(format!(
-                    "{}: the exact-flow oracle needs the dataset's flow of the whole sequence (even frame sizes) in one call",
+                    "{}: the exact-flow oracle (a fusion stage trained on the dataset's exact flow, or run as aligned-exact) needs the dataset's flow of the whole sequence (even frame sizes) in one call: it runs only in spade-report eval on a rendered split",
                     self.id
                 )));
             }

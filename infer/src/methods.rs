@@ -146,7 +146,8 @@ pub struct MethodOptions {
     pub frame_model: Option<std::path::PathBuf>,
     /// The aligned model's window (frames fused per output frame); 0: the fusion file's own.
     pub fusion_window: usize,
-    /// The aligned model aligns by the dataset's exact flow (an oracle; evaluation only).
+    /// The aligned model aligns by the dataset's exact flow (an oracle; evaluation only). A fusion
+    /// file trained on the exact flow (metadata `flow` = `exact`) is an oracle without it.
     pub exact_flow: bool,
     /// The aligned model's learned flow refinement (spade-train export-flow): needed by a fusion
     /// stage trained on it (metadata `flow` = `learned`), not used by others.
@@ -223,16 +224,19 @@ fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, 
                 w => w,
             };
             let frame_id = frame.id();
+            // A fusion stage trained on the dataset's exact flow is the oracle whatever it is
+            // called: run on any other flow it would be scored as something it is not.
+            let exact = opts.exact_flow || fusion.metadata.get("flow").is_some_and(|f| f == "exact");
             let id = format!("aligned@{}+{frame_id}+w{window}", model_hash(&fusion_bytes));
-            let id = if opts.exact_flow { format!("{id}+exact-flow") } else { id };
+            let id = if exact { format!("{id}+exact-flow") } else { id };
             let mut m = crate::aligned::AlignedMethod::new(frame, fusion, window, id).map_err(|e| match e {
                 MethodError::Model(m) => MethodError::Model(format!("{}: {m}", fusion_path.display())),
                 other => other,
             })?;
-            m.oracle = opts.exact_flow;
+            m.oracle = exact;
             // The learned flow goes only to a fusion stage trained on it (others align by
             // Lucas-Kanade on the frame model's estimates, as they were trained).
-            if m.wants_learned_flow() && !opts.exact_flow {
+            if m.wants_learned_flow() && !exact {
                 let p = opts.flow_model.as_ref().ok_or_else(|| {
                     MethodError::Model(format!(
                         "{}: this fusion stage was trained on the learned flow: give its flow model (--flow-model)",

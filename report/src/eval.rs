@@ -5,7 +5,7 @@
 use spade_core::dataset::{Manifest, Split};
 use spade_core::flow::Flow;
 use spade_core::folder::ImageFolder;
-use spade_infer::methods::Method;
+use spade_infer::methods::{Method, MethodKind};
 use spade_infer::pipeline::{self, RunError, RunOptions};
 use spade_metrics::SsimKind;
 use spade_metrics::records::{FrameRecord, Record, SequenceRecord, read_records_file, results_file};
@@ -75,9 +75,10 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
         );
         let mut scorer = SequenceScorer::new(opts.ssim);
         let mut recs: Vec<FrameRecord> = Vec::new();
-        // Oracle methods get the sequence's exact flow (others ignore it).
+        // Aligned methods get the sequence's exact flow; only an oracle (a fusion stage trained on
+        // it, or labelled aligned-exact) uses it, the others ignore it.
         let exact = match &flows {
-            Some(f) if method.name().contains("exact") => Some(f.files().iter().map(Flow::read).collect::<Result<Vec<_>, _>>()?),
+            Some(f) if method.kind() == MethodKind::Aligned => Some(f.files().iter().map(Flow::read).collect::<Result<Vec<_>, _>>()?),
             _ => None,
         };
         method.set_exact_flow(exact);

@@ -372,6 +372,43 @@ fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
     }
 }
 
+/// A fusion stage trained on the dataset's exact flow is the oracle whatever its label: opened
+/// without `exact_flow` it still asks for the dataset's flow (and says where it runs) instead of
+/// aligning by another flow than the one it learned to trust (the ninth session's eval ran such a
+/// file, labelled `aligned-s9-g-exact-r8`, on Lucas-Kanade: -0.04 dB where its validation said
+/// +2.9); given the exact flow of a still shot (zero motion) it runs like the other flows there.
+#[test]
+fn a_fusion_file_trained_on_the_exact_flow_is_an_oracle_whatever_its_label() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FusionConfig, FusionModel};
+    tch::manual_seed(12);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: true });
+    let d = tempfile::tempdir().unwrap();
+    let fusion = d.path().join("oracle.onnx");
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "exact", 0.0, 0.0)).unwrap();
+    let opts = MethodOptions {
+        model: Some(fusion.clone()),
+        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        fusion_window: 3,
+        threads: 1,
+        label: Some("aligned-s9-g-exact-r8".into()),
+        ..Default::default()
+    };
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny/seq_00000/specular");
+    let x = spade_core::folder::ImageFolder::open(&dir).unwrap().read(3).unwrap();
+    let still = vec![x.clone(); 3];
+    let mut oracle = open_method_with(MethodKind::Aligned, &opts).unwrap();
+    assert!(oracle.id().contains("exact-flow"), "{}", oracle.id());
+    let e = oracle.process(&still).expect_err("refused without the exact flow").to_string();
+    assert!(e.contains("exact-flow oracle") && e.contains("spade-report eval"), "{e}");
+    let (w, h) = x.dims();
+    oracle.set_exact_flow(Some(vec![spade_core::flow::Flow::zeros(w, h); 3]));
+    let out = oracle.process(&still).unwrap();
+    assert_eq!(out.len(), 3);
+    assert!(out.iter().all(|f| f.dims() == (w, h) && f.data().iter().all(|v| v.is_finite())));
+}
+
 /// A fusion file whose `unchecked` validity is not in [0, 1) is refused, naming the file.
 #[test]
 fn a_fusion_file_with_an_impossible_unchecked_validity_is_refused() {

@@ -127,6 +127,7 @@ fn report(c: &mut Criterion) {
                     quiet: true,
                     window: 8,
                     overlap: 2,
+                    frames_out: None,
                 };
                 for kind in [MethodKind::Identity, MethodKind::Yang2010] {
                     let mut m = open_method_with(kind, &MethodOptions::default()).unwrap();

@@ -21,6 +21,9 @@ pub struct EvalOptions {
     /// Temporal methods: window and overlap (frame methods ignore them).
     pub window: usize,
     pub overlap: usize,
+    /// Also write each output frame as PNG (16-bit) to DIR/SEQUENCE/NNNN.png, for the sequences
+    /// evaluated in this run (those already in the results file are skipped, as for scoring).
+    pub frames_out: Option<PathBuf>,
 }
 
 /// Evaluate one method over a split; returns the results file. Sequences already in the file are
@@ -89,8 +92,17 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
             skip_clean: None,
             ..Default::default()
         };
+        let frames_dir = opts.frames_out.as_ref().map(|d| d.join(&seq.id));
+        if let Some(d) = &frames_dir {
+            std::fs::create_dir_all(d).map_err(|e| anyhow::anyhow!("{}: {e}", d.display()))?;
+        }
         let summary = pipeline::run(&mut src, method, &run_opts, &AtomicBool::new(false), &mut |e| {
             let i = e.index as usize;
+            if let Some(d) = &frames_dir {
+                let path = d.join(format!("{:04}.png", i + 1));
+                spade_core::image_io::write_png(&path, e.output, spade_core::image_io::PngDepth::Sixteen)
+                    .map_err(|err| RunError::Io(format!("{}: {err}", path.display())))?;
+            }
             let target = targets.read(i).map_err(|err| RunError::Io(err.to_string()))?;
             let flow = flows
                 .as_ref()

@@ -326,6 +326,11 @@ struct EvalArgs {
     /// are filed under LABEL-sparse-T.
     #[arg(long)]
     sparse: Option<f32>,
+    /// Also write every output frame as PNG to DIR/LABEL/SEQUENCE/NNNN.png (the sequences
+    /// evaluated in this run: those already cached in --out are skipped), e.g. for a contact sheet
+    /// of a method spade-infer cannot run, such as the exact-flow oracle.
+    #[arg(long)]
+    frames_out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -475,6 +480,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         flow_model,
         scale: scale_arg,
         sparse: sparse_arg,
+        frames_out,
     } = a;
     let backend = Backend::parse(&backend, &precision)?;
     let scale: Option<spade_infer::working::Scale> = scale_arg.as_deref().map(str::parse).transpose()?;
@@ -531,6 +537,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             quiet,
             window: w,
             overlap: o,
+            frames_out: frames_out.as_ref().map(|d| d.join(&file_label)),
         };
         let file = eval_method(&data, &out, m.as_mut(), &ev)?;
         if !quiet {

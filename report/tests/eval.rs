@@ -88,7 +88,43 @@ fn test_opts() -> EvalOptions {
         quiet: true,
         window: 8,
         overlap: 2,
+        frames_out: None,
     }
+}
+
+/// `frames_out`: every output frame of the sequences evaluated in this run, as 16-bit PNG under
+/// DIR/SEQUENCE/NNNN.png (identity: the input itself, to a 16-bit step); a rerun that finds every
+/// sequence cached writes none.
+#[test]
+fn eval_writes_the_output_frames_it_scores_when_asked() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let frames_dir = d.path().join("frames");
+    let opts = EvalOptions {
+        frames_out: Some(frames_dir.clone()),
+        ..test_opts()
+    };
+    let mut m = open_method(MethodKind::Identity).unwrap();
+    eval_method(&data, &d.path().join("results"), m.as_mut(), &opts).unwrap();
+    let manifest = Manifest::load(&data).unwrap();
+    let seqs: Vec<_> = manifest.split(Split::Test).collect();
+    assert_eq!(seqs.len(), 3);
+    for s in &seqs {
+        let input = spade_core::folder::ImageFolder::open(data.join(&s.path).join("specular")).unwrap();
+        let out = spade_core::folder::ImageFolder::open(frames_dir.join(&s.id)).unwrap();
+        assert_eq!(out.len(), input.len(), "{}", s.id);
+        for i in 0..input.len() {
+            let (a, b) = (input.read(i).unwrap(), out.read(i).unwrap());
+            let diff = a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+            assert!(diff <= 1.0 / 65535.0 + 1e-6, "{} frame {i}: {diff}", s.id);
+        }
+    }
+    // Cached: nothing evaluated, nothing written.
+    std::fs::remove_dir_all(&frames_dir).unwrap();
+    eval_method(&data, &d.path().join("results"), m.as_mut(), &opts).unwrap();
+    assert!(!frames_dir.exists() || std::fs::read_dir(&frames_dir).unwrap().next().is_none());
 }
 
 #[test]

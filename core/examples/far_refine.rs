@@ -38,33 +38,6 @@ const NAMES: [&str; 7] = [
     "oracle: the chain + its least-squares affine correction",
 ];
 
-/// Solves the n x n system `a x = b` (row-major) by Gaussian elimination with partial pivoting.
-fn solve_n(mut a: Vec<f64>, mut b: Vec<f64>, n: usize) -> Option<Vec<f64>> {
-    for c in 0..n {
-        let p = (c..n).max_by(|&x, &y| a[x * n + c].abs().total_cmp(&a[y * n + c].abs()))?;
-        if a[p * n + c].abs() < 1e-12 {
-            return None;
-        }
-        for k in 0..n {
-            a.swap(c * n + k, p * n + k);
-        }
-        b.swap(c, p);
-        for r in c + 1..n {
-            let m = a[r * n + c] / a[c * n + c];
-            for k in c..n {
-                a[r * n + k] -= m * a[c * n + k];
-            }
-            b[r] -= m * b[c];
-        }
-    }
-    let mut x = vec![0.0; n];
-    for r in (0..n).rev() {
-        let s: f64 = (r + 1..n).map(|k| a[r * n + k] * x[k]).sum();
-        x[r] = (b[r] - s) / a[r * n + r];
-    }
-    Some(x)
-}
-
 /// `f` plus the affine field (du = p0 + p1 x + p2 y, dv = p3 + p4 x + p5 y, x and y centred and
 /// divided by the width) that minimises the Tukey-weighted photometric residual |b(x + f + d) -
 /// a(x)| over `use_`: Gauss-Newton, 8 iterations on both frames box-blurred with radius 6, then 8
@@ -84,18 +57,8 @@ fn photometric_affine(a: &Grey, b: &Grey, f: &Field, use_: &[bool]) -> Field {
     };
     for r in [6usize, 2] {
         let (ba, bb) = (align::box_blur(a, r), align::box_blur(b, r));
-        // Central differences of b.
-        let mut gx = Grey::new(w, h, 0.0);
-        let mut gy = Grey::new(w, h, 0.0);
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
-                let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
-                gx.data[i] = (bb.data[y * w + xr] - bb.data[y * w + xl]) / (xr - xl).max(1) as f32;
-                gy.data[i] = (bb.data[yd * w + x] - bb.data[yu * w + x]) / (yd - yu).max(1) as f32;
-            }
-        }
+        let (gx, gy) = tvl1::gradient(&bb.data, w, h);
+        let (gx, gy) = (Grey { data: gx, ..bb.clone() }, Grey { data: gy, ..bb.clone() });
         for _ in 0..8 {
             let g = field(&p);
             let (wb, wx, wy) = (align::warp_grey(&bb, &g), align::warp_grey(&gx, &g), align::warp_grey(&gy, &g));
@@ -128,7 +91,7 @@ fn photometric_affine(a: &Grey, b: &Grey, f: &Field, use_: &[bool]) -> Field {
                     jtr[m] += wt * jr[m] * r as f64;
                 }
             }
-            let Some(d) = solve_n(jtj, jtr, 6) else { break };
+            let Some(d) = motion::solve(&mut jtj, &mut jtr, 6) else { break };
             for (pm, dm) in p.iter_mut().zip(&d) {
                 *pm -= dm;
             }

@@ -112,7 +112,7 @@ fn normaliser(pts: impl Iterator<Item = (f64, f64, f64)> + Clone) -> (Homography
 
 /// Solves the n x n system `a` x = `b` (row-major, overwritten) by Gaussian elimination with
 /// partial pivoting; `None` when it is singular to working precision.
-fn solve(a: &mut [f64], b: &mut [f64], n: usize) -> Option<Vec<f64>> {
+pub fn solve(a: &mut [f64], b: &mut [f64], n: usize) -> Option<Vec<f64>> {
     let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
     for c in 0..n {
         let p = (c..n).max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))?;

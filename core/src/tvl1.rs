@@ -273,8 +273,8 @@ fn smoothed_pyramid(g: &Grey, min_side: usize) -> Vec<Grey> {
     levels
 }
 
-/// Central differences (one-sided at the borders).
-fn gradient(c: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
+/// Central differences (one-sided at the borders) of the `w` x `h` plane `c`: (d/dx, d/dy).
+pub fn gradient(c: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
     let (mut gx, mut gy) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
     for y in 0..h {
         let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));

@@ -84,7 +84,7 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
             Some(f) if method.kind() == MethodKind::Aligned => Some(f.files().iter().map(Flow::read).collect::<Result<Vec<_>, _>>()?),
             _ => None,
         };
-        method.set_exact_flow(exact);
+        method.set_exact_flow(exact.clone());
         let mut src = (0..inputs.len()).map(|i| inputs.read(i));
         let run_opts = RunOptions {
             window: opts.window,
@@ -104,11 +104,15 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
                     .map_err(|err| RunError::Io(format!("{}: {err}", path.display())))?;
             }
             let target = targets.read(i).map_err(|err| RunError::Io(err.to_string()))?;
-            let flow = flows
-                .as_ref()
-                .map(|f| Flow::read(&f.files()[i]))
-                .transpose()
-                .map_err(|err| RunError::Io(err.to_string()))?;
+            // Read once per sequence where the method was handed it already.
+            let flow = match &exact {
+                Some(v) => v.get(i).cloned(),
+                None => flows
+                    .as_ref()
+                    .map(|f| Flow::read(&f.files()[i]))
+                    .transpose()
+                    .map_err(|err| RunError::Io(err.to_string()))?,
+            };
             let fs = scorer
                 .push(e.output.clone(), target, Some(e.input), flow)
                 .map_err(|err| RunError::Io(format!("{}: {err}", dir.display())))?

@@ -685,6 +685,45 @@ pub fn chain_planes<'a>(
     f
 }
 
+/// The 4-connected regions of `m` (`w` x `h`), each as its pixels' indices.
+pub fn regions(m: &[bool], w: usize, h: usize) -> Vec<Vec<usize>> {
+    let mut seen = vec![false; m.len()];
+    let mut out = Vec::new();
+    for start in 0..m.len() {
+        if !m[start] || seen[start] {
+            continue;
+        }
+        let mut region = vec![start];
+        seen[start] = true;
+        let mut k = 0;
+        while k < region.len() {
+            let i = region[k];
+            k += 1;
+            let (x, y) = (i % w, i / w);
+            let mut visit = |j: usize| {
+                if m[j] && !seen[j] {
+                    seen[j] = true;
+                    region.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        out.push(region);
+    }
+    out
+}
+
 /// Where `m` holds within `r` pixels (a square window): a row pass, then a column pass.
 pub fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     let mut rows = vec![false; w * h];
@@ -756,6 +795,23 @@ pub fn valid(a: &Grey, b: &Grey, ab: &Field, ba: &Field, unsure_a: &[bool], unsu
 // Per-pixel checks over parallel planes read clearest indexed.
 #[allow(clippy::needless_range_loop)]
 mod tests {
+
+    /// 4-connected regions: a diagonal touch does not join two, a region wraps no row, and every
+    /// marked pixel is in exactly one.
+    #[test]
+    fn regions_are_4_connected_and_cover_the_mask_once() {
+        // 5 x 3:  X X . . X
+        //         . . X . X
+        //         X . . X X
+        let m: Vec<bool> = "XX..X..X.XX..XX".chars().map(|c| c == 'X').collect();
+        let mut r = regions(&m, 5, 3);
+        for g in &mut r {
+            g.sort();
+        }
+        r.sort();
+        assert_eq!(r, vec![vec![0, 1], vec![4, 9, 13, 14], vec![7], vec![10]]);
+        assert!(regions(&[false; 6], 3, 2).is_empty());
+    }
     use super::*;
 
     fn grid(h: &Homography, n: usize) -> Vec<Sample> {

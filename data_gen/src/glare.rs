@@ -51,37 +51,9 @@ pub fn stats(spec: &[Frame], masks: &[Vec<bool>], flows: Option<&[Flow]>) -> Gla
     // Mean area of 4-connected saturated regions.
     let (mut regions, mut area) = (0usize, 0usize);
     for s in &sat {
-        let mut seen = vec![false; w * h];
-        for start in 0..w * h {
-            if !s[start] || seen[start] {
-                continue;
-            }
-            regions += 1;
-            let mut stack = vec![start];
-            seen[start] = true;
-            while let Some(i) = stack.pop() {
-                area += 1;
-                let (x, y) = (i % w, i / w);
-                let mut push = |j: usize| {
-                    if s[j] && !seen[j] {
-                        seen[j] = true;
-                        stack.push(j);
-                    }
-                };
-                if x > 0 {
-                    push(i - 1);
-                }
-                if x + 1 < w {
-                    push(i + 1);
-                }
-                if y > 0 {
-                    push(i - w);
-                }
-                if y + 1 < h {
-                    push(i + w);
-                }
-            }
-        }
+        let r = spade_core::motion::regions(s, w, h);
+        regions += r.len();
+        area += r.iter().map(Vec::len).sum::<usize>();
     }
     let mut within4 = 0usize;
     let mut within8 = 0usize;

@@ -68,7 +68,7 @@ pub fn window_sides(w: usize) -> (usize, usize) {
 
 /// The flows a fusion file's `flow` metadata may name (spade-train's `FlowSource`): `exact` files
 /// align by Lucas-Kanade's direct flow unless `--exact-flow` gives them the dataset's.
-pub const FLOWS: [&str; 9] = [
+pub const FLOWS: [&str; 10] = [
     "estimated",
     "exact",
     "learned",
@@ -78,6 +78,7 @@ pub const FLOWS: [&str; 9] = [
     "tvl1-ring",
     "tvl1-direct",
     "tvl1-plane",
+    "tvl1-plane-learned",
 ];
 
 impl AlignedMethod {
@@ -144,9 +145,14 @@ impl AlignedMethod {
         self.id = format!("{}+flow@{hash}", self.id);
         Ok(())
     }
-    /// Whether the fusion file was trained on the learned flow (its `flow` metadata).
+    /// Whether the fusion file was trained on a learned flow (its `flow` metadata: `learned`, the
+    /// refinement of Lucas-Kanade, or `tvl1-plane-learned`, the refinement of `tvl1-plane`'s
+    /// chain): it then needs the flow model.
     pub fn wants_learned_flow(&self) -> bool {
-        self.fusion.metadata.get("flow").is_some_and(|f| f == "learned")
+        self.fusion
+            .metadata
+            .get("flow")
+            .is_some_and(|f| f == "learned" || f == "tvl1-plane-learned")
     }
     /// Whether the fusion file was trained on the motion model's chained flow (`flow` = `model`).
     pub fn wants_model_flow(&self) -> bool {
@@ -166,8 +172,12 @@ impl AlignedMethod {
     /// Whether the fusion file was trained on TV-L1 steps filled by ring planes where the input is
     /// saturated, the centre's saturated pixels moved by the steps' dominant planes composed
     /// (`flow` = `tvl1-plane`: `spade_core::tvl1::plane_step`, `motion::chain_planes`).
+    /// `tvl1-plane-learned`: the same chain, refined by the flow model ([`refined_chain`]).
     pub fn wants_tvl1_plane(&self) -> bool {
-        self.fusion.metadata.get("flow").is_some_and(|f| f == "tvl1-plane")
+        self.fusion
+            .metadata
+            .get("flow")
+            .is_some_and(|f| f == "tvl1-plane" || f == "tvl1-plane-learned")
     }
     /// Whether the fusion file wants TV-L1 estimated directly between the centre and each
     /// neighbour (`flow` = `tvl1-direct`), not chained through single steps.
@@ -186,6 +196,34 @@ impl AlignedMethod {
 /// (`align::initial_flow`), refined by the network; frames reflected out to a multiple of the
 /// network's stride and the field cropped back.
 pub fn learned_flow(model: &mut OnnxModel, a: &Frame, b: &Frame) -> Result<Field, MethodError> {
+    refine_padded(model, a, b, align::initial_flow)
+}
+
+/// `init`, the flow from frame `a` to frame `b` (`tvl1-plane`'s chain between the frame model's
+/// estimates), refined by the learned correction; frames reflected and the field extended by its
+/// edge out to a multiple of the network's stride, the result cropped back.
+pub fn refined_chain(model: &mut OnnxModel, a: &Frame, b: &Frame, init: &Field) -> Result<Field, MethodError> {
+    let (w, h) = a.dims();
+    refine_padded(model, a, b, |pa, _| {
+        let (pw, ph) = pa.dims();
+        if (pw, ph) == (w, h) {
+            return init.clone();
+        }
+        let mut f = Field::zeros(pw, ph);
+        for y in 0..ph {
+            for x in 0..pw {
+                let i = y.min(h - 1) * w + x.min(w - 1);
+                f.u[y * pw + x] = init.u[i];
+                f.v[y * pw + x] = init.v[i];
+            }
+        }
+        f
+    })
+}
+
+/// The refinement network on frames `a`, `b` reflected out to a multiple of its stride, from the
+/// initial flow `init` gives on the padded frames; the refined field cropped back.
+fn refine_padded(model: &mut OnnxModel, a: &Frame, b: &Frame, init: impl Fn(&Frame, &Frame) -> Field) -> Result<Field, MethodError> {
     let (w, h) = a.dims();
     let s = align::REFINE_STRIDE;
     let (pw, ph) = (w.div_ceil(s) * s, h.div_ceil(s) * s);
@@ -194,8 +232,7 @@ pub fn learned_flow(model: &mut OnnxModel, a: &Frame, b: &Frame) -> Result<Field
     } else {
         (pad_reflect(a, pw, ph), pad_reflect(b, pw, ph))
     };
-    let init = align::initial_flow(&pa, &pb);
-    let x = align::refine_input(pa.data(), pb.data(), (pw, ph), &init, (0, 0));
+    let x = align::refine_input(pa.data(), pb.data(), (pw, ph), &init(&pa, &pb), (0, 0));
     let r = model
         .run(&[1, align::REFINE_CHANNELS as i64, ph as i64, pw as i64], &x)
         .map_err(|e| MethodError::Model(e.to_string()))?;
@@ -321,7 +358,7 @@ impl Method for AlignedMethod {
             }
             let f = match (exact, refine.as_deref_mut()) {
                 (Some((fwd, bwd)), _) => align::chain(fwd, bwd, a, b),
-                (None, Some(model)) => learned_flow(model, &inputs[a], &inputs[b])?,
+                (None, Some(model)) if !planar => learned_flow(model, &inputs[a], &inputs[b])?,
                 (None, None) if direct => spade_core::tvl1::estimate(
                     &greys[a],
                     &greys[b],
@@ -329,7 +366,7 @@ impl Method for AlignedMethod {
                     None,
                     &spade_core::tvl1::TvL1Params::default(),
                 ),
-                (None, None) if chained => {
+                (None, refined) if chained => {
                     let (lo, hi) = (a.min(b), a.max(b));
                     for k in lo..hi {
                         if !steps.contains_key(&(k, k + 1)) {
@@ -354,13 +391,17 @@ impl Method for AlignedMethod {
                             steps.insert((k + 1, k), ba);
                         }
                     }
-                    if planar {
+                    let f = if planar {
                         motion::chain_planes(a, b, |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], &blind[a])
                     } else {
                         align::chain_by(a, b, |x, y| &steps[&(x, y)])
+                    };
+                    match refined {
+                        Some(model) => refined_chain(model, &ests[a], &ests[b], &f)?,
+                        None => f,
                     }
                 }
-                (None, None) => align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &params),
+                (None, _) => align::estimate(&greys[a], &greys[b], Some(&confs[a]), Some(&confs[b]), &params),
             };
             fields.insert((a, b), f);
             Ok(())

@@ -37,6 +37,35 @@ pub struct FlowFitConfig {
     pub bf16: bool,
     #[serde(default)]
     pub dataset_id: String,
+    /// `Some(CACHE)`: refine `--flow tvl1-plane`'s chained flow (the fusion stage's, read from or
+    /// written to DATA/cache/CACHE/SEQ/ as `spade-train fuse` does) between the frame model's
+    /// estimates in that cache; `None` (runs from before the field): Lucas-Kanade on the input.
+    #[serde(default)]
+    pub chain_cache: Option<String>,
+    /// Score (train and validate) only the object's pixels (the dataset's `mask`), not the
+    /// background's, whose often textureless flow no picture gives and which no fusion needs;
+    /// false (runs from before the field): every pixel where the exact flow is trusted.
+    #[serde(default)]
+    pub object_only: bool,
+    /// The loss: mean end-point error (true) or the robust `(EPE + 0.01)^0.4` (false, runs from
+    /// before the field), which discounts the large errors a far chain has under glare.
+    #[serde(default)]
+    pub plain_epe: bool,
+}
+
+/// Keep a target's trust only on the object: `mask` frames of `dir` (> 0.5 in the first channel).
+fn restrict_to_object(dir: &Path, target: &mut [Vec<Option<Link>>]) -> anyhow::Result<()> {
+    let mk = spade_core::folder::ImageFolder::open(dir.join("mask")).with_context(|| format!("{}: no object masks", dir.display()))?;
+    for (t, row) in target.iter_mut().enumerate() {
+        let object: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
+        for l in row.iter_mut().flatten() {
+            anyhow::ensure!(l.valid.len() == object.len(), "{}: mask {t} is not the frames' size", dir.display());
+            for (v, o) in l.valid.iter_mut().zip(&object) {
+                *v &= *o;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Where a flow run stands (`state.json`).
@@ -58,9 +87,24 @@ pub struct FlowSeq {
     pub frames: usize,
     pub width: usize,
     pub height: usize,
+    /// The frames the flow is between: the input (Lucas-Kanade runs) or the frame model's
+    /// estimates (chain runs), 8-bit RGB.
     specular: Vec<u8>,
+    /// Per frame, where its input is saturated (`motion::saturated`): the validation's second score.
+    saturated: Vec<Vec<bool>>,
     init: Vec<Vec<Option<Link>>>,
     target: Vec<Vec<Option<Link>>>,
+}
+
+/// Per frame of 8-bit interleaved RGB frames, where the frame is saturated.
+fn saturated_frames(rgb: &[u8], frames: usize, (w, h): (usize, usize)) -> Vec<Vec<bool>> {
+    let n = w * h * 3;
+    (0..frames)
+        .map(|t| {
+            let f: Vec<f32> = rgb[t * n..(t + 1) * n].iter().map(|&v| v as f32 / 255.0).collect();
+            spade_core::motion::saturated(&f, w, h)
+        })
+        .collect()
 }
 
 impl FlowSeq {
@@ -84,8 +128,36 @@ fn initial_links(specular: &[u8], (frames, w, h): (usize, usize, usize), radius:
     })
 }
 
-/// Load a split with its initial flows (computed in `threads` threads where not cached).
-pub fn load(root: &Path, split: Split, radius: usize, threads: usize) -> anyhow::Result<(String, Vec<FlowSeq>)> {
+/// Load a split with its initial flows (computed in `threads` threads where not cached):
+/// `chain_cache` as in [`FlowFitConfig`].
+pub fn load(
+    root: &Path,
+    split: Split,
+    radius: usize,
+    threads: usize,
+    (chain_cache, object_only): (Option<&str>, bool),
+) -> anyhow::Result<(String, Vec<FlowSeq>)> {
+    if let Some(cache) = chain_cache {
+        let (id, seqs) = crate::fuse::load(root, split, &crate::fuse::FuseConfig::chain(cache, radius), threads)?;
+        let mut out = Vec::with_capacity(seqs.len());
+        for s in seqs {
+            let mut target = exact_links(&s.path, s.frames, radius)?;
+            if object_only {
+                restrict_to_object(&s.path, &mut target)?;
+            }
+            out.push(FlowSeq {
+                id: s.id,
+                frames: s.frames,
+                width: s.width,
+                height: s.height,
+                saturated: saturated_frames(&s.specular, s.frames, (s.width, s.height)),
+                specular: s.estimate,
+                init: s.links,
+                target,
+            });
+        }
+        return Ok((id, out));
+    }
     let m = Manifest::load(root)?;
     let cache = root.join("cache").join("flow-init");
     std::fs::create_dir_all(&cache)?;
@@ -113,12 +185,16 @@ pub fn load(root: &Path, split: Split, radius: usize, threads: usize) -> anyhow:
                                 l
                             }
                         };
-                        let target = exact_links(&dir, frames, radius)?;
+                        let mut target = exact_links(&dir, frames, radius)?;
+                        if object_only {
+                            restrict_to_object(&dir, &mut target)?;
+                        }
                         Ok(FlowSeq {
                             id: e.id.clone(),
                             frames,
                             width: w,
                             height: h,
+                            saturated: saturated_frames(&specular, frames, (w, h)),
                             specular,
                             init,
                             target,
@@ -226,6 +302,10 @@ fn sample(seqs: &[FlowSeq], cfg: &FlowFitConfig, rng: &mut crate::data::Rng) -> 
         let Some(mut e) = example(s, t, slot, offs[slot], (x0, y0, crop, crop)) else {
             continue;
         };
+        // A crop with (nearly) nothing to score teaches nothing (object-only runs: the background).
+        if e.mask.iter().sum::<f32>() < 0.05 * (crop * crop) as f32 {
+            continue;
+        }
         let (fx, fy) = (rng.below(2) == 1, rng.below(2) == 1);
         let u = crate::net::FlowRefine::FLOW as usize;
         flip(&mut e.input, (crop, crop), fx, fy, Some(u), Some(u + 1));
@@ -262,11 +342,24 @@ pub fn robust_epe(flow: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
     ((epe + 0.01).pow_tensor_scalar(0.4) * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
 }
 
-/// Validation: mean end-point error (px, per pair, over the trusted target) of the refined and
-/// of the initial flow, pairs t -> t + d (d = 1..=max_offset) of every 4th frame, whole frames.
-pub fn validate(model: &FlowModel, seqs: &[FlowSeq], max_offset: usize) -> (f64, f64) {
+/// Validation scores (px): the refined and the initial flow's mean end-point error per pair over
+/// the trusted target, over all of it and over the centre's saturated pixels, and per offset.
+#[derive(Clone, Debug, Default)]
+pub struct FlowScores {
+    pub refined: f64,
+    pub initial: f64,
+    pub refined_saturated: f64,
+    pub initial_saturated: f64,
+    /// (offset, refined, initial, refined on saturated, initial on saturated) for offsets 1, 2, 4, 8
+    /// within the run's reach.
+    pub by_offset: Vec<(i64, f64, f64, f64, f64)>,
+}
+
+/// Validation: pairs t -> t + d (d = 1..=max_offset) of every 4th frame, whole frames.
+pub fn validate(model: &FlowModel, seqs: &[FlowSeq], max_offset: usize) -> FlowScores {
     let offs = offsets(max_offset);
-    let (mut refined, mut init, mut n) = (0.0, 0.0, 0usize);
+    // Per offset: sums of [refined, initial, refined sat, initial sat] and counts [all, sat].
+    let mut acc: std::collections::BTreeMap<i64, ([f64; 4], [usize; 2])> = Default::default();
     tch::no_grad(|| {
         for s in seqs {
             let stride = crate::net::FlowRefine::STRIDE as usize;
@@ -281,16 +374,44 @@ pub fn validate(model: &FlowModel, seqs: &[FlowSeq], max_offset: usize) -> (f64,
                     let x = Tensor::from_slice(&e.input).reshape([1, align::REFINE_CHANNELS as i64, hi, wi]);
                     let g = Tensor::from_slice(&e.target).reshape([1, 2, hi, wi]);
                     let m = Tensor::from_slice(&e.mask).reshape([1, 1, hi, wi]);
+                    let sat: Vec<f32> = (0..w * h)
+                        .map(|i| (s.saturated[t][(i / w) * s.width + i % w] && e.mask[i] > 0.0) as u8 as f32)
+                        .collect();
+                    let ms = Tensor::from_slice(&sat).reshape([1, 1, hi, wi]);
                     let f = model.forward(&x);
-                    refined += masked_epe(&f, &g, &m).double_value(&[]);
                     let f0 = x.narrow(1, crate::net::FlowRefine::FLOW, 2) * align::FLOW_SCALE as f64;
-                    init += masked_epe(&f0, &g, &m).double_value(&[]);
-                    n += 1;
+                    let a = acc.entry(o).or_default();
+                    a.0[0] += masked_epe(&f, &g, &m).double_value(&[]);
+                    a.0[1] += masked_epe(&f0, &g, &m).double_value(&[]);
+                    a.1[0] += 1;
+                    if sat.iter().sum::<f32>() >= 16.0 {
+                        a.0[2] += masked_epe(&f, &g, &ms).double_value(&[]);
+                        a.0[3] += masked_epe(&f0, &g, &ms).double_value(&[]);
+                        a.1[1] += 1;
+                    }
                 }
             }
         }
     });
-    (refined / n.max(1) as f64, init / n.max(1) as f64)
+    let mut sc = FlowScores::default();
+    let (mut all, mut sat) = ([0.0; 4], [0usize; 2]);
+    for (&o, (v, n)) in &acc {
+        for k in 0..4 {
+            all[k] += v[k];
+        }
+        sat[0] += n[0];
+        sat[1] += n[1];
+        if [1, 2, 4, 8].contains(&o) {
+            let (na, ns) = (n[0].max(1) as f64, n[1].max(1) as f64);
+            sc.by_offset.push((o, v[0] / na, v[1] / na, v[2] / ns, v[3] / ns));
+        }
+    }
+    let (na, ns) = (sat[0].max(1) as f64, sat[1].max(1) as f64);
+    sc.refined = all[0] / na;
+    sc.initial = all[1] / na;
+    sc.refined_saturated = all[2] / ns;
+    sc.initial_saturated = all[3] / ns;
+    sc
 }
 
 /// Steps of linear warm-up at the start of a run.
@@ -317,13 +438,17 @@ fn train_step(
     model: &FlowModel,
     opt: &mut nn::Optimizer,
     b: &FlowBatch,
-    lr: f64,
+    (lr, plain): (f64, bool),
     dir: &Path,
     at: (usize, usize),
 ) -> anyhow::Result<(f64, Tensor)> {
     opt.set_lr(lr);
     let f = model.forward(&b.input);
-    let l = robust_epe(&f, &b.target, &b.mask);
+    let l = if plain {
+        masked_epe(&f, &b.target, &b.mask)
+    } else {
+        robust_epe(&f, &b.target, &b.mask)
+    };
     let v = l.double_value(&[]);
     crate::fit::check_loss(v, at.0, at.1, dir)?;
     opt.backward_step_clip_norm(&l, CLIP_NORM);
@@ -337,8 +462,9 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
     let (mut train, mut val, mut ids) = (Vec::new(), Vec::new(), Vec::new());
     let threads = cfg.threads.max(1) as usize;
     for root in std::iter::once(&cfg.data).chain(&cfg.mix) {
-        let (id, tr) = load(root, Split::Train, cfg.max_offset, threads)?;
-        let (_, va) = load(root, Split::Val, cfg.max_offset, threads)?;
+        let how = (cfg.chain_cache.as_deref(), cfg.object_only);
+        let (id, tr) = load(root, Split::Train, cfg.max_offset, threads, how)?;
+        let (_, va) = load(root, Split::Val, cfg.max_offset, threads, how)?;
         ids.push(id);
         train.extend(tr);
         val.extend(va);
@@ -394,7 +520,7 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
                 }
             };
             let lr = rate(cfg.lr, (epoch, cfg.epochs), step);
-            let (v, f) = train_step(&model, &mut opt, b, lr, dir, (epoch, step))?;
+            let (v, f) = train_step(&model, &mut opt, b, (lr, cfg.plain_epe), dir, (epoch, step))?;
             if overfit.is_some() && step % 20 == 0 {
                 let init = b.input.narrow(1, crate::net::FlowRefine::FLOW, 2) * align::FLOW_SCALE as f64;
                 eprintln!(
@@ -407,7 +533,8 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
             sum += v;
         }
         let train_loss = sum / cfg.steps_per_epoch.max(1) as f64;
-        let (val_epe, init_epe) = validate(&model, &val, cfg.max_offset);
+        let scores = validate(&model, &val, cfg.max_offset);
+        let (val_epe, init_epe) = (scores.refined, scores.initial);
         let secs = t0.elapsed().as_secs_f64();
         state.epoch = epoch;
         state.seconds += secs;
@@ -427,6 +554,17 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
                 "flow epoch {epoch}/{}: train loss {train_loss:.3}, val EPE {val_epe:.3} px (initial flow {init_epe:.3}), lr {:.1e}, {secs:.1} s",
                 cfg.epochs,
                 rate(cfg.lr, (epoch, cfg.epochs), usize::MAX)
+            );
+            eprintln!(
+                "  on the centre's saturated pixels {:.3} px (initial {:.3}); by offset (refined / initial, saturated): {}",
+                scores.refined_saturated,
+                scores.initial_saturated,
+                scores
+                    .by_offset
+                    .iter()
+                    .map(|(o, r, i, rs, is)| format!("t+{o} {r:.2}/{i:.2} ({rs:.2}/{is:.2})"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         }
     }
@@ -463,6 +601,18 @@ pub fn refined_flow(model: &FlowModel, specular: &[u8], (w, h): (usize, usize), 
     let (a, b) = (frame(t)?, frame(j)?);
     let init = align::initial_flow(&a, &b);
     let x = align::refine_input(a.data(), b.data(), (w, h), &init, (0, 0));
+    let out = tch::no_grad(|| model.forward(&Tensor::from_slice(&x).reshape([1, align::REFINE_CHANNELS as i64, h as i64, w as i64])));
+    let v: Vec<f32> = Vec::try_from(out.flatten(0, -1).to_kind(Kind::Float))?;
+    Ok(align::field_from_planar(w, h, &v))
+}
+
+/// `init`, a flow from frame `a` to frame `b` (interleaved RGB in [0, 1], `w` x `h`, sides
+/// multiples of the network's stride), refined by the network: the chain runs' use
+/// (`--flow tvl1-plane-learned`), as spade-infer's `aligned::refined_chain` computes it.
+pub fn refine_field(model: &FlowModel, a: &[f32], b: &[f32], (w, h): (usize, usize), init: &Field) -> anyhow::Result<Field> {
+    let s = align::REFINE_STRIDE;
+    anyhow::ensure!(w % s == 0 && h % s == 0, "learned flow: frames of {w}x{h} are not multiples of {s}");
+    let x = align::refine_input(a, b, (w, h), init, (0, 0));
     let out = tch::no_grad(|| model.forward(&Tensor::from_slice(&x).reshape([1, align::REFINE_CHANNELS as i64, h as i64, w as i64])));
     let v: Vec<f32> = Vec::try_from(out.flatten(0, -1).to_kind(Kind::Float))?;
     Ok(align::field_from_planar(w, h, &v))
@@ -566,12 +716,47 @@ mod tests {
         let mut worst: f64 = 0.0;
         for step in 0..300 {
             let lr = rate(2e-4, (1, 2), step);
-            let _ = train_step(&model, &mut opt, &batch, lr, dir.path(), (1, step)).unwrap();
+            let _ = train_step(&model, &mut opt, &batch, (lr, false), dir.path(), (1, step)).unwrap();
             worst = worst.max(epe(&model));
         }
         let end = epe(&model);
         assert!(end < 0.5 * start, "fitted: EPE {start:.3} -> {end:.3}");
         assert!(worst < 1.5 * start, "diverged on the way: EPE up to {worst:.3} from {start:.3}");
+    }
+
+    /// `--object-only`: the target is trusted only where the frame's mask says object, per frame
+    /// (t's mask for every link from t), and a mask of another size is refused, naming the folder.
+    #[test]
+    fn object_only_keeps_the_target_on_the_object_of_each_frame() {
+        use spade_core::image_io::{PngDepth, write_png};
+        let d = tempfile::tempdir().unwrap();
+        let (w, h) = (4usize, 2usize);
+        std::fs::create_dir_all(d.path().join("mask")).unwrap();
+        // Frame 0: the left half is object; frame 1: only the last pixel.
+        let m0: Vec<f32> = (0..w * h).flat_map(|i| [((i % w) < 2) as u8 as f32; 3]).collect();
+        let m1: Vec<f32> = (0..w * h).flat_map(|i| [(i == w * h - 1) as u8 as f32; 3]).collect();
+        for (t, m) in [m0, m1].into_iter().enumerate() {
+            let f = spade_core::Frame::from_vec(w, h, m).unwrap();
+            write_png(d.path().join("mask").join(format!("{:04}.png", t + 1)), &f, PngDepth::Eight).unwrap();
+        }
+        let all = |n: usize| Link::new(&Field::zeros(w, h), vec![true; n]);
+        let mut target = vec![vec![Some(all(w * h)), None], vec![Some(all(w * h)), Some(all(w * h))]];
+        restrict_to_object(d.path(), &mut target).unwrap();
+        let v0 = &target[0][0].as_ref().unwrap().valid;
+        assert_eq!(v0, &[true, true, false, false, true, true, false, false]);
+        assert!(target[0][1].is_none());
+        for l in target[1].iter().flatten() {
+            assert_eq!(l.valid.iter().filter(|&&v| v).count(), 1);
+            assert!(l.valid[w * h - 1]);
+        }
+        let mut wrong = vec![vec![Some(all(3))]];
+        let e = restrict_to_object(d.path(), &mut wrong)
+            .expect_err("a mask of another size")
+            .to_string();
+        assert!(
+            e.contains("not the frames' size") && e.contains(&d.path().display().to_string()),
+            "{e}"
+        );
     }
 
     #[test]

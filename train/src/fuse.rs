@@ -56,6 +56,9 @@ pub enum FlowSource {
     /// the centre's saturated pixels moved by the steps' dominant planes composed
     /// (`spade_core::tvl1::plane_step`, `motion::chain_planes`); checked as `Model`.
     Tvl1Plane,
+    /// `Tvl1Plane`'s chain refined by the learned correction (`FuseConfig::flow_run`, a
+    /// `spade-train flow --chain-cache` run), checked as `Model` on the refined flows.
+    Tvl1PlaneLearned,
 }
 
 impl FlowSource {
@@ -70,7 +73,12 @@ impl FlowSource {
             FlowSource::Tvl1Ring => "tvl1-ring",
             FlowSource::Tvl1Direct => "tvl1-direct",
             FlowSource::Tvl1Plane => "tvl1-plane",
+            FlowSource::Tvl1PlaneLearned => "tvl1-plane-learned",
         }
+    }
+    /// Whether the flow needs a flow run (`--flow-run`).
+    pub fn learned(self) -> bool {
+        matches!(self, FlowSource::Learned | FlowSource::Tvl1PlaneLearned)
     }
 }
 
@@ -118,11 +126,42 @@ pub struct FuseConfig {
     pub unchecked: f32,
 }
 
+impl FuseConfig {
+    /// What [`load`] needs to give `--flow tvl1-plane`'s links at `radius` from the frame-model
+    /// cache `cache` (the learned flow correction's initial flow, `flownet`); the rest unused.
+    pub(crate) fn chain(cache: &str, radius: usize) -> FuseConfig {
+        FuseConfig {
+            fusion: crate::model::FusionConfig { width: 0, lstm: false },
+            data: PathBuf::new(),
+            mix: Vec::new(),
+            cache: cache.to_string(),
+            flow: FlowSource::Tvl1Plane,
+            radius,
+            epochs: 0,
+            steps_per_epoch: 0,
+            crop: 0,
+            batch: 0,
+            threads: 1,
+            seed: 0,
+            lr: 0.0,
+            ssim_weight: 0.0,
+            highlight_weight: 0.0,
+            drop: 0.0,
+            bf16: false,
+            dataset_id: String::new(),
+            highlight_waiver: 0.0,
+            flow_run: None,
+            balance: false,
+            unchecked: 0.0,
+        }
+    }
+}
+
 /// A field from one frame to another at half precision, with its validity.
-pub(crate) struct Link {
-    pub(crate) u: Vec<f16>,
-    pub(crate) v: Vec<f16>,
-    pub(crate) valid: Vec<bool>,
+pub struct Link {
+    pub u: Vec<f16>,
+    pub v: Vec<f16>,
+    pub valid: Vec<bool>,
 }
 
 impl Link {
@@ -154,15 +193,17 @@ pub struct AlignedSeq {
     pub frames: usize,
     pub width: usize,
     pub height: usize,
-    specular: Vec<u8>,
+    /// The sequence's folder.
+    pub(crate) path: PathBuf,
+    pub(crate) specular: Vec<u8>,
     diffuse: Vec<u8>,
-    estimate: Vec<u8>,
+    pub(crate) estimate: Vec<u8>,
     highlight: Vec<u8>,
     /// links[t][slot]: centre t to t + offset(slot), offsets -radius..=radius without 0.
-    links: Vec<Vec<Option<Link>>>,
+    pub(crate) links: Vec<Vec<Option<Link>>>,
 }
 
-pub(crate) fn offsets(radius: usize) -> Vec<i64> {
+pub fn offsets(radius: usize) -> Vec<i64> {
     (-(radius as i64)..=radius as i64).filter(|&o| o != 0).collect()
 }
 
@@ -320,8 +361,16 @@ fn compute_links(
                 Ok(((tj, vt), (jt, vj)))
             })
         }
-        FlowSource::Tvl1Plane => {
+        FlowSource::Tvl1Plane | FlowSource::Tvl1PlaneLearned => {
             let Looks { grey, maps, conf } = Looks::new((frames, w, h), estimate, highlight);
+            let est: Vec<Vec<f32>> = (0..frames).map(|t| to_f32(AlignedSeq::rgb(estimate, t, n))).collect();
+            let correct = |a: usize, b: usize, f: Field| -> anyhow::Result<Field> {
+                match (flow, refine) {
+                    (FlowSource::Tvl1PlaneLearned, Some(model)) => crate::flownet::refine_field(model, &est[a], &est[b], (w, h), &f),
+                    (FlowSource::Tvl1PlaneLearned, None) => anyhow::bail!("--flow tvl1-plane-learned needs --flow-run"),
+                    _ => Ok(f),
+                }
+            };
             let unsure: Vec<Vec<bool>> = (0..frames)
                 .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
                 .collect();
@@ -345,8 +394,16 @@ fn compute_links(
             }
             let check = |t: usize, j: usize, tj: &Field, jt: &Field| motion::valid(&grey[t], &grey[j], tj, jt, &unsure[t], &unsure[j]);
             link_pairs(frames, radius, |t, j| {
-                let tj = motion::chain_planes(t, j, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[t]);
-                let jt = motion::chain_planes(j, t, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[j]);
+                let tj = correct(
+                    t,
+                    j,
+                    motion::chain_planes(t, j, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[t]),
+                )?;
+                let jt = correct(
+                    j,
+                    t,
+                    motion::chain_planes(j, t, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[j]),
+                )?;
                 let (vt, vj) = (check(t, j, &tj, &jt), check(j, t, &jt, &tj));
                 Ok(((tj, vt), (jt, vj)))
             })
@@ -371,7 +428,7 @@ fn compute_links(
 
 /// The dataset's exact flow t -> t+o (|o| <= radius) composed across frames (`align::chain`),
 /// valid where `align::exact_valid` trusts it: the oracle's links, and the flow network's target.
-pub(crate) fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+pub fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let (fwd, bwd) = align::exact_steps(dir, frames)?;
     link_pairs(frames, radius, |t, j| {
         let (tj, jt) = (align::chain(&fwd, &bwd, t, j), align::chain(&fwd, &bwd, j, t));
@@ -403,7 +460,7 @@ pub(crate) fn write_links(path: &Path, links: &[Vec<Option<Link>>]) -> anyhow::R
     Ok(())
 }
 
-pub(crate) fn read_links(path: &Path, frames: usize, slots: usize, n: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+pub fn read_links(path: &Path, frames: usize, slots: usize, n: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     let b = std::fs::read(path)?;
     anyhow::ensure!(b.starts_with(MAGIC), "{}: not a SPADE flow cache", path.display());
     let mut p = MAGIC.len();
@@ -473,8 +530,8 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         // Learned flow: the cache names the checkpoint (a retrained network
                         // gets its own file).
                         let refine = match (cfg.flow, &cfg.flow_run) {
-                            (FlowSource::Learned, Some(run)) => Some(crate::flownet::load_flow_run(run)?),
-                            (FlowSource::Learned, None) => anyhow::bail!("--flow learned needs --flow-run"),
+                            (f, Some(run)) if f.learned() => Some(crate::flownet::load_flow_run(run)?),
+                            (f, None) if f.learned() => anyhow::bail!("--flow {} needs --flow-run", f.name()),
                             _ => None,
                         };
                         let tag = match &refine {
@@ -492,7 +549,8 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                             | FlowSource::Tvl1Model
                             | FlowSource::Tvl1Ring
                             | FlowSource::Tvl1Direct
-                            | FlowSource::Tvl1Plane => {
+                            | FlowSource::Tvl1Plane
+                            | FlowSource::Tvl1PlaneLearned => {
                                 format!("{tag}-{}", spade_core::tvl1::TvL1Params::default().tag())
                             }
                             _ => tag,
@@ -517,6 +575,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         };
                         Ok(AlignedSeq {
                             id: e.id.clone(),
+                            path: dir.clone(),
                             frames,
                             width: w,
                             height: h,
@@ -832,6 +891,7 @@ mod tests {
     fn seq(id: &str) -> AlignedSeq {
         AlignedSeq {
             id: id.into(),
+            path: PathBuf::from(id),
             frames: 1,
             width: 4,
             height: 4,

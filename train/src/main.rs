@@ -204,6 +204,17 @@ enum Cmd {
         lr: f64,
         #[arg(long)]
         bf16: bool,
+        /// Refine `--flow tvl1-plane`'s chained flow between the frame model's estimates of this
+        /// cache (DATA/cache/CACHE, scripts/aligned_cache.sh), as the fusion stage computes it,
+        /// instead of Lucas-Kanade on the input.
+        #[arg(long)]
+        chain_cache: Option<String>,
+        /// Train and validate on the object's pixels only (the dataset's masks).
+        #[arg(long)]
+        object_only: bool,
+        /// The loss: the mean end-point error instead of the robust (EPE + 0.01)^0.4.
+        #[arg(long)]
+        plain_epe: bool,
         #[arg(long)]
         resume: bool,
         #[arg(long, short)]
@@ -361,8 +372,8 @@ fn main() -> ExitCode {
             quiet,
         } => (|| {
             anyhow::ensure!(
-                (flow == spade_train::fuse::FlowSource::Learned) == flow_run.is_some(),
-                "--flow-run goes with --flow learned, and only with it"
+                flow.learned() == flow_run.is_some(),
+                "--flow-run goes with --flow learned or tvl1-plane-learned, and only with them"
             );
             anyhow::ensure!(
                 highlight_waiver == 0.0 || flow == spade_train::fuse::FlowSource::Estimated,
@@ -423,6 +434,9 @@ fn main() -> ExitCode {
             seed,
             lr,
             bf16,
+            chain_cache,
+            object_only,
+            plain_epe,
             resume,
             quiet,
         } => (|| {
@@ -441,6 +455,9 @@ fn main() -> ExitCode {
                 lr,
                 bf16,
                 dataset_id: String::new(),
+                chain_cache,
+                object_only,
+                plain_epe,
             };
             let s = spade_train::flownet::fit_flow(&out, cfg, resume, quiet)?;
             eprintln!(

@@ -604,3 +604,69 @@ fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_sti
     assert_eq!((f.width, f.height), (30, 30));
     assert!(f.max_len() < 1e-4, "{}", f.max_len());
 }
+
+/// `tvl1-plane-learned`: a fusion file trained on `tvl1-plane`'s chain refined by the learned
+/// correction refuses to run without its flow model, and with an untrained one (its correction
+/// starts at zero) aligns exactly as the same weights trained on `tvl1-plane` do: the correction
+/// refines that chain (not Lucas-Kanade, the `learned` flow's start), on a moving clip whose size
+/// is not a multiple of the network's stride.
+#[test]
+fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FlowModel, FusionConfig, FusionModel};
+    tch::manual_seed(17);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let fusion_net = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: false });
+    let fvs = nn::VarStore::new(Device::Cpu);
+    let flow_net = FlowModel::new(&fvs.root(), 4);
+    let d = tempfile::tempdir().unwrap();
+    let write = |name: &str, flow: &str| {
+        let p = d.path().join(name);
+        std::fs::write(&p, spade_train::export::export_fusion(&fusion_net, &meta(), flow, 0.0, 0.0)).unwrap();
+        p
+    };
+    let (learned, plain) = (write("learned.onnx", "tvl1-plane-learned"), write("plain.onnx", "tvl1-plane"));
+    let flow = d.path().join("flow.onnx");
+    std::fs::write(&flow, spade_train::export::export_flow(&flow_net, &meta(), 2)).unwrap();
+    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    let opts = |model: &std::path::Path, flow_model: Option<std::path::PathBuf>| MethodOptions {
+        model: Some(model.to_path_buf()),
+        frame_model: Some(frame_model.clone()),
+        flow_model,
+        fusion_window: 3,
+        threads: 1,
+        ..Default::default()
+    };
+    let e = open_method_with(MethodKind::Aligned, &opts(&learned, None))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("--flow-model") && e.contains("learned.onnx"), "{e}");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/tiny/seq_00000/specular");
+    let folder = spade_core::folder::ImageFolder::open(&dir).unwrap();
+    // 30 x 30 crops of frames that move: neither side a multiple of 8.
+    let clip: Vec<_> = (0..3)
+        .map(|t| spade_infer::onnx_method::crop(&folder.read(t * 2).unwrap(), 1, 1, 30, 30))
+        .collect();
+    assert!(max_diff(clip[0].data(), clip[2].data()) > 0.05, "the fixture's frames move");
+    let mut a = open_method_with(MethodKind::Aligned, &opts(&learned, Some(flow.clone()))).unwrap();
+    let mut b = open_method_with(MethodKind::Aligned, &opts(&plain, None)).unwrap();
+    assert!(a.id().contains("+flow@") && !b.id().contains("+flow@"), "{} / {}", a.id(), b.id());
+    let (oa, ob) = (a.process(&clip).unwrap(), b.process(&clip).unwrap());
+    assert_eq!(oa.len(), 3);
+    for (x, y) in oa.iter().zip(&ob) {
+        assert_eq!(x.dims(), (30, 30));
+        let dmax = max_diff(x.data(), y.data());
+        assert!(dmax < 1e-5, "untrained correction changed the output by {dmax}");
+    }
+    // And on its own: the untrained correction returns the field it is given, padded and cropped.
+    let mut fm = OnnxModel::from_bytes(&std::fs::read(&flow).unwrap(), "flow", 1).unwrap();
+    let mut init = spade_core::align::Field::zeros(30, 30);
+    for i in 0..900 {
+        init.u[i] = 1.5 + (i % 30) as f32 * 0.1;
+        init.v[i] = -0.5 - (i / 30) as f32 * 0.05;
+    }
+    let f = spade_infer::aligned::refined_chain(&mut fm, &clip[0], &clip[1], &init).unwrap();
+    assert_eq!((f.width, f.height), (30, 30));
+    assert!(f.epe(&init, None) < 1e-4, "{}", f.epe(&init, None));
+}

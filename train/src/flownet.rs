@@ -51,6 +51,11 @@ pub struct FlowFitConfig {
     /// before the field), which discounts the large errors a far chain has under glare.
     #[serde(default)]
     pub plain_epe: bool,
+    /// Train only on pixels whose initial flow is within this many pixels of the target (the
+    /// correction's reach; a few sequences' chains are 70-139 px off under glare and would rule
+    /// the loss); validation still scores every pixel. None: every pixel.
+    #[serde(default)]
+    pub max_error: Option<f32>,
 }
 
 /// Keep a target's trust only on the object: `mask` frames of `dir` (> 0.5 in the first channel).
@@ -237,6 +242,19 @@ pub fn example(s: &FlowSeq, t: usize, slot: usize, offset: i64, region: (usize, 
     })
 }
 
+/// Drop from an example's mask the pixels whose initial flow (in its input) is more than `reach`
+/// pixels from the target; `n`: pixels per plane.
+fn within_reach(e: &mut Example, n: usize, reach: f32) {
+    let f = crate::net::FlowRefine::FLOW as usize;
+    for i in 0..n {
+        let du = e.input[f * n + i] * align::FLOW_SCALE - e.target[i];
+        let dv = e.input[(f + 1) * n + i] * align::FLOW_SCALE - e.target[n + i];
+        if (du * du + dv * dv).sqrt() > reach {
+            e.mask[i] = 0.0;
+        }
+    }
+}
+
 /// Mirror planar maps left-right (`flip_x`) and/or top-bottom, negating the u (v) channels of
 /// flows: `flow_u`, `flow_v` name those channel indices.
 fn flip(v: &mut [f32], (w, h): (usize, usize), flip_x: bool, flip_y: bool, flow_u: Option<usize>, flow_v: Option<usize>) {
@@ -302,6 +320,9 @@ fn sample(seqs: &[FlowSeq], cfg: &FlowFitConfig, rng: &mut crate::data::Rng) -> 
         let Some(mut e) = example(s, t, slot, offs[slot], (x0, y0, crop, crop)) else {
             continue;
         };
+        if let Some(reach) = cfg.max_error {
+            within_reach(&mut e, crop * crop, reach);
+        }
         // A crop with (nearly) nothing to score teaches nothing (object-only runs: the background).
         if e.mask.iter().sum::<f32>() < 0.05 * (crop * crop) as f32 {
             continue;
@@ -722,6 +743,28 @@ mod tests {
         let end = epe(&model);
         assert!(end < 0.5 * start, "fitted: EPE {start:.3} -> {end:.3}");
         assert!(worst < 1.5 * start, "diverged on the way: EPE up to {worst:.3} from {start:.3}");
+    }
+
+    /// `--max-error`: a pixel whose initial flow is farther from the target than the reach is not
+    /// trained on.
+    #[test]
+    fn pixels_out_of_reach_are_not_trained_on() {
+        let n = 3;
+        let mut input = vec![0.0f32; align::REFINE_CHANNELS * n];
+        let f = crate::net::FlowRefine::FLOW as usize;
+        // Initial flows (px): (0, 0), (8, 0), (3, 4).
+        input[f * n + 1] = 8.0 / align::FLOW_SCALE;
+        input[f * n + 2] = 3.0 / align::FLOW_SCALE;
+        input[(f + 1) * n + 2] = 4.0 / align::FLOW_SCALE;
+        let mut e = Example {
+            input,
+            target: vec![0.0; 2 * n],
+            mask: vec![1.0; n],
+        };
+        within_reach(&mut e, n, 5.0);
+        assert_eq!(e.mask, vec![1.0, 0.0, 1.0]);
+        within_reach(&mut e, n, 4.9);
+        assert_eq!(e.mask, vec![1.0, 0.0, 0.0]);
     }
 
     /// `--object-only`: the target is trusted only where the frame's mask says object, per frame

@@ -215,6 +215,9 @@ enum Cmd {
         /// The loss: the mean end-point error instead of the robust (EPE + 0.01)^0.4.
         #[arg(long)]
         plain_epe: bool,
+        /// Train only on pixels whose initial flow is within this many pixels of the exact flow.
+        #[arg(long)]
+        max_error: Option<f32>,
         #[arg(long)]
         resume: bool,
         #[arg(long, short)]
@@ -437,6 +440,7 @@ fn main() -> ExitCode {
             chain_cache,
             object_only,
             plain_epe,
+            max_error,
             resume,
             quiet,
         } => (|| {
@@ -458,6 +462,7 @@ fn main() -> ExitCode {
                 chain_cache,
                 object_only,
                 plain_epe,
+                max_error,
             };
             let s = spade_train::flownet::fit_flow(&out, cfg, resume, quiet)?;
             eprintln!(

@@ -203,13 +203,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut ms = [0.0f64; NAMES.len()];
     let mut runs = [0usize; NAMES.len()];
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
-        let sp = ImageFolder::open(dir.join("specular"))?;
-        let mk = ImageFolder::open(dir.join("mask"))?;
-        let es = ImageFolder::open(cdir.join("estimate"))?;
-        let hl = ImageFolder::open(cdir.join("highlight"))?;
+        let seq = common::Sequence::load(&dir, &cdir)?;
         let df = ImageFolder::open(dir.join("diffuse"))?;
-        let nf = sp.len();
-        let (xf, xb) = align::exact_steps(&dir, nf)?;
+        let (nf, w, h) = (seq.frames, seq.width, seq.height);
+        let (xf, xb) = &seq.exact;
         let target: Vec<Grey> = (0..nf)
             .map(|t| df.read(t).map(|f| align::box_blur(&Grey::luma(&f), 1)))
             .collect::<Result<_, _>>()?;
@@ -217,16 +214,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // estimates (the data term still weighed by 1 - the frame model's map).
         // FAR_SOURCE=target: on the clean targets (what the flow would be without highlights and
         // camera artefacts).
-        let source = match std::env::var("FAR_SOURCE").as_deref() {
-            Ok("input") => &sp,
-            Ok("target") => &df,
-            _ => &es,
+        let grey: Vec<Grey> = match std::env::var("FAR_SOURCE").as_deref() {
+            Ok("input") => seq.inputs.iter().map(Grey::luma).collect(),
+            Ok("target") => (0..nf).map(|t| df.read(t).map(|f| Grey::luma(&f))).collect::<Result<_, _>>()?,
+            _ => seq.grey.clone(),
         };
-        let grey: Vec<Grey> = (0..nf).map(|t| source.read(t).map(|f| Grey::luma(&f))).collect::<Result<_, _>>()?;
-        let (maps, conf) = common::maps_and_confidence(&hl, nf)?;
-        let (w, h) = (grey[0].width, grey[0].height);
-        let inputs: Vec<_> = (0..nf).map(|t| sp.read(t)).collect::<Result<_, _>>()?;
-        let unsure: Vec<Vec<bool>> = (0..nf).map(|t| motion::unsure(inputs[t].data(), &maps[t].data, w, h)).collect();
+        let (maps, conf) = (&seq.maps, &seq.conf);
+        let inputs = &seq.inputs;
+        let unsure = &seq.unsure;
         // FAR_CONF=unsure: the data term silent wherever t is unsure (saturated or the map above
         // 0.2, widened); FAR_CONF=map0.05: wherever the map exceeds 0.05, widened the same.
         let silence = |t: usize, m: &[bool]| Grey {
@@ -241,9 +236,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     silence(t, &motion::dilate(&raw, w, h, motion::UNSURE_WIDEN))
                 })
                 .collect(),
-            _ => conf,
+            _ => conf.clone(),
         };
-        let blind: Vec<Vec<bool>> = (0..nf).map(|t| motion::saturated(inputs[t].data(), w, h)).collect();
+        let blind = &seq.blind;
         // The confidence with the saturated pixels (widened) silent.
         let silent: Vec<Grey> = (0..nf)
             .map(|t| Grey {
@@ -261,14 +256,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .collect();
         let mut seq_sum = [[0.0f64; NAMES.len()]; OFFSETS.len()];
         for t in (0..nf).step_by(4) {
-            let object: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
+            let object = seq.object(t)?;
             let saturated = common::saturated(&inputs[t]);
             for (o, &k) in OFFSETS.iter().enumerate() {
                 let j = t + k;
                 if j >= nf {
                     continue;
                 }
-                let (exact, trusted) = common::exact_on_object(&xf, &xb, t, j, &object);
+                let (exact, trusted) = common::exact_on_object(xf, xb, t, j, &object);
                 let chain = motion::chain_planes(t, j, |a, _| &steps[a].0.0, |a, _| steps[a].0.1, &blind[t]);
                 let mut timed = |f: usize, p: &TvL1Params, prior: Option<&Field>, (ca, cb): (&Grey, &Grey)| {
                     let s = Instant::now();

@@ -9,7 +9,6 @@
 use spade_core::align::Field;
 use spade_core::align::{self, Grey};
 use spade_core::dataset::Manifest;
-use spade_core::folder::ImageFolder;
 use spade_core::motion::{self, Homography};
 use spade_core::tvl1::{self, TvL1Params};
 use std::collections::BTreeMap;
@@ -53,15 +52,8 @@ fn chain_planes_checked<'a>(
     check: &PlaneCheck,
 ) -> Field {
     let mut f = align::chain_by(t, j, &step);
-    let path: Vec<(usize, usize)> = if j > t {
-        (t..j).map(|a| (a, a + 1)).collect()
-    } else {
-        (j + 1..=t).rev().map(|a| (a, a - 1)).collect()
-    };
-    let composed = path
-        .iter()
-        .try_fold(Homography::IDENTITY, |acc, &(a, b)| plane(a, b).map(|h| acc.then(&h)));
-    let Some(h) = composed else { return f };
+    let path = motion::step_path(t, j);
+    let Some(h) = motion::composed_plane(t, j, &plane) else { return f };
     let (Some(&first), (w, ht)) = (path.first(), (f.width, f.height)) else {
         return f;
     };
@@ -212,18 +204,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Per family at t + 8: saturated EPE sums per field, pairs.
     let mut fam: BTreeMap<String, ([f64; NAMES.len()], usize)> = BTreeMap::new();
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
-        let sp = ImageFolder::open(dir.join("specular"))?;
-        let mk = ImageFolder::open(dir.join("mask"))?;
-        let es = ImageFolder::open(cdir.join("estimate"))?;
-        let hl = ImageFolder::open(cdir.join("highlight"))?;
-        let nf = sp.len();
-        let (xf, xb) = align::exact_steps(&dir, nf)?;
-        let grey: Vec<Grey> = (0..nf).map(|t| es.read(t).map(|f| Grey::luma(&f))).collect::<Result<_, _>>()?;
-        let (maps, conf) = common::maps_and_confidence(&hl, nf)?;
-        let (w, h) = (grey[0].width, grey[0].height);
-        let inputs: Vec<_> = (0..nf).map(|t| sp.read(t)).collect::<Result<_, _>>()?;
-        let unsure: Vec<Vec<bool>> = (0..nf).map(|t| motion::unsure(inputs[t].data(), &maps[t].data, w, h)).collect();
-        let blind: Vec<Vec<bool>> = (0..nf).map(|t| motion::saturated(inputs[t].data(), w, h)).collect();
+        let seq_data = common::Sequence::load(&dir, &cdir)?;
+        let common::Sequence {
+            frames: nf,
+            width: w,
+            height: h,
+            inputs,
+            grey,
+            conf,
+            unsure,
+            blind,
+            exact: (xf, xb),
+            ..
+        } = &seq_data;
+        let (nf, w, h) = (*nf, *w, *h);
         let view = |t: usize| motion::StepFrame {
             grey: &grey[t],
             conf: &conf[t],
@@ -235,14 +229,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut seq = [[0.0f64; NAMES.len()]; 1];
         let mut seq_n = 0usize;
         for t in (0..nf).step_by(4) {
-            let object: Vec<bool> = mk.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect();
+            let object = seq_data.object(t)?;
             let saturated = common::saturated(&inputs[t]);
             for (o, &k) in OFFSETS.iter().enumerate() {
                 let j = t + k;
                 if j >= nf {
                     continue;
                 }
-                let (exact, trusted) = common::exact_on_object(&xf, &xb, t, j, &object);
+                let (exact, trusted) = common::exact_on_object(xf, xb, t, j, &object);
                 let plain = align::chain_by(t, j, |a, _| &steps[a].0.0);
                 let plane = motion::chain_planes(t, j, |a, _| &steps[a].0.0, |a, _| steps[a].0.1, &blind[t]);
                 let checked = chain_planes_checked(t, j, |a, _| &steps[a].0.0, |a, _| steps[a].0.1, &blind[t], &check);

@@ -665,15 +665,7 @@ pub fn chain_planes<'a>(
     blind: &[bool],
 ) -> Field {
     let mut f = crate::align::chain_by(t, j, &step);
-    let path: Vec<(usize, usize)> = if j > t {
-        (t..j).map(|a| (a, a + 1)).collect()
-    } else {
-        (j + 1..=t).rev().map(|a| (a, a - 1)).collect()
-    };
-    let composed = path
-        .iter()
-        .try_fold(Homography::IDENTITY, |acc, &(a, b)| plane(a, b).map(|h| acc.then(&h)));
-    if let Some(h) = composed {
+    if let Some(h) = composed_plane(t, j, plane) {
         let w = f.width;
         for i in (0..f.u.len()).filter(|&i| blind[i]) {
             let fallback = (f.u[i], f.v[i]);
@@ -722,6 +714,22 @@ pub fn regions(m: &[bool], w: usize, h: usize) -> Vec<Vec<usize>> {
         out.push(region);
     }
     out
+}
+
+/// The single steps from frame `t` to frame `j`, in order: (a, a + 1) forward, (a, a - 1) back.
+pub fn step_path(t: usize, j: usize) -> Vec<(usize, usize)> {
+    if j > t {
+        (t..j).map(|a| (a, a + 1)).collect()
+    } else {
+        (j + 1..=t).rev().map(|a| (a, a - 1)).collect()
+    }
+}
+
+/// The steps' planes from `t` to `j` composed as matrices; `None` where a step has none.
+pub fn composed_plane(t: usize, j: usize, plane: impl Fn(usize, usize) -> Option<Homography>) -> Option<Homography> {
+    step_path(t, j)
+        .iter()
+        .try_fold(Homography::IDENTITY, |acc, &(a, b)| plane(a, b).map(|h| acc.then(&h)))
 }
 
 /// Where `m` holds within `r` pixels (a square window): a row pass, then a column pass.

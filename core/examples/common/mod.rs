@@ -25,6 +25,63 @@ pub fn cached_sequences<'a>(
         .collect()
 }
 
+/// What the flow examples read of one sequence: its input frames, the frame model's estimates (as
+/// luma), highlight maps and confidence, where each input is unsure (`motion::unsure`) and
+/// saturated (`motion::saturated`), the exact single steps, and its folders' masks.
+pub struct Sequence {
+    pub frames: usize,
+    pub width: usize,
+    pub height: usize,
+    pub inputs: Vec<Frame>,
+    pub grey: Vec<Grey>,
+    pub maps: Vec<Grey>,
+    pub conf: Vec<Grey>,
+    pub unsure: Vec<Vec<bool>>,
+    pub blind: Vec<Vec<bool>>,
+    /// The exact flow's single steps forward and backward (`align::exact_steps`).
+    pub exact: (Vec<Field>, Vec<Field>),
+    pub mask: ImageFolder,
+}
+
+impl Sequence {
+    /// The sequence in `dir` with its frame-model cache `cdir`.
+    pub fn load(dir: &Path, cdir: &Path) -> Result<Sequence, spade_core::error::Error> {
+        let sp = ImageFolder::open(dir.join("specular"))?;
+        let mask = ImageFolder::open(dir.join("mask"))?;
+        let es = ImageFolder::open(cdir.join("estimate"))?;
+        let hl = ImageFolder::open(cdir.join("highlight"))?;
+        let frames = sp.len();
+        let exact = align::exact_steps(dir, frames)?;
+        let grey: Vec<Grey> = (0..frames).map(|t| es.read(t).map(|f| Grey::luma(&f))).collect::<Result<_, _>>()?;
+        let (maps, conf) = maps_and_confidence(&hl, frames)?;
+        let (width, height) = (grey[0].width, grey[0].height);
+        let inputs: Vec<Frame> = (0..frames).map(|t| sp.read(t)).collect::<Result<_, _>>()?;
+        let unsure = (0..frames)
+            .map(|t| spade_core::motion::unsure(inputs[t].data(), &maps[t].data, width, height))
+            .collect();
+        let blind = (0..frames)
+            .map(|t| spade_core::motion::saturated(inputs[t].data(), width, height))
+            .collect();
+        Ok(Sequence {
+            frames,
+            width,
+            height,
+            inputs,
+            grey,
+            maps,
+            conf,
+            unsure,
+            blind,
+            exact,
+            mask,
+        })
+    }
+    /// The object's pixels in frame `t` (its mask's first channel above 0.5).
+    pub fn object(&self, t: usize) -> Result<Vec<bool>, spade_core::error::Error> {
+        Ok(self.mask.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect())
+    }
+}
+
 /// The highlight map of each of the `frames` frames in `highlight` (its first channel), and the
 /// confidence 1 - map.
 pub fn maps_and_confidence(highlight: &ImageFolder, frames: usize) -> Result<(Vec<Grey>, Vec<Grey>), spade_core::error::Error> {

@@ -799,10 +799,34 @@ pub fn valid(a: &Grey, b: &Grey, ab: &Field, ba: &Field, unsure_a: &[bool], unsu
     crate::align::valid_waived(a, b, ab, ba, Some((&grey(unsure_a), &grey(unsure_b), 0.5)))
 }
 
+/// A neighbour's validity at the centre's pixels (`valid`, from [`valid`] or
+/// `align::valid_waived`) with the forward-backward test waived where the centre's input is
+/// saturated (`blind`, [`saturated`]): there the backward flow from the neighbour lands in the
+/// centre's glare, where no step had data, so it fails the test although the forward flow (the
+/// composed plane of `chain_planes`) is right (SPADE-2g val, pictures: 6-16% of the centre's
+/// saturated pixels pass it, 61-100% along the exact flow; docs/aligned.md, eleventh session). The
+/// photometric test is waived there already (the centre is [`unsure`] wherever it is saturated),
+/// so under glare a neighbour's pixel then counts wherever it is in view; the fusion stage weighs
+/// it by its own highlight map.
+pub fn waive_under_glare(valid: &mut [bool], blind: &[bool]) {
+    assert_eq!(valid.len(), blind.len(), "waive_under_glare: sizes");
+    for (v, &b) in valid.iter_mut().zip(blind) {
+        *v |= b;
+    }
+}
+
 #[cfg(test)]
 // Per-pixel checks over parallel planes read clearest indexed.
 #[allow(clippy::needless_range_loop)]
 mod tests {
+
+    /// The waiver only ever adds validity, and only at the blind pixels.
+    #[test]
+    fn the_waiver_adds_validity_only_where_blind() {
+        let mut v = vec![true, false, false, true];
+        waive_under_glare(&mut v, &[false, true, false, true]);
+        assert_eq!(v, vec![true, true, false, true]);
+    }
 
     /// 4-connected regions: a diagonal touch does not join two, a region wraps no row, and every
     /// marked pixel is in exactly one.

@@ -53,6 +53,9 @@ pub struct AlignedMethod {
     /// The validity given to warped pixels in view that failed the checks (the fusion file's
     /// `unchecked`, as it was trained; 0: masked).
     unchecked: f32,
+    /// Estimated flow: the forward-backward test waived where the centre is saturated
+    /// (`motion::waive_under_glare`; metadata `waive_under_glare`, as it was trained).
+    under_glare: bool,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -103,6 +106,15 @@ impl AlignedMethod {
                 "{id}: the fusion file's `unchecked` validity {unchecked} is not in [0, 1)"
             )));
         }
+        let under_glare = match fusion.metadata.get("waive_under_glare").map(String::as_str) {
+            None | Some("false") => false,
+            Some("true") => true,
+            Some(v) => {
+                return Err(MethodError::Model(format!(
+                    "{id}: the fusion file's `waive_under_glare` is `{v}`, not true or false"
+                )));
+            }
+        };
         // The flow it was trained on decides how this method aligns: one it does not know would
         // silently get another flow than the one it learned to trust.
         if let Some(f) = fusion.metadata.get("flow")
@@ -130,6 +142,7 @@ impl AlignedMethod {
             exact: None,
             waiver,
             unchecked,
+            under_glare,
             refine: None,
         })
     }
@@ -339,7 +352,8 @@ impl Method for AlignedMethod {
             Vec::new()
         };
         // Where each input is saturated (`tvl1-plane`: the ring fill and the dominant planes there).
-        let blind: Vec<Vec<bool>> = if planar {
+        let waive = self.under_glare && self.exact.is_none();
+        let blind: Vec<Vec<bool>> = if planar || waive {
             inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
         } else {
             Vec::new()
@@ -424,7 +438,7 @@ impl Method for AlignedMethod {
                 .filter(|&j| j != t)
                 .map(|j| {
                     let (tj, jt) = (&fields[&(t, j)], &fields[&(j, t)]);
-                    let v = match exact {
+                    let mut v = match exact {
                         Some((fwd, bwd)) => align::exact_valid(tj, jt, &fwd[t], &bwd[t]),
                         None if chained => motion::valid(&greys[t], &greys[j], tj, jt, &unsure[t], &unsure[j]),
                         None => {
@@ -432,6 +446,9 @@ impl Method for AlignedMethod {
                             align::valid_waived(&greys[t], &greys[j], tj, jt, m)
                         }
                     };
+                    if waive {
+                        motion::waive_under_glare(&mut v, &blind[t]);
+                    }
                     (j, v)
                 })
                 .collect();

@@ -279,9 +279,39 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
 /// The aligned model's fusion stage as ONNX: input `candidates` [N, K, 9, H, W] (see
 /// `net::Fusion`), outputs `diffuse` [N, 3, H, W] and `weights` [N, K, 1, H, W]. `flow` says
 /// which flow aligned its training candidates (`estimated`, `exact`).
-/// `flow`, `highlight_waiver`, `unchecked`: how the run's candidates were built (metadata that
-/// spade-infer builds them by again).
-pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &str, highlight_waiver: f32, unchecked: f32) -> Vec<u8> {
+/// `recipe`: how the run's candidates were built.
+/// How a fusion run's candidates were built (`FuseConfig`'s flow, `highlight_waiver`,
+/// `unchecked` and `waive_under_glare`): metadata that spade-infer builds them by again.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CandidateRecipe<'a> {
+    pub flow: &'a str,
+    pub highlight_waiver: f32,
+    pub unchecked: f32,
+    pub waive_under_glare: bool,
+}
+
+impl<'a> CandidateRecipe<'a> {
+    /// The recipe with the forward-backward test kept under the centre's glare.
+    pub fn new(flow: &'a str, highlight_waiver: f32, unchecked: f32) -> Self {
+        CandidateRecipe {
+            flow,
+            highlight_waiver,
+            unchecked,
+            waive_under_glare: false,
+        }
+    }
+    /// A run's recipe.
+    pub fn of(cfg: &'a crate::fuse::FuseConfig) -> Self {
+        CandidateRecipe {
+            flow: cfg.flow.name(),
+            highlight_waiver: cfg.highlight_waiver,
+            unchecked: cfg.unchecked,
+            waive_under_glare: cfg.waive_under_glare,
+        }
+    }
+}
+
+pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe: &CandidateRecipe) -> Vec<u8> {
     let mut w = OnnxWriter {
         g: Graph::new(&format!("spade_{}", model.config.arch_name())),
         vars: &model.vars,
@@ -315,7 +345,7 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &
         ("stage".into(), "fusion".into()),
         ("stride".into(), "2".into()),
         ("window".into(), meta.window.to_string()),
-        ("flow".into(), flow.to_string()),
+        ("flow".into(), recipe.flow.to_string()),
         ("training_data".into(), meta.training_data.clone()),
         ("training_epochs".into(), meta.epochs.to_string()),
         ("commit".into(), meta.commit.clone()),
@@ -323,8 +353,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, flow: &
         ("parameters".into(), params.to_string()),
         ("macs_per_frame_128".into(), macs.to_string()),
         ("lstm".into(), model.config.lstm.to_string()),
-        ("highlight_waiver".into(), highlight_waiver.to_string()),
-        ("unchecked".into(), unchecked.to_string()),
+        ("highlight_waiver".into(), recipe.highlight_waiver.to_string()),
+        ("unchecked".into(), recipe.unchecked.to_string()),
+        ("waive_under_glare".into(), recipe.waive_under_glare.to_string()),
     ];
     w.g.to_bytes(&md)
 }

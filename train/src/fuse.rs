@@ -124,6 +124,11 @@ pub struct FuseConfig {
     /// (`align::candidates`): 0 (runs from before the field) masks it; in (0, 1) a soft prior.
     #[serde(default)]
     pub unchecked: f32,
+    /// Estimated flow: a neighbour's pixel counts at the centre's saturated pixels without the
+    /// forward-backward test (`motion::waive_under_glare`); false (runs from before the field):
+    /// tested there too.
+    #[serde(default)]
+    pub waive_under_glare: bool,
 }
 
 impl FuseConfig {
@@ -153,6 +158,7 @@ impl FuseConfig {
             flow_run: None,
             balance: false,
             unchecked: 0.0,
+            waive_under_glare: false,
         }
     }
 }
@@ -426,6 +432,19 @@ fn compute_links(
     }
 }
 
+/// Each link's validity from centre t with the forward-backward test waived where t's input
+/// (`specular`, frames of `w` x `h` interleaved RGB) is saturated (`motion::waive_under_glare`):
+/// applied to the cached links as they are read, so the flow cache stays the same file.
+pub(crate) fn waive_links_under_glare(links: &mut [Vec<Option<Link>>], specular: &[u8], (w, h): (usize, usize)) {
+    let n = w * h;
+    for (t, row) in links.iter_mut().enumerate() {
+        let blind = motion::saturated(&to_f32(AlignedSeq::rgb(specular, t, n)), w, h);
+        for l in row.iter_mut().flatten() {
+            motion::waive_under_glare(&mut l.valid, &blind);
+        }
+    }
+}
+
 /// The dataset's exact flow t -> t+o (|o| <= radius) composed across frames (`align::chain`),
 /// valid where `align::exact_valid` trusts it: the oracle's links, and the flow network's target.
 pub fn exact_links(dir: &Path, frames: usize, radius: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
@@ -573,6 +592,10 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                                 l
                             }
                         };
+                        let mut links = links;
+                        if cfg.waive_under_glare && cfg.flow != FlowSource::Exact {
+                            waive_links_under_glare(&mut links, &specular, (w, h));
+                        }
                         Ok(AlignedSeq {
                             id: e.id.clone(),
                             path: dir.clone(),
@@ -887,6 +910,36 @@ pub fn load_fusion_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FusionModel,
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The waiver lets a link through exactly where its centre's input is saturated (widened as
+    /// `motion::saturated` widens it), in every slot of that centre and no other.
+    #[test]
+    fn the_waiver_opens_only_the_saturated_pixels_of_each_centre() {
+        let (w, h, frames) = (16usize, 12usize, 3usize);
+        let n = w * h;
+        let mut specular = vec![100u8; frames * n * 3];
+        // Frame 1 saturated at (5, 6), every channel.
+        for c in 0..3 {
+            specular[n * 3 + (6 * w + 5) * 3 + c] = 255;
+        }
+        let f = Field::zeros(w, h);
+        let mut links: Vec<Vec<Option<Link>>> = (0..frames)
+            .map(|t| vec![(t != 2).then(|| Link::new(&f, vec![false; n])), Some(Link::new(&f, vec![false; n]))])
+            .collect();
+        waive_links_under_glare(&mut links, &specular, (w, h));
+        let blind = motion::saturated(&to_f32(AlignedSeq::rgb(&specular, 1, n)), w, h);
+        assert!(blind[6 * w + 5] && !blind[0] && blind.iter().filter(|&&b| b).count() < n / 2);
+        for (t, row) in links.iter().enumerate() {
+            for l in row.iter().flatten() {
+                if t == 1 {
+                    assert_eq!(l.valid, blind, "centre 1");
+                } else {
+                    assert!(l.valid.iter().all(|&v| !v), "centre {t} has no glare");
+                }
+            }
+        }
+        assert!(links[2][0].is_none(), "a missing link stays missing");
+    }
 
     fn seq(id: &str) -> AlignedSeq {
         AlignedSeq {

@@ -137,6 +137,11 @@ enum Cmd {
         /// costs its score 30 (1 - v), a prior the fusion stage can learn to overrule.
         #[arg(long, default_value_t = 0.0)]
         unchecked: f32,
+        /// Estimated flow: at the centre's saturated pixels a neighbour's pixel counts without the
+        /// forward-backward test, whose backward flow lands in the centre's glare, where no step
+        /// had data (`spade_core::motion::waive_under_glare`).
+        #[arg(long)]
+        waive_under_glare: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -356,6 +361,7 @@ fn main() -> ExitCode {
             no_lstm,
             balance,
             unchecked,
+            waive_under_glare,
             width,
             radius,
             epochs,
@@ -381,6 +387,10 @@ fn main() -> ExitCode {
             anyhow::ensure!(
                 highlight_waiver == 0.0 || flow == spade_train::fuse::FlowSource::Estimated,
                 "--highlight-waiver goes with --flow estimated (--flow model waives the photometric test where a frame is unsure, by itself)"
+            );
+            anyhow::ensure!(
+                !(waive_under_glare && flow == spade_train::fuse::FlowSource::Exact),
+                "--waive-under-glare goes with an estimated flow (the exact flow is trusted where Blender wrote a vector)"
             );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
@@ -411,6 +421,7 @@ fn main() -> ExitCode {
                 flow_run,
                 balance,
                 unchecked,
+                waive_under_glare,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -497,7 +508,7 @@ fn main() -> ExitCode {
                 window: (2 * cfg.radius + 1) as i64,
                 commit: commit(),
             };
-            let bytes = spade_train::export::export_fusion(&model, &meta, cfg.flow.name(), cfg.highlight_waiver, cfg.unchecked);
+            let bytes = spade_train::export::export_fusion(&model, &meta, &spade_train::export::CandidateRecipe::of(&cfg));
             spade_core::atomic::write_atomic(&out, &bytes)?;
             eprintln!(
                 "spade-train: exported {} ({} flow) to {}",

@@ -296,7 +296,7 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
         tch::manual_seed(5);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
-        let bytes = spade_train::export::export_fusion(&m, &meta(), "estimated", 0.0, 0.0);
+        let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("estimated", 0.0, 0.0));
         let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
         assert_eq!(ort.names, spade_infer::model::Names::FUSION);
         for (k, h, w) in [(4i64, 16i64, 24i64), (7, 32, 20)] {
@@ -332,7 +332,7 @@ fn the_fusion_stage_in_openvino_matches_tch() {
         tch::manual_seed(6);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
-        let bytes = spade_train::export::export_fusion(&m, &meta(), "model", 0.0, 0.0);
+        let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("model", 0.0, 0.0));
         let mut ov = OnnxModel::from_bytes_on(&bytes, "fusion", 1, Backend::OpenVino(Precision::F32)).unwrap();
         for (k, h, w) in [(6i64, 16i64, 24i64), (9, 32, 20)] {
             let x = Tensor::rand([1, k, 9, h, w], (Kind::Float, Device::Cpu));
@@ -386,7 +386,11 @@ fn a_fusion_file_trained_on_the_exact_flow_is_an_oracle_whatever_its_label() {
     let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: true });
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("oracle.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), "exact", 0.0, 0.0)).unwrap();
+    std::fs::write(
+        &fusion,
+        spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("exact", 0.0, 0.0)),
+    )
+    .unwrap();
     let opts = MethodOptions {
         model: Some(fusion.clone()),
         frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
@@ -433,7 +437,11 @@ fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
     let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: false });
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join(name);
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), flow, 0.0, unchecked)).unwrap();
+    std::fs::write(
+        &fusion,
+        spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new(flow, 0.0, unchecked)),
+    )
+    .unwrap();
     let opts = MethodOptions {
         model: Some(fusion.clone()),
         frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
@@ -451,7 +459,11 @@ fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
     let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), flow, waiver, unchecked)).unwrap();
+    std::fs::write(
+        &fusion,
+        spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new(flow, waiver, unchecked)),
+    )
+    .unwrap();
     let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
     let opts = |w: usize| MethodOptions {
         model: Some(fusion.clone()),
@@ -556,7 +568,11 @@ fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_sti
     let fusion = d.path().join("fusion.onnx");
     std::fs::write(
         &fusion,
-        spade_train::export::export_fusion(&fusion_net, &meta(), "learned", 0.0, 0.0),
+        spade_train::export::export_fusion(
+            &fusion_net,
+            &meta(),
+            &spade_train::export::CandidateRecipe::new("learned", 0.0, 0.0),
+        ),
     )
     .unwrap();
     let flow = d.path().join("flow.onnx");
@@ -622,7 +638,11 @@ fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
     let d = tempfile::tempdir().unwrap();
     let write = |name: &str, flow: &str| {
         let p = d.path().join(name);
-        std::fs::write(&p, spade_train::export::export_fusion(&fusion_net, &meta(), flow, 0.0, 0.0)).unwrap();
+        std::fs::write(
+            &p,
+            spade_train::export::export_fusion(&fusion_net, &meta(), &spade_train::export::CandidateRecipe::new(flow, 0.0, 0.0)),
+        )
+        .unwrap();
         p
     };
     let (learned, plain) = (write("learned.onnx", "tvl1-plane-learned"), write("plain.onnx", "tvl1-plane"));
@@ -669,4 +689,75 @@ fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
     let f = spade_infer::aligned::refined_chain(&mut fm, &clip[0], &clip[1], &init).unwrap();
     assert_eq!((f.width, f.height), (30, 30));
     assert!(f.epe(&init, None) < 1e-4, "{}", f.epe(&init, None));
+}
+
+/// `waive_under_glare` in a fusion file reaches spade-infer: on a pan over a textured surface with
+/// a saturated disc in the middle frame only, the neighbours' pixels under the disc fail the
+/// forward-backward test of `tvl1-plane` (the backward flow lands in the disc, where the middle
+/// frame has no data); a file that waives it fuses them there, so its output under the disc
+/// differs from the same weights' without the waiver, and is the same to the bit in every frame
+/// without glare and, in the middle frame, beyond the fusion stage's reach of the disc.
+#[test]
+fn waiving_the_forward_backward_test_under_glare_changes_the_output_only_under_the_glare() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FusionConfig, FusionModel};
+    tch::manual_seed(5);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
+    let (w, h, n, mid) = (64usize, 48usize, 5usize, 2usize);
+    let (cx, cy, r) = (32.0f32, 24.0f32, 7.0f32);
+    let frames: Vec<spade_core::Frame> = (0..n)
+        .map(|t| {
+            let mut data = Vec::with_capacity(w * h * 3);
+            for y in 0..h {
+                for x in 0..w {
+                    let (xf, yf) = (x as f32 - 2.0 * t as f32, y as f32 - 0.5 * t as f32);
+                    let v = 0.45 + 0.2 * (0.31 * xf).sin() * (0.23 * yf).cos() + 0.12 * (0.17 * xf + 0.29 * yf).sin();
+                    let inside = t == mid && ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r;
+                    let p = if inside { [1.0, 1.0, 1.0] } else { [v, 0.9 * v, 0.8 * v] };
+                    data.extend_from_slice(&p);
+                }
+            }
+            spade_core::Frame::from_vec(w, h, data).unwrap()
+        })
+        .collect();
+    let d = tempfile::tempdir().unwrap();
+    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    let run = |waive: bool| {
+        let fusion = d.path().join(format!("fusion-{waive}.onnx"));
+        let recipe = spade_train::export::CandidateRecipe {
+            waive_under_glare: waive,
+            ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+        };
+        std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
+        let opts = MethodOptions {
+            model: Some(fusion),
+            frame_model: Some(frame_model.clone()),
+            fusion_window: 5,
+            threads: 1,
+            ..Default::default()
+        };
+        open_method_with(MethodKind::Aligned, &opts).unwrap().process(&frames).unwrap()
+    };
+    let (kept, waived) = (run(false), run(true));
+    for t in (0..n).filter(|&t| t != mid) {
+        assert_eq!(kept[t].data(), waived[t].data(), "frame {t} has no glare");
+    }
+    let (mut under, mut far) = (0.0f32, 0.0f32);
+    for y in 0..h {
+        for x in 0..w {
+            let dist = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
+            for c in 0..3 {
+                let i = (y * w + x) * 3 + c;
+                let diff = (kept[mid].data()[i] - waived[mid].data()[i]).abs();
+                if dist < r {
+                    under = under.max(diff);
+                } else if dist > r + 4.0 + 16.0 {
+                    far = far.max(diff);
+                }
+            }
+        }
+    }
+    assert!(under > 1e-3, "the waiver changed nothing under the disc ({under})");
+    assert_eq!(far, 0.0, "beyond the disc's reach the outputs differ by {far}");
 }

@@ -99,6 +99,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         flow_run: None,
         balance,
         unchecked: 0.9,
+        waive_under_glare: false,
     }
 }
 

@@ -4,6 +4,8 @@
 //! is forward-backward consistent, in view and not saturated in the neighbour), with
 //! `tvl1-plane`'s flow and with the dataset's exact flow; the pixels no neighbour sees keep the
 //! estimate. Also the share of those pixels some neighbour sees. t every 2nd frame.
+//! `MEDIAN_MASK=unsure` scores instead the pixels the frame model's map raises that are not
+//! saturated, with the waiver wherever t is unsure.
 //! Needs the frame model's cache (scripts/aligned_cache.sh). Usage:
 //! `cargo run --release -p spade-core --example median_check -- DATA [SPLIT] [CACHE] [SEQUENCES]`
 use spade_core::align::{self, Field};
@@ -14,6 +16,9 @@ use spade_core::tvl1::{self, TvL1Params};
 use std::collections::BTreeMap;
 
 mod common;
+
+/// The spreads of `align::lower_middle` scored (infinity: no check).
+const SPREADS: [f32; 5] = [f32::INFINITY, 0.2, 0.12, 0.08, 0.05];
 
 /// Per pixel of `mask`: the lower median (by luma) of the candidates' colours that are seen there,
 /// else `fallback`'s; and whether any was.
@@ -44,8 +49,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (root, split, cache, max_seqs) = common::split_args("median_check")?;
     let m = Manifest::load(&root)?;
     let tp = TvL1Params::default();
+    // `MEDIAN_MAP=x`: the rule only where the frame model's highlight map also exceeds x (where
+    // it sees a highlight, not a light or a bright background that is saturated in the target too).
+    let map_gate: f32 = std::env::var("MEDIAN_MAP").map_or(-1.0, |v| v.parse().expect("MEDIAN_MAP"));
     // [estimate, median tvl1-plane, median exact] abs error sums; pixels; seen counts [tvl1-plane, exact].
     let mut fam: BTreeMap<String, ([f64; 4], f64, [f64; 3])> = BTreeMap::new();
+    // Whole-frame PSNR gain over the estimate of the composites [kept, waived, exact], frames.
+    let mut psnr_acc = [0.0f64; 4];
+    // Per spread: the mean over sequences of align::lower_middle's whole-frame PSNR gain.
+    let mut rule_all = [0.0f64; SPREADS.len()];
+    let mut rule_seqs = 0.0f64;
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let s = common::Sequence::load(&dir, &cdir)?;
         let (nf, w, h) = (s.frames, s.width, s.height);
@@ -63,10 +76,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let plane = |a: usize, b: usize| if b > a { steps[a].0.1 } else { steps[b].1.1 };
         let (xf, xb) = &s.exact;
         let mut acc = ([0.0f64; 4], 0.0f64, [0.0f64; 3]);
+        let mut rule = [0.0f64; SPREADS.len()];
+        let mut rule_n = 0.0f64;
         for t in (0..nf).step_by(2) {
             let object = s.object(t)?;
             let saturated = common::saturated(&s.inputs[t]);
-            let mask: Vec<bool> = (0..w * h).map(|i| object[i] && saturated[i]).collect();
+            // `MEDIAN_MASK=unsure`: the pixels the frame model's map raises (`motion::unsure`)
+            // that are not saturated (`motion::saturated`), the waiver there too.
+            let unsure_only = std::env::var("MEDIAN_MASK").is_ok_and(|v| v == "unsure");
+            let mask: Vec<bool> = if unsure_only {
+                (0..w * h).map(|i| object[i] && s.unsure[t][i] && !s.blind[t][i]).collect()
+            } else {
+                (0..w * h).map(|i| object[i] && saturated[i]).collect()
+            };
+            let waive_at: &[bool] = if unsure_only { &s.unsure[t] } else { &s.blind[t] };
             let npx = mask.iter().filter(|&&v| v).count();
             if npx < 16 {
                 continue;
@@ -98,7 +121,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let jt = motion::chain_planes(j, t, step, plane, &s.blind[j]);
                     let ok = align::consistent(&tj, &jt)
                         .into_iter()
-                        .zip(&s.blind[t])
+                        .zip(waive_at)
                         .map(|(c, &b)| c || b)
                         .collect();
                     warp(j, &tj, ok)
@@ -127,6 +150,45 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     })
                     .sum()
             };
+            // As a method: the estimate with the lower median put in wherever t is saturated
+            // (`motion::saturated`), whole-frame PSNR against the target.
+            let psnr = |img: &[f32]| -> f64 {
+                let mse = img.iter().zip(target.data()).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>() / img.len() as f64;
+                10.0 * (1.0 / mse.max(1e-12)).log10()
+            };
+            let (cw, _) = lower_median(&waived_c, est.data(), &s.blind[t]);
+            // The rule spade-infer runs (`align::lower_middle`) at each spread of SPREADS.
+            // `MEDIAN_ENCLOSED=1`: only in the saturated regions that touch no edge (`motion::enclosed`).
+            let under = if std::env::var("MEDIAN_ENCLOSED").is_ok() {
+                motion::enclosed(&s.blind[t], w, h)
+            } else {
+                s.blind[t].clone()
+            };
+            for (si, &spread) in SPREADS.iter().enumerate() {
+                let mut img = est.data().to_vec();
+                let mut v: Vec<[f32; 3]> = Vec::new();
+                for i in (0..w * h).filter(|&i| under[i] && (map_gate < 0.0 || s.maps[t].data[i] > map_gate)) {
+                    v.clear();
+                    v.extend(
+                        waived_c
+                            .iter()
+                            .filter(|(_, ok)| ok[i])
+                            .map(|(rgb, _)| [rgb[i * 3], rgb[i * 3 + 1], rgb[i * 3 + 2]]),
+                    );
+                    if let Some(c) = align::lower_middle(&mut v, spread) {
+                        img[i * 3..i * 3 + 3].copy_from_slice(&c);
+                    }
+                }
+                rule[si] += psnr(&img) - psnr(est.data());
+            }
+            rule_n += 1.0;
+            let (ck, _) = lower_median(&plane_c, est.data(), &s.blind[t]);
+            let (cx, _) = lower_median(&exact_c, est.data(), &s.blind[t]);
+            let pe = psnr(est.data());
+            psnr_acc[0] += psnr(&ck) - pe;
+            psnr_acc[1] += psnr(&cw) - pe;
+            psnr_acc[2] += psnr(&cx) - pe;
+            psnr_acc[3] += 1.0;
             acc.0[0] += err(est.data());
             acc.0[1] += err(&mp);
             acc.0[2] += err(&mx);
@@ -137,6 +199,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             acc.2[1] += (0..w * h).filter(|&i| mask[i] && sx[i]).count() as f64;
         }
         let family = e.scene.clone().unwrap_or_else(|| "-".into());
+        if rule_n > 0.0 {
+            println!(
+                "{} {family}: whole-frame PSNR of align::lower_middle over the estimate, spreads {SPREADS:?}: {}",
+                e.id,
+                rule.iter().map(|r| format!("{:+.2}", r / rule_n)).collect::<Vec<_>>().join(" ")
+            );
+            for (a, r) in rule_all.iter_mut().zip(&rule) {
+                *a += r / rule_n;
+            }
+            rule_seqs += 1.0;
+        }
         if acc.1 > 0.0 {
             eprintln!(
                 "{} {family}: saturated abs error estimate {:.4}, median tvl1-plane {:.4} (seen {:.0}%), median exact {:.4} (seen {:.0}%), median waived {:.4} (seen {:.0}%)",
@@ -184,6 +257,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             all.2[k] += a.2[k];
         }
     }
+    println!(
+        "align::lower_middle under t's saturated pixels (motion::saturated), mean over {rule_seqs} sequences of the whole-frame PSNR gain over the estimate, spreads {SPREADS:?}: {}",
+        rule_all
+            .iter()
+            .map(|r| format!("{:+.2}", r / rule_seqs.max(1.0)))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    println!(
+        "whole-frame PSNR over the frame estimate, the lower median put in wherever t is saturated (motion::saturated), {} frames: forward-backward test kept {:+.2} dB, waived under glare {:+.2} dB, exact flow {:+.2} dB",
+        psnr_acc[3],
+        psnr_acc[0] / psnr_acc[3].max(1.0),
+        psnr_acc[1] / psnr_acc[3].max(1.0),
+        psnr_acc[2] / psnr_acc[3].max(1.0)
+    );
     println!(
         "| all | {} | {:.4} | {:.4} | {:.0}% | {:.4} | {:.0}% | {:.4} | {:.0}% |",
         all.1,

@@ -609,6 +609,84 @@ pub fn candidates(
     out
 }
 
+/// The masked lower median under the centre's glare, a fusion by rule: at each pixel of `mask`
+/// (spade-infer: the centre's saturated regions that touch no edge, `motion::enclosed` of
+/// `motion::saturated`) of a [`candidates`] array (`k`
+/// candidates of `w` x `h`), over the warped neighbours that are fully valid there (validity 1:
+/// in view and through the flow's checks), not the frame model's estimate (flagged) and not
+/// saturated themselves (`motion::saturated` of each warped candidate, so the centre, saturated
+/// there, never counts): [`lower_middle`] of their colours (the mean of the lower middle quarter
+/// by luma, where they agree). Highlights are bright, so the lower middle; the mean over a
+/// quarter of the candidates takes the renders' grain and the frame-to-frame flicker of a single
+/// pick out. `None` where no candidate is left or they disagree. On SPADE-2g heldout the lower median alone, put into the
+/// frame model's estimate with `tvl1-plane`'s flow (the forward-backward test waived under the
+/// glare, `motion::waive_under_glare`), gains +0.99 dB of whole-frame PSNR on the frames with
+/// glare, the exact flow's +2.54 (docs/aligned.md, eleventh session).
+pub fn glare_median(cand: &[f32], k: usize, (w, h): (usize, usize), mask: &[bool]) -> Vec<Option<[f32; 3]>> {
+    let n = w * h;
+    assert_eq!(cand.len(), k * CANDIDATE_CHANNELS * n, "glare_median: candidates size");
+    assert_eq!(mask.len(), n, "glare_median: mask size");
+    let plane = |s: usize, c: usize| &cand[(s * CANDIDATE_CHANNELS + c) * n..(s * CANDIDATE_CHANNELS + c + 1) * n];
+    // Only the slots that can count anywhere: neighbours, valid somewhere under the mask.
+    let usable: Vec<usize> = (0..k)
+        .filter(|&s| plane(s, 8).iter().all(|&f| f == 0.0))
+        .filter(|&s| plane(s, 4).iter().zip(mask).any(|(&v, &m)| m && v >= 1.0))
+        .collect();
+    let blind: Vec<Vec<bool>> = usable
+        .iter()
+        .map(|&s| {
+            let rgb: Vec<f32> = (0..n).flat_map(|i| [plane(s, 0)[i], plane(s, 1)[i], plane(s, 2)[i]]).collect();
+            crate::motion::saturated(&rgb, w, h)
+        })
+        .collect();
+    let mut out = vec![None; n];
+    let mut v: Vec<[f32; 3]> = Vec::with_capacity(usable.len());
+    for i in (0..n).filter(|&i| mask[i]) {
+        v.clear();
+        for (u, &s) in usable.iter().enumerate() {
+            if plane(s, 4)[i] >= 1.0 && !blind[u][i] {
+                v.push([plane(s, 0)[i], plane(s, 1)[i], plane(s, 2)[i]]);
+            }
+        }
+        out[i] = lower_middle(&mut v, GLARE_SPREAD);
+    }
+    out
+}
+
+/// The most the neighbours' luma may spread (interquartile range) for [`lower_middle`] to trust
+/// them: aligned, they see one surface point (their spread is the renders' grain and what is
+/// left of a highlight); misaligned (a plane that is the background's on an orbited box), they
+/// see different points. Chosen on SPADE-2g val (median_check: the rule's whole-frame PSNR gain
+/// over the frame model's estimate, mean over the sequences with glare, +0.32 / +0.42 / +0.46 /
+/// +0.44 / +0.34 dB at no check / 0.2 / 0.12 / 0.08 / 0.05; docs/aligned.md, eleventh session).
+pub const GLARE_SPREAD: f32 = 0.12;
+
+/// The rule of [`glare_median`] at one pixel over the colours `v` seen there (reordered): ranked
+/// by luma, the mean of the ranks from the lower median down by a quarter of them (m colours:
+/// ranks (m-1)/2 - m/4 ..= (m-1)/2; the lower median alone for up to 3); `None` if `v` is empty
+/// or, from 4 colours on, their interquartile luma range (ranks (m-1)/4 to 3(m-1)/4) exceeds
+/// `spread` ([`GLARE_SPREAD`] in [`glare_median`]).
+pub fn lower_middle(v: &mut [[f32; 3]], spread: f32) -> Option<[f32; 3]> {
+    if v.is_empty() {
+        return None;
+    }
+    let luma = |p: &[f32; 3]| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+    v.sort_by(|a, b| luma(a).total_cmp(&luma(b)));
+    let m = v.len();
+    if m >= 4 && luma(&v[3 * (m - 1) / 4]) - luma(&v[(m - 1) / 4]) > spread {
+        return None;
+    }
+    let hi = (m - 1) / 2;
+    let lo = hi.saturating_sub(m / 4);
+    let mut rgb = [0.0f32; 3];
+    for p in &v[lo..=hi] {
+        for (x, c) in rgb.iter_mut().zip(p) {
+            *x += c;
+        }
+    }
+    Some(rgb.map(|x| x / (hi - lo + 1) as f32))
+}
+
 /// The slots of [`candidates`] for centre `t` of an `n`-frame clip with `before` and `after`
 /// neighbours, in time order: the centre itself, neighbours beyond the clip's ends (invalid), and
 /// the others from `neighbour(j, k)` (frame j, the k-th neighbour of the window counting those
@@ -775,6 +853,62 @@ pub fn valid_waived(a: &Grey, b: &Grey, ab: &Field, ba: &Field, maps: Option<(&G
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The rule of `glare_median`: only fully valid, unflagged, unsaturated candidates count; of
+    /// those the mean of the lower middle quarter by luma; nothing where none is left or outside
+    /// the mask.
+    #[test]
+    fn the_glare_median_averages_the_lower_middle_of_the_valid_unsaturated_neighbours() {
+        let (w, h, k) = (12usize, 12usize, 6usize);
+        let n = w * h;
+        let mut c = vec![0.0f32; k * CANDIDATE_CHANNELS * n];
+        // slot, grey level everywhere, validity, flag.
+        let slots = [
+            (0, 0.30, 1.0, 0.0),
+            (1, 0.36, 1.0, 0.0),
+            (2, 0.33, 1.0, 0.0),
+            (3, 0.10, 0.5, 0.0),
+            (4, 0.20, 1.0, 1.0),
+            (5, 0.35, 1.0, 0.0),
+        ];
+        for &(s, g, v, f) in &slots {
+            for i in 0..n {
+                for ch in 0..3 {
+                    c[(s * CANDIDATE_CHANNELS + ch) * n + i] = g;
+                }
+                c[(s * CANDIDATE_CHANNELS + 4) * n + i] = v;
+                c[(s * CANDIDATE_CHANNELS + 8) * n + i] = f;
+            }
+        }
+        // Slot 5 saturated at (0, 0): blind there (and within 4 px), not at (11, 11).
+        for ch in 0..3 {
+            c[(5 * CANDIDATE_CHANNELS + ch) * n] = 1.0;
+        }
+        let mut mask = vec![false; n];
+        mask[0] = true;
+        mask[n - 1] = true;
+        let close = |a: Option<[f32; 3]>, x: f32| a.is_some_and(|a| a.iter().all(|&y| (y - x).abs() < 1e-6));
+        let m = glare_median(&c, k, (w, h), &mask);
+        // At (0, 0): slots 0, 1, 2 count (3 half valid, 4 the estimate, 5 saturated): 0.30 0.33
+        // 0.36 -> the lower median 0.33. At (11, 11) slot 5 counts too: 0.30 0.33 0.35 0.36 ->
+        // ranks 0 ..= 1, the mean of 0.30 and 0.33.
+        assert!(close(m[0], 0.33), "{:?}", m[0]);
+        assert!(close(m[n - 1], 0.315), "{:?}", m[n - 1]);
+        assert!(m.iter().enumerate().all(|(i, v)| mask[i] || v.is_none()));
+        // Neighbours that disagree (a spread of luma beyond GLARE_SPREAD): nothing.
+        let mut v = vec![[0.30; 3], [0.33; 3], [0.60; 3], [0.70; 3], [0.31; 3]];
+        assert_eq!(lower_middle(&mut v, GLARE_SPREAD), None);
+        // One bright outlier among five does not stop it.
+        let mut v = vec![[0.30; 3], [0.33; 3], [0.95; 3], [0.32; 3], [0.31; 3]];
+        assert!(close(lower_middle(&mut v, GLARE_SPREAD), 0.315), "{:?}", v);
+        // No valid neighbour: nothing.
+        for s in [0, 1, 2, 5] {
+            for i in 0..n {
+                c[(s * CANDIDATE_CHANNELS + 4) * n + i] = 0.0;
+            }
+        }
+        assert!(glare_median(&c, k, (w, h), &mask).iter().all(|v| v.is_none()));
+    }
 
     /// A smooth texture with detail at several scales.
     fn texture(w: usize, h: usize, dx: f32, dy: f32) -> Grey {

@@ -677,6 +677,27 @@ pub fn chain_planes<'a>(
     f
 }
 
+/// The pixels of `m` (`w` x `h`) in 4-connected regions that touch none of the frame's edges: a
+/// highlight on a surface is bounded by the surface around it; what is saturated up to the frame's
+/// edge is as often the world behind the scene (a sky, a lamp), bright in the clean target too,
+/// whose motion the surface's plane does not give (SPADE-2g val seq_00085: the lower median under
+/// every saturated pixel loses 6.2 dB there; docs/aligned.md, eleventh session).
+pub fn enclosed(m: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let mut out = vec![false; m.len()];
+    for region in regions(m, w, h) {
+        let touches = region.iter().any(|&i| {
+            let (x, y) = (i % w, i / w);
+            x == 0 || y == 0 || x + 1 == w || y + 1 == h
+        });
+        if !touches {
+            for i in region {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
 /// The 4-connected regions of `m` (`w` x `h`), each as its pixels' indices.
 pub fn regions(m: &[bool], w: usize, h: usize) -> Vec<Vec<usize>> {
     let mut seen = vec![false; m.len()];
@@ -819,6 +840,21 @@ pub fn waive_under_glare(valid: &mut [bool], blind: &[bool]) {
 // Per-pixel checks over parallel planes read clearest indexed.
 #[allow(clippy::needless_range_loop)]
 mod tests {
+
+    /// Regions touching an edge are left out, enclosed ones kept whole.
+    #[test]
+    fn only_the_regions_that_touch_no_edge_are_enclosed() {
+        // 5 x 4:  X . . . .
+        //         . . X X .
+        //         . . X . .
+        //         . . . . X
+        let m: Vec<bool> = "X......XX...X......X".chars().map(|c| c == 'X').collect();
+        assert_eq!(m.len(), 20);
+        let e = enclosed(&m, 5, 4);
+        let want: Vec<bool> = (0..20).map(|i| [7, 8, 12].contains(&i)).collect();
+        assert_eq!(e, want);
+        assert!(enclosed(&[true; 12], 4, 3).iter().all(|&v| !v), "the whole frame touches its edges");
+    }
 
     /// The waiver only ever adds validity, and only at the blind pixels.
     #[test]

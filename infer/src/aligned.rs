@@ -56,6 +56,11 @@ pub struct AlignedMethod {
     /// Estimated flow: the forward-backward test waived where the centre is saturated
     /// (`motion::waive_under_glare`; metadata `waive_under_glare`, as it was trained).
     under_glare: bool,
+    /// Under the centre's glare (its saturated regions that touch no edge of the frame,
+    /// `motion::enclosed`), the masked lower median of the valid neighbours instead of the fusion
+    /// stage's output (`align::glare_median`; metadata `glare_fill` = `median`, set at export: a
+    /// rule after the trained stage, not part of its training).
+    glare_median: bool,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -115,6 +120,15 @@ impl AlignedMethod {
                 )));
             }
         };
+        let glare_median = match fusion.metadata.get("glare_fill").map(String::as_str) {
+            None | Some("none") => false,
+            Some("median") => true,
+            Some(v) => {
+                return Err(MethodError::Model(format!(
+                    "{id}: the fusion file's `glare_fill` is `{v}`, not none or median"
+                )));
+            }
+        };
         // The flow it was trained on decides how this method aligns: one it does not know would
         // silently get another flow than the one it learned to trust.
         if let Some(f) = fusion.metadata.get("flow")
@@ -143,6 +157,7 @@ impl AlignedMethod {
             waiver,
             unchecked,
             under_glare,
+            glare_median,
             refine: None,
         })
     }
@@ -353,7 +368,7 @@ impl Method for AlignedMethod {
         };
         // Where each input is saturated (`tvl1-plane`: the ring fill and the dominant planes there).
         let waive = self.under_glare && self.exact.is_none();
-        let blind: Vec<Vec<bool>> = if planar || waive {
+        let blind: Vec<Vec<bool>> = if planar || waive || self.glare_median {
             inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
         } else {
             Vec::new()
@@ -471,7 +486,16 @@ impl Method for AlignedMethod {
                 .run(&[1, k, align::CANDIDATE_CHANNELS as i64, ph as i64, pw as i64], &cand)
                 .map_err(|e| MethodError::Model(e.to_string()))?;
             fusion_ms += tf.elapsed().as_secs_f64() * 1e3;
-            let d = Frame::from_planar(pw, ph, &r.diffuse).map_err(|e| MethodError::Model(e.to_string()))?;
+            let mut d = Frame::from_planar(pw, ph, &r.diffuse).map_err(|e| MethodError::Model(e.to_string()))?;
+            if self.glare_median {
+                let under = motion::enclosed(&blind[t], pw, ph);
+                let fill = align::glare_median(&cand, k as usize, (pw, ph), &under);
+                for (i, c) in fill.iter().enumerate() {
+                    if let Some(c) = c {
+                        d.data_mut()[i * 3..i * 3 + 3].copy_from_slice(c);
+                    }
+                }
+            }
             out.push(if (pw, ph) == (w, h) { d } else { crop(&d, 0, 0, w, h) });
             // Fields no later centre needs are dropped (memory stays bounded by the window).
             fields.retain(|&(a, b), _| a.max(b) + self.before > t);

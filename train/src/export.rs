@@ -288,6 +288,9 @@ pub struct CandidateRecipe<'a> {
     pub highlight_waiver: f32,
     pub unchecked: f32,
     pub waive_under_glare: bool,
+    /// Under the centre's glare the masked lower median of the valid neighbours replaces the
+    /// stage's output at inference (`spade_core::align::glare_median`; metadata `glare_fill`).
+    pub glare_median: bool,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -298,6 +301,7 @@ impl<'a> CandidateRecipe<'a> {
             highlight_waiver,
             unchecked,
             waive_under_glare: false,
+            glare_median: false,
         }
     }
     /// A run's recipe.
@@ -307,6 +311,7 @@ impl<'a> CandidateRecipe<'a> {
             highlight_waiver: cfg.highlight_waiver,
             unchecked: cfg.unchecked,
             waive_under_glare: cfg.waive_under_glare,
+            glare_median: false,
         }
     }
 }
@@ -356,6 +361,7 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
         ("highlight_waiver".into(), recipe.highlight_waiver.to_string()),
         ("unchecked".into(), recipe.unchecked.to_string()),
         ("waive_under_glare".into(), recipe.waive_under_glare.to_string()),
+        ("glare_fill".into(), if recipe.glare_median { "median" } else { "none" }.to_string()),
     ];
     w.g.to_bytes(&md)
 }

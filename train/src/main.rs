@@ -239,6 +239,11 @@ enum Cmd {
         run: PathBuf,
         #[arg(long)]
         out: PathBuf,
+        /// At inference, under the centre's glare (its saturated pixels), the masked lower median
+        /// of the valid warped neighbours replaces the stage's output (a rule after the trained
+        /// stage: `spade_core::align::glare_median`).
+        #[arg(long)]
+        glare_median: bool,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -500,7 +505,7 @@ fn main() -> ExitCode {
             eprintln!("spade-train: exported the flow refinement to {}", out.display());
             Ok(())
         })(),
-        Cmd::ExportFusion { run, out } => (|| {
+        Cmd::ExportFusion { run, out, glare_median } => (|| {
             let (_vs, model, cfg, state) = spade_train::fuse::load_fusion_run(&run)?;
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),
@@ -508,7 +513,11 @@ fn main() -> ExitCode {
                 window: (2 * cfg.radius + 1) as i64,
                 commit: commit(),
             };
-            let bytes = spade_train::export::export_fusion(&model, &meta, &spade_train::export::CandidateRecipe::of(&cfg));
+            let recipe = spade_train::export::CandidateRecipe {
+                glare_median,
+                ..spade_train::export::CandidateRecipe::of(&cfg)
+            };
+            let bytes = spade_train::export::export_fusion(&model, &meta, &recipe);
             spade_core::atomic::write_atomic(&out, &bytes)?;
             eprintln!(
                 "spade-train: exported {} ({} flow) to {}",

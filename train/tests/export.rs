@@ -691,55 +691,66 @@ fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
     assert!(f.epe(&init, None) < 1e-4, "{}", f.epe(&init, None));
 }
 
-/// `waive_under_glare` in a fusion file reaches spade-infer: on a pan over a textured surface with
-/// a saturated disc in the middle frame only, the neighbours' pixels under the disc fail the
-/// forward-backward test of `tvl1-plane` (the backward flow lands in the disc, where the middle
-/// frame has no data); a file that waives it fuses them there, so its output under the disc
-/// differs from the same weights' without the waiver, and is the same to the bit in every frame
-/// without glare and, in the middle frame, beyond the fusion stage's reach of the disc.
-#[test]
-fn waiving_the_forward_backward_test_under_glare_changes_the_output_only_under_the_glare() {
+/// A pan over a textured surface (2 px right, 0.5 px down per frame), `n` frames of 64 x 48, with
+/// a saturated disc of radius `r` at (`cx`, `cy`) in the middle frame only; and the middle frame
+/// without the disc.
+fn pan_with_disc(n: usize, (cx, cy, r): (f32, f32, f32)) -> (Vec<spade_core::Frame>, spade_core::Frame) {
+    let (w, h, mid) = (64usize, 48usize, n / 2);
+    let frame = |t: usize, disc: bool| {
+        let mut data = Vec::with_capacity(w * h * 3);
+        for y in 0..h {
+            for x in 0..w {
+                let (xf, yf) = (x as f32 - 2.0 * t as f32, y as f32 - 0.5 * t as f32);
+                let v = 0.45 + 0.2 * (0.31 * xf).sin() * (0.23 * yf).cos() + 0.12 * (0.17 * xf + 0.29 * yf).sin();
+                let inside = disc && ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r;
+                let p = if inside { [1.0, 1.0, 1.0] } else { [v, 0.9 * v, 0.8 * v] };
+                data.extend_from_slice(&p);
+            }
+        }
+        spade_core::Frame::from_vec(w, h, data).unwrap()
+    };
+    ((0..n).map(|t| frame(t, t == mid)).collect(), frame(mid, false))
+}
+
+/// The aligned method's output on `frames` at window 5 for a random fusion stage (seed 5) exported
+/// for `tvl1-plane` with this recipe's waiver and glare median.
+fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<spade_core::Frame> {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
     tch::manual_seed(5);
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
-    let (w, h, n, mid) = (64usize, 48usize, 5usize, 2usize);
-    let (cx, cy, r) = (32.0f32, 24.0f32, 7.0f32);
-    let frames: Vec<spade_core::Frame> = (0..n)
-        .map(|t| {
-            let mut data = Vec::with_capacity(w * h * 3);
-            for y in 0..h {
-                for x in 0..w {
-                    let (xf, yf) = (x as f32 - 2.0 * t as f32, y as f32 - 0.5 * t as f32);
-                    let v = 0.45 + 0.2 * (0.31 * xf).sin() * (0.23 * yf).cos() + 0.12 * (0.17 * xf + 0.29 * yf).sin();
-                    let inside = t == mid && ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r;
-                    let p = if inside { [1.0, 1.0, 1.0] } else { [v, 0.9 * v, 0.8 * v] };
-                    data.extend_from_slice(&p);
-                }
-            }
-            spade_core::Frame::from_vec(w, h, data).unwrap()
-        })
-        .collect();
     let d = tempfile::tempdir().unwrap();
-    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
-    let run = |waive: bool| {
-        let fusion = d.path().join(format!("fusion-{waive}.onnx"));
-        let recipe = spade_train::export::CandidateRecipe {
-            waive_under_glare: waive,
-            ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
-        };
-        std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
-        let opts = MethodOptions {
-            model: Some(fusion),
-            frame_model: Some(frame_model.clone()),
-            fusion_window: 5,
-            threads: 1,
-            ..Default::default()
-        };
-        open_method_with(MethodKind::Aligned, &opts).unwrap().process(&frames).unwrap()
+    let fusion = d.path().join("fusion.onnx");
+    let recipe = spade_train::export::CandidateRecipe {
+        waive_under_glare: waive,
+        glare_median: median,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
     };
-    let (kept, waived) = (run(false), run(true));
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
+    let opts = MethodOptions {
+        model: Some(fusion),
+        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        fusion_window: 5,
+        threads: 1,
+        ..Default::default()
+    };
+    open_method_with(MethodKind::Aligned, &opts).unwrap().process(frames).unwrap()
+}
+
+/// `waive_under_glare` in a fusion file reaches spade-infer: on a pan with a saturated disc in the
+/// middle frame only, the neighbours' pixels under the disc fail the forward-backward test of
+/// `tvl1-plane` (the backward flow lands in the disc, where the middle frame has no data); a file
+/// that waives it fuses them there, so its output under the disc differs from the same weights'
+/// without the waiver, and is the same to the bit in every frame without glare and, in the middle
+/// frame, beyond the fusion stage's reach of the disc.
+#[test]
+fn waiving_the_forward_backward_test_under_glare_changes_the_output_only_under_the_glare() {
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let mid = n / 2;
+    let (frames, _) = pan_with_disc(n, (cx, cy, r));
+    let (w, h) = frames[0].dims();
+    let (kept, waived) = (aligned_on(&frames, false, false), aligned_on(&frames, true, false));
     for t in (0..n).filter(|&t| t != mid) {
         assert_eq!(kept[t].data(), waived[t].data(), "frame {t} has no glare");
     }
@@ -760,4 +771,48 @@ fn waiving_the_forward_backward_test_under_glare_changes_the_output_only_under_t
     }
     assert!(under > 1e-3, "the waiver changed nothing under the disc ({under})");
     assert_eq!(far, 0.0, "beyond the disc's reach the outputs differ by {far}");
+}
+
+/// `glare_fill` = `median` (spade-train export-fusion --glare-median): under the middle frame's
+/// saturated disc the output is the surface the neighbours see there (the middle frame without
+/// the disc, within 0.03 mean), where the untrained stage alone is far off; outside the centre's
+/// saturated pixels (`motion::saturated`, the disc widened by 4 px) it is the stage's output to
+/// the bit. Without the waiver the neighbours fail the checks there, and the rule finds fewer.
+#[test]
+fn the_glare_median_puts_in_what_the_neighbours_see_under_the_glare() {
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let mid = n / 2;
+    let (frames, clean) = pan_with_disc(n, (cx, cy, r));
+    let (w, h) = frames[0].dims();
+    let (stage, median) = (aligned_on(&frames, true, false), aligned_on(&frames, true, true));
+    let blind = spade_core::motion::saturated(frames[mid].data(), w, h);
+    let err = |f: &spade_core::Frame| {
+        let (mut s, mut k) = (0.0f32, 0usize);
+        for y in 0..h {
+            for x in 0..w {
+                if ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r {
+                    for c in 0..3 {
+                        let i = (y * w + x) * 3 + c;
+                        s += (f.data()[i] - clean.data()[i]).abs();
+                        k += 1;
+                    }
+                }
+            }
+        }
+        s / k as f32
+    };
+    let (e_stage, e_median) = (err(&stage[mid]), err(&median[mid]));
+    assert!(
+        e_median < 0.03,
+        "under the disc the median is {e_median} off the surface (the stage {e_stage})"
+    );
+    assert!(e_median < 0.5 * e_stage, "median {e_median}, stage {e_stage}");
+    for (i, (a, b)) in stage[mid].data().iter().zip(median[mid].data()).enumerate() {
+        if !blind[i / 3] {
+            assert_eq!(a, b, "pixel {} is not saturated", i / 3);
+        }
+    }
+    for t in (0..n).filter(|&t| t != mid) {
+        assert_eq!(stage[t].data(), median[t].data(), "frame {t} has no glare");
+    }
 }

@@ -114,16 +114,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .collect();
             // The same flow, the forward-backward test waived where t is saturated: there the
             // backward flow j -> t lands in t's glare, where no step had data.
+            // Per pixel: the neighbours in view through the waived checks, saturated or not.
+            let mut view_count = vec![0usize; w * h];
             let waived_c: Vec<_> = js
                 .iter()
                 .map(|&j| {
                     let tj = motion::chain_planes(t, j, step, plane, &s.blind[t]);
                     let jt = motion::chain_planes(j, t, step, plane, &s.blind[j]);
-                    let ok = align::consistent(&tj, &jt)
+                    let ok: Vec<bool> = align::consistent(&tj, &jt)
                         .into_iter()
                         .zip(waive_at)
                         .map(|(c, &b)| c || b)
                         .collect();
+                    let (_, inside) = align::warp(&s.inputs[j], &tj);
+                    view_count
+                        .iter_mut()
+                        .zip(ok.iter().zip(&inside))
+                        .for_each(|(n, (&o, &v))| *n += (o && v) as usize);
                     warp(j, &tj, ok)
                 })
                 .collect();
@@ -164,6 +171,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             } else {
                 s.blind[t].clone()
             };
+            let cover = std::env::var("MEDIAN_COVER").is_ok();
             for (si, &spread) in SPREADS.iter().enumerate() {
                 let mut img = est.data().to_vec();
                 let mut v: Vec<[f32; 3]> = Vec::new();
@@ -175,6 +183,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                             .filter(|(_, ok)| ok[i])
                             .map(|(rgb, _)| [rgb[i * 3], rgb[i * 3 + 1], rgb[i * 3 + 2]]),
                     );
+                    // `MEDIAN_COVER=1`: only where at least half the neighbours in view see the
+                    // point unsaturated (a highlight moves across the surface; a white surface
+                    // stays saturated in every view).
+                    if cover && 2 * v.len() < view_count[i] {
+                        continue;
+                    }
                     if let Some(c) = align::lower_middle(&mut v, spread) {
                         img[i * 3..i * 3 + 3].copy_from_slice(&c);
                     }

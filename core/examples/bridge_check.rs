@@ -85,14 +85,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let s = common::Sequence::load(&dir, &cdir)?;
         let (nf, w, h) = (s.frames, s.width, s.height);
-        let view = |t: usize| motion::StepFrame {
-            grey: &s.grey[t],
-            conf: &s.conf[t],
-            unsure: &s.unsure[t],
-        };
-        let steps: Vec<_> = (0..nf - 1)
-            .map(|t| tvl1::plane_step(&view(t), &view(t + 1), (&s.blind[t], &s.blind[t + 1]), &tp))
-            .collect();
+        let steps = s.plane_steps(&tp);
         let fwd = |a: usize, _b: usize| &steps[a].0.0;
         let (xf, xb) = &s.exact;
         let mut seq = [0.0f64; 3];

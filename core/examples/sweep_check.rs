@@ -16,7 +16,7 @@
 use spade_core::align::{Field, Grey};
 use spade_core::dataset::Manifest;
 use spade_core::motion;
-use spade_core::tvl1::{self, TvL1Params};
+use spade_core::tvl1::TvL1Params;
 use std::collections::BTreeMap;
 
 mod common;
@@ -130,14 +130,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let s = common::Sequence::load(&dir, &cdir)?;
         let (nf, w, h) = (s.frames, s.width, s.height);
-        let view = |t: usize| motion::StepFrame {
-            grey: &s.grey[t],
-            conf: &s.conf[t],
-            unsure: &s.unsure[t],
-        };
-        let steps: Vec<_> = (0..nf - 1)
-            .map(|t| tvl1::plane_step(&view(t), &view(t + 1), (&s.blind[t], &s.blind[t + 1]), &tp))
-            .collect();
+        let steps = s.plane_steps(&tp);
         let step = |a: usize, b: usize| if b > a { &steps[a].0.0 } else { &steps[b].1.0 };
         let plane = |a: usize, b: usize| if b > a { steps[a].0.1 } else { steps[b].1.1 };
         let (xf, xb) = &s.exact;

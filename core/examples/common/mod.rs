@@ -76,11 +76,26 @@ impl Sequence {
             mask,
         })
     }
+    /// `--flow tvl1-plane`'s single steps between neighbouring frames, as `tvl1::plane_step`
+    /// gives them: element t holds (t -> t+1, t+1 -> t), each with its dominant plane.
+    pub fn plane_steps(&self, tp: &spade_core::tvl1::TvL1Params) -> Vec<(Step, Step)> {
+        let view = |t: usize| spade_core::motion::StepFrame {
+            grey: &self.grey[t],
+            conf: &self.conf[t],
+            unsure: &self.unsure[t],
+        };
+        (0..self.frames - 1)
+            .map(|t| spade_core::tvl1::plane_step(&view(t), &view(t + 1), (&self.blind[t], &self.blind[t + 1]), tp))
+            .collect()
+    }
     /// The object's pixels in frame `t` (its mask's first channel above 0.5).
     pub fn object(&self, t: usize) -> Result<Vec<bool>, spade_core::error::Error> {
         Ok(self.mask.read(t)?.data().chunks_exact(3).map(|p| p[0] > 0.5).collect())
     }
 }
+
+/// One direction of a `tvl1::plane_step`: the field and its dominant plane.
+pub type Step = (Field, Option<spade_core::motion::Homography>);
 
 /// The highlight map of each of the `frames` frames in `highlight` (its first channel), and the
 /// confidence 1 - map.

@@ -17,8 +17,17 @@ use std::collections::BTreeMap;
 
 mod common;
 
-/// The spreads of `align::lower_middle` scored (infinity: no check).
-const SPREADS: [f32; 5] = [f32::INFINITY, 0.2, 0.12, 0.08, 0.05];
+/// The rules of `align::glare_median` scored: (spread, cover, edge).
+const RULES: [(f32, f32, f32); 8] = [
+    (f32::INFINITY, 0.0, f32::INFINITY),
+    (0.12, 0.0, f32::INFINITY),
+    (0.12, 0.25, f32::INFINITY),
+    (0.12, 0.5, f32::INFINITY),
+    (0.12, 0.0, 0.2),
+    (0.12, 0.0, 0.1),
+    (0.12, 0.0, 0.05),
+    (0.12, 0.25, 0.1),
+];
 
 /// Per pixel of `mask`: the lower median (by luma) of the candidates' colours that are seen there,
 /// else `fallback`'s; and whether any was.
@@ -51,13 +60,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let tp = TvL1Params::default();
     // `MEDIAN_MAP=x`: the rule only where the frame model's highlight map also exceeds x (where
     // it sees a highlight, not a light or a bright background that is saturated in the target too).
+    let fit_tol: Option<f32> = std::env::var("MEDIAN_FIT").ok().map(|v| v.parse().expect("MEDIAN_FIT"));
     let map_gate: f32 = std::env::var("MEDIAN_MAP").map_or(-1.0, |v| v.parse().expect("MEDIAN_MAP"));
     // [estimate, median tvl1-plane, median exact] abs error sums; pixels; seen counts [tvl1-plane, exact].
     let mut fam: BTreeMap<String, ([f64; 4], f64, [f64; 3])> = BTreeMap::new();
     // Whole-frame PSNR gain over the estimate of the composites [kept, waived, exact], frames.
     let mut psnr_acc = [0.0f64; 4];
     // Per spread: the mean over sequences of align::lower_middle's whole-frame PSNR gain.
-    let mut rule_all = [0.0f64; SPREADS.len()];
+    let mut rule_all = [0.0f64; RULES.len()];
     let mut rule_seqs = 0.0f64;
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let s = common::Sequence::load(&dir, &cdir)?;
@@ -69,7 +79,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let plane = |a: usize, b: usize| if b > a { steps[a].0.1 } else { steps[b].1.1 };
         let (xf, xb) = &s.exact;
         let mut acc = ([0.0f64; 4], 0.0f64, [0.0f64; 3]);
-        let mut rule = [0.0f64; SPREADS.len()];
+        let mut rule = [0.0f64; RULES.len()];
         let mut rule_n = 0.0f64;
         for t in (0..nf).step_by(2) {
             let object = s.object(t)?;
@@ -108,23 +118,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             // The same flow, the forward-backward test waived where t is saturated: there the
             // backward flow j -> t lands in t's glare, where no step had data.
             // Per pixel: the neighbours in view through the waived checks, saturated or not.
-            let mut view_count = vec![0usize; w * h];
+            let mut waived_f: Vec<(Field, Vec<bool>)> = Vec::new();
             let waived_c: Vec<_> = js
                 .iter()
                 .map(|&j| {
                     let tj = motion::chain_planes(t, j, step, plane, &s.blind[t]);
                     let jt = motion::chain_planes(j, t, step, plane, &s.blind[j]);
+                    // `MEDIAN_FIT=tol`: waived only in the regions whose ring the plane explains
+                    // (`motion::plane_explained`).
+                    let fitted: Option<Vec<bool>> = fit_tol.map(|tol| match motion::composed_plane(t, j, plane) {
+                        Some(hm) => motion::plane_explained(&tj, &hm, waive_at, tol),
+                        None => vec![false; w * h],
+                    });
                     let ok: Vec<bool> = align::consistent(&tj, &jt)
                         .into_iter()
                         .zip(waive_at)
-                        .map(|(c, &b)| c || b)
+                        .enumerate()
+                        .map(|(i, (c, &b))| c || (b && fitted.as_ref().is_none_or(|f| f[i])))
                         .collect();
-                    let (_, inside) = align::warp(&s.inputs[j], &tj);
-                    view_count
-                        .iter_mut()
-                        .zip(ok.iter().zip(&inside))
-                        .for_each(|(n, (&o, &v))| *n += (o && v) as usize);
-                    warp(j, &tj, ok)
+                    let r = warp(j, &tj, ok.clone());
+                    waived_f.push((tj, ok));
+                    r
                 })
                 .collect();
             let exact_c: Vec<_> = js
@@ -157,33 +171,43 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 10.0 * (1.0 / mse.max(1e-12)).log10()
             };
             let (cw, _) = lower_median(&waived_c, est.data(), &s.blind[t]);
-            // The rule spade-infer runs (`align::lower_middle`) at each spread of SPREADS.
             // `MEDIAN_ENCLOSED=1`: only in the saturated regions that touch no edge (`motion::enclosed`).
-            let under = if std::env::var("MEDIAN_ENCLOSED").is_ok() {
-                motion::enclosed(&s.blind[t], w, h)
+            // `MEDIAN_WHITE=1`: saturated in every channel (`motion::glare`), not in any.
+            let sat_t = if std::env::var("MEDIAN_WHITE").is_ok() {
+                motion::glare(s.inputs[t].data(), w, h)
             } else {
                 s.blind[t].clone()
             };
-            let cover = std::env::var("MEDIAN_COVER").is_ok();
-            for (si, &spread) in SPREADS.iter().enumerate() {
+            let under = if std::env::var("MEDIAN_ENCLOSED").is_ok() {
+                motion::enclosed(&sat_t, w, h)
+            } else {
+                sat_t
+            };
+            // The rule as spade-infer runs it: `align::candidates` of the window +-8 (the
+            // waived flow), then `align::glare_median` under `under`, put into the estimate.
+            let view = |j: usize| align::View {
+                input: s.inputs[j].data(),
+                highlight: &s.maps[j].data,
+            };
+            let slots = align::window_slots(t, nf, 8, 8, |j, _| {
+                let q = js.iter().position(|&x| x == j).expect("a neighbour in the window");
+                Some(align::Neighbour {
+                    view: view(j),
+                    field: &waived_f[q].0,
+                    valid: &waived_f[q].1,
+                })
+            });
+            let cand = align::candidates((w, h), view(t), est.data(), &slots, (0, 0, w, h), 0.0);
+            let under: Vec<bool> = (0..w * h)
+                .map(|i| under[i] && (map_gate < 0.0 || s.maps[t].data[i] > map_gate))
+                .collect();
+            for (si, &(spread, cover, edge)) in RULES.iter().enumerate() {
+                let gr = align::GlareRule { spread, cover, edge };
+                let fill = align::glare_median(&cand, slots.len() + 1, (w, h), &under, &gr);
                 let mut img = est.data().to_vec();
-                let mut v: Vec<[f32; 3]> = Vec::new();
-                for i in (0..w * h).filter(|&i| under[i] && (map_gate < 0.0 || s.maps[t].data[i] > map_gate)) {
-                    v.clear();
-                    v.extend(
-                        waived_c
-                            .iter()
-                            .filter(|(_, ok)| ok[i])
-                            .map(|(rgb, _)| [rgb[i * 3], rgb[i * 3 + 1], rgb[i * 3 + 2]]),
-                    );
-                    // `MEDIAN_COVER=1`: only where at least half the neighbours in view see the
-                    // point unsaturated (a highlight moves across the surface; a white surface
-                    // stays saturated in every view).
-                    if cover && 2 * v.len() < view_count[i] {
-                        continue;
-                    }
-                    if let Some(c) = align::lower_middle(&mut v, spread) {
-                        img[i * 3..i * 3 + 3].copy_from_slice(&c);
+                for (i, c) in fill.iter().enumerate() {
+                    if let Some(c) = c {
+                        img[i * 3..i * 3 + 3].copy_from_slice(c);
                     }
                 }
                 rule[si] += psnr(&img) - psnr(est.data());
@@ -208,7 +232,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let family = e.scene.clone().unwrap_or_else(|| "-".into());
         if rule_n > 0.0 {
             println!(
-                "{} {family}: whole-frame PSNR of align::lower_middle over the estimate, spreads {SPREADS:?}: {}",
+                "{} {family}: whole-frame PSNR of align::glare_median over the estimate, rules (spread, cover, edge) {RULES:?}: {}",
                 e.id,
                 rule.iter().map(|r| format!("{:+.2}", r / rule_n)).collect::<Vec<_>>().join(" ")
             );
@@ -265,7 +289,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     println!(
-        "align::lower_middle under t's saturated pixels (motion::saturated), mean over {rule_seqs} sequences of the whole-frame PSNR gain over the estimate, spreads {SPREADS:?}: {}",
+        "align::glare_median under t's saturated pixels (motion::saturated; enclosed with MEDIAN_ENCLOSED), mean over {rule_seqs} sequences of the whole-frame PSNR gain over the estimate, rules (spread, cover, edge) {RULES:?}: {}",
         rule_all
             .iter()
             .map(|r| format!("{:+.2}", r / rule_seqs.max(1.0)))

@@ -609,6 +609,34 @@ pub fn candidates(
     out
 }
 
+/// The checks of [`glare_median`], chosen on val (docs/aligned.md, twelfth session).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GlareRule {
+    /// The most the neighbours' luma may spread at a pixel ([`lower_middle`]).
+    pub spread: f32,
+    /// The least share of the neighbours valid at a pixel that must see it unsaturated (0: no
+    /// check). A highlight moves across the surface, so most views see the point clear; a bright
+    /// surface (a white bottle, saturated in the clean target too) stays saturated in every view,
+    /// and the few left are the views the flow misplaces.
+    pub cover: f32,
+    /// The most the fill may differ from its surroundings at a region's edge (infinity: no
+    /// check): the mean over the region's border pixels (4-adjacent to outside) of the luma
+    /// difference between the fill and the frame model's estimate on the outside pixels next to
+    /// them. Misplaced neighbours put other content (the dark background onto a white bottle) in
+    /// the region; the right ones continue what surrounds it. A region that fails keeps the
+    /// fusion stage's output, all of it.
+    pub edge: f32,
+}
+
+impl GlareRule {
+    /// No check beyond the spread (the eleventh session's rule, `glare_fill` = `median` alone).
+    pub const SPREAD_ONLY: GlareRule = GlareRule {
+        spread: GLARE_SPREAD,
+        cover: 0.0,
+        edge: f32::INFINITY,
+    };
+}
+
 /// The masked lower median under the centre's glare, a fusion by rule: at each pixel of `mask`
 /// (spade-infer: the centre's saturated regions that touch no edge, `motion::enclosed` of
 /// `motion::saturated`) of a [`candidates`] array (`k`
@@ -618,11 +646,13 @@ pub fn candidates(
 /// there, never counts): [`lower_middle`] of their colours (the mean of the lower middle quarter
 /// by luma, where they agree). Highlights are bright, so the lower middle; the mean over a
 /// quarter of the candidates takes the renders' grain and the frame-to-frame flicker of a single
-/// pick out. `None` where no candidate is left or they disagree. On SPADE-2g heldout the lower median alone, put into the
+/// pick out. `None` where no candidate is left, they disagree, too few of the valid ones see the
+/// point unsaturated (`rule.cover`), or the pixel's region of `mask` (4-connected) fails the edge
+/// check (`rule.edge`; a region whose border has no fill fails it). On SPADE-2g heldout the lower median alone, put into the
 /// frame model's estimate with `tvl1-plane`'s flow (the forward-backward test waived under the
 /// glare, `motion::waive_under_glare`), gains +0.99 dB of whole-frame PSNR on the frames with
 /// glare, the exact flow's +2.54 (docs/aligned.md, eleventh session).
-pub fn glare_median(cand: &[f32], k: usize, (w, h): (usize, usize), mask: &[bool]) -> Vec<Option<[f32; 3]>> {
+pub fn glare_median(cand: &[f32], k: usize, (w, h): (usize, usize), mask: &[bool], rule: &GlareRule) -> Vec<Option<[f32; 3]>> {
     let n = w * h;
     assert_eq!(cand.len(), k * CANDIDATE_CHANNELS * n, "glare_median: candidates size");
     assert_eq!(mask.len(), n, "glare_median: mask size");
@@ -643,13 +673,87 @@ pub fn glare_median(cand: &[f32], k: usize, (w, h): (usize, usize), mask: &[bool
     let mut v: Vec<[f32; 3]> = Vec::with_capacity(usable.len());
     for i in (0..n).filter(|&i| mask[i]) {
         v.clear();
+        let mut valid = 0usize;
         for (u, &s) in usable.iter().enumerate() {
-            if plane(s, 4)[i] >= 1.0 && !blind[u][i] {
-                v.push([plane(s, 0)[i], plane(s, 1)[i], plane(s, 2)[i]]);
+            if plane(s, 4)[i] >= 1.0 {
+                valid += 1;
+                if !blind[u][i] {
+                    v.push([plane(s, 0)[i], plane(s, 1)[i], plane(s, 2)[i]]);
+                }
             }
         }
-        out[i] = lower_middle(&mut v, GLARE_SPREAD);
+        if (v.len() as f32) < rule.cover * valid as f32 {
+            continue;
+        }
+        out[i] = lower_middle(&mut v, rule.spread);
     }
+    if rule.edge.is_finite() && k > 0 {
+        let luma = |r: f32, g: f32, b: f32| 0.299 * r + 0.587 * g + 0.114 * b;
+        let est = |i: usize| luma(plane(0, 5)[i], plane(0, 6)[i], plane(0, 7)[i]);
+        for region in crate::motion::regions(mask, w, h) {
+            let (mut sum, mut count) = (0.0f64, 0usize);
+            for &i in &region {
+                let Some(f) = out[i] else { continue };
+                let (x, y) = (i % w, i / w);
+                let outside: Vec<usize> = [
+                    (x > 0).then(|| i - 1),
+                    (x + 1 < w).then(|| i + 1),
+                    (y > 0).then(|| i - w),
+                    (y + 1 < h).then(|| i + w),
+                ]
+                .into_iter()
+                .flatten()
+                .filter(|&j| !mask[j])
+                .collect();
+                if outside.is_empty() {
+                    continue;
+                }
+                let e = outside.iter().map(|&j| est(j)).sum::<f32>() / outside.len() as f32;
+                sum += (luma(f[0], f[1], f[2]) - e).abs() as f64;
+                count += 1;
+            }
+            if count == 0 || sum / count as f64 > rule.edge as f64 {
+                for &i in &region {
+                    out[i] = None;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The flag (channel 8) of the masked lower median's candidate ([`with_glare_median`]); the
+/// frame model's estimate's is 1, the window's 0.
+pub const MEDIAN_FLAG: f32 = 0.5;
+
+/// `cand` ([`candidates`]: `k` of `w` x `h`) with the masked lower median of its neighbours under
+/// `mask` ([`glare_median`] with `rule`) put in as one more candidate, just before the frame
+/// model's estimate (k + 1 in all; the estimate stays last): its colour the fill where there is
+/// one and the estimate's elsewhere, valid only where there is a fill, highlight 0, the centre's
+/// estimate as every candidate has it, flagged [`MEDIAN_FLAG`]. A trained fusion stage then
+/// learns where the rule is right (glare over a print moving as its plane) and where not (a
+/// bright surface saturated in the target too, neighbours misplaced on a curved object), instead
+/// of the rule replacing its output.
+pub fn with_glare_median(cand: &[f32], k: usize, (w, h): (usize, usize), mask: &[bool], rule: &GlareRule) -> Vec<f32> {
+    let n = w * h;
+    let fill = glare_median(cand, k, (w, h), mask, rule);
+    let c = CANDIDATE_CHANNELS * n;
+    let mut out = Vec::with_capacity((k + 1) * c);
+    out.extend_from_slice(&cand[..(k - 1) * c]);
+    let est = &cand[(k - 1) * c..k * c];
+    let mut m = est.to_vec();
+    for (i, f) in fill.iter().enumerate() {
+        if let Some(rgb) = f {
+            for ch in 0..3 {
+                m[ch * n + i] = rgb[ch];
+            }
+        }
+        m[3 * n + i] = 0.0;
+        m[4 * n + i] = if f.is_some() { 1.0 } else { 0.0 };
+        m[8 * n + i] = MEDIAN_FLAG;
+    }
+    out.extend_from_slice(&m);
+    out.extend_from_slice(est);
     out
 }
 
@@ -854,6 +958,85 @@ pub fn valid_waived(a: &Grey, b: &Grey, ab: &Field, ba: &Field, maps: Option<(&G
 mod tests {
     use super::*;
 
+    /// Candidates of uniform grey per slot: (grey, validity, flag), the estimate's colour
+    /// (channels 5..8) `est` everywhere.
+    fn uniform(w: usize, h: usize, slots: &[(f32, f32, f32)], est: f32) -> Vec<f32> {
+        let n = w * h;
+        let mut c = vec![0.0f32; slots.len() * CANDIDATE_CHANNELS * n];
+        for (s, &(g, v, f)) in slots.iter().enumerate() {
+            for i in 0..n {
+                for ch in 0..3 {
+                    c[(s * CANDIDATE_CHANNELS + ch) * n + i] = g;
+                    c[(s * CANDIDATE_CHANNELS + 5 + ch) * n + i] = est;
+                }
+                c[(s * CANDIDATE_CHANNELS + 4) * n + i] = v;
+                c[(s * CANDIDATE_CHANNELS + 8) * n + i] = f;
+            }
+        }
+        c
+    }
+
+    /// `cover`: a pixel most of whose valid neighbours see it saturated (a bright surface) is
+    /// left to the stage. `edge`: a region whose fill does not continue the estimate around it
+    /// (other content put in) is left to the stage whole; one that does is filled.
+    #[test]
+    fn the_cover_and_edge_checks_leave_to_the_stage_what_the_neighbours_do_not_continue() {
+        let (w, h) = (12usize, 12usize);
+        let n = w * h;
+        // Three neighbours see 0.33, two see the point saturated, then the estimate (0.9).
+        let slots = [
+            (0.33, 1.0, 0.0),
+            (0.33, 1.0, 0.0),
+            (0.33, 1.0, 0.0),
+            (1.0, 1.0, 0.0),
+            (1.0, 1.0, 0.0),
+            (0.9, 1.0, 1.0),
+        ];
+        let k = slots.len();
+        // The region: x, y in 4..8.
+        let mask: Vec<bool> = (0..n).map(|i| (4..8).contains(&(i % w)) && (4..8).contains(&(i / w))).collect();
+        let rule = |cover, edge| GlareRule {
+            cover,
+            edge,
+            ..GlareRule::SPREAD_ONLY
+        };
+        let filled = |c: &[f32], r: GlareRule| glare_median(c, k, (w, h), &mask, &r).iter().filter(|v| v.is_some()).count();
+        let c = uniform(w, h, &slots, 0.33);
+        assert_eq!(filled(&c, rule(0.0, f32::INFINITY)), 16);
+        assert_eq!(filled(&c, rule(0.6, f32::INFINITY)), 16, "3 of 5 valid see it unsaturated");
+        assert_eq!(filled(&c, rule(0.61, f32::INFINITY)), 0);
+        // The fill (0.33) continues the estimate around the region (0.33): kept.
+        assert_eq!(filled(&c, rule(0.0, 0.05)), 16);
+        // Around the region the estimate is 0.8: the fill is other content, the region is left.
+        let c = uniform(w, h, &slots, 0.8);
+        assert_eq!(filled(&c, rule(0.0, 0.05)), 0);
+        assert_eq!(filled(&c, rule(0.0, 0.5)), 16);
+    }
+
+    /// The masked lower median goes in as one more candidate just before the estimate: its
+    /// colour the fill and valid where there is one, the estimate's and invalid elsewhere,
+    /// flagged; every other candidate as it was.
+    #[test]
+    fn the_median_candidate_goes_in_before_the_estimate() {
+        let (w, h) = (12usize, 12usize);
+        let n = w * h;
+        let slots = [(0.30, 1.0, 0.0), (0.36, 1.0, 0.0), (0.33, 1.0, 0.0), (0.2, 1.0, 1.0)];
+        let c = uniform(w, h, &slots, 0.2);
+        let mut mask = vec![false; n];
+        mask[5 * w + 5] = true;
+        let out = with_glare_median(&c, 4, (w, h), &mask, &GlareRule::SPREAD_ONLY);
+        let ch = CANDIDATE_CHANNELS * n;
+        assert_eq!(out.len(), 5 * ch);
+        assert_eq!(&out[..3 * ch], &c[..3 * ch], "the window's candidates");
+        assert_eq!(&out[4 * ch..], &c[3 * ch..], "the estimate, last");
+        let m = &out[3 * ch..4 * ch];
+        let at = |c: usize, i: usize| m[c * n + i];
+        let i = 5 * w + 5;
+        assert!((at(0, i) - 0.33).abs() < 1e-6 && at(4, i) == 1.0, "the fill, valid");
+        assert!(at(0, 0) == 0.2 && at(4, 0) == 0.0, "no fill: the estimate's colour, invalid");
+        assert!((0..n).all(|i| at(8, i) == MEDIAN_FLAG && at(3, i) == 0.0 && at(5, i) == 0.2));
+    }
+
     /// The rule of `glare_median`: only fully valid, unflagged, unsaturated candidates count; of
     /// those the mean of the lower middle quarter by luma; nothing where none is left or outside
     /// the mask.
@@ -888,7 +1071,7 @@ mod tests {
         mask[0] = true;
         mask[n - 1] = true;
         let close = |a: Option<[f32; 3]>, x: f32| a.is_some_and(|a| a.iter().all(|&y| (y - x).abs() < 1e-6));
-        let m = glare_median(&c, k, (w, h), &mask);
+        let m = glare_median(&c, k, (w, h), &mask, &GlareRule::SPREAD_ONLY);
         // At (0, 0): slots 0, 1, 2 count (3 half valid, 4 the estimate, 5 saturated): 0.30 0.33
         // 0.36 -> the lower median 0.33. At (11, 11) slot 5 counts too: 0.30 0.33 0.35 0.36 ->
         // ranks 0 ..= 1, the mean of 0.30 and 0.33.
@@ -907,7 +1090,11 @@ mod tests {
                 c[(s * CANDIDATE_CHANNELS + 4) * n + i] = 0.0;
             }
         }
-        assert!(glare_median(&c, k, (w, h), &mask).iter().all(|v| v.is_none()));
+        assert!(
+            glare_median(&c, k, (w, h), &mask, &GlareRule::SPREAD_ONLY)
+                .iter()
+                .all(|v| v.is_none())
+        );
     }
 
     /// A smooth texture with detail at several scales.

@@ -644,6 +644,15 @@ pub fn saturated(input: &[f32], width: usize, height: usize) -> Vec<bool> {
     dilate(&raw, width, height, UNSURE_WIDEN)
 }
 
+/// Where a frame's input is white with glare: every channel at or above [`SATURATED`], widened
+/// by [`UNSURE_WIDEN`]. A highlight of a white light saturates all three; a bright coloured
+/// surface (a pink stripe on SPADE-mini-g's vases, saturated in red and blue in the clean target
+/// too) only some ([`saturated`]'s any channel).
+pub fn glare(input: &[f32], width: usize, height: usize) -> Vec<bool> {
+    let raw: Vec<bool> = input.chunks_exact(3).map(|p| p.iter().all(|&v| v >= SATURATED)).collect();
+    dilate(&raw, width, height, UNSURE_WIDEN)
+}
+
 /// The dominant plane of a step a -> b: the homography [`ransac`] finds (default settings) in
 /// `ab` over the textured pixels ([`samples`], every 2nd) where it is forward-backward consistent
 /// with `ba` and not `blind` (saturated). `None` where no model can be fitted.
@@ -836,10 +845,108 @@ pub fn waive_under_glare(valid: &mut [bool], blind: &[bool]) {
     }
 }
 
+/// How far outside a saturated region [`plane_explained`] compares the plane with the data (in
+/// pixels beyond the region, which [`saturated`] has already widened by [`UNSURE_WIDEN`]).
+pub const RING: usize = 3;
+
+/// The pixels of `blind` (`f`'s extent) in 4-connected regions whose motion the plane `h` gives:
+/// on the region's ring (the pixels within [`RING`] of it, outside `blind`, where `f` is the
+/// chained dense flow of data), the median distance between `h`'s displacement and `f` is at
+/// most `tol` pixels. A print or a varnished panel moves as its plane on every side of its glare;
+/// a curved object turning (SPADE-mini-g's vases and cylinders) does not, and there the plane
+/// moves the glare's pixels to another part of the surface, or off it. A region with no ring
+/// pixel is not explained.
+pub fn plane_explained(f: &Field, h: &Homography, blind: &[bool], tol: f32) -> Vec<bool> {
+    let (w, ht) = (f.width, f.height);
+    assert_eq!(blind.len(), w * ht, "plane_explained: sizes");
+    let mut out = vec![false; w * ht];
+    let mut label = vec![usize::MAX; w * ht];
+    let regions = regions(blind, w, ht);
+    for (r, region) in regions.iter().enumerate() {
+        for &i in region {
+            label[i] = r;
+        }
+    }
+    let mut d: Vec<f32> = Vec::new();
+    for (r, region) in regions.iter().enumerate() {
+        // The region's bounding box widened by RING, and the ring within it.
+        let (mut x0, mut y0, mut x1, mut y1) = (w, ht, 0, 0);
+        for &i in region {
+            let (x, y) = (i % w, i / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        let (x0, y0) = (x0.saturating_sub(RING), y0.saturating_sub(RING));
+        let (x1, y1) = ((x1 + RING).min(w - 1), (y1 + RING).min(ht - 1));
+        let (bw, bh) = (x1 - x0 + 1, y1 - y0 + 1);
+        let own: Vec<bool> = (0..bw * bh).map(|k| label[(y0 + k / bw) * w + x0 + k % bw] == r).collect();
+        let near = dilate(&own, bw, bh, RING);
+        d.clear();
+        for k in (0..bw * bh).filter(|&k| near[k]) {
+            let i = (y0 + k / bw) * w + x0 + k % bw;
+            if blind[i] {
+                continue;
+            }
+            let (u, v) = h.displacement((i % w) as f64, (i / w) as f64, (f32::NAN, f32::NAN));
+            d.push(((u - f.u[i]).powi(2) + (v - f.v[i]).powi(2)).sqrt());
+        }
+        d.retain(|x| x.is_finite());
+        if d.is_empty() {
+            continue;
+        }
+        let m = d.len() / 2;
+        let (_, median, _) = d.select_nth_unstable_by(m, f32::total_cmp);
+        if *median <= tol {
+            for &i in region {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 // Per-pixel checks over parallel planes read clearest indexed.
 #[allow(clippy::needless_range_loop)]
 mod tests {
+
+    /// A region is explained where the plane moves its ring as the data does, not where the
+    /// surface around it moves otherwise; a region with no ring outside the glare is not.
+    #[test]
+    fn the_plane_explains_a_region_only_where_its_ring_moves_with_it() {
+        let (w, h) = (24, 12);
+        // Two glare regions: A (x 3..7, y 4..8) on a surface moving by (2, 0) as the plane,
+        // B (x 15..19, y 4..8) on a surface moving by (0, 3).
+        let mut blind = vec![false; w * h];
+        let mut f = crate::align::Field::zeros(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                blind[i] = (4..8).contains(&y) && ((3..7).contains(&x) || (15..19).contains(&x));
+                if x >= 12 {
+                    f.v[i] = 3.0;
+                } else {
+                    f.u[i] = 2.0;
+                }
+                // Inside the glare the chained field is anything (no data there).
+                if blind[i] {
+                    f.u[i] = -9.0;
+                }
+            }
+        }
+        let plane = Homography([1.0, 0.0, 2.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        let e = plane_explained(&f, &plane, &blind, 0.5);
+        for i in 0..w * h {
+            let a = blind[i] && i % w < 12;
+            assert_eq!(e[i], a, "pixel ({}, {})", i % w, i / w);
+        }
+        // Off by 0.4 px on the ring: within 0.5, not within 0.3.
+        let off = Homography([1.0, 0.0, 2.4, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        assert!(plane_explained(&f, &off, &blind, 0.5)[5 * w + 4]);
+        assert!(!plane_explained(&f, &off, &blind, 0.3)[5 * w + 4]);
+        // A frame that is all glare has no ring.
+        let all = vec![true; w * h];
+        assert!(plane_explained(&f, &plane, &all, 100.0).iter().all(|&v| !v));
+    }
 
     /// Regions touching an edge are left out, enclosed ones kept whole.
     #[test]

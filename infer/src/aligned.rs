@@ -59,8 +59,12 @@ pub struct AlignedMethod {
     /// Under the centre's glare (its saturated regions that touch no edge of the frame,
     /// `motion::enclosed`), the masked lower median of the valid neighbours instead of the fusion
     /// stage's output (`align::glare_median`; metadata `glare_fill` = `median`, set at export: a
-    /// rule after the trained stage, not part of its training).
-    glare_median: bool,
+    /// rule after the trained stage, not part of its training), with its checks (metadata
+    /// `glare_spread`, `glare_cover`, `glare_edge`; files without them: the spread alone).
+    glare_median: Option<align::GlareRule>,
+    /// The masked lower median as one more candidate of the fusion stage, as it was trained
+    /// (`align::with_glare_median`; metadata `glare_candidate` = `median`).
+    median_candidate: bool,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -111,23 +115,37 @@ impl AlignedMethod {
                 "{id}: the fusion file's `unchecked` validity {unchecked} is not in [0, 1)"
             )));
         }
-        let under_glare = match fusion.metadata.get("waive_under_glare").map(String::as_str) {
+        let md = |key: &str| fusion.metadata.get(key).map(String::as_str);
+        let refuse = |key: &str, v: &str, want: &str| MethodError::Model(format!("{id}: the fusion file's `{key}` is `{v}`, not {want}"));
+        let under_glare = match md("waive_under_glare") {
             None | Some("false") => false,
             Some("true") => true,
-            Some(v) => {
-                return Err(MethodError::Model(format!(
-                    "{id}: the fusion file's `waive_under_glare` is `{v}`, not true or false"
-                )));
-            }
+            Some(v) => return Err(refuse("waive_under_glare", v, "true or false")),
         };
-        let glare_median = match fusion.metadata.get("glare_fill").map(String::as_str) {
+        let glare_median = match md("glare_fill") {
+            None | Some("none") => None,
+            Some("median") => {
+                let d = align::GlareRule::SPREAD_ONLY;
+                let number = |key: &str, default: f32| match md(key) {
+                    None => Ok(default),
+                    Some(v) => v
+                        .parse::<f32>()
+                        .ok()
+                        .filter(|x| !x.is_nan() && *x >= 0.0)
+                        .ok_or_else(|| refuse(key, v, "a number >= 0 (inf allowed)")),
+                };
+                Some(align::GlareRule {
+                    spread: number("glare_spread", d.spread)?,
+                    cover: number("glare_cover", d.cover)?,
+                    edge: number("glare_edge", d.edge)?,
+                })
+            }
+            Some(v) => return Err(refuse("glare_fill", v, "none or median")),
+        };
+        let median_candidate = match md("glare_candidate") {
             None | Some("none") => false,
             Some("median") => true,
-            Some(v) => {
-                return Err(MethodError::Model(format!(
-                    "{id}: the fusion file's `glare_fill` is `{v}`, not none or median"
-                )));
-            }
+            Some(v) => return Err(refuse("glare_candidate", v, "none or median")),
         };
         // The flow it was trained on decides how this method aligns: one it does not know would
         // silently get another flow than the one it learned to trust.
@@ -158,6 +176,7 @@ impl AlignedMethod {
             unchecked,
             under_glare,
             glare_median,
+            median_candidate,
             refine: None,
         })
     }
@@ -368,7 +387,7 @@ impl Method for AlignedMethod {
         };
         // Where each input is saturated (`tvl1-plane`: the ring fill and the dominant planes there).
         let waive = self.under_glare && self.exact.is_none();
-        let blind: Vec<Vec<bool>> = if planar || waive || self.glare_median {
+        let blind: Vec<Vec<bool>> = if planar || waive || self.glare_median.is_some() || self.median_candidate {
             inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
         } else {
             Vec::new()
@@ -478,8 +497,13 @@ impl Method for AlignedMethod {
                     valid: &valid[&j],
                 })
             });
-            let cand = align::candidates((pw, ph), view(t), ests[t].data(), &slots, (0, 0, pw, ph), self.unchecked);
-            let k = slots.len() as i64 + 1;
+            let mut cand = align::candidates((pw, ph), view(t), ests[t].data(), &slots, (0, 0, pw, ph), self.unchecked);
+            let mut k = slots.len() as i64 + 1;
+            if self.median_candidate {
+                let under = motion::enclosed(&blind[t], pw, ph);
+                cand = align::with_glare_median(&cand, k as usize, (pw, ph), &under, &align::GlareRule::SPREAD_ONLY);
+                k += 1;
+            }
             let tf = Instant::now();
             let r = self
                 .fusion
@@ -487,9 +511,9 @@ impl Method for AlignedMethod {
                 .map_err(|e| MethodError::Model(e.to_string()))?;
             fusion_ms += tf.elapsed().as_secs_f64() * 1e3;
             let mut d = Frame::from_planar(pw, ph, &r.diffuse).map_err(|e| MethodError::Model(e.to_string()))?;
-            if self.glare_median {
+            if let Some(rule) = &self.glare_median {
                 let under = motion::enclosed(&blind[t], pw, ph);
-                let fill = align::glare_median(&cand, k as usize, (pw, ph), &under);
+                let fill = align::glare_median(&cand, k as usize, (pw, ph), &under, rule);
                 for (i, c) in fill.iter().enumerate() {
                     if let Some(c) = c {
                         d.data_mut()[i * 3..i * 3 + 3].copy_from_slice(c);

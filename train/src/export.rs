@@ -289,8 +289,12 @@ pub struct CandidateRecipe<'a> {
     pub unchecked: f32,
     pub waive_under_glare: bool,
     /// Under the centre's glare the masked lower median of the valid neighbours replaces the
-    /// stage's output at inference (`spade_core::align::glare_median`; metadata `glare_fill`).
-    pub glare_median: bool,
+    /// stage's output at inference, with these checks (`spade_core::align::glare_median`;
+    /// metadata `glare_fill`, `glare_spread`, `glare_cover`, `glare_edge`).
+    pub glare_median: Option<spade_core::align::GlareRule>,
+    /// The run's candidates hold the masked lower median (`FuseConfig::median_candidate`;
+    /// metadata `glare_candidate` = `median`).
+    pub median_candidate: bool,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -301,7 +305,8 @@ impl<'a> CandidateRecipe<'a> {
             highlight_waiver,
             unchecked,
             waive_under_glare: false,
-            glare_median: false,
+            glare_median: None,
+            median_candidate: false,
         }
     }
     /// A run's recipe.
@@ -311,7 +316,8 @@ impl<'a> CandidateRecipe<'a> {
             highlight_waiver: cfg.highlight_waiver,
             unchecked: cfg.unchecked,
             waive_under_glare: cfg.waive_under_glare,
-            glare_median: false,
+            glare_median: None,
+            median_candidate: cfg.median_candidate,
         }
     }
 }
@@ -361,8 +367,21 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
         ("highlight_waiver".into(), recipe.highlight_waiver.to_string()),
         ("unchecked".into(), recipe.unchecked.to_string()),
         ("waive_under_glare".into(), recipe.waive_under_glare.to_string()),
-        ("glare_fill".into(), if recipe.glare_median { "median" } else { "none" }.to_string()),
+        (
+            "glare_fill".into(),
+            if recipe.glare_median.is_some() { "median" } else { "none" }.to_string(),
+        ),
+        (
+            "glare_candidate".into(),
+            if recipe.median_candidate { "median" } else { "none" }.to_string(),
+        ),
     ];
+    let mut md = md;
+    if let Some(r) = &recipe.glare_median {
+        md.push(("glare_spread".into(), r.spread.to_string()));
+        md.push(("glare_cover".into(), r.cover.to_string()));
+        md.push(("glare_edge".into(), r.edge.to_string()));
+    }
     w.g.to_bytes(&md)
 }
 

@@ -129,6 +129,11 @@ pub struct FuseConfig {
     /// tested there too.
     #[serde(default)]
     pub waive_under_glare: bool,
+    /// The masked lower median of the neighbours under the centre's glare (its saturated regions
+    /// that touch no edge) as one more candidate (`align::with_glare_median`, spread only): the
+    /// stage learns where to trust it. False (runs from before the field): no such candidate.
+    #[serde(default)]
+    pub median_candidate: bool,
 }
 
 impl FuseConfig {
@@ -159,6 +164,7 @@ impl FuseConfig {
             balance: false,
             unchecked: 0.0,
             waive_under_glare: false,
+            median_candidate: false,
         }
     }
 }
@@ -620,8 +626,15 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
     Ok((m.dataset_id, seqs))
 }
 
+/// Candidates per centre: the window's frames, the masked lower median with `median`, the
+/// frame model's estimate.
+pub fn candidate_count(radius: usize, median: bool) -> usize {
+    2 * radius + 2 + median as usize
+}
+
 /// The fusion input of one region of centre frame t: planar [K, 9, h, w], and the region's
-/// input and target (planar RGB).
+/// input and target (planar RGB). `median`: the masked lower median as a candidate
+/// (`align::with_glare_median` under the centre's enclosed saturated regions of the whole frame).
 pub fn region_input(
     s: &AlignedSeq,
     t: usize,
@@ -629,6 +642,7 @@ pub fn region_input(
     region: (usize, usize, usize, usize),
     dropped: &dyn Fn(usize) -> bool,
     unchecked: f32,
+    median: bool,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let n = s.frame_len();
     let (x0, y0, w, h) = region;
@@ -662,7 +676,14 @@ pub fn region_input(
         }),
         _ => None,
     });
-    let cand = align::candidates((s.width, s.height), view(t), &est, &slots, region, unchecked);
+    let mut cand = align::candidates((s.width, s.height), view(t), &est, &slots, region, unchecked);
+    if median {
+        let under = motion::enclosed(&motion::saturated(&inputs[t - lo], s.width, s.height), s.width, s.height);
+        let under: Vec<bool> = (y0..y0 + h)
+            .flat_map(|y| under[y * s.width + x0..y * s.width + x0 + w].to_vec())
+            .collect();
+        cand = align::with_glare_median(&cand, slots.len() + 1, (w, h), &under, &align::GlareRule::SPREAD_ONLY);
+    }
     let planar = |buf: &[u8]| -> Vec<f32> {
         let mut v = vec![0.0; 3 * w * h];
         for y in 0..h {
@@ -703,14 +724,22 @@ fn pick<'a>(groups: &'a [Vec<AlignedSeq>], balance: bool, rng: &mut crate::data:
 
 fn sample(groups: &[Vec<AlignedSeq>], cfg: &FuseConfig, rng: &mut crate::data::Rng) -> FuseBatch {
     let crop = cfg.crop.min(groups.iter().flatten().map(|s| s.width.min(s.height)).min().unwrap()) / 4 * 4;
-    let k = 2 * cfg.radius + 2;
+    let k = candidate_count(cfg.radius, cfg.median_candidate);
     let (mut cand, mut inp, mut tgt) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..cfg.batch {
         let s = pick(groups, cfg.balance, rng);
         let t = rng.below(s.frames);
         let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
         let drops: Vec<bool> = (0..2 * cfg.radius).map(|_| rng.f32() < cfg.drop).collect();
-        let (c, i, g) = region_input(s, t, cfg.radius, (x0, y0, crop, crop), &|k| drops[k], cfg.unchecked);
+        let (c, i, g) = region_input(
+            s,
+            t,
+            cfg.radius,
+            (x0, y0, crop, crop),
+            &|k| drops[k],
+            cfg.unchecked,
+            cfg.median_candidate,
+        );
         let flip = rng.below(2) == 1;
         let fl = |v: Vec<f32>| -> Vec<f32> {
             if !flip {
@@ -774,8 +803,8 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
         for s in seqs {
             for t in (0..s.frames).step_by(4) {
                 let (w, h) = (s.width / 2 * 2, s.height / 2 * 2);
-                let (c, _, g) = region_input(s, t, cfg.radius, (0, 0, w, h), &|_| false, cfg.unchecked);
-                let k = (2 * cfg.radius + 2) as i64;
+                let (c, _, g) = region_input(s, t, cfg.radius, (0, 0, w, h), &|_| false, cfg.unchecked, cfg.median_candidate);
+                let k = candidate_count(cfg.radius, cfg.median_candidate) as i64;
                 let cand = Tensor::from_slice(&c).reshape([1, k, align::CANDIDATE_CHANNELS as i64, h as i64, w as i64]);
                 let tgt = Tensor::from_slice(&g).reshape([1, 3, h as i64, w as i64]);
                 let (out, _) = model.forward(&cand);

@@ -142,6 +142,10 @@ enum Cmd {
         /// had data (`spade_core::motion::waive_under_glare`).
         #[arg(long)]
         waive_under_glare: bool,
+        /// The masked lower median of the neighbours under the centre's glare as one more
+        /// candidate, whose weight the stage learns (`spade_core::align::with_glare_median`).
+        #[arg(long)]
+        median_candidate: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -244,6 +248,14 @@ enum Cmd {
         /// stage: `spade_core::align::glare_median`).
         #[arg(long)]
         glare_median: bool,
+        /// With --glare-median: the least share of the valid neighbours that must see a pixel
+        /// unsaturated (0: no check; `spade_core::align::GlareRule::cover`).
+        #[arg(long, default_value_t = 0.0, requires = "glare_median")]
+        glare_cover: f32,
+        /// With --glare-median: the most the fill may differ in luma from the estimate around a
+        /// region's edge (inf: no check; `spade_core::align::GlareRule::edge`).
+        #[arg(long, default_value_t = f32::INFINITY, requires = "glare_median")]
+        glare_edge: f32,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -367,6 +379,7 @@ fn main() -> ExitCode {
             balance,
             unchecked,
             waive_under_glare,
+            median_candidate,
             width,
             radius,
             epochs,
@@ -427,6 +440,7 @@ fn main() -> ExitCode {
                 balance,
                 unchecked,
                 waive_under_glare,
+                median_candidate,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -505,7 +519,26 @@ fn main() -> ExitCode {
             eprintln!("spade-train: exported the flow refinement to {}", out.display());
             Ok(())
         })(),
-        Cmd::ExportFusion { run, out, glare_median } => (|| {
+        Cmd::ExportFusion {
+            run,
+            out,
+            glare_median,
+            glare_cover,
+            glare_edge,
+        } => (|| {
+            anyhow::ensure!(
+                (0.0..=1.0).contains(&glare_cover),
+                "--glare-cover {glare_cover}: a share from 0 to 1"
+            );
+            anyhow::ensure!(
+                glare_edge >= 0.0,
+                "--glare-edge {glare_edge}: a luma difference, 0 or more (inf: no check)"
+            );
+            let glare_median = glare_median.then_some(spade_core::align::GlareRule {
+                cover: glare_cover,
+                edge: glare_edge,
+                ..spade_core::align::GlareRule::SPREAD_ONLY
+            });
             let (_vs, model, cfg, state) = spade_train::fuse::load_fusion_run(&run)?;
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),

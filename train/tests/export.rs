@@ -715,19 +715,25 @@ fn pan_with_disc(n: usize, (cx, cy, r): (f32, f32, f32)) -> (Vec<spade_core::Fra
 /// The aligned method's output on `frames` at window 5 for a random fusion stage (seed 5) exported
 /// for `tvl1-plane` with this recipe's waiver and glare median.
 fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<spade_core::Frame> {
+    let recipe = spade_train::export::CandidateRecipe {
+        waive_under_glare: waive,
+        glare_median: median.then_some(spade_core::align::GlareRule::SPREAD_ONLY),
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    aligned_with(frames, &recipe, true)
+}
+
+/// The aligned method's output on `frames` at window 5 for a random fusion stage (seed 5; with
+/// or without its LSTM) exported with `recipe`.
+fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::CandidateRecipe, lstm: bool) -> Vec<spade_core::Frame> {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
     tch::manual_seed(5);
     let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
+    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
-    let recipe = spade_train::export::CandidateRecipe {
-        waive_under_glare: waive,
-        glare_median: median,
-        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
-    };
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
+    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), recipe)).unwrap();
     let opts = MethodOptions {
         model: Some(fusion),
         frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
@@ -736,6 +742,47 @@ fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<sp
         ..Default::default()
     };
     open_method_with(MethodKind::Aligned, &opts).unwrap().process(frames).unwrap()
+}
+
+/// `glare_candidate` = `median` (spade-train fuse --median-candidate) reaches spade-infer: the
+/// fusion stage gets one more candidate, the masked lower median, valid only under the centre's
+/// enclosed glare. Without the LSTM (each candidate scored alone) the output then differs from
+/// the same weights' without it under the middle frame's saturated disc, and nowhere beyond the
+/// stage's reach of it (an invalid candidate's weight is e^-30 of the others').
+#[test]
+fn the_median_candidate_enters_the_fusion_only_under_the_glare() {
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let mid = n / 2;
+    let (frames, _) = pan_with_disc(n, (cx, cy, r));
+    let (w, h) = frames[0].dims();
+    let base = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let with = spade_train::export::CandidateRecipe {
+        median_candidate: true,
+        ..base
+    };
+    let (plain, cand) = (aligned_with(&frames, &base, false), aligned_with(&frames, &with, false));
+    let (mut under, mut far) = (0.0f32, 0.0f32);
+    for t in 0..n {
+        for y in 0..h {
+            for x in 0..w {
+                let dist = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
+                for c in 0..3 {
+                    let i = (y * w + x) * 3 + c;
+                    let diff = (plain[t].data()[i] - cand[t].data()[i]).abs();
+                    if t == mid && dist < r {
+                        under = under.max(diff);
+                    } else if t != mid || dist > r + 4.0 + 16.0 {
+                        far = far.max(diff);
+                    }
+                }
+            }
+        }
+    }
+    assert!(under > 1e-3, "the median candidate changed nothing under the disc ({under})");
+    assert!(far < 1e-6, "beyond the disc's reach the outputs differ by {far}");
 }
 
 /// `waive_under_glare` in a fusion file reaches spade-infer: on a pan with a saturated disc in the
@@ -815,4 +862,40 @@ fn the_glare_median_puts_in_what_the_neighbours_see_under_the_glare() {
     for t in (0..n).filter(|&t| t != mid) {
         assert_eq!(stage[t].data(), median[t].data(), "frame {t} has no glare");
     }
+}
+
+/// The glare rule's checks travel in the fusion file (`glare_spread`, `glare_cover`,
+/// `glare_edge`) and spade-infer refuses one that is not a number >= 0, naming the key; an
+/// `inf` (no check) is read back as such.
+#[test]
+fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FusionConfig, FusionModel};
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: false });
+    let d = tempfile::tempdir().unwrap();
+    let open = |rule: spade_core::align::GlareRule| {
+        let recipe = spade_train::export::CandidateRecipe {
+            glare_median: Some(rule),
+            ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+        };
+        let fusion = d.path().join("fusion.onnx");
+        std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
+        let opts = MethodOptions {
+            model: Some(fusion),
+            frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+            fusion_window: 5,
+            threads: 1,
+            ..Default::default()
+        };
+        open_method_with(MethodKind::Aligned, &opts).map(|_| ()).map_err(|e| e.to_string())
+    };
+    let ok = spade_core::align::GlareRule::SPREAD_ONLY;
+    assert!(ok.edge.is_infinite());
+    open(ok).expect("the spread alone, edge inf");
+    open(spade_core::align::GlareRule { cover: 0.5, edge: 0.1, ..ok }).expect("both checks");
+    let e = open(spade_core::align::GlareRule { edge: -1.0, ..ok }).expect_err("a negative edge");
+    assert!(e.contains("glare_edge") && e.contains("-1"), "{e}");
+    let e = open(spade_core::align::GlareRule { cover: f32::NAN, ..ok }).expect_err("a NaN cover");
+    assert!(e.contains("glare_cover"), "{e}");
 }

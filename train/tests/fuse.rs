@@ -100,6 +100,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         balance,
         unchecked: 0.9,
         waive_under_glare: false,
+        median_candidate: false,
     }
 }
 
@@ -164,6 +165,21 @@ fn a_run_on_tvl1_flow_trains_and_caches_its_own_links() {
         assert!(cache.is_file(), "{}", cache.display());
     }
     assert!(!a.join("cache/test/seq_00/flow-estimated-r1.bin").exists());
+    // With the masked lower median as one more candidate (K = 2 r + 3) and the waiver: it
+    // trains on the cached links, and the run says so.
+    let mut cfg = config(&a, &b, false);
+    cfg.flow = FlowSource::Tvl1Plane;
+    cfg.waive_under_glare = true;
+    cfg.median_candidate = true;
+    let run = d.path().join("tvl1-plane-median");
+    let s = fit_fusion(&run, cfg, false, true).unwrap();
+    assert!(
+        s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0,
+        "median candidate: val PSNR {}",
+        s.best_val_psnr
+    );
+    let saved: FuseConfig = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert!(saved.median_candidate && saved.waive_under_glare);
 }
 
 #[test]

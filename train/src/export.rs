@@ -364,6 +364,7 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
         ("parameters".into(), params.to_string()),
         ("macs_per_frame_128".into(), macs.to_string()),
         ("lstm".into(), model.config.lstm.to_string()),
+        ("median_prior".into(), model.config.median_prior.to_string()),
         ("highlight_waiver".into(), recipe.highlight_waiver.to_string()),
         ("unchecked".into(), recipe.unchecked.to_string()),
         ("waive_under_glare".into(), recipe.waive_under_glare.to_string()),

@@ -141,7 +141,11 @@ impl FuseConfig {
     /// cache `cache` (the learned flow correction's initial flow, `flownet`); the rest unused.
     pub(crate) fn chain(cache: &str, radius: usize) -> FuseConfig {
         FuseConfig {
-            fusion: crate::model::FusionConfig { width: 0, lstm: false },
+            fusion: crate::model::FusionConfig {
+                width: 0,
+                lstm: false,
+                median_prior: 0.0,
+            },
             data: PathBuf::new(),
             mix: Vec::new(),
             cache: cache.to_string(),

@@ -146,6 +146,10 @@ enum Cmd {
         /// candidate, whose weight the stage learns (`spade_core::align::with_glare_median`).
         #[arg(long)]
         median_candidate: bool,
+        /// With --median-candidate: added to the median's score where it is valid, so that the
+        /// stage starts as the rule under the glare and learns where to overrule it (0: none).
+        #[arg(long, default_value_t = 0.0, requires = "median_candidate")]
+        median_prior: f32,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -380,6 +384,7 @@ fn main() -> ExitCode {
             unchecked,
             waive_under_glare,
             median_candidate,
+            median_prior,
             width,
             radius,
             epochs,
@@ -411,13 +416,18 @@ fn main() -> ExitCode {
                 "--waive-under-glare goes with an estimated flow (the exact flow is trusted where Blender wrote a vector)"
             );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
+            anyhow::ensure!(median_prior.is_finite(), "--median-prior {median_prior}: a finite score");
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
             anyhow::ensure!(
                 (0.0..1.0).contains(&unchecked),
                 "--unchecked {unchecked}: from 0 (masked) to below 1 (as valid)"
             );
             let cfg = spade_train::fuse::FuseConfig {
-                fusion: spade_train::model::FusionConfig { width, lstm: !no_lstm },
+                fusion: spade_train::model::FusionConfig {
+                    width,
+                    lstm: !no_lstm,
+                    median_prior,
+                },
                 data,
                 mix,
                 cache,

@@ -241,6 +241,9 @@ impl Remover {
 pub struct FusionConfig {
     pub width: i64,
     pub lstm: bool,
+    /// `net::Fusion::median_prior` (0 for runs from before the field).
+    #[serde(default)]
+    pub median_prior: f32,
 }
 
 impl FusionConfig {
@@ -260,7 +263,7 @@ pub struct FusionModel {
 
 impl FusionModel {
     pub fn new(vs: &nn::Path, config: &FusionConfig) -> FusionModel {
-        let net = crate::net::Fusion::new(config.width, config.lstm);
+        let net = crate::net::Fusion::new(config.width, config.lstm).with_median_prior(config.median_prior);
         let vars = create_vars(vs, &net.layers());
         FusionModel {
             config: config.clone(),

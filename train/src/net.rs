@@ -586,6 +586,11 @@ pub struct Fusion {
     pub fus4: Conv2d,
     /// The candidate's score.
     pub fus5: Conv2d,
+    /// Added to the score of the masked lower median's candidate (flag
+    /// `spade_core::align::MEDIAN_FLAG`) where it is valid: a prior that starts the stage as the
+    /// rule under the glare, which training can overrule where the rule is wrong. 0: no prior
+    /// (and no operators for it in the graph).
+    pub median_prior: f32,
 }
 
 /// The fusion network's two outputs.
@@ -601,6 +606,9 @@ impl Fusion {
     pub const CHANNELS: i64 = 9;
     /// Index of the validity channel.
     pub const VALID: i64 = 4;
+    /// Index of the flag channel (0 the window's frames, 0.5 the masked lower median, 1 the
+    /// frame model's estimate).
+    pub const FLAG: i64 = 8;
     /// What an invalid candidate's score loses: e^-30 of the weight.
     pub const MASK_PENALTY: f32 = 30.0;
 
@@ -622,7 +630,14 @@ impl Fusion {
             time,
             fus4: Conv2d::new("fus4", 3 * c, c, 1),
             fus5: Conv2d::new("fus5", c, 1, 1),
+            median_prior: 0.0,
         }
+    }
+
+    /// The network with [`Fusion::median_prior`] = `p`.
+    pub fn with_median_prior(mut self, p: f32) -> Self {
+        self.median_prior = p;
+        self
     }
 
     pub fn forward<O: Ops>(&self, o: &mut O, input: &O::V) -> FusionOut<O::V> {
@@ -643,7 +658,16 @@ impl Fusion {
         let score = o.full(&score);
         let valid = o.channels(&x, Self::VALID, Self::VALID + 1);
         let penalty = o.affine(&valid, Self::MASK_PENALTY, -Self::MASK_PENALTY);
-        let score = o.add(&score, &penalty);
+        let mut score = o.add(&score, &penalty);
+        if self.median_prior != 0.0 {
+            // 4 f (1 - f): 1 at the median's flag (0.5), 0 at the window's (0) and the estimate's (1).
+            let flag = o.channels(&x, Self::FLAG, Self::FLAG + 1);
+            let rest = o.affine(&flag, -4.0, 4.0);
+            let is_median = o.mul(&flag, &rest);
+            let on = o.mul(&is_median, &valid);
+            let prior = o.affine(&on, self.median_prior, 0.0);
+            score = o.add(&score, &prior);
+        }
         let w = o.softmax_time(&score);
         let rgb = o.channels(&x, 0, 3);
         let wr = o.mul(&w, &rgb);

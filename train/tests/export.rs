@@ -295,7 +295,14 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
     for lstm in [true, false] {
         tch::manual_seed(5);
         let vs = nn::VarStore::new(Device::Cpu);
-        let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
+        let m = FusionModel::new(
+            &vs.root(),
+            &FusionConfig {
+                width: 8,
+                lstm,
+                median_prior: 0.0,
+            },
+        );
         let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("estimated", 0.0, 0.0));
         let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
         assert_eq!(ort.names, spade_infer::model::Names::FUSION);
@@ -331,7 +338,14 @@ fn the_fusion_stage_in_openvino_matches_tch() {
     for lstm in [true, false] {
         tch::manual_seed(6);
         let vs = nn::VarStore::new(Device::Cpu);
-        let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
+        let m = FusionModel::new(
+            &vs.root(),
+            &FusionConfig {
+                width: 8,
+                lstm,
+                median_prior: 0.0,
+            },
+        );
         let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("model", 0.0, 0.0));
         let mut ov = OnnxModel::from_bytes_on(&bytes, "fusion", 1, Backend::OpenVino(Precision::F32)).unwrap();
         for (k, h, w) in [(6i64, 16i64, 24i64), (9, 32, 20)] {
@@ -383,7 +397,14 @@ fn a_fusion_file_trained_on_the_exact_flow_is_an_oracle_whatever_its_label() {
     use spade_train::model::{FusionConfig, FusionModel};
     tch::manual_seed(12);
     let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: true });
+    let m = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 4,
+            lstm: true,
+            median_prior: 0.0,
+        },
+    );
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("oracle.onnx");
     std::fs::write(
@@ -434,7 +455,14 @@ fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
     let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 4, lstm: false });
+    let m = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 4,
+            lstm: false,
+            median_prior: 0.0,
+        },
+    );
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join(name);
     std::fs::write(
@@ -456,7 +484,14 @@ fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
     use spade_train::model::{FusionConfig, FusionModel};
     tch::manual_seed(9);
     let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: true });
+    let m = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 8,
+            lstm: true,
+            median_prior: 0.0,
+        },
+    );
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
     std::fs::write(
@@ -560,7 +595,14 @@ fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_sti
     use spade_train::model::{FlowModel, FusionConfig, FusionModel};
     tch::manual_seed(13);
     let vs = nn::VarStore::new(Device::Cpu);
-    let fusion_net = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: false });
+    let fusion_net = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 8,
+            lstm: false,
+            median_prior: 0.0,
+        },
+    );
     let fvs = nn::VarStore::new(Device::Cpu);
     // Untrained (the correction starts at zero): the refined flow is Lucas-Kanade's.
     let flow_net = FlowModel::new(&fvs.root(), 4);
@@ -632,7 +674,14 @@ fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
     use spade_train::model::{FlowModel, FusionConfig, FusionModel};
     tch::manual_seed(17);
     let vs = nn::VarStore::new(Device::Cpu);
-    let fusion_net = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: false });
+    let fusion_net = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 8,
+            lstm: false,
+            median_prior: 0.0,
+        },
+    );
     let fvs = nn::VarStore::new(Device::Cpu);
     let flow_net = FlowModel::new(&fvs.root(), 4);
     let d = tempfile::tempdir().unwrap();
@@ -730,7 +779,14 @@ fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::Cand
     use spade_train::model::{FusionConfig, FusionModel};
     tch::manual_seed(5);
     let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm });
+    let m = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 8,
+            lstm,
+            median_prior: 0.0,
+        },
+    );
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
     std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), recipe)).unwrap();
@@ -872,7 +928,14 @@ fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
     let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(&vs.root(), &FusionConfig { width: 8, lstm: false });
+    let m = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 8,
+            lstm: false,
+            median_prior: 0.0,
+        },
+    );
     let d = tempfile::tempdir().unwrap();
     let open = |rule: spade_core::align::GlareRule| {
         let recipe = spade_train::export::CandidateRecipe {
@@ -893,9 +956,64 @@ fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
     let ok = spade_core::align::GlareRule::SPREAD_ONLY;
     assert!(ok.edge.is_infinite());
     open(ok).expect("the spread alone, edge inf");
-    open(spade_core::align::GlareRule { cover: 0.5, edge: 0.1, ..ok }).expect("both checks");
+    open(spade_core::align::GlareRule {
+        cover: 0.5,
+        edge: 0.1,
+        ..ok
+    })
+    .expect("both checks");
     let e = open(spade_core::align::GlareRule { edge: -1.0, ..ok }).expect_err("a negative edge");
     assert!(e.contains("glare_edge") && e.contains("-1"), "{e}");
     let e = open(spade_core::align::GlareRule { cover: f32::NAN, ..ok }).expect_err("a NaN cover");
     assert!(e.contains("glare_cover"), "{e}");
+}
+
+/// `median_prior` adds its value to the score of the masked lower median's candidate (flag 0.5)
+/// where it is valid, and to no other: with the same weights, the median's weight against any
+/// other candidate's grows by e^prior exactly, in tch and in ONNX Runtime alike; where the median
+/// is invalid nothing changes.
+#[test]
+fn the_median_prior_raises_only_the_median_candidates_score_in_onnx_runtime_as_in_tch() {
+    use spade_train::model::{FusionConfig, FusionModel};
+    let (k, h, w) = (5i64, 16i64, 16i64);
+    let x = Tensor::rand([1, k, 9, h, w], (Kind::Float, Device::Cpu));
+    let _ = x.narrow(2, 4, 1).shallow_clone().fill_(1.0);
+    let _ = x.narrow(2, 8, 1).shallow_clone().fill_(0.0);
+    let _ = x.narrow(1, k - 1, 1).narrow(2, 8, 1).shallow_clone().fill_(1.0);
+    let _ = x
+        .narrow(1, k - 2, 1)
+        .narrow(2, 8, 1)
+        .shallow_clone()
+        .fill_(spade_core::align::MEDIAN_FLAG as f64);
+    // The median invalid on the left half.
+    let _ = x.narrow(1, k - 2, 1).narrow(2, 4, 1).narrow(4, 0, w / 2).shallow_clone().fill_(0.0);
+    let weights = |prior: f32| {
+        tch::manual_seed(9);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = FusionModel::new(
+            &vs.root(),
+            &FusionConfig {
+                width: 8,
+                lstm: false,
+                median_prior: prior,
+            },
+        );
+        let (d, wt) = tch::no_grad(|| m.forward(&x));
+        let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0));
+        let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
+        let out = ort.run(&[1, k, 9, h, w], &to_vec(&x)).unwrap();
+        let (dd, dw) = (max_diff(&out.diffuse, &to_vec(&d)), max_diff(&out.highlight, &to_vec(&wt)));
+        assert!(dd < 1e-5 && dw < 1e-5, "prior {prior}: diffuse {dd}, weights {dw}");
+        wt
+    };
+    let (w0, w4) = (weights(0.0), weights(4.0));
+    // ln(w_median / w_other) moves by the prior on the right half, by nothing on the left.
+    let shift = |wt: &Tensor, o: i64| (wt.narrow(1, k - 2, 1) / wt.narrow(1, o, 1)).log();
+    for o in [0, 1, k - 1] {
+        let d = shift(&w4, o) - shift(&w0, o);
+        let right = d.narrow(4, w / 2, w / 2);
+        let left = d.narrow(4, 0, w / 2);
+        assert!((right - 4.0).abs().max().double_value(&[]) < 1e-3, "against candidate {o}");
+        assert!(left.abs().max().double_value(&[]) < 1e-3, "invalid: against candidate {o}");
+    }
 }

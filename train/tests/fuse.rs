@@ -77,7 +77,11 @@ fn make_dataset(root: &Path, splits: &[Split], colour: [f32; 3]) {
 
 fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
     FuseConfig {
-        fusion: FusionConfig { width: 4, lstm: true },
+        fusion: FusionConfig {
+            width: 4,
+            lstm: true,
+            median_prior: 0.0,
+        },
         data: data.into(),
         mix: vec![mix.into()],
         cache: "test".into(),

@@ -60,6 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let tp = TvL1Params::default();
     // `MEDIAN_MAP=x`: the rule only where the frame model's highlight map also exceeds x (where
     // it sees a highlight, not a light or a bright background that is saturated in the target too).
+    let photo_tol: Option<f32> = std::env::var("MEDIAN_PHOTO").ok().map(|v| v.parse().expect("MEDIAN_PHOTO"));
     let fit_tol: Option<f32> = std::env::var("MEDIAN_FIT").ok().map(|v| v.parse().expect("MEDIAN_FIT"));
     let map_gate: f32 = std::env::var("MEDIAN_MAP").map_or(-1.0, |v| v.parse().expect("MEDIAN_MAP"));
     // [estimate, median tvl1-plane, median exact] abs error sums; pixels; seen counts [tvl1-plane, exact].
@@ -129,6 +130,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let fitted: Option<Vec<bool>> = fit_tol.map(|tol| match motion::composed_plane(t, j, plane) {
                         Some(hm) => motion::plane_explained(&tj, &hm, waive_at, tol),
                         None => vec![false; w * h],
+                    });
+                    // `MEDIAN_PHOTO=tol`: waived only in the regions whose ring the plane carries
+                    // onto j's estimate (`motion::plane_carries`).
+                    let fitted = fitted.or_else(|| {
+                        photo_tol.map(|tol| match motion::composed_plane(t, j, plane) {
+                            Some(hm) => motion::plane_carries(&s.grey[t], &s.grey[j], &hm, waive_at, tol),
+                            None => vec![false; w * h],
+                        })
                     });
                     let ok: Vec<bool> = align::consistent(&tj, &jt)
                         .into_iter()

@@ -904,6 +904,53 @@ pub fn plane_explained(f: &Field, h: &Homography, blind: &[bool], tol: f32) -> V
     out
 }
 
+/// The pixels of `blind` (`a`'s extent) in 4-connected regions whose surroundings the plane `h`
+/// (a -> b) carries onto `b`'s picture: on the region's ring (the pixels within [`RING`] of it,
+/// outside `blind`), the mean absolute difference between `a` and `b` sampled where `h` puts
+/// them is at most `tol`. A photometric test of the plane where the picture has data, with no
+/// dense flow chained across the window (whose drift grows with the offset). A region with no
+/// ring pixel in `b`'s view is not carried.
+pub fn plane_carries(a: &Grey, b: &Grey, h: &Homography, blind: &[bool], tol: f32) -> Vec<bool> {
+    let (w, ht) = (a.width, a.height);
+    assert_eq!(blind.len(), w * ht, "plane_carries: sizes");
+    let mut out = vec![false; w * ht];
+    for region in regions(blind, w, ht) {
+        let (mut x0, mut y0, mut x1, mut y1) = (w, ht, 0, 0);
+        for &i in &region {
+            let (x, y) = (i % w, i / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        let (x0, y0) = (x0.saturating_sub(RING), y0.saturating_sub(RING));
+        let (x1, y1) = ((x1 + RING).min(w - 1), (y1 + RING).min(ht - 1));
+        let (bw, bh) = (x1 - x0 + 1, y1 - y0 + 1);
+        let mut own = vec![false; bw * bh];
+        for &i in &region {
+            own[(i / w - y0) * bw + i % w - x0] = true;
+        }
+        let near = dilate(&own, bw, bh, RING);
+        let (mut sum, mut count) = (0.0f64, 0usize);
+        for k in (0..bw * bh).filter(|&k| near[k]) {
+            let i = (y0 + k / bw) * w + x0 + k % bw;
+            if blind[i] {
+                continue;
+            }
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            let Some((px, py)) = h.apply(x, y) else { continue };
+            if px < 0.0 || py < 0.0 || px > (w - 1) as f64 || py > (ht - 1) as f64 {
+                continue;
+            }
+            sum += (b.sample(px as f32, py as f32) - a.data[i]).abs() as f64;
+            count += 1;
+        }
+        if count > 0 && sum / count as f64 <= tol as f64 {
+            for &i in &region {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 // Per-pixel checks over parallel planes read clearest indexed.
 #[allow(clippy::needless_range_loop)]
@@ -946,6 +993,39 @@ mod tests {
         // A frame that is all glare has no ring.
         let all = vec![true; w * h];
         assert!(plane_explained(&f, &plane, &all, 100.0).iter().all(|&v| !v));
+    }
+
+    /// A region is carried where the plane puts its surroundings on the same picture in the
+    /// other frame: a texture moved by (2, 0) is carried by that translation, not by none, and
+    /// not by (2, 0) where the surroundings moved otherwise.
+    #[test]
+    fn the_plane_carries_a_region_only_where_its_ring_lands_on_the_same_picture() {
+        let (w, h) = (32, 16);
+        let tex = |x: f32, y: f32| 0.5 + 0.3 * (0.9 * x).sin() * (0.7 * y).cos();
+        let mut a = Grey::new(w, h, 0.0);
+        let mut b = Grey::new(w, h, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                a.data[y * w + x] = tex(x as f32, y as f32);
+                // The left half moves by (2, 0), the right half stays.
+                let dx = if x < 16 { 2.0 } else { 0.0 };
+                b.data[y * w + x] = tex(x as f32 - dx, y as f32);
+            }
+        }
+        let mut blind = vec![false; w * h];
+        for y in 6..10 {
+            for x in 5..9 {
+                blind[y * w + x] = true;
+                blind[y * w + x + 16] = true;
+            }
+        }
+        let shift = Homography([1.0, 0.0, 2.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        let c = plane_carries(&a, &b, &shift, &blind, 0.02);
+        assert!(c[7 * w + 6], "the left region moved by the plane");
+        assert!(!c[7 * w + 22], "the right region did not move");
+        assert!(c.iter().zip(&blind).all(|(&c, &b)| !c || b), "only glare pixels");
+        assert!(plane_carries(&a, &b, &Homography::IDENTITY, &blind, 0.02)[7 * w + 22]);
+        assert!(!plane_carries(&a, &b, &Homography::IDENTITY, &blind, 0.02)[7 * w + 6]);
     }
 
     /// Regions touching an edge are left out, enclosed ones kept whole.

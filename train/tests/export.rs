@@ -17,7 +17,7 @@ fn small_with(arch: Arch, temporal_block: TemporalBlock) -> (nn::VarStore, Remov
 }
 
 fn small_cfg(arch: Arch, temporal_block: TemporalBlock, context: bool) -> (nn::VarStore, Remover) {
-    tch::manual_seed(3);
+    let _rng = seeded(3);
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = ModelConfig {
         arch,
@@ -293,7 +293,7 @@ fn import_refuses_files_that_are_not_this_network() {
 fn the_fusion_stage_in_onnx_runtime_matches_tch() {
     use spade_train::model::{FusionConfig, FusionModel};
     for lstm in [true, false] {
-        tch::manual_seed(5);
+        let _rng = seeded(5);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(
             &vs.root(),
@@ -336,7 +336,7 @@ fn the_fusion_stage_in_openvino_matches_tch() {
     use spade_infer::openvino_backend::Precision;
     use spade_train::model::{FusionConfig, FusionModel};
     for lstm in [true, false] {
-        tch::manual_seed(6);
+        let _rng = seeded(6);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(
             &vs.root(),
@@ -395,7 +395,7 @@ fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
 fn a_fusion_file_trained_on_the_exact_flow_is_an_oracle_whatever_its_label() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
-    tch::manual_seed(12);
+    let _rng = seeded(12);
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FusionModel::new(
         &vs.root(),
@@ -482,7 +482,7 @@ fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
 fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
-    tch::manual_seed(9);
+    let _rng = seeded(9);
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FusionModel::new(
         &vs.root(),
@@ -547,7 +547,7 @@ fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
 #[test]
 fn the_flow_refinement_in_onnx_runtime_matches_tch_and_starts_as_the_initial_flow() {
     use spade_train::model::FlowModel;
-    tch::manual_seed(11);
+    let _rng = seeded(11);
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FlowModel::new(&vs.root(), 4);
     let zero_start = spade_train::export::export_flow(&m, &meta(), 2);
@@ -593,7 +593,7 @@ fn the_flow_refinement_in_onnx_runtime_matches_tch_and_starts_as_the_initial_flo
 fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_still_shot() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FlowModel, FusionConfig, FusionModel};
-    tch::manual_seed(13);
+    let _rng = seeded(13);
     let vs = nn::VarStore::new(Device::Cpu);
     let fusion_net = FusionModel::new(
         &vs.root(),
@@ -672,7 +672,7 @@ fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_sti
 fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FlowModel, FusionConfig, FusionModel};
-    tch::manual_seed(17);
+    let _rng = seeded(17);
     let vs = nn::VarStore::new(Device::Cpu);
     let fusion_net = FusionModel::new(
         &vs.root(),
@@ -777,7 +777,7 @@ fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<sp
 fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::CandidateRecipe, lstm: bool) -> Vec<spade_core::Frame> {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     use spade_train::model::{FusionConfig, FusionModel};
-    tch::manual_seed(5);
+    let _rng = seeded(5);
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FusionModel::new(
         &vs.root(),
@@ -800,6 +800,38 @@ fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::Cand
     open_method_with(MethodKind::Aligned, &opts).unwrap().process(frames).unwrap()
 }
 
+/// libtorch's one global generator seeded with `seed`, and no other test of this file drawing
+/// from it while the guard lives (the tests run in parallel threads): tests that build the same
+/// weights twice and compare the outputs get the same weights each time.
+fn seeded(seed: i64) -> std::sync::MutexGuard<'static, ()> {
+    static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let g = RNG.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(seed);
+    g
+}
+
+/// The largest difference between `a` and `b` under the disc (cx, cy, r), and beyond the fusion
+/// stage's reach of it (the disc widened by 4 px of saturation and 16 px of receptive field).
+fn disc_diffs(a: &spade_core::Frame, b: &spade_core::Frame, (cx, cy, r): (f32, f32, f32)) -> (f32, f32) {
+    let (w, h) = a.dims();
+    let (mut under, mut far) = (0.0f32, 0.0f32);
+    for y in 0..h {
+        for x in 0..w {
+            let dist = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
+            for c in 0..3 {
+                let i = (y * w + x) * 3 + c;
+                let diff = (a.data()[i] - b.data()[i]).abs();
+                if dist < r {
+                    under = under.max(diff);
+                } else if dist > r + 4.0 + 16.0 {
+                    far = far.max(diff);
+                }
+            }
+        }
+    }
+    (under, far)
+}
+
 /// `glare_candidate` = `median` (spade-train fuse --median-candidate) reaches spade-infer: the
 /// fusion stage gets one more candidate, the masked lower median, valid only under the centre's
 /// enclosed glare. Without the LSTM (each candidate scored alone) the output then differs from
@@ -810,7 +842,6 @@ fn the_median_candidate_enters_the_fusion_only_under_the_glare() {
     let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
     let mid = n / 2;
     let (frames, _) = pan_with_disc(n, (cx, cy, r));
-    let (w, h) = frames[0].dims();
     let base = spade_train::export::CandidateRecipe {
         waive_under_glare: true,
         ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
@@ -820,22 +851,10 @@ fn the_median_candidate_enters_the_fusion_only_under_the_glare() {
         ..base
     };
     let (plain, cand) = (aligned_with(&frames, &base, false), aligned_with(&frames, &with, false));
-    let (mut under, mut far) = (0.0f32, 0.0f32);
-    for t in 0..n {
-        for y in 0..h {
-            for x in 0..w {
-                let dist = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
-                for c in 0..3 {
-                    let i = (y * w + x) * 3 + c;
-                    let diff = (plain[t].data()[i] - cand[t].data()[i]).abs();
-                    if t == mid && dist < r {
-                        under = under.max(diff);
-                    } else if t != mid || dist > r + 4.0 + 16.0 {
-                        far = far.max(diff);
-                    }
-                }
-            }
-        }
+    let (under, mut far) = disc_diffs(&plain[mid], &cand[mid], (cx, cy, r));
+    for t in (0..n).filter(|&t| t != mid) {
+        let d = plain[t].data().iter().zip(cand[t].data()).map(|(a, b)| (a - b).abs());
+        far = d.fold(far, f32::max);
     }
     assert!(under > 1e-3, "the median candidate changed nothing under the disc ({under})");
     assert!(far < 1e-6, "beyond the disc's reach the outputs differ by {far}");
@@ -852,26 +871,11 @@ fn waiving_the_forward_backward_test_under_glare_changes_the_output_only_under_t
     let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
     let mid = n / 2;
     let (frames, _) = pan_with_disc(n, (cx, cy, r));
-    let (w, h) = frames[0].dims();
     let (kept, waived) = (aligned_on(&frames, false, false), aligned_on(&frames, true, false));
     for t in (0..n).filter(|&t| t != mid) {
         assert_eq!(kept[t].data(), waived[t].data(), "frame {t} has no glare");
     }
-    let (mut under, mut far) = (0.0f32, 0.0f32);
-    for y in 0..h {
-        for x in 0..w {
-            let dist = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
-            for c in 0..3 {
-                let i = (y * w + x) * 3 + c;
-                let diff = (kept[mid].data()[i] - waived[mid].data()[i]).abs();
-                if dist < r {
-                    under = under.max(diff);
-                } else if dist > r + 4.0 + 16.0 {
-                    far = far.max(diff);
-                }
-            }
-        }
-    }
+    let (under, far) = disc_diffs(&kept[mid], &waived[mid], (cx, cy, r));
     assert!(under > 1e-3, "the waiver changed nothing under the disc ({under})");
     assert_eq!(far, 0.0, "beyond the disc's reach the outputs differ by {far}");
 }
@@ -988,7 +992,7 @@ fn the_median_prior_raises_only_the_median_candidates_score_in_onnx_runtime_as_i
     // The median invalid on the left half.
     let _ = x.narrow(1, k - 2, 1).narrow(2, 4, 1).narrow(4, 0, w / 2).shallow_clone().fill_(0.0);
     let weights = |prior: f32| {
-        tch::manual_seed(9);
+        let _rng = seeded(9);
         let vs = nn::VarStore::new(Device::Cpu);
         let m = FusionModel::new(
             &vs.root(),

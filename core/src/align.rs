@@ -765,6 +765,57 @@ pub fn with_glare_median(cand: &[f32], k: usize, (w, h): (usize, usize), mask: &
 /// +0.44 / +0.34 dB at no check / 0.2 / 0.12 / 0.08 / 0.05; docs/aligned.md, eleventh session).
 pub const GLARE_SPREAD: f32 = 0.12;
 
+/// How an aligned model's output is let differ from the frame model's estimate: only where the
+/// frame model changed its input (largest channel by `change` or more) or the input is
+/// saturated, widened by `radius` pixels and feathered over `2 radius` more (`radius` 0: no gate).
+/// Outside, the output is the estimate exactly: a neighbour's pixels come in only where the
+/// centre frame has a highlight to remove, not where the centre already shows the surface (its
+/// grain, its noise, its detail stay its own).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Gate {
+    pub radius: usize,
+    pub change: f32,
+}
+
+impl Gate {
+    /// The change below which a pixel is the frame model's input kept (spade-infer's working
+    /// resolution uses the same 0.04 for "corrected in full").
+    pub const CHANGE: f32 = 0.04;
+
+    /// The gate's weight per pixel, 0 to 1: 1 on the changed or saturated pixels and within
+    /// `radius` of them, falling to 0 at `3 radius + 1` (the mask widened by `2 radius`, box
+    /// blurred over `radius`).
+    pub fn weights(&self, input: &[f32], est: &[f32], saturated: &[bool], (w, h): (usize, usize)) -> Vec<f32> {
+        let open: Vec<bool> = input
+            .chunks_exact(3)
+            .zip(est.chunks_exact(3))
+            .zip(saturated)
+            .map(|((a, b), &s)| s || (0..3).map(|c| (a[c] - b[c]).abs()).fold(0.0, f32::max) >= self.change)
+            .collect();
+        let wide = crate::motion::dilate(&open, w, h, 2 * self.radius);
+        let g = Grey {
+            width: w,
+            height: h,
+            data: wide.iter().map(|&o| if o { 1.0 } else { 0.0 }).collect(),
+        };
+        box_blur(&g, self.radius).data
+    }
+
+    /// `out` (interleaved RGB) brought back to `est` where the gate is closed:
+    /// out = est + g (out - est), in place.
+    pub fn apply(&self, out: &mut [f32], input: &[f32], est: &[f32], saturated: &[bool], dims: (usize, usize)) {
+        if self.radius == 0 {
+            return;
+        }
+        let g = self.weights(input, est, saturated, dims);
+        for ((o, e), &gi) in out.chunks_exact_mut(3).zip(est.chunks_exact(3)).zip(&g) {
+            for c in 0..3 {
+                o[c] = e[c] + gi * (o[c] - e[c]);
+            }
+        }
+    }
+}
+
 /// The rule of [`glare_median`] at one pixel over the colours `v` seen there (reordered): ranked
 /// by luma, the mean of the ranks from the lower median down by a quarter of them (m colours:
 /// ranks (m-1)/2 - m/4 ..= (m-1)/2; the lower median alone for up to 3); `None` if `v` is empty
@@ -957,6 +1008,45 @@ pub fn valid_waived(a: &Grey, b: &Grey, ab: &Field, ba: &Field, maps: Option<(&G
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The gate on a 21 x 9 frame whose estimate differs from the input at one pixel (10, 4):
+    /// open there and within the radius, falling to 0 by three radii, 0 beyond; nothing
+    /// changed: closed everywhere, the output the estimate; all saturated: open everywhere, the
+    /// output untouched; radius 0: no gate.
+    #[test]
+    fn the_gate_opens_on_the_change_and_closes_three_radii_away() {
+        let (w, h) = (21usize, 9usize);
+        let input = vec![0.5f32; w * h * 3];
+        let mut est = input.clone();
+        est[(4 * w + 10) * 3 + 1] = 0.3;
+        let none = vec![false; w * h];
+        let g = Gate { radius: 2, change: 0.04 };
+        let wts = g.weights(&input, &est, &none, (w, h));
+        for x in 0..w {
+            let d = x.abs_diff(10);
+            let v = wts[4 * w + x];
+            match d {
+                0..=2 => assert_eq!(v, 1.0, "x {x}"),
+                3..=6 => assert!(v > 0.0 && v < 1.0, "x {x}: {v}"),
+                _ => assert_eq!(v, 0.0, "x {x}"),
+            }
+        }
+        assert!(wts[4 * w + 13] > wts[4 * w + 15], "the ramp falls");
+        let mut out = vec![0.9f32; w * h * 3];
+        g.apply(&mut out, &input, &est, &none, (w, h));
+        assert_eq!(out[0..3], est[0..3], "closed: the estimate");
+        assert_eq!(out[(4 * w + 10) * 3 + 1], 0.9, "open: the output");
+        let mut same = vec![0.9f32; w * h * 3];
+        g.apply(&mut same, &input, &input, &none, (w, h));
+        assert_eq!(same, input, "the estimate changed nothing: the output is the estimate");
+        let all = vec![true; w * h];
+        let mut sat = vec![0.9f32; w * h * 3];
+        g.apply(&mut sat, &input, &input, &all, (w, h));
+        assert!(sat.iter().all(|&v| v == 0.9), "all saturated: the output untouched");
+        let mut off = vec![0.9f32; w * h * 3];
+        Gate { radius: 0, change: 0.04 }.apply(&mut off, &input, &est, &none, (w, h));
+        assert!(off.iter().all(|&v| v == 0.9), "radius 0: no gate");
+    }
 
     /// Candidates of uniform grey per slot: (grey, validity, flag), the estimate's colour
     /// (channels 5..8) `est` everywhere.

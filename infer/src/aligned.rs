@@ -65,6 +65,10 @@ pub struct AlignedMethod {
     /// The masked lower median as one more candidate of the fusion stage, as it was trained
     /// (`align::with_glare_median`; metadata `glare_candidate` = `median`).
     median_candidate: bool,
+    /// The output let differ from the frame model's estimate only where that changed the input
+    /// or the input is saturated (`align::Gate`; metadata `gate_radius`, `gate_change`, set at
+    /// export: a rule after the trained stage; files without them: no gate).
+    gate: Option<align::Gate>,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -147,6 +151,23 @@ impl AlignedMethod {
             Some("median") => true,
             Some(v) => return Err(refuse("glare_candidate", v, "none or median")),
         };
+        let gate = match md("gate_radius") {
+            None | Some("0") => None,
+            Some(v) => {
+                let radius = v
+                    .parse::<usize>()
+                    .map_err(|_| refuse("gate_radius", v, "a whole number of pixels"))?;
+                let change = match md("gate_change") {
+                    None => align::Gate::CHANGE,
+                    Some(c) => c
+                        .parse::<f32>()
+                        .ok()
+                        .filter(|x| x.is_finite() && *x >= 0.0)
+                        .ok_or_else(|| refuse("gate_change", c, "a finite number >= 0"))?,
+                };
+                Some(align::Gate { radius, change })
+            }
+        };
         // The flow it was trained on decides how this method aligns: one it does not know would
         // silently get another flow than the one it learned to trust.
         if let Some(f) = fusion.metadata.get("flow")
@@ -177,6 +198,7 @@ impl AlignedMethod {
             under_glare,
             glare_median,
             median_candidate,
+            gate,
             refine: None,
         })
     }
@@ -387,7 +409,7 @@ impl Method for AlignedMethod {
         };
         // Where each input is saturated (`tvl1-plane`: the ring fill and the dominant planes there).
         let waive = self.under_glare && self.exact.is_none();
-        let blind: Vec<Vec<bool>> = if planar || waive || self.glare_median.is_some() || self.median_candidate {
+        let blind: Vec<Vec<bool>> = if planar || waive || self.glare_median.is_some() || self.median_candidate || self.gate.is_some() {
             inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
         } else {
             Vec::new()
@@ -519,6 +541,9 @@ impl Method for AlignedMethod {
                         d.data_mut()[i * 3..i * 3 + 3].copy_from_slice(c);
                     }
                 }
+            }
+            if let Some(g) = &self.gate {
+                g.apply(d.data_mut(), inputs[t].data(), ests[t].data(), &blind[t], (pw, ph));
             }
             out.push(if (pw, ph) == (w, h) { d } else { crop(&d, 0, 0, w, h) });
             // Fields no later centre needs are dropped (memory stays bounded by the window).

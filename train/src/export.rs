@@ -295,6 +295,10 @@ pub struct CandidateRecipe<'a> {
     /// The run's candidates hold the masked lower median (`FuseConfig::median_candidate`;
     /// metadata `glare_candidate` = `median`).
     pub median_candidate: bool,
+    /// At inference the output is let differ from the frame model's estimate only where that
+    /// changed the input or the input is saturated (`spade_core::align::Gate`; metadata
+    /// `gate_radius`, `gate_change`; None: no gate).
+    pub gate: Option<spade_core::align::Gate>,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -307,6 +311,7 @@ impl<'a> CandidateRecipe<'a> {
             waive_under_glare: false,
             glare_median: None,
             median_candidate: false,
+            gate: None,
         }
     }
     /// A run's recipe.
@@ -318,6 +323,7 @@ impl<'a> CandidateRecipe<'a> {
             waive_under_glare: cfg.waive_under_glare,
             glare_median: None,
             median_candidate: cfg.median_candidate,
+            gate: None,
         }
     }
 }
@@ -382,6 +388,10 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
         md.push(("glare_spread".into(), r.spread.to_string()));
         md.push(("glare_cover".into(), r.cover.to_string()));
         md.push(("glare_edge".into(), r.edge.to_string()));
+    }
+    if let Some(g) = &recipe.gate {
+        md.push(("gate_radius".into(), g.radius.to_string()));
+        md.push(("gate_change".into(), g.change.to_string()));
     }
     w.g.to_bytes(&md)
 }

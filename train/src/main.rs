@@ -260,6 +260,14 @@ enum Cmd {
         /// region's edge (inf: no check; `spade_core::align::GlareRule::edge`).
         #[arg(long, default_value_t = f32::INFINITY, requires = "glare_median")]
         glare_edge: f32,
+        /// At inference the output may differ from the frame model's estimate only where that
+        /// changed the input by --gate-change or more or the input is saturated, widened by
+        /// GATE pixels and feathered over 2 GATE more (0: no gate; `spade_core::align::Gate`).
+        #[arg(long, default_value_t = 0)]
+        gate: usize,
+        /// With --gate: the change (largest channel, 0-1) that opens the gate.
+        #[arg(long, default_value_t = spade_core::align::Gate::CHANGE)]
+        gate_change: f32,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -535,7 +543,13 @@ fn main() -> ExitCode {
             glare_median,
             glare_cover,
             glare_edge,
+            gate,
+            gate_change,
         } => (|| {
+            anyhow::ensure!(
+                gate_change.is_finite() && gate_change >= 0.0,
+                "--gate-change {gate_change}: a change in 0-1 levels, 0 or more"
+            );
             anyhow::ensure!(
                 (0.0..=1.0).contains(&glare_cover),
                 "--glare-cover {glare_cover}: a share from 0 to 1"
@@ -558,6 +572,10 @@ fn main() -> ExitCode {
             };
             let recipe = spade_train::export::CandidateRecipe {
                 glare_median,
+                gate: (gate > 0).then_some(spade_core::align::Gate {
+                    radius: gate,
+                    change: gate_change,
+                }),
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };
             let bytes = spade_train::export::export_fusion(&model, &meta, &recipe);

@@ -860,6 +860,70 @@ fn the_median_candidate_enters_the_fusion_only_under_the_glare() {
     assert!(far < 1e-6, "beyond the disc's reach the outputs differ by {far}");
 }
 
+/// `gate_radius` (spade-train export-fusion --gate): on the pan with a saturated disc, every
+/// pixel of every frame where the gate is closed (`align::Gate::weights` of the input and the frame
+/// model's estimate) is the frame model's estimate to the bit, and every pixel where it is fully
+/// open is the ungated output; the ungated output differs from the estimate where the gate
+/// closes (so the gate is what keeps them apart), and the gate is closed on most of the frame.
+#[test]
+fn the_gate_keeps_the_frame_models_estimate_wherever_it_changed_nothing() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let (frames, _) = pan_with_disc(n, (cx, cy, r));
+    let (w, h) = frames[0].dims();
+    let base = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    // The frame model, trained on renders, changes this synthetic texture by 0.04 or more almost
+    // everywhere; at 0.2 only the disc and its rim open the gate.
+    let gate = spade_core::align::Gate { radius: 2, change: 0.2 };
+    let gated_recipe = spade_train::export::CandidateRecipe { gate: Some(gate), ..base };
+    let (plain, gated) = (aligned_with(&frames, &base, true), aligned_with(&frames, &gated_recipe, true));
+    let opts = MethodOptions {
+        model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        threads: 1,
+        ..Default::default()
+    };
+    let est = open_method_with(MethodKind::Frame, &opts).unwrap().process(&frames).unwrap();
+    let (mut closed, mut open, mut kept_apart) = (0usize, 0usize, 0.0f32);
+    for t in 0..n {
+        let sat = spade_core::motion::saturated(frames[t].data(), w, h);
+        let g = gate.weights(frames[t].data(), est[t].data(), &sat, (w, h));
+        for (i, &gi) in g.iter().enumerate() {
+            let px = |f: &spade_core::Frame| f.data()[i * 3..i * 3 + 3].to_vec();
+            if gi == 0.0 {
+                closed += 1;
+                assert_eq!(px(&gated[t]), px(&est[t]), "frame {t} pixel {i}: the gate is closed");
+                let d = px(&plain[t])
+                    .iter()
+                    .zip(px(&est[t]))
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f32::max);
+                kept_apart = kept_apart.max(d);
+            } else if gi == 1.0 {
+                open += 1;
+                let d = px(&gated[t])
+                    .iter()
+                    .zip(px(&plain[t]))
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f32::max);
+                assert!(d < 1e-6, "frame {t} pixel {i}: the gate is open, yet the output moved by {d}");
+            }
+        }
+    }
+    assert!(open > 0, "the gate never opened, not even on the saturated disc");
+    assert!(
+        closed > n * w * h / 2,
+        "the gate is closed on only {closed} of {} pixels",
+        n * w * h
+    );
+    assert!(
+        kept_apart > 1e-3,
+        "ungated, the output is the estimate wherever the gate closes ({kept_apart})"
+    );
+}
+
 /// `waive_under_glare` in a fusion file reaches spade-infer: on a pan with a saturated disc in the
 /// middle frame only, the neighbours' pixels under the disc fail the forward-backward test of
 /// `tvl1-plane` (the backward flow lands in the disc, where the middle frame has no data); a file
@@ -970,6 +1034,45 @@ fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
     assert!(e.contains("glare_edge") && e.contains("-1"), "{e}");
     let e = open(spade_core::align::GlareRule { cover: f32::NAN, ..ok }).expect_err("a NaN cover");
     assert!(e.contains("glare_cover"), "{e}");
+}
+
+/// The gate travels in the fusion file (`gate_radius`, `gate_change`) and spade-infer refuses a
+/// change that is not a finite number >= 0, naming the key.
+#[test]
+fn a_gate_change_that_is_not_a_finite_number_at_least_zero_is_refused_by_name() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    use spade_train::model::{FusionConfig, FusionModel};
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = FusionModel::new(
+        &vs.root(),
+        &FusionConfig {
+            width: 4,
+            lstm: false,
+            median_prior: 0.0,
+        },
+    );
+    let d = tempfile::tempdir().unwrap();
+    let open = |change: f32| {
+        let recipe = spade_train::export::CandidateRecipe {
+            gate: Some(spade_core::align::Gate { radius: 4, change }),
+            ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+        };
+        let fusion = d.path().join("gated.onnx");
+        std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
+        let opts = MethodOptions {
+            model: Some(fusion),
+            frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+            threads: 1,
+            ..Default::default()
+        };
+        open_method_with(MethodKind::Aligned, &opts).map(|_| ()).map_err(|e| e.to_string())
+    };
+    open(spade_core::align::Gate::CHANGE).expect("the default change");
+    open(0.0).expect("0: open wherever the estimate differs at all");
+    for bad in [-0.1, f32::NAN, f32::INFINITY] {
+        let e = open(bad).expect_err("refused");
+        assert!(e.contains("gate_change") && e.contains("gated.onnx"), "{bad}: {e}");
+    }
 }
 
 /// `median_prior` adds its value to the score of the masked lower median's candidate (flag 0.5)

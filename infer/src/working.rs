@@ -221,7 +221,7 @@ pub const GUIDE_EPS: f32 = 1e-3;
 /// The correction map: a pixel is corrected fully where the working-resolution output differs
 /// from its input by `MASK_HI` or more (largest channel), not at all below `MASK_LO`.
 pub const MASK_LO: f32 = 0.01;
-pub const MASK_HI: f32 = 0.04;
+pub const MASK_HI: f32 = spade_core::align::Gate::CHANGE;
 
 /// The correction map at working resolution: smoothstep of the largest channel change, widened
 /// by one pixel so the upsampled map covers the highlight's rim.

@@ -291,18 +291,9 @@ fn import_refuses_files_that_are_not_this_network() {
 /// its weights are a softmax: positive, summing to 1, invalid candidates near 0.
 #[test]
 fn the_fusion_stage_in_onnx_runtime_matches_tch() {
-    use spade_train::model::{FusionConfig, FusionModel};
     for lstm in [true, false] {
         let _rng = seeded(5);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let m = FusionModel::new(
-            &vs.root(),
-            &FusionConfig {
-                width: 8,
-                lstm,
-                median_prior: 0.0,
-            },
-        );
+        let (_vs, m) = random_fusion(8, lstm);
         let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("estimated", 0.0, 0.0));
         let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
         assert_eq!(ort.names, spade_infer::model::Names::FUSION);
@@ -334,18 +325,9 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
 fn the_fusion_stage_in_openvino_matches_tch() {
     use spade_infer::model::Backend;
     use spade_infer::openvino_backend::Precision;
-    use spade_train::model::{FusionConfig, FusionModel};
     for lstm in [true, false] {
         let _rng = seeded(6);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let m = FusionModel::new(
-            &vs.root(),
-            &FusionConfig {
-                width: 8,
-                lstm,
-                median_prior: 0.0,
-            },
-        );
+        let (_vs, m) = random_fusion(8, lstm);
         let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("model", 0.0, 0.0));
         let mut ov = OnnxModel::from_bytes_on(&bytes, "fusion", 1, Backend::OpenVino(Precision::F32)).unwrap();
         for (k, h, w) in [(6i64, 16i64, 24i64), (9, 32, 20)] {
@@ -394,17 +376,8 @@ fn the_aligned_method_on_a_still_shot_blends_the_frame_and_its_estimate() {
 #[test]
 fn a_fusion_file_trained_on_the_exact_flow_is_an_oracle_whatever_its_label() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FusionConfig, FusionModel};
     let _rng = seeded(12);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(
-        &vs.root(),
-        &FusionConfig {
-            width: 4,
-            lstm: true,
-            median_prior: 0.0,
-        },
-    );
+    let (_vs, m) = random_fusion(4, true);
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("oracle.onnx");
     std::fs::write(
@@ -414,7 +387,7 @@ fn a_fusion_file_trained_on_the_exact_flow_is_an_oracle_whatever_its_label() {
     .unwrap();
     let opts = MethodOptions {
         model: Some(fusion.clone()),
-        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        frame_model: Some(frame_model()),
         fusion_window: 3,
         threads: 1,
         label: Some("aligned-s9-g-exact-r8".into()),
@@ -452,46 +425,55 @@ fn a_fusion_file_trained_on_an_unknown_flow_is_refused() {
 /// The error `--method aligned` gives for a fusion file `name` exported with this `flow` and
 /// `unchecked` metadata (it must refuse it).
 fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
-    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    let (_vs, m) = random_fusion(4, false);
+    let d = tempfile::tempdir().unwrap();
+    let recipe = spade_train::export::CandidateRecipe::new(flow, 0.0, unchecked);
+    open_aligned(&m, &recipe, &d.path().join(name)).err().expect("refused")
+}
+
+/// A fusion stage of `width` with random weights, with or without its LSTM (the store holds them).
+fn random_fusion(width: i64, lstm: bool) -> (nn::VarStore, spade_train::model::FusionModel) {
     use spade_train::model::{FusionConfig, FusionModel};
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FusionModel::new(
         &vs.root(),
         &FusionConfig {
-            width: 4,
-            lstm: false,
+            width,
+            lstm,
             median_prior: 0.0,
         },
     );
-    let d = tempfile::tempdir().unwrap();
-    let fusion = d.path().join(name);
-    std::fs::write(
-        &fusion,
-        spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new(flow, 0.0, unchecked)),
-    )
-    .unwrap();
+    (vs, m)
+}
+
+/// The shipped frame model, which every aligned method here runs first.
+fn frame_model() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")
+}
+
+/// `--method aligned` at window 5 on `m` exported with `recipe` to `file`, or the error that
+/// opening it gives.
+fn open_aligned(
+    m: &spade_train::model::FusionModel,
+    recipe: &spade_train::export::CandidateRecipe,
+    file: &std::path::Path,
+) -> Result<Box<dyn spade_infer::methods::Method>, String> {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    std::fs::write(file, spade_train::export::export_fusion(m, &meta(), recipe)).unwrap();
     let opts = MethodOptions {
-        model: Some(fusion.clone()),
-        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        model: Some(file.to_path_buf()),
+        frame_model: Some(frame_model()),
+        fusion_window: 5,
         threads: 1,
         ..Default::default()
     };
-    open_method_with(MethodKind::Aligned, &opts).err().expect("refused").to_string()
+    open_method_with(MethodKind::Aligned, &opts).map_err(|e| e.to_string())
 }
 
 fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FusionConfig, FusionModel};
     let _rng = seeded(9);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(
-        &vs.root(),
-        &FusionConfig {
-            width: 8,
-            lstm: true,
-            median_prior: 0.0,
-        },
-    );
+    let (_vs, m) = random_fusion(8, true);
     let d = tempfile::tempdir().unwrap();
     let fusion = d.path().join("fusion.onnx");
     std::fs::write(
@@ -499,7 +481,7 @@ fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
         spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new(flow, waiver, unchecked)),
     )
     .unwrap();
-    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    let frame_model = frame_model();
     let opts = |w: usize| MethodOptions {
         model: Some(fusion.clone()),
         frame_model: Some(frame_model.clone()),
@@ -592,17 +574,9 @@ fn the_flow_refinement_in_onnx_runtime_matches_tch_and_starts_as_the_initial_flo
 #[test]
 fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_still_shot() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FlowModel, FusionConfig, FusionModel};
+    use spade_train::model::FlowModel;
     let _rng = seeded(13);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let fusion_net = FusionModel::new(
-        &vs.root(),
-        &FusionConfig {
-            width: 8,
-            lstm: false,
-            median_prior: 0.0,
-        },
-    );
+    let (_vs, fusion_net) = random_fusion(8, false);
     let fvs = nn::VarStore::new(Device::Cpu);
     // Untrained (the correction starts at zero): the refined flow is Lucas-Kanade's.
     let flow_net = FlowModel::new(&fvs.root(), 4);
@@ -619,7 +593,7 @@ fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_sti
     .unwrap();
     let flow = d.path().join("flow.onnx");
     std::fs::write(&flow, spade_train::export::export_flow(&flow_net, &meta(), 2)).unwrap();
-    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    let frame_model = frame_model();
     let opts = |flow_model: Option<std::path::PathBuf>| MethodOptions {
         model: Some(fusion.clone()),
         frame_model: Some(frame_model.clone()),
@@ -671,17 +645,9 @@ fn the_aligned_method_with_the_learned_flow_needs_its_flow_model_and_keeps_a_sti
 #[test]
 fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FlowModel, FusionConfig, FusionModel};
+    use spade_train::model::FlowModel;
     let _rng = seeded(17);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let fusion_net = FusionModel::new(
-        &vs.root(),
-        &FusionConfig {
-            width: 8,
-            lstm: false,
-            median_prior: 0.0,
-        },
-    );
+    let (_vs, fusion_net) = random_fusion(8, false);
     let fvs = nn::VarStore::new(Device::Cpu);
     let flow_net = FlowModel::new(&fvs.root(), 4);
     let d = tempfile::tempdir().unwrap();
@@ -697,7 +663,7 @@ fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
     let (learned, plain) = (write("learned.onnx", "tvl1-plane-learned"), write("plain.onnx", "tvl1-plane"));
     let flow = d.path().join("flow.onnx");
     std::fs::write(&flow, spade_train::export::export_flow(&flow_net, &meta(), 2)).unwrap();
-    let frame_model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    let frame_model = frame_model();
     let opts = |model: &std::path::Path, flow_model: Option<std::path::PathBuf>| MethodOptions {
         model: Some(model.to_path_buf()),
         frame_model: Some(frame_model.clone()),
@@ -775,29 +741,13 @@ fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<sp
 /// The aligned method's output on `frames` at window 5 for a random fusion stage (seed 5; with
 /// or without its LSTM) exported with `recipe`.
 fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::CandidateRecipe, lstm: bool) -> Vec<spade_core::Frame> {
-    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FusionConfig, FusionModel};
     let _rng = seeded(5);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(
-        &vs.root(),
-        &FusionConfig {
-            width: 8,
-            lstm,
-            median_prior: 0.0,
-        },
-    );
+    let (_vs, m) = random_fusion(8, lstm);
     let d = tempfile::tempdir().unwrap();
-    let fusion = d.path().join("fusion.onnx");
-    std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), recipe)).unwrap();
-    let opts = MethodOptions {
-        model: Some(fusion),
-        frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
-        fusion_window: 5,
-        threads: 1,
-        ..Default::default()
-    };
-    open_method_with(MethodKind::Aligned, &opts).unwrap().process(frames).unwrap()
+    open_aligned(&m, recipe, &d.path().join("fusion.onnx"))
+        .unwrap()
+        .process(frames)
+        .unwrap()
 }
 
 /// libtorch's one global generator seeded with `seed`, and no other test of this file drawing
@@ -881,7 +831,7 @@ fn the_gate_keeps_the_frame_models_estimate_wherever_it_changed_nothing() {
     let gated_recipe = spade_train::export::CandidateRecipe { gate: Some(gate), ..base };
     let (plain, gated) = (aligned_with(&frames, &base, true), aligned_with(&frames, &gated_recipe, true));
     let opts = MethodOptions {
-        model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
+        model: Some(frame_model()),
         threads: 1,
         ..Default::default()
     };
@@ -993,33 +943,14 @@ fn the_glare_median_puts_in_what_the_neighbours_see_under_the_glare() {
 /// `inf` (no check) is read back as such.
 #[test]
 fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
-    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FusionConfig, FusionModel};
-    let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(
-        &vs.root(),
-        &FusionConfig {
-            width: 8,
-            lstm: false,
-            median_prior: 0.0,
-        },
-    );
+    let (_vs, m) = random_fusion(8, false);
     let d = tempfile::tempdir().unwrap();
     let open = |rule: spade_core::align::GlareRule| {
         let recipe = spade_train::export::CandidateRecipe {
             glare_median: Some(rule),
             ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
         };
-        let fusion = d.path().join("fusion.onnx");
-        std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
-        let opts = MethodOptions {
-            model: Some(fusion),
-            frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
-            fusion_window: 5,
-            threads: 1,
-            ..Default::default()
-        };
-        open_method_with(MethodKind::Aligned, &opts).map(|_| ()).map_err(|e| e.to_string())
+        open_aligned(&m, &recipe, &d.path().join("fusion.onnx")).map(|_| ())
     };
     let ok = spade_core::align::GlareRule::SPREAD_ONLY;
     assert!(ok.edge.is_infinite());
@@ -1040,32 +971,14 @@ fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
 /// change that is not a finite number >= 0, naming the key.
 #[test]
 fn a_gate_change_that_is_not_a_finite_number_at_least_zero_is_refused_by_name() {
-    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
-    use spade_train::model::{FusionConfig, FusionModel};
-    let vs = nn::VarStore::new(Device::Cpu);
-    let m = FusionModel::new(
-        &vs.root(),
-        &FusionConfig {
-            width: 4,
-            lstm: false,
-            median_prior: 0.0,
-        },
-    );
+    let (_vs, m) = random_fusion(4, false);
     let d = tempfile::tempdir().unwrap();
     let open = |change: f32| {
         let recipe = spade_train::export::CandidateRecipe {
             gate: Some(spade_core::align::Gate { radius: 4, change }),
             ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
         };
-        let fusion = d.path().join("gated.onnx");
-        std::fs::write(&fusion, spade_train::export::export_fusion(&m, &meta(), &recipe)).unwrap();
-        let opts = MethodOptions {
-            model: Some(fusion),
-            frame_model: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx")),
-            threads: 1,
-            ..Default::default()
-        };
-        open_method_with(MethodKind::Aligned, &opts).map(|_| ()).map_err(|e| e.to_string())
+        open_aligned(&m, &recipe, &d.path().join("gated.onnx")).map(|_| ())
     };
     open(spade_core::align::Gate::CHANGE).expect("the default change");
     open(0.0).expect("0: open wherever the estimate differs at all");

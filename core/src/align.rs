@@ -129,7 +129,7 @@ impl Field {
     }
     /// The displacement at a continuous position, bilinear (clamped to the border).
     #[inline]
-    fn sample(&self, x: f32, y: f32) -> (f32, f32) {
+    pub fn sample(&self, x: f32, y: f32) -> (f32, f32) {
         let t = Taps::at(x, y, self.width, self.height);
         (t.of(&self.u, 1, 0), t.of(&self.v, 1, 0))
     }

@@ -152,6 +152,14 @@ pub struct State {
     pub seconds: f64,
 }
 
+impl State {
+    /// The epoch whose weights an export takes: the best one where `best.safetensors` was kept
+    /// (`best_epoch` > 0), else the last one run.
+    pub fn exported_epoch(&self) -> usize {
+        if self.best_epoch > 0 { self.best_epoch } else { self.epoch }
+    }
+}
+
 pub struct Losses {
     pub total: Tensor,
     pub parts: [f64; 4],
@@ -620,4 +628,22 @@ pub fn load_run(dir: &Path) -> anyhow::Result<(nn::VarStore, Remover, FitConfig,
     let best = dir.join("best.safetensors");
     vs.load(if best.exists() { best } else { dir.join("last.safetensors") })?;
     Ok((vs, model, cfg, state))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn an_export_is_labelled_with_the_epoch_of_the_weights_it_takes() {
+        let mut s = super::State {
+            epoch: 6,
+            best_val_psnr: 25.0,
+            best_epoch: 5,
+            bad_epochs: 1,
+            stopped_early: false,
+            seconds: 1.0,
+        };
+        assert_eq!(s.exported_epoch(), 5, "best.safetensors holds epoch 5, not the last one run");
+        s.best_epoch = 0;
+        assert_eq!(s.exported_epoch(), 6, "no best kept: the last epoch's weights");
+    }
 }

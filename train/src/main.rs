@@ -528,7 +528,7 @@ fn main() -> ExitCode {
             let (_vs, model, cfg, state, _) = spade_train::flownet::load_flow_run(&run)?;
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),
-                epochs: state.epoch,
+                epochs: state.best_epoch,
                 window: (2 * cfg.max_offset + 1) as i64,
                 commit: commit(),
             };
@@ -566,7 +566,7 @@ fn main() -> ExitCode {
             let (_vs, model, cfg, state) = spade_train::fuse::load_fusion_run(&run)?;
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),
-                epochs: state.epoch,
+                epochs: state.exported_epoch(),
                 window: (2 * cfg.radius + 1) as i64,
                 commit: commit(),
             };
@@ -594,7 +594,7 @@ fn main() -> ExitCode {
             let commit = commit();
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),
-                epochs: state.epoch,
+                epochs: state.exported_epoch(),
                 window: cfg.window as i64,
                 commit,
             };

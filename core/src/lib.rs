@@ -20,6 +20,7 @@ pub mod flow;
 pub mod folder;
 pub mod frame;
 pub mod image_io;
+pub mod interrupt;
 pub mod motion;
 pub mod noise;
 pub mod rng;

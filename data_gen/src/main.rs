@@ -411,6 +411,8 @@ impl SettingsArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Ctrl-C and SIGTERM: Blender is stopped, the unfinished sequence removed, the manifest kept.
+    let _ = ctrlc::set_handler(spade_core::interrupt::request);
     let r = match cli.cmd {
         Cmd::Check { dir, json } => check(dir, json),
         Cmd::Render {
@@ -461,6 +463,10 @@ fn main() -> ExitCode {
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if matches!(e.downcast_ref(), Some(render::RenderError::Interrupted)) => {
+            eprintln!("spade-datagen: interrupted; the finished sequences are kept, the same command resumes");
+            ExitCode::from(130)
+        }
         Err(e) => {
             eprintln!("spade-datagen: error: {e:#}");
             ExitCode::from(2)

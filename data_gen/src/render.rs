@@ -45,6 +45,8 @@ pub enum RenderError {
         y: usize,
         c: usize,
     },
+    #[error("interrupted (Ctrl-C or SIGTERM)")]
+    Interrupted,
     #[error(transparent)]
     Core(#[from] spade_core::Error),
     #[error(transparent)]
@@ -148,6 +150,46 @@ fn blender_version(blender: &Path) -> Result<String, RenderError> {
 }
 
 /// Run Blender on one plan, killing it after `timeout`.
+/// Whether process `pid` is running (Linux: /proc/PID exists).
+fn alive(pid: u32) -> bool {
+    Path::new("/proc").join(pid.to_string()).exists()
+}
+
+/// What runs that ended without cleaning up (killed) left in `out`: `.ID.part-PID` folders and
+/// `.spade-work/render_scene-PID.py` scripts whose process is gone. A live process's (a shard
+/// rendering into the same folder) are left alone.
+fn remove_stale(out: &Path, work: &Path) {
+    let pid_of = |name: &str, marker: &str, suffix: &str| -> Option<u32> {
+        let rest = &name[name.rfind(marker)? + marker.len()..];
+        rest.strip_suffix(suffix).unwrap_or(rest).parse().ok()
+    };
+    let entries = |d: &Path| -> Vec<(PathBuf, String)> {
+        std::fs::read_dir(d)
+            .map(|r| {
+                r.flatten()
+                    .map(|e| (e.path(), e.file_name().to_string_lossy().into_owned()))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    for (path, name) in entries(out) {
+        if name.starts_with('.')
+            && let Some(pid) = pid_of(&name, ".part-", "")
+            && !alive(pid)
+        {
+            let _ = std::fs::remove_dir_all(&path);
+        }
+    }
+    for (path, name) in entries(work) {
+        if name.starts_with("render_scene-")
+            && let Some(pid) = pid_of(&name, "render_scene-", ".py")
+            && !alive(pid)
+        {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+}
+
 fn run_blender(job: &RenderJob, script: &Path, plan_path: &Path, raw: &Path) -> Result<serde_json::Value, RenderError> {
     let mut child = Command::new(&job.blender)
         .args(["--background", "--factory-startup", "--python-exit-code", "3", "--python"])
@@ -176,6 +218,11 @@ fn run_blender(job: &RenderJob, script: &Path, plan_path: &Path, raw: &Path) -> 
             let _ = child.kill();
             let _ = child.wait();
             return Err(RenderError::Timeout(job.timeout.as_secs()));
+        }
+        if spade_core::interrupt::requested() {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(RenderError::Interrupted);
         }
         std::thread::sleep(Duration::from_millis(50));
     };
@@ -482,12 +529,26 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
     save(&manifest)?;
     let work = job.out.join(".spade-work");
     std::fs::create_dir_all(&work)?;
+    remove_stale(&job.out, &work);
     let script = work.join(format!("render_scene-{}.py", std::process::id()));
     std::fs::write(&script, SCENE_SCRIPT)?;
+    // Stopped by a signal: what this run had not finished goes, the manifest lists what it had.
+    let stop = |tmp: Option<&Path>| -> anyhow::Error {
+        if let Some(tmp) = tmp {
+            let _ = std::fs::remove_dir_all(tmp);
+        }
+        let _ = std::fs::remove_file(&script);
+        let _ = std::fs::remove_dir(&work);
+        RenderError::Interrupted.into()
+    };
     let indices: Vec<usize> = (0..s.sequences).filter(|i| i % job.shard.1 == job.shard.0).collect();
     let mut summary = Summary::default();
     let mut done_frames_time = (0usize, 0.0f64);
     for (k, &index) in indices.iter().enumerate() {
+        if spade_core::interrupt::requested() {
+            save(&manifest)?;
+            return Err(stop(None));
+        }
         let id = format!("seq_{index:05}");
         let final_dir = job.out.join(&id);
         if manifest.sequences.iter().any(|e| e.id == id) && final_dir.join("meta.json").exists() {
@@ -564,6 +625,10 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
                 summary.frames += plan.frames;
                 done_frames_time.0 += plan.frames;
                 done_frames_time.1 += t0.elapsed().as_secs_f64();
+            }
+            Err(RenderError::Interrupted) => {
+                save(&manifest)?;
+                return Err(stop(Some(&tmp)));
             }
             Err(reason) => {
                 let _ = std::fs::remove_dir_all(&tmp);

@@ -177,7 +177,9 @@ fn an_interrupted_run_resumes_without_redoing_finished_sequences() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|n| n.starts_with('.'))
         .collect();
-    assert!(stray.iter().all(|n| !n.ends_with(".part")), "{stray:?}");
+    // The killed run's part folder and scene script (SIGKILL: no chance to clean up) are removed
+    // by the resumed run, which leaves none of its own.
+    assert!(stray.iter().all(|n| !n.contains(".part-") && n != ".spade-work"), "{stray:?}");
 }
 
 /// Warp frame t-1 onto t with the backward flow (bilinear) and compare on object pixels.

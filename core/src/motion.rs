@@ -845,6 +845,25 @@ pub fn waive_under_glare(valid: &mut [bool], blind: &[bool]) {
     }
 }
 
+/// The centre's `blind` pixels (frame `t`) where [`waive_under_glare`] may waive the test for
+/// neighbour `j` when only the regions the composed plane explains are to be waived: those whose
+/// ring the steps' planes composed t -> j ([`composed_plane`]) move within `tol` px of the chained
+/// dense flow ([`plane_explained`]); none where the steps give no plane. Under glare `tvl1-plane`
+/// moves the centre's pixels by that plane; a region it does not explain (a turning box, a screen
+/// whose frame-wide plane is the table's) is better left to the centre's estimate.
+pub fn explained_blind<'a>(
+    (t, j): (usize, usize),
+    step: impl Fn(usize, usize) -> &'a Field,
+    plane: impl Fn(usize, usize) -> Option<Homography>,
+    blind: &[bool],
+    tol: f32,
+) -> Vec<bool> {
+    match composed_plane(t, j, plane) {
+        Some(h) => plane_explained(&crate::align::chain_by(t, j, step), &h, blind, tol),
+        None => vec![false; blind.len()],
+    }
+}
+
 /// How far outside a saturated region [`plane_explained`] compares the plane with the data (in
 /// pixels beyond the region, which [`saturated`] has already widened by [`UNSURE_WIDEN`]).
 pub const RING: usize = 3;

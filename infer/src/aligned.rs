@@ -56,6 +56,10 @@ pub struct AlignedMethod {
     /// Estimated flow: the forward-backward test waived where the centre is saturated
     /// (`motion::waive_under_glare`; metadata `waive_under_glare`, as it was trained).
     under_glare: bool,
+    /// With `under_glare` on `tvl1-plane`: waive only in the glare regions whose ring the
+    /// composed plane explains within this many pixels (`motion::explained_blind`; metadata
+    /// `waive_fit`).
+    waive_fit: Option<f32>,
     /// Under the centre's glare (its saturated regions that touch no edge of the frame,
     /// `motion::enclosed`), the masked lower median of the valid neighbours instead of the fusion
     /// stage's output (`align::glare_median`; metadata `glare_fill` = `median`, set at export: a
@@ -126,6 +130,20 @@ impl AlignedMethod {
             Some("true") => true,
             Some(v) => return Err(refuse("waive_under_glare", v, "true or false")),
         };
+        let waive_fit = match md("waive_fit") {
+            None => None,
+            Some(v) => Some(
+                v.parse::<f32>()
+                    .ok()
+                    .filter(|x| x.is_finite() && *x >= 0.0)
+                    .ok_or_else(|| refuse("waive_fit", v, "a finite number of pixels >= 0"))?,
+            ),
+        };
+        if waive_fit.is_some() && !(under_glare && md("flow") == Some("tvl1-plane")) {
+            return Err(MethodError::Model(format!(
+                "{id}: the fusion file's `waive_fit` limits the waiver under glare of `tvl1-plane`, and it has no such waiver"
+            )));
+        }
         let glare_median = match md("glare_fill") {
             None | Some("none") => None,
             Some("median") => {
@@ -196,6 +214,7 @@ impl AlignedMethod {
             waiver,
             unchecked,
             under_glare,
+            waive_fit,
             glare_median,
             median_candidate,
             gate,
@@ -502,8 +521,13 @@ impl Method for AlignedMethod {
                             align::valid_waived(&greys[t], &greys[j], tj, jt, m)
                         }
                     };
-                    if waive {
-                        motion::waive_under_glare(&mut v, &blind[t]);
+                    match self.waive_fit {
+                        Some(tol) if waive && planar => {
+                            let m = motion::explained_blind((t, j), |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], &blind[t], tol);
+                            motion::waive_under_glare(&mut v, &m);
+                        }
+                        _ if waive => motion::waive_under_glare(&mut v, &blind[t]),
+                        _ => {}
                     }
                     (j, v)
                 })

@@ -299,6 +299,13 @@ pub struct CandidateRecipe<'a> {
     /// changed the input or the input is saturated (`spade_core::align::Gate`; metadata
     /// `gate_radius`, `gate_change`; None: no gate).
     pub gate: Option<spade_core::align::Gate>,
+    /// With `waive_under_glare` on `tvl1-plane`: waive only in the glare regions whose ring the
+    /// composed plane explains within this many pixels (`spade_core::motion::explained_blind`;
+    /// metadata `waive_fit`; None: every saturated pixel).
+    pub waive_fit: Option<f32>,
+    /// The flow the stage was trained on, where it is not `flow` (a stage trained on the exact
+    /// flow exported to run on an estimated one; metadata `trained_on_flow`).
+    pub trained_on: Option<&'a str>,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -312,6 +319,8 @@ impl<'a> CandidateRecipe<'a> {
             glare_median: None,
             median_candidate: false,
             gate: None,
+            waive_fit: None,
+            trained_on: None,
         }
     }
     /// A run's recipe.
@@ -324,6 +333,8 @@ impl<'a> CandidateRecipe<'a> {
             glare_median: None,
             median_candidate: cfg.median_candidate,
             gate: None,
+            waive_fit: None,
+            trained_on: None,
         }
     }
 }
@@ -392,6 +403,12 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     if let Some(g) = &recipe.gate {
         md.push(("gate_radius".into(), g.radius.to_string()));
         md.push(("gate_change".into(), g.change.to_string()));
+    }
+    if let Some(tol) = recipe.waive_fit {
+        md.push(("waive_fit".into(), tol.to_string()));
+    }
+    if let Some(f) = recipe.trained_on {
+        md.push(("trained_on_flow".into(), f.to_string()));
     }
     w.g.to_bytes(&md)
 }

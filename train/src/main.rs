@@ -268,6 +268,17 @@ enum Cmd {
         /// With --gate: the change (largest channel, 0-1) that opens the gate.
         #[arg(long, default_value_t = spade_core::align::Gate::CHANGE)]
         gate_change: f32,
+        /// Run a stage trained on the exact flow on `tvl1-plane`'s estimated flow instead, the
+        /// forward-backward test waived under the centre's glare (metadata `flow` = tvl1-plane,
+        /// `trained_on_flow` = exact): what it does when its candidates are only as good as the
+        /// video's own flow gives them.
+        #[arg(long)]
+        on_estimated_flow: bool,
+        /// With the waiver under glare on `tvl1-plane`: waive only in the glare regions whose
+        /// ring the composed plane explains within this many pixels of the chained dense flow
+        /// (`spade_core::motion::explained_blind`; metadata `waive_fit`).
+        #[arg(long)]
+        waive_fit: Option<f32>,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -545,6 +556,8 @@ fn main() -> ExitCode {
             glare_edge,
             gate,
             gate_change,
+            on_estimated_flow,
+            waive_fit,
         } => (|| {
             anyhow::ensure!(
                 gate_change.is_finite() && gate_change >= 0.0,
@@ -570,20 +583,43 @@ fn main() -> ExitCode {
                 window: (2 * cfg.radius + 1) as i64,
                 commit: commit(),
             };
-            let recipe = spade_train::export::CandidateRecipe {
+            let mut recipe = spade_train::export::CandidateRecipe {
                 glare_median,
                 gate: (gate > 0).then_some(spade_core::align::Gate {
                     radius: gate,
                     change: gate_change,
                 }),
+                waive_fit,
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };
+            if on_estimated_flow {
+                anyhow::ensure!(
+                    cfg.flow == spade_train::fuse::FlowSource::Exact,
+                    "{}: --on-estimated-flow is for a stage trained on the exact flow; this one was trained on `{}`",
+                    run.display(),
+                    cfg.flow.name()
+                );
+                recipe.trained_on = Some(recipe.flow);
+                recipe.flow = spade_train::fuse::FlowSource::Tvl1Plane.name();
+                recipe.waive_under_glare = true;
+            }
+            if let Some(tol) = waive_fit {
+                anyhow::ensure!(tol.is_finite() && tol >= 0.0, "--waive-fit {tol}: a distance in pixels, 0 or more");
+                anyhow::ensure!(
+                    recipe.waive_under_glare && recipe.flow == "tvl1-plane",
+                    "--waive-fit limits the waiver under glare of `tvl1-plane`; {} has flow `{}`{}",
+                    run.display(),
+                    recipe.flow,
+                    if recipe.waive_under_glare { "" } else { " and no waiver" }
+                );
+            }
             let bytes = spade_train::export::export_fusion(&model, &meta, &recipe);
             spade_core::atomic::write_atomic(&out, &bytes)?;
             eprintln!(
-                "spade-train: exported {} ({} flow) to {}",
+                "spade-train: exported {} ({} flow{}) to {}",
                 cfg.fusion.arch_name(),
-                cfg.flow.name(),
+                recipe.flow,
+                recipe.trained_on.map(|f| format!(", trained on {f}")).unwrap_or_default(),
                 out.display()
             );
             Ok(())

@@ -894,6 +894,50 @@ fn waiving_the_forward_backward_test_under_glare_changes_the_output_only_under_t
     assert_eq!(far, 0.0, "beyond the disc's reach the outputs differ by {far}");
 }
 
+/// `waive_fit` (export-fusion --waive-fit) limits the waiver to the glare regions whose ring the
+/// composed plane explains: on a pan, where the whole picture moves as one plane, a generous
+/// tolerance explains the disc and the output is the waived one to the bit; at 0 px nothing is
+/// explained and it is the unwaived one to the bit. A file with `waive_fit` and no waiver is
+/// refused, naming the key.
+#[test]
+fn the_waiver_limited_to_regions_the_plane_explains_is_the_waiver_or_none() {
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let mid = n / 2;
+    let (frames, _) = pan_with_disc(n, (cx, cy, r));
+    let waived = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let fit = |tol: f32| spade_train::export::CandidateRecipe {
+        waive_fit: Some(tol),
+        ..waived
+    };
+    let (kept, all) = (aligned_on(&frames, false, false), aligned_on(&frames, true, false));
+    let (loose, tight) = (aligned_with(&frames, &fit(1e6), true), aligned_with(&frames, &fit(0.0), true));
+    assert!(
+        disc_diffs(&kept[mid], &all[mid], (cx, cy, r)).0 > 1e-3,
+        "the waiver itself changes nothing here"
+    );
+    for t in 0..n {
+        assert!(
+            loose[t].data() == all[t].data(),
+            "frame {t}: explained everywhere, yet not the waived output"
+        );
+        assert!(
+            tight[t].data() == kept[t].data(),
+            "frame {t}: explained nowhere, yet not the unwaived output"
+        );
+    }
+    let (_vs, m) = random_fusion(4, false);
+    let d = tempfile::tempdir().unwrap();
+    let unwaived = spade_train::export::CandidateRecipe {
+        waive_fit: Some(1.0),
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let e = open_aligned(&m, &unwaived, &d.path().join("fit.onnx")).err().expect("refused");
+    assert!(e.contains("waive_fit") && e.contains("fit.onnx"), "{e}");
+}
+
 /// `glare_fill` = `median` (spade-train export-fusion --glare-median): under the middle frame's
 /// saturated disc the output is the surface the neighbours see there (the middle frame without
 /// the disc, within 0.03 mean), where the untrained stage alone is far off; outside the centre's

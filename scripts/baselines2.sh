@@ -19,7 +19,7 @@ done
   echo
   echo "# SPADE-2 baselines: identity, yang2010 and the shipped models (trained on SPADE-mini only)"
   echo
-  echo "Dataset: \`$(basename "$DATA")\` ($("$BIN/spade-datagen" check "$DATA" --json | python3 -c 'import json,sys; d=json.load(sys.stdin); print(d["sequences"], "sequences,", d["frames"], "frames; splits", d["by_split"])'))."
+  echo "Dataset: \`$(basename "$DATA")\` ($("$BIN/spade-datagen" check "$DATA" | sed -n '1s/^[^:]*: //p; 2s/^ *split: */splits /p' | paste -sd ';' | sed 's/;/; /'))."
   echo "Intervals: the 95% bootstrap of the mean over sequences. Metals are re-renderings, scored apart (by metal)."
   for split in test heldout; do
     echo

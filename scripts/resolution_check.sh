@@ -3,7 +3,7 @@
 # 1024x1024, the same 4 at 512x512 and at 256x256, the training resolution of the SPADE-2 frame
 # model) scored three ways: the model at working resolution (spade-infer's default, --scale auto),
 # the model on the full frame (--scale 1), and the identity. Then per scene the PSNR of each
-# large render against the same scene at 256 (scripts/resolution_table.py -> docs/resolution.md).
+# large render against the same scene at 256 (spade-report resolution -> docs/resolution.md).
 #   D=data/spade-2 RUNS=runs2 RES=results-2b/large scripts/resolution_check.sh
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -18,5 +18,5 @@ for data in "$D-large-256" "$D-large-512" "$D-large"; do
     "$R" eval --data "$data" --split "$split" --out "$RES" --methods "frame=$RUNS/frame.onnx,frame-mini=models/frame.onnx" --scale auto --quiet
   done
 done
-python3 "$REPO/scripts/resolution_table.py" "$RES" "$D-large-256" "$D-large-512" "$D-large" > "$REPO/docs/resolution.md"
+"$R" resolution --results "$RES" "$D-large-256" "$D-large-512" "$D-large" > "$REPO/docs/resolution.md"
 echo "resolution_check: docs/resolution.md"

@@ -9,16 +9,20 @@ B="${CARGO_TARGET_DIR:-$REPO/target}/release/spade-infer"
 CLIPS="${CLIPS:-$REPO/data/realworld}"
 W="$(mktemp -d)"
 trap 'rm -rf "$W"' EXIT
+# One scalar or array (digits, comma-separated) of spade-infer's --json by KEY.
+jv() { tr -d '\n' < "$1" | sed -n "s/.*\"$2\": *\(\[[^]]*\]\|[^,}]*\).*/\1/p" | tr -d ' []'; }
 row() { # CLIP LABEL ARGS...
   local clip=$1 label=$2; shift 2
   /usr/bin/time -f "%e %M" -o "$W/time" "$B" "$clip" -o "$W/out.mp4" --force --json "$@" > "$W/j.json"
-  python3 - "$W/j.json" "$W/time" "$(basename "$clip")" "$label" <<'PYEOF'
-import json, sys
-j = json.load(open(sys.argv[1])); wall, kb = open(sys.argv[2]).read().split()[-2:]
-tiles = "-" if j["tiles_run"] is None else f'{j["tiles_skipped"]}/{j["tiles_run"] + j["tiles_skipped"]}'
-print(f'| {sys.argv[3]} | {j["size"][0]}x{j["size"][1]} | {sys.argv[4]} | {j["frames"]} | {j["working_size"][0]}x{j["working_size"][1]} | {j["backend"]} | '
-      f'{j["fps"]:.2f} | {j["ms_per_frame"]:.0f} | {j["model_ms_per_frame"]:.0f} | {tiles} | {int(kb) / 1024:.0f} |')
-PYEOF
+  local j="$W/j.json" kb
+  read -r _ kb < <(tail -n 1 "$W/time")
+  local run skipped tiles
+  run=$(jv "$j" tiles_run) skipped=$(jv "$j" tiles_skipped)
+  if [ "$run" = null ]; then tiles=-; else tiles="$skipped/$((run + skipped))"; fi
+  printf '| %s | %s | %s | %s | %s | %s | %.2f | %.0f | %.0f | %s | %.0f |\n' "$(basename "$clip")" \
+    "$(jv "$j" size | tr , x)" "$label" "$(jv "$j" frames)" "$(jv "$j" working_size | tr , x)" \
+    "$(jv "$j" backend | tr -d '"')" "$(jv "$j" fps)" "$(jv "$j" ms_per_frame)" "$(jv "$j" model_ms_per_frame)" \
+    "$tiles" "$(awk -v k="$kb" 'BEGIN { print k / 1024 }')"
 }
 echo "| clip | size | method | frames | working size | engine | fps (decode to encode) | ms/frame | in the method | tiles left out | peak RSS (MB) |"
 echo "|---|---|---|---|---|---|---|---|---|---|---|"

@@ -180,11 +180,28 @@ impl Canvas {
     }
 }
 
+/// Why a print could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum PrintError {
+    #[error("{path}: {source}")]
+    FontRead { path: String, source: std::io::Error },
+    #[error("{path}: not a font the rasteriser reads ({source})")]
+    Font { path: String, source: ab_glyph::InvalidFont },
+    #[error(transparent)]
+    Image(#[from] spade_core::Error),
+}
+
 /// Render the print to a frame (display values).
-pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
-    let load = |p: &str| -> Result<FontVec, String> {
-        let bytes = std::fs::read(p).map_err(|e| format!("{p}: {e}"))?;
-        FontVec::try_from_vec(bytes).map_err(|e| format!("{p}: not a font the rasteriser reads ({e})"))
+pub fn render(plan: &PrintPlan) -> Result<Frame, PrintError> {
+    let load = |p: &str| -> Result<FontVec, PrintError> {
+        let bytes = std::fs::read(p).map_err(|source| PrintError::FontRead {
+            path: p.to_string(),
+            source,
+        })?;
+        FontVec::try_from_vec(bytes).map_err(|source| PrintError::Font {
+            path: p.to_string(),
+            source,
+        })
     };
     let body = load(&plan.font)?;
     let head = load(&plan.heading_font)?;
@@ -343,13 +360,13 @@ pub fn render(plan: &PrintPlan) -> Result<Frame, String> {
         }
     }
     let data: Vec<f32> = cv.px.iter().flat_map(|p| p.iter().map(|v| v.clamp(0.0, 1.0))).collect();
-    Frame::from_vec(w, h, data).map_err(|e| e.to_string())
+    Ok(Frame::from_vec(w, h, data)?)
 }
 
 /// Render and write the print as an 8-bit PNG.
-pub fn write(plan: &PrintPlan, path: &Path) -> Result<(), String> {
+pub fn write(plan: &PrintPlan, path: &Path) -> Result<(), PrintError> {
     let f = render(plan)?;
-    spade_core::image_io::write_png(path, &f, spade_core::image_io::PngDepth::Eight).map_err(|e| e.to_string())
+    Ok(spade_core::image_io::write_png(path, &f, spade_core::image_io::PngDepth::Eight)?)
 }
 
 #[cfg(test)]
@@ -413,6 +430,6 @@ mod tests {
             body_px: 4.0,
             seed: 0,
         };
-        assert!(render(&bad).unwrap_err().contains("/nonexistent.ttf"));
+        assert!(render(&bad).unwrap_err().to_string().contains("/nonexistent.ttf"));
     }
 }

@@ -34,7 +34,7 @@ pub enum RenderError {
     #[error("blender.json: {0}")]
     Info(#[from] serde_json::Error),
     #[error("generated print: {0}")]
-    Print(String),
+    Print(#[from] crate::print::PrintError),
     #[error("{}: no `{channel}` channel", file.display())]
     Channel { file: PathBuf, channel: String },
     #[error("frame {frame}: Blender produced a non-finite value {value} at x={x}, y={y}, channel {c}")]
@@ -600,7 +600,7 @@ pub fn render(job: &RenderJob) -> anyhow::Result<Summary> {
             .material
             .print
             .as_ref()
-            .map_or(Ok(()), |p| print::write(p, &print_path).map_err(RenderError::Print))
+            .map_or(Ok(()), |p| print::write(p, &print_path).map_err(RenderError::from))
             .and_then(|()| run_blender(job, &script, &plan_path, &raw))
             .and_then(|info| {
                 let tp = Instant::now();

@@ -11,6 +11,19 @@ use crate::records::{Record, SequenceRecord};
 use crate::report::{Stat, bootstrap_mean};
 use spade_core::dataset::MaterialClass;
 
+/// Why [`separation`] has nothing to compare.
+#[derive(Debug, thiserror::Error)]
+pub enum SeparationError {
+    #[error("no sequence records of {missing} (have: {})", have.join(", "))]
+    NoRecords { missing: String, have: Vec<String> },
+    #[error("no sequence of class {class} scored by both {method} and {baseline}")]
+    NoClass {
+        class: &'static str,
+        method: String,
+        baseline: String,
+    },
+}
+
 /// A per-sequence metric the analyses compare: its key in tables, label, direction and value
 /// (non-finite values and absent metrics are left out of a pair, as the tables leave them out).
 #[derive(Clone, Copy, Debug)]
@@ -172,18 +185,23 @@ pub struct SeparationTable {
 
 /// `method` against `baseline` over the sequences both scored, for PSNR and SSIM; the class is
 /// the baseline's record's material.
-pub fn separation(records: &[SequenceRecord], method: &str, baseline: &str, class: MaterialClass) -> Result<SeparationTable, String> {
+pub fn separation(
+    records: &[SequenceRecord],
+    method: &str,
+    baseline: &str,
+    class: MaterialClass,
+) -> Result<SeparationTable, SeparationError> {
     let ms = of(records, method);
     let bs = of(records, baseline);
     if ms.is_empty() || bs.is_empty() {
-        let mut have: Vec<&str> = records.iter().map(|r| r.method.as_str()).collect();
+        let mut have: Vec<String> = records.iter().map(|r| r.method.clone()).collect();
         have.sort();
         have.dedup();
-        return Err(format!(
-            "no sequence records of {} (have: {})",
-            if ms.is_empty() { method } else { baseline },
-            have.join(", ")
-        ));
+        let missing = if ms.is_empty() { method } else { baseline };
+        return Err(SeparationError::NoRecords {
+            missing: missing.to_string(),
+            have,
+        });
     }
     let both =
         |r: &SequenceRecord, other: &[&SequenceRecord]| other.iter().any(|o| o.sequence == r.sequence && o.dataset_id == r.dataset_id);
@@ -197,10 +215,11 @@ pub fn separation(records: &[SequenceRecord], method: &str, baseline: &str, clas
     };
     let n_class = m_seqs.iter().filter(|r| is_member(r)).count();
     if n_class == 0 {
-        return Err(format!(
-            "no sequence of class {} scored by both {method} and {baseline}",
-            class.label()
-        ));
+        return Err(SeparationError::NoClass {
+            class: class.label(),
+            method: method.to_string(),
+            baseline: baseline.to_string(),
+        });
     }
     let mut rows = Vec::new();
     type Get = fn(&SequenceRecord) -> f64;
@@ -326,6 +345,112 @@ pub fn oracle_route(metal: &[Record], other: &[Record], label: &str, metal_name:
     out
 }
 
+/// One render of the working-resolution check (`spade-report resolution`): the dataset's id, its
+/// side in pixels and its sequences as (id, scene family), the same scenes in every render.
+pub struct ResolutionSet {
+    pub dataset_id: String,
+    pub size: usize,
+    pub scenes: Vec<(String, String)>,
+}
+
+/// The working-resolution check's rows: (row name, results label).
+pub const RESOLUTION_ROWS: [(&str, &str); 5] = [
+    ("identity (the input)", "identity"),
+    ("frame, full frame (--scale 1)", "frame"),
+    ("frame, working resolution (default)", "frame-scale-auto"),
+    ("frame-mini, full frame", "frame-mini"),
+    ("frame-mini, working resolution", "frame-mini-scale-auto"),
+];
+
+/// The working-resolution check as markdown (docs/resolution.md): per method and render, the
+/// mean over the scenes of each scene's mean PSNR, its gain over the input on the same render,
+/// its difference from the same method on the same scene in the first render (`sets[0]`, the
+/// training size; paired by scene), and ms per frame; then, per scene, the working-resolution
+/// frame model's PSNR in each render. A method with no records on a render gets dashes.
+pub fn resolution_markdown(sets: &[ResolutionSet], records: &[SequenceRecord]) -> String {
+    use std::collections::BTreeMap;
+    use std::fmt::Write;
+    let per = |set: &ResolutionSet, label: &str| -> BTreeMap<String, (f64, f64)> {
+        records
+            .iter()
+            .filter(|r| r.dataset_id == set.dataset_id && r.method == label)
+            .map(|r| (r.sequence.clone(), (r.psnr, r.ms_per_frame)))
+            .collect()
+    };
+    let mean = |v: &[f64]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    let Some(first) = sets.first() else {
+        return String::new();
+    };
+    let mut ids: Vec<&(String, String)> = first.scenes.iter().collect();
+    ids.sort();
+    let sizes: Vec<String> = sets.iter().map(|s| s.size.to_string()).collect();
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "# Working resolution on renders larger than training (generated by scripts/resolution_check.sh)\n"
+    );
+    let listed: Vec<String> = ids.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    let _ = writeln!(
+        o,
+        "The same {} SPADE-2 scenes (seed 1: {}) rendered at {} pixels, 12 frames each. `frame` is the SPADE-2 frame model",
+        ids.len(),
+        listed.join(", "),
+        sizes.join(", ")
+    );
+    o.push_str(
+        "(runs2/frame.onnx, trained at 256: at 256 its working resolution is the frame itself), `frame-mini` the
+shipped SPADE-mini model (trained at 128). Mean over the scenes of each scene's mean PSNR; *gain* = minus
+the input's PSNR on the same render; *vs 256* = minus the same method on the same scene rendered at 256
+(paired by scene; the renders differ a little beyond their size: the input alone moves by the
+identity row's *vs 256*). ms/frame: ONNX Runtime, 1 thread, inside spade-report eval, this machine.\n\n",
+    );
+    let head: Vec<String> = sizes.iter().map(|s| format!("{s}: PSNR (gain) | vs 256 | ms/frame")).collect();
+    let _ = writeln!(o, "| method | {} |", head.join(" | "));
+    let _ = writeln!(o, "|---{}|", "|---|---|---".repeat(sets.len()));
+    for (name, label) in RESOLUTION_ROWS {
+        let base = per(first, label);
+        let mut cells: Vec<String> = Vec::new();
+        for set in sets {
+            let r = per(set, label);
+            let idn = per(set, "identity");
+            let common: Vec<&String> = ids.iter().map(|(k, _)| k).filter(|k| r.contains_key(*k)).collect();
+            if common.is_empty() {
+                cells.extend(["-".to_string(), "-".to_string(), "-".to_string()]);
+                continue;
+            }
+            let p = mean(&common.iter().map(|k| r[*k].0).collect::<Vec<_>>());
+            let g = mean(&common.iter().filter_map(|k| idn.get(*k).map(|i| r[*k].0 - i.0)).collect::<Vec<_>>());
+            let v = mean(
+                &common
+                    .iter()
+                    .filter_map(|k| base.get(*k).map(|b| r[*k].0 - b.0))
+                    .collect::<Vec<_>>(),
+            );
+            let ms = mean(&common.iter().map(|k| r[*k].1).collect::<Vec<_>>());
+            cells.extend([format!("{p:.2} ({g:+.2})"), format!("{v:+.2}"), format!("{ms:.0}")]);
+        }
+        let _ = writeln!(o, "| {name} | {} |", cells.join(" | "));
+    }
+    o.push_str("\nPer scene, working resolution (frame) at the largest size vs the same scene at 256:\n\n");
+    let _ = writeln!(o, "| scene | {} |", sizes.join(" | "));
+    let _ = writeln!(o, "{}|", "|---".repeat(sets.len() + 1));
+    let scaled: Vec<BTreeMap<String, (f64, f64)>> = sets.iter().map(|s| per(s, "frame-scale-auto")).collect();
+    for (id, scene) in ids {
+        let row: Vec<String> = scaled
+            .iter()
+            .map(|m| m.get(id).map_or("-".to_string(), |r| format!("{:.2}", r.0)))
+            .collect();
+        let _ = writeln!(o, "| {id} ({scene}) | {} |", row.join(" | "));
+    }
+    o
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -440,11 +565,13 @@ mod tests {
         assert!(
             separation(&r, "a", "b", MaterialClass::CeramicStone)
                 .unwrap_err()
+                .to_string()
                 .contains("no sequence of class")
         );
         assert!(
             separation(&r, "zz", "b", MaterialClass::Metallic)
                 .unwrap_err()
+                .to_string()
                 .contains("have: a, b")
         );
     }
@@ -462,5 +589,58 @@ mod tests {
             let i: usize = s.sequence[4..].parse().unwrap();
             assert_eq!(s.psnr, 25.0 + (i * 37 % 11) as f64);
         }
+    }
+
+    /// Two renders of two scenes: every cell is the mean, the gain and the paired difference from
+    /// the first render that the figures give by hand; a method missing from a render is dashes.
+    #[test]
+    fn the_resolution_table_pairs_each_scene_with_itself() {
+        let at = |ds: &str, method: &str, seq: usize, psnr: f64, ms: f64| SequenceRecord {
+            dataset_id: ds.into(),
+            ms_per_frame: ms,
+            ..rec(method, seq, MaterialClass::Plastic, psnr, 0.9)
+        };
+        let records = vec![
+            at("small", "identity", 0, 20.0, 1.0),
+            at("small", "identity", 1, 22.0, 1.0),
+            at("small", "frame-scale-auto", 0, 21.0, 10.0),
+            at("small", "frame-scale-auto", 1, 24.0, 20.0),
+            at("big", "identity", 0, 19.5, 2.0),
+            at("big", "identity", 1, 21.5, 2.0),
+            at("big", "frame-scale-auto", 0, 20.0, 30.0),
+            at("big", "frame-scale-auto", 1, 23.5, 50.0),
+            at("small", "frame", 0, 30.0, 5.0),
+            // Another dataset's record of the same sequence is not this render's.
+            at("other", "frame-scale-auto", 0, 99.0, 1.0),
+        ];
+        let set = |id: &str, size| ResolutionSet {
+            dataset_id: id.into(),
+            size,
+            scenes: vec![("seq_00001".into(), "print".into()), ("seq_00000".into(), "screen".into())],
+        };
+        let md = resolution_markdown(&[set("small", 256), set("big", 1024)], &records);
+        assert!(
+            md.contains("seed 1: seq_00000 screen, seq_00001 print) rendered at 256, 1024 pixels"),
+            "{md}"
+        );
+        // identity: 21.00 at 256, 20.50 at 1024 (-0.50 paired).
+        assert!(
+            md.contains("| identity (the input) | 21.00 (+0.00) | +0.00 | 1 | 20.50 (+0.00) | -0.50 | 2 |"),
+            "{md}"
+        );
+        // frame at working resolution: 22.50 (+1.50) at 256; 21.75 (+1.25), -0.75 at 1024.
+        assert!(
+            md.contains("| frame, working resolution (default) | 22.50 (+1.50) | +0.00 | 15 | 21.75 (+1.25) | -0.75 | 40 |"),
+            "{md}"
+        );
+        // frame on the full frame: one scene at 256 (no identity pair missing), none at 1024.
+        assert!(
+            md.contains("| frame, full frame (--scale 1) | 30.00 (+10.00) | +0.00 | 5 | - | - | - |"),
+            "{md}"
+        );
+        assert!(md.contains("| frame-mini, full frame | - | - | - | - | - | - |"), "{md}");
+        assert!(md.contains("| seq_00000 (screen) | 21.00 | 20.00 |"), "{md}");
+        assert!(md.contains("| seq_00001 (print) | 24.00 | 23.50 |"), "{md}");
+        assert_eq!(md.matches("|---|---|---|---|---|---|---|").count(), 1, "{md}");
     }
 }

@@ -100,6 +100,16 @@ enum Cmd {
     /// removed, the change away from highlight candidates (PSNR against the input), flicker along
     /// the input's own estimated flow, and ms per frame (spade_report::realworld).
     Realworld(RealworldArgs),
+    /// The working-resolution check (docs/resolution.md): the same scenes rendered at several
+    /// sizes, scored by `eval` with and without `--scale auto`; the first DATA is the training
+    /// size every other render is paired with, scene by scene.
+    Resolution {
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// The renders' dataset folders, the training size first.
+        #[arg(required = true, num_args = 2..)]
+        data: Vec<PathBuf>,
+    },
     /// An ORACLE bound, not a method: METAL's records on metallic sequences, OTHER's on the rest,
     /// chosen by the ground-truth label, written as OUT/DATASET_ID/LABEL.jsonl.
     OracleRoute {
@@ -165,9 +175,7 @@ fn separation(results: PathBuf, data: Option<PathBuf>, method: String, baseline:
     use spade_metrics::analysis::{separation, separation_markdown};
     let class: spade_core::dataset::MaterialClass = class.parse().map_err(|e| anyhow::anyhow!("--class {class}: {e}"))?;
     let records = spade_metrics::report::load_results(&results, dataset_id(data.as_ref())?.as_deref())?;
-    let table = separation(&records, &method, &baseline, class)
-        .map_err(anyhow::Error::msg)
-        .with_context(|| results.display().to_string())?;
+    let table = separation(&records, &method, &baseline, class).with_context(|| results.display().to_string())?;
     print!(
         "{}",
         separation_markdown(&results.display().to_string(), &method, &baseline, class, &table)
@@ -558,6 +566,32 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn resolution(results: PathBuf, data: Vec<PathBuf>) -> anyhow::Result<()> {
+    use spade_metrics::analysis::{ResolutionSet, resolution_markdown};
+    let mut sets = Vec::new();
+    for d in &data {
+        let m = spade_core::dataset::Manifest::load(d)?;
+        let size = m
+            .sequences
+            .first()
+            .with_context(|| format!("{}: the manifest lists no sequence", d.display()))?
+            .width;
+        let scenes = m
+            .sequences
+            .iter()
+            .map(|e| (e.id.clone(), e.scene.clone().unwrap_or_else(|| "-".to_string())))
+            .collect();
+        sets.push(ResolutionSet {
+            dataset_id: m.dataset_id,
+            size,
+            scenes,
+        });
+    }
+    let records = spade_metrics::report::load_results(&results, None)?;
+    print!("{}", resolution_markdown(&sets, &records));
+    Ok(())
+}
+
 fn report(args: ReportArgs) -> anyhow::Result<()> {
     let id = args
         .data
@@ -597,6 +631,7 @@ fn main() -> ExitCode {
             baseline,
             class,
         }) => separation(results, data, method, baseline, class),
+        Some(Cmd::Resolution { results, data }) => resolution(results, data),
         Some(Cmd::OracleRoute {
             results,
             metal,

@@ -757,6 +757,45 @@ pub fn with_glare_median(cand: &[f32], k: usize, (w, h): (usize, usize), mask: &
     out
 }
 
+/// A second alignment of each neighbour as more candidates, just before the frame model's
+/// estimate (which stays last): `alt` is [`candidates`]' output for the same centre and region
+/// with the neighbours aligned another way (the same slots, the same count `k_alt` = slots + 1);
+/// its neighbour slots (those of `slots_alt` that are not the centre: `Some(_)`) are inserted, and
+/// their validity is zeroed wherever `only` is false (w x h of the region), so that a second
+/// alignment that equals the first away from the glare (`tvl1-plane`'s chain against its
+/// composed planes) is a candidate only where the two differ. `cand` holds `k` candidates; the
+/// result `k + (slots_alt.len() - 1)`.
+pub fn with_alternatives(
+    cand: &[f32],
+    k: usize,
+    alt: &[f32],
+    slots_alt: &[Option<Option<Neighbour>>],
+    (w, h): (usize, usize),
+    only: &[bool],
+) -> Vec<f32> {
+    let n = w * h;
+    let c = CANDIDATE_CHANNELS * n;
+    assert_eq!(cand.len(), k * c, "with_alternatives: candidates");
+    assert_eq!(alt.len(), (slots_alt.len() + 1) * c, "with_alternatives: the second alignment");
+    assert_eq!(only.len(), n, "with_alternatives: mask");
+    let mut out = Vec::with_capacity((k + slots_alt.len()) * c);
+    out.extend_from_slice(&cand[..(k - 1) * c]);
+    for (s, slot) in slots_alt.iter().enumerate() {
+        if slot.is_none() {
+            continue;
+        }
+        let start = out.len();
+        out.extend_from_slice(&alt[s * c..(s + 1) * c]);
+        for (i, &keep) in only.iter().enumerate() {
+            if !keep {
+                out[start + 4 * n + i] = 0.0;
+            }
+        }
+    }
+    out.extend_from_slice(&cand[(k - 1) * c..]);
+    out
+}
+
 /// The most the neighbours' luma may spread (interquartile range) for [`lower_middle`] to trust
 /// them: aligned, they see one surface point (their spread is the renders' grain and what is
 /// left of a highlight); misaligned (a plane that is the background's on an orbited box), they
@@ -1125,6 +1164,48 @@ mod tests {
         assert!((at(0, i) - 0.33).abs() < 1e-6 && at(4, i) == 1.0, "the fill, valid");
         assert!(at(0, 0) == 0.2 && at(4, 0) == 0.0, "no fill: the estimate's colour, invalid");
         assert!((0..n).all(|i| at(8, i) == MEDIAN_FLAG && at(3, i) == 0.0 && at(5, i) == 0.2));
+    }
+
+    /// A second alignment: its neighbour slots (not its centre, not its estimate) go in before the
+    /// estimate, valid only inside the mask; every first-alignment candidate as it was.
+    #[test]
+    fn the_second_alignment_goes_in_before_the_estimate_and_only_inside_the_mask() {
+        let (w, h) = (2usize, 1usize);
+        let n = w * h;
+        let (centre, hl, est) = (vec![0.5f32; 6], vec![0.0f32; 2], vec![0.25f32; 6]);
+        let right = vec![0.9f32; 6];
+        let still = Field::zeros(w, h);
+        let nb = Neighbour {
+            view: View {
+                input: &right,
+                highlight: &hl,
+            },
+            field: &still,
+            valid: &[true, true],
+        };
+        let view = View {
+            input: &centre,
+            highlight: &hl,
+        };
+        let slots = [Some(None), None, Some(Some(nb))];
+        let first = candidates((w, h), view, &est, &slots, (0, 0, w, h), 0.0);
+        let second = candidates((w, h), view, &est, &slots, (0, 0, w, h), 0.0);
+        let ch = CANDIDATE_CHANNELS * n;
+        let out = with_alternatives(&first, 4, &second, &slots, (w, h), &[true, false]);
+        assert_eq!(out.len(), 6 * ch, "4 + the 2 neighbour slots");
+        assert_eq!(&out[..3 * ch], &first[..3 * ch], "the first alignment");
+        assert_eq!(&out[5 * ch..], &first[3 * ch..], "the estimate, last");
+        let plane = |k: usize, c: usize| out[k * ch + c * n..k * ch + (c + 1) * n].to_vec();
+        // Slot 3: the second alignment's beyond-the-end slot (invalid everywhere); slot 4: its
+        // neighbour, valid only at the first pixel.
+        assert_eq!(plane(3, 4), vec![0.0, 0.0]);
+        assert_eq!(plane(4, 0), vec![0.9, 0.9]);
+        assert_eq!(plane(4, 4), vec![1.0, 0.0]);
+        assert_eq!(
+            plane(2, 4),
+            vec![1.0, 1.0],
+            "the first alignment's neighbour stays valid everywhere"
+        );
     }
 
     /// The rule of `glare_median`: only fully valid, unflagged, unsaturated candidates count; of

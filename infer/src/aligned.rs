@@ -69,6 +69,10 @@ pub struct AlignedMethod {
     /// The masked lower median as one more candidate of the fusion stage, as it was trained
     /// (`align::with_glare_median`; metadata `glare_candidate` = `median`).
     median_candidate: bool,
+    /// `tvl1-plane`: each neighbour also aligned by the plain chain of the same steps, as more
+    /// candidates valid only where the centre is saturated (`align::with_alternatives`; metadata
+    /// `alternatives` = `chain`, as it was trained).
+    alternatives: bool,
     /// The output let differ from the frame model's estimate only where that changed the input
     /// or the input is saturated (`align::Gate`; metadata `gate_radius`, `gate_change`, set at
     /// export: a rule after the trained stage; files without them: no gate).
@@ -169,6 +173,16 @@ impl AlignedMethod {
             Some("median") => true,
             Some(v) => return Err(refuse("glare_candidate", v, "none or median")),
         };
+        let alternatives = match md("alternatives") {
+            None | Some("none") => false,
+            Some("chain") if md("flow") == Some("tvl1-plane") && waive_fit.is_none() => true,
+            Some("chain") => {
+                return Err(MethodError::Model(format!(
+                    "{id}: the fusion file's second alignment (`alternatives` = `chain`) is tvl1-plane's plain chain, without `waive_fit`"
+                )));
+            }
+            Some(v) => return Err(refuse("alternatives", v, "none or chain")),
+        };
         let gate = match md("gate_radius") {
             None | Some("0") => None,
             Some(v) => {
@@ -217,6 +231,7 @@ impl AlignedMethod {
             waive_fit,
             glare_median,
             median_candidate,
+            alternatives,
             gate,
             refine: None,
         })
@@ -428,11 +443,12 @@ impl Method for AlignedMethod {
         };
         // Where each input is saturated (`tvl1-plane`: the ring fill and the dominant planes there).
         let waive = self.under_glare && self.exact.is_none();
-        let blind: Vec<Vec<bool>> = if planar || waive || self.glare_median.is_some() || self.median_candidate || self.gate.is_some() {
-            inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
-        } else {
-            Vec::new()
-        };
+        let blind: Vec<Vec<bool>> =
+            if planar || waive || self.glare_median.is_some() || self.median_candidate || self.alternatives || self.gate.is_some() {
+                inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
+            } else {
+                Vec::new()
+            };
         let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
         let mut planes: HashMap<(usize, usize), Option<motion::Homography>> = HashMap::new();
         let fill = motion::FillParams::default();
@@ -495,6 +511,9 @@ impl Method for AlignedMethod {
             fields.insert((a, b), f);
             Ok(())
         };
+        // The second alignment (`alternatives`): the plain chain of the same steps (the oracle's
+        // exact flow again, where it aligns).
+        let mut alt_fields: HashMap<(usize, usize), Field> = HashMap::new();
         let mut out = Vec::with_capacity(n);
         let mut fusion_ms = 0.0;
         for t in 0..n {
@@ -509,29 +528,40 @@ impl Method for AlignedMethod {
             // As the fusion stage was trained: exact flow (the oracle) where Blender wrote a
             // vector; estimated flow forward-backward and photometrically consistent (waived on
             // highlights if the file says so).
-            let valid: HashMap<usize, Vec<bool>> = (lo..=hi)
-                .filter(|&j| j != t)
-                .map(|j| {
-                    let (tj, jt) = (&fields[&(t, j)], &fields[&(j, t)]);
-                    let mut v = match exact {
-                        Some((fwd, bwd)) => align::exact_valid(tj, jt, &fwd[t], &bwd[t]),
-                        None if chained => motion::valid(&greys[t], &greys[j], tj, jt, &unsure[t], &unsure[j]),
-                        None => {
-                            let m = (self.waiver > 0.0).then(|| (&hmaps[t], &hmaps[j], self.waiver));
-                            align::valid_waived(&greys[t], &greys[j], tj, jt, m)
-                        }
-                    };
-                    match self.waive_fit {
-                        Some(tol) if waive && planar => {
-                            let m = motion::explained_blind((t, j), |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], &blind[t], tol);
-                            motion::waive_under_glare(&mut v, &m);
-                        }
-                        _ if waive => motion::waive_under_glare(&mut v, &blind[t]),
-                        _ => {}
+            if self.alternatives {
+                for j in (lo..=hi).filter(|&j| j != t) {
+                    for (a, b) in [(t, j), (j, t)] {
+                        alt_fields.entry((a, b)).or_insert_with(|| {
+                            if planar {
+                                align::chain_by(a, b, |x, y| &steps[&(x, y)])
+                            } else {
+                                fields[&(a, b)].clone()
+                            }
+                        });
                     }
-                    (j, v)
-                })
-                .collect();
+                }
+            }
+            let validity = |j: usize, fields: &HashMap<(usize, usize), Field>, plane: bool| -> Vec<bool> {
+                let (tj, jt) = (&fields[&(t, j)], &fields[&(j, t)]);
+                let mut v = match exact {
+                    Some((fwd, bwd)) => align::exact_valid(tj, jt, &fwd[t], &bwd[t]),
+                    None if chained => motion::valid(&greys[t], &greys[j], tj, jt, &unsure[t], &unsure[j]),
+                    None => {
+                        let m = (self.waiver > 0.0).then(|| (&hmaps[t], &hmaps[j], self.waiver));
+                        align::valid_waived(&greys[t], &greys[j], tj, jt, m)
+                    }
+                };
+                match self.waive_fit {
+                    Some(tol) if waive && planar && plane => {
+                        let m = motion::explained_blind((t, j), |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], &blind[t], tol);
+                        motion::waive_under_glare(&mut v, &m);
+                    }
+                    _ if waive => motion::waive_under_glare(&mut v, &blind[t]),
+                    _ => {}
+                }
+                v
+            };
+            let valid: HashMap<usize, Vec<bool>> = (lo..=hi).filter(|&j| j != t).map(|j| (j, validity(j, &fields, true))).collect();
             let view = |j: usize| View {
                 input: inputs[j].data(),
                 highlight: &hls[j],
@@ -550,6 +580,27 @@ impl Method for AlignedMethod {
                 cand = align::with_glare_median(&cand, k as usize, (pw, ph), &under, &align::GlareRule::SPREAD_ONLY);
                 k += 1;
             }
+            // The rule after the stage (`glare_median`) sees the first alignment only.
+            let fill = self.glare_median.as_ref().map(|rule| {
+                let under = motion::enclosed(&blind[t], pw, ph);
+                align::glare_median(&cand, k as usize, (pw, ph), &under, rule)
+            });
+            if self.alternatives {
+                let alt_valid: HashMap<usize, Vec<bool>> = (lo..=hi)
+                    .filter(|&j| j != t)
+                    .map(|j| (j, validity(j, &alt_fields, false)))
+                    .collect();
+                let slots_alt = align::window_slots(t, n, self.before, self.after, |j, _| {
+                    Some(Neighbour {
+                        view: view(j),
+                        field: &alt_fields[&(t, j)],
+                        valid: &alt_valid[&j],
+                    })
+                });
+                let second = align::candidates((pw, ph), view(t), ests[t].data(), &slots_alt, (0, 0, pw, ph), self.unchecked);
+                cand = align::with_alternatives(&cand, k as usize, &second, &slots_alt, (pw, ph), &blind[t]);
+                k += slots_alt.len() as i64 - 1;
+            }
             let tf = Instant::now();
             let r = self
                 .fusion
@@ -557,9 +608,7 @@ impl Method for AlignedMethod {
                 .map_err(|e| MethodError::Model(e.to_string()))?;
             fusion_ms += tf.elapsed().as_secs_f64() * 1e3;
             let mut d = Frame::from_planar(pw, ph, &r.diffuse).map_err(|e| MethodError::Model(e.to_string()))?;
-            if let Some(rule) = &self.glare_median {
-                let under = motion::enclosed(&blind[t], pw, ph);
-                let fill = align::glare_median(&cand, k as usize, (pw, ph), &under, rule);
+            if let Some(fill) = &fill {
                 for (i, c) in fill.iter().enumerate() {
                     if let Some(c) = c {
                         d.data_mut()[i * 3..i * 3 + 3].copy_from_slice(c);
@@ -574,6 +623,7 @@ impl Method for AlignedMethod {
             fields.retain(|&(a, b), _| a.max(b) + self.before > t);
             steps.retain(|&(a, b), _| a.max(b) + self.before > t);
             planes.retain(|&(a, b), _| a.max(b) + self.before > t);
+            alt_fields.retain(|&(a, b), _| a.max(b) + self.before > t);
         }
         self.timing[1] += t1.elapsed().as_secs_f64() * 1e3 - fusion_ms;
         self.timing[2] += fusion_ms;

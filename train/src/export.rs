@@ -306,6 +306,10 @@ pub struct CandidateRecipe<'a> {
     /// The flow the stage was trained on, where it is not `flow` (a stage trained on the exact
     /// flow exported to run on an estimated one; metadata `trained_on_flow`).
     pub trained_on: Option<&'a str>,
+    /// The run's candidates hold each neighbour aligned a second way under the centre's glare
+    /// (`FuseConfig::alternatives`: `tvl1-plane`'s plain chain; metadata `alternatives` =
+    /// `chain`; absent: none).
+    pub alternatives: bool,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -321,6 +325,7 @@ impl<'a> CandidateRecipe<'a> {
             gate: None,
             waive_fit: None,
             trained_on: None,
+            alternatives: false,
         }
     }
     /// A run's recipe.
@@ -335,6 +340,7 @@ impl<'a> CandidateRecipe<'a> {
             gate: None,
             waive_fit: None,
             trained_on: None,
+            alternatives: cfg.alternatives,
         }
     }
 }
@@ -409,6 +415,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     }
     if let Some(f) = recipe.trained_on {
         md.push(("trained_on_flow".into(), f.to_string()));
+    }
+    if recipe.alternatives {
+        md.push(("alternatives".into(), "chain".into()));
     }
     w.g.to_bytes(&md)
 }

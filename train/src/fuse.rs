@@ -134,6 +134,14 @@ pub struct FuseConfig {
     /// stage learns where to trust it. False (runs from before the field): no such candidate.
     #[serde(default)]
     pub median_candidate: bool,
+    /// `tvl1-plane` only: each neighbour also aligned by the plain chain of the same TV-L1 steps
+    /// (no composed planes), as more candidates valid only where the centre is saturated
+    /// (`align::with_alternatives`), so that the stage learns under the glare which of the two
+    /// alignments to trust (the composed plane is right on prints and pictures and far off on
+    /// orbited boxes and bottles; docs/aligned.md, tenth session). False (runs from before the
+    /// field): one alignment.
+    #[serde(default)]
+    pub alternatives: bool,
 }
 
 impl FuseConfig {
@@ -169,6 +177,7 @@ impl FuseConfig {
             unchecked: 0.0,
             waive_under_glare: false,
             median_candidate: false,
+            alternatives: false,
         }
     }
 }
@@ -203,6 +212,45 @@ impl Link {
     }
 }
 
+/// A second field from a centre frame at some of its pixels only (`idx`: the centre's saturated
+/// pixels, where [`FuseConfig::alternatives`]' second alignment differs from the first), with its
+/// validity.
+pub struct SparseLink {
+    idx: Vec<u32>,
+    u: Vec<f16>,
+    v: Vec<f16>,
+    valid: Vec<bool>,
+}
+
+impl SparseLink {
+    /// `l` at the pixels where `keep` is true.
+    fn new(l: &Link, keep: &[bool]) -> SparseLink {
+        let idx: Vec<u32> = (0..keep.len()).filter(|&i| keep[i]).map(|i| i as u32).collect();
+        SparseLink {
+            u: idx.iter().map(|&i| l.u[i as usize]).collect(),
+            v: idx.iter().map(|&i| l.v[i as usize]).collect(),
+            valid: idx.iter().map(|&i| l.valid[i as usize]).collect(),
+            idx,
+        }
+    }
+    /// Over the region (x0, y0, w, h) of a frame `width` wide: `base` (the first alignment's
+    /// crop) with this field put in where it is given, valid only there.
+    fn crop_over(&self, width: usize, (x0, y0, w, h): (usize, usize, usize, usize), base: &Field) -> (Field, Vec<bool>) {
+        let mut f = base.clone();
+        let mut valid = vec![false; w * h];
+        for (k, &i) in self.idx.iter().enumerate() {
+            let (x, y) = (i as usize % width, i as usize / width);
+            if x >= x0 && x < x0 + w && y >= y0 && y < y0 + h {
+                let r = (y - y0) * w + x - x0;
+                f.u[r] = self.u[k].to_f32();
+                f.v[r] = self.v[k].to_f32();
+                valid[r] = self.valid[k];
+            }
+        }
+        (f, valid)
+    }
+}
+
 /// One sequence with everything the fusion stage's input is built from (8-bit, as on disk).
 pub struct AlignedSeq {
     pub id: String,
@@ -217,6 +265,9 @@ pub struct AlignedSeq {
     highlight: Vec<u8>,
     /// links[t][slot]: centre t to t + offset(slot), offsets -radius..=radius without 0.
     pub(crate) links: Vec<Vec<Option<Link>>>,
+    /// With [`FuseConfig::alternatives`]: alt[t][slot], the second alignment at t's saturated
+    /// pixels; empty otherwise.
+    pub(crate) alt: Vec<Vec<Option<SparseLink>>>,
 }
 
 pub fn offsets(radius: usize) -> Vec<i64> {
@@ -310,16 +361,23 @@ impl Looks {
     }
 }
 
-/// Links of one sequence (flows t -> t+o and their validity), estimated or exact.
+/// Links of one sequence (flows t -> t+o and their validity), estimated or exact; with `chain`
+/// (`tvl1-plane` only) also the plain chain of the same steps, written there (the second
+/// alignment of `FuseConfig::alternatives`).
 fn compute_links(
     dir: &Path,
     (frames, w, h): (usize, usize, usize),
     (estimate, highlight): (&[u8], &[u8]),
     radius: usize,
-    flow: FlowSource,
+    (flow, chain): (FlowSource, Option<&Path>),
     waiver: f32,
     (specular, refine): (&[u8], Option<&crate::model::FlowModel>),
 ) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+    anyhow::ensure!(
+        chain.is_none() || flow == FlowSource::Tvl1Plane,
+        "the second alignment (the plain chain) is tvl1-plane's only, not {}'s",
+        flow.name()
+    );
     let n = w * h;
     let p = FlowParams::default();
     match flow {
@@ -409,6 +467,15 @@ fn compute_links(
                 planes.insert((t + 1, t), pb);
             }
             let check = |t: usize, j: usize, tj: &Field, jt: &Field| motion::valid(&grey[t], &grey[j], tj, jt, &unsure[t], &unsure[j]);
+            if let Some(path) = chain {
+                let plain = link_pairs(frames, radius, |t, j| {
+                    let tj = align::chain_by(t, j, |a, b| &steps[&(a, b)]);
+                    let jt = align::chain_by(j, t, |a, b| &steps[&(a, b)]);
+                    let (vt, vj) = (check(t, j, &tj, &jt), check(j, t, &jt, &tj));
+                    Ok(((tj, vt), (jt, vj)))
+                })?;
+                write_links(path, &plain)?;
+            }
             link_pairs(frames, radius, |t, j| {
                 let tj = correct(
                     t,
@@ -585,16 +652,18 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                             _ => tag,
                         };
                         let lp = c.join(format!("flow-{}{tag}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));
+                        let cp = c.join(format!("flow-{}-chain{tag}-r{}.bin", cfg.flow.name(), cfg.radius));
                         let slots = offsets(cfg.radius).len();
+                        let chain_missing = cfg.alternatives && read_links(&cp, frames, slots, w * h).is_err();
                         let links = match read_links(&lp, frames, slots, w * h) {
-                            Ok(l) => l,
-                            Err(_) => {
+                            Ok(l) if !chain_missing => l,
+                            _ => {
                                 let l = compute_links(
                                     &dir,
                                     (frames, w, h),
                                     (&estimate, &highlight),
                                     cfg.radius,
-                                    cfg.flow,
+                                    (cfg.flow, cfg.alternatives.then_some(cp.as_path())),
                                     cfg.highlight_waiver,
                                     (&specular, refine.as_ref().map(|r| &r.1)),
                                 )?;
@@ -606,6 +675,22 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         if cfg.waive_under_glare && cfg.flow != FlowSource::Exact {
                             waive_links_under_glare(&mut links, &specular, (w, h));
                         }
+                        let alt = if cfg.alternatives {
+                            let mut plain = read_links(&cp, frames, slots, w * h)?;
+                            if cfg.waive_under_glare {
+                                waive_links_under_glare(&mut plain, &specular, (w, h));
+                            }
+                            plain
+                                .iter()
+                                .enumerate()
+                                .map(|(t, row)| {
+                                    let blind = motion::saturated(&to_f32(AlignedSeq::rgb(&specular, t, w * h)), w, h);
+                                    row.iter().map(|l| l.as_ref().map(|l| SparseLink::new(l, &blind))).collect()
+                                })
+                                .collect()
+                        } else {
+                            Vec::new()
+                        };
                         Ok(AlignedSeq {
                             id: e.id.clone(),
                             path: dir.clone(),
@@ -617,6 +702,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                             estimate,
                             highlight,
                             links,
+                            alt,
                         })
                     })();
                     results.lock().unwrap().push((i, r));
@@ -630,24 +716,26 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
     Ok((m.dataset_id, seqs))
 }
 
-/// Candidates per centre: the window's frames, the masked lower median with `median`, the
-/// frame model's estimate.
-pub fn candidate_count(radius: usize, median: bool) -> usize {
-    2 * radius + 2 + median as usize
+/// Candidates per centre: the window's frames, the masked lower median with `median_candidate`,
+/// the second alignment of every neighbour with `alternatives`, the frame model's estimate.
+pub fn candidate_count(cfg: &FuseConfig) -> usize {
+    2 * cfg.radius + 2 + cfg.median_candidate as usize + if cfg.alternatives { 2 * cfg.radius } else { 0 }
 }
 
-/// The fusion input of one region of centre frame t: planar [K, 9, h, w], and the region's
-/// input and target (planar RGB). `median`: the masked lower median as a candidate
-/// (`align::with_glare_median` under the centre's enclosed saturated regions of the whole frame).
+/// The fusion input of one region of centre frame t: planar [K, 9, h, w] (K =
+/// [`candidate_count`]), and the region's input and target (planar RGB). With
+/// `cfg.median_candidate` the masked lower median as a candidate (`align::with_glare_median`
+/// under the centre's enclosed saturated regions of the whole frame); with `cfg.alternatives`
+/// the second alignment of each neighbour (`align::with_alternatives`, valid only where t is
+/// saturated). A dropped neighbour is dropped in both alignments.
 pub fn region_input(
     s: &AlignedSeq,
     t: usize,
-    radius: usize,
+    cfg: &FuseConfig,
     region: (usize, usize, usize, usize),
     dropped: &dyn Fn(usize) -> bool,
-    unchecked: f32,
-    median: bool,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (radius, unchecked, median) = (cfg.radius, cfg.unchecked, cfg.median_candidate);
     let n = s.frame_len();
     let (x0, y0, w, h) = region;
     let offs = offsets(radius);
@@ -681,12 +769,37 @@ pub fn region_input(
         _ => None,
     });
     let mut cand = align::candidates((s.width, s.height), view(t), &est, &slots, region, unchecked);
+    let blind = (median || cfg.alternatives).then(|| motion::saturated(&inputs[t - lo], s.width, s.height));
+    let in_region = |m: &[bool]| -> Vec<bool> {
+        (y0..y0 + h)
+            .flat_map(|y| m[y * s.width + x0..y * s.width + x0 + w].to_vec())
+            .collect()
+    };
+    let mut k = slots.len() + 1;
     if median {
-        let under = motion::enclosed(&motion::saturated(&inputs[t - lo], s.width, s.height), s.width, s.height);
-        let under: Vec<bool> = (y0..y0 + h)
-            .flat_map(|y| under[y * s.width + x0..y * s.width + x0 + w].to_vec())
+        let under = in_region(&motion::enclosed(blind.as_ref().expect("computed"), s.width, s.height));
+        cand = align::with_glare_median(&cand, k, (w, h), &under, &align::GlareRule::SPREAD_ONLY);
+        k += 1;
+    }
+    if cfg.alternatives {
+        let alt: Vec<Option<(Field, Vec<bool>)>> = offs
+            .iter()
+            .enumerate()
+            .map(|(k, _)| match (&crops[k], s.alt.get(t).and_then(|row| row[k].as_ref())) {
+                (Some((base, _)), Some(a)) => Some(a.crop_over(s.width, region, base)),
+                _ => None,
+            })
             .collect();
-        cand = align::with_glare_median(&cand, slots.len() + 1, (w, h), &under, &align::GlareRule::SPREAD_ONLY);
+        let slots_alt = align::window_slots(t, s.frames, radius, radius, |j, k| match &alt[k] {
+            Some((f, valid)) if !dropped(k) => Some(Neighbour {
+                view: view(j),
+                field: f,
+                valid,
+            }),
+            _ => None,
+        });
+        let second = align::candidates((s.width, s.height), view(t), &est, &slots_alt, region, unchecked);
+        cand = align::with_alternatives(&cand, k, &second, &slots_alt, (w, h), &in_region(blind.as_ref().expect("computed")));
     }
     let planar = |buf: &[u8]| -> Vec<f32> {
         let mut v = vec![0.0; 3 * w * h];
@@ -728,22 +841,14 @@ fn pick<'a>(groups: &'a [Vec<AlignedSeq>], balance: bool, rng: &mut crate::data:
 
 fn sample(groups: &[Vec<AlignedSeq>], cfg: &FuseConfig, rng: &mut crate::data::Rng) -> FuseBatch {
     let crop = cfg.crop.min(groups.iter().flatten().map(|s| s.width.min(s.height)).min().unwrap()) / 4 * 4;
-    let k = candidate_count(cfg.radius, cfg.median_candidate);
+    let k = candidate_count(cfg);
     let (mut cand, mut inp, mut tgt) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..cfg.batch {
         let s = pick(groups, cfg.balance, rng);
         let t = rng.below(s.frames);
         let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
         let drops: Vec<bool> = (0..2 * cfg.radius).map(|_| rng.f32() < cfg.drop).collect();
-        let (c, i, g) = region_input(
-            s,
-            t,
-            cfg.radius,
-            (x0, y0, crop, crop),
-            &|k| drops[k],
-            cfg.unchecked,
-            cfg.median_candidate,
-        );
+        let (c, i, g) = region_input(s, t, cfg, (x0, y0, crop, crop), &|k| drops[k]);
         let flip = rng.below(2) == 1;
         let fl = |v: Vec<f32>| -> Vec<f32> {
             if !flip {
@@ -807,8 +912,8 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
         for s in seqs {
             for t in (0..s.frames).step_by(4) {
                 let (w, h) = (s.width / 2 * 2, s.height / 2 * 2);
-                let (c, _, g) = region_input(s, t, cfg.radius, (0, 0, w, h), &|_| false, cfg.unchecked, cfg.median_candidate);
-                let k = candidate_count(cfg.radius, cfg.median_candidate) as i64;
+                let (c, _, g) = region_input(s, t, cfg, (0, 0, w, h), &|_| false);
+                let k = candidate_count(cfg) as i64;
                 let cand = Tensor::from_slice(&c).reshape([1, k, align::CANDIDATE_CHANNELS as i64, h as i64, w as i64]);
                 let tgt = Tensor::from_slice(&g).reshape([1, 3, h as i64, w as i64]);
                 let (out, _) = model.forward(&cand);
@@ -825,6 +930,11 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
 
 /// Train (or with `resume`, continue) a fusion run in `dir`.
 pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) -> anyhow::Result<State> {
+    anyhow::ensure!(
+        !cfg.alternatives || cfg.flow == FlowSource::Tvl1Plane,
+        "the second alignment (alternatives) is tvl1-plane's plain chain, not {}'s",
+        cfg.flow.name()
+    );
     tch::set_num_threads(cfg.threads);
     let t_load = Instant::now();
     let mut train = Vec::new();
@@ -986,6 +1096,7 @@ mod tests {
             estimate: vec![],
             highlight: vec![],
             links: vec![],
+            alt: vec![],
         }
     }
 

@@ -150,6 +150,12 @@ enum Cmd {
         /// stage starts as the rule under the glare and learns where to overrule it (0: none).
         #[arg(long, default_value_t = 0.0, requires = "median_candidate")]
         median_prior: f32,
+        /// --flow tvl1-plane: each neighbour also aligned by the plain chain of the same TV-L1
+        /// steps (no composed planes), as more candidates valid only under the centre's glare,
+        /// where the two differ: the stage learns which alignment to trust there
+        /// (`spade_core::align::with_alternatives`; cached beside the flow as flow-...-chain).
+        #[arg(long)]
+        alternatives: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -404,6 +410,7 @@ fn main() -> ExitCode {
             waive_under_glare,
             median_candidate,
             median_prior,
+            alternatives,
             width,
             radius,
             epochs,
@@ -433,6 +440,10 @@ fn main() -> ExitCode {
             anyhow::ensure!(
                 !(waive_under_glare && flow == spade_train::fuse::FlowSource::Exact),
                 "--waive-under-glare goes with an estimated flow (the exact flow is trusted where Blender wrote a vector)"
+            );
+            anyhow::ensure!(
+                !alternatives || flow == spade_train::fuse::FlowSource::Tvl1Plane,
+                "--alternatives goes with --flow tvl1-plane (its plain chain is the second alignment)"
             );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
             anyhow::ensure!(median_prior.is_finite(), "--median-prior {median_prior}: a finite score");
@@ -470,6 +481,7 @@ fn main() -> ExitCode {
                 unchecked,
                 waive_under_glare,
                 median_candidate,
+                alternatives,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -592,6 +604,11 @@ fn main() -> ExitCode {
                 waive_fit,
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };
+            anyhow::ensure!(
+                !(recipe.alternatives && recipe.waive_fit.is_some()),
+                "{}: --waive-fit limits one alignment's waiver; this run has two (alternatives)",
+                run.display()
+            );
             if on_estimated_flow {
                 anyhow::ensure!(
                     cfg.flow == spade_train::fuse::FlowSource::Exact,

@@ -422,13 +422,23 @@ fn a_fusion_file_trained_on_an_unknown_flow_is_refused() {
     assert!(e.contains("newer-fusion.onnx") && e.contains("`raft`"), "{e}");
 }
 
+/// The error `--method aligned` gives for a fusion file exported with `recipe` (it must refuse it).
+fn refusal_with(recipe: &spade_train::export::CandidateRecipe) -> String {
+    let (_vs, m) = random_fusion(4, false);
+    let d = tempfile::tempdir().unwrap();
+    open_aligned(&m, recipe, &d.path().join("fusion.onnx"))
+        .err()
+        .expect("refused")
+        .to_string()
+}
+
 /// The error `--method aligned` gives for a fusion file `name` exported with this `flow` and
 /// `unchecked` metadata (it must refuse it).
 fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
     let (_vs, m) = random_fusion(4, false);
     let d = tempfile::tempdir().unwrap();
     let recipe = spade_train::export::CandidateRecipe::new(flow, 0.0, unchecked);
-    open_aligned(&m, &recipe, &d.path().join(name)).err().expect("refused")
+    open_aligned(&m, &recipe, &d.path().join(name)).err().expect("refused").to_string()
 }
 
 /// A fusion stage of `width` with random weights, with or without its LSTM (the store holds them).
@@ -457,7 +467,7 @@ fn open_aligned(
     m: &spade_train::model::FusionModel,
     recipe: &spade_train::export::CandidateRecipe,
     file: &std::path::Path,
-) -> Result<Box<dyn spade_infer::methods::Method>, String> {
+) -> Result<Box<dyn spade_infer::methods::Method>, spade_infer::methods::MethodError> {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     std::fs::write(file, spade_train::export::export_fusion(m, &meta(), recipe)).unwrap();
     let opts = MethodOptions {
@@ -467,7 +477,7 @@ fn open_aligned(
         threads: 1,
         ..Default::default()
     };
-    open_method_with(MethodKind::Aligned, &opts).map_err(|e| e.to_string())
+    open_method_with(MethodKind::Aligned, &opts)
 }
 
 fn still_shot(flow: &str, waiver: f32, unchecked: f32) {
@@ -810,6 +820,43 @@ fn the_median_candidate_enters_the_fusion_only_under_the_glare() {
     assert!(far < 1e-6, "beyond the disc's reach the outputs differ by {far}");
 }
 
+/// `alternatives` = `chain` (spade-train fuse --alternatives) reaches spade-infer: the fusion
+/// stage gets each neighbour a second time, aligned by tvl1-plane's plain chain, valid only where
+/// the centre is saturated. Without the LSTM (each candidate scored alone) the output then
+/// differs from the same weights' without them under the middle frame's saturated disc, and
+/// nowhere beyond the stage's reach of it, nor in any frame without glare; a file that names the
+/// second alignment for another flow, or an unknown one, is refused by name.
+#[test]
+fn the_second_alignment_enters_the_fusion_only_under_the_glare() {
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let mid = n / 2;
+    let (frames, _) = pan_with_disc(n, (cx, cy, r));
+    let base = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let with = spade_train::export::CandidateRecipe {
+        alternatives: true,
+        ..base
+    };
+    let (plain, alt) = (aligned_with(&frames, &base, false), aligned_with(&frames, &with, false));
+    let (under, mut far) = disc_diffs(&plain[mid], &alt[mid], (cx, cy, r));
+    for t in (0..n).filter(|&t| t != mid) {
+        let d = plain[t].data().iter().zip(alt[t].data()).map(|(a, b)| (a - b).abs());
+        far = d.fold(far, f32::max);
+    }
+    assert!(under > 1e-3, "the second alignment changed nothing under the disc ({under})");
+    assert!(far < 1e-6, "beyond the disc's reach the outputs differ by {far}");
+    // With the LSTM across the candidates it runs too (the window's K grows by 4).
+    let lstm = aligned_with(&frames, &with, true);
+    assert!(lstm.iter().all(|f| f.data().iter().all(|v| v.is_finite())));
+    let e = refusal_with(&spade_train::export::CandidateRecipe {
+        alternatives: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1", 0.0, 0.0)
+    });
+    assert!(e.contains("alternatives") && e.contains("tvl1-plane"), "{e}");
+}
+
 /// `gate_radius` (spade-train export-fusion --gate): on the pan with a saturated disc, every
 /// pixel of every frame where the gate is closed (`align::Gate::weights` of the input and the frame
 /// model's estimate) is the frame model's estimate to the bit, and every pixel where it is fully
@@ -934,7 +981,10 @@ fn the_waiver_limited_to_regions_the_plane_explains_is_the_waiver_or_none() {
         waive_fit: Some(1.0),
         ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
     };
-    let e = open_aligned(&m, &unwaived, &d.path().join("fit.onnx")).err().expect("refused");
+    let e = open_aligned(&m, &unwaived, &d.path().join("fit.onnx"))
+        .err()
+        .expect("refused")
+        .to_string();
     assert!(e.contains("waive_fit") && e.contains("fit.onnx"), "{e}");
 }
 
@@ -994,7 +1044,9 @@ fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
             glare_median: Some(rule),
             ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
         };
-        open_aligned(&m, &recipe, &d.path().join("fusion.onnx")).map(|_| ())
+        open_aligned(&m, &recipe, &d.path().join("fusion.onnx"))
+            .map(|_| ())
+            .map_err(|e| e.to_string())
     };
     let ok = spade_core::align::GlareRule::SPREAD_ONLY;
     assert!(ok.edge.is_infinite());
@@ -1022,7 +1074,9 @@ fn a_gate_change_that_is_not_a_finite_number_at_least_zero_is_refused_by_name() 
             gate: Some(spade_core::align::Gate { radius: 4, change }),
             ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
         };
-        open_aligned(&m, &recipe, &d.path().join("gated.onnx")).map(|_| ())
+        open_aligned(&m, &recipe, &d.path().join("gated.onnx"))
+            .map(|_| ())
+            .map_err(|e| e.to_string())
     };
     open(spade_core::align::Gate::CHANGE).expect("the default change");
     open(0.0).expect("0: open wherever the estimate differs at all");

@@ -105,6 +105,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         unchecked: 0.9,
         waive_under_glare: false,
         median_candidate: false,
+        alternatives: false,
     }
 }
 
@@ -184,6 +185,59 @@ fn a_run_on_tvl1_flow_trains_and_caches_its_own_links() {
     );
     let saved: FuseConfig = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
     assert!(saved.median_candidate && saved.waive_under_glare);
+}
+
+/// `--alternatives`: tvl1-plane's plain chain cached beside its flow, 2 r more candidates before
+/// the estimate, valid only where the centre is saturated (and there wherever it is in view: the
+/// waiver); a run trains on them and says so; another flow is refused.
+#[test]
+fn the_second_alignment_is_a_candidate_only_under_the_glare() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("white"), d.path().join("other"));
+    // A light surface: the highlight saturates every channel at its centre.
+    make_dataset(&a, &[Split::Train, Split::Val], [0.8, 0.8, 0.8]);
+    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let mut cfg = config(&a, &b, false);
+    cfg.flow = FlowSource::Tvl1Plane;
+    cfg.waive_under_glare = true;
+    cfg.alternatives = true;
+    let (_, seqs) = spade_train::fuse::load(&a, Split::Train, &cfg, 1).unwrap();
+    let tag = spade_core::tvl1::TvL1Params::default().tag();
+    assert!(a.join(format!("cache/test/seq_00/flow-tvl1-plane-chain-{tag}-r1.bin")).is_file());
+    let k = spade_train::fuse::candidate_count(&cfg);
+    assert_eq!(k, 2 + 2 + 2, "3 window slots, 2 second alignments, the estimate");
+    let t = 2;
+    let (cand, input, _) = spade_train::fuse::region_input(&seqs[0], t, &cfg, (0, 0, W, H), &|_| false);
+    let (n, c) = (W * H, spade_core::align::CANDIDATE_CHANNELS);
+    assert_eq!(cand.len(), k * c * n);
+    let interleaved: Vec<f32> = (0..n).flat_map(|i| [input[i], input[n + i], input[2 * n + i]]).collect();
+    let blind = spade_core::motion::saturated(&interleaved, W, H);
+    let saturated = blind.iter().filter(|&&b| b).count();
+    assert!(saturated > 0 && saturated < n / 2, "{saturated} saturated pixels");
+    let valid = |slot: usize, i: usize| cand[(slot * c + 4) * n + i];
+    for slot in [3, 4] {
+        assert!(
+            (0..n).all(|i| blind[i] || valid(slot, i) == 0.0),
+            "slot {slot}: valid only under the glare"
+        );
+        let under = (0..n).filter(|&i| blind[i] && valid(slot, i) > 0.0).count();
+        assert!(
+            under > saturated / 2,
+            "slot {slot}: valid at {under} of {saturated} saturated pixels"
+        );
+    }
+    assert!((0..n).all(|i| cand[(5 * c + 8) * n + i] == 1.0), "the estimate stays last");
+    let run = d.path().join("alternatives");
+    let s = fit_fusion(&run, cfg.clone(), false, true).unwrap();
+    assert!(s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0, "val PSNR {}", s.best_val_psnr);
+    let saved: FuseConfig = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert!(saved.alternatives);
+    cfg.flow = FlowSource::Tvl1;
+    let e = spade_train::fuse::load(&b, Split::Train, &cfg, 1)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("tvl1-plane"), "{e}");
 }
 
 #[test]

@@ -501,9 +501,10 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         // The label picks the method kind: temporal-nolstm is a temporal-kind model, frame-w48 a
         // frame-kind one.
         let kind: MethodKind = label_kind(label)?;
+        // The window in the results' name, once (a label that already ends with it keeps it).
         let mut file_label = match win {
-            Some(w) => format!("{label}-w{w}"),
-            None => label.to_string(),
+            Some(w) if !label.ends_with(&format!("-w{w}")) => format!("{label}-w{w}"),
+            _ => label.to_string(),
         };
         let is_model = kind.is_model();
         if is_model && backend != Backend::Ort {

@@ -269,13 +269,18 @@ fn eval_runs_model_files_under_their_label_and_window() {
         .arg("--out")
         .arg(d.path().join("results"))
         .arg("--methods")
-        .arg(format!("identity,temporal-nolstm:2={}", model.display()))
+        .arg(format!(
+            "identity,temporal-nolstm:2={},temporal-b-w2:2={}",
+            model.display(),
+            model.display()
+        ))
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let recs = load_results(&d.path().join("results"), None).unwrap();
     let ids: std::collections::BTreeSet<&str> = recs.iter().map(|r| r.method.as_str()).collect();
-    assert_eq!(ids, ["identity", "temporal-nolstm-w2"].into_iter().collect());
+    // The window goes into the name once: a label that already ends with it keeps it.
+    assert_eq!(ids, ["identity", "temporal-b-w2", "temporal-nolstm-w2"].into_iter().collect());
     // The pass-through model scores exactly like identity, through windows of 2.
     for r in recs.iter().filter(|r| r.method == "temporal-nolstm-w2") {
         let id = recs.iter().find(|x| x.method == "identity" && x.sequence == r.sequence).unwrap();

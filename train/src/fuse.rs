@@ -990,6 +990,8 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
         let t0 = Instant::now();
         let mut rng = crate::data::Rng::new(cfg.seed.wrapping_add(epoch as u64 * 7919));
         let (mut sum, mut parts) = (0.0, [0.0; 3]);
+        // A line every sixth of an epoch (full-size epochs run for 20 minutes here).
+        let every = (cfg.steps_per_epoch / 6).max(1);
         for step in 0..cfg.steps_per_epoch {
             let b = sample(&train, &cfg, &mut rng);
             let (l, p) = loss(&model, &cfg, &b);
@@ -999,6 +1001,16 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
             sum += v;
             for i in 0..3 {
                 parts[i] += p[i];
+            }
+            let done = step + 1;
+            if !quiet && done % every == 0 && done < cfg.steps_per_epoch {
+                let el = t0.elapsed().as_secs_f64();
+                eprintln!(
+                    "  epoch {epoch}: step {done}/{}, loss {:.4}, {el:.0} s, about {:.0} s left in the epoch",
+                    cfg.steps_per_epoch,
+                    sum / done as f64,
+                    el / done as f64 * (cfg.steps_per_epoch - done) as f64
+                );
             }
         }
         let steps = cfg.steps_per_epoch.max(1) as f64;
@@ -1010,7 +1022,11 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
         if val_psnr > state.best_val_psnr || epoch == 1 {
             state.best_val_psnr = val_psnr;
             state.best_epoch = epoch;
+            state.bad_epochs = 0;
             save_vs(&vs, &dir.join("best.safetensors"))?;
+        } else {
+            // No early stop here (the run's epochs are its budget); counted as fit counts it.
+            state.bad_epochs += 1;
         }
         let line = format!(
             "{epoch},{:.6},{:.6},{:.6},{:.6},{val_psnr:.4},{est_psnr:.4},{secs:.2}\n",

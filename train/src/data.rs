@@ -4,8 +4,10 @@
 
 use spade_core::dataset::{Manifest, MaterialClass, Split};
 use spade_core::folder::ImageFolder;
+use std::ops::Range;
 use std::path::Path;
 
+#[derive(Clone)]
 pub struct Sequence {
     pub id: String,
     pub frames: usize,
@@ -20,6 +22,10 @@ pub struct Data {
     pub dataset_id: String,
     pub train: Vec<Sequence>,
     pub val: Vec<Sequence>,
+    /// Where each dataset's sequences lie in `train` and `val` (one range per dataset, `root`
+    /// first, then each `mix` in order).
+    pub train_groups: Vec<Range<usize>>,
+    pub val_groups: Vec<Range<usize>>,
 }
 
 fn load_split(root: &Path, m: &Manifest, split: Split, only: &[MaterialClass]) -> anyhow::Result<Vec<Sequence>> {
@@ -56,6 +62,8 @@ impl Data {
         for m in mix {
             let e = Data::load_only(m, only)?;
             d.dataset_id = format!("{}+{}", d.dataset_id, e.dataset_id);
+            d.train_groups.push(d.train.len()..d.train.len() + e.train.len());
+            d.val_groups.push(d.val.len()..d.val.len() + e.val.len());
             d.train.extend(e.train);
             d.val.extend(e.val);
         }
@@ -76,6 +84,8 @@ impl Data {
         anyhow::ensure!(!train.is_empty(), "{}: no training sequences{which}", root.display());
         Ok(Data {
             dataset_id: m.dataset_id,
+            train_groups: std::iter::once(0..train.len()).collect(),
+            val_groups: std::iter::once(0..val.len()).collect(),
             train,
             val,
         })
@@ -111,8 +121,38 @@ pub struct Augment {
     pub jitter: bool,
 }
 
-/// `count` windows of `window` frames (window 1 and `temporal` false: a frame batch).
+/// How each window's sequence is drawn.
+#[derive(Clone, Copy, Debug)]
+pub enum Draw<'a> {
+    /// Uniformly over all sequences.
+    Uniform,
+    /// A dataset first, each equally often, then a sequence of it uniformly (the ranges of
+    /// [`Data::train_groups`]; empty ones are never drawn).
+    Balanced(&'a [Range<usize>]),
+}
+
+impl Draw<'_> {
+    /// The index of the next sequence among `n`.
+    pub fn next(&self, rng: &mut Rng, n: usize) -> usize {
+        match self {
+            Draw::Uniform => rng.below(n),
+            Draw::Balanced(groups) => {
+                let nonempty: Vec<&Range<usize>> = groups.iter().filter(|g| !g.is_empty()).collect();
+                let g = nonempty[rng.below(nonempty.len())];
+                g.start + rng.below(g.len())
+            }
+        }
+    }
+}
+
+/// `count` windows of `window` frames (window 1 and `temporal` false: a frame batch), each from a
+/// sequence drawn uniformly.
 pub fn sample(seqs: &[Sequence], rng: &mut Rng, count: usize, window: usize, temporal: bool, aug: Augment) -> Batch {
+    sample_with(seqs, Draw::Uniform, rng, count, window, temporal, aug)
+}
+
+/// [`sample`] with the sequences drawn as `draw` says.
+pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, window: usize, temporal: bool, aug: Augment) -> Batch {
     let min_side = seqs.iter().map(|s| s.width.min(s.height)).min().unwrap();
     let crop = (aug.crop.min(min_side) / 4 * 4).max(4);
     let t = seqs.iter().map(|s| s.frames).min().unwrap().min(window).max(1);
@@ -120,7 +160,7 @@ pub fn sample(seqs: &[Sequence], rng: &mut Rng, count: usize, window: usize, tem
     let mut specular = Vec::with_capacity(count * t * 3 * n);
     let mut diffuse = Vec::with_capacity(specular.capacity());
     for _ in 0..count {
-        let s = &seqs[rng.below(seqs.len())];
+        let s = &seqs[draw.next(rng, seqs.len())];
         let start = rng.below(s.frames - t + 1);
         let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
         let flip = aug.flip && rng.below(2) == 1;
@@ -154,4 +194,24 @@ pub fn sample(seqs: &[Sequence], rng: &mut Rng, count: usize, window: usize, tem
         vec![(count * t) as i64, 3, crop as i64, crop as i64]
     };
     Batch { shape, specular, diffuse }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One dataset of 1 sequence beside one of 9 (and an empty one): balanced, the small one is
+    /// drawn about half the time and the empty one never; uniform, a tenth of the time.
+    #[test]
+    fn a_balanced_draw_takes_each_dataset_equally_often() {
+        let groups = [0..1, 1..1, 1..10];
+        for (draw, want) in [(Draw::Balanced(&groups), 0.5), (Draw::Uniform, 0.1)] {
+            let mut rng = Rng::new(7);
+            let n = 20_000;
+            let draws: Vec<usize> = (0..n).map(|_| draw.next(&mut rng, 10)).collect();
+            assert!(draws.iter().all(|&i| i < 10));
+            let share = draws.iter().filter(|&&i| i == 0).count() as f64 / n as f64;
+            assert!((share - want).abs() < 0.02, "{draw:?}: sequence 0 drawn {share}, want {want}");
+        }
+    }
 }

@@ -2,7 +2,7 @@
 //! annealing, early stopping with patience 10 on validation PSNR, best checkpoint kept), every
 //! setting recorded in RUN_DIR/config.json, one CSV row per epoch, resumable.
 
-use crate::data::{Augment, Batch, Data, Rng, sample};
+use crate::data::{Augment, Batch, Data, Draw, Rng, sample_with};
 use crate::model::{Arch, ModelConfig, Remover};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -105,6 +105,11 @@ pub struct FitConfig {
     /// all of them per window). Absent from older runs: none.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub mix: Vec<PathBuf>,
+    /// Draw each window's dataset first (`data` and every `mix` equally often), then a sequence of
+    /// it, and validate on the mean of the datasets' validation PSNRs (each dataset counts the
+    /// same, whatever its size). Absent from older runs: off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub balance: bool,
 }
 
 fn channels_last_default() -> bool {
@@ -138,6 +143,7 @@ impl FitConfig {
             bf16: false,
             materials: Vec::new(),
             mix: Vec::new(),
+            balance: false,
         }
     }
 }
@@ -257,14 +263,28 @@ pub(crate) fn psnr(a: &Tensor, b: &Tensor) -> f64 {
 }
 
 /// Mean PSNR over the validation frames (whole frames cropped to the stride; temporal models run
-/// non-overlapping windows of `window` frames).
+/// non-overlapping windows of `window` frames); with `balance`, the mean of each dataset's mean.
 pub fn validate(model: &Remover, cfg: &FitConfig, data: &Data) -> Option<f64> {
-    if data.val.is_empty() {
+    if !cfg.balance {
+        return validate_on(model, cfg, &data.val);
+    }
+    // Balanced: each dataset's mean counts the same (datasets without a val split left out).
+    let means: Vec<f64> = data
+        .val_groups
+        .iter()
+        .filter_map(|g| validate_on(model, cfg, &data.val[g.clone()]))
+        .collect();
+    (!means.is_empty()).then(|| means.iter().sum::<f64>() / means.len() as f64)
+}
+
+/// The mean PSNR over every frame of `val`.
+fn validate_on(model: &Remover, cfg: &FitConfig, val: &[crate::data::Sequence]) -> Option<f64> {
+    if val.is_empty() {
         return None;
     }
     let mut psnrs = Vec::new();
     tch::no_grad(|| {
-        for s in &data.val {
+        for s in val {
             let (w, h) = (s.width / 4 * 4, s.height / 4 * 4);
             let frame = |buf: &[u8], f: usize| -> Vec<f32> {
                 let mut v = Vec::with_capacity(3 * w * h);
@@ -333,11 +353,17 @@ fn prefetch(data: std::sync::Arc<Data>, cfg: &FitConfig, seed: u64, steps: usize
         flip: true,
         jitter: true,
     };
+    let balance = cfg.balance;
     std::thread::spawn(move || {
         let mut rng = Rng::new(seed);
         for _ in 0..steps {
             let t0 = Instant::now();
-            let b = sample(&data.train, &mut rng, count, window, temporal, aug);
+            let draw = if balance {
+                Draw::Balanced(&data.train_groups)
+            } else {
+                Draw::Uniform
+            };
+            let b = sample_with(&data.train, draw, &mut rng, count, window, temporal, aug);
             if tx.send((b, t0.elapsed().as_secs_f64() * 1e3)).is_err() {
                 break;
             }

@@ -26,6 +26,10 @@ enum Cmd {
         /// More datasets mixed into the training and validation sets (comma-separated).
         #[arg(long, value_delimiter = ',')]
         mix: Vec<PathBuf>,
+        /// With --mix: draw each window's dataset first, each equally often (then one of its
+        /// sequences), and keep the checkpoint with the best mean of the datasets' validation PSNRs.
+        #[arg(long)]
+        balance: bool,
         #[arg(long)]
         out: PathBuf,
         #[arg(long, default_value_t = 40)]
@@ -312,6 +316,7 @@ fn main() -> ExitCode {
             arch,
             data,
             mix,
+            balance,
             out,
             epochs,
             steps,
@@ -380,7 +385,12 @@ fn main() -> ExitCode {
                 anyhow::ensure!(i.is_file(), "--init {}: no such checkpoint file", i.display());
             }
             cfg.init = init;
+            anyhow::ensure!(
+                !balance || !mix.is_empty(),
+                "--balance draws from --data and every --mix equally often: give --mix"
+            );
             cfg.mix = mix;
+            cfg.balance = balance;
             cfg.train_only = train_only;
             if let Some(v) = &vgg_weights {
                 anyhow::ensure!(v.is_file(), "--vgg-weights {}: no such file", v.display());

@@ -1,7 +1,7 @@
 //! Training behaviour on the committed fixture dataset (fixtures/tiny).
 
-use spade_train::data::{Augment, Data, Rng, sample};
-use spade_train::fit::{FitConfig, check_loss, fit, losses};
+use spade_train::data::{Augment, Data, Rng, Sequence, sample};
+use spade_train::fit::{FitConfig, check_loss, fit, losses, validate};
 use spade_train::model::{Arch, ModelConfig, Remover, TemporalBlock};
 use std::path::{Path, PathBuf};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
@@ -595,4 +595,60 @@ fn the_card_names_the_architecture_its_cost_and_the_warm_start_chain() {
     assert!(card.contains("## Epochs (epochs.csv)"), "{card}");
     let e = spade_train::card::card(&d.path().join("nope")).unwrap_err().to_string();
     assert!(e.contains("nope") && e.contains("config.json"), "{e}");
+}
+
+/// With --balance each dataset's validation mean counts the same: one dataset of one sequence
+/// beside one of three, the checkpoint score is the mean of the two means, not of the four.
+#[test]
+#[allow(clippy::single_range_in_vec_init)] // one dataset's range: a Vec of one Range is meant
+fn balanced_validation_weighs_each_dataset_alike() {
+    let d = Data::load(&fixture()).unwrap();
+    let (a, b) = (d.val[0].clone(), d.train[0].clone());
+    assert_eq!(a.frames, b.frames);
+    tch::manual_seed(0);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mut c = cfg(Arch::Frame);
+    let m = Remover::new(&vs.root(), &c.model);
+    let data = |val: Vec<Sequence>, groups: Vec<std::ops::Range<usize>>| Data {
+        dataset_id: "x".into(),
+        train: Vec::new(),
+        val,
+        train_groups: vec![0..0],
+        val_groups: groups,
+    };
+    let pa = validate(&m, &c, &data(vec![a.clone()], vec![0..1])).unwrap();
+    let pb = validate(&m, &c, &data(vec![b.clone()], vec![0..1])).unwrap();
+    assert!(
+        (pa - pb).abs() > 0.1,
+        "{pa} vs {pb}: the two sequences must score apart for the test to say anything"
+    );
+    let mixed = data(vec![a, b.clone(), b.clone(), b], vec![0..1, 1..4]);
+    let pooled = validate(&m, &c, &mixed).unwrap();
+    assert!((pooled - (pa + 3.0 * pb) / 4.0).abs() < 1e-6, "unbalanced {pooled}");
+    c.balance = true;
+    let balanced = validate(&m, &c, &mixed).unwrap();
+    assert!(
+        (balanced - (pa + pb) / 2.0).abs() < 1e-6,
+        "balanced {balanced}, want {}",
+        (pa + pb) / 2.0
+    );
+}
+
+/// A balanced run over a dataset mixed with another trains and records the setting; a run that
+/// never set it reads back as unbalanced.
+#[test]
+fn a_balanced_mixed_run_trains_and_records_it() {
+    let d = tempfile::tempdir().unwrap();
+    let mut c = cfg(Arch::Frame);
+    c.epochs = 1;
+    c.steps_per_epoch = 2;
+    c.mix = vec![fixture()];
+    c.balance = true;
+    let s = fit(&d.path().join("run"), c, false, true).unwrap();
+    assert_eq!(s.epoch, 1);
+    assert!(s.best_val_psnr.is_finite());
+    let saved: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.path().join("run/config.json")).unwrap()).unwrap();
+    assert_eq!(saved["balance"], true);
+    let old: FitConfig = serde_json::from_str(&serde_json::to_string(&FitConfig::new(Arch::Frame, &fixture())).unwrap()).unwrap();
+    assert!(!old.balance);
 }

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The frame model for real footage: the shipped SPADE-mini frame model fine-tuned on SPADE-2 with
+# SPADE-mini mixed in (so nothing learnt there is lost), exported with its card, then scored against
+# the shipped model on SPADE-2 test and heldout and on SPADE-mini test (paired, the same sequences).
+#   DATASET2=data/spade-2 DATASET=data/spade-mini RUNS=runs/frame2 RESULTS=results-frame2 scripts/frame2.sh
+# Resumable: a finished run is not trained again, an interrupted one continues (--resume); eval caches.
+# Recipe (docs/realworld.md): both datasets drawn equally often (--balance), all variables trained, EPOCHS x 300 steps, crops of 64, batch 16, bf16,
+# lr 1e-4, highlight weight 1, 1 - SSIM weight 3, seed 4, one libtorch thread.
+set -euo pipefail
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$REPO"
+D2="${DATASET2:-data/spade-2}"
+DM="${DATASET:-data/spade-mini}"
+RUNS="${RUNS:-runs/frame2}"
+RES="${RESULTS:-results-frame2}"
+EPOCHS="${EPOCHS:-5}"
+INIT="${INIT:-models/frame.onnx}"
+T="${CARGO_TARGET_DIR:-target}/release"
+BF16="${BF16:-$(grep -qw amx_bf16 /proc/cpuinfo && echo 1 || echo 0)}"
+PRECISION=(); [ "$BF16" = 1 ] && PRECISION=(--bf16)
+log() { echo "frame2: $* ($(date -u +%TZ))" >&2; }
+mkdir -p "$(dirname "$RUNS")"
+
+if [ -f "$RUNS/state.json" ] && grep -Eq "\"epoch\": $EPOCHS,|\"stopped_early\": true" "$RUNS/state.json"; then
+  log "$RUNS already trained"
+else
+  resume=()
+  [ -f "$RUNS/config.json" ] && resume=(--resume)
+  log "training $RUNS from $INIT on $D2 + $DM"
+  "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
+    --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr 1e-4 --highlight-weight 1.0 \
+    --ssim-weight 3.0 --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
+fi
+[ -f "$RUNS.onnx" ] || "$T/spade-train" export "$RUNS" --out "$RUNS.onnx"
+"$T/spade-train" card "$RUNS" > "$RUNS.md"
+
+for split in test heldout; do
+  log "eval $D2 $split"
+  "$T/spade-report" eval --data "$D2" --split "$split" --out "$RES/spade-2-$split" \
+    --methods "identity,frame,frame-2=$RUNS.onnx" --quiet
+done
+log "eval $DM test"
+"$T/spade-report" eval --data "$DM" --split test --out "$RES/mini-test" --methods "identity,frame,frame-2=$RUNS.onnx" --quiet
+for r in spade-2-test spade-2-heldout mini-test; do
+  echo "## $r: frame-2 against the shipped frame model"
+  echo
+  "$T/spade-report" paired --results "$RES/$r" frame:frame-2
+  echo
+done

@@ -4,8 +4,11 @@
 # the shipped model on SPADE-2 test and heldout and on SPADE-mini test (paired, the same sequences).
 #   DATASET2=data/spade-2 DATASET=data/spade-mini RUNS=runs/frame2 RESULTS=results-frame2 scripts/frame2.sh
 # Resumable: a finished run is not trained again, an interrupted one continues (--resume); eval caches.
-# Recipe (docs/realworld.md): both datasets drawn equally often (--balance), all variables trained, EPOCHS x 300 steps, crops of 64, batch 16, bf16,
-# lr 1e-4, highlight weight 1, 1 - SSIM weight 3, seed 4, one libtorch thread.
+# Recipe (docs/realworld.md): both datasets drawn equally often (--balance), all variables trained,
+# EPOCHS x 300 steps, crops of 64, batch 16, lr 1e-4, highlight weight 1, 1 - SSIM weight 3, seed 4,
+# one libtorch thread; bf16 convolutions only where the CPU has AMX (BF16=0|1 to choose: without
+# AMX libtorch falls back to a slow bf16 convolution; on an AMD EPYC 300 steps did not finish in
+# 10 minutes).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"

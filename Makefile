@@ -92,7 +92,7 @@ fixture: bootstrap-full
 
 ## make train: scripts/train.sh in the background (stage 1 and 2: the frame model; stage 3: frame,
 ## temporal, temporal-nolstm warm-started from it with one budget); logs in $(RUNS)/stage1.log,
-## $(RUNS)/stage2.log, $(RUNS)/stage3/ARCH.log; resumable; about 35 minutes here (width 48, bf16; BF16=0 for f32). Then `make models` exports stage 3.
+## $(RUNS)/stage2.log, $(RUNS)/stage3/ARCH.log; resumable; about 35 minutes on a 2-core Xeon with AMX (width 48, bf16 where the CPU has AMX, else f32; BF16=0/1 chooses). Then `make models` exports stage 3.
 RUNS ?= runs
 STEPS ?= 300
 STAGE1_EPOCHS ?= 12

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # make train: the ablation recipe, one budget for the three architectures (docs/results.md, tries 1-15).
 # Every stage: width WIDTH (48: 619k parameters, 3.6 GMAC per 128x128 frame), convolutions in bfloat16
-# (--bf16; 2.4x faster steps here at equal validation PSNR, try 8; BF16=0 for f32), crop 64, batch 16,
+# (--bf16 where the CPU has AMX: 2.4x faster steps there at equal validation PSNR, try 8; BF16=0 for f32), crop 64, batch 16,
 # 300 steps an epoch.
 #   stage 1  the frame model from scratch, STAGE1_EPOCHS x STEPS steps (seed 0)  -> RUNS/stage1/frame
 #   stage 2  the frame model continued from stage 1's best, STAGE2_EPOCHS x STEPS (seed 3, lr 1e-4)
@@ -27,9 +27,12 @@ STAGE1_EPOCHS="${STAGE1_EPOCHS:-12}"
 STAGE2_EPOCHS="${STAGE2_EPOCHS:-4}"
 STAGE3_EPOCHS="${STAGE3_EPOCHS:-3}"
 WIDTH="${WIDTH:-48}"
-# BF16=0 trains in f32 (on CPUs without AMX bfloat16 convolutions may be slower than f32).
-PRECISION=(--bf16)
-[ "${BF16:-1}" = 0 ] && PRECISION=()
+# bf16 where the CPU has AMX (amx_bf16 in /proc/cpuinfo), f32 elsewhere: without AMX libtorch
+# falls back to a slow bf16 convolution (on an AMD EPYC 300 frame-model steps did not finish in 10
+# minutes, against 2.3 s a step in f32). BF16=0 or BF16=1 chooses.
+BF16="${BF16:-$(grep -qw amx_bf16 /proc/cpuinfo && echo 1 || echo 0)}"
+PRECISION=()
+[ "$BF16" = 1 ] && PRECISION=(--bf16)
 BIN="${CARGO_TARGET_DIR:-target}/release/spade-train"
 COMMON=(--data "$DATASET" --steps "$STEPS" --crop 64 --batch 16 --threads 1 --width "$WIDTH" "${PRECISION[@]}" -q)
 

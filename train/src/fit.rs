@@ -23,7 +23,17 @@ pub struct LossWeights {
     /// target; 0 (off) unless --ssim-weight is given. Absent from older runs' config.json: 0.
     #[serde(default)]
     pub ssim: f64,
+    /// L1 over the pixels where the specular input is clipped (every channel at or above
+    /// `SATURATED`): there the input says nothing of the surface, and the output must take the
+    /// surface's colour from around the glare. 0 (off) unless --saturated-weight is given; absent
+    /// from older runs' config.json: 0.
+    #[serde(default)]
+    pub saturated: f64,
 }
+
+/// A specular pixel counts as clipped (for `LossWeights::saturated`) when its darkest channel is at
+/// least this bright.
+pub const SATURATED: f64 = 0.95;
 
 impl Default for LossWeights {
     fn default() -> Self {
@@ -34,6 +44,7 @@ impl Default for LossWeights {
             temporal: 0.5,
             perceptual: 0.0,
             ssim: 0.0,
+            saturated: 0.0,
         }
     }
 }
@@ -215,6 +226,11 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
         let tc = (dp - dg).abs().mean(Kind::Float);
         tc_v = tc.double_value(&[]);
         total += tc * w.temporal;
+    }
+    if w.saturated > 0.0 {
+        // The mean absolute error over clipped pixels (0 where the batch has none).
+        let sat = spec.amin([cdim], true).ge(SATURATED).to_kind(Kind::Float);
+        total += (&err * &sat).sum(Kind::Float) / (sat.sum(Kind::Float) * 3.0 + 1e-6) * w.saturated;
     }
     if w.ssim > 0.0 {
         let s = out.diffuse.size();

@@ -106,6 +106,10 @@ enum Cmd {
         /// target); 0: off.
         #[arg(long, default_value_t = 0.0)]
         ssim_weight: f64,
+        /// Weight of an L1 term over the pixels where the specular input is clipped (darkest
+        /// channel >= 0.95), where the surface's colour must come from around the glare; 0: off.
+        #[arg(long, default_value_t = 0.0)]
+        saturated_weight: f64,
         #[arg(long)]
         resume: bool,
         #[arg(long, short)]
@@ -340,6 +344,7 @@ fn main() -> ExitCode {
             context,
             temporal_weight,
             ssim_weight,
+            saturated_weight,
             materials,
             resume,
             quiet,
@@ -367,6 +372,7 @@ fn main() -> ExitCode {
                 ("--mask-weight", mask_weight),
                 ("--temporal-weight", temporal_weight),
                 ("--ssim-weight", ssim_weight),
+                ("--saturated-weight", saturated_weight),
             ] {
                 anyhow::ensure!(w.is_finite() && w >= 0.0, "{name} {w}: a loss weight must be finite and >= 0");
             }
@@ -374,6 +380,7 @@ fn main() -> ExitCode {
             cfg.loss.mask_bce = mask_weight;
             cfg.loss.temporal = temporal_weight;
             cfg.loss.ssim = ssim_weight;
+            cfg.loss.saturated = saturated_weight;
             cfg.materials = materials
                 .iter()
                 .map(|m| m.parse().map_err(|e| anyhow::anyhow!("--materials {m}: {e}")))

@@ -652,3 +652,30 @@ fn a_balanced_mixed_run_trains_and_records_it() {
     let old: FitConfig = serde_json::from_str(&serde_json::to_string(&FitConfig::new(Arch::Frame, &fixture())).unwrap()).unwrap();
     assert!(!old.balance);
 }
+
+#[test]
+fn the_saturated_term_is_the_error_over_clipped_input_pixels_and_zero_without_them() {
+    let (_vs, c, m, sp, df) = seeded(Arch::Frame, 11);
+    let sp = sp.clamp_max(0.9);
+    let mut on = c.clone();
+    on.loss.saturated = 2.0;
+    let total = |cfg: &FitConfig, sp: &Tensor| tch::no_grad(|| losses(&m, cfg, sp, &df).total.double_value(&[]));
+    // No input pixel is clipped: the term adds nothing (and stays finite).
+    assert_eq!(total(&c, &sp), total(&on, &sp));
+    // Clip a square in every frame: the term is the mean absolute error there, times its weight.
+    let clipped = sp.copy();
+    let _ = clipped.narrow(2, 8, 8).narrow(3, 8, 8).fill_(1.0);
+    let out = tch::no_grad(|| m.forward(&clipped).diffuse);
+    let want = (out - &df)
+        .abs()
+        .narrow(2, 8, 8)
+        .narrow(3, 8, 8)
+        .mean(Kind::Double)
+        .double_value(&[]);
+    let got = total(&on, &clipped) - total(&c, &clipped);
+    assert!((got - 2.0 * want).abs() < 1e-4 * (1.0 + want), "term {got}, want 2 x {want}");
+    assert!(want > 0.0);
+    // Extreme input (all clipped, values far above 1): finite.
+    let hot = sp.ones_like() * 1e4;
+    assert!(total(&on, &hot).is_finite());
+}

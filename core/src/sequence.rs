@@ -372,7 +372,10 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let opts = VideoWriterOptions {
             fps: Rational::new(25, 1),
-            codec: crate::video::VideoCodec::H264 { crf: 18 },
+            codec: crate::video::VideoCodec::H264 {
+                crf: 18,
+                preset: crate::video::X264Preset::Medium,
+            },
             audio_from: None,
         };
         let png = FolderFormat::Png(PngDepth::Eight);

@@ -347,10 +347,64 @@ impl Drop for VideoReader {
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum VideoCodec {
-    /// H.264 4:2:0, BT.709 tagged, at the given CRF (18 is visually lossless for most content).
-    H264 { crf: u8 },
+    /// H.264 4:2:0, BT.709 tagged, at the given CRF (18 is visually lossless for most content),
+    /// with an x264 speed preset.
+    H264 { crf: u8, preset: X264Preset },
     /// Lossless: RGB H.264 at QP 0 (`libx264rgb`); decodes back to the exact 8-bit frames.
     Lossless,
+}
+
+/// x264's speed presets, fastest first: each trades encoding time for file size at a given CRF.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum X264Preset {
+    Ultrafast,
+    Superfast,
+    Veryfast,
+    Faster,
+    Fast,
+    Medium,
+    Slow,
+    Slower,
+    Veryslow,
+}
+
+impl X264Preset {
+    pub const ALL: [X264Preset; 9] = [
+        X264Preset::Ultrafast,
+        X264Preset::Superfast,
+        X264Preset::Veryfast,
+        X264Preset::Faster,
+        X264Preset::Fast,
+        X264Preset::Medium,
+        X264Preset::Slow,
+        X264Preset::Slower,
+        X264Preset::Veryslow,
+    ];
+
+    /// The name x264 (and ffmpeg's `-preset`) knows it by.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            X264Preset::Ultrafast => "ultrafast",
+            X264Preset::Superfast => "superfast",
+            X264Preset::Veryfast => "veryfast",
+            X264Preset::Faster => "faster",
+            X264Preset::Fast => "fast",
+            X264Preset::Medium => "medium",
+            X264Preset::Slow => "slow",
+            X264Preset::Slower => "slower",
+            X264Preset::Veryslow => "veryslow",
+        }
+    }
+}
+
+impl std::str::FromStr for X264Preset {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        X264Preset::ALL.into_iter().find(|p| p.as_str() == s).ok_or_else(|| {
+            let names: Vec<&str> = X264Preset::ALL.iter().map(|p| p.as_str()).collect();
+            format!("unknown x264 preset `{s}` (one of {})", names.join(", "))
+        })
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -365,7 +419,10 @@ impl Default for VideoWriterOptions {
     fn default() -> Self {
         VideoWriterOptions {
             fps: Rational::new(30, 1),
-            codec: VideoCodec::H264 { crf: 18 },
+            codec: VideoCodec::H264 {
+                crf: 18,
+                preset: X264Preset::Medium,
+            },
             audio_from: None,
         }
     }
@@ -402,14 +459,14 @@ impl VideoWriter {
                 .args(["-map", "0:v:0", "-map", "1:a?", "-c:a", "copy", "-shortest"]);
         }
         match opts.codec {
-            VideoCodec::H264 { crf } => {
+            VideoCodec::H264 { crf, preset } => {
                 // 4:2:0 needs even sizes: pad by one edge pixel if needed (stated in the docs).
                 let mut vf = String::new();
                 if width % 2 == 1 || height % 2 == 1 {
                     vf.push_str("pad=ceil(iw/2)*2:ceil(ih/2)*2,");
                 }
                 vf.push_str("scale=out_color_matrix=bt709:out_range=tv,format=yuv420p");
-                cmd.args(["-c:v", "libx264", "-preset", "medium", "-crf"])
+                cmd.args(["-c:v", "libx264", "-preset", preset.as_str(), "-crf"])
                     .arg(crf.to_string())
                     .arg("-vf")
                     .arg(vf)

@@ -66,7 +66,10 @@ fn h264_keeps_frame_rate_count_and_odd_sizes_close() {
     let frames: Vec<Frame> = (0..6).map(|t| Frame::filled(33, 17, [0.2 + 0.1 * t as f32, 0.5, 0.7])).collect();
     let opts = VideoWriterOptions {
         fps: Rational::new(30000, 1001),
-        codec: VideoCodec::H264 { crf: 18 },
+        codec: VideoCodec::H264 {
+            crf: 18,
+            preset: spade_core::video::X264Preset::Medium,
+        },
         audio_from: None,
     };
     write_clip(&p, &frames, &opts);
@@ -116,7 +119,10 @@ fn audio_is_carried_over_from_the_source() {
     assert_eq!(r.info().kind, SourceKind::Video);
     let opts = VideoWriterOptions {
         fps: r.info().fps.unwrap(),
-        codec: VideoCodec::H264 { crf: 23 },
+        codec: VideoCodec::H264 {
+            crf: 23,
+            preset: spade_core::video::X264Preset::Medium,
+        },
         audio_from: Some(src.clone()),
     };
     let out = d.path().join("out.mp4");

@@ -134,7 +134,10 @@ pub fn h264_round_trip(frames: &[Frame], crf: u32, fps: u32, work: &std::path::P
     let path = work.join("h264-round-trip.mp4");
     let opts = VideoWriterOptions {
         fps: Rational::new(fps.max(1), 1),
-        codec: VideoCodec::H264 { crf: crf.min(51) as u8 },
+        codec: VideoCodec::H264 {
+            crf: crf.min(51) as u8,
+            preset: spade_core::video::X264Preset::Medium,
+        },
         audio_from: None,
     };
     let mut wr = VideoWriter::create(&path, w, h, &opts)?;

@@ -10,7 +10,7 @@ use spade_core::Frame;
 use spade_core::folder::FolderFormat;
 use spade_core::image_io::{ExrPrecision, PngDepth};
 use spade_core::sequence::{FrameSink, FrameSource, SinkKind, SourceKind, sink_kind};
-use spade_core::video::{Rational, VideoCodec, VideoWriterOptions};
+use spade_core::video::{Rational, VideoCodec, VideoWriterOptions, X264Preset};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -90,6 +90,11 @@ pub struct Args {
     /// Say which engine runs and why, the working size, and the tiles left out.
     #[arg(long, short)]
     pub verbose: bool,
+    /// x264 speed preset of a video output (ultrafast ... veryslow). veryfast: at 1080p, CRF 18,
+    /// half of medium's encoding time for 0.6 dB lower PSNR against the frames it encodes, files
+    /// about as large (docs/performance.md).
+    #[arg(long, default_value = "veryfast")]
+    pub encoder_preset: String,
     /// Frames written into a folder output: png | exr.
     #[arg(long, default_value = "png")]
     pub format: String,
@@ -257,6 +262,10 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         "exr" => FolderFormat::Exr(ExrPrecision::Half),
         f => return Err(anyhow::anyhow!("--format {f}: expected png or exr").into()),
     };
+    let preset: X264Preset = cli
+        .encoder_preset
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("--encoder-preset: {e}"))?;
     let output = cli.output.clone().unwrap_or_else(|| default_output(&cli.input));
     // Every output checked before any work: its format, and that it reaches nothing it must not.
     let output_kind = sink_kind(&output)?;
@@ -393,7 +402,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     }
     let vopts = |audio: bool| VideoWriterOptions {
         fps: info.fps.unwrap_or(Rational::new(30, 1)),
-        codec: VideoCodec::H264 { crf: 18 },
+        codec: VideoCodec::H264 { crf: 18, preset },
         audio_from: (audio && info.has_audio).then(|| cli.input.clone()),
     };
     let sink = FrameSink::create(

@@ -236,6 +236,28 @@ fn video_keeps_frame_count_size_and_fps() {
     assert_eq!((s.width, s.frames), (2 * a.width, a.frames));
 }
 
+#[test]
+fn the_encoder_preset_changes_the_encoding_not_the_frames_count() {
+    // x264's presets reach ffmpeg: ultrafast and veryslow give different files of the same frames.
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("c.mp4");
+    make_clip(&clip, 6);
+    let mut sizes = Vec::new();
+    for preset in ["ultrafast", "veryslow"] {
+        let out_path = d.path().join(format!("{preset}.mp4"));
+        let out = bin()
+            .arg(&clip)
+            .args(["--method", "identity", "-q", "--encoder-preset", preset, "-o"])
+            .arg(&out_path)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(spade_core::video::probe(&out_path).unwrap().frames, Some(6));
+        sizes.push(std::fs::metadata(&out_path).unwrap().len());
+    }
+    assert_ne!(sizes[0], sizes[1], "the preset made no difference: {sizes:?}");
+}
+
 fn assert_fails_cleanly(args: &[&std::ffi::OsStr], dir: &Path, needles: &[&str]) {
     let before: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name()).collect();
     let out = bin().args(args).output().unwrap();
@@ -303,6 +325,11 @@ fn bad_models_bad_options_and_huge_frames_are_clear_errors_that_write_nothing() 
         &[&inp, &os("--backend"), &os("openvino"), &os("--precision"), &os("fp8")],
         p,
         &["--precision fp8"],
+    );
+    assert_fails_cleanly(
+        &[&inp, &os("--encoder-preset"), &os("warp9")],
+        p,
+        &["--encoder-preset", "warp9", "veryfast"],
     );
     // A 4K frame at full resolution, every tile (--scale 1 --dense) and no --tile: one pass of
     // the model would not fit. (By default it runs at working resolution: no flag needed.)

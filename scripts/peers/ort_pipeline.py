@@ -1,7 +1,7 @@
 """The Python pipeline a user would write instead of spade-infer: imageio-ffmpeg + numpy +
 onnxruntime. Decodes a video, runs the model (the frame model one frame per call; the temporal
 model on consecutive windows of WINDOW frames, no overlap), encodes H.264 with the same settings
-spade-infer uses (libx264, preset medium, CRF 18, yuv420p). Prints one JSON line with timings.
+spade-infer uses by default (libx264, preset veryfast, CRF 18, yuv420p). Prints one JSON line with timings.
 
     python ort_pipeline.py INPUT OUTPUT MODEL THREADS [WINDOW]
 """
@@ -27,7 +27,7 @@ def main():
     w, h = meta["size"]
     writer = imageio_ffmpeg.write_frames(
         dst, (w, h), fps=meta["fps"], codec="libx264", pix_fmt_in="rgb24", pix_fmt_out="yuv420p",
-        quality=None, macro_block_size=1, output_params=["-preset", "medium", "-crf", "18"])
+        quality=None, macro_block_size=1, output_params=["-preset", "veryfast", "-crf", "18"])
     writer.send(None)
     model_s, frames = 0.0, 0
 

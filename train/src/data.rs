@@ -119,6 +119,51 @@ pub struct Augment {
     pub crop: usize,
     pub flip: bool,
     pub jitter: bool,
+    /// Stronger highlights than the renders have: with a bound above 1, each window's specular
+    /// light above its target (in linear light) is scaled by a gain drawn uniformly in
+    /// [1, bound], and the frame clipped at white as a camera would; the target is unchanged.
+    /// 1: off (no random number drawn, so runs without it sample exactly as before).
+    pub specular_boost: f32,
+}
+
+/// 8-bit sRGB to linear light.
+fn srgb_to_linear_table() -> [f32; 256] {
+    std::array::from_fn(|i| {
+        let v = i as f32 / 255.0;
+        if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
+    })
+}
+
+/// Linear light in [0, 1] to sRGB in [0, 255].
+fn linear_to_srgb255(v: f32) -> f32 {
+    if v >= 1.0 {
+        return 255.0;
+    }
+    let v = v.max(0.0);
+    255.0
+        * if v <= 0.0031308 {
+            v * 12.92
+        } else {
+            1.055 * v.powf(1.0 / 2.4) - 0.055
+        }
+}
+
+/// A specular value with its light above the diffuse one scaled by `k` (linear light, clipped at
+/// white): `s + (k - 1) max(s - d, 0)`, in 8-bit sRGB units (not rounded); `lin` is
+/// `srgb_to_linear_table()`.
+fn boosted(s: u8, d: u8, k: f32, lin: &[f32; 256]) -> f32 {
+    let (ls, ld) = (lin[s as usize], lin[d as usize]);
+    if k == 1.0 || ls <= ld {
+        s as f32
+    } else {
+        linear_to_srgb255(ls + (k - 1.0) * (ls - ld))
+    }
+}
+
+/// [`boosted`] over a frame (for tests and tools).
+pub fn boost_specular(spec: &[u8], diff: &[u8], k: f32) -> Vec<f32> {
+    let lin = srgb_to_linear_table();
+    spec.iter().zip(diff).map(|(&s, &d)| boosted(s, d, k, &lin)).collect()
 }
 
 /// How each window's sequence is drawn.
@@ -157,6 +202,7 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
     let crop = (aug.crop.min(min_side) / 4 * 4).max(4);
     let t = seqs.iter().map(|s| s.frames).min().unwrap().min(window).max(1);
     let n = crop * crop;
+    let lin = srgb_to_linear_table();
     let mut specular = Vec::with_capacity(count * t * 3 * n);
     let mut diffuse = Vec::with_capacity(specular.capacity());
     for _ in 0..count {
@@ -172,16 +218,27 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
         } else {
             (1.0, [1.0; 3])
         };
+        let boost = if aug.specular_boost > 1.0 {
+            1.0 + (aug.specular_boost - 1.0) * rng.f32()
+        } else {
+            1.0
+        };
         for f in start..start + t {
-            for (src, dst) in [(&s.specular, &mut specular), (&s.diffuse, &mut diffuse)] {
-                let base = f * s.width * s.height * 3;
-                for c in 0..3 {
-                    let k = gain * tint[c] / 255.0;
+            let base = f * s.width * s.height * 3;
+            for (is_spec, dst) in [(true, &mut specular), (false, &mut diffuse)] {
+                for (c, t) in tint.iter().enumerate() {
+                    let k = gain * t / 255.0;
                     for y in 0..crop {
                         let row = base + ((y0 + y) * s.width + x0) * 3;
                         for x in 0..crop {
                             let xx = if flip { crop - 1 - x } else { x };
-                            dst.push(src[row + xx * 3 + c] as f32 * k);
+                            let i = row + xx * 3 + c;
+                            let v = match (is_spec, boost > 1.0) {
+                                (false, _) => s.diffuse[i] as f32,
+                                (true, false) => s.specular[i] as f32,
+                                (true, true) => boosted(s.specular[i], s.diffuse[i], boost, &lin),
+                            };
+                            dst.push(v * k);
                         }
                     }
                 }
@@ -199,6 +256,37 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The specular gain: off at 1, only light above the target is scaled (in linear light),
+    /// monotone in the gain, clipped at white, finite at the extremes.
+    #[test]
+    fn the_specular_boost_scales_only_the_light_above_the_target_and_clips_at_white() {
+        let spec: Vec<u8> = vec![200, 100, 255, 30, 128, 0];
+        let diff: Vec<u8> = vec![100, 100, 0, 60, 127, 0];
+        let same = boost_specular(&spec, &diff, 1.0);
+        assert_eq!(same, spec.iter().map(|&v| v as f32).collect::<Vec<_>>());
+        let lin = srgb_to_linear_table();
+        for k in [1.5f32, 2.0, 4.0, 16.0] {
+            let b = boost_specular(&spec, &diff, k);
+            assert!(b.iter().all(|v| v.is_finite() && (0.0..=255.0).contains(v)), "{b:?}");
+            // Not brighter than the target, or equal to it: unchanged.
+            assert_eq!((b[1], b[3], b[5]), (100.0, 30.0, 0.0));
+            // 200 over 100: linear 0.578 over 0.127, the excess scaled by k, clipped at 1.
+            let want = (lin[200] + (k - 1.0) * (lin[200] - lin[100])).min(1.0);
+            let got = srgb_to_linear_table_inverse(b[0]);
+            assert!((got - want).abs() < 1e-4, "k {k}: {got} vs {want}");
+            assert!(b[0] > 200.0);
+            // Already white stays white; a near tie grows a little, never past white.
+            assert_eq!(b[2], 255.0);
+            assert!(b[4] >= 128.0 && b[4] < 255.0);
+        }
+        assert_eq!(boost_specular(&[200], &[100], 16.0)[0], 255.0, "clipped at white");
+    }
+
+    fn srgb_to_linear_table_inverse(v255: f32) -> f32 {
+        let v = v255 / 255.0;
+        if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
+    }
 
     /// One dataset of 1 sequence beside one of 9 (and an empty one): balanced, the small one is
     /// drawn about half the time and the empty one never; uniform, a tenth of the time.

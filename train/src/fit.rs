@@ -121,6 +121,10 @@ pub struct FitConfig {
     /// same, whatever its size). Absent from older runs: off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub balance: bool,
+    /// The bound of the training windows' specular gain (`data::Augment::specular_boost`): None
+    /// or 1, off. Absent from older runs: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub specular_boost: Option<f32>,
 }
 
 fn channels_last_default() -> bool {
@@ -155,6 +159,7 @@ impl FitConfig {
             materials: Vec::new(),
             mix: Vec::new(),
             balance: false,
+            specular_boost: None,
         }
     }
 }
@@ -368,6 +373,7 @@ fn prefetch(data: std::sync::Arc<Data>, cfg: &FitConfig, seed: u64, steps: usize
         crop: cfg.crop,
         flip: true,
         jitter: true,
+        specular_boost: cfg.specular_boost.unwrap_or(1.0),
     };
     let balance = cfg.balance;
     std::thread::spawn(move || {

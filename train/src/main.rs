@@ -110,6 +110,11 @@ enum Cmd {
         /// channel >= 0.95), where the surface's colour must come from around the glare; 0: off.
         #[arg(long, default_value_t = 0.0)]
         saturated_weight: f64,
+        /// Train on stronger highlights than the renders have: each window's specular light above
+        /// its target (linear light) scaled by a gain drawn in [1, BOUND], clipped at white as a
+        /// camera would (the target unchanged). 1: off.
+        #[arg(long, default_value_t = 1.0)]
+        specular_boost: f32,
         #[arg(long)]
         resume: bool,
         #[arg(long, short)]
@@ -345,6 +350,7 @@ fn main() -> ExitCode {
             temporal_weight,
             ssim_weight,
             saturated_weight,
+            specular_boost,
             materials,
             resume,
             quiet,
@@ -381,6 +387,11 @@ fn main() -> ExitCode {
             cfg.loss.temporal = temporal_weight;
             cfg.loss.ssim = ssim_weight;
             cfg.loss.saturated = saturated_weight;
+            anyhow::ensure!(
+                specular_boost.is_finite() && (1.0..=16.0).contains(&specular_boost),
+                "--specular-boost {specular_boost}: the gain's bound must be between 1 (off) and 16"
+            );
+            cfg.specular_boost = (specular_boost > 1.0).then_some(specular_boost);
             cfg.materials = materials
                 .iter()
                 .map(|m| m.parse().map_err(|e| anyhow::anyhow!("--materials {m}: {e}")))

@@ -38,6 +38,7 @@ fn batch(arch: Arch, seed: u64) -> (Tensor, Tensor) {
             crop: 32,
             flip: true,
             jitter: true,
+            specular_boost: 1.0,
         },
     );
     (
@@ -678,4 +679,31 @@ fn the_saturated_term_is_the_error_over_clipped_input_pixels_and_zero_without_th
     // Extreme input (all clipped, values far above 1): finite.
     let hot = sp.ones_like() * 1e4;
     assert!(total(&on, &hot).is_finite());
+}
+
+#[test]
+fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
+    // One window drawn with the same seed, boost off and on: the same crop, flip and jitter (the
+    // boost's gain is drawn after them), so the targets are equal and the input only brighter.
+    let data = Data::load(&fixture()).unwrap();
+    let draw = |boost: f32| {
+        let aug = Augment {
+            crop: 32,
+            flip: true,
+            jitter: true,
+            specular_boost: boost,
+        };
+        sample(&data.train, &mut Rng::new(5), 1, 1, false, aug)
+    };
+    let (off, on) = (draw(1.0), draw(4.0));
+    assert_eq!(off.diffuse, on.diffuse);
+    assert!(off.specular.iter().zip(&on.specular).all(|(a, b)| b >= a && b.is_finite()));
+    let brighter = off.specular.iter().zip(&on.specular).filter(|(a, b)| b > a).count();
+    assert!(brighter > 0, "the boost changed nothing");
+    // Where the input was not brighter than the target it is unchanged.
+    for ((a, b), d) in off.specular.iter().zip(&on.specular).zip(&off.diffuse) {
+        if a <= d {
+            assert_eq!(a, b);
+        }
+    }
 }

@@ -34,6 +34,7 @@ pub fn batch(cfg: &FitConfig) -> (Tensor, Tensor, Vec<i64>) {
             crop: CROP,
             flip: true,
             jitter: true,
+            specular_boost: 1.0,
         },
     );
     (

@@ -148,22 +148,37 @@ fn linear_to_srgb255(v: f32) -> f32 {
         }
 }
 
-/// A specular value with its light above the diffuse one scaled by `k` (linear light, clipped at
-/// white): `s + (k - 1) max(s - d, 0)`, in 8-bit sRGB units (not rounded); `lin` is
-/// `srgb_to_linear_table()`.
-fn boosted(s: u8, d: u8, k: f32, lin: &[f32; 256]) -> f32 {
-    let (ls, ld) = (lin[s as usize], lin[d as usize]);
-    if k == 1.0 || ls <= ld {
-        s as f32
-    } else {
-        linear_to_srgb255(ls + (k - 1.0) * (ls - ld))
-    }
+/// Where the boost applies: the pair's highlight, as the model is taught to mark it (luminance of
+/// specular - diffuse above 0.1, `FitConfig::mask_threshold`'s default), ramped in from 0.05 to
+/// 0.15 so that the highlight's rim has no step and render noise (a few levels either way) is not
+/// amplified.
+const BOOST_FROM: f32 = 0.05;
+const BOOST_FULL: f32 = 0.15;
+
+/// A specular pixel with its light above the diffuse one scaled (linear light, clipped at white):
+/// `s + (g - 1) max(s - d, 0)` per channel, `g` ramping from 1 to `k` with the pixel's highlight
+/// strength; in 8-bit sRGB units (not rounded). `lin` is `srgb_to_linear_table()`.
+fn boosted(s: &[u8], d: &[u8], k: f32, lin: &[f32; 256]) -> [f32; 3] {
+    let lum = (0.2126 * (s[0] as f32 - d[0] as f32) + 0.7152 * (s[1] as f32 - d[1] as f32) + 0.0722 * (s[2] as f32 - d[2] as f32)) / 255.0;
+    let t = ((lum - BOOST_FROM) / (BOOST_FULL - BOOST_FROM)).clamp(0.0, 1.0);
+    let g = 1.0 + (k - 1.0) * t * t * (3.0 - 2.0 * t);
+    std::array::from_fn(|c| {
+        let (ls, ld) = (lin[s[c] as usize], lin[d[c] as usize]);
+        if g == 1.0 || ls <= ld {
+            s[c] as f32
+        } else {
+            linear_to_srgb255(ls + (g - 1.0) * (ls - ld))
+        }
+    })
 }
 
-/// [`boosted`] over a frame (for tests and tools).
+/// [`boosted`] over interleaved RGB frames (for tests and tools).
 pub fn boost_specular(spec: &[u8], diff: &[u8], k: f32) -> Vec<f32> {
     let lin = srgb_to_linear_table();
-    spec.iter().zip(diff).map(|(&s, &d)| boosted(s, d, k, &lin)).collect()
+    spec.chunks_exact(3)
+        .zip(diff.chunks_exact(3))
+        .flat_map(|(s, d)| boosted(s, d, k, &lin))
+        .collect()
 }
 
 /// How each window's sequence is drawn.
@@ -225,6 +240,18 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
         };
         for f in start..start + t {
             let base = f * s.width * s.height * 3;
+            let px = |y: usize, x: usize| base + ((y0 + y) * s.width + x0 + x) * 3;
+            // The boosted specular crop (unflipped), pixel by pixel.
+            let crop_boosted: Vec<[f32; 3]> = if boost > 1.0 {
+                (0..crop * crop)
+                    .map(|j| {
+                        let i = px(j / crop, j % crop);
+                        boosted(&s.specular[i..i + 3], &s.diffuse[i..i + 3], boost, &lin)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
             for (is_spec, dst) in [(true, &mut specular), (false, &mut diffuse)] {
                 for (c, t) in tint.iter().enumerate() {
                     let k = gain * t / 255.0;
@@ -236,7 +263,7 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
                             let v = match (is_spec, boost > 1.0) {
                                 (false, _) => s.diffuse[i] as f32,
                                 (true, false) => s.specular[i] as f32,
-                                (true, true) => boosted(s.specular[i], s.diffuse[i], boost, &lin),
+                                (true, true) => crop_boosted[y * crop + xx][c],
                             };
                             dst.push(v * k);
                         }
@@ -257,30 +284,41 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
 mod tests {
     use super::*;
 
-    /// The specular gain: off at 1, only light above the target is scaled (in linear light),
-    /// monotone in the gain, clipped at white, finite at the extremes.
+    /// The specular gain: off at 1, only the highlights' light above the target is scaled (in
+    /// linear light), ramped in (render noise and faint differences untouched), monotone in the
+    /// gain, clipped at white, finite at the extremes.
     #[test]
     fn the_specular_boost_scales_only_the_light_above_the_target_and_clips_at_white() {
-        let spec: Vec<u8> = vec![200, 100, 255, 30, 128, 0];
-        let diff: Vec<u8> = vec![100, 100, 0, 60, 127, 0];
-        let same = boost_specular(&spec, &diff, 1.0);
-        assert_eq!(same, spec.iter().map(|&v| v as f32).collect::<Vec<_>>());
+        // Pixels: a highlight, a tie, white over black, noise, darker than the target, the ramp.
+        let spec: Vec<u8> = [[200; 3], [100; 3], [255; 3], [130; 3], [30; 3], [150; 3]].concat();
+        let diff: Vec<u8> = [[100; 3], [100; 3], [0; 3], [128; 3], [60; 3], [125; 3]].concat();
+        let as_f32 = |v: &[u8]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+        assert_eq!(boost_specular(&spec, &diff, 1.0), as_f32(&spec));
         let lin = srgb_to_linear_table();
+        let mut last_ramp = 150.0;
         for k in [1.5f32, 2.0, 4.0, 16.0] {
             let b = boost_specular(&spec, &diff, k);
             assert!(b.iter().all(|v| v.is_finite() && (0.0..=255.0).contains(v)), "{b:?}");
-            // Not brighter than the target, or equal to it: unchanged.
-            assert_eq!((b[1], b[3], b[5]), (100.0, 30.0, 0.0));
-            // 200 over 100: linear 0.578 over 0.127, the excess scaled by k, clipped at 1.
+            // A tie, noise, a darker pixel: unchanged.
+            assert_eq!(&b[3..6], &as_f32(&spec[3..6])[..]);
+            assert_eq!(&b[9..15], &as_f32(&spec[9..15])[..]);
+            // 200 over 100 (a full highlight): linear 0.578 over 0.127, the excess times k, clipped.
             let want = (lin[200] + (k - 1.0) * (lin[200] - lin[100])).min(1.0);
             let got = srgb_to_linear_table_inverse(b[0]);
             assert!((got - want).abs() < 1e-4, "k {k}: {got} vs {want}");
-            assert!(b[0] > 200.0);
-            // Already white stays white; a near tie grows a little, never past white.
-            assert_eq!(b[2], 255.0);
-            assert!(b[4] >= 128.0 && b[4] < 255.0);
+            // White stays white.
+            assert_eq!(&b[6..9], &[255.0; 3]);
+            // 150 over 125 (luminance 0.098, halfway up the ramp): brighter, less than the full
+            // gain gives, and growing with k.
+            let full = linear_to_srgb255(lin[150] + (k - 1.0) * (lin[150] - lin[125]));
+            assert!(
+                b[15] > last_ramp && (b[15] < full || full == 255.0),
+                "k {k}: {} not in ({last_ramp}, {full})",
+                b[15]
+            );
+            last_ramp = b[15];
         }
-        assert_eq!(boost_specular(&[200], &[100], 16.0)[0], 255.0, "clipped at white");
+        assert_eq!(boost_specular(&[200; 3], &[100; 3], 16.0), vec![255.0; 3], "clipped at white");
     }
 
     fn srgb_to_linear_table_inverse(v255: f32) -> f32 {

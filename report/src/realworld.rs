@@ -66,6 +66,13 @@ pub struct RealworldRow {
     /// Share of bright-spot pixels brought down by 0.1 or more, and their mean fall.
     pub spot_removed: f64,
     pub spot_drop: f64,
+    /// How far bright-spot pixels lie from the surface colour around them (mean over channels of
+    /// |pixel - mean colour of the spot-free, unsaturated pixels within `SURFACE_SIDE` of the
+    /// short side|), in the input and in the output: a highlight removed to the surface's colour
+    /// brings the output's gap near 0, one that is only dimmed (a grey or beige patch) does not.
+    /// Spot pixels with under 10% of such neighbours are left out.
+    pub surface_gap_input: f64,
+    pub surface_gap_output: f64,
     /// PSNR against the input away from highlight candidates (dB; `None`: untouched, infinite).
     pub psnr_outside: Option<f64>,
     pub flicker_output: f64,
@@ -84,6 +91,9 @@ struct Acc {
     spot: f64,
     spot_removed: f64,
     spot_drop: f64,
+    gap_in: f64,
+    gap_out: f64,
+    gap_n: f64,
     out_sq: f64,
     out_n: f64,
     flick_o: f64,
@@ -167,6 +177,44 @@ fn bright_spots(f: &Frame, r: usize) -> Vec<bool> {
 
 const SPOT_CONTRAST: f32 = 0.15;
 const SPOT_DROP: f32 = 0.1;
+/// The surface colour around a spot: the window's half side as a share of the short side.
+const SURFACE_SIDE: f32 = 0.03;
+
+/// Per pixel, the mean colour of the pixels within `r` (a (2r+1)^2 window) that are neither
+/// spots nor saturated, where they are at least a tenth of the window (else `None`).
+fn surface_colour(f: &Frame, spots: &[bool], saturated: f32, r: usize) -> Vec<Option<[f32; 3]>> {
+    let (w, h) = f.dims();
+    let clean: Vec<bool> = f
+        .data()
+        .chunks_exact(3)
+        .zip(spots)
+        .map(|(p, &s)| !s && p[0].min(p[1]).min(p[2]) < saturated)
+        .collect();
+    let count = Sat::new(w, h, clean.iter().map(|&c| c as u8 as f64));
+    let sums: Vec<Sat> = (0..3)
+        .map(|c| {
+            Sat::new(
+                w,
+                h,
+                f.data()
+                    .chunks_exact(3)
+                    .zip(&clean)
+                    .map(|(p, &k)| if k { p[c] as f64 } else { 0.0 }),
+            )
+        })
+        .collect();
+    (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let (n, all) = count.window(x, y, r);
+            (n >= 0.1 * all as f64 && n > 0.0).then(|| std::array::from_fn(|c| (sums[c].window(x, y, r).0 / n) as f32))
+        })
+        .collect()
+}
+
+fn gap(p: &[f32], s: &[f32; 3]) -> f64 {
+    (0..3).map(|c| (p[c] - s[c]).abs() as f64).sum::<f64>() / 3.0
+}
 
 fn small(f: &Frame) -> Frame {
     let (w, h) = f.dims();
@@ -208,6 +256,12 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
         let (inp, out) = (e.input, e.output);
         let far = far_from_candidates(inp, r);
         let spots = bright_spots(inp, (width.min(height) as f32 * 0.1).round().max(1.0) as usize);
+        let surface = surface_colour(
+            inp,
+            &spots,
+            opts.saturated,
+            (width.min(height) as f32 * SURFACE_SIDE).round().max(1.0) as usize,
+        );
         for (i, (p, q)) in inp.data().chunks_exact(3).zip(out.data().chunks_exact(3)).enumerate() {
             acc.px += 1.0;
             if p[0].min(p[1]).min(p[2]) >= opts.saturated {
@@ -224,6 +278,11 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
                 acc.spot_drop += d as f64;
                 if d >= SPOT_DROP {
                     acc.spot_removed += 1.0;
+                }
+                if let Some(sc) = &surface[i] {
+                    acc.gap_in += gap(p, sc);
+                    acc.gap_out += gap(q, sc);
+                    acc.gap_n += 1.0;
                 }
             }
             if far[i] {
@@ -264,6 +323,8 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
         spot_share: acc.spot / acc.px.max(1.0),
         spot_removed: if acc.spot > 0.0 { acc.spot_removed / acc.spot } else { 0.0 },
         spot_drop: if acc.spot > 0.0 { acc.spot_drop / acc.spot } else { 0.0 },
+        surface_gap_input: acc.gap_in / acc.gap_n.max(1.0),
+        surface_gap_output: acc.gap_out / acc.gap_n.max(1.0),
         psnr_outside: (mse > 0.0).then(|| 10.0 * (1.0 / mse).log10()),
         flicker_output: acc.flick_o / acc.flick_n.max(1.0),
         flicker_input: acc.flick_i / acc.flick_n.max(1.0),
@@ -278,11 +339,11 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
 /// The rows as a markdown table.
 pub fn markdown(rows: &[RealworldRow]) -> String {
     let mut s = String::from(
-        "| clip | size | method | frames | saturated px | removed (fell >= 0.15) | mean fall | bright spots | removed (fell >= 0.1) | mean fall | PSNR outside (dB) | flicker out / in | ms / frame | tiles left out |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| clip | size | method | frames | saturated px | removed (fell >= 0.15) | mean fall | bright spots | removed (fell >= 0.1) | mean fall | gap to surface colour out / in | PSNR outside (dB) | flicker out / in | ms / frame | tiles left out |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {}x{} | {} | {} | {:.2}% | {:.1}% | {:.3} | {:.2}% | {:.1}% | {:.3} | {} | {:.4} / {:.4} | {:.0} | {} |\n",
+            "| {} | {}x{} | {} | {} | {:.2}% | {:.1}% | {:.3} | {:.2}% | {:.1}% | {:.3} | {:.3} / {:.3} | {} | {:.4} / {:.4} | {:.0} | {} |\n",
             r.clip,
             r.width,
             r.height,
@@ -294,6 +355,8 @@ pub fn markdown(rows: &[RealworldRow]) -> String {
             100.0 * r.spot_share,
             100.0 * r.spot_removed,
             r.spot_drop,
+            r.surface_gap_output,
+            r.surface_gap_input,
             r.psnr_outside.map_or("untouched".into(), |p| format!("{p:.1}")),
             r.flicker_output,
             r.flicker_input,
@@ -350,12 +413,45 @@ mod tests {
                 Ok(frames.iter().map(|f| f.map(|v| v.min(0.3))).collect())
             }
         }
+        /// Every bright pixel set to the surface colour.
+        struct Fill([f32; 3]);
+        impl Method for Fill {
+            fn kind(&self) -> spade_infer::methods::MethodKind {
+                spade_infer::methods::MethodKind::Frame
+            }
+            fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, spade_infer::methods::MethodError> {
+                Ok(frames
+                    .iter()
+                    .map(|f| {
+                        let mut g = f.clone();
+                        for p in g.data_mut().chunks_exact_mut(3) {
+                            if p[0] > 0.5 {
+                                p.copy_from_slice(&self.0);
+                            }
+                        }
+                        g
+                    })
+                    .collect())
+            }
+        }
         let opts = RealworldOptions::default();
         let id = score_clip(&dir, &mut spade_infer::methods::Identity, &opts).unwrap();
         assert_eq!((id.frames, id.removed, id.spot_removed, id.psnr_outside), (3, 0.0, 0.0, None));
         assert!(id.saturated_share > 0.01 && id.spot_share > 0.01);
         let fl = score_clip(&dir, &mut Flatten, &opts).unwrap();
         assert_eq!((fl.removed, fl.spot_removed), (1.0, 1.0));
+        // The spot (white on brown) dimmed to grey 0.3 is nearer its surface but not on it; the
+        // identity's gap is the input's; filled with the surface colour, no gap.
+        assert!(
+            id.surface_gap_input > 0.5 && id.surface_gap_output == id.surface_gap_input,
+            "{id:?}"
+        );
+        assert!((fl.surface_gap_output - (0.1 + 0.15 + 0.2) / 3.0).abs() < 0.01, "{fl:?}");
+        let fill = score_clip(&dir, &mut Fill([0.2, 0.15, 0.1]), &opts).unwrap();
+        assert!(
+            fill.surface_gap_output < 0.01 && fill.surface_gap_input == id.surface_gap_input,
+            "{fill:?}"
+        );
         assert!((fl.mean_drop - 0.7).abs() < 1e-3, "{}", fl.mean_drop);
         // Away from the spot nothing changed (all below 0.3 already).
         assert_eq!(fl.psnr_outside, None);

@@ -31,6 +31,9 @@ pub struct Metadata {
     pub epochs: usize,
     pub window: i64,
     pub commit: String,
+    /// The frame side spade-infer's working resolution aims at (metadata `training_resolution`;
+    /// None: read from `training_data`'s `rN`). For a model trained on a mix of sizes.
+    pub training_resolution: Option<usize>,
 }
 
 /// The ONNX interpreter of `Network::forward`: each operation appends nodes to a graph; values
@@ -273,6 +276,10 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
         ("context_block".into(), (!model.net.enc.context.is_empty()).to_string()),
         ("temporal_block".into(), block.map_or("none", Block::name).into()),
     ];
+    let md: Vec<(String, String)> = md
+        .into_iter()
+        .chain(meta.training_resolution.map(|r| ("training_resolution".to_string(), r.to_string())))
+        .collect();
     w.g.to_bytes(&md)
 }
 
@@ -569,6 +576,7 @@ pub fn import(vs: &tch::nn::Path, bytes: &[u8]) -> Result<(Remover, Metadata), I
         epochs: get("training_epochs").ok().and_then(|v| v.parse().ok()).unwrap_or(0),
         window: get("window").ok().and_then(|v| v.parse().ok()).unwrap_or(1),
         commit: get("commit").unwrap_or_default(),
+        training_resolution: get("training_resolution").ok().and_then(|v| v.parse().ok()),
     };
     Ok((model, meta))
 }

@@ -306,6 +306,10 @@ enum Cmd {
         run: PathBuf,
         #[arg(long)]
         out: PathBuf,
+        /// The frame side spade-infer's working resolution aims at (default: the training data's
+        /// own, e.g. 256 for SPADE-2); for a model trained on a mix of sizes.
+        #[arg(long)]
+        working_side: Option<usize>,
     },
 }
 
@@ -582,6 +586,7 @@ fn main() -> ExitCode {
                 epochs: state.best_epoch,
                 window: (2 * cfg.max_offset + 1) as i64,
                 commit: commit(),
+                training_resolution: None,
             };
             let bytes = spade_train::export::export_flow(&model, &meta, cfg.max_offset);
             spade_core::atomic::write_atomic(&out, &bytes)?;
@@ -622,6 +627,7 @@ fn main() -> ExitCode {
                 epochs: state.exported_epoch(),
                 window: (2 * cfg.radius + 1) as i64,
                 commit: commit(),
+                training_resolution: None,
             };
             let mut recipe = spade_train::export::CandidateRecipe {
                 glare_median,
@@ -670,14 +676,21 @@ fn main() -> ExitCode {
             Ok(())
         })(),
         Cmd::Card { run } => spade_train::card::card(&run).map(|c| print!("{c}")),
-        Cmd::Export { run, out } => (|| {
+        Cmd::Export { run, out, working_side } => (|| {
             let (_vs, model, cfg, state) = load_run(&run)?;
+            if let Some(w) = working_side {
+                anyhow::ensure!(
+                    (16..=4096).contains(&w),
+                    "--working-side {w}: expected a frame side of 16 to 4096 pixels"
+                );
+            }
             let commit = commit();
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),
                 epochs: state.exported_epoch(),
                 window: cfg.window as i64,
                 commit,
+                training_resolution: working_side,
             };
             let bytes = spade_train::export::export(&model, &meta);
             spade_core::atomic::write_atomic(&out, &bytes)?;

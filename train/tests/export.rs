@@ -55,6 +55,7 @@ fn meta() -> Metadata {
         epochs: 0,
         window: 4,
         commit: "test".into(),
+        training_resolution: None,
     }
 }
 
@@ -1134,4 +1135,23 @@ fn the_median_prior_raises_only_the_median_candidates_score_in_onnx_runtime_as_i
         assert!((right - 4.0).abs().max().double_value(&[]) < 1e-3, "against candidate {o}");
         assert!(left.abs().max().double_value(&[]) < 1e-3, "invalid: against candidate {o}");
     }
+}
+
+#[test]
+fn a_working_side_given_at_export_is_what_spade_infer_aims_at_and_survives_a_round_trip() {
+    let (_vs, m) = small(Arch::Frame);
+    let mut md = meta();
+    md.training_data = "spade-2-v1-r256-s7".into();
+    // Without it, the side comes from the training data's name.
+    let plain = spade_infer::model::OnnxModel::from_bytes(&export(&m, &md), "plain", 1).unwrap();
+    assert_eq!(spade_infer::working::training_side(&plain.metadata), Some(256));
+    md.training_resolution = Some(128);
+    let bytes = export(&m, &md);
+    let given = spade_infer::model::OnnxModel::from_bytes(&bytes, "given", 1).unwrap();
+    assert_eq!(given.metadata.get("training_resolution").map(String::as_str), Some("128"));
+    assert_eq!(spade_infer::working::training_side(&given.metadata), Some(128));
+    let vs = nn::VarStore::new(Device::Cpu);
+    let (_, back) = spade_train::export::import(&vs.root(), &bytes).unwrap();
+    assert_eq!(back.training_resolution, Some(128));
+    assert_eq!(back.training_data, md.training_data);
 }

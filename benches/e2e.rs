@@ -5,7 +5,10 @@
 //! - `render`: one sequence rendered by Blender (4 frames, 32x32, with flow) through
 //!   spade-datagen's library, Blender's start-up included (skipped where Blender is absent);
 //! - `report`: `spade-report eval` of identity and yang2010 over the fixture's test split, then
-//!   the tables by material.
+//!   the tables by material;
+//! - `encode`: 8 frames of 1620x1080 (the demo clip's first frames enlarged) through the H.264
+//!   writer at x264's medium and veryfast presets (spade-infer's default since the seventeenth
+//!   session), CRF 18: what the preset costs at 1080p.
 use criterion::{Criterion, criterion_group, criterion_main};
 use spade_core::video::{VideoReader, VideoWriter, VideoWriterOptions};
 use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
@@ -142,5 +145,34 @@ fn report(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, clip, render, report);
+fn encode(c: &mut Criterion) {
+    use spade_core::video::{VideoCodec, X264Preset};
+    let mut g = c.benchmark_group("encode");
+    g.sample_size(10);
+    let frames: Vec<spade_core::Frame> = VideoReader::open(root().join("assets/demo/input.mp4"))
+        .unwrap()
+        .take(8)
+        .map(|f| spade_infer::working::upsample_bilinear(&f.unwrap(), 1620, 1080))
+        .collect();
+    let d = tempfile::tempdir().unwrap();
+    for preset in [X264Preset::Medium, X264Preset::Veryfast] {
+        let out = d.path().join(format!("{}.mp4", preset.as_str()));
+        let opts = VideoWriterOptions {
+            codec: VideoCodec::H264 { crf: 18, preset },
+            ..Default::default()
+        };
+        g.bench_function(format!("{}_1080x8", preset.as_str()), |b| {
+            b.iter(|| {
+                let mut writer = VideoWriter::create(&out, 1620, 1080, &opts).unwrap();
+                for f in &frames {
+                    writer.write(f).unwrap();
+                }
+                writer.finish().unwrap()
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, clip, render, report, encode);
 criterion_main!(benches);

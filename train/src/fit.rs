@@ -29,7 +29,16 @@ pub struct LossWeights {
     /// from older runs' config.json: 0.
     #[serde(default)]
     pub saturated: f64,
+    /// L1 between the output's and the target's chromaticity (each channel over the pixel's sum
+    /// plus `CHROMA_EPS`) over the pair's highlight mask: the colour's proportions under a
+    /// highlight, whatever its brightness. 0 (off) unless --chroma-weight is given; absent from
+    /// older runs' config.json: 0.
+    #[serde(default)]
+    pub chroma: f64,
 }
+
+/// Keeps the chromaticity of dark pixels from blowing up (`LossWeights::chroma`).
+pub const CHROMA_EPS: f64 = 0.05;
 
 /// A specular pixel counts as clipped (for `LossWeights::saturated`) when its darkest channel is at
 /// least this bright.
@@ -45,6 +54,7 @@ impl Default for LossWeights {
             perceptual: 0.0,
             ssim: 0.0,
             saturated: 0.0,
+            chroma: 0.0,
         }
     }
 }
@@ -236,6 +246,11 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
         // The mean absolute error over clipped pixels (0 where the batch has none).
         let sat = spec.amin([cdim], true).ge(SATURATED).to_kind(Kind::Float);
         total += (&err * &sat).sum(Kind::Float) / (sat.sum(Kind::Float) * 3.0 + 1e-6) * w.saturated;
+    }
+    if w.chroma > 0.0 {
+        let chroma = |t: &Tensor| t / (t.sum_dim_intlist(&[cdim][..], true, Kind::Float) + CHROMA_EPS);
+        let e = (chroma(&out.diffuse) - chroma(diff)).abs();
+        total += (&e * &mask).sum(Kind::Float) / (mask.sum(Kind::Float) * 3.0 + 1e-6) * w.chroma;
     }
     if w.ssim > 0.0 {
         let s = out.diffuse.size();

@@ -115,6 +115,10 @@ enum Cmd {
         /// camera would (the target unchanged). 1: off.
         #[arg(long, default_value_t = 1.0)]
         specular_boost: f32,
+        /// Weight of an L1 term between the output's and the target's chromaticity under the
+        /// pair's highlight mask (the colour's proportions, whatever the brightness); 0: off.
+        #[arg(long, default_value_t = 0.0)]
+        chroma_weight: f64,
         #[arg(long)]
         resume: bool,
         #[arg(long, short)]
@@ -355,6 +359,7 @@ fn main() -> ExitCode {
             ssim_weight,
             saturated_weight,
             specular_boost,
+            chroma_weight,
             materials,
             resume,
             quiet,
@@ -383,6 +388,7 @@ fn main() -> ExitCode {
                 ("--temporal-weight", temporal_weight),
                 ("--ssim-weight", ssim_weight),
                 ("--saturated-weight", saturated_weight),
+                ("--chroma-weight", chroma_weight),
             ] {
                 anyhow::ensure!(w.is_finite() && w >= 0.0, "{name} {w}: a loss weight must be finite and >= 0");
             }
@@ -391,6 +397,7 @@ fn main() -> ExitCode {
             cfg.loss.temporal = temporal_weight;
             cfg.loss.ssim = ssim_weight;
             cfg.loss.saturated = saturated_weight;
+            cfg.loss.chroma = chroma_weight;
             anyhow::ensure!(
                 specular_boost.is_finite() && (1.0..=16.0).contains(&specular_boost),
                 "--specular-boost {specular_boost}: the gain's bound must be between 1 (off) and 16"

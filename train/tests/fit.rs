@@ -707,3 +707,29 @@ fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
         }
     }
 }
+
+#[test]
+fn the_chroma_term_is_the_chromaticity_error_under_the_highlight_mask() {
+    let (_vs, c, m, sp, df) = seeded(Arch::Frame, 13);
+    let mut on = c.clone();
+    on.loss.chroma = 3.0;
+    let total = |cfg: &FitConfig, sp: &Tensor, df: &Tensor| tch::no_grad(|| losses(&m, cfg, sp, df).total.double_value(&[]));
+    // A highlight: a bright square over the target; elsewhere the input is the target.
+    let base = df.clamp_max(0.5);
+    let spec = base.copy();
+    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
+    let out = tch::no_grad(|| m.forward(&spec).diffuse);
+    let chroma = |t: &Tensor| t / (t.sum_dim_intlist(&[1i64][..], true, Kind::Float) + spade_train::fit::CHROMA_EPS);
+    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
+    assert!(mask.sum(Kind::Float).double_value(&[]) > 0.0);
+    let want = ((chroma(&out) - chroma(&base)).abs() * &mask).sum(Kind::Float).double_value(&[])
+        / (mask.sum(Kind::Float).double_value(&[]) * 3.0 + 1e-6);
+    let got = total(&on, &spec, &base) - total(&c, &spec, &base);
+    assert!((got - 3.0 * want).abs() < 1e-4 * (1.0 + want), "term {got}, want 3 x {want}");
+    assert!(want > 0.0);
+    // No highlight in the pair (input = target): the mask is empty and the term adds nothing.
+    assert_eq!(total(&on, &base, &base), total(&c, &base, &base));
+    // Black and extreme frames stay finite.
+    assert!(total(&on, &base.zeros_like(), &base.zeros_like()).is_finite());
+    assert!(total(&on, &(base.ones_like() * 1e4), &base).is_finite());
+}

@@ -710,7 +710,7 @@ fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
 
 #[test]
 fn the_chroma_term_is_the_chromaticity_error_under_the_highlight_mask() {
-    let (_vs, c, m, sp, df) = seeded(Arch::Frame, 13);
+    let (_vs, c, m, _sp, df) = seeded(Arch::Frame, 13);
     let mut on = c.clone();
     on.loss.chroma = 3.0;
     let total = |cfg: &FitConfig, sp: &Tensor, df: &Tensor| tch::no_grad(|| losses(&m, cfg, sp, df).total.double_value(&[]));

@@ -128,24 +128,15 @@ pub struct Augment {
 
 /// 8-bit sRGB to linear light.
 fn srgb_to_linear_table() -> [f32; 256] {
-    std::array::from_fn(|i| {
-        let v = i as f32 / 255.0;
-        if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
-    })
+    std::array::from_fn(|i| spade_core::frame::srgb_to_linear(i as f32 / 255.0))
 }
 
-/// Linear light in [0, 1] to sRGB in [0, 255].
+/// Linear light in [0, 1] to sRGB in [0, 255] (white exactly 255).
 fn linear_to_srgb255(v: f32) -> f32 {
     if v >= 1.0 {
         return 255.0;
     }
-    let v = v.max(0.0);
-    255.0
-        * if v <= 0.0031308 {
-            v * 12.92
-        } else {
-            1.055 * v.powf(1.0 / 2.4) - 0.055
-        }
+    255.0 * spade_core::frame::linear_to_srgb(v.max(0.0))
 }
 
 /// Where the boost applies: the pair's highlight, as the model is taught to mark it (luminance of
@@ -304,7 +295,7 @@ mod tests {
             assert_eq!(&b[9..15], &as_f32(&spec[9..15])[..]);
             // 200 over 100 (a full highlight): linear 0.578 over 0.127, the excess times k, clipped.
             let want = (lin[200] + (k - 1.0) * (lin[200] - lin[100])).min(1.0);
-            let got = srgb_to_linear_table_inverse(b[0]);
+            let got = spade_core::frame::srgb_to_linear(b[0] / 255.0);
             assert!((got - want).abs() < 1e-4, "k {k}: {got} vs {want}");
             // White stays white.
             assert_eq!(&b[6..9], &[255.0; 3]);
@@ -319,11 +310,6 @@ mod tests {
             last_ramp = b[15];
         }
         assert_eq!(boost_specular(&[200; 3], &[100; 3], 16.0), vec![255.0; 3], "clipped at white");
-    }
-
-    fn srgb_to_linear_table_inverse(v255: f32) -> f32 {
-        let v = v255 / 255.0;
-        if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
     }
 
     /// One dataset of 1 sequence beside one of 9 (and an empty one): balanced, the small one is

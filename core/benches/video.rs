@@ -1,5 +1,6 @@
 //! Video decode and encode through the ffmpeg program, per frame, at 256x256 and 512x512: what
-//! spade-infer pays outside the model (cargo bench -p spade-core --bench video).
+//! spade-infer pays outside the model (cargo bench -p spade-core --bench video). `convert`: a
+//! 1080p frame's f32 -> 8-bit conversion and NaN check against the per-value code they replaced.
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use spade_core::Frame;
 use spade_core::video::{VideoReader, VideoWriter, VideoWriterOptions, ffmpeg};
@@ -45,5 +46,35 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// The writer's f32 -> 8-bit conversion and the input's NaN check at 1620x1080, each beside the
+/// value-by-value code it replaced (a `round` call per value; a short-circuit search).
+fn convert(c: &mut Criterion) {
+    let (w, h) = (1620usize, 1080usize);
+    let data: Vec<f32> = (0..w * h * 3).map(|i| ((i * 7919) % 1000) as f32 / 999.0).collect();
+    let f = Frame::from_vec(w, h, data).unwrap();
+    let mut g = c.benchmark_group("convert");
+    g.sample_size(20);
+    g.bench_function("to_rgb8_round_1080p", |b| {
+        b.iter(|| {
+            f.data()
+                .iter()
+                .map(|&v| if v.is_nan() { 0 } else { (v.clamp(0.0, 1.0) * 255.0).round() as u8 })
+                .collect::<Vec<u8>>()
+        })
+    });
+    let mut buf = Vec::new();
+    g.bench_function("to_rgb8_into_1080p", |b| {
+        b.iter(|| {
+            f.to_rgb8_into(&mut buf);
+            buf.len()
+        })
+    });
+    g.bench_function("non_finite_position_1080p", |b| {
+        b.iter(|| f.data().iter().position(|v| !v.is_finite()))
+    });
+    g.bench_function("first_non_finite_1080p", |b| b.iter(|| f.first_non_finite()));
+    g.finish();
+}
+
+criterion_group!(benches, bench, convert);
 criterion_main!(benches);

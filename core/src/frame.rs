@@ -79,7 +79,25 @@ impl Frame {
 
     /// To 8-bit: clamp to [0, 1], round to nearest; NaN becomes 0. Exact inverse of `from_rgb8`.
     pub fn to_rgb8(&self) -> Vec<u8> {
-        self.data.iter().map(|&v| quantize(v, 255.0) as u8).collect()
+        let mut out = Vec::new();
+        self.to_rgb8_into(&mut out);
+        out
+    }
+
+    /// [`Frame::to_rgb8`] into a buffer the caller keeps (the video writer reuses one per frame
+    /// instead of allocating 6 MB at 1080p). Same values as [`quantize`], written so the compiler
+    /// vectorises it: round half away from zero as the truncation plus one where the remainder
+    /// is at least a half (exact: below 2^23, the remainder of a float is representable).
+    pub fn to_rgb8_into(&self, out: &mut Vec<u8>) {
+        out.clear();
+        out.resize(self.data.len(), 0);
+        for (o, &v) in out.iter_mut().zip(&self.data) {
+            // NaN fails the comparison and becomes 0, as in `quantize`.
+            let x = if v >= 0.0 { v.min(1.0) * 255.0 } else { 0.0 };
+            // SAFETY: x is in [0, 255] (NaN excluded above), so the truncation is in range.
+            let t: i32 = unsafe { x.to_int_unchecked() };
+            *o = (t + ((x - t as f32) >= 0.5) as i32) as u8;
+        }
     }
 
     /// From 16-bit interleaved RGB: v / 65535.
@@ -113,7 +131,16 @@ impl Frame {
 
     /// The first NaN or infinite sample as (x, y, channel, value), if any.
     pub fn first_non_finite(&self) -> Option<(usize, usize, usize, f32)> {
-        self.data.iter().position(|v| !v.is_finite()).map(|i| {
+        // Blocks without a NaN or infinity are passed over in one branch-free (vectorised) pass;
+        // the first block with one is searched value by value.
+        const BLOCK: usize = 1024;
+        let block = self
+            .data
+            .chunks(BLOCK)
+            .position(|b| b.iter().fold(false, |bad, v| bad | !v.is_finite()))?;
+        let start = block * BLOCK;
+        self.data[start..].iter().position(|v| !v.is_finite()).map(|i| {
+            let i = start + i;
             let p = i / 3;
             (p % self.width, p / self.width, i % 3, self.data[i])
         })
@@ -219,6 +246,44 @@ mod tests {
         assert!(Frame::from_vec(2, 2, vec![0.0; 11]).is_err());
     }
 
+    /// The vectorised 8-bit conversion gives `quantize`'s value for every float tried: a stride
+    /// over all bit patterns from 0 to 1, each level's half-way point and its neighbours one ulp
+    /// either side (where a sloppier rounding would differ), out-of-range values and NaN.
+    #[test]
+    fn the_fast_8_bit_conversion_is_quantize_exactly() {
+        let mut vals: Vec<f32> = (0..=1.0f32.to_bits()).step_by(997).map(f32::from_bits).collect();
+        for k in 0..=255u32 {
+            for x in [k as f32 / 255.0, (k as f32 + 0.5) / 255.0] {
+                vals.extend([f32::from_bits(x.to_bits().saturating_sub(1)), x, f32::from_bits(x.to_bits() + 1)]);
+            }
+        }
+        vals.extend([
+            -0.0,
+            -1e-30,
+            -7.0,
+            1.0000001,
+            3.5,
+            1e30,
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MIN_POSITIVE,
+        ]);
+        vals.truncate(vals.len() / 3 * 3);
+        let n = vals.len() / 3;
+        let f = Frame::from_vec(n, 1, vals.clone()).unwrap();
+        let want: Vec<u8> = vals.iter().map(|&v| quantize(v, 255.0) as u8).collect();
+        let got = f.to_rgb8();
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(g, w, "value {:e} (bits {:#x})", vals[i], vals[i].to_bits());
+        }
+        // A buffer that held a larger frame is cleared first.
+        let mut buf = vec![7u8; 10 * n];
+        f.to_rgb8_into(&mut buf);
+        assert_eq!(buf, want);
+    }
+
     #[test]
     fn first_non_finite_locates_the_sample() {
         let mut f = Frame::new(4, 3);
@@ -226,5 +291,17 @@ mod tests {
         let (x, y, c, v) = f.first_non_finite().unwrap();
         assert_eq!((x, y, c), (1, 2, 2));
         assert!(v.is_nan());
+        // Past the first blocks, and the first of two: an infinity in a later block than a NaN
+        // is not the one reported; a finite frame reports none.
+        let mut g = Frame::new(700, 3);
+        assert!(g.first_non_finite().is_none());
+        let at = |x: usize, y: usize, c: usize| (y * 700 + x) * 3 + c;
+        g.data_mut()[at(650, 2, 1)] = f32::INFINITY;
+        g.data_mut()[at(20, 2, 0)] = f32::NAN;
+        g.data_mut()[at(5, 1, 2)] = f32::NEG_INFINITY;
+        let (x, y, c, v) = g.first_non_finite().unwrap();
+        assert_eq!((x, y, c, v), (5, 1, 2, f32::NEG_INFINITY));
+        g.data_mut()[at(5, 1, 2)] = 0.0;
+        assert_eq!(g.first_non_finite().map(|(x, y, c, _)| (x, y, c)), Some((20, 2, 0)));
     }
 }

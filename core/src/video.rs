@@ -437,6 +437,8 @@ pub struct VideoWriter {
     width: usize,
     height: usize,
     written: u64,
+    /// The 8-bit copy of the frame being written, kept between frames.
+    bytes: Vec<u8>,
 }
 
 impl VideoWriter {
@@ -509,6 +511,7 @@ impl VideoWriter {
             width,
             height,
             written: 0,
+            bytes: Vec::new(),
         })
     }
 
@@ -530,8 +533,8 @@ impl VideoWriter {
                 ),
             ));
         }
-        let bytes = frame.to_rgb8();
-        let res = self.stdin.as_mut().map(|s| s.write_all(&bytes));
+        frame.to_rgb8_into(&mut self.bytes);
+        let res = self.stdin.as_mut().map(|s| s.write_all(&self.bytes));
         if let Some(Err(e)) = res {
             let err = self.stderr.lock().unwrap().clone();
             return Err(Error::format(

@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    spade_infer::runtime::keep_freed_frames();
     let (json, quiet) = (args.json, args.quiet);
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = interrupted.clone();

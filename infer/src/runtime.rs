@@ -102,9 +102,36 @@ pub fn loaded_library() -> Option<&'static Path> {
     ENV.get().and_then(|r| r.as_ref().ok()).map(|(p, _)| p.as_path())
 }
 
+/// Keep freed frame buffers for the next frame instead of handing them back to the kernel.
+///
+/// A 1080p frame in f32 RGB is 21 MB, a 4K one 100 MB; glibc's malloc serves blocks that large
+/// from fresh mappings (or trims them off the heap once freed), so every frame's buffers were new
+/// pages the kernel had to zero: about 8,000 page faults a frame at 1080p (`perf stat`, identity
+/// method). With the mapping threshold at 256 MiB and the trim threshold at 1 GiB, frame buffers
+/// come from the heap and are reused (docs/realworld.md measures the page faults, the time and
+/// the peak memory). A no-op on other C libraries. Returns whether both settings took.
+pub fn keep_freed_frames() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallopt only changes the allocator's thresholds; it is called once, at start.
+        unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30) == 1 }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// glibc accepts both thresholds.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[test]
+    fn the_allocator_keeps_freed_frames_on_glibc() {
+        assert!(keep_freed_frames());
+    }
 
     #[test]
     fn env_var_wins_and_a_bad_one_is_a_clear_error() {

@@ -124,6 +124,72 @@ pub struct Augment {
     /// [1, bound], and the frame clipped at white as a camera would; the target is unchanged.
     /// 1: off (no random number drawn, so runs without it sample exactly as before).
     pub specular_boost: f32,
+    /// Synthetic glints: with this probability a window's input gains one to three near-white
+    /// spots of light (`Glint`), added in linear light and clipped at white, over whatever the
+    /// surface's colour is; the target is unchanged, so the model learns to take a clipped glint
+    /// back to the colour around it (the renders rarely put strong white light over saturated
+    /// colours). The same spots lie at the same place in every frame of a window. 0: off (no
+    /// random number drawn).
+    pub glints: f32,
+}
+
+/// A synthetic glint: an anisotropic Gaussian spot of near-white light, in crop pixels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Glint {
+    pub cx: f32,
+    pub cy: f32,
+    /// Standard deviations along the spot's long and short axes (pixels).
+    pub sigma_long: f32,
+    pub sigma_short: f32,
+    /// The long axis's angle (radians).
+    pub angle: f32,
+    /// Linear light added at the centre, per channel (peak times a near-white colour).
+    pub light: [f32; 3],
+}
+
+impl Glint {
+    /// A glint anywhere in a crop of `crop` pixels: long axis log-uniform in [1, crop / 8]
+    /// pixels, 1 to 4 times the short one (never below 0.7), any angle, peak log-uniform in
+    /// [0.3, 3] (from a faint sheen to a spot clipped over a plateau), each channel 0.9-1.0 of it.
+    pub fn draw(rng: &mut Rng, crop: usize) -> Glint {
+        let log_uniform = |rng: &mut Rng, lo: f32, hi: f32| lo * (hi / lo).powf(rng.f32());
+        let cx = rng.f32() * crop as f32;
+        let cy = rng.f32() * crop as f32;
+        let sigma_long = log_uniform(rng, 1.0, (crop as f32 / 8.0).max(1.0));
+        let sigma_short = (sigma_long / (1.0 + 3.0 * rng.f32())).max(0.7);
+        let angle = std::f32::consts::PI * rng.f32();
+        let peak = log_uniform(rng, 0.3, 3.0);
+        let light = std::array::from_fn(|_| peak * (0.9 + 0.1 * rng.f32()));
+        Glint {
+            cx,
+            cy,
+            sigma_long,
+            sigma_short,
+            angle,
+            light,
+        }
+    }
+
+    /// The spot's weight at pixel (x, y) (its centre), in (0, 1].
+    pub fn weight(&self, x: f32, y: f32) -> f32 {
+        let (dx, dy) = (x + 0.5 - self.cx, y + 0.5 - self.cy);
+        let (s, c) = self.angle.sin_cos();
+        let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
+        (-0.5 * ((u / self.sigma_long).powi(2) + (v / self.sigma_short).powi(2))).exp()
+    }
+}
+
+/// A pixel in 8-bit sRGB units (not rounded) with the glints' light added in linear light,
+/// clipped at white.
+pub fn with_glints(px: [f32; 3], glints: &[Glint], x: f32, y: f32) -> [f32; 3] {
+    let w: Vec<f32> = glints.iter().map(|g| g.weight(x, y)).collect();
+    if w.iter().all(|&w| w < 1e-4) {
+        return px;
+    }
+    std::array::from_fn(|c| {
+        let add: f32 = glints.iter().zip(&w).map(|(g, w)| g.light[c] * w).sum();
+        linear_to_srgb255(spade_core::frame::srgb_to_linear(px[c] / 255.0) + add)
+    })
 }
 
 /// 8-bit sRGB to linear light.
@@ -229,15 +295,27 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
         } else {
             1.0
         };
+        let glints: Vec<Glint> = if aug.glints > 0.0 && rng.f32() < aug.glints {
+            let n = 1 + rng.below(3);
+            (0..n).map(|_| Glint::draw(rng, crop)).collect()
+        } else {
+            Vec::new()
+        };
+        let changed = boost > 1.0 || !glints.is_empty();
         for f in start..start + t {
             let base = f * s.width * s.height * 3;
             let px = |y: usize, x: usize| base + ((y0 + y) * s.width + x0 + x) * 3;
-            // The boosted specular crop (unflipped), pixel by pixel.
-            let crop_boosted: Vec<[f32; 3]> = if boost > 1.0 {
+            // The boosted specular crop with its glints (unflipped), pixel by pixel.
+            let crop_changed: Vec<[f32; 3]> = if changed {
                 (0..crop * crop)
                     .map(|j| {
                         let i = px(j / crop, j % crop);
-                        boosted(&s.specular[i..i + 3], &s.diffuse[i..i + 3], boost, &lin)
+                        let v = if boost > 1.0 {
+                            boosted(&s.specular[i..i + 3], &s.diffuse[i..i + 3], boost, &lin)
+                        } else {
+                            std::array::from_fn(|c| s.specular[i + c] as f32)
+                        };
+                        with_glints(v, &glints, (j % crop) as f32, (j / crop) as f32)
                     })
                     .collect()
             } else {
@@ -251,10 +329,10 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
                         for x in 0..crop {
                             let xx = if flip { crop - 1 - x } else { x };
                             let i = row + xx * 3 + c;
-                            let v = match (is_spec, boost > 1.0) {
+                            let v = match (is_spec, changed) {
                                 (false, _) => s.diffuse[i] as f32,
                                 (true, false) => s.specular[i] as f32,
-                                (true, true) => crop_boosted[y * crop + xx][c],
+                                (true, true) => crop_changed[y * crop + xx][c],
                             };
                             dst.push(v * k);
                         }
@@ -310,6 +388,54 @@ mod tests {
             last_ramp = b[15];
         }
         assert_eq!(boost_specular(&[200; 3], &[100; 3], 16.0), vec![255.0; 3], "clipped at white");
+    }
+
+    /// A glint: weight 1 at its centre, symmetric about it, longer along its long axis, and nil
+    /// far away; its light is added in linear light and clipped at white; black, white and the
+    /// strongest peak stay finite and in range; a pixel out of its reach is returned untouched.
+    #[test]
+    fn a_glint_adds_light_in_linear_light_clipped_at_white() {
+        let g = Glint {
+            cx: 10.5,
+            cy: 20.5,
+            sigma_long: 4.0,
+            sigma_short: 1.0,
+            angle: 0.0,
+            light: [0.5, 0.5, 0.5],
+        };
+        assert!((g.weight(10.0, 20.0) - 1.0).abs() < 1e-6);
+        assert!((g.weight(13.0, 20.0) - g.weight(7.0, 20.0)).abs() < 1e-6);
+        // Along the long axis (x at angle 0) it reaches further than across it.
+        assert!(g.weight(14.0, 20.0) > 0.5 && g.weight(10.0, 24.0) < 1e-3);
+        assert!(g.weight(60.0, 60.0) < 1e-12);
+        // Turned a quarter: the long axis is y.
+        let r = Glint {
+            angle: std::f32::consts::FRAC_PI_2,
+            ..g
+        };
+        assert!((r.weight(10.0, 24.0) - g.weight(14.0, 20.0)).abs() < 1e-5);
+        // At the centre: linear 0.2159 (sRGB 128) + 0.5, back to sRGB.
+        let v = with_glints([128.0, 0.0, 255.0], &[g], 10.0, 20.0);
+        let want = 255.0 * spade_core::frame::linear_to_srgb(spade_core::frame::srgb_to_linear(128.0 / 255.0) + 0.5);
+        assert!((v[0] - want).abs() < 1e-3, "{} vs {want}", v[0]);
+        assert!((v[1] - 255.0 * spade_core::frame::linear_to_srgb(0.5)).abs() < 1e-3);
+        assert_eq!(v[2], 255.0, "white stays white");
+        let far = [17.25, 3.5, 250.0];
+        assert_eq!(with_glints(far, &[g], 60.0, 60.0), far, "out of reach: untouched");
+        // The strongest peak over a saturated red clips red and lifts green and blue.
+        let hot = Glint { light: [3.0; 3], ..g };
+        let red = with_glints([148.0, 35.0, 13.0], &[hot, hot], 10.0, 20.0);
+        assert_eq!(red, [255.0; 3]);
+        // Drawn glints: inside the crop, axes and peaks within their bounds.
+        let mut rng = Rng::new(3);
+        for _ in 0..500 {
+            let g = Glint::draw(&mut rng, 64);
+            assert!((0.0..=64.0).contains(&g.cx) && (0.0..=64.0).contains(&g.cy));
+            assert!((1.0..=8.0 + 1e-4).contains(&g.sigma_long) && g.sigma_short >= 0.7 && g.sigma_short <= g.sigma_long.max(0.7));
+            assert!(g.light.iter().all(|&l| (0.27..=3.0 + 1e-4).contains(&l)), "{g:?}");
+            let v = with_glints([0.0; 3], &[g], g.cx, g.cy);
+            assert!(v.iter().all(|v| v.is_finite() && (0.0..=255.0).contains(v)));
+        }
     }
 
     /// One dataset of 1 sequence beside one of 9 (and an empty one): balanced, the small one is

@@ -135,6 +135,10 @@ pub struct FitConfig {
     /// or 1, off. Absent from older runs: off.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub specular_boost: Option<f32>,
+    /// The probability of synthetic glints in a training window (`data::Augment::glints`): None
+    /// or 0, off. Absent from older runs: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub glints: Option<f32>,
 }
 
 fn channels_last_default() -> bool {
@@ -170,6 +174,7 @@ impl FitConfig {
             mix: Vec::new(),
             balance: false,
             specular_boost: None,
+            glints: None,
         }
     }
 }
@@ -389,6 +394,7 @@ fn prefetch(data: std::sync::Arc<Data>, cfg: &FitConfig, seed: u64, steps: usize
         flip: true,
         jitter: true,
         specular_boost: cfg.specular_boost.unwrap_or(1.0),
+        glints: cfg.glints.unwrap_or(0.0),
     };
     let balance = cfg.balance;
     std::thread::spawn(move || {

@@ -115,6 +115,12 @@ enum Cmd {
         /// camera would (the target unchanged). 1: off.
         #[arg(long, default_value_t = 1.0)]
         specular_boost: f32,
+        /// Train on synthetic glints as well: with this probability a window's input gains one to
+        /// three near-white spots of light, clipped at white, over whatever surface lies there
+        /// (the target unchanged), so clipped glints over saturated colours are taught to go back
+        /// to the colour around them. 0: off.
+        #[arg(long, default_value_t = 0.0)]
+        glints: f32,
         /// Weight of an L1 term between the output's and the target's chromaticity under the
         /// pair's highlight mask (the colour's proportions, whatever the brightness); 0: off.
         #[arg(long, default_value_t = 0.0)]
@@ -359,6 +365,7 @@ fn main() -> ExitCode {
             ssim_weight,
             saturated_weight,
             specular_boost,
+            glints,
             chroma_weight,
             materials,
             resume,
@@ -403,6 +410,11 @@ fn main() -> ExitCode {
                 "--specular-boost {specular_boost}: the gain's bound must be between 1 (off) and 16"
             );
             cfg.specular_boost = (specular_boost > 1.0).then_some(specular_boost);
+            anyhow::ensure!(
+                glints.is_finite() && (0.0..=1.0).contains(&glints),
+                "--glints {glints}: a probability, between 0 (off) and 1"
+            );
+            cfg.glints = (glints > 0.0).then_some(glints);
             cfg.materials = materials
                 .iter()
                 .map(|m| m.parse().map_err(|e| anyhow::anyhow!("--materials {m}: {e}")))

@@ -39,6 +39,7 @@ fn batch(arch: Arch, seed: u64) -> (Tensor, Tensor) {
             flip: true,
             jitter: true,
             specular_boost: 1.0,
+            glints: 0.0,
         },
     );
     (
@@ -692,6 +693,7 @@ fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
             flip: true,
             jitter: true,
             specular_boost: boost,
+            glints: 0.0,
         };
         sample(&data.train, &mut Rng::new(5), 1, 1, false, aug)
     };
@@ -706,6 +708,45 @@ fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
             assert_eq!(a, b);
         }
     }
+}
+
+#[test]
+fn glints_brighten_the_input_of_a_window_and_leave_its_target() {
+    // One window, the same seed, glints off and certain: the same crop, flip and jitter (the
+    // glints are drawn after them), so the targets are equal and the input only brighter, some
+    // of it to white (a clipped glint), and most of the crop untouched.
+    let data = Data::load(&fixture()).unwrap();
+    let draw = |glints: f32, seed: u64| {
+        let aug = Augment {
+            crop: 32,
+            flip: true,
+            jitter: true,
+            specular_boost: 1.0,
+            glints,
+        };
+        sample(&data.train, &mut Rng::new(seed), 1, 1, false, aug)
+    };
+    let mut clipped = 0;
+    for seed in 0..8 {
+        let (off, on) = (draw(0.0, seed), draw(1.0, seed));
+        assert_eq!(off.diffuse, on.diffuse);
+        assert!(off.specular.iter().zip(&on.specular).all(|(a, b)| *b >= *a - 1e-6 && b.is_finite()));
+        let brighter = off.specular.iter().zip(&on.specular).filter(|(a, b)| **b > **a + 1e-6).count();
+        assert!(brighter > 0, "seed {seed}: the glints changed nothing");
+        assert!(brighter < on.specular.len(), "seed {seed}: a glint covered the whole crop");
+        // Clipped at white: a plateau of brightened pixels at their channel's largest value
+        // (jittered white), where an unclipped spot has a single peak.
+        let n = on.specular.len() / 3;
+        for c in 0..3 {
+            let (p_on, p_off) = (&on.specular[c * n..(c + 1) * n], &off.specular[c * n..(c + 1) * n]);
+            let top = p_on.iter().cloned().fold(0.0f32, f32::max);
+            let plateau = p_on.iter().zip(p_off).filter(|(v, o)| **v == top && **v > **o + 1e-6).count();
+            if plateau >= 4 {
+                clipped += 1;
+            }
+        }
+    }
+    assert!(clipped > 0, "no glint clipped at white in 8 windows");
 }
 
 #[test]

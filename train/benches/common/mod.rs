@@ -35,6 +35,7 @@ pub fn batch(cfg: &FitConfig) -> (Tensor, Tensor, Vec<i64>) {
             flip: true,
             jitter: true,
             specular_boost: 1.0,
+            glints: 0.0,
         },
     );
     (

@@ -98,8 +98,9 @@ pub struct Args {
     /// Frames written into a folder output: png | exr.
     #[arg(long, default_value = "png")]
     pub format: String,
-    /// Frames held in memory at once are kept within this many GB (the temporal window shrinks
-    /// for very large frames, with a note).
+    /// Frames held in memory at once and the model's working memory for a temporal window are
+    /// kept within this many GB (the window shrinks for large frames, with a note); the
+    /// libraries and the model itself come on top (about 0.4 GB).
     #[arg(long, default_value_t = 1.5)]
     pub max_memory: f64,
     /// Replace an existing output.
@@ -178,11 +179,35 @@ pub fn frames_held(w: usize, overlap: usize) -> usize {
     2 * w + overlap + 4
 }
 
+/// The engine's working memory for one frame of a temporal window, per working-resolution pixel
+/// (the whole window goes through the model in one call). Measured on the 1080p coffee clip
+/// (192x128 working frames) as the peak RSS added per window frame, windows of 4 and 16, less the
+/// two full-resolution frames each holds: ONNX Runtime f32 about 3.5 KB, OpenVINO f32 about 1.4
+/// KB (docs/realworld.md); rounded up, and bf16 counted as f32.
+pub fn model_bytes_per_pixel(backend: Backend) -> f64 {
+    match backend {
+        Backend::Ort => 4096.0,
+        Backend::OpenVino(_) => 2048.0,
+    }
+}
+
 /// Memory bounded by design: the temporal window (and a frame method's chunk) shrinks until the
-/// frames held fit `budget_gb` (f32 RGB), down to 2 frames (1 for a chunk); a note says so.
-pub fn fit_memory(width: usize, height: usize, window: usize, overlap: usize, temporal: bool, budget_gb: f64) -> MemoryFit {
+/// frames held plus the model's working memory for the window (`model_bytes_per_frame` per
+/// window frame; a frame method runs one frame per call, so 0 there) fit `budget_gb` (f32 RGB),
+/// down to 2 frames (1 for a chunk); a note says so.
+pub fn fit_memory(
+    width: usize,
+    height: usize,
+    window: usize,
+    overlap: usize,
+    temporal: bool,
+    budget_gb: f64,
+    model_bytes_per_frame: f64,
+) -> MemoryFit {
     let frame = (width * height * 3 * 4) as f64;
-    let fits = |w: usize, o: usize| frames_held(w, o) as f64 * frame <= budget_gb * 1e9;
+    let model = if temporal { model_bytes_per_frame } else { 0.0 };
+    let need = |w: usize, o: usize| frames_held(w, o) as f64 * frame + w as f64 * model;
+    let fits = |w: usize, o: usize| need(w, o) <= budget_gb * 1e9;
     if temporal {
         let (mut w, mut o) = (window.max(1), overlap);
         while w > 2 && !fits(w, o.min(w / 2)) {
@@ -191,8 +216,8 @@ pub fn fit_memory(width: usize, height: usize, window: usize, overlap: usize, te
         o = o.min(w / 2);
         let note = (w < window).then(|| {
             format!(
-                "windows of {window} frames of {width}x{height} would hold about {:.1} GB of frames; using windows of {w} (overlap {o}) to stay within --max-memory {budget_gb} GB",
-                frames_held(window, overlap) as f64 * frame / 1e9
+                "windows of {window} frames of {width}x{height} would hold about {:.1} GB of frames and model memory; using windows of {w} (overlap {o}) to stay within --max-memory {budget_gb} GB",
+                need(window, overlap) / 1e9
             )
         });
         MemoryFit {
@@ -445,6 +470,11 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     } else {
         None
     };
+    let model_bytes = if is_model {
+        (ww * wh) as f64 * model_bytes_per_pixel(backend)
+    } else {
+        0.0
+    };
     let fit = fit_memory(
         info.width,
         info.height,
@@ -452,6 +482,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         cli.overlap,
         method.is_temporal(),
         cli.max_memory,
+        model_bytes,
     );
     if let Some(msg) = &fit.note {
         note(msg.clone());
@@ -670,16 +701,45 @@ mod tests {
 
     #[test]
     fn memory_fit_shrinks_windows_only_for_large_frames() {
-        let hd = fit_memory(1920, 1080, 16, 4, true, 1.5);
+        let hd = fit_memory(1920, 1080, 16, 4, true, 1.5, 0.0);
         assert_eq!((hd.window, hd.overlap, hd.note), (16, 4, None));
-        let uhd = fit_memory(3840, 2160, 16, 4, true, 1.5);
+        let uhd = fit_memory(3840, 2160, 16, 4, true, 1.5, 0.0);
         assert!(uhd.window < 16 && uhd.window >= 2 && uhd.overlap * 2 <= uhd.window, "{uhd:?}");
         assert!(frames_held(uhd.window, uhd.overlap) as f64 * 3840.0 * 2160.0 * 12.0 <= 1.5e9);
         assert!(uhd.note.unwrap().contains("windows of 16"));
         // 8K: down to the floor of 2 frames, never 0.
-        assert_eq!(fit_memory(7680, 4320, 16, 4, true, 1.5).window, 2);
-        assert_eq!(fit_memory(1920, 1080, 16, 4, false, 1.5).chunk, 4);
-        assert_eq!(fit_memory(7680, 4320, 16, 4, false, 1.5).chunk, 1);
+        assert_eq!(fit_memory(7680, 4320, 16, 4, true, 1.5, 0.0).window, 2);
+        assert_eq!(fit_memory(1920, 1080, 16, 4, false, 1.5, 0.0).chunk, 4);
+        assert_eq!(fit_memory(7680, 4320, 16, 4, false, 1.5, 0.0).chunk, 1);
+    }
+
+    /// The model's working memory counts: 1080p at a 192x128 working size with ONNX Runtime's
+    /// 4 KB a pixel does not fit windows of 16 in 1.5 GB (0.84 GB of frames + 1.6 GB), so the
+    /// window shrinks to the largest that fits (9: 0.55 + 0.91 GB), with a note; OpenVINO's
+    /// smaller working memory keeps a larger window; a frame method is not limited by it.
+    #[test]
+    fn memory_fit_counts_the_models_working_memory() {
+        use crate::openvino_backend::Precision;
+        let px = (192 * 128) as f64;
+        let ort = fit_memory(1620, 1080, 16, 4, true, 1.5, px * model_bytes_per_pixel(Backend::Ort));
+        assert_eq!((ort.window, ort.overlap), (9, 4), "{ort:?}");
+        let need = |w: usize, o: usize| frames_held(w, o) as f64 * 1620.0 * 1080.0 * 12.0 + w as f64 * px * 4096.0;
+        assert!(need(9, 4) <= 1.5e9 && need(10, 4) > 1.5e9);
+        assert!(ort.note.unwrap().contains("model memory"));
+        let ov = fit_memory(
+            1620,
+            1080,
+            16,
+            4,
+            true,
+            1.5,
+            px * model_bytes_per_pixel(Backend::OpenVino(Precision::F32)),
+        );
+        assert!(ov.window > ort.window && ov.window < 16, "{ov:?}");
+        let frame = fit_memory(1620, 1080, 16, 4, false, 1.5, px * 4096.0);
+        assert_eq!(frame.chunk, 4);
+        // Enormous model memory: the floor of 2 frames still holds.
+        assert_eq!(fit_memory(1620, 1080, 16, 4, true, 1.5, 1e12).window, 2);
     }
 
     #[test]

@@ -59,9 +59,11 @@ impl Backend {
     }
 
     /// `--backend` / `--precision` with `auto` allowed in either: the engine, and why it was
-    /// chosen (what `--verbose` prints). `auto` is the fastest engine measured equivalent on this
-    /// machine (docs/performance.md): OpenVINO bf16 where the CPU has bf16 units (AMX or
-    /// AVX512-BF16) and the OpenVINO library loads; ONNX Runtime f32 elsewhere.
+    /// chosen (what `--verbose` prints). `auto` is the fastest engine measured equivalent
+    /// (docs/realworld.md): OpenVINO where its library loads, in bf16 where the CPU has bf16 units
+    /// (AMX or AVX512-BF16) and in f32 elsewhere (within 1e-6 of ONNX Runtime, as fast or faster
+    /// on every CPU measured, and with less memory for the temporal model); ONNX Runtime f32 when
+    /// OpenVINO does not load.
     pub fn choose(backend: &str, precision: &str) -> Result<(Backend, Vec<String>), BackendError> {
         let bf16 = cpu_bf16();
         let bf16_why = match &bf16 {
@@ -72,26 +74,30 @@ impl Backend {
             ("auto", p) => {
                 let precision_asked: Option<Precision> = if p == "auto" { None } else { Some(p.parse()?) };
                 let mut why = vec![
-                    "--backend auto: the order tried is OpenVINO bf16 (where the CPU has bf16 units), then ONNX Runtime f32".to_string(),
+                    "--backend auto: the order tried is OpenVINO (bf16 where the CPU has bf16 units, else f32), then ONNX Runtime f32"
+                        .to_string(),
                 ];
                 if precision_asked == Some(Precision::F32) {
                     why.push("--precision f32 asked: ONNX Runtime f32 (bit-identical to Python onnxruntime)".into());
                     return Ok((Backend::Ort, why));
                 }
-                if bf16.is_none() {
-                    why.push(format!("{bf16_why}: ONNX Runtime f32"));
-                    return Ok((Backend::Ort, why));
-                }
                 match crate::openvino_backend::load() {
-                    Ok(path) => {
+                    Ok(path) if bf16.is_some() => {
                         why.push(format!(
                             "{bf16_why} and OpenVINO loads ({}): OpenVINO bf16 (outputs within about 0.01 of f32, docs/performance.md)",
                             path.display()
                         ));
                         Ok((Backend::OpenVino(Precision::Bf16), why))
                     }
+                    Ok(path) => {
+                        why.push(format!(
+                            "{bf16_why}; OpenVINO loads ({}): OpenVINO f32 (outputs within 1e-6 of ONNX Runtime's; as fast or faster, and less memory for the temporal model, docs/realworld.md)",
+                            path.display()
+                        ));
+                        Ok((Backend::OpenVino(Precision::F32), why))
+                    }
                     Err(e) => {
-                        why.push(format!("{bf16_why} but OpenVINO does not load ({e}): ONNX Runtime f32"));
+                        why.push(format!("{bf16_why}; OpenVINO does not load ({e}): ONNX Runtime f32"));
                         Ok((Backend::Ort, why))
                     }
                 }

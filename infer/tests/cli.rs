@@ -432,12 +432,13 @@ fn openvino_runs_the_embedded_frame_model_end_to_end_close_to_onnx_runtime() {
     };
     let (b0, ort) = run("ort", &["--backend", "ort"]);
     let (b1, f32) = run("ov32", &["--backend", "openvino", "--precision", "f32"]);
-    // The default is the automatic choice: OpenVINO bf16 where the CPU has bf16 units.
+    // The default is the automatic choice: OpenVINO (it loads here), in bf16 where the CPU has
+    // bf16 units, else f32.
     let (auto, _) = run("auto", &[]);
     let want = if spade_infer::model::cpu_bf16().is_some() {
         "openvino-bf16"
     } else {
-        "ort"
+        "openvino-f32"
     };
     assert_eq!(auto, want);
     let (b2, bf16) = run("ovbf", &["--backend", "openvino", "--precision", "bf16"]);

@@ -54,7 +54,7 @@ fn clip(c: &mut Criterion) {
                 };
                 run(&mut src, m.as_mut(), &run_opts, &AtomicBool::new(false), &mut |e| {
                     writer
-                        .write(e.output)
+                        .write(&e.output)
                         .map_err(|err| spade_infer::pipeline::RunError::Io(err.to_string()))
                 })
                 .unwrap();

@@ -508,7 +508,6 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         } else {
             None
         };
-        io(sink.write_alpha(e.output.clone(), a))?;
         if let (Some(m), Some(h)) = (mask_sink.as_mut(), e.highlight) {
             io(m.write(h))?;
         }
@@ -523,6 +522,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
             }
             io(s.write(&f))?;
         }
+        io(sink.write_alpha(e.output, a))?;
         if let Some(b) = &bar {
             b.set_position(e.index + 1);
         } else if log_progress && last_log.elapsed().as_secs_f64() >= PROGRESS_EVERY_S {

@@ -60,11 +60,12 @@ fn blend(a: &Frame, b: &Frame, wb: f32) -> Frame {
     Frame::from_vec(a.width(), a.height(), d).expect("same size")
 }
 
-/// What `emit` gets for each output frame, in order.
+/// What `emit` gets for each output frame, in order. The output is handed over (a writer can
+/// take it without a copy: 21 MB a frame at 1080p).
 pub struct Emitted<'a> {
     pub index: u64,
     pub input: &'a Frame,
-    pub output: &'a Frame,
+    pub output: Frame,
     pub highlight: Option<&'a Frame>,
 }
 
@@ -125,7 +126,7 @@ pub fn run(
                 emit(Emitted {
                     index: emitted,
                     input: &buf[i],
-                    output: &out,
+                    output: out,
                     highlight: hl.as_ref(),
                 })?;
                 emitted += 1;
@@ -151,13 +152,21 @@ pub fn run(
         };
         let keep_from = if eof { buf.len() } else { buf.len() - o };
         let mut next_pending = Vec::new();
+        let mut outs: Vec<Option<Frame>> = outs.into_iter().map(Some).collect();
         for i in 0..buf.len() {
             let hl = hls.get_mut(i).and_then(Option::take);
+            let this = outs.get_mut(i).and_then(Option::take).ok_or_else(|| {
+                RunError::Method(MethodError::Model(format!(
+                    "the method gave {} outputs for {} frames",
+                    i,
+                    buf.len()
+                )))
+            })?;
             if i < kept {
                 // Cross-fade: the previous window's output fades out across the overlap.
                 let a = (i + 1) as f32 / (kept + 1) as f32;
                 let (prev, prev_h) = &pending[i];
-                let out = blend(prev, &outs[i], a);
+                let out = blend(prev, &this, a);
                 let h = match (prev_h, &hl) {
                     (Some(p), Some(c)) => Some(blend(p, c, a)),
                     (p, c) => c.clone().or(p.clone()),
@@ -165,17 +174,17 @@ pub fn run(
                 emit(Emitted {
                     index: emitted,
                     input: &buf[i],
-                    output: &out,
+                    output: out,
                     highlight: h.as_ref(),
                 })?;
                 emitted += 1;
             } else if i >= keep_from {
-                next_pending.push((outs[i].clone(), hl));
+                next_pending.push((this, hl));
             } else {
                 emit(Emitted {
                     index: emitted,
                     input: &buf[i],
-                    output: &outs[i],
+                    output: this,
                     highlight: hl.as_ref(),
                 })?;
                 emitted += 1;

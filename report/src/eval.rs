@@ -100,7 +100,7 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
             let i = e.index as usize;
             if let Some(d) = &frames_dir {
                 let path = d.join(format!("{:04}.png", i + 1));
-                spade_core::image_io::write_png(&path, e.output, spade_core::image_io::PngDepth::Sixteen)
+                spade_core::image_io::write_png(&path, &e.output, spade_core::image_io::PngDepth::Sixteen)
                     .map_err(|err| RunError::Io(format!("{}: {err}", path.display())))?;
             }
             let target = targets.read(i).map_err(|err| RunError::Io(err.to_string()))?;
@@ -114,7 +114,7 @@ pub fn eval_method(data: &Path, results: &Path, method: &mut dyn Method, opts: &
                     .map_err(|err| RunError::Io(err.to_string()))?,
             };
             let fs = scorer
-                .push(e.output.clone(), target, Some(e.input), flow)
+                .push(e.output, target, Some(e.input), flow)
                 .map_err(|err| RunError::Io(format!("{}: {err}", dir.display())))?
                 .clone();
             recs.push(FrameRecord {

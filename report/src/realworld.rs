@@ -253,7 +253,7 @@ pub fn score_clip(clip: &Path, method: &mut dyn Method, opts: &RealworldOptions)
         ..Default::default()
     };
     let summary = pipeline::run(&mut frames, method, &run_opts, &AtomicBool::new(false), &mut |e| {
-        let (inp, out) = (e.input, e.output);
+        let (inp, out) = (e.input, &e.output);
         let far = far_from_candidates(inp, r);
         let spots = bright_spots(inp, (width.min(height) as f32 * 0.1).round().max(1.0) as usize);
         let surface = surface_colour(

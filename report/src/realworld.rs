@@ -180,8 +180,9 @@ const SPOT_DROP: f32 = 0.1;
 /// The surface colour around a spot: the window's half side as a share of the short side.
 const SURFACE_SIDE: f32 = 0.03;
 
-/// Per pixel, the mean colour of the pixels within `r` (a (2r+1)^2 window) that are neither
-/// spots nor saturated, where they are at least a tenth of the window (else `None`).
+/// Per spot pixel, the mean colour of the pixels within `r` (a (2r+1)^2 window) that are neither
+/// spots nor saturated, where they are at least a tenth of the window (else, and off the spots,
+/// `None`: only the spots' gap is scored).
 fn surface_colour(f: &Frame, spots: &[bool], saturated: f32, r: usize) -> Vec<Option<[f32; 3]>> {
     let (w, h) = f.dims();
     let clean: Vec<bool> = f
@@ -205,6 +206,9 @@ fn surface_colour(f: &Frame, spots: &[bool], saturated: f32, r: usize) -> Vec<Op
         .collect();
     (0..w * h)
         .map(|i| {
+            if !spots[i] {
+                return None;
+            }
             let (x, y) = (i % w, i / w);
             let (n, all) = count.window(x, y, r);
             (n >= 0.1 * all as f64 && n > 0.0).then(|| std::array::from_fn(|c| (sums[c].window(x, y, r).0 / n) as f32))

@@ -219,6 +219,12 @@ pub fn pair_mask(spec: &Tensor, diff: &Tensor, threshold: f64, mode: MaskMode, c
     lum.gt(threshold).to_kind(Kind::Float)
 }
 
+/// The mean of a 3-channel error over the pixels a one-channel weight marks: sum(err x w) over
+/// 3 x sum(w) (0 where nothing is marked).
+fn masked_mean(err: &Tensor, w: &Tensor) -> Tensor {
+    (err * w).sum(Kind::Float) / (w.sum(Kind::Float) * 3.0 + 1e-6)
+}
+
 pub fn losses(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tensor) -> Losses {
     losses_with(model, cfg, spec, diff, None)
 }
@@ -231,7 +237,7 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
     let err = (&out.diffuse - diff).abs();
     let l1 = err.mean(Kind::Float);
     let hw = out.highlight.detach();
-    let hl = (&err * &hw).sum(Kind::Float) / (hw.sum(Kind::Float) * 3.0 + 1e-6);
+    let hl = masked_mean(&err, &hw);
     // BCE written out: libtorch's kernel aborts on NaN input, this propagates it to the loss check.
     let h = out.highlight.clamp(1e-6, 1.0 - 1e-6);
     let (pos, neg): (Tensor, Tensor) = (h.log(), (h.ones_like() - &h).log());
@@ -250,12 +256,12 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
     if w.saturated > 0.0 {
         // The mean absolute error over clipped pixels (0 where the batch has none).
         let sat = spec.amin([cdim], true).ge(SATURATED).to_kind(Kind::Float);
-        total += (&err * &sat).sum(Kind::Float) / (sat.sum(Kind::Float) * 3.0 + 1e-6) * w.saturated;
+        total += masked_mean(&err, &sat) * w.saturated;
     }
     if w.chroma > 0.0 {
         let chroma = |t: &Tensor| t / (t.sum_dim_intlist(&[cdim][..], true, Kind::Float) + CHROMA_EPS);
         let e = (chroma(&out.diffuse) - chroma(diff)).abs();
-        total += (&e * &mask).sum(Kind::Float) / (mask.sum(Kind::Float) * 3.0 + 1e-6) * w.chroma;
+        total += masked_mean(&e, &mask) * w.chroma;
     }
     if w.ssim > 0.0 {
         let s = out.diffuse.size();

@@ -9,7 +9,7 @@
 # SATURATED the weight of the L1 term over clipped input pixels (default 0: off), BOOST the bound of
 # the specular gain augmentation (default 1: off), CHROMA the weight of the chromaticity term under
 # highlights (default 0: off), GLINTS the probability of synthetic glints in a window (default 0:
-# off), INIT the start,
+# off), WORKING_SIDE the exported working side (default 128), INIT the start,
 # one libtorch thread; bf16 convolutions only where the CPU has AMX (BF16=0|1 to choose: without
 # AMX libtorch falls back to a slow bf16 convolution; on an AMD EPYC 300 steps did not finish in
 # 10 minutes).
@@ -42,7 +42,9 @@ else
     --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr 1e-4 --highlight-weight 1.0 \
     --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi
-[ -f "$RUNS.onnx" ] || "$T/spade-train" export "$RUNS" --out "$RUNS.onnx"
+# The working side spade-infer aims at on real footage (the shipped models' 128; the data's own,
+# 256 for SPADE-2, would make real clips 4x slower: docs/realworld.md).
+[ -f "$RUNS.onnx" ] || "$T/spade-train" export "$RUNS" --out "$RUNS.onnx" --working-side "${WORKING_SIDE:-128}"
 "$T/spade-train" card "$RUNS" > "$RUNS.md"
 
 for split in test heldout; do

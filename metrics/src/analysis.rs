@@ -475,6 +475,7 @@ mod tests {
             ms_per_frame: 1.0,
             scene: None,
             glare: None,
+            split: None,
         }
     }
 

@@ -44,6 +44,9 @@ pub struct SequenceRecord {
     pub scene: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub glare: Option<spade_core::dataset::GlareStats>,
+    /// The split the sequence belongs to, from the manifest. Absent from older results files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub split: Option<spade_core::dataset::Split>,
 }
 
 impl SequenceRecord {
@@ -68,6 +71,7 @@ impl SequenceRecord {
             ms_per_frame,
             scene: seq.scene.clone(),
             glare: seq.glare.clone(),
+            split: Some(seq.split),
         }
     }
 }

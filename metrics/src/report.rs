@@ -480,6 +480,7 @@ mod tests {
                 mean_highlight_px: 10.0,
                 frames_to_uncover: None,
             }),
+            split: None,
         }
     }
 

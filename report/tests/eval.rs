@@ -158,6 +158,16 @@ fn eval_caches_resumes_and_reports() {
     assert_eq!(recs.len(), 6);
     for r in &recs {
         assert!(r.warping_error.is_some() && r.temporal_consistency_vs_target.is_some() && r.highlight_error.is_some());
+        // Each record names its split (the manifest's); older files without it still read.
+        assert_eq!(r.split, Some(Split::Test), "{}", r.sequence);
+    }
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../metrics/tests/fixtures/results");
+    if !std::fs::read_to_string(committed.join("synthetic-3/identity.jsonl"))
+        .unwrap()
+        .contains("\"split\"")
+    {
+        let old = load_results(&committed, Some("synthetic-3")).unwrap();
+        assert!(!old.is_empty() && old.iter().all(|r| r.split.is_none()));
     }
     let mean = |m: &str, f: fn(&spade_metrics::records::SequenceRecord) -> f64| {
         let v: Vec<f64> = recs.iter().filter(|r| r.method == m).map(f).collect();

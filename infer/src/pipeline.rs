@@ -152,16 +152,18 @@ pub fn run(
         };
         let keep_from = if eof { buf.len() } else { buf.len() - o };
         let mut next_pending = Vec::new();
-        let mut outs: Vec<Option<Frame>> = outs.into_iter().map(Some).collect();
+        if outs.len() < buf.len() {
+            return Err(RunError::Method(MethodError::Model(format!(
+                "the method gave {} outputs for {} frames",
+                outs.len(),
+                buf.len()
+            ))));
+        }
+        // Each output moves out once: to the writer, or into the overlap carried over.
+        let mut outs = outs.into_iter();
         for i in 0..buf.len() {
             let hl = hls.get_mut(i).and_then(Option::take);
-            let this = outs.get_mut(i).and_then(Option::take).ok_or_else(|| {
-                RunError::Method(MethodError::Model(format!(
-                    "the method gave {} outputs for {} frames",
-                    i,
-                    buf.len()
-                )))
-            })?;
+            let this = outs.next().expect("as many outputs as frames, checked above");
             if i < kept {
                 // Cross-fade: the previous window's output fades out across the overlap.
                 let a = (i + 1) as f32 / (kept + 1) as f32;

@@ -182,14 +182,19 @@ impl Glint {
 /// A pixel in 8-bit sRGB units (not rounded) with the glints' light added in linear light,
 /// clipped at white.
 pub fn with_glints(px: [f32; 3], glints: &[Glint], x: f32, y: f32) -> [f32; 3] {
-    let w: Vec<f32> = glints.iter().map(|g| g.weight(x, y)).collect();
-    if w.iter().all(|&w| w < 1e-4) {
+    // One pass over the glints, no allocation (this runs for every pixel of a glinted crop).
+    let (mut add, mut reach) = ([0.0f32; 3], 0.0f32);
+    for g in glints {
+        let w = g.weight(x, y);
+        reach = reach.max(w);
+        for (a, l) in add.iter_mut().zip(g.light) {
+            *a += l * w;
+        }
+    }
+    if reach < 1e-4 {
         return px;
     }
-    std::array::from_fn(|c| {
-        let add: f32 = glints.iter().zip(&w).map(|(g, w)| g.light[c] * w).sum();
-        linear_to_srgb255(spade_core::frame::srgb_to_linear(px[c] / 255.0) + add)
-    })
+    std::array::from_fn(|c| linear_to_srgb255(spade_core::frame::srgb_to_linear(px[c] / 255.0) + add[c]))
 }
 
 /// 8-bit sRGB to linear light.

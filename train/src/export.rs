@@ -237,6 +237,27 @@ impl Ops for OnnxWriter<'_> {
         let axes = self.g.constant_i64(&[1]);
         self.g.node("ReduceSum", &[&a, &axes], vec![attr_int("keepdims", 0)])
     }
+    fn blur(&mut self, x: &String, c: i64, sigma: f32) -> String {
+        // A grouped Conv per direction, its taps an initializer.
+        let taps = crate::net::gaussian_taps(sigma);
+        let (k, r) = (taps.len() as i64, taps.len() as i64 / 2);
+        let rows: Vec<f32> = (0..c).flat_map(|_| taps.iter().copied()).collect();
+        self.consts += 1;
+        let gx = self.g.init(&format!("blur{}.x", self.consts), &[c, 1, 1, k], &rows);
+        let gy = self.g.init(&format!("blur{}.y", self.consts), &[c, 1, k, 1], &rows);
+        let conv = |g: &mut Graph, x: &str, w: &str, kernel: [i64; 2], pads: [i64; 4]| {
+            g.node(
+                "Conv",
+                &[x, w],
+                vec![attr_ints("kernel_shape", &kernel), attr_ints("pads", &pads), attr_int("group", c)],
+            )
+        };
+        let y = conv(&mut self.g, x, &gx, [1, k], [0, r, 0, r]);
+        conv(&mut self.g, &y, &gy, [k, 1], [r, 0, r, 0])
+    }
+    fn div(&mut self, a: &String, b: &String) -> String {
+        self.g.binary("Div", a, b)
+    }
 }
 
 pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
@@ -279,6 +300,8 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
     let md: Vec<(String, String)> = md
         .into_iter()
         .chain(meta.training_resolution.map(|r| ("training_resolution".to_string(), r.to_string())))
+        // Only where it is on: files from before the cue read back, and export again, unchanged.
+        .chain(model.net.surround.is_some().then(|| ("surround".to_string(), "true".to_string())))
         .collect();
     w.g.to_bytes(&md)
 }
@@ -528,6 +551,7 @@ pub fn import(vs: &tch::nn::Path, bytes: &[u8]) -> Result<(Remover, Metadata), I
         hfe_width: int("hfe_width")?,
         temporal_block,
         context: get("context_block").is_ok_and(|v| v == "true"),
+        surround: get("surround").is_ok_and(|v| v == "true"),
     };
     let model = Remover::new(vs, &config);
     let tensor = |name: &str, expected: &[i64]| -> Result<Tensor, ImportError> {

@@ -633,12 +633,14 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
     // read back by `export::import`, through a temporary checkpoint.
     let from_onnx = init.extension().is_some_and(|e| e == "onnx");
     let tmp = tempfile_checkpoint(init, from_onnx)?;
-    let missing = vs
-        .load_partial(tmp.as_deref().unwrap_or(init))
-        .map_err(|e| anyhow::anyhow!("--init {}: {e}", init.display()))?;
-    if let Some(t) = &tmp {
+    let widened = widen_checkpoint(tmp.as_deref().unwrap_or(init), model, init)?;
+    let loaded = vs
+        .load_partial(widened.as_deref().or(tmp.as_deref()).unwrap_or(init))
+        .map_err(|e| anyhow::anyhow!("--init {}: {e}", init.display()));
+    for t in [&tmp, &widened].into_iter().flatten() {
         let _ = std::fs::remove_file(t);
     }
+    let missing = loaded?;
     if missing.is_empty() {
         return Ok(());
     }
@@ -671,6 +673,37 @@ pub fn warm_start(vs: &mut nn::VarStore, model: &Remover, init: &Path) -> anyhow
         });
     }
     Ok(())
+}
+
+/// Where the network has weights with more input channels than `src`'s (`Network::widened_inputs`:
+/// the surround cue's on a checkpoint without it), `src`'s tensors with those zero-padded to the
+/// network's shape, as a safetensors file in the system's temp folder; None where nothing needs it.
+/// A weight of any other shape is left for the load to refuse.
+fn widen_checkpoint(src: &Path, model: &Remover, init: &Path) -> anyhow::Result<Option<PathBuf>> {
+    let widened = model.net.widened_inputs();
+    if widened.is_empty() {
+        return Ok(None);
+    }
+    let mut named = Tensor::read_safetensors(src).map_err(|e| anyhow::anyhow!("--init {}: {e}", init.display()))?;
+    let mut changed = false;
+    for (name, t) in named.iter_mut() {
+        let Some((_, old)) = widened.iter().find(|(n, _)| n == name) else {
+            continue;
+        };
+        let want = model.var(name).size();
+        let have = t.size();
+        if have.len() == 4 && have[1] == *old && want[1] > *old && [have[0], have[2], have[3]] == [want[0], want[2], want[3]] {
+            let pad = Tensor::zeros([have[0], want[1] - old, have[2], have[3]], (t.kind(), t.device()));
+            *t = Tensor::cat(&[&*t, &pad], 1);
+            changed = true;
+        }
+    }
+    if !changed {
+        return Ok(None);
+    }
+    let path = std::env::temp_dir().join(format!("spade-init-{}-widened.safetensors", std::process::id()));
+    Tensor::write_safetensors(&named, &path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(Some(path))
 }
 
 /// `init`'s weights as a safetensors file next to the system's temp folder (ONNX input only).

@@ -95,6 +95,12 @@ enum Cmd {
         /// checkpoint).
         #[arg(long)]
         context: bool,
+        /// Give the gates the surround-colour cue: the colour of the surface around each pixel (a
+        /// normalised Gaussian convolution of the input, sigma 3 pixels, where the highlight map
+        /// is under 0.5) and its support. Its input weights start at zero, so `--init` from a
+        /// model without it begins as that model.
+        #[arg(long)]
+        surround: bool,
         /// Weight of the temporal-consistency term (temporal and temporal-nolstm).
         #[arg(long, default_value_t = 0.5)]
         temporal_weight: f64,
@@ -361,6 +367,7 @@ fn main() -> ExitCode {
             bf16,
             temporal_block,
             context,
+            surround,
             temporal_weight,
             ssim_weight,
             saturated_weight,
@@ -387,6 +394,7 @@ fn main() -> ExitCode {
             );
             cfg.model.temporal_block = temporal_block;
             cfg.model.context = context;
+            cfg.model.surround = surround;
             cfg.lr = lr;
             cfg.clip_grad_norm = clip_grad_norm;
             for (name, w) in [

@@ -2,7 +2,7 @@
 //! [`Remover`], the network of `net.rs` with its parameters in libtorch: `net::Network::forward`
 //! interpreted by [`Tch`] for training (channels-last and bfloat16 optional).
 
-use crate::net::{BiLstm, Block, Conv2d, Conv3d, Layer, Network, Ops, Start};
+use crate::net::{BiLstm, Block, Conv2d, Conv3d, Layer, Network, Ops, Start, gaussian_taps};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use tch::nn;
@@ -58,6 +58,12 @@ pub struct ModelConfig {
     /// which widen the receptive field by 112 pixels. Absent from older runs: off.
     #[serde(default)]
     pub context: bool,
+    /// The surround-colour cue (`net::Surround`): the gates also see the colour of the surface
+    /// around each pixel, a normalised Gaussian convolution of the input where the highlight map
+    /// is low, and how much of it there is. Its input weights start at zero, so a warm start from
+    /// a checkpoint without it begins as that checkpoint. Absent from older runs: off.
+    #[serde(default)]
+    pub surround: bool,
 }
 
 impl ModelConfig {
@@ -68,6 +74,7 @@ impl ModelConfig {
             hfe_width: 12,
             temporal_block: TemporalBlock::Lstm,
             context: false,
+            surround: false,
         }
     }
     /// Dilations of the context block's convolutions.
@@ -115,6 +122,10 @@ fn start(s: Start, w: &Tensor, b: &Tensor) {
         }
         Start::ScaleWeight(f) => {
             let _ = w.shallow_clone().g_mul_scalar_(f);
+        }
+        Start::ZeroInputsFrom(i) => {
+            let cin = w.size()[1];
+            let _ = w.narrow(1, i, cin - i).shallow_clone().zero_();
         }
     });
 }
@@ -461,5 +472,76 @@ impl Ops for Tch<'_> {
         let w: Vec<&Tensor> = names.iter().map(|(n, _)| self.var(n)).collect();
         let (out, _, _) = seq.lstm(&[&zeros, &zeros], &w, true, 1, 0.0, false, true, false);
         out
+    }
+    fn blur(&mut self, x: &Tensor, c: i64, sigma: f32) -> Tensor {
+        let taps = gaussian_taps(sigma);
+        let (k, r) = (taps.len() as i64, taps.len() as i64 / 2);
+        let g = Tensor::from_slice(&taps).to_device(x.device());
+        let gx = g.reshape([1, 1, 1, k]).expand([c, 1, 1, k], false).contiguous();
+        let gy = g.reshape([1, 1, k, 1]).expand([c, 1, k, 1], false).contiguous();
+        let x = x.to_kind(Kind::Float);
+        let y = x.conv2d(&gx, None::<Tensor>, [1, 1], [0, r], [1, 1], c);
+        y.conv2d(&gy, None::<Tensor>, [1, 1], [r, 0], [1, 1], c)
+    }
+    fn div(&mut self, a: &Tensor, b: &Tensor) -> Tensor {
+        a / b
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::net::Surround;
+
+    #[test]
+    fn the_surround_cue_is_the_surfaces_colour_under_a_highlight_and_exact_at_the_borders() {
+        let vars = HashMap::new();
+        let mut o = Tch::new(&vars, false, false);
+        let cue = Surround { sigma: Surround::SIGMA };
+        let (h, w) = (24, 32);
+        // A flat red surface with a clipped white glint of 5x3 pixels the map marks (h = 1).
+        let red = [0.58f64, 0.136, 0.05];
+        let x = Tensor::cat(&red.map(|v| Tensor::full([1, 1, h, w], v, (Kind::Float, tch::Device::Cpu))), 1);
+        let _ = x.narrow(2, 10, 3).narrow(3, 14, 5).fill_(1.0);
+        let map = Tensor::zeros([1, 1, h, w], (Kind::Float, tch::Device::Cpu));
+        let _ = map.narrow(2, 10, 3).narrow(3, 14, 5).fill_(1.0);
+        let out = cue.forward(&mut o, &x, &map);
+        assert_eq!(out.size(), [1, 4, h, w]);
+        // At the glint's centre: the red, to float precision up to EPS relative to the support.
+        let support = out.double_value(&[0, 3, 11, 16]);
+        assert!(support > 0.4 && support < 0.9, "support {support}");
+        for (c, v) in red.iter().enumerate() {
+            let got = out.double_value(&[0, c as i64, 11, 16]);
+            let want = v * support / (support + Surround::EPS as f64);
+            assert!((got - want).abs() < 1e-5, "channel {c}: {got} vs {want}");
+        }
+        // On the glint-free image the colour is the input's at every pixel, corners included
+        // (zeros outside the frame divide out), and the support falls to a quarter at a corner.
+        let plain = Tensor::cat(&red.map(|v| Tensor::full([1, 1, h, w], v, (Kind::Float, tch::Device::Cpu))), 1);
+        let none = Tensor::zeros([1, 1, h, w], (Kind::Float, tch::Device::Cpu));
+        let out = cue.forward(&mut o, &plain, &none);
+        let colour = out.narrow(1, 0, 3);
+        let den = out.narrow(1, 3, 1);
+        let err = (&colour - &plain * &den / (&den + Surround::EPS as f64))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(err < 1e-6, "{err}");
+        // At a corner the support is the Gaussian's half (its centre tap included) squared.
+        let taps = gaussian_taps(Surround::SIGMA);
+        let half: f32 = taps[taps.len() / 2..].iter().sum();
+        let corner = out.double_value(&[0, 3, 0, 0]);
+        assert!((corner - (half * half) as f64).abs() < 1e-5, "corner support {corner}");
+        assert!(corner > 0.3 && corner < 0.35);
+        assert!((out.double_value(&[0, 3, 12, 16]) - 1.0).abs() < 1e-5);
+        // A highlight map of 0.5 or more everywhere: no support, a colour of 0, finite.
+        let all = Tensor::ones([1, 1, h, w], (Kind::Float, tch::Device::Cpu));
+        let out = cue.forward(&mut o, &x, &all);
+        assert_eq!(out.abs().max().double_value(&[]), 0.0);
+        // A far out-of-range input stays finite and within its own range.
+        let big = Tensor::full([1, 3, h, w], 1e6, (Kind::Float, tch::Device::Cpu));
+        let out = cue.forward(&mut o, &big, &none);
+        assert!(out.isfinite().all().int64_value(&[]) == 1);
+        assert!(out.narrow(1, 0, 3).max().double_value(&[]) <= 1e6 * 1.0001);
     }
 }

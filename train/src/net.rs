@@ -30,6 +30,9 @@ pub enum Start {
     Bias(f64),
     /// Default weights scaled by this factor.
     ScaleWeight(f64),
+    /// Default weights and bias, the weights of input channels from this one on zero: a layer
+    /// whose added inputs start unheard (the surround cue's, `Surround`).
+    ZeroInputsFrom(i64),
 }
 
 /// A 3x3 convolution (padding = dilation, so stride 1 keeps the size).
@@ -177,6 +180,57 @@ pub trait Ops {
     fn softmax_time(&mut self, x: &Self::V) -> Self::V;
     /// [N*T, C, H, W] -> [N, C, H, W]: the sum over each window's T members.
     fn sum_time(&mut self, x: &Self::V) -> Self::V;
+    /// Each of the `channels` channels convolved with the normalised Gaussian `gaussian_taps(sigma)` along x, then
+    /// along y; zeros outside the frame (so a normalised convolution, a blur of `v * w` over a
+    /// blur of `w`, needs no border rule). f32 in, f32 out.
+    fn blur(&mut self, x: &Self::V, channels: i64, sigma: f32) -> Self::V;
+    /// a / b, elementwise (b broadcast over channels).
+    fn div(&mut self, a: &Self::V, b: &Self::V) -> Self::V;
+}
+
+/// The taps of a Gaussian of standard deviation `sigma` pixels, radius ceil(3 sigma), summing to 1.
+pub fn gaussian_taps(sigma: f32) -> Vec<f32> {
+    let r = (3.0 * sigma).ceil() as i64;
+    let w: Vec<f64> = (-r..=r).map(|i| (-(i * i) as f64 / (2.0 * (sigma as f64).powi(2))).exp()).collect();
+    let sum: f64 = w.iter().sum();
+    w.iter().map(|v| (v / sum) as f32).collect()
+}
+
+/// The surround-colour cue, for the gates: at every pixel the mean colour of the surface around
+/// it, the highlight left out. A normalised convolution (Knutsson and Westin): the input weighted
+/// by `w = relu(1 - 2 h)` (none where the highlight map is 0.5 or more), blurred by a Gaussian,
+/// over the blurred weights; and the blurred weights themselves (the support, in [0, 1]: near 0
+/// inside a highlight wider than the Gaussian). Where the input is in [0, 1] the colour is too,
+/// `num <= den` channel by channel, and the `EPS` in the denominator keeps it finite where the
+/// support is zero. It is the cue the frame network lacked on real glints: the colour a highlight
+/// should fall to, which the full-resolution gates could not see from 7 pixels across.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Surround {
+    /// The Gaussian's standard deviation, in (working-resolution) pixels.
+    pub sigma: f32,
+}
+
+impl Surround {
+    pub const SIGMA: f32 = 3.0;
+    pub const EPS: f32 = 1e-3;
+    /// Channels it adds to the gates' input: colour (3) and support (1).
+    pub const CHANNELS: i64 = 4;
+    /// x [B, 3, H, W], hmap [B, 1, H, W] -> [B, 4, H, W]: surround colour, support.
+    pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V, hmap: &O::V) -> O::V {
+        let x = o.full(x);
+        let h = o.full(hmap);
+        let w = o.affine(&h, -2.0, 1.0);
+        let w = o.relu(&w);
+        let xw = o.mul(&x, &w);
+        let both = o.cat(&[&xw, &w]);
+        let b = o.blur(&both, Self::CHANNELS, self.sigma);
+        let num = o.channels(&b, 0, 3);
+        let den = o.channels(&b, 3, 4);
+        let safe = o.affine(&den, 1.0, Self::EPS);
+        let colour = o.div(&num, &safe);
+        let cue = o.cat(&[&colour, &den]);
+        o.compute(&cue)
+    }
 }
 
 /// The highlight feature extractor: x -> sigmoid highlight map [B, 1, H, W].
@@ -415,23 +469,52 @@ pub struct Gates {
     pub gate2_feat: Conv2d,
     pub gate2_gate: Conv2d,
     pub out: Conv2d,
+    /// With the surround cue: a per-pixel amount `f` of the way to the surround colour, added to
+    /// the correction as `f * (colour - x)` (zero-initialised: the gates start as without it).
+    /// The cue's four input channels alone were not enough: their zero-initialised weights stayed
+    /// near zero through a fine-tuning run (docs/realworld.md); a fill the gradient reaches
+    /// directly can learn in a few hundred steps.
+    pub fill: Option<Conv2d>,
 }
 
 impl Gates {
-    fn new(c: i64) -> Self {
+    /// Channels of [x, h, coarse].
+    pub const INPUTS: i64 = 7;
+    fn new(c: i64, surround: bool) -> Self {
+        let (cin, start) = if surround {
+            (Self::INPUTS + Surround::CHANNELS, Start::ZeroInputsFrom(Self::INPUTS))
+        } else {
+            (Self::INPUTS, Start::Default)
+        };
         Gates {
-            gate1_feat: Conv2d::new("gate1_feat", 7, c, 1),
-            gate1_gate: Conv2d::new("gate1_gate", 7, c, 1),
+            gate1_feat: Conv2d::new("gate1_feat", cin, c, 1).starting(start),
+            gate1_gate: Conv2d::new("gate1_gate", cin, c, 1).starting(start),
             gate2_feat: Conv2d::new("gate2_feat", c, c, 1),
             gate2_gate: Conv2d::new("gate2_gate", c, c, 1),
             out: Conv2d::new("out", c, 3, 1).starting(Start::ScaleWeight(0.1)),
+            fill: surround.then(|| Conv2d::new("fill", c, 1, 1).starting(Start::Zero)),
         }
     }
-    pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V, hmap: &O::V, coarse: &O::V) -> O::V {
-        let g_in = o.cat(&[x, hmap, coarse]);
+    /// `cue`: the surround cue, for gates built with it.
+    pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V, hmap: &O::V, coarse: &O::V, cue: Option<&O::V>) -> O::V {
+        let g_in = match cue {
+            Some(cue) => o.cat(&[x, hmap, coarse, cue]),
+            None => o.cat(&[x, hmap, coarse]),
+        };
         let g1 = gated(o, &self.gate1_feat, &self.gate1_gate, &g_in);
         let g2 = gated(o, &self.gate2_feat, &self.gate2_gate, &g1);
-        o.conv2d(&self.out, &g2)
+        let delta = o.conv2d(&self.out, &g2);
+        match (&self.fill, cue) {
+            (Some(fill), Some(cue)) => {
+                let f = o.conv2d(fill, &g2);
+                let colour = o.channels(cue, 0, 3);
+                let minus_x = o.affine(x, -1.0, 0.0);
+                let towards = o.add(&colour, &minus_x);
+                let filled = o.mul(&f, &towards);
+                o.add(&delta, &filled)
+            }
+            _ => delta,
+        }
     }
 }
 
@@ -451,6 +534,8 @@ pub struct Network {
     pub enc: Encoder,
     pub time: Time,
     pub dec: Decoder,
+    /// The surround cue the gates see (`ModelConfig::surround`).
+    pub surround: Option<Surround>,
     pub gates: Gates,
 }
 
@@ -482,7 +567,8 @@ impl Network {
             enc: Encoder::new(c, config.context),
             time,
             dec: Decoder::new(c),
-            gates: Gates::new(c),
+            surround: config.surround.then_some(Surround { sigma: Surround::SIGMA }),
+            gates: Gates::new(c, config.surround),
         }
     }
 
@@ -496,7 +582,8 @@ impl Network {
         let (e1, e2, e3) = self.enc.forward(o, &xk, &hmap);
         let z = self.time.forward(o, e3);
         let coarse = self.dec.forward(o, &xk, &z, &e2, &e1);
-        let delta = self.gates.forward(o, &xk, &hmap, &coarse);
+        let cue = self.surround.as_ref().map(|s| s.forward(o, &xk, &hmap));
+        let delta = self.gates.forward(o, &xk, &hmap, &coarse, cue.as_ref());
         let delta = o.full(&delta);
         let hmap = o.full(&hmap);
         let hd = o.mul(&hmap, &delta);
@@ -521,6 +608,7 @@ impl Network {
         v.extend([&self.dec.dec2, &self.dec.dec1, &self.dec.dec0].map(Layer::Conv2d));
         let g = &self.gates;
         v.extend([&g.gate1_feat, &g.gate2_feat, &g.gate1_gate, &g.gate2_gate, &g.out].map(Layer::Conv2d));
+        v.extend(g.fill.iter().map(Layer::Conv2d));
         v
     }
 
@@ -544,7 +632,19 @@ impl Network {
             Some(Block::Conv3d(_)) => v.push("tmix.".into()),
             _ => {}
         }
+        v.extend(self.gates.fill.iter().map(|c| format!("{}.", c.name)));
         v
+    }
+
+    /// Weights that gained input channels over an older checkpoint of the same network, with the
+    /// number the checkpoint has: a warm start copies those and keeps the rest at zero.
+    pub fn widened_inputs(&self) -> Vec<(String, i64)> {
+        match self.surround {
+            Some(_) => [&self.gates.gate1_feat, &self.gates.gate1_gate]
+                .map(|c| (c.weight_name(), Gates::INPUTS))
+                .to_vec(),
+            None => Vec::new(),
+        }
     }
 
     /// Parameters and multiply-adds per frame at H x W, counted by running the forward on shapes.
@@ -933,6 +1033,15 @@ impl Ops for Counter {
     fn sum_time(&mut self, x: &Shape) -> Shape {
         vec![self.nt.0, x[1], x[2], x[3]]
     }
+    fn blur(&mut self, x: &Shape, channels: i64, sigma: f32) -> Shape {
+        assert_eq!(x[1], channels, "blur: input channels");
+        // Two passes of the taps per channel and pixel, no parameters.
+        self.macs += 2 * gaussian_taps(sigma).len() as i64 * x.iter().product::<i64>();
+        x.clone()
+    }
+    fn div(&mut self, a: &Shape, b: &Shape) -> Shape {
+        self.mul(a, b)
+    }
 }
 
 #[cfg(test)]
@@ -946,7 +1055,37 @@ mod tests {
             hfe_width: 24,
             temporal_block: block,
             context,
+            surround: false,
         })
+    }
+
+    #[test]
+    fn the_surround_cue_adds_four_gate_inputs_and_two_blur_passes() {
+        let plain = net(Arch::Frame, TemporalBlock::Lstm, false);
+        let cued = Network::new(&ModelConfig {
+            surround: true,
+            ..ModelConfig::new(Arch::Frame)
+        });
+        let plain24 = Network::new(&ModelConfig::new(Arch::Frame));
+        let (p0, m0) = plain24.cost(128, 128);
+        let (p1, m1) = cued.cost(128, 128);
+        let c = 24;
+        // gate1_feat and gate1_gate: 4 more input channels of 3x3 taps each; the fill: c -> 1.
+        assert_eq!(p1 - p0, 2 * 4 * c * 9 + (c * 9 + 1));
+        let taps = gaussian_taps(Surround::SIGMA).len() as i64;
+        assert_eq!(taps, 19);
+        assert_eq!(m1 - m0, (2 * 4 * c * 9 + c * 9) * 128 * 128 + 2 * taps * 4 * 128 * 128);
+        assert_eq!(cued.identity_blocks(), ["fill."]);
+        assert_eq!(
+            cued.widened_inputs(),
+            [("gate1_feat.weight".to_string(), 7), ("gate1_gate.weight".to_string(), 7)]
+        );
+        assert!(plain.widened_inputs().is_empty());
+        let g = gaussian_taps(1.5);
+        assert_eq!(g.len(), 11);
+        assert!((g.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!(g.windows(2).take(5).all(|w| w[0] < w[1]), "rising to the centre: {g:?}");
+        assert_eq!(g[4], g[6]);
     }
 
     #[test]

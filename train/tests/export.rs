@@ -17,6 +17,11 @@ fn small_with(arch: Arch, temporal_block: TemporalBlock) -> (nn::VarStore, Remov
 }
 
 fn small_cfg(arch: Arch, temporal_block: TemporalBlock, context: bool) -> (nn::VarStore, Remover) {
+    small_full(arch, temporal_block, context, false)
+}
+
+/// A surround model's cue inputs get random weights too (they start at zero).
+fn small_full(arch: Arch, temporal_block: TemporalBlock, context: bool, surround: bool) -> (nn::VarStore, Remover) {
     let _rng = seeded(3);
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = ModelConfig {
@@ -25,9 +30,20 @@ fn small_cfg(arch: Arch, temporal_block: TemporalBlock, context: bool) -> (nn::V
         hfe_width: 4,
         temporal_block,
         context,
+        surround,
     };
     let m = Remover::new(&vs.root(), &cfg);
     tch::no_grad(|| {
+        if surround {
+            for name in ["gate1_feat.weight", "gate1_gate.weight"] {
+                let w = m.var(name).narrow(1, 7, 4);
+                w.shallow_clone()
+                    .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.5));
+            }
+            let w = m.var("fill.weight");
+            w.shallow_clone()
+                .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.3));
+        }
         for c in &m.net.enc.context {
             let w = m.var(&c.weight_name());
             w.shallow_clone()
@@ -70,14 +86,18 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn onnx_runtime_matches_tch_for_every_architecture() {
-    // Each architecture, and the frame and temporal ones with the dilated context block.
+    // Each architecture, the frame and temporal ones with the dilated context block, and with
+    // the surround cue.
     let with_context = [
-        (Arch::Frame, TemporalBlock::Lstm, true),
-        (Arch::Temporal, TemporalBlock::Lstm, true),
+        (Arch::Frame, TemporalBlock::Lstm, true, false),
+        (Arch::Temporal, TemporalBlock::Lstm, true, false),
+        (Arch::Frame, TemporalBlock::Lstm, false, true),
+        (Arch::Temporal, TemporalBlock::Lstm, false, true),
     ];
-    for (arch, block, context) in VARIANTS.map(|(a, b)| (a, b, false)).into_iter().chain(with_context) {
-        let (_vs, m) = small_cfg(arch, block, context);
+    for (arch, block, context, surround) in VARIANTS.map(|(a, b)| (a, b, false, false)).into_iter().chain(with_context) {
+        let (_vs, m) = small_full(arch, block, context, surround);
         assert_eq!(m.net.enc.context.len(), if context { 3 } else { 0 });
+        assert_eq!(m.net.surround.is_some(), surround);
         let bytes = export(&m, &meta());
         let mut onnx = OnnxModel::from_bytes(&bytes, arch.name(), 1).unwrap();
         assert_eq!(onnx.temporal, arch.is_temporal());
@@ -89,6 +109,11 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
         };
         assert_eq!(onnx.metadata["temporal_block"], want_block);
         assert_eq!(onnx.metadata["context_block"], context.to_string());
+        assert_eq!(onnx.metadata.get("surround").map(String::as_str), surround.then_some("true"));
+        // Read back, it is the same network (the import takes the cue from the metadata).
+        let vs2 = nn::VarStore::new(Device::Cpu);
+        let (back, _) = spade_train::export::import(&vs2.root(), &bytes).unwrap();
+        assert_eq!(back.config, m.config);
         assert_eq!(onnx.stride, 4);
         let shapes: Vec<Vec<i64>> = if arch.is_temporal() {
             vec![vec![1, 3, 3, 16, 16], vec![2, 5, 3, 8, 12]]
@@ -104,10 +129,52 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
             let dh = max_diff(&o.highlight, &to_vec(&y.highlight));
             assert!(
                 dd < 1e-4 && dh < 1e-4,
-                "{} ({block:?}, context {context}): {shape:?}: diffuse {dd}, highlight {dh}",
+                "{} ({block:?}, context {context}, surround {surround}): {shape:?}: diffuse {dd}, highlight {dh}",
                 arch.name()
             );
         }
+    }
+}
+
+#[test]
+fn the_surround_cue_in_openvino_matches_tch() {
+    // OpenVINO runs the cue's grouped 1xk and kx1 convolutions and the division as tch does, f32
+    // and bf16 (the engine spade-infer picks by default), frame and temporal.
+    use spade_infer::model::Backend;
+    use spade_infer::openvino_backend::Precision;
+    for arch in [Arch::Frame, Arch::Temporal] {
+        let (_vs, m) = small_full(arch, TemporalBlock::Lstm, false, true);
+        let bytes = export(&m, &meta());
+        let shape: Vec<i64> = if arch.is_temporal() {
+            vec![1, 3, 3, 16, 24]
+        } else {
+            vec![2, 3, 24, 32]
+        };
+        let x = Tensor::rand(shape.as_slice(), (Kind::Float, Device::Cpu));
+        // A clipped spot, so that the highlight map and the cue's support vary.
+        let _ = x.narrow(-2, 6, 5).narrow(-1, 8, 6).shallow_clone().fill_(1.0);
+        let y = tch::no_grad(|| m.forward(&x));
+        for (precision, tol) in [(Precision::F32, 1e-4), (Precision::Bf16, 0.05)] {
+            let mut ov = OnnxModel::from_bytes_on(&bytes, arch.name(), 1, Backend::OpenVino(precision)).unwrap();
+            let o = ov.run(&shape, &to_vec(&x)).unwrap();
+            let dd = max_diff(&o.diffuse, &to_vec(&y.diffuse));
+            eprintln!(
+                "OpenVINO {precision:?} vs tch, {} with the surround cue: diffuse {dd:e}",
+                arch.name()
+            );
+            assert!(dd < tol, "OpenVINO {precision:?}, {}: diffuse {dd}", arch.name());
+        }
+        // The cue is in the computation: without its weights the output moves by more than the
+        // engines differ.
+        tch::no_grad(|| {
+            for name in ["gate1_feat.weight", "gate1_gate.weight"] {
+                let _ = m.var(name).narrow(1, 7, 4).shallow_clone().zero_();
+            }
+            let _ = m.var("fill.weight").shallow_clone().zero_();
+        });
+        let without = tch::no_grad(|| m.forward(&x));
+        let moved = max_diff(&to_vec(&without.diffuse), &to_vec(&y.diffuse));
+        assert!(moved > 1e-4, "{}: the cue changes the output by {moved} only", arch.name());
     }
 }
 

@@ -18,6 +18,7 @@ fn cfg(arch: Arch) -> FitConfig {
         hfe_width: 4,
         temporal_block: TemporalBlock::Lstm,
         context: false,
+        surround: false,
     };
     c.window = 4;
     c.crop = 32;
@@ -125,6 +126,7 @@ fn extreme_inputs_give_finite_outputs() {
                 hfe_width: 4,
                 temporal_block: TemporalBlock::Lstm,
                 context: false,
+                surround: false,
             },
         );
         let shape: Vec<i64> = if arch.is_temporal() {
@@ -531,6 +533,56 @@ fn data_can_be_restricted_to_material_classes() {
     let mut v = serde_json::to_value(cfg(Arch::Frame)).unwrap();
     v.as_object_mut().unwrap().remove("materials");
     assert!(serde_json::from_value::<FitConfig>(v).unwrap().materials.is_empty());
+}
+
+#[test]
+fn a_surround_model_warm_started_from_a_checkpoint_without_it_starts_as_the_checkpoint_and_learns() {
+    let d = tempfile::tempdir().unwrap();
+    let (_fvs, frame, ckpt) = frame_checkpoint(d.path(), 8);
+    let (sp, df) = batch(Arch::Frame, 4);
+    let want = frame.forward(&sp).diffuse;
+    tch::manual_seed(9);
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let mut c = cfg(Arch::Frame);
+    c.model.surround = true;
+    let m = Remover::new(&vs.root(), &c.model);
+    assert_eq!(m.var("gate1_feat.weight").size(), [8, 11, 3, 3]);
+    // A fresh model already has its cue's input weights at zero.
+    let fresh = m.var("gate1_gate.weight").narrow(1, 7, 4).abs().max().double_value(&[]);
+    assert_eq!(fresh, 0.0);
+    spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap();
+    let got = m.forward(&sp).diffuse;
+    let diff = (&got - &want).abs().max().double_value(&[]);
+    assert!(diff < 1e-6, "the surround model started from the checkpoint differs by {diff}");
+    // The checkpoint's weights are in the first 7 inputs; the cue's 4 get a gradient at once.
+    let old = frame.var("gate1_feat.weight");
+    assert_eq!(
+        (m.var("gate1_feat.weight").narrow(1, 0, 7) - old).abs().max().double_value(&[]),
+        0.0
+    );
+    losses(&m, &c, &sp, &df).total.backward();
+    for name in ["gate1_feat.weight", "gate1_gate.weight"] {
+        let g = m.var(name).grad().narrow(1, 7, 4).abs().sum(Kind::Float).double_value(&[]);
+        assert!(g > 0.0, "{name}: the cue's inputs get no gradient");
+    }
+    // The fill starts at zero (the checkpoint lacks it) and gets a gradient at once.
+    assert_eq!(m.var("fill.weight").abs().max().double_value(&[]), 0.0);
+    let g = m.var("fill.weight").grad().abs().sum(Kind::Float).double_value(&[]);
+    assert!(g > 0.0, "the fill gets no gradient");
+    // Extreme inputs stay finite through the cue (black, white, saturated everywhere).
+    for v in [0.0, 1.0] {
+        let x = Tensor::full([2, 3, 32, 32], v, (Kind::Float, Device::Cpu));
+        let y = m.forward(&x).diffuse;
+        assert!(y.isfinite().all().int64_value(&[]) == 1, "input {v}: non-finite output");
+    }
+    // A checkpoint whose gates have neither 7 inputs nor the network's is refused by name.
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let mut wide = cfg(Arch::Frame);
+    wide.model.width = 12;
+    wide.model.surround = true;
+    let m = Remover::new(&vs.root(), &wide.model);
+    let e = spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap_err().to_string();
+    assert!(e.contains("frame.safetensors"), "{e}");
 }
 
 #[test]

@@ -9,8 +9,10 @@
 # SATURATED the weight of the L1 term over clipped input pixels (default 0: off), BOOST the bound of
 # the specular gain augmentation (default 1: off), CHROMA the weight of the chromaticity term under
 # highlights (default 0: off), GLINTS the probability of synthetic glints in a window (default 0:
+# off), TINT the probability of a coloured illuminant's light in a window (--light-tint; default 0:
 # off), SURROUND=1 the surround-colour cue for the gates (--surround; default off), WORKING_SIDE
-# the exported working side (default 128), INIT the start,
+# the exported working side (default 128), LR the learning rate (default 1e-4), TRAIN_ONLY the
+# prefixes of the only variables trained (--train-only, comma-separated; default all), INIT the start,
 # one libtorch thread; bf16 convolutions only where the CPU has AMX (BF16=0|1 to choose: without
 # AMX libtorch falls back to a slow bf16 convolution; on an AMD EPYC 300 steps did not finish in
 # 10 minutes).
@@ -28,6 +30,7 @@ BOOST="${BOOST:-1}"
 CHROMA="${CHROMA:-0}"
 GLINTS="${GLINTS:-0}"
 CUE=(); [ "${SURROUND:-0}" = 1 ] && CUE=(--surround)
+ONLY=(); [ -n "${TRAIN_ONLY:-}" ] && ONLY=(--train-only "$TRAIN_ONLY")
 T="${CARGO_TARGET_DIR:-target}/release"
 BF16="${BF16:-$(grep -qw amx_bf16 /proc/cpuinfo && echo 1 || echo 0)}"
 PRECISION=(); [ "$BF16" = 1 ] && PRECISION=(--bf16)
@@ -41,8 +44,8 @@ else
   [ -f "$RUNS/config.json" ] && resume=(--resume)
   log "training $RUNS from $INIT on $D2 + $DM"
   "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
-    --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr 1e-4 --highlight-weight 1.0 \
-    --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" "${CUE[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
+    --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight 1.0 \
+    --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${CUE[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi
 # The working side spade-infer aims at on real footage (the shipped models' 128; the data's own,
 # 256 for SPADE-2, would make real clips 4x slower: docs/realworld.md).

@@ -131,6 +131,53 @@ pub struct Augment {
     /// colours). The same spots lie at the same place in every frame of a window. 0: off (no
     /// random number drawn).
     pub glints: f32,
+    /// Coloured light: with this probability a window's specular light above its target (and its
+    /// glints' light) takes the colour of an illuminant whose colour temperature is drawn
+    /// log-uniformly in [`LightTint::KELVIN`] (`LightTint`), relative to the renders' white:
+    /// real lamps and windows are rarely the camera's white, and a warm glint taken off as white
+    /// light leaves a beige residue. The target is unchanged. 0: off (no random number drawn).
+    pub light_tint: f32,
+}
+
+/// An illuminant's colour relative to white, linear sRGB, its largest channel 1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LightTint(pub [f32; 3]);
+
+impl LightTint {
+    /// The colour temperatures drawn (kelvin): candlelight-warm tungsten to blue sky.
+    pub const KELVIN: (f32, f32) = (2500.0, 10000.0);
+    pub const WHITE: LightTint = LightTint([1.0; 3]);
+
+    /// A black body's colour at `kelvin` (Tanner Helland's fit to Mitchell Charity's table, in
+    /// 8-bit sRGB, about white at 6600 K), linearised and scaled to a largest channel of 1.
+    pub fn at(kelvin: f32) -> LightTint {
+        let t = (kelvin / 100.0).clamp(10.0, 400.0);
+        let r = if t <= 66.0 {
+            255.0
+        } else {
+            329.698_73 * (t - 60.0).powf(-0.133_204_76)
+        };
+        let g = if t <= 66.0 {
+            99.470_8 * t.ln() - 161.119_57
+        } else {
+            288.122_17 * (t - 60.0).powf(-0.075_514_85)
+        };
+        let b = if t >= 66.0 {
+            255.0
+        } else if t <= 19.0 {
+            0.0
+        } else {
+            138.517_73 * (t - 10.0).ln() - 305.044_8
+        };
+        let lin = [r, g, b].map(|v: f32| spade_core::frame::srgb_to_linear((v / 255.0).clamp(0.0, 1.0)));
+        let top = lin.iter().cloned().fold(f32::MIN, f32::max);
+        LightTint(lin.map(|v| v / top))
+    }
+
+    pub fn draw(rng: &mut Rng) -> LightTint {
+        let (lo, hi) = Self::KELVIN;
+        LightTint::at(lo * (hi / lo).powf(rng.f32()))
+    }
 }
 
 /// A synthetic glint: an anisotropic Gaussian spot of near-white light, in crop pixels.
@@ -218,28 +265,34 @@ const BOOST_FROM: f32 = 0.05;
 const BOOST_FULL: f32 = 0.15;
 
 /// A specular pixel with its light above the diffuse one scaled (linear light, clipped at white):
-/// `s + (g - 1) max(s - d, 0)` per channel, `g` ramping from 1 to `k` with the pixel's highlight
-/// strength; in 8-bit sRGB units (not rounded). `lin` is `srgb_to_linear_table()`.
-fn boosted(s: &[u8], d: &[u8], k: f32, lin: &[f32; 256]) -> [f32; 3] {
+/// `s + (g_c - 1) max(s - d, 0)` per channel, `g_c` ramping from 1 to `k * tint_c` with the
+/// pixel's highlight strength; in 8-bit sRGB units (not rounded). `lin` is `srgb_to_linear_table()`.
+fn boosted(s: &[u8], d: &[u8], k: f32, tint: LightTint, lin: &[f32; 256]) -> [f32; 3] {
     let lum = (0.2126 * (s[0] as f32 - d[0] as f32) + 0.7152 * (s[1] as f32 - d[1] as f32) + 0.0722 * (s[2] as f32 - d[2] as f32)) / 255.0;
     let t = ((lum - BOOST_FROM) / (BOOST_FULL - BOOST_FROM)).clamp(0.0, 1.0);
-    let g = 1.0 + (k - 1.0) * t * t * (3.0 - 2.0 * t);
+    let ramp = t * t * (3.0 - 2.0 * t);
     std::array::from_fn(|c| {
+        let g = 1.0 + (k * tint.0[c] - 1.0) * ramp;
         let (ls, ld) = (lin[s[c] as usize], lin[d[c] as usize]);
         if g == 1.0 || ls <= ld {
             s[c] as f32
         } else {
-            linear_to_srgb255(ls + (g - 1.0) * (ls - ld))
+            linear_to_srgb255(ld + g * (ls - ld))
         }
     })
 }
 
 /// [`boosted`] over interleaved RGB frames (for tests and tools).
 pub fn boost_specular(spec: &[u8], diff: &[u8], k: f32) -> Vec<f32> {
+    tint_specular(spec, diff, k, LightTint::WHITE)
+}
+
+/// [`boosted`] with a light colour, over interleaved RGB frames (for tests and tools).
+pub fn tint_specular(spec: &[u8], diff: &[u8], k: f32, tint: LightTint) -> Vec<f32> {
     let lin = srgb_to_linear_table();
     spec.chunks_exact(3)
         .zip(diff.chunks_exact(3))
-        .flat_map(|(s, d)| boosted(s, d, k, &lin))
+        .flat_map(|(s, d)| boosted(s, d, k, tint, &lin))
         .collect()
 }
 
@@ -300,13 +353,22 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
         } else {
             1.0
         };
-        let glints: Vec<Glint> = if aug.glints > 0.0 && rng.f32() < aug.glints {
+        let mut glints: Vec<Glint> = if aug.glints > 0.0 && rng.f32() < aug.glints {
             let n = 1 + rng.below(3);
             (0..n).map(|_| Glint::draw(rng, crop)).collect()
         } else {
             Vec::new()
         };
-        let changed = boost > 1.0 || !glints.is_empty();
+        let light = if aug.light_tint > 0.0 && rng.f32() < aug.light_tint {
+            LightTint::draw(rng)
+        } else {
+            LightTint::WHITE
+        };
+        for g in &mut glints {
+            g.light = std::array::from_fn(|c| g.light[c] * light.0[c]);
+        }
+        let recolour = light != LightTint::WHITE;
+        let changed = boost > 1.0 || recolour || !glints.is_empty();
         for f in start..start + t {
             let base = f * s.width * s.height * 3;
             let px = |y: usize, x: usize| base + ((y0 + y) * s.width + x0 + x) * 3;
@@ -315,8 +377,8 @@ pub fn sample_with(seqs: &[Sequence], draw: Draw, rng: &mut Rng, count: usize, w
                 (0..crop * crop)
                     .map(|j| {
                         let i = px(j / crop, j % crop);
-                        let v = if boost > 1.0 {
-                            boosted(&s.specular[i..i + 3], &s.diffuse[i..i + 3], boost, &lin)
+                        let v = if boost > 1.0 || recolour {
+                            boosted(&s.specular[i..i + 3], &s.diffuse[i..i + 3], boost, light, &lin)
                         } else {
                             std::array::from_fn(|c| s.specular[i + c] as f32)
                         };

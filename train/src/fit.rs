@@ -139,6 +139,10 @@ pub struct FitConfig {
     /// or 0, off. Absent from older runs: off.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub glints: Option<f32>,
+    /// The probability of a coloured illuminant's light in a training window
+    /// (`data::Augment::light_tint`): None or 0, off. Absent from older runs: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub light_tint: Option<f32>,
 }
 
 fn channels_last_default() -> bool {
@@ -175,6 +179,7 @@ impl FitConfig {
             balance: false,
             specular_boost: None,
             glints: None,
+            light_tint: None,
         }
     }
 }
@@ -401,6 +406,7 @@ fn prefetch(data: std::sync::Arc<Data>, cfg: &FitConfig, seed: u64, steps: usize
         jitter: true,
         specular_boost: cfg.specular_boost.unwrap_or(1.0),
         glints: cfg.glints.unwrap_or(0.0),
+        light_tint: cfg.light_tint.unwrap_or(0.0),
     };
     let balance = cfg.balance;
     std::thread::spawn(move || {

@@ -127,6 +127,11 @@ enum Cmd {
         /// to the colour around them. 0: off.
         #[arg(long, default_value_t = 0.0)]
         glints: f32,
+        /// Train on coloured light as well: with this probability a window's highlights (and
+        /// glints) take the colour of an illuminant of 2500 to 10000 K instead of the renders'
+        /// white (the target unchanged), so a warm glint is taken off whole. 0: off.
+        #[arg(long, default_value_t = 0.0)]
+        light_tint: f32,
         /// Weight of an L1 term between the output's and the target's chromaticity under the
         /// pair's highlight mask (the colour's proportions, whatever the brightness); 0: off.
         #[arg(long, default_value_t = 0.0)]
@@ -373,6 +378,7 @@ fn main() -> ExitCode {
             saturated_weight,
             specular_boost,
             glints,
+            light_tint,
             chroma_weight,
             materials,
             resume,
@@ -423,6 +429,11 @@ fn main() -> ExitCode {
                 "--glints {glints}: a probability, between 0 (off) and 1"
             );
             cfg.glints = (glints > 0.0).then_some(glints);
+            anyhow::ensure!(
+                light_tint.is_finite() && (0.0..=1.0).contains(&light_tint),
+                "--light-tint {light_tint}: a probability, between 0 (off) and 1"
+            );
+            cfg.light_tint = (light_tint > 0.0).then_some(light_tint);
             cfg.materials = materials
                 .iter()
                 .map(|m| m.parse().map_err(|e| anyhow::anyhow!("--materials {m}: {e}")))

@@ -41,6 +41,7 @@ fn batch(arch: Arch, seed: u64) -> (Tensor, Tensor) {
             jitter: true,
             specular_boost: 1.0,
             glints: 0.0,
+            light_tint: 0.0,
         },
     );
     (
@@ -746,6 +747,7 @@ fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
             jitter: true,
             specular_boost: boost,
             glints: 0.0,
+            light_tint: 0.0,
         };
         sample(&data.train, &mut Rng::new(5), 1, 1, false, aug)
     };
@@ -763,6 +765,56 @@ fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
 }
 
 #[test]
+fn a_coloured_light_recolours_only_the_light_above_the_target() {
+    use spade_train::data::{LightTint, tint_specular};
+    // The illuminants: about white at 6600 K, warm (red > green > blue) below, blue above.
+    let white = LightTint::at(6600.0).0;
+    assert!(white.iter().all(|v| *v > 0.97 && *v <= 1.0), "{white:?}");
+    let warm = LightTint::at(2500.0).0;
+    assert!(warm[0] == 1.0 && warm[1] < 1.0 && warm[2] < warm[1] && warm[2] > 0.0, "{warm:?}");
+    let cool = LightTint::at(10000.0).0;
+    assert!(cool[2] == 1.0 && cool[0] < cool[1] && cool[1] < 1.0, "{cool:?}");
+    // Finite at and beyond the ends of the range.
+    for k in [0.0, 1.0, 1000.0, 1e6, f32::MAX] {
+        assert!(LightTint::at(k).0.iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v)), "{k} K");
+    }
+    // A strong highlight (specular far above the target) takes the light's colour: the warm
+    // light keeps red, lowers green and blue; no channel rises; where the input is not above the
+    // target nothing moves; white light changes nothing.
+    let (spec, diff) = (
+        [250u8, 250, 250, 90, 90, 90, 40, 200, 40],
+        [140u8, 40, 20, 100, 100, 100, 40, 200, 40],
+    );
+    let out = tint_specular(&spec, &diff, 1.0, LightTint(warm));
+    assert_eq!(out[0], 250.0);
+    assert!(out[1] < 250.0 && out[2] < out[1] && out[2] > diff[2] as f32, "{out:?}");
+    assert_eq!(&out[3..], &[90.0, 90.0, 90.0, 40.0, 200.0, 40.0]);
+    assert_eq!(tint_specular(&spec, &diff, 1.0, LightTint::WHITE), spec.map(f32::from).to_vec());
+    // In a window: the same seed with the tint off and certain draws the same crop (the light is
+    // drawn after it), the target is the same, and the input no brighter anywhere.
+    let data = Data::load(&fixture()).unwrap();
+    let draw = |p: f32, seed: u64| {
+        let aug = Augment {
+            crop: 32,
+            flip: true,
+            jitter: true,
+            specular_boost: 1.0,
+            glints: 0.0,
+            light_tint: p,
+        };
+        sample(&data.train, &mut Rng::new(seed), 1, 1, false, aug)
+    };
+    let mut moved = 0;
+    for seed in 0..8 {
+        let (off, on) = (draw(0.0, seed), draw(1.0, seed));
+        assert_eq!(off.diffuse, on.diffuse);
+        assert!(off.specular.iter().zip(&on.specular).all(|(a, b)| *b <= *a + 1e-6 && b.is_finite()));
+        moved += off.specular.iter().zip(&on.specular).filter(|(a, b)| **b < **a - 1e-6).count();
+    }
+    assert!(moved > 0, "the coloured light changed no pixel in 8 windows");
+}
+
+#[test]
 fn glints_brighten_the_input_of_a_window_and_leave_its_target() {
     // One window, the same seed, glints off and certain: the same crop, flip and jitter (the
     // glints are drawn after them), so the targets are equal and the input only brighter, some
@@ -775,6 +827,7 @@ fn glints_brighten_the_input_of_a_window_and_leave_its_target() {
             jitter: true,
             specular_boost: 1.0,
             glints,
+            light_tint: 0.0,
         };
         sample(&data.train, &mut Rng::new(seed), 1, 1, false, aug)
     };

@@ -36,6 +36,7 @@ pub fn batch(cfg: &FitConfig) -> (Tensor, Tensor, Vec<i64>) {
             jitter: true,
             specular_boost: 1.0,
             glints: 0.0,
+            light_tint: 0.0,
         },
     );
     (

@@ -100,6 +100,7 @@ fn render(c: &mut Criterion) {
                         fonts: Vec::new(),
                         sources: Vec::new(),
                         grain: spade_datagen::plan::Grain::Fixed,
+                        glint_lights: 0.0,
                     },
                     shard: (0, 1),
                     only: None,

@@ -197,6 +197,37 @@ pub fn linear_to_srgb(v: f32) -> f32 {
     s.copysign(v)
 }
 
+/// A black body's colour at `kelvin` relative to white, in linear sRGB with its largest channel 1:
+/// Tanner Helland's fit to Mitchell Charity's blackbody table (8-bit sRGB, about white at 6600 K),
+/// linearised. Temperatures are clamped to [1000, 40000] K; the result is finite and in [0, 1].
+pub fn black_body_linear(kelvin: f32) -> [f32; 3] {
+    let t = if kelvin.is_nan() {
+        66.0
+    } else {
+        (kelvin / 100.0).clamp(10.0, 400.0)
+    };
+    let r = if t <= 66.0 {
+        255.0
+    } else {
+        329.698_73 * (t - 60.0).powf(-0.133_204_76)
+    };
+    let g = if t <= 66.0 {
+        99.470_8 * t.ln() - 161.119_57
+    } else {
+        288.122_17 * (t - 60.0).powf(-0.075_514_85)
+    };
+    let b = if t >= 66.0 {
+        255.0
+    } else if t <= 19.0 {
+        0.0
+    } else {
+        138.517_73 * (t - 10.0).ln() - 305.044_8
+    };
+    let lin = [r, g, b].map(|v: f32| srgb_to_linear((v / 255.0).clamp(0.0, 1.0)));
+    let top = lin.iter().cloned().fold(f32::MIN, f32::max);
+    lin.map(|v| v / top)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

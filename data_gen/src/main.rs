@@ -212,6 +212,10 @@ struct SettingsArgs {
     /// target) [default: fixed; spade-2: independent]
     #[arg(long, value_enum)]
     grain: Option<plan::Grain>,
+    /// spade-2: the share of sequences also lit by a small, bright, coloured lamp (2500-10000 K)
+    /// whose mirror images are glints over the surface's own colour [default: 0]
+    #[arg(long, default_value_t = 0.0)]
+    glint_lights: f64,
     /// Folder of object files (.blend, .obj, .glb, .gltf, .fbx) to use instead of the procedural library.
     #[arg(long)]
     assets: Option<PathBuf>,
@@ -382,6 +386,15 @@ impl SettingsArgs {
                 files: fonts.len(),
             });
         }
+        anyhow::ensure!(
+            self.glint_lights.is_finite() && (0.0..=1.0).contains(&self.glint_lights),
+            "--glint-lights {}: a share of the sequences, between 0 (none) and 1",
+            self.glint_lights
+        );
+        anyhow::ensure!(
+            spade2 || self.glint_lights == 0.0,
+            "--glint-lights: only with --preset spade-2 (SPADE-mini's plans have no place for it)"
+        );
         Ok(plan::Settings {
             sequences: self.sequences.unwrap_or(if spade2 { 200 } else { 60 }),
             frames: self.frames.unwrap_or(24),
@@ -405,6 +418,7 @@ impl SettingsArgs {
             photos,
             fonts,
             sources,
+            glint_lights: self.glint_lights,
         })
     }
 }

@@ -49,6 +49,16 @@ pub struct Settings {
     /// default: a seed per frame, another for the target than for the input).
     #[serde(default, skip_serializing_if = "Grain::is_fixed")]
     pub grain: Grain,
+    /// SPADE-2: the share of sequences lit also by a small, bright, coloured lamp whose mirror
+    /// images are glints (`spade2::glint_light`); 0, absent from the manifest: none, and the plans
+    /// are as before (the lamp is drawn from its own random stream, so the rest of a scene is
+    /// the same with and without it).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub glint_lights: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// How the renders draw their Monte-Carlo samples from frame to frame and between the input and
@@ -919,6 +929,7 @@ mod tests {
             fonts: vec![],
             sources: vec![],
             grain: Grain::Fixed,
+            glint_lights: 0.0,
         }
     }
 

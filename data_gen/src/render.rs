@@ -126,14 +126,19 @@ const PLAN_REJECTED: &str = "plan rejected: ";
 
 fn dataset_id(s: &Settings) -> String {
     format!(
-        "spade-s{}-n{}-f{}-r{}-spp{}-{}{}",
+        "spade-s{}-n{}-f{}-r{}-spp{}-{}{}{}",
         s.seed,
         s.sequences,
         s.frames,
         s.res,
         s.samples,
         serde_json::to_value(s.gt).unwrap().as_str().unwrap(),
-        if s.grain.is_fixed() { "" } else { "-grain-indep" }
+        if s.grain.is_fixed() { "" } else { "-grain-indep" },
+        if s.glint_lights > 0.0 {
+            format!("-glints{}", s.glint_lights)
+        } else {
+            String::new()
+        }
     )
 }
 

@@ -342,6 +342,31 @@ fn plan_lights2(rng: &mut Rng, cam: [f64; 2], is_flat: bool, glare: bool) -> Vec
     lights
 }
 
+/// The glint lamp of sequence `index`, with probability `share`: a small (0.01-0.05 wide), bright
+/// area light within 50 degrees of the key, of a black body's colour at 2500-10000 K (drawn
+/// log-uniformly, linear RGB, largest channel 1). Its size makes its mirror images on glossy
+/// curved surfaces small clipped glints of its colour, while its light on the diffuse surface (0.4
+/// to 1.2 times the key's power) stays in the target: the glints over coloured surfaces
+/// that the renders otherwise lack, with the surface under them known. Drawn from its own random
+/// stream: the rest of the plan is the same with and without it.
+pub fn glint_light(seed: u64, index: usize, share: f64, key: &LightPlan) -> Option<LightPlan> {
+    let mut rng = Rng::for_sequence(seed ^ 0x6C1_7A4D, index as u64);
+    if rng.f64() >= share {
+        return None;
+    }
+    let kelvin = 2500.0 * (10000.0f64 / 2500.0).powf(rng.f64());
+    let colour = spade_core::frame::black_body_linear(kelvin as f32).map(f64::from);
+    Some(LightPlan {
+        name: "glint".into(),
+        azimuth_deg: key.azimuth_deg + rng.range(-50.0, 50.0),
+        elevation_deg: (key.elevation_deg + rng.range(-25.0, 25.0)).clamp(10.0, 80.0),
+        distance: rng.range(3.0, 5.0),
+        energy_w: key.energy_w * rng.range(0.4, 1.2),
+        size: rng.range(0.01, 0.05),
+        color: colour,
+    })
+}
+
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     let mut rng = Rng::for_sequence(settings.seed, index as u64);
     let split = split_of(settings.seed, settings.sequences, index);
@@ -403,7 +428,10 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     let (distance, fill_first, fill_min, fill_max, framing_factor) = frame_camera(object.dims, &frames, half_fov_tan)?;
     let positions = positions(&frames, distance);
     let glare = rng.f64() < GLARE_SHARE;
-    let lights = plan_lights2(&mut rng, frames[0], is_flat, glare);
+    let mut lights = plan_lights2(&mut rng, frames[0], is_flat, glare);
+    if settings.glint_lights > 0.0 {
+        lights.extend(glint_light(settings.seed, index, settings.glint_lights, &lights[0]));
+    }
     let table = (is_flat || rng.f64() < 0.3).then(|| {
         let g = rng.range(0.15, 0.6);
         let c = hsv(rng.range(0.0, 0.15), rng.range(0.1, 0.5), g);
@@ -489,6 +517,7 @@ mod tests {
             fonts: (0..20).map(|i| format!("/f/font{i:02}.ttf")).collect(),
             sources: vec![],
             grain: crate::plan::Grain::Independent,
+            glint_lights: 0.0,
         }
     }
 
@@ -569,5 +598,51 @@ mod tests {
         big.res = 1024;
         let (a, b) = (plan(&settings(), 7).unwrap(), plan(&big, 7).unwrap());
         assert_eq!((a.object, a.material, a.world, a.camera), (b.object, b.material, b.world, b.camera));
+    }
+
+    #[test]
+    fn a_glint_lamp_adds_one_small_coloured_light_and_changes_nothing_else() {
+        let off = settings();
+        let mut on = settings();
+        on.glint_lights = 1.0;
+        let mut half = settings();
+        half.glint_lights = 0.5;
+        let (mut warm, mut cool, mut lit) = (0, 0, 0);
+        for i in 0..40 {
+            let (a, b) = (plan(&off, i).unwrap(), plan(&on, i).unwrap());
+            assert!(a.lights.iter().all(|l| l.name != "glint"));
+            // The same scene, one light more.
+            assert_eq!(b.lights.len(), a.lights.len() + 1, "sequence {i}");
+            assert_eq!(&b.lights[..a.lights.len()], &a.lights[..]);
+            assert_eq!(
+                (&a.object, &a.material, &a.world, &a.camera),
+                (&b.object, &b.material, &b.world, &b.camera)
+            );
+            let g = b.lights.last().unwrap();
+            assert_eq!(g.name, "glint");
+            assert!((0.01..0.05).contains(&g.size) && g.size < a.lights[0].size, "smaller than the key");
+            assert!(g.energy_w >= 0.4 * a.lights[0].energy_w && g.energy_w <= 1.2 * a.lights[0].energy_w);
+            assert!((10.0..=80.0).contains(&g.elevation_deg));
+            let top = g.color.iter().cloned().fold(0.0, f64::max);
+            assert!(
+                (top - 1.0).abs() < 1e-6 && g.color.iter().all(|c| (0.0..=1.0).contains(c)),
+                "{:?}",
+                g.color
+            );
+            if g.color[0] == top && g.color[2] < 0.9 {
+                warm += 1;
+            }
+            if g.color[2] == top && g.color[0] < 0.95 {
+                cool += 1;
+            }
+            // A share of 0.5 lights some sequences, each with the lamp the share of 1 gives it.
+            let c = plan(&half, i).unwrap();
+            if c.lights.len() > a.lights.len() {
+                lit += 1;
+                assert_eq!(c.lights.last(), Some(g));
+            }
+        }
+        assert!(warm >= 10 && cool >= 3, "warm {warm}, cool {cool} of 40");
+        assert!((10..=30).contains(&lit), "{lit} of 40 lit at a share of 0.5");
     }
 }

@@ -148,30 +148,9 @@ impl LightTint {
     pub const KELVIN: (f32, f32) = (2500.0, 10000.0);
     pub const WHITE: LightTint = LightTint([1.0; 3]);
 
-    /// A black body's colour at `kelvin` (Tanner Helland's fit to Mitchell Charity's table, in
-    /// 8-bit sRGB, about white at 6600 K), linearised and scaled to a largest channel of 1.
+    /// A black body's colour at `kelvin` (`spade_core::frame::black_body_linear`).
     pub fn at(kelvin: f32) -> LightTint {
-        let t = (kelvin / 100.0).clamp(10.0, 400.0);
-        let r = if t <= 66.0 {
-            255.0
-        } else {
-            329.698_73 * (t - 60.0).powf(-0.133_204_76)
-        };
-        let g = if t <= 66.0 {
-            99.470_8 * t.ln() - 161.119_57
-        } else {
-            288.122_17 * (t - 60.0).powf(-0.075_514_85)
-        };
-        let b = if t >= 66.0 {
-            255.0
-        } else if t <= 19.0 {
-            0.0
-        } else {
-            138.517_73 * (t - 10.0).ln() - 305.044_8
-        };
-        let lin = [r, g, b].map(|v: f32| spade_core::frame::srgb_to_linear((v / 255.0).clamp(0.0, 1.0)));
-        let top = lin.iter().cloned().fold(f32::MIN, f32::max);
-        LightTint(lin.map(|v| v / top))
+        LightTint(spade_core::frame::black_body_linear(kelvin))
     }
 
     pub fn draw(rng: &mut Rng) -> LightTint {

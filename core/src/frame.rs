@@ -197,6 +197,10 @@ pub fn linear_to_srgb(v: f32) -> f32 {
     s.copysign(v)
 }
 
+/// The colour temperatures (kelvin) of the coloured lights drawn in training and in renders:
+/// candlelight-warm tungsten to blue sky.
+pub const LAMP_KELVIN: (f32, f32) = (2500.0, 10000.0);
+
 /// A black body's colour at `kelvin` relative to white, in linear sRGB with its largest channel 1:
 /// Tanner Helland's fit to Mitchell Charity's blackbody table (8-bit sRGB, about white at 6600 K),
 /// linearised. Temperatures are clamped to [1000, 40000] K; the result is finite and in [0, 1].

@@ -354,7 +354,8 @@ pub fn glint_light(seed: u64, index: usize, share: f64, key: &LightPlan) -> Opti
     if rng.f64() >= share {
         return None;
     }
-    let kelvin = 2500.0 * (10000.0f64 / 2500.0).powf(rng.f64());
+    let (lo, hi) = spade_core::frame::LAMP_KELVIN;
+    let kelvin = lo as f64 * (hi as f64 / lo as f64).powf(rng.f64());
     let colour = spade_core::frame::black_body_linear(kelvin as f32).map(f64::from);
     Some(LightPlan {
         name: "glint".into(),

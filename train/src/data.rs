@@ -139,13 +139,27 @@ pub struct Augment {
     pub light_tint: f32,
 }
 
+impl Augment {
+    /// Crops of `crop` pixels, flipped and jittered, none of the optional augmentations.
+    pub fn new(crop: usize) -> Augment {
+        Augment {
+            crop,
+            flip: true,
+            jitter: true,
+            specular_boost: 1.0,
+            glints: 0.0,
+            light_tint: 0.0,
+        }
+    }
+}
+
 /// An illuminant's colour relative to white, linear sRGB, its largest channel 1.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LightTint(pub [f32; 3]);
 
 impl LightTint {
     /// The colour temperatures drawn (kelvin): candlelight-warm tungsten to blue sky.
-    pub const KELVIN: (f32, f32) = (2500.0, 10000.0);
+    pub const KELVIN: (f32, f32) = spade_core::frame::LAMP_KELVIN;
     pub const WHITE: LightTint = LightTint([1.0; 3]);
 
     /// A black body's colour at `kelvin` (`spade_core::frame::black_body_linear`).

@@ -401,12 +401,10 @@ fn prefetch(data: std::sync::Arc<Data>, cfg: &FitConfig, seed: u64, steps: usize
         (cfg.batch, 1)
     };
     let aug = Augment {
-        crop: cfg.crop,
-        flip: true,
-        jitter: true,
         specular_boost: cfg.specular_boost.unwrap_or(1.0),
         glints: cfg.glints.unwrap_or(0.0),
         light_tint: cfg.light_tint.unwrap_or(0.0),
+        ..Augment::new(cfg.crop)
     };
     let balance = cfg.balance;
     std::thread::spawn(move || {

@@ -35,14 +35,7 @@ fn batch(arch: Arch, seed: u64) -> (Tensor, Tensor) {
         count,
         window,
         arch.is_temporal(),
-        Augment {
-            crop: 32,
-            flip: true,
-            jitter: true,
-            specular_boost: 1.0,
-            glints: 0.0,
-            light_tint: 0.0,
-        },
+        Augment::new(32),
     );
     (
         Tensor::from_slice(&b.specular).reshape(b.shape.as_slice()),
@@ -742,12 +735,8 @@ fn the_specular_boost_brightens_the_input_of_a_window_and_leaves_its_target() {
     let data = Data::load(&fixture()).unwrap();
     let draw = |boost: f32| {
         let aug = Augment {
-            crop: 32,
-            flip: true,
-            jitter: true,
             specular_boost: boost,
-            glints: 0.0,
-            light_tint: 0.0,
+            ..Augment::new(32)
         };
         sample(&data.train, &mut Rng::new(5), 1, 1, false, aug)
     };
@@ -795,12 +784,8 @@ fn a_coloured_light_recolours_only_the_light_above_the_target() {
     let data = Data::load(&fixture()).unwrap();
     let draw = |p: f32, seed: u64| {
         let aug = Augment {
-            crop: 32,
-            flip: true,
-            jitter: true,
-            specular_boost: 1.0,
-            glints: 0.0,
             light_tint: p,
+            ..Augment::new(32)
         };
         sample(&data.train, &mut Rng::new(seed), 1, 1, false, aug)
     };
@@ -822,12 +807,8 @@ fn glints_brighten_the_input_of_a_window_and_leave_its_target() {
     let data = Data::load(&fixture()).unwrap();
     let draw = |glints: f32, seed: u64| {
         let aug = Augment {
-            crop: 32,
-            flip: true,
-            jitter: true,
-            specular_boost: 1.0,
             glints,
-            light_tint: 0.0,
+            ..Augment::new(32)
         };
         sample(&data.train, &mut Rng::new(seed), 1, 1, false, aug)
     };

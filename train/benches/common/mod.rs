@@ -24,21 +24,7 @@ pub fn batch(cfg: &FitConfig) -> (Tensor, Tensor, Vec<i64>) {
     let data = Data::load(&cfg.data).expect("fixtures/tiny");
     let temporal = cfg.model.arch.is_temporal();
     let (count, window) = if temporal { (BATCH / WINDOW, WINDOW) } else { (BATCH, 1) };
-    let b = sample(
-        &data.train,
-        &mut Rng::new(7),
-        count,
-        window,
-        temporal,
-        Augment {
-            crop: CROP,
-            flip: true,
-            jitter: true,
-            specular_boost: 1.0,
-            glints: 0.0,
-            light_tint: 0.0,
-        },
-    );
+    let b = sample(&data.train, &mut Rng::new(7), count, window, temporal, Augment::new(CROP));
     (
         Tensor::from_slice(&b.specular).reshape(b.shape.as_slice()),
         Tensor::from_slice(&b.diffuse).reshape(b.shape.as_slice()),

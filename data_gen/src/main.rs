@@ -212,8 +212,9 @@ struct SettingsArgs {
     /// target) [default: fixed; spade-2: independent]
     #[arg(long, value_enum)]
     grain: Option<plan::Grain>,
-    /// spade-2: the share of sequences also lit by a small, bright, coloured lamp (2500-10000 K)
-    /// whose mirror images are glints over the surface's own colour [default: 0]
+    /// spade-2: the share of sequences also lit by one to three small, bright, coloured lamps
+    /// (2500-10000 K) seen only in glossy reflection: glints over the surface's own colour, the
+    /// target and the exposure those of the scene without them [default: 0]
     #[arg(long, default_value_t = 0.0)]
     glint_lights: f64,
     /// Folder of object files (.blend, .obj, .glb, .gltf, .fbx) to use instead of the procedural library.

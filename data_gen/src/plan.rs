@@ -49,10 +49,10 @@ pub struct Settings {
     /// default: a seed per frame, another for the target than for the input).
     #[serde(default, skip_serializing_if = "Grain::is_fixed")]
     pub grain: Grain,
-    /// SPADE-2: the share of sequences lit also by a small, bright, coloured lamp whose mirror
-    /// images are glints (`spade2::glint_light`); 0, absent from the manifest: none, and the plans
-    /// are as before (the lamp is drawn from its own random stream, so the rest of a scene is
-    /// the same with and without it).
+    /// SPADE-2: the share of sequences lit also by small, bright, coloured lamps seen only in
+    /// glossy reflection, whose mirror images are glints (`spade2::glint_lights`); 0, absent from
+    /// the manifest: none, and the plans are as before (the lamps are drawn from their own random
+    /// stream, so the rest of a scene is the same with and without them).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub glint_lights: f64,
 }
@@ -277,6 +277,14 @@ pub struct LightPlan {
     pub energy_w: f64,
     pub size: f64,
     pub color: [f64; 3],
+    /// Seen only in glossy reflection (Cycles' ray visibility: no diffuse, transmission or volume
+    /// light): a glint lamp, whose light stays out of the target and the exposure. Absent: false.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub glossy_only: bool,
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -767,6 +775,7 @@ pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<Ligh
             energy_w: key_w,
             size: rng.range(0.8, 1.6),
             color: warm,
+            glossy_only: false,
         },
         LightPlan {
             name: "fill".into(),
@@ -776,6 +785,7 @@ pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<Ligh
             energy_w: key_w * rng.range(0.2, 0.4),
             size: rng.range(1.5, 3.0),
             color: [rng.range(0.85, 0.95), rng.range(0.9, 1.0), 1.0],
+            glossy_only: false,
         },
         LightPlan {
             name: "rim".into(),
@@ -785,6 +795,7 @@ pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<Ligh
             energy_w: key_w * rng.range(0.4, 0.8),
             size: rng.range(0.5, 1.0),
             color: [1.0, 1.0, 1.0],
+            glossy_only: false,
         },
     ]
 }

@@ -342,30 +342,39 @@ fn plan_lights2(rng: &mut Rng, cam: [f64; 2], is_flat: bool, glare: bool) -> Vec
     lights
 }
 
-/// The glint lamp of sequence `index`, with probability `share`: a small (0.01-0.05 wide), bright
-/// area light within 50 degrees of the key, of a black body's colour at 2500-10000 K (drawn
-/// log-uniformly, linear RGB, largest channel 1). Its size makes its mirror images on glossy
-/// curved surfaces small clipped glints of its colour, while its light on the diffuse surface (0.4
-/// to 1.2 times the key's power) stays in the target: the glints over coloured surfaces
-/// that the renders otherwise lack, with the surface under them known. Drawn from its own random
-/// stream: the rest of the plan is the same with and without it.
-pub fn glint_light(seed: u64, index: usize, share: f64, key: &LightPlan) -> Option<LightPlan> {
+/// The glint lamps of sequence `index`, with probability `share`: one to three small (0.03-0.15
+/// wide) area lights within 50 degrees of the first view's direction (so that their mirror points
+/// face the camera), each of a black body's colour at 2500-10000 K (drawn log-uniformly, linear
+/// RGB, largest channel 1) and 1-3 times the key's power. They are seen only in glossy reflection
+/// (`LightPlan::glossy_only`): their mirror images on glossy curved surfaces are bright, often
+/// clipped glints of their colour, while the target and the auto exposure are the scene's
+/// without them, as for a small bright source whose light on a diffuse surface is slight. These
+/// are the glints over coloured surfaces, with the surface under them known, that the renders
+/// otherwise lack. Drawn from their own random stream: the rest of the plan is the same with and
+/// without them. `cam` is the first view's [azimuth, polar angle] in degrees.
+pub fn glint_lights(seed: u64, index: usize, share: f64, key: &LightPlan, cam: [f64; 2]) -> Vec<LightPlan> {
     let mut rng = Rng::for_sequence(seed ^ 0x6C1_7A4D, index as u64);
     if rng.f64() >= share {
-        return None;
+        return Vec::new();
     }
+    let n = 1 + (rng.f64() * 3.0) as usize;
     let (lo, hi) = spade_core::frame::LAMP_KELVIN;
-    let kelvin = lo as f64 * (hi as f64 / lo as f64).powf(rng.f64());
-    let colour = spade_core::frame::black_body_linear(kelvin as f32).map(f64::from);
-    Some(LightPlan {
-        name: "glint".into(),
-        azimuth_deg: key.azimuth_deg + rng.range(-50.0, 50.0),
-        elevation_deg: (key.elevation_deg + rng.range(-25.0, 25.0)).clamp(10.0, 80.0),
-        distance: rng.range(3.0, 5.0),
-        energy_w: key.energy_w * rng.range(0.4, 1.2),
-        size: rng.range(0.01, 0.05),
-        color: colour,
-    })
+    (0..n.min(3))
+        .map(|_| {
+            let kelvin = lo as f64 * (hi as f64 / lo as f64).powf(rng.f64());
+            let colour = spade_core::frame::black_body_linear(kelvin as f32).map(f64::from);
+            LightPlan {
+                name: "glint".into(),
+                azimuth_deg: cam[0] + rng.range(-50.0, 50.0),
+                elevation_deg: (90.0 - cam[1] + rng.range(-15.0, 35.0)).clamp(5.0, 85.0),
+                distance: rng.range(3.0, 5.0),
+                energy_w: key.energy_w * rng.range(1.0, 3.0),
+                size: rng.range(0.03, 0.15),
+                color: colour,
+                glossy_only: true,
+            }
+        })
+        .collect()
 }
 
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
@@ -431,7 +440,8 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     let glare = rng.f64() < GLARE_SHARE;
     let mut lights = plan_lights2(&mut rng, frames[0], is_flat, glare);
     if settings.glint_lights > 0.0 {
-        lights.extend(glint_light(settings.seed, index, settings.glint_lights, &lights[0]));
+        let glints = glint_lights(settings.seed, index, settings.glint_lights, &lights[0], frames[0]);
+        lights.extend(glints);
     }
     let table = (is_flat || rng.f64() < 0.3).then(|| {
         let g = rng.range(0.15, 0.6);
@@ -602,48 +612,54 @@ mod tests {
     }
 
     #[test]
-    fn a_glint_lamp_adds_one_small_coloured_light_and_changes_nothing_else() {
+    fn glint_lamps_add_small_coloured_glossy_only_lights_and_change_nothing_else() {
         let off = settings();
         let mut on = settings();
         on.glint_lights = 1.0;
         let mut half = settings();
         half.glint_lights = 0.5;
-        let (mut warm, mut cool, mut lit) = (0, 0, 0);
+        let (mut warm, mut cool, mut lit, mut counts) = (0, 0, 0, [0; 4]);
         for i in 0..40 {
             let (a, b) = (plan(&off, i).unwrap(), plan(&on, i).unwrap());
-            assert!(a.lights.iter().all(|l| l.name != "glint"));
-            // The same scene, one light more.
-            assert_eq!(b.lights.len(), a.lights.len() + 1, "sequence {i}");
+            assert!(a.lights.iter().all(|l| l.name != "glint" && !l.glossy_only));
+            // The same scene, one to three lights more.
+            let n = b.lights.len() - a.lights.len();
+            assert!((1..=3).contains(&n), "sequence {i}: {n} glint lamps");
+            counts[n] += 1;
             assert_eq!(&b.lights[..a.lights.len()], &a.lights[..]);
             assert_eq!(
                 (&a.object, &a.material, &a.world, &a.camera),
                 (&b.object, &b.material, &b.world, &b.camera)
             );
-            let g = b.lights.last().unwrap();
-            assert_eq!(g.name, "glint");
-            assert!((0.01..0.05).contains(&g.size) && g.size < a.lights[0].size, "smaller than the key");
-            assert!(g.energy_w >= 0.4 * a.lights[0].energy_w && g.energy_w <= 1.2 * a.lights[0].energy_w);
-            assert!((10.0..=80.0).contains(&g.elevation_deg));
-            let top = g.color.iter().cloned().fold(0.0, f64::max);
-            assert!(
-                (top - 1.0).abs() < 1e-6 && g.color.iter().all(|c| (0.0..=1.0).contains(c)),
-                "{:?}",
-                g.color
-            );
-            if g.color[0] == top && g.color[2] < 0.9 {
-                warm += 1;
+            let key = &a.lights[0];
+            for g in &b.lights[a.lights.len()..] {
+                assert_eq!(g.name, "glint");
+                assert!(g.glossy_only);
+                assert!((0.03..0.15).contains(&g.size), "{}", g.size);
+                assert!(g.energy_w >= key.energy_w && g.energy_w <= 3.0 * key.energy_w);
+                assert!((5.0..=85.0).contains(&g.elevation_deg));
+                let top = g.color.iter().cloned().fold(0.0, f64::max);
+                assert!(
+                    (top - 1.0).abs() < 1e-6 && g.color.iter().all(|c| (0.0..=1.0).contains(c)),
+                    "{:?}",
+                    g.color
+                );
+                if g.color[0] == top && g.color[2] < 0.9 {
+                    warm += 1;
+                }
+                if g.color[2] == top && g.color[0] < 0.95 {
+                    cool += 1;
+                }
             }
-            if g.color[2] == top && g.color[0] < 0.95 {
-                cool += 1;
-            }
-            // A share of 0.5 lights some sequences, each with the lamp the share of 1 gives it.
+            // A share of 0.5 lights some sequences, each with the lamps the share of 1 gives it.
             let c = plan(&half, i).unwrap();
             if c.lights.len() > a.lights.len() {
                 lit += 1;
-                assert_eq!(c.lights.last(), Some(g));
+                assert_eq!(c.lights, b.lights);
             }
         }
-        assert!(warm >= 10 && cool >= 3, "warm {warm}, cool {cool} of 40");
+        assert!(warm >= 10 && cool >= 3, "warm {warm}, cool {cool} lamps");
+        assert!(counts[1] > 0 && counts[2] > 0 && counts[3] > 0, "lamps per sequence {counts:?}");
         assert!((10..=30).contains(&lit), "{lit} of 40 lit at a share of 0.5");
     }
 }

@@ -434,6 +434,51 @@ fn spade2_preset_renders_scene_families_with_glare_statistics_and_artefacts() {
     assert!(input_differs, "the artefacts change the input");
 }
 
+/// `--glint-lights 1`: the same scenes with small lamps seen only in glossy reflection. The
+/// target, the mask and the exposure are those without them, byte for byte (the lamps are left
+/// out of the target's render, and metering is on the target); the input gains bright glints.
+#[test]
+fn glint_lamps_add_glints_to_the_input_and_leave_the_target_and_exposure_alone() {
+    let d = tempfile::tempdir().unwrap();
+    let (on, off) = (d.path().join("on"), d.path().join("off"));
+    render_spade2(&on, 3, &["--glint-lights", "1"]);
+    render_spade2(&off, 3, &[]);
+    let (m, m2) = (Manifest::load(&on).unwrap(), Manifest::load(&off).unwrap());
+    assert!(
+        m.dataset_id.ends_with("-glints1") && !m2.dataset_id.contains("glints"),
+        "{}",
+        m.dataset_id
+    );
+    let mut brighter = 0;
+    for (a, b) in m.sequences.iter().zip(&m2.sequences) {
+        for sub in ["diffuse", "mask"] {
+            assert_eq!(
+                frames(&on.join(&a.path).join(sub)),
+                frames(&off.join(&b.path).join(sub)),
+                "{} {sub}",
+                a.id
+            );
+        }
+        let gain = |dir: &Path| spade_core::dataset::SequenceMeta::load(dir).unwrap().render["exposure_gain"].as_f64();
+        assert_eq!(gain(&on.join(&a.path)), gain(&off.join(&b.path)), "{}: the exposure", a.id);
+        for (x, y) in frames(&on.join(&a.path).join("specular"))
+            .iter()
+            .zip(&frames(&off.join(&b.path).join("specular")))
+        {
+            brighter += x
+                .data()
+                .chunks(3)
+                .zip(y.data().chunks(3))
+                .filter(|(p, q)| p.iter().sum::<f32>() > q.iter().sum::<f32>() + 0.6)
+                .count();
+        }
+    }
+    assert!(
+        brighter >= 5,
+        "{brighter} input pixels brighter by 0.2 or more on average with the lamps"
+    );
+}
+
 #[test]
 fn a_split_alone_renders_only_that_splits_sequences_and_a_bad_one_is_refused() {
     let d = tempfile::tempdir().unwrap();

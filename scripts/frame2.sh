@@ -11,7 +11,8 @@
 # highlights (default 0: off), GLINTS the probability of synthetic glints in a window (default 0:
 # off), TINT the probability of a coloured illuminant's light in a window (--light-tint; default 0:
 # off), SURROUND=1 the surround-colour cue for the gates (--surround; default off), WORKING_SIDE
-# the exported working side (default 128), LR the learning rate (default 1e-4), TRAIN_ONLY the
+# the exported working side (default 128), LR the learning rate (default 1e-4), HIGHLIGHT the
+# weight of the L1 term over the pair's highlight mask (default 1), TRAIN_ONLY the
 # prefixes of the only variables trained (--train-only, comma-separated; default all), INIT the start,
 # one libtorch thread; bf16 convolutions only where the CPU has AMX (BF16=0|1 to choose: without
 # AMX libtorch falls back to a slow bf16 convolution; on an AMD EPYC 300 steps did not finish in
@@ -44,7 +45,7 @@ else
   [ -f "$RUNS/config.json" ] && resume=(--resume)
   log "training $RUNS from $INIT on $D2 + $DM"
   "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
-    --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight 1.0 \
+    --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight "${HIGHLIGHT:-1.0}" \
     --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${CUE[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi
 # The working side spade-infer aims at on real footage (the shipped models' 128; the data's own,

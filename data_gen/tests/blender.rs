@@ -368,6 +368,13 @@ fn render_spade2(out: &Path, sequences: usize, extra: &[&str]) {
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
 }
 
+/// Two renders of one scene share the target and the mask, frame for frame.
+fn assert_same_target_and_mask(a: &Path, b: &Path, id: &str) {
+    for sub in ["diffuse", "mask"] {
+        assert_eq!(frames(&a.join(sub)), frames(&b.join(sub)), "{id} {sub}");
+    }
+}
+
 /// `--preset spade-2` on this machine: Blender's worlds, the photographs and fonts found and
 /// named in the manifest; every sequence with its scene family, glare statistics, camera
 /// artefacts and exposure in meta.json; `check` prints the glare summary; flags override the
@@ -415,14 +422,7 @@ fn spade2_preset_renders_scene_families_with_glare_statistics_and_artefacts() {
     let mut input_differs = false;
     for (a, b) in m.sequences.iter().zip(&m2.sequences) {
         assert_eq!((&a.scene, &a.glare), (&b.scene, &b.glare), "artefacts come after the statistics");
-        for sub in ["diffuse", "mask"] {
-            assert_eq!(
-                frames(&on.join(&a.path).join(sub)),
-                frames(&off.join(&b.path).join(sub)),
-                "{} {sub}",
-                a.id
-            );
-        }
+        assert_same_target_and_mask(&on.join(&a.path), &off.join(&b.path), &a.id);
         input_differs |= frames(&on.join(&a.path).join("specular")) != frames(&off.join(&b.path).join("specular"));
         assert!(
             spade_core::dataset::SequenceMeta::load(off.join(&b.path))
@@ -451,14 +451,7 @@ fn glint_lamps_add_glints_to_the_input_and_leave_the_target_and_exposure_alone()
     );
     let mut brighter = 0;
     for (a, b) in m.sequences.iter().zip(&m2.sequences) {
-        for sub in ["diffuse", "mask"] {
-            assert_eq!(
-                frames(&on.join(&a.path).join(sub)),
-                frames(&off.join(&b.path).join(sub)),
-                "{} {sub}",
-                a.id
-            );
-        }
+        assert_same_target_and_mask(&on.join(&a.path), &off.join(&b.path), &a.id);
         let gain = |dir: &Path| spade_core::dataset::SequenceMeta::load(dir).unwrap().render["exposure_gain"].as_f64();
         assert_eq!(gain(&on.join(&a.path)), gain(&off.join(&b.path)), "{}: the exposure", a.id);
         for (x, y) in frames(&on.join(&a.path).join("specular"))

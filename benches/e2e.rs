@@ -101,6 +101,7 @@ fn render(c: &mut Criterion) {
                         sources: Vec::new(),
                         grain: spade_datagen::plan::Grain::Fixed,
                         glint_lights: 0.0,
+                        window_lights: 0.0,
                     },
                     shard: (0, 1),
                     only: None,

@@ -363,15 +363,53 @@ def track(o):
 
 
 glint_lamps = []
+
+
+def window_pane(lp):
+    """A window pane: an emitting rectangle seen only in glossy reflection. A mesh rather than
+    a lamp, so that it is reached only by the glossy rays that see it (emission sampling off, no
+    shadow rays): a lamp of any kind takes a share of every surface point's light samples,
+    grain on the key's diffuse light that the target does not have."""
+    w, h = lp["size"], lp["size_y"]
+    me = bpy.data.meshes.new(lp["name"])
+    me.from_pydata([(-w / 2, -h / 2, 0), (w / 2, -h / 2, 0), (w / 2, h / 2, 0), (-w / 2, h / 2, 0)], [], [(0, 1, 2, 3)])
+    mat = bpy.data.materials.new(lp["name"])
+    mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    em = nt.nodes.new("ShaderNodeEmission")
+    em.inputs["Color"].default_value = (*lp["color"], 1.0)
+    # The lamp's power over its area: the radiance of an area lamp of that power and size.
+    em.inputs["Strength"].default_value = lp["energy_w"] / (w * h)
+    nt.links.new(em.outputs["Emission"], nt.nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    mat.cycles.sample_as_light = False
+    me.materials.append(mat)
+    o = bpy.data.objects.new(lp["name"], me)
+    for ray in ("camera", "diffuse", "transmission", "volume_scatter", "shadow"):
+        setattr(o, "visible_" + ray, False)
+    return o
+
+
 for lp in plan["lights"]:
+    if lp.get("size_y") is not None and lp.get("glossy_only"):
+        lo = window_pane(lp)
+        glint_lamps.append(lo)
+        a, e, d = math.radians(lp["azimuth_deg"]), math.radians(lp["elevation_deg"]), lp["distance"]
+        lo.location = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), d * math.sin(e))
+        coll.objects.link(lo)
+        track(lo)
+        continue
     ld = bpy.data.lights.new(lp["name"], "AREA")
     ld.energy = lp["energy_w"]
     ld.size = lp["size"]
+    if lp.get("size_y") is not None:
+        ld.shape = "RECTANGLE"
+        ld.size_y = lp["size_y"]
     ld.color = lp["color"]
     lo = bpy.data.objects.new(lp["name"], ld)
     if lp.get("glossy_only"):
-        # A glint lamp: seen only in glossy reflection, so the target (and the exposure metered
-        # on it) is the scene's without it.
+        # A glint lamp or a window pane: seen only in glossy reflection, so the target (and the
+        # exposure metered on it) is the scene's without it.
         lo.visible_diffuse = False
         lo.visible_transmission = False
         lo.visible_volume_scatter = False

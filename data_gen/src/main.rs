@@ -217,6 +217,11 @@ struct SettingsArgs {
     /// target and the exposure those of the scene without them [default: 0]
     #[arg(long, default_value_t = 0.0)]
     glint_lights: f64,
+    /// spade-2: the share of sequences also lit by a window: one to six large, dim, upright panes
+    /// (2700-7500 K) seen only in glossy reflection: a soft sheet of light over the surface, mostly
+    /// unclipped, the target and the exposure those of the scene without it [default: 0]
+    #[arg(long, default_value_t = 0.0)]
+    window_lights: f64,
     /// Folder of object files (.blend, .obj, .glb, .gltf, .fbx) to use instead of the procedural library.
     #[arg(long)]
     assets: Option<PathBuf>,
@@ -396,6 +401,15 @@ impl SettingsArgs {
             spade2 || self.glint_lights == 0.0,
             "--glint-lights: only with --preset spade-2 (SPADE-mini's plans have no place for it)"
         );
+        anyhow::ensure!(
+            self.window_lights.is_finite() && (0.0..=1.0).contains(&self.window_lights),
+            "--window-lights {}: a share of the sequences, between 0 (none) and 1",
+            self.window_lights
+        );
+        anyhow::ensure!(
+            spade2 || self.window_lights == 0.0,
+            "--window-lights: only with --preset spade-2 (SPADE-mini's plans have no place for it)"
+        );
         Ok(plan::Settings {
             sequences: self.sequences.unwrap_or(if spade2 { 200 } else { 60 }),
             frames: self.frames.unwrap_or(24),
@@ -420,6 +434,7 @@ impl SettingsArgs {
             fonts,
             sources,
             glint_lights: self.glint_lights,
+            window_lights: self.window_lights,
         })
     }
 }

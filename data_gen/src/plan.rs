@@ -55,6 +55,11 @@ pub struct Settings {
     /// stream, so the rest of a scene is the same with and without them).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub glint_lights: f64,
+    /// SPADE-2: the share of sequences lit also by a window: one to six large, dim, rectangular
+    /// panes seen only in glossy reflection, whose mirror image is a soft, mostly unclipped sheet
+    /// of light over the surface (`spade2::window_lights`); 0, absent from the manifest: none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub window_lights: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -281,6 +286,10 @@ pub struct LightPlan {
     /// light): a glint lamp, whose light stays out of the target and the exposure. Absent: false.
     #[serde(default, skip_serializing_if = "is_false")]
     pub glossy_only: bool,
+    /// A rectangular lamp's second side (upright, along the lamp's local y: a window pane), `size`
+    /// its width. Absent: a square `size` wide.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub size_y: Option<f64>,
 }
 
 fn is_false(v: &bool) -> bool {
@@ -776,6 +785,7 @@ pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<Ligh
             size: rng.range(0.8, 1.6),
             color: warm,
             glossy_only: false,
+            size_y: None,
         },
         LightPlan {
             name: "fill".into(),
@@ -786,6 +796,7 @@ pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<Ligh
             size: rng.range(1.5, 3.0),
             color: [rng.range(0.85, 0.95), rng.range(0.9, 1.0), 1.0],
             glossy_only: false,
+            size_y: None,
         },
         LightPlan {
             name: "rim".into(),
@@ -796,6 +807,7 @@ pub(crate) fn plan_lights(rng: &mut Rng, cam_az: f64, cam_elev: f64) -> Vec<Ligh
             size: rng.range(0.5, 1.0),
             color: [1.0, 1.0, 1.0],
             glossy_only: false,
+            size_y: None,
         },
     ]
 }
@@ -941,6 +953,7 @@ mod tests {
             sources: vec![],
             grain: Grain::Fixed,
             glint_lights: 0.0,
+            window_lights: 0.0,
         }
     }
 

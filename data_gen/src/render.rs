@@ -126,7 +126,7 @@ const PLAN_REJECTED: &str = "plan rejected: ";
 
 fn dataset_id(s: &Settings) -> String {
     format!(
-        "spade-s{}-n{}-f{}-r{}-spp{}-{}{}{}",
+        "spade-s{}-n{}-f{}-r{}-spp{}-{}{}{}{}",
         s.seed,
         s.sequences,
         s.frames,
@@ -136,6 +136,11 @@ fn dataset_id(s: &Settings) -> String {
         if s.grain.is_fixed() { "" } else { "-grain-indep" },
         if s.glint_lights > 0.0 {
             format!("-glints{}", s.glint_lights)
+        } else {
+            String::new()
+        },
+        if s.window_lights > 0.0 {
+            format!("-windows{}", s.window_lights)
         } else {
             String::new()
         }

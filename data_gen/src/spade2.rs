@@ -372,9 +372,70 @@ pub fn glint_lights(seed: u64, index: usize, share: f64, key: &LightPlan, cam: [
                 size: rng.range(0.03, 0.15),
                 color: colour,
                 glossy_only: true,
+                size_y: None,
             }
         })
         .collect()
+}
+
+/// The colour temperatures of window light, kelvin: from lamp-lit rooms (and sunsets) to overcast
+/// daylight.
+pub const WINDOW_KELVIN: (f64, f64) = (2700.0, 7500.0);
+/// The radiance of a window pane against the key's at its nominal 1.2 side (the key of a glare
+/// scene is smaller, and brighter per area; the window is not), drawn log-uniformly.
+pub const WINDOW_RADIANCE: (f64, f64) = (0.04, 0.4);
+
+/// The window of sequence `index`, with probability `share`: a grid of one to six upright
+/// rectangular panes (1-3 columns, 1-2 rows, each 0.5-1.2 wide and 1-2 times as tall, bars of
+/// 6-15% of a pane's width between them) 2-3.5 away, its centre within 40 degrees of the first
+/// view's direction in azimuth and from 10 below to 30 above it in elevation, one colour of a
+/// black body at `WINDOW_KELVIN`, each pane's radiance `WINDOW_RADIANCE` times the key's
+/// nominal. Seen only in glossy reflection (`LightPlan::glossy_only`), like the glint lamps: the
+/// window's mirror image on a glossy body is a large, soft sheet of light, mostly unclipped,
+/// crossed by the bars, over a surface whose colour the target keeps; the target and the exposure
+/// are those of the scene without it. The real clips' glare is mostly of this kind (a room's window
+/// on a glazed cup). Drawn from its own random stream.
+pub fn window_lights(seed: u64, index: usize, share: f64, key: &LightPlan, cam: [f64; 2]) -> Vec<LightPlan> {
+    let mut rng = Rng::for_sequence(seed ^ 0x91D_0775, index as u64);
+    if rng.f64() >= share {
+        return Vec::new();
+    }
+    let (cols, rows) = *rng.pick(&[(1, 1), (2, 1), (3, 1), (1, 2), (2, 2), (3, 2)]);
+    let w = rng.range(0.5, 1.2);
+    let h = w * rng.range(1.0, 2.0);
+    let bar = w * rng.range(0.06, 0.15);
+    let distance = rng.range(2.0, 3.5);
+    let az = cam[0] + rng.range(-40.0, 40.0);
+    let el = 90.0 - cam[1] + rng.range(-10.0, 30.0);
+    // Every pane above the horizon and short of the zenith.
+    let half = ((rows - 1) as f64 / 2.0 * (h + bar) / distance).atan().to_degrees();
+    let el = el.clamp(5.0 + half, 80.0 - half);
+    let (lo, hi) = WINDOW_KELVIN;
+    let kelvin = lo * (hi / lo).powf(rng.f64());
+    let colour = spade_core::frame::black_body_linear(kelvin as f32).map(f64::from);
+    let (rlo, rhi) = WINDOW_RADIANCE;
+    let radiance = key.energy_w / (1.2 * 1.2) * rlo * (rhi / rlo).powf(rng.f64());
+    let mut panes = Vec::with_capacity(cols * rows);
+    for j in 0..rows {
+        for i in 0..cols {
+            // Each pane's centre, as the angles it is seen at from the object's centre.
+            let dx = (i as f64 - (cols - 1) as f64 / 2.0) * (w + bar);
+            let dy = (j as f64 - (rows - 1) as f64 / 2.0) * (h + bar);
+            let e = el + (dy / distance).atan().to_degrees();
+            panes.push(LightPlan {
+                name: "window".into(),
+                azimuth_deg: az + (dx / (distance * e.to_radians().cos())).atan().to_degrees(),
+                elevation_deg: e,
+                distance,
+                energy_w: radiance * w * h,
+                size: w,
+                color: colour,
+                glossy_only: true,
+                size_y: Some(h),
+            });
+        }
+    }
+    panes
 }
 
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
@@ -442,6 +503,10 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     if settings.glint_lights > 0.0 {
         let glints = glint_lights(settings.seed, index, settings.glint_lights, &lights[0], frames[0]);
         lights.extend(glints);
+    }
+    if settings.window_lights > 0.0 {
+        let window = window_lights(settings.seed, index, settings.window_lights, &lights[0], frames[0]);
+        lights.extend(window);
     }
     let table = (is_flat || rng.f64() < 0.3).then(|| {
         let g = rng.range(0.15, 0.6);
@@ -529,6 +594,7 @@ mod tests {
             sources: vec![],
             grain: crate::plan::Grain::Independent,
             glint_lights: 0.0,
+            window_lights: 0.0,
         }
     }
 
@@ -661,5 +727,75 @@ mod tests {
         assert!(warm >= 10 && cool >= 3, "warm {warm}, cool {cool} lamps");
         assert!(counts[1] > 0 && counts[2] > 0 && counts[3] > 0, "lamps per sequence {counts:?}");
         assert!((10..=30).contains(&lit), "{lit} of 40 lit at a share of 0.5");
+    }
+
+    #[test]
+    fn a_window_adds_upright_dim_glossy_only_panes_in_a_grid_and_changes_nothing_else() {
+        let off = settings();
+        let mut on = settings();
+        on.window_lights = 1.0;
+        let mut both = settings();
+        both.window_lights = 1.0;
+        both.glint_lights = 1.0;
+        let mut glints = settings();
+        glints.glint_lights = 1.0;
+        let (mut warm, mut cool, mut panes_seen) = (0, 0, std::collections::BTreeSet::new());
+        for i in 0..40 {
+            let (a, b) = (plan(&off, i).unwrap(), plan(&on, i).unwrap());
+            assert!(a.lights.iter().all(|l| l.size_y.is_none()));
+            let n = b.lights.len() - a.lights.len();
+            assert!((1..=6).contains(&n), "sequence {i}: {n} panes");
+            panes_seen.insert(n);
+            assert_eq!(&b.lights[..a.lights.len()], &a.lights[..]);
+            assert_eq!(
+                (&a.object, &a.material, &a.world, &a.camera),
+                (&b.object, &b.material, &b.world, &b.camera)
+            );
+            let key = &a.lights[0];
+            let panes = &b.lights[a.lights.len()..];
+            let p0 = &panes[0];
+            for p in panes {
+                assert_eq!(p.name, "window");
+                assert!(p.glossy_only);
+                let h = p.size_y.expect("a pane is a rectangle");
+                // Upright panes, all alike, one colour.
+                assert!((0.5..1.2).contains(&p.size) && h >= p.size && h <= 2.0 * p.size, "{} x {h}", p.size);
+                assert_eq!(
+                    (p.size, p.size_y, p.color, p.distance, p.energy_w),
+                    (p0.size, p0.size_y, p0.color, p0.distance, p0.energy_w)
+                );
+                // Dim: per area, a fraction of the key's nominal radiance (a glint lamp is
+                // hundreds of times the key's).
+                let ratio = p.energy_w / (p.size * h) / (key.energy_w / 1.44);
+                assert!((0.04..=0.4).contains(&ratio), "radiance {ratio} of the key's");
+                // Facing the camera's side, so that its mirror image is on the visible surface.
+                let dir = |az: f64, polar: f64| {
+                    let (a, t) = (az.to_radians(), polar.to_radians());
+                    [t.sin() * a.cos(), t.sin() * a.sin(), t.cos()]
+                };
+                let (k, l) = (&b.camera.keys[0], dir(p.azimuth_deg, 90.0 - p.elevation_deg));
+                let v = dir(k.azimuth_deg, k.polar_deg);
+                let angle = (v[0] * l[0] + v[1] * l[1] + v[2] * l[2]).clamp(-1.0, 1.0).acos().to_degrees();
+                assert!(angle < 70.0, "a pane {angle} degrees off the view");
+                assert!((0.0..=90.0).contains(&p.elevation_deg));
+            }
+            // The panes are a grid: distinct centres, neighbours a pane and a bar apart.
+            let mut centres: Vec<_> = panes.iter().map(|p| (p.azimuth_deg, p.elevation_deg)).collect();
+            centres.sort_by(|x, y| x.partial_cmp(y).unwrap());
+            centres.dedup();
+            assert_eq!(centres.len(), n);
+            if p0.color[0] > p0.color[2] + 0.2 {
+                warm += 1;
+            }
+            if p0.color[2] >= 0.99 {
+                cool += 1;
+            }
+            // With the glint lamps as well: the same lamps and the same window.
+            let (c, g) = (plan(&both, i).unwrap(), plan(&glints, i).unwrap());
+            assert_eq!(&c.lights[..g.lights.len()], &g.lights[..]);
+            assert_eq!(&c.lights[g.lights.len()..], panes);
+        }
+        assert!(warm >= 8 && cool >= 4, "warm {warm}, cool {cool} windows");
+        assert!(panes_seen.len() >= 4, "pane counts seen: {panes_seen:?}");
     }
 }

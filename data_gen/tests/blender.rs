@@ -472,6 +472,65 @@ fn glint_lamps_add_glints_to_the_input_and_leave_the_target_and_exposure_alone()
     );
 }
 
+/// `--window-lights 1`: the same scenes with a window seen only in glossy reflection. The target,
+/// the mask and the exposure are those without it, byte for byte; the input gains a sheet of
+/// light, and (camera artefacts off, so that nothing spreads a change over the frame) is the same
+/// grain elsewhere: the panes are emitting meshes reached only by the glossy rays that hit them,
+/// so no other pixel's light samples move.
+#[test]
+fn a_window_adds_a_reflection_to_the_input_and_leaves_the_rest_of_the_pair_alone() {
+    let d = tempfile::tempdir().unwrap();
+    let (on, off) = (d.path().join("on"), d.path().join("off"));
+    render_spade2(&on, 3, &["--window-lights", "1", "--artefacts", "off"]);
+    render_spade2(&off, 3, &["--artefacts", "off"]);
+    let (m, m2) = (Manifest::load(&on).unwrap(), Manifest::load(&off).unwrap());
+    assert!(
+        m.dataset_id.ends_with("-windows1") && !m2.dataset_id.contains("windows"),
+        "{}",
+        m.dataset_id
+    );
+    let (mut brighter, mut darker, mut same, mut total) = (0, 0, 0, 0);
+    for (a, b) in m.sequences.iter().zip(&m2.sequences) {
+        assert_same_target_and_mask(&on.join(&a.path), &off.join(&b.path), &a.id);
+        let meta = |dir: &Path| spade_core::dataset::SequenceMeta::load(dir).unwrap();
+        let (ma, mb) = (meta(&on.join(&a.path)), meta(&off.join(&b.path)));
+        assert_eq!(
+            ma.render["exposure_gain"].as_f64(),
+            mb.render["exposure_gain"].as_f64(),
+            "{}: the exposure",
+            a.id
+        );
+        for (x, y) in frames(&on.join(&a.path).join("specular"))
+            .iter()
+            .zip(&frames(&off.join(&b.path).join("specular")))
+        {
+            for (p, q) in x.data().chunks(3).zip(y.data().chunks(3)) {
+                let (sp, sq) = (p.iter().sum::<f32>(), q.iter().sum::<f32>());
+                total += 1;
+                if sp > sq + 0.3 {
+                    brighter += 1;
+                } else if sp < sq - 0.3 {
+                    darker += 1;
+                } else if p == q {
+                    same += 1;
+                }
+            }
+        }
+    }
+    eprintln!("window: {brighter} brighter, {darker} darker, {same} unchanged of {total} pixels");
+    assert!(
+        brighter >= 10,
+        "{brighter} input pixels brighter by 0.1 or more on average with the window"
+    );
+    // Light only adds: the odd pixel darker is grain where a glossy ray's path changed.
+    assert!(darker * 20 <= brighter, "{darker} pixels darker, {brighter} brighter");
+    assert!(
+        same as f64 >= 0.99 * (total - brighter) as f64,
+        "{same} of {} pixels outside the reflection unchanged",
+        total - brighter
+    );
+}
+
 #[test]
 fn a_split_alone_renders_only_that_splits_sequences_and_a_bad_one_is_refused() {
     let d = tempfile::tempdir().unwrap();

@@ -78,6 +78,9 @@ enum Cmd {
         data: Option<PathBuf>,
         /// Pairs A:B added to the default ones (the shipped models, try and engine variants).
         pairs: Vec<String>,
+        /// Only the pairs given, not the default ones as well.
+        #[arg(long, requires = "pairs")]
+        only: bool,
         /// One table per group (material, metal, motion, object, scene, glare), as the tables'.
         #[arg(long, value_enum, default_value = "none")]
         by: GroupBy,
@@ -130,7 +133,7 @@ fn dataset_id(data: Option<&PathBuf>) -> anyhow::Result<Option<String>> {
     Ok(data.map(spade_core::dataset::Manifest::load).transpose()?.map(|m| m.dataset_id))
 }
 
-fn paired(results: PathBuf, data: Option<PathBuf>, pairs: Vec<String>, by: GroupBy) -> anyhow::Result<()> {
+fn paired(results: PathBuf, data: Option<PathBuf>, pairs: Vec<String>, only: bool, by: GroupBy) -> anyhow::Result<()> {
     use spade_metrics::analysis::{default_pairs, paired_markdown};
     let records = spade_metrics::report::load_results(&results, dataset_id(data.as_ref())?.as_deref())?;
     let mut methods: Vec<String> = records.iter().map(|r| r.method.clone()).collect();
@@ -150,7 +153,7 @@ fn paired(results: PathBuf, data: Option<PathBuf>, pairs: Vec<String>, by: Group
             })?;
         extra.push((a.to_string(), b.to_string()));
     }
-    let pairs = default_pairs(&methods, &extra);
+    let pairs = if only { extra } else { default_pairs(&methods, &extra) };
     if by == GroupBy::None {
         print!("{}", paired_markdown(&records, &pairs));
         return Ok(());
@@ -623,7 +626,13 @@ fn main() -> ExitCode {
             gaussian_ssim,
             json,
         }) => score(pred, target, input, flow, gaussian_ssim, json),
-        Some(Cmd::Paired { results, data, pairs, by }) => paired(results, data, pairs, by),
+        Some(Cmd::Paired {
+            results,
+            data,
+            pairs,
+            only,
+            by,
+        }) => paired(results, data, pairs, only, by),
         Some(Cmd::Realworld(a)) => realworld(a),
         Some(Cmd::Separation {
             results,

@@ -500,4 +500,37 @@ fn paired_by_a_group_gives_one_table_per_group_over_its_own_sequences() {
         .unwrap();
     let all = String::from_utf8(all.stdout).unwrap();
     assert!(row(&all).unwrap().contains("/3") && !all.contains("sequences)"), "{all}");
+    // --only: that pair's row and no default pair's (a "frame" beside them: frame - identity is one).
+    let d = tempfile::tempdir().unwrap();
+    let three = d.path().join("synthetic-3");
+    std::fs::create_dir(&three).unwrap();
+    for (from, to) in [("identity", "identity"), ("yang2010", "yang2010"), ("yang2010", "frame")] {
+        let text = std::fs::read_to_string(fx.join(format!("synthetic-3/{from}.jsonl"))).unwrap();
+        let text = text.replace(&format!("\"method\":\"{from}\""), &format!("\"method\":\"{to}\""));
+        std::fs::write(three.join(format!("{to}.jsonl")), text).unwrap();
+    }
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+            .arg("paired")
+            .arg("--results")
+            .arg(d.path())
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let rows = |t: &str| {
+        t.lines()
+            .filter(|l| l.starts_with("| ") && l.contains(" - ") && !l.starts_with("| A - B"))
+            .count()
+    };
+    let both = String::from_utf8(run(&["yang2010:identity"]).stdout).unwrap();
+    assert!(both.contains("| frame - identity |") && rows(&both) == 2, "{both}");
+    let only = run(&["--only", "yang2010:identity"]);
+    assert!(only.status.success(), "{}", String::from_utf8_lossy(&only.stderr));
+    let only = String::from_utf8(only.stdout).unwrap();
+    assert_eq!(row(&only), row(&all));
+    assert_eq!(rows(&only), 1, "{only}");
+    // --only without a pair is refused, not an empty table.
+    let none = run(&["--only"]);
+    assert_eq!(none.status.code(), Some(2), "{}", String::from_utf8_lossy(&none.stderr));
 }

@@ -362,7 +362,7 @@ def track(o):
     c.up_axis = "UP_Y"
 
 
-glint_lamps = []
+glossy_only_lights = []
 
 
 def window_pane(lp):
@@ -391,29 +391,22 @@ def window_pane(lp):
 
 
 for lp in plan["lights"]:
-    if lp.get("size_y") is not None and lp.get("glossy_only"):
-        lo = window_pane(lp)
-        glint_lamps.append(lo)
-        a, e, d = math.radians(lp["azimuth_deg"]), math.radians(lp["elevation_deg"]), lp["distance"]
-        lo.location = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), d * math.sin(e))
-        coll.objects.link(lo)
-        track(lo)
-        continue
-    ld = bpy.data.lights.new(lp["name"], "AREA")
-    ld.energy = lp["energy_w"]
-    ld.size = lp["size"]
     if lp.get("size_y") is not None:
-        ld.shape = "RECTANGLE"
-        ld.size_y = lp["size_y"]
-    ld.color = lp["color"]
-    lo = bpy.data.objects.new(lp["name"], ld)
+        lo = window_pane(lp)
+    else:
+        ld = bpy.data.lights.new(lp["name"], "AREA")
+        ld.energy = lp["energy_w"]
+        ld.size = lp["size"]
+        ld.color = lp["color"]
+        lo = bpy.data.objects.new(lp["name"], ld)
+        if lp.get("glossy_only"):
+            # A glint lamp: seen only in glossy reflection, so the target (and the exposure
+            # metered on it) is the scene's without it.
+            lo.visible_diffuse = False
+            lo.visible_transmission = False
+            lo.visible_volume_scatter = False
     if lp.get("glossy_only"):
-        # A glint lamp or a window pane: seen only in glossy reflection, so the target (and the
-        # exposure metered on it) is the scene's without it.
-        lo.visible_diffuse = False
-        lo.visible_transmission = False
-        lo.visible_volume_scatter = False
-        glint_lamps.append(lo)
+        glossy_only_lights.append(lo)
     a, e, d = math.radians(lp["azimuth_deg"]), math.radians(lp["elevation_deg"]), lp["distance"]
     lo.location = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), d * math.sin(e))
     coll.objects.link(lo)
@@ -488,9 +481,9 @@ if not passes:
     vl.use_pass_object_index = False
     vl.use_pass_vector = False
     set_bsdf(mp["target_bsdf"])
-    # Glint lamps left out of the target altogether: invisible to its diffuse surface already, they
+    # Glint lamps and window panes left out of the target altogether: invisible to its diffuse surface already, they
     # would still take a share of its light samples (grain, and an exposure metered on it).
-    for o in glint_lamps:
+    for o in glossy_only_lights:
         o.hide_render = True
     if independent:
         scene.cycles.seed = (rp["seed"] + 0x2545F491) % 0x7FFFFFFF

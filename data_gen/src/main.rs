@@ -392,24 +392,16 @@ impl SettingsArgs {
                 files: fonts.len(),
             });
         }
-        anyhow::ensure!(
-            self.glint_lights.is_finite() && (0.0..=1.0).contains(&self.glint_lights),
-            "--glint-lights {}: a share of the sequences, between 0 (none) and 1",
-            self.glint_lights
-        );
-        anyhow::ensure!(
-            spade2 || self.glint_lights == 0.0,
-            "--glint-lights: only with --preset spade-2 (SPADE-mini's plans have no place for it)"
-        );
-        anyhow::ensure!(
-            self.window_lights.is_finite() && (0.0..=1.0).contains(&self.window_lights),
-            "--window-lights {}: a share of the sequences, between 0 (none) and 1",
-            self.window_lights
-        );
-        anyhow::ensure!(
-            spade2 || self.window_lights == 0.0,
-            "--window-lights: only with --preset spade-2 (SPADE-mini's plans have no place for it)"
-        );
+        for (flag, share) in [("--glint-lights", self.glint_lights), ("--window-lights", self.window_lights)] {
+            anyhow::ensure!(
+                share.is_finite() && (0.0..=1.0).contains(&share),
+                "{flag} {share}: a share of the sequences, between 0 (none) and 1"
+            );
+            anyhow::ensure!(
+                spade2 || share == 0.0,
+                "{flag}: only with --preset spade-2 (SPADE-mini's plans have no place for it)"
+            );
+        }
         Ok(plan::Settings {
             sequences: self.sequences.unwrap_or(if spade2 { 200 } else { 60 }),
             frames: self.frames.unwrap_or(24),

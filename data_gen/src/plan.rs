@@ -286,8 +286,9 @@ pub struct LightPlan {
     /// light): a glint lamp, whose light stays out of the target and the exposure. Absent: false.
     #[serde(default, skip_serializing_if = "is_false")]
     pub glossy_only: bool,
-    /// A rectangular lamp's second side (upright, along the lamp's local y: a window pane), `size`
-    /// its width. Absent: a square `size` wide.
+    /// A window pane's height (upright, along its local y), `size` its width: render_scene.py
+    /// makes it an emitting rectangle seen only in glossy reflection rather than a lamp. Absent:
+    /// a square area lamp `size` wide.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub size_y: Option<f64>,
 }

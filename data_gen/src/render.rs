@@ -134,17 +134,14 @@ fn dataset_id(s: &Settings) -> String {
         s.samples,
         serde_json::to_value(s.gt).unwrap().as_str().unwrap(),
         if s.grain.is_fixed() { "" } else { "-grain-indep" },
-        if s.glint_lights > 0.0 {
-            format!("-glints{}", s.glint_lights)
-        } else {
-            String::new()
-        },
-        if s.window_lights > 0.0 {
-            format!("-windows{}", s.window_lights)
-        } else {
-            String::new()
-        }
+        share_suffix("glints", s.glint_lights),
+        share_suffix("windows", s.window_lights)
     )
+}
+
+/// `-NAMEshare` for a lighting share in use, nothing when it is off (older ids unchanged).
+fn share_suffix(name: &str, share: f64) -> String {
+    if share > 0.0 { format!("-{name}{share}") } else { String::new() }
 }
 
 fn blender_version(blender: &Path) -> Result<String, RenderError> {

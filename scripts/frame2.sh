@@ -12,7 +12,9 @@
 # off), TINT the probability of a coloured illuminant's light in a window (--light-tint; default 0:
 # off), SURROUND=1 the surround-colour cue for the gates (--surround; default off), WORKING_SIDE
 # the exported working side (default 128), LR the learning rate (default 1e-4), HIGHLIGHT the
-# weight of the L1 term over the pair's highlight mask (default 1), TRAIN_ONLY the
+# weight of the highlight-attention L1 term (default 1), HIGHLIGHT_REGION where it looks (map: the
+# network's own highlight map, the default; union: the map or the pair's mask), MASK_WEIGHT the
+# weight of the highlight map's BCE against the pair's mask (default 0.2), TRAIN_ONLY the
 # prefixes of the only variables trained (--train-only, comma-separated; default all), INIT the start,
 # one libtorch thread; bf16 convolutions only where the CPU has AMX (BF16=0|1 to choose: without
 # AMX libtorch falls back to a slow bf16 convolution; on an AMD EPYC 300 steps did not finish in
@@ -46,6 +48,7 @@ else
   log "training $RUNS from $INIT on $D2 + $DM"
   "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
     --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight "${HIGHLIGHT:-1.0}" \
+    --highlight-region "${HIGHLIGHT_REGION:-map}" --mask-weight "${MASK_WEIGHT:-0.2}" \
     --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${CUE[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi
 # The working side spade-infer aims at on real footage (the shipped models' 128; the data's own,

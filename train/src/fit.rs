@@ -35,6 +35,23 @@ pub struct LossWeights {
     /// older runs' config.json: 0.
     #[serde(default)]
     pub chroma: f64,
+    /// The pixels the highlight-attention L1 (`highlight_l1`) averages over; absent from older
+    /// runs' config.json: `map` (the network's own highlight map, as before).
+    #[serde(default)]
+    pub highlight_region: HighlightRegion,
+}
+
+/// Where the highlight-attention L1 looks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum HighlightRegion {
+    /// The network's own highlight map (detached): a highlight the map misses weighs little, so
+    /// an unsure map is not pushed towards what it missed.
+    #[default]
+    Map,
+    /// The larger of the map and the pair's highlight mask at each pixel: also every pixel the
+    /// pair marks, found or not.
+    Union,
 }
 
 /// Keeps the chromaticity of dark pixels from blowing up (`LossWeights::chroma`).
@@ -55,6 +72,7 @@ impl Default for LossWeights {
             ssim: 0.0,
             saturated: 0.0,
             chroma: 0.0,
+            highlight_region: HighlightRegion::Map,
         }
     }
 }
@@ -241,7 +259,10 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
     let mask = pair_mask(spec, diff, cfg.mask_threshold, cfg.mask_mode, cdim);
     let err = (&out.diffuse - diff).abs();
     let l1 = err.mean(Kind::Float);
-    let hw = out.highlight.detach();
+    let hw = match cfg.loss.highlight_region {
+        HighlightRegion::Map => out.highlight.detach(),
+        HighlightRegion::Union => out.highlight.detach().maximum(&mask),
+    };
     let hl = masked_mean(&err, &hw);
     // BCE written out: libtorch's kernel aborts on NaN input, this propagates it to the loss check.
     let h = out.highlight.clamp(1e-6, 1.0 - 1e-6);

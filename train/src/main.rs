@@ -1,7 +1,7 @@
 //! spade-train: fit the frame and temporal models, export them to ONNX.
 
 use clap::{Parser, Subcommand};
-use spade_train::fit::{FitConfig, MaskMode, fit, load_run};
+use spade_train::fit::{FitConfig, HighlightRegion, MaskMode, fit, load_run};
 use spade_train::model::{Arch, TemporalBlock};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -68,6 +68,11 @@ enum Cmd {
         /// Weight of the highlight-attention L1 term.
         #[arg(long, default_value_t = 0.5)]
         highlight_weight: f64,
+        /// Where the highlight-attention L1 looks: `map` (the network's own highlight map) or
+        /// `union` (the map or the pair's highlight mask, whichever is larger: the highlights the
+        /// map misses weigh too).
+        #[arg(long, value_enum, default_value = "map")]
+        highlight_region: HighlightRegion,
         /// Weight of the mask BCE term.
         #[arg(long, default_value_t = 0.2)]
         mask_weight: f64,
@@ -366,6 +371,7 @@ fn main() -> ExitCode {
             init,
             train_only,
             highlight_weight,
+            highlight_region,
             mask_weight,
             mask_mode,
             nchw,
@@ -414,6 +420,7 @@ fn main() -> ExitCode {
                 anyhow::ensure!(w.is_finite() && w >= 0.0, "{name} {w}: a loss weight must be finite and >= 0");
             }
             cfg.loss.highlight_l1 = highlight_weight;
+            cfg.loss.highlight_region = highlight_region;
             cfg.loss.mask_bce = mask_weight;
             cfg.loss.temporal = temporal_weight;
             cfg.loss.ssim = ssim_weight;

@@ -860,3 +860,39 @@ fn the_chroma_term_is_the_chromaticity_error_under_the_highlight_mask() {
     assert!(total(&on, &base.zeros_like(), &base.zeros_like()).is_finite());
     assert!(total(&on, &(base.ones_like() * 1e4), &base).is_finite());
 }
+
+#[test]
+fn the_union_region_weighs_the_highlights_the_map_misses_and_equals_the_map_where_it_finds_them() {
+    use spade_train::fit::HighlightRegion;
+    let (_vs, c, m, _sp, df) = seeded(Arch::Frame, 17);
+    let mut union = c.clone();
+    union.loss.highlight_region = HighlightRegion::Union;
+    assert_eq!(c.loss.highlight_region, HighlightRegion::Map, "the default is the map, as before");
+    let parts = |cfg: &FitConfig, sp: &Tensor, df: &Tensor| tch::no_grad(|| losses(&m, cfg, sp, df).parts);
+    // A highlight: a bright square over the target.
+    let base = df.clamp_max(0.5);
+    let spec = base.copy();
+    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
+    let out = tch::no_grad(|| m.forward(&spec));
+    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
+    assert!(mask.sum(Kind::Float).double_value(&[]) > 0.0);
+    // The union's term is the error averaged over max(map, mask), by hand.
+    let w = out.highlight.maximum(&mask);
+    let err = (&out.diffuse - &base).abs();
+    let want = (&err * &w).sum(Kind::Float).double_value(&[]) / (w.sum(Kind::Float).double_value(&[]) * 3.0 + 1e-6);
+    let got = parts(&union, &spec, &base)[1];
+    assert!((got - want).abs() < 1e-5 * (1.0 + want), "union term {got}, by hand {want}");
+    // An untrained map marks little of the square, so the union weighs the square's error more
+    // than the map alone does (the square is where the error is).
+    let map_term = parts(&c, &spec, &base)[1];
+    assert!(got > map_term, "union {got} not above map {map_term}");
+    // No highlight in the pair (input = target): the mask is empty, the union is the map.
+    assert_eq!(parts(&union, &base, &base)[1], parts(&c, &base, &base)[1]);
+    // Extreme frames stay finite.
+    assert!(parts(&union, &(base.ones_like() * 1e4), &base).iter().all(|v| v.is_finite()));
+    // Older runs' config.json (no field) read as the map.
+    let mut old: serde_json::Value = serde_json::to_value(&c).unwrap();
+    old["loss"].as_object_mut().unwrap().remove("highlight_region");
+    let old: FitConfig = serde_json::from_value(old).unwrap();
+    assert_eq!(old.loss.highlight_region, HighlightRegion::Map);
+}

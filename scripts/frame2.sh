@@ -14,7 +14,9 @@
 # the exported working side (default 128), LR the learning rate (default 1e-4), HIGHLIGHT the
 # weight of the highlight-attention L1 term (default 1), HIGHLIGHT_REGION where it looks (map: the
 # network's own highlight map, the default; union: the map or the pair's mask), MASK_WEIGHT the
-# weight of the highlight map's BCE against the pair's mask (default 0.2), TRAIN_ONLY the
+# weight of the highlight map's BCE against the pair's mask (default 0.2), CROP and BATCH the
+# training crops' side and number (default 64 and 16), CONTEXT=1 the dilated context block at the
+# bottleneck (--context; default off), TRAIN_ONLY the
 # prefixes of the only variables trained (--train-only, comma-separated; default all), INIT the start,
 # one libtorch thread; bf16 convolutions only where the CPU has AMX (BF16=0|1 to choose: without
 # AMX libtorch falls back to a slow bf16 convolution; on an AMD EPYC 300 steps did not finish in
@@ -33,6 +35,7 @@ BOOST="${BOOST:-1}"
 CHROMA="${CHROMA:-0}"
 GLINTS="${GLINTS:-0}"
 CUE=(); [ "${SURROUND:-0}" = 1 ] && CUE=(--surround)
+[ "${CONTEXT:-0}" = 1 ] && CUE+=(--context)
 ONLY=(); [ -n "${TRAIN_ONLY:-}" ] && ONLY=(--train-only "$TRAIN_ONLY")
 T="${CARGO_TARGET_DIR:-target}/release"
 BF16="${BF16:-$(grep -qw amx_bf16 /proc/cpuinfo && echo 1 || echo 0)}"
@@ -47,7 +50,7 @@ else
   [ -f "$RUNS/config.json" ] && resume=(--resume)
   log "training $RUNS from $INIT on $D2 + $DM"
   "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
-    --steps 300 --crop 64 --batch 16 --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight "${HIGHLIGHT:-1.0}" \
+    --steps 300 --crop "${CROP:-64}" --batch "${BATCH:-16}" --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight "${HIGHLIGHT:-1.0}" \
     --highlight-region "${HIGHLIGHT_REGION:-map}" --mask-weight "${MASK_WEIGHT:-0.2}" \
     --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${CUE[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi

@@ -34,8 +34,8 @@ SATURATED="${SATURATED:-0}"
 BOOST="${BOOST:-1}"
 CHROMA="${CHROMA:-0}"
 GLINTS="${GLINTS:-0}"
-CUE=(); [ "${SURROUND:-0}" = 1 ] && CUE=(--surround)
-[ "${CONTEXT:-0}" = 1 ] && CUE+=(--context)
+ARCH=(); [ "${SURROUND:-0}" = 1 ] && ARCH+=(--surround)
+[ "${CONTEXT:-0}" = 1 ] && ARCH+=(--context)
 ONLY=(); [ -n "${TRAIN_ONLY:-}" ] && ONLY=(--train-only "$TRAIN_ONLY")
 T="${CARGO_TARGET_DIR:-target}/release"
 BF16="${BF16:-$(grep -qw amx_bf16 /proc/cpuinfo && echo 1 || echo 0)}"
@@ -52,7 +52,7 @@ else
   "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
     --steps 300 --crop "${CROP:-64}" --batch "${BATCH:-16}" --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight "${HIGHLIGHT:-1.0}" \
     --highlight-region "${HIGHLIGHT_REGION:-map}" --mask-weight "${MASK_WEIGHT:-0.2}" \
-    --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${CUE[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
+    --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${ARCH[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi
 # The working side spade-infer aims at on real footage (the shipped models' 128; the data's own,
 # 256 for SPADE-2, would make real clips 4x slower: docs/realworld.md).

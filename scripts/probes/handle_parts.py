@@ -6,21 +6,17 @@ x + h delta, the map h, the whole correction x + delta (as if h were 1) and x + 
   python handle_parts.py MODEL.onnx FRAME.png WORK_W WORK_H X0 Y0 X1 Y1 OUT.png
   (crop in working pixels, end exclusive; needs numpy, onnxruntime, ffmpeg: the pypeers venv)
 """
-import subprocess
 import sys
 
 import numpy as np
-import onnxruntime as ort
+
+from common import read_png, run, session, write_png
 
 model, frame, ww, wh, x0, y0, x1, y1, out = sys.argv[1:10]
 ww, wh, x0, y0, x1, y1 = map(int, (ww, wh, x0, y0, x1, y1))
-raw = subprocess.run(["ffmpeg", "-loglevel", "error", "-i", frame, "-vf", f"scale={ww}:{wh}:flags=area",
-                      "-f", "rawvideo", "-pix_fmt", "rgb24", "-"], capture_output=True, check=True).stdout
-x = np.frombuffer(raw, np.uint8).reshape(wh, ww, 3).astype(np.float32) / 255
-s = ort.InferenceSession(model, providers=["CPUExecutionProvider"])
-d, h = s.run(None, {s.get_inputs()[0].name: x.transpose(2, 0, 1)[None].copy()})
-d = d[0].transpose(1, 2, 0)
-h = h[0, 0][..., None]
+x = read_png(frame, ww, wh, vf=f"scale={ww}:{wh}:flags=area")
+d, h = run(session(model), x)
+h = h[..., None]
 parts = {
     "input": x,
     "output": np.clip(d, 0, 1),
@@ -34,6 +30,4 @@ for n, p in parts.items():
 pad = 12
 zoom = np.concatenate([p[max(y0 - pad, 0):y1 + pad, max(x0 - pad, 0):x1 + pad] for p in parts.values()], 1)
 zoom = np.repeat(np.repeat(zoom, 12, 0), 12, 1)
-H, W = zoom.shape[:2]
-subprocess.run(["ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}", "-i", "-", out],
-               input=(zoom * 255).round().astype(np.uint8).tobytes(), check=True)
+write_png(out, zoom)

@@ -7,9 +7,10 @@ centre changes; and the same for the output. Prints the largest D that moves eac
 import sys
 
 import numpy as np
-import onnxruntime as ort
 
-s = ort.InferenceSession(sys.argv[1], providers=["CPUExecutionProvider"])
+from common import session
+
+s = session(sys.argv[1])
 n = 256
 rng = np.random.default_rng(0)
 x = (0.3 + 0.4 * rng.random((1, 3, n, n))).astype(np.float32)

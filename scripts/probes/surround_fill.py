@@ -8,18 +8,11 @@ x exp(-var / T^2) (only where the surround is uniform). PSNR against the target,
   python surround_fill.py MODEL.onnx DATA SPLIT FRAMES   (FRAMES: 1,5; needs numpy, onnxruntime
   and ffmpeg: $HOME/.cache/spade/pypeers from scripts/bootstrap.sh peers)
 """
-import json
-import subprocess
 import sys
 
 import numpy as np
-import onnxruntime as ort
 
-
-def load(p, w, h):
-    r = subprocess.run(["ffmpeg", "-loglevel", "error", "-i", p, "-f", "rawvideo", "-pix_fmt", "rgb24", "-"],
-                       capture_output=True, check=True).stdout
-    return np.frombuffer(r, np.uint8).reshape(h, w, 3).astype(np.float32) / 255
+from common import pairs, run, session
 
 
 def blur(a, s):
@@ -55,19 +48,14 @@ def main():
     model, data, split = sys.argv[1], sys.argv[2], sys.argv[3]
     frames = [int(f) for f in sys.argv[4].split(",")]
     configs = [(s, t) for s in (1 / 32, 1 / 16) for t in (0.02, 0.05, 0.1)]
-    sess = ort.InferenceSession(model, providers=["CPUExecutionProvider"])
+    sess = session(model)
     rows = []
-    for sq in json.load(open(f"{data}/manifest.json"))["sequences"]:
-        if sq["split"] != split:
-            continue
-        w, hh = sq["width"], sq["height"]
-        for f in frames:
-            x = load(f"{data}/{sq['path']}/specular/{f:04d}.png", w, hh)
-            t = load(f"{data}/{sq['path']}/diffuse/{f:04d}.png", w, hh)
-            d, h = sess.run(None, {sess.get_inputs()[0].name: x.transpose(2, 0, 1)[None].copy()})
-            d = np.clip(d[0].transpose(1, 2, 0), 0, 1)
-            h = h[0, 0][..., None]
-            rows.append([psnr(x, t), psnr(d, t)] + [psnr(surround_fill(x, d, h, s * min(w, hh), tau), t) for s, tau in configs])
+    for q, _, x, t in pairs(data, split, frames):
+        d, h = run(sess, x)
+        d = np.clip(d, 0, 1)
+        h = h[..., None]
+        side = min(q["width"], q["height"])
+        rows.append([psnr(x, t), psnr(d, t)] + [psnr(surround_fill(x, d, h, s * side, tau), t) for s, tau in configs])
     a = np.array(rows)
     print(f"{data} {split}: {len(rows)} frames; PSNR dB, and against the model (mean, worst, best frame)")
     for i, n in enumerate(["input", "model"] + [f"fill sigma {s:.3f} x side, T {t}" for s, t in configs]):

@@ -14,9 +14,11 @@
 # the exported working side (default 128), LR the learning rate (default 1e-4), HIGHLIGHT the
 # weight of the highlight-attention L1 term (default 1), HIGHLIGHT_REGION where it looks (map: the
 # network's own highlight map, the default; union: the map or the pair's mask), MASK_WEIGHT the
-# weight of the highlight map's BCE against the pair's mask (default 0.2), CROP and BATCH the
+# weight of the highlight map's BCE against the pair's mask (default 0.2), MASK_POS the weight of
+# the mask's pixels inside that BCE (--mask-pos-weight; default 1), CROP and BATCH the
 # training crops' side and number (default 64 and 16), CONTEXT=1 the dilated context block at the
-# bottleneck (--context; default off), TRAIN_ONLY the
+# bottleneck (--context; default off), HFE_CONTEXT=1 the highlight map's context block (--hfe-context;
+# default off), TRAIN_ONLY the
 # prefixes of the only variables trained (--train-only, comma-separated; default all), INIT the start,
 # one libtorch thread; bf16 convolutions only where the CPU has AMX (BF16=0|1 to choose: without
 # AMX libtorch falls back to a slow bf16 convolution; on an AMD EPYC 300 steps did not finish in
@@ -36,6 +38,7 @@ CHROMA="${CHROMA:-0}"
 GLINTS="${GLINTS:-0}"
 ARCH=(); [ "${SURROUND:-0}" = 1 ] && ARCH+=(--surround)
 [ "${CONTEXT:-0}" = 1 ] && ARCH+=(--context)
+[ "${HFE_CONTEXT:-0}" = 1 ] && ARCH+=(--hfe-context)
 ONLY=(); [ -n "${TRAIN_ONLY:-}" ] && ONLY=(--train-only "$TRAIN_ONLY")
 T="${CARGO_TARGET_DIR:-target}/release"
 BF16="${BF16:-$(grep -qw amx_bf16 /proc/cpuinfo && echo 1 || echo 0)}"
@@ -51,7 +54,7 @@ else
   log "training $RUNS from $INIT on $D2 + $DM"
   "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
     --steps 300 --crop "${CROP:-64}" --batch "${BATCH:-16}" --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight "${HIGHLIGHT:-1.0}" \
-    --highlight-region "${HIGHLIGHT_REGION:-map}" --mask-weight "${MASK_WEIGHT:-0.2}" \
+    --highlight-region "${HIGHLIGHT_REGION:-map}" --mask-weight "${MASK_WEIGHT:-0.2}" --mask-pos-weight "${MASK_POS:-1}" \
     --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${ARCH[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi
 # The working side spade-infer aims at on real footage (the shipped models' 128; the data's own,

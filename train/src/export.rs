@@ -302,6 +302,7 @@ pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
         .chain(meta.training_resolution.map(|r| ("training_resolution".to_string(), r.to_string())))
         // Only where it is on: files from before the cue read back, and export again, unchanged.
         .chain(model.net.surround.is_some().then(|| ("surround".to_string(), "true".to_string())))
+        .chain((!model.net.hfe.context.is_empty()).then(|| ("hfe_context".to_string(), "true".to_string())))
         .collect();
     w.g.to_bytes(&md)
 }
@@ -552,6 +553,7 @@ pub fn import(vs: &tch::nn::Path, bytes: &[u8]) -> Result<(Remover, Metadata), I
         temporal_block,
         context: get("context_block").is_ok_and(|v| v == "true"),
         surround: get("surround").is_ok_and(|v| v == "true"),
+        hfe_context: get("hfe_context").is_ok_and(|v| v == "true"),
     };
     let model = Remover::new(vs, &config);
     let tensor = |name: &str, expected: &[i64]| -> Result<Tensor, ImportError> {

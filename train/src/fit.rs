@@ -39,6 +39,15 @@ pub struct LossWeights {
     /// runs' config.json: `map` (the network's own highlight map, as before).
     #[serde(default)]
     pub highlight_region: HighlightRegion,
+    /// The weight of the pair mask's pixels against the others inside the mask BCE, the mean over
+    /// all pixels of `-(W m log h + (1 - m) log(1 - h))`: 1 is the plain mean. Absent from older
+    /// runs' config.json: 1.
+    #[serde(default = "one")]
+    pub mask_pos_weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// Where the highlight-attention L1 looks.
@@ -73,6 +82,7 @@ impl Default for LossWeights {
             saturated: 0.0,
             chroma: 0.0,
             highlight_region: HighlightRegion::Map,
+            mask_pos_weight: 1.0,
         }
     }
 }
@@ -267,8 +277,8 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
     // BCE written out: libtorch's kernel aborts on NaN input, this propagates it to the loss check.
     let h = out.highlight.clamp(1e-6, 1.0 - 1e-6);
     let (pos, neg): (Tensor, Tensor) = (h.log(), (h.ones_like() - &h).log());
-    let bce: Tensor = -(&mask * pos + (mask.ones_like() - &mask) * neg).mean(Kind::Float);
     let w = &cfg.loss;
+    let bce: Tensor = -(&mask * pos * w.mask_pos_weight + (mask.ones_like() - &mask) * neg).mean(Kind::Float);
     let mut total = &l1 * w.l1 + &hl * w.highlight_l1 + &bce * w.mask_bce;
     let mut tc_v = 0.0;
     if temporal && w.temporal > 0.0 && out.diffuse.size()[1] > 1 {

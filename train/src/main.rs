@@ -76,6 +76,11 @@ enum Cmd {
         /// Weight of the mask BCE term.
         #[arg(long, default_value_t = 0.2)]
         mask_weight: f64,
+        /// Weight of the highlight pixels against the others inside the mask BCE (1: the plain
+        /// mean, as before): highlights cover few pixels, so the plain mean pays an unsure map
+        /// for staying low.
+        #[arg(long, default_value_t = 1.0)]
+        mask_pos_weight: f64,
         /// Which pixels the highlight map is taught to mark (and the output may change): `brighter`
         /// (only where the specular frame is brighter, so metals are left untouched), or `changed`
         /// (wherever the pair differs, metals included; measured worse, docs/results.md try 4).
@@ -106,6 +111,11 @@ enum Cmd {
         /// model without it begins as that model.
         #[arg(long)]
         surround: bool,
+        /// Add a context block to the highlight extractor: three residual 3x3 convolutions dilated
+        /// 2, 4 and 8 at its half resolution, so the map sees about 34 pixels either side instead
+        /// of 6 (zero-initialised, so a warm start begins as its checkpoint).
+        #[arg(long)]
+        hfe_context: bool,
         /// Weight of the temporal-consistency term (temporal and temporal-nolstm).
         #[arg(long, default_value_t = 0.5)]
         temporal_weight: f64,
@@ -373,12 +383,14 @@ fn main() -> ExitCode {
             highlight_weight,
             highlight_region,
             mask_weight,
+            mask_pos_weight,
             mask_mode,
             nchw,
             bf16,
             temporal_block,
             context,
             surround,
+            hfe_context,
             temporal_weight,
             ssim_weight,
             saturated_weight,
@@ -407,6 +419,7 @@ fn main() -> ExitCode {
             cfg.model.temporal_block = temporal_block;
             cfg.model.context = context;
             cfg.model.surround = surround;
+            cfg.model.hfe_context = hfe_context;
             cfg.lr = lr;
             cfg.clip_grad_norm = clip_grad_norm;
             for (name, w) in [
@@ -416,12 +429,14 @@ fn main() -> ExitCode {
                 ("--ssim-weight", ssim_weight),
                 ("--saturated-weight", saturated_weight),
                 ("--chroma-weight", chroma_weight),
+                ("--mask-pos-weight", mask_pos_weight),
             ] {
                 anyhow::ensure!(w.is_finite() && w >= 0.0, "{name} {w}: a loss weight must be finite and >= 0");
             }
             cfg.loss.highlight_l1 = highlight_weight;
             cfg.loss.highlight_region = highlight_region;
             cfg.loss.mask_bce = mask_weight;
+            cfg.loss.mask_pos_weight = mask_pos_weight;
             cfg.loss.temporal = temporal_weight;
             cfg.loss.ssim = ssim_weight;
             cfg.loss.saturated = saturated_weight;

@@ -64,6 +64,13 @@ pub struct ModelConfig {
     /// a checkpoint without it begins as that checkpoint. Absent from older runs: off.
     #[serde(default)]
     pub surround: bool,
+    /// A context block in the highlight extractor: three residual 3x3 convolutions dilated 2, 4
+    /// and 8 at its half resolution (each `h + conv(relu(h))`, zero-initialised, so a warm start
+    /// begins as its checkpoint), which widen what the highlight map sees from 6 pixels either
+    /// side to about 34: without it the map cannot tell a highlight wider than a few pixels, or
+    /// its halo, from a bright surface (docs/realworld.md). Absent from older runs: off.
+    #[serde(default)]
+    pub hfe_context: bool,
 }
 
 impl ModelConfig {
@@ -75,6 +82,7 @@ impl ModelConfig {
             temporal_block: TemporalBlock::Lstm,
             context: false,
             surround: false,
+            hfe_context: false,
         }
     }
     /// Dilations of the context block's convolutions.

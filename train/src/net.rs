@@ -244,20 +244,28 @@ pub struct HighlightExtractor {
     pub hfe4: Conv2d,
     /// To one channel; starts almost off (sigmoid(-3) = 0.05): highlights cover few pixels.
     pub hfe5: Conv2d,
+    /// The map's context block: residual 3x3 convolutions dilated 2, 4 and 8 on `hfe3`'s half
+    /// resolution (each `h + conv(relu(h))`, zero-initialised); empty without
+    /// `ModelConfig::hfe_context`.
+    pub context: Vec<Conv2d>,
 }
 
 impl HighlightExtractor {
-    fn new(ch: i64) -> Self {
+    fn new(ch: i64, context: bool) -> Self {
         HighlightExtractor {
             hfe1: Conv2d::new("hfe1", 3, ch, 1),
             hfe2: Conv2d::new("hfe2", ch, 2 * ch, 2),
             hfe3: Conv2d::new("hfe3", 2 * ch, 2 * ch, 1),
             hfe4: Conv2d::new("hfe4", 3 * ch, ch, 1),
             hfe5: Conv2d::new("hfe5", ch, 1, 1).starting(Start::Bias(-3.0)),
+            context: residual_dilated("hctx", 2 * ch, context),
         }
     }
     fn layers(&self) -> Vec<&Conv2d> {
-        vec![&self.hfe1, &self.hfe2, &self.hfe3, &self.hfe4, &self.hfe5]
+        // The context block last, so the other layers start as they would without it.
+        let mut v = vec![&self.hfe1, &self.hfe2, &self.hfe3, &self.hfe4, &self.hfe5];
+        v.extend(&self.context);
+        v
     }
     pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V) -> O::V {
         let c = o.conv2d(&self.hfe1, x);
@@ -266,6 +274,7 @@ impl HighlightExtractor {
         let h2 = o.relu(&c);
         let c = o.conv2d(&self.hfe3, &h2);
         let h3 = o.relu(&c);
+        let h3 = residual(o, &self.context, h3);
         let u = o.up2(&h3);
         let skip = o.cat(&[&u, &h1]);
         let c = o.conv2d(&self.hfe4, &skip);
@@ -290,23 +299,11 @@ pub struct Encoder {
 
 impl Encoder {
     fn new(c: i64, context: bool) -> Self {
-        let context = if context {
-            ModelConfig::CONTEXT_DILATIONS
-                .iter()
-                .enumerate()
-                .map(|(i, &d)| Conv2d {
-                    dilation: d,
-                    ..Conv2d::new(&format!("ctx{}", i + 1), 4 * c, 4 * c, 1).starting(Start::Zero)
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
         Encoder {
             enc1: Conv2d::new("enc1", 4, c, 1),
             enc2: Conv2d::new("enc2", c, 2 * c, 2),
             enc3: Conv2d::new("enc3", 2 * c, 4 * c, 2),
-            context,
+            context: residual_dilated("ctx", 4 * c, context),
         }
     }
     pub fn forward<O: Ops>(&self, o: &mut O, x: &O::V, hmap: &O::V) -> (O::V, O::V, O::V) {
@@ -316,14 +313,36 @@ impl Encoder {
         let c = o.conv2d(&self.enc2, &e1);
         let e2 = o.relu(&c);
         let c = o.conv2d(&self.enc3, &e2);
-        let mut e3 = o.relu(&c);
-        for conv in &self.context {
-            let r = o.relu(&e3);
-            let y = o.conv2d(conv, &r);
-            e3 = o.add(&e3, &y);
-        }
+        let e3 = o.relu(&c);
+        let e3 = residual(o, &self.context, e3);
         (e1, e2, e3)
     }
+}
+
+/// A context block's convolutions, `NAME1`.. (`ModelConfig::CONTEXT_DILATIONS`, `channels` in
+/// and out, zero-initialised), or none when `on` is false.
+fn residual_dilated(name: &str, channels: i64, on: bool) -> Vec<Conv2d> {
+    if !on {
+        return Vec::new();
+    }
+    ModelConfig::CONTEXT_DILATIONS
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| Conv2d {
+            dilation: d,
+            ..Conv2d::new(&format!("{name}{}", i + 1), channels, channels, 1).starting(Start::Zero)
+        })
+        .collect()
+}
+
+/// `z + conv(relu(z))` through each of `convs` in turn (a context block; identity when empty).
+fn residual<O: Ops>(o: &mut O, convs: &[Conv2d], mut z: O::V) -> O::V {
+    for conv in convs {
+        let r = o.relu(&z);
+        let y = o.conv2d(conv, &r);
+        z = o.add(&z, &y);
+    }
+    z
 }
 
 /// The `conv3d` temporal block over [N, C, T, h, w]: depthwise 3x3x3, pointwise, ReLU, depthwise
@@ -563,7 +582,7 @@ impl Network {
             }),
         };
         Network {
-            hfe: HighlightExtractor::new(config.hfe_width),
+            hfe: HighlightExtractor::new(config.hfe_width, config.hfe_context),
             enc: Encoder::new(c, config.context),
             time,
             dec: Decoder::new(c),
@@ -626,7 +645,13 @@ impl Network {
     /// Name prefixes of the blocks that start as identity, so that a checkpoint without them
     /// (a frame checkpoint for a temporal model, one without the context block) is a warm start.
     pub fn identity_blocks(&self) -> Vec<String> {
-        let mut v: Vec<String> = self.enc.context.iter().map(|c| format!("{}.", c.name)).collect();
+        let mut v: Vec<String> = self
+            .hfe
+            .context
+            .iter()
+            .chain(&self.enc.context)
+            .map(|c| format!("{}.", c.name))
+            .collect();
         match self.time.block() {
             Some(Block::Lstm(l)) => v.push(format!("{}.", l.name)),
             Some(Block::Conv3d(_)) => v.push("tmix.".into()),
@@ -1056,6 +1081,7 @@ mod tests {
             temporal_block: block,
             context,
             surround: false,
+            hfe_context: false,
         })
     }
 
@@ -1114,6 +1140,36 @@ mod tests {
         let (p3, m3) = net(Arch::Temporal, TemporalBlock::Conv3d, false).cost(128, 128);
         assert_eq!(p3 - pf, 2 * (c * 27 + c + c * c + c));
         assert_eq!(m3 - mf, 2 * (c * 27 + c * c) * 32 * 32);
+    }
+
+    #[test]
+    fn the_maps_context_block_is_three_dilated_convolutions_at_half_resolution_and_widens_the_maps_view() {
+        let plain = net(Arch::Frame, TemporalBlock::Lstm, false);
+        let wide = Network::new(&ModelConfig {
+            hfe_context: true,
+            ..ModelConfig {
+                width: 48,
+                hfe_width: 24,
+                ..ModelConfig::new(Arch::Frame)
+            }
+        });
+        let (p0, m0) = plain.cost(128, 128);
+        let (p1, m1) = wide.cost(128, 128);
+        // 48 -> 48 3x3 convolutions on the 64x64 half resolution, three of them.
+        assert_eq!(p1 - p0, 3 * (48 * 48 * 9 + 48));
+        assert_eq!(m1 - m0, 3 * 48 * 48 * 9 * 64 * 64);
+        assert_eq!(wide.hfe.context.iter().map(|c| c.dilation).collect::<Vec<_>>(), [2, 4, 8]);
+        assert_eq!(wide.identity_blocks(), ["hctx1.", "hctx2.", "hctx3."]);
+        // Its layers come last, so the rest of the network starts as it would without them.
+        let names: Vec<String> = wide
+            .layers()
+            .iter()
+            .filter_map(|l| match l {
+                Layer::Conv2d(c) => Some(c.name.clone()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(&names[..8], ["hfe1", "hfe2", "hfe3", "hfe4", "hfe5", "hctx1", "hctx2", "hctx3"]);
     }
 
     #[test]

@@ -20,18 +20,24 @@ fn small_cfg(arch: Arch, temporal_block: TemporalBlock, context: bool) -> (nn::V
     small_full(arch, temporal_block, context, false)
 }
 
-/// A surround model's cue inputs get random weights too (they start at zero).
 fn small_full(arch: Arch, temporal_block: TemporalBlock, context: bool, surround: bool) -> (nn::VarStore, Remover) {
-    let _rng = seeded(3);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = ModelConfig {
+    small_model(ModelConfig {
         arch,
         width: 8,
         hfe_width: 4,
         temporal_block,
         context,
         surround,
-    };
+        hfe_context: false,
+    })
+}
+
+/// A surround model's cue inputs get random weights too, and the map's context block (they start
+/// at zero).
+fn small_model(cfg: ModelConfig) -> (nn::VarStore, Remover) {
+    let _rng = seeded(3);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let surround = cfg.surround;
     let m = Remover::new(&vs.root(), &cfg);
     tch::no_grad(|| {
         if surround {
@@ -44,7 +50,7 @@ fn small_full(arch: Arch, temporal_block: TemporalBlock, context: bool, surround
             w.shallow_clone()
                 .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.3));
         }
-        for c in &m.net.enc.context {
+        for c in m.net.enc.context.iter().chain(&m.net.hfe.context) {
             let w = m.var(&c.weight_name());
             w.shallow_clone()
                 .copy_(&(Tensor::randn(w.size(), (Kind::Float, Device::Cpu)) * 0.2));
@@ -86,17 +92,29 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn onnx_runtime_matches_tch_for_every_architecture() {
-    // Each architecture, the frame and temporal ones with the dilated context block, and with
-    // the surround cue.
+    // Each architecture, the frame and temporal ones with the dilated context block, with the
+    // surround cue, and with the map's context block.
     let with_context = [
-        (Arch::Frame, TemporalBlock::Lstm, true, false),
-        (Arch::Temporal, TemporalBlock::Lstm, true, false),
-        (Arch::Frame, TemporalBlock::Lstm, false, true),
-        (Arch::Temporal, TemporalBlock::Lstm, false, true),
+        (Arch::Frame, TemporalBlock::Lstm, true, false, false),
+        (Arch::Temporal, TemporalBlock::Lstm, true, false, false),
+        (Arch::Frame, TemporalBlock::Lstm, false, true, false),
+        (Arch::Temporal, TemporalBlock::Lstm, false, true, false),
+        (Arch::Frame, TemporalBlock::Lstm, false, false, true),
+        (Arch::Temporal, TemporalBlock::Conv3d, true, false, true),
     ];
-    for (arch, block, context, surround) in VARIANTS.map(|(a, b)| (a, b, false, false)).into_iter().chain(with_context) {
-        let (_vs, m) = small_full(arch, block, context, surround);
+    let plain = VARIANTS.map(|(a, b)| (a, b, false, false, false));
+    for (arch, block, context, surround, hfe_context) in plain.into_iter().chain(with_context) {
+        let (_vs, m) = small_model(ModelConfig {
+            arch,
+            width: 8,
+            hfe_width: 4,
+            temporal_block: block,
+            context,
+            surround,
+            hfe_context,
+        });
         assert_eq!(m.net.enc.context.len(), if context { 3 } else { 0 });
+        assert_eq!(m.net.hfe.context.len(), if hfe_context { 3 } else { 0 });
         assert_eq!(m.net.surround.is_some(), surround);
         let bytes = export(&m, &meta());
         let mut onnx = OnnxModel::from_bytes(&bytes, arch.name(), 1).unwrap();
@@ -110,6 +128,7 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
         assert_eq!(onnx.metadata["temporal_block"], want_block);
         assert_eq!(onnx.metadata["context_block"], context.to_string());
         assert_eq!(onnx.metadata.get("surround").map(String::as_str), surround.then_some("true"));
+        assert_eq!(onnx.metadata.get("hfe_context").map(String::as_str), hfe_context.then_some("true"));
         // Read back, it is the same network (the import takes the cue from the metadata).
         let vs2 = nn::VarStore::new(Device::Cpu);
         let (back, _) = spade_train::export::import(&vs2.root(), &bytes).unwrap();
@@ -129,7 +148,7 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
             let dh = max_diff(&o.highlight, &to_vec(&y.highlight));
             assert!(
                 dd < 1e-4 && dh < 1e-4,
-                "{} ({block:?}, context {context}, surround {surround}): {shape:?}: diffuse {dd}, highlight {dh}",
+                "{} ({block:?}, context {context}, surround {surround}, map context {hfe_context}): {shape:?}: diffuse {dd}, highlight {dh}",
                 arch.name()
             );
         }

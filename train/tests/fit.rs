@@ -19,6 +19,7 @@ fn cfg(arch: Arch) -> FitConfig {
         temporal_block: TemporalBlock::Lstm,
         context: false,
         surround: false,
+        hfe_context: false,
     };
     c.window = 4;
     c.crop = 32;
@@ -121,6 +122,7 @@ fn extreme_inputs_give_finite_outputs() {
                 temporal_block: TemporalBlock::Lstm,
                 context: false,
                 surround: false,
+                hfe_context: false,
             },
         );
         let shape: Vec<i64> = if arch.is_temporal() {
@@ -585,13 +587,23 @@ fn a_context_block_warm_started_from_a_checkpoint_without_it_starts_as_the_check
     let (_fvs, frame, ckpt) = frame_checkpoint(d.path(), 8);
     let (sp, df) = batch(Arch::Frame, 4);
     let want = frame.forward(&sp).diffuse;
-    for arch in [Arch::Frame, Arch::Temporal] {
+    let want_map = frame.forward(&sp).highlight;
+    // The bottleneck's context block ("ctx"), the highlight map's ("hctx"), and both.
+    for (arch, context, hfe_context) in [
+        (Arch::Frame, true, false),
+        (Arch::Temporal, true, false),
+        (Arch::Frame, false, true),
+        (Arch::Temporal, true, true),
+    ] {
         tch::manual_seed(9);
         let mut vs = nn::VarStore::new(Device::Cpu);
         let mut c = cfg(arch);
-        c.model.context = true;
+        c.model.context = context;
+        c.model.hfe_context = hfe_context;
         let m = Remover::new(&vs.root(), &c.model);
-        assert_eq!(m.net.enc.context.iter().map(|c| c.dilation).collect::<Vec<_>>(), [2, 4, 8]);
+        let dilations = |v: &[spade_train::net::Conv2d]| v.iter().map(|c| c.dilation).collect::<Vec<_>>();
+        assert_eq!(dilations(&m.net.enc.context), if context { vec![2, 4, 8] } else { vec![] });
+        assert_eq!(dilations(&m.net.hfe.context), if hfe_context { vec![2, 4, 8] } else { vec![] });
         spade_train::fit::warm_start(&mut vs, &m, &ckpt).unwrap();
         let x = if arch.is_temporal() {
             sp.reshape([2, 4, 3, 32, 32])
@@ -603,16 +615,24 @@ fn a_context_block_warm_started_from_a_checkpoint_without_it_starts_as_the_check
         } else {
             df.shallow_clone()
         };
-        let got = m.forward(&x).diffuse.reshape(want.size().as_slice());
+        let out = m.forward(&x);
+        let got = out.diffuse.reshape(want.size().as_slice());
         let diff = (&got - &want).abs().max().double_value(&[]);
+        let map_diff = (out.highlight.reshape(want_map.size().as_slice()) - &want_map)
+            .abs()
+            .max()
+            .double_value(&[]);
         assert!(
-            diff < 1e-6,
-            "{}: the zero-initialised context block changed the output by {diff}",
+            diff < 1e-6 && map_diff < 1e-6,
+            "{} (context {context}, map context {hfe_context}): the zero-initialised blocks changed the output by {diff}, the map by {map_diff}",
             arch.name()
         );
         // Every context variable gets a gradient at the first step (relu sits before each conv).
         losses(&m, &c, &x, &y).total.backward();
-        for (name, v) in vs.variables().into_iter().filter(|(n, _)| n.starts_with("ctx")) {
+        let block = |n: &str| (context && n.starts_with("ctx")) || (hfe_context && n.starts_with("hctx"));
+        let vars: Vec<_> = vs.variables().into_iter().filter(|(n, _)| block(n)).collect();
+        assert_eq!(vars.len(), 6 * (context as usize + hfe_context as usize), "weights and biases");
+        for (name, v) in vars {
             let g = v.grad().abs().sum(Kind::Float).double_value(&[]);
             assert!(g > 0.0, "{}: {name} has no gradient", arch.name());
         }
@@ -895,4 +915,45 @@ fn the_union_region_weighs_the_highlights_the_map_misses_and_equals_the_map_wher
     old["loss"].as_object_mut().unwrap().remove("highlight_region");
     let old: FitConfig = serde_json::from_value(old).unwrap();
     assert_eq!(old.loss.highlight_region, HighlightRegion::Map);
+}
+
+#[test]
+fn the_mask_pos_weight_weighs_the_highlight_pixels_of_the_bce_and_one_is_the_plain_mean() {
+    let (_vs, c, m, _sp, df) = seeded(Arch::Frame, 19);
+    assert_eq!(c.loss.mask_pos_weight, 1.0, "the default is the plain mean, as before");
+    let mut heavy = c.clone();
+    heavy.loss.mask_pos_weight = 5.0;
+    let parts = |cfg: &FitConfig, sp: &Tensor, df: &Tensor| tch::no_grad(|| losses(&m, cfg, sp, df).parts);
+    // A highlight: a bright square over the target.
+    let base = df.clamp_max(0.5);
+    let spec = base.copy();
+    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
+    let out = tch::no_grad(|| m.forward(&spec));
+    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
+    assert!(mask.sum(Kind::Float).double_value(&[]) > 0.0);
+    // By hand: -(W m log h + (1 - m) log(1 - h)), averaged over every pixel.
+    let h = out.highlight.clamp(1e-6, 1.0 - 1e-6);
+    let by_hand = |w: f64| {
+        let t = &mask * h.log() * w + (mask.ones_like() - &mask) * (h.ones_like() - &h).log();
+        -t.mean(Kind::Float).double_value(&[])
+    };
+    for (cfg, w) in [(&c, 1.0), (&heavy, 5.0)] {
+        let got = parts(cfg, &spec, &base)[2];
+        assert!(
+            (got - by_hand(w)).abs() < 1e-5 * (1.0 + got),
+            "W {w}: {got}, by hand {}",
+            by_hand(w)
+        );
+    }
+    // The untrained map is low on the square, so weighing the square more raises the term.
+    assert!(parts(&heavy, &spec, &base)[2] > parts(&c, &spec, &base)[2]);
+    // No highlight in the pair: the weight has nothing to weigh.
+    assert_eq!(parts(&heavy, &base, &base)[2], parts(&c, &base, &base)[2]);
+    // Extreme frames stay finite.
+    assert!(parts(&heavy, &(base.ones_like() * 1e4), &base).iter().all(|v| v.is_finite()));
+    // Older runs' config.json (no field) read as 1.
+    let mut old: serde_json::Value = serde_json::to_value(&c).unwrap();
+    old["loss"].as_object_mut().unwrap().remove("mask_pos_weight");
+    let old: FitConfig = serde_json::from_value(old).unwrap();
+    assert_eq!(old.loss.mask_pos_weight, 1.0);
 }

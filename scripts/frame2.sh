@@ -15,7 +15,8 @@
 # weight of the highlight-attention L1 term (default 1), HIGHLIGHT_REGION where it looks (map: the
 # network's own highlight map, the default; union: the map or the pair's mask), MASK_WEIGHT the
 # weight of the highlight map's BCE against the pair's mask (default 0.2), MASK_POS the weight of
-# the mask's pixels inside that BCE (--mask-pos-weight; default 1), CROP and BATCH the
+# the mask's pixels inside that BCE (--mask-pos-weight; default 1), CORRECTION the weight of the L1
+# of the full-strength correction x + delta over the pair's mask (--correction-weight; default 0), CROP and BATCH the
 # training crops' side and number (default 64 and 16), CONTEXT=1 the dilated context block at the
 # bottleneck (--context; default off), HFE_CONTEXT=1 the highlight map's context block (--hfe-context;
 # default off), TRAIN_ONLY the
@@ -54,7 +55,7 @@ else
   log "training $RUNS from $INIT on $D2 + $DM"
   "$T/spade-train" fit --arch frame --data "$D2" --mix "$DM" --out "$RUNS" --init "$INIT" --epochs "$EPOCHS" \
     --steps 300 --crop "${CROP:-64}" --batch "${BATCH:-16}" --threads 1 --width 48 "${PRECISION[@]}" --lr "${LR:-1e-4}" "${ONLY[@]}" --highlight-weight "${HIGHLIGHT:-1.0}" \
-    --highlight-region "${HIGHLIGHT_REGION:-map}" --mask-weight "${MASK_WEIGHT:-0.2}" --mask-pos-weight "${MASK_POS:-1}" \
+    --highlight-region "${HIGHLIGHT_REGION:-map}" --mask-weight "${MASK_WEIGHT:-0.2}" --mask-pos-weight "${MASK_POS:-1}" --correction-weight "${CORRECTION:-0}" \
     --ssim-weight 3.0 --saturated-weight "$SATURATED" --specular-boost "$BOOST" --chroma-weight "$CHROMA" --glints "$GLINTS" --light-tint "${TINT:-0}" "${ARCH[@]}" --seed 4 --balance -q "${resume[@]}" >> "$RUNS.log" 2>&1
 fi
 # The working side spade-infer aims at on real footage (the shipped models' 128; the data's own,

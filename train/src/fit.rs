@@ -44,6 +44,14 @@ pub struct LossWeights {
     /// runs' config.json: 1.
     #[serde(default = "one")]
     pub mask_pos_weight: f64,
+    /// L1 of the correction at full strength, `x + delta` (the output is `x + h * delta`),
+    /// against the target over the pair's mask: the loss on the output sees only the product
+    /// `h * delta`, so a map raised by its own loss can shrink the correction to match (measured
+    /// on the handle, docs/realworld.md); this pins `delta` to the whole correction and leaves
+    /// the map to say how much of it goes in. 0 (off) unless --correction-weight is given; absent
+    /// from older runs' config.json: 0.
+    #[serde(default)]
+    pub correction: f64,
 }
 
 fn one() -> f64 {
@@ -83,6 +91,7 @@ impl Default for LossWeights {
             chroma: 0.0,
             highlight_region: HighlightRegion::Map,
             mask_pos_weight: 1.0,
+            correction: 0.0,
         }
     }
 }
@@ -293,6 +302,10 @@ pub fn losses_with(model: &Remover, cfg: &FitConfig, spec: &Tensor, diff: &Tenso
         // The mean absolute error over clipped pixels (0 where the batch has none).
         let sat = spec.amin([cdim], true).ge(SATURATED).to_kind(Kind::Float);
         total += masked_mean(&err, &sat) * w.saturated;
+    }
+    if w.correction > 0.0 {
+        let e = (spec + &out.correction - diff).abs();
+        total += masked_mean(&e, &mask) * w.correction;
     }
     if w.chroma > 0.0 {
         let chroma = |t: &Tensor| t / (t.sum_dim_intlist(&[cdim][..], true, Kind::Float) + CHROMA_EPS);

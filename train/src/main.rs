@@ -81,6 +81,11 @@ enum Cmd {
         /// for staying low.
         #[arg(long, default_value_t = 1.0)]
         mask_pos_weight: f64,
+        /// Weight of the L1 of the correction at full strength, x + delta, against the target over
+        /// the pair's highlight mask (the output is x + h * delta; this keeps delta the whole
+        /// correction whatever the map). 0: off.
+        #[arg(long, default_value_t = 0.0)]
+        correction_weight: f64,
         /// Which pixels the highlight map is taught to mark (and the output may change): `brighter`
         /// (only where the specular frame is brighter, so metals are left untouched), or `changed`
         /// (wherever the pair differs, metals included; measured worse, docs/results.md try 4).
@@ -384,6 +389,7 @@ fn main() -> ExitCode {
             highlight_region,
             mask_weight,
             mask_pos_weight,
+            correction_weight,
             mask_mode,
             nchw,
             bf16,
@@ -430,6 +436,7 @@ fn main() -> ExitCode {
                 ("--saturated-weight", saturated_weight),
                 ("--chroma-weight", chroma_weight),
                 ("--mask-pos-weight", mask_pos_weight),
+                ("--correction-weight", correction_weight),
             ] {
                 anyhow::ensure!(w.is_finite() && w >= 0.0, "{name} {w}: a loss weight must be finite and >= 0");
             }
@@ -437,6 +444,7 @@ fn main() -> ExitCode {
             cfg.loss.highlight_region = highlight_region;
             cfg.loss.mask_bce = mask_weight;
             cfg.loss.mask_pos_weight = mask_pos_weight;
+            cfg.loss.correction = correction_weight;
             cfg.loss.temporal = temporal_weight;
             cfg.loss.ssim = ssim_weight;
             cfg.loss.saturated = saturated_weight;

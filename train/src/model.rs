@@ -115,6 +115,8 @@ pub struct Remover {
 pub struct Output {
     pub diffuse: Tensor,
     pub highlight: Tensor,
+    /// The correction at full strength, `delta` of `x + h * delta`, shaped as the input.
+    pub correction: Tensor,
 }
 
 /// Apply a layer's `Start` to its freshly created weight and bias.
@@ -243,6 +245,7 @@ impl Remover {
         let mut ops = Tch::new(&self.vars, self.bf16, self.channels_last);
         let o = self.net.forward(&mut ops, x);
         Output {
+            correction: o.correction.reshape(x.size().as_slice()),
             diffuse: o.diffuse,
             highlight: o.highlight,
         }

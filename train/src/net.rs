@@ -564,6 +564,9 @@ pub struct Out<V> {
     pub diffuse: V,
     /// [N, 1, H, W] or [N, T, 1, H, W], in [0, 1].
     pub highlight: V,
+    /// The correction `delta` at full strength (the output is `x + highlight * delta`), in the
+    /// frames' layout [N * T, 3, H, W]: for a training loss only; no exported graph outputs it.
+    pub correction: V,
 }
 
 impl Network {
@@ -610,6 +613,7 @@ impl Network {
         Out {
             diffuse: o.unframes(&diffuse, temporal),
             highlight: o.unframes(&hmap, temporal),
+            correction: delta,
         }
     }
 

@@ -957,3 +957,64 @@ fn the_mask_pos_weight_weighs_the_highlight_pixels_of_the_bce_and_one_is_the_pla
     let old: FitConfig = serde_json::from_value(old).unwrap();
     assert_eq!(old.loss.mask_pos_weight, 1.0);
 }
+
+#[test]
+fn the_correction_is_the_delta_of_the_output_and_its_term_is_its_error_over_the_mask() {
+    // The output is x + h * correction, for the frame and the temporal models alike.
+    for arch in [Arch::Frame, Arch::Temporal] {
+        let (_vs, _c, m, sp, _df) = seeded(arch, 23);
+        let x = if arch.is_temporal() {
+            sp.reshape([2, 4, 3, 32, 32])
+        } else {
+            sp.shallow_clone()
+        };
+        let out = tch::no_grad(|| m.forward(&x));
+        assert_eq!(out.correction.size(), x.size(), "{}", arch.name());
+        let rebuilt = &x + &out.highlight * &out.correction;
+        let d = (rebuilt - &out.diffuse).abs().max().double_value(&[]);
+        assert!(d < 1e-5, "{}: x + h * correction is off the output by {d}", arch.name());
+    }
+    // The term alone (every other weight 0), by hand: mean |x + delta - target| over the mask.
+    let (vs, c, m, _sp, df) = seeded(Arch::Frame, 23);
+    assert_eq!(c.loss.correction, 0.0, "off by default");
+    let mut only = c.clone();
+    only.loss = spade_train::fit::LossWeights {
+        l1: 0.0,
+        highlight_l1: 0.0,
+        mask_bce: 0.0,
+        temporal: 0.0,
+        perceptual: 0.0,
+        ssim: 0.0,
+        saturated: 0.0,
+        chroma: 0.0,
+        correction: 1.0,
+        ..c.loss.clone()
+    };
+    let base = df.clamp_max(0.5);
+    let spec = base.copy();
+    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
+    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
+    let msum = mask.sum(Kind::Float).double_value(&[]);
+    assert!(msum > 0.0);
+    let out = tch::no_grad(|| m.forward(&spec));
+    let e = (&spec + &out.correction - &base).abs();
+    let want = (&e * &mask).sum(Kind::Float).double_value(&[]) / (msum * 3.0 + 1e-6);
+    let total = losses(&m, &only, &spec, &base).total;
+    let got = total.double_value(&[]);
+    assert!((got - want).abs() < 1e-5 * (1.0 + want), "term {got}, by hand {want}");
+    // It trains the correction's last layer whatever the map says there.
+    total.backward();
+    let g = vs.variables()["out.weight"].grad().abs().sum(Kind::Float).double_value(&[]);
+    assert!(g > 0.0, "out.weight has no gradient from the correction term");
+    // No highlight in the pair: nothing to correct, the term is 0.
+    let none = tch::no_grad(|| losses(&m, &only, &base, &base).total.double_value(&[]));
+    assert_eq!(none, 0.0);
+    // Extreme frames stay finite.
+    let big = tch::no_grad(|| losses(&m, &only, &(base.ones_like() * 1e4), &base).total.double_value(&[]));
+    assert!(big.is_finite());
+    // Older runs' config.json (no field) read as 0.
+    let mut old: serde_json::Value = serde_json::to_value(&c).unwrap();
+    old["loss"].as_object_mut().unwrap().remove("correction");
+    let old: FitConfig = serde_json::from_value(old).unwrap();
+    assert_eq!(old.loss.correction, 0.0);
+}

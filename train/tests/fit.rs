@@ -881,6 +881,24 @@ fn the_chroma_term_is_the_chromaticity_error_under_the_highlight_mask() {
     assert!(total(&on, &(base.ones_like() * 1e4), &base).is_finite());
 }
 
+/// A highlight: a bright square (0.95) over a target clamped to 0.5; (target, input, the pair's
+/// mask), the mask not empty.
+fn square_highlight(c: &FitConfig, df: &Tensor) -> (Tensor, Tensor, Tensor) {
+    let base = df.clamp_max(0.5);
+    let spec = base.copy();
+    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
+    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
+    assert!(mask.sum(Kind::Float).double_value(&[]) > 0.0);
+    (base, spec, mask)
+}
+
+/// `c` as an older run's config.json without the loss field `field` reads back.
+fn without_loss_field(c: &FitConfig, field: &str) -> FitConfig {
+    let mut old: serde_json::Value = serde_json::to_value(c).unwrap();
+    old["loss"].as_object_mut().unwrap().remove(field);
+    serde_json::from_value(old).unwrap()
+}
+
 #[test]
 fn the_union_region_weighs_the_highlights_the_map_misses_and_equals_the_map_where_it_finds_them() {
     use spade_train::fit::HighlightRegion;
@@ -889,13 +907,8 @@ fn the_union_region_weighs_the_highlights_the_map_misses_and_equals_the_map_wher
     union.loss.highlight_region = HighlightRegion::Union;
     assert_eq!(c.loss.highlight_region, HighlightRegion::Map, "the default is the map, as before");
     let parts = |cfg: &FitConfig, sp: &Tensor, df: &Tensor| tch::no_grad(|| losses(&m, cfg, sp, df).parts);
-    // A highlight: a bright square over the target.
-    let base = df.clamp_max(0.5);
-    let spec = base.copy();
-    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
+    let (base, spec, mask) = square_highlight(&c, &df);
     let out = tch::no_grad(|| m.forward(&spec));
-    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
-    assert!(mask.sum(Kind::Float).double_value(&[]) > 0.0);
     // The union's term is the error averaged over max(map, mask), by hand.
     let w = out.highlight.maximum(&mask);
     let err = (&out.diffuse - &base).abs();
@@ -911,9 +924,7 @@ fn the_union_region_weighs_the_highlights_the_map_misses_and_equals_the_map_wher
     // Extreme frames stay finite.
     assert!(parts(&union, &(base.ones_like() * 1e4), &base).iter().all(|v| v.is_finite()));
     // Older runs' config.json (no field) read as the map.
-    let mut old: serde_json::Value = serde_json::to_value(&c).unwrap();
-    old["loss"].as_object_mut().unwrap().remove("highlight_region");
-    let old: FitConfig = serde_json::from_value(old).unwrap();
+    let old = without_loss_field(&c, "highlight_region");
     assert_eq!(old.loss.highlight_region, HighlightRegion::Map);
 }
 
@@ -924,13 +935,8 @@ fn the_mask_pos_weight_weighs_the_highlight_pixels_of_the_bce_and_one_is_the_pla
     let mut heavy = c.clone();
     heavy.loss.mask_pos_weight = 5.0;
     let parts = |cfg: &FitConfig, sp: &Tensor, df: &Tensor| tch::no_grad(|| losses(&m, cfg, sp, df).parts);
-    // A highlight: a bright square over the target.
-    let base = df.clamp_max(0.5);
-    let spec = base.copy();
-    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
+    let (base, spec, mask) = square_highlight(&c, &df);
     let out = tch::no_grad(|| m.forward(&spec));
-    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
-    assert!(mask.sum(Kind::Float).double_value(&[]) > 0.0);
     // By hand: -(W m log h + (1 - m) log(1 - h)), averaged over every pixel.
     let h = out.highlight.clamp(1e-6, 1.0 - 1e-6);
     let by_hand = |w: f64| {
@@ -952,9 +958,7 @@ fn the_mask_pos_weight_weighs_the_highlight_pixels_of_the_bce_and_one_is_the_pla
     // Extreme frames stay finite.
     assert!(parts(&heavy, &(base.ones_like() * 1e4), &base).iter().all(|v| v.is_finite()));
     // Older runs' config.json (no field) read as 1.
-    let mut old: serde_json::Value = serde_json::to_value(&c).unwrap();
-    old["loss"].as_object_mut().unwrap().remove("mask_pos_weight");
-    let old: FitConfig = serde_json::from_value(old).unwrap();
+    let old = without_loss_field(&c, "mask_pos_weight");
     assert_eq!(old.loss.mask_pos_weight, 1.0);
 }
 
@@ -990,12 +994,8 @@ fn the_correction_is_the_delta_of_the_output_and_its_term_is_its_error_over_the_
         correction: 1.0,
         ..c.loss.clone()
     };
-    let base = df.clamp_max(0.5);
-    let spec = base.copy();
-    let _ = spec.narrow(2, 4, 10).narrow(3, 4, 10).fill_(0.95);
-    let mask = spade_train::fit::pair_mask(&spec, &base, c.mask_threshold, c.mask_mode, 1);
+    let (base, spec, mask) = square_highlight(&c, &df);
     let msum = mask.sum(Kind::Float).double_value(&[]);
-    assert!(msum > 0.0);
     let out = tch::no_grad(|| m.forward(&spec));
     let e = (&spec + &out.correction - &base).abs();
     let want = (&e * &mask).sum(Kind::Float).double_value(&[]) / (msum * 3.0 + 1e-6);
@@ -1013,8 +1013,6 @@ fn the_correction_is_the_delta_of_the_output_and_its_term_is_its_error_over_the_
     let big = tch::no_grad(|| losses(&m, &only, &(base.ones_like() * 1e4), &base).total.double_value(&[]));
     assert!(big.is_finite());
     // Older runs' config.json (no field) read as 0.
-    let mut old: serde_json::Value = serde_json::to_value(&c).unwrap();
-    old["loss"].as_object_mut().unwrap().remove("correction");
-    let old: FitConfig = serde_json::from_value(old).unwrap();
+    let old = without_loss_field(&c, "correction");
     assert_eq!(old.loss.correction, 0.0);
 }

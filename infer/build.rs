@@ -10,7 +10,11 @@ fn main() {
     println!("cargo:rustc-env=SPADE_ORT_BUILD_PATH={deps}/onnxruntime-1.31.1/libonnxruntime.so.1.31.1");
     println!("cargo:rustc-env=SPADE_OPENVINO_BUILD_PATH={deps}/openvino-2026.4.1/lib/libopenvino_c.so.2641");
 
-    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    // The manifest folder as cargo gives it to this run, not as it was when the script was
+    // compiled (`env!`): one build cache serves several checkouts (CI's clone, a working tree),
+    // and a script compiled in one of them would embed that checkout's models, or none.
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR for build scripts");
+    let models = std::path::Path::new(&manifest).join("../models");
     println!("cargo:rerun-if-changed={}", models.display());
     let mut code = String::new();
     for name in ["frame", "temporal"] {

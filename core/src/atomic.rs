@@ -12,6 +12,36 @@
 
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// The temporaries of this process's uncommitted outputs, for [`remove_unfinished`].
+static UNFINISHED: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+fn forget(p: &Path) {
+    if let Ok(mut v) = UNFINISHED.lock() {
+        v.retain(|q| q != p);
+    }
+}
+
+fn remove_temporary(p: &Path) {
+    let _ = if p.is_dir() {
+        std::fs::remove_dir_all(p)
+    } else {
+        std::fs::remove_file(p)
+    };
+}
+
+/// Remove the temporaries of every output this process has not committed, for a binary that must
+/// exit at once (a second Ctrl-C while the engine is busy) without running the writers' drops:
+/// nothing is left under the final names, nor beside them. Returns how many were removed.
+pub fn remove_unfinished() -> usize {
+    let Ok(mut v) = UNFINISHED.lock() else { return 0 };
+    let n = v.len();
+    for p in v.drain(..) {
+        remove_temporary(&p);
+    }
+    n
+}
 
 #[derive(Debug)]
 pub struct AtomicPath {
@@ -42,6 +72,9 @@ impl AtomicPath {
         };
         remove_stale_temporaries(dir, stem, ext);
         let temp_path = dir.join(format!(".{stem}.part-{}{ext}", std::process::id()));
+        if let Ok(mut v) = UNFINISHED.lock() {
+            v.push(temp_path.clone());
+        }
         Ok(AtomicPath {
             final_path,
             temp_path,
@@ -69,6 +102,7 @@ impl AtomicPath {
         }
         std::fs::rename(&self.temp_path, &self.final_path).map_err(|e| Error::io(&self.final_path, e))?;
         self.committed = true;
+        forget(&self.temp_path);
         Ok(self.final_path.clone())
     }
 
@@ -80,12 +114,16 @@ impl AtomicPath {
         match rename_noreplace(&self.temp_path, &self.final_path) {
             Ok(()) => {
                 self.committed = true;
+                forget(&self.temp_path);
                 Ok(self.final_path.clone())
             }
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                 let kept = self.visible_sibling();
                 let kept_ok = rename_noreplace(&self.temp_path, &kept).is_ok();
                 self.committed = kept_ok;
+                if kept_ok {
+                    forget(&self.temp_path);
+                }
                 Err(Error::format(
                     &self.final_path,
                     if kept_ok {
@@ -184,11 +222,8 @@ fn rename_noreplace(from: &Path, to: &Path) -> std::io::Result<()> {
 impl Drop for AtomicPath {
     fn drop(&mut self) {
         if !self.committed {
-            if self.temp_path.is_dir() {
-                let _ = std::fs::remove_dir_all(&self.temp_path);
-            } else {
-                let _ = std::fs::remove_file(&self.temp_path);
-            }
+            remove_temporary(&self.temp_path);
+            forget(&self.temp_path);
         }
     }
 }
@@ -208,6 +243,34 @@ pub fn write_atomic(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn listed(p: &Path) -> bool {
+        UNFINISHED.lock().unwrap().iter().any(|q| q == p)
+    }
+
+    #[test]
+    fn an_uncommitted_temporary_is_listed_for_remove_unfinished_until_committed_or_dropped() {
+        // Read only: other tests in this binary hold their own temporaries in the same list, so
+        // remove_unfinished itself is checked from outside (infer/tests/cli.rs, a second Ctrl-C).
+        let d = tempfile::tempdir().unwrap();
+        let a = AtomicPath::new(d.path().join("a.txt")).unwrap();
+        let b = AtomicPath::new(d.path().join("b.txt")).unwrap();
+        let c = AtomicPath::new(d.path().join("c.txt")).unwrap();
+        let (ta, tb, tc) = (a.temp().to_path_buf(), b.temp().to_path_buf(), c.temp().to_path_buf());
+        for t in [&ta, &tb, &tc] {
+            std::fs::write(t, b"x").unwrap();
+            assert!(listed(t), "{} not listed", t.display());
+        }
+        a.commit().unwrap();
+        b.commit_new().unwrap();
+        drop(c);
+        for t in [&ta, &tb, &tc] {
+            assert!(!listed(t), "{} still listed", t.display());
+            assert!(!t.exists());
+        }
+        assert!(d.path().join("a.txt").is_file() && d.path().join("b.txt").is_file());
+        assert!(!d.path().join("c.txt").exists());
+    }
 
     #[test]
     fn commit_new_keeps_what_appeared_and_this_runs_output_too() {

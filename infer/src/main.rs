@@ -14,10 +14,19 @@ fn main() -> ExitCode {
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = interrupted.clone();
     // Ctrl-C and SIGTERM: stop at the next window or tile; unfinished outputs are removed on the
-    // way out.
+    // way out. A second one stops at once (an engine call or an OpenVINO compile can take minutes
+    // and is not interruptible): the unfinished outputs' temporaries are removed and the process
+    // exits 130 without waiting for the call.
     let _ = ctrlc::set_handler(move || {
-        flag.store(true, Ordering::Relaxed);
+        if flag.swap(true, Ordering::Relaxed) {
+            let n = spade_core::atomic::remove_unfinished();
+            eprintln!("\nspade-infer: interrupted again: stopped now ({n} unfinished output(s) removed); no output written");
+            std::process::exit(130);
+        }
         spade_infer::interrupt::request();
+        if !quiet {
+            eprintln!("\nspade-infer: stopping after the model call under way (interrupt again to stop now)");
+        }
     });
     match run(args, &interrupted) {
         Ok(report) => {

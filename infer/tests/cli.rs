@@ -408,6 +408,75 @@ fn an_interrupt_in_tile_mode_stops_between_tiles() {
 }
 
 #[test]
+fn a_second_interrupt_stops_at_once_during_a_model_call_and_leaves_nothing() {
+    // The first Ctrl-C waits for the model call under way (an OpenVINO compile can take minutes);
+    // the second stops at once, removes the unfinished output's temporary and exits 130. A
+    // 1024x512 clip in 512-pixel tiles at full resolution: each tile a call of about a second on
+    // one thread, so the second signal (50 ms after the first) lands inside one; a run where the
+    // first signal happened to land at a call's end (it stops on its own) is tried again.
+    if spade_infer::onnx_method::embedded::FRAME.is_none() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("big.mp4");
+    make_clip_sized(&clip, "1024x512", 30);
+    let mut stopped_at_once = false;
+    for _ in 0..3 {
+        let child = bin()
+            .arg(&clip)
+            .args([
+                "--method",
+                "frame",
+                "--scale",
+                "1",
+                "--tile",
+                "512",
+                "--threads",
+                "1",
+                "--backend",
+                "ort",
+            ])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Under way: its temporary output exists.
+        let t0 = std::time::Instant::now();
+        while !std::fs::read_dir(d.path())
+            .unwrap()
+            .any(|e| e.unwrap().file_name().to_string_lossy().contains(".part"))
+        {
+            assert!(t0.elapsed().as_secs() < 60);
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let pid = child.id().to_string();
+        Command::new("kill").args(["-INT", &pid]).status().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let _ = Command::new("kill").args(["-INT", &pid]).status();
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(130), "{err}");
+        // The encoder the run started may still be closing the temporary it was writing.
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        let names: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, vec!["big.mp4".to_string()], "{err}");
+        assert!(
+            err.contains("interrupt again to stop now"),
+            "the first signal is not acknowledged: {err}"
+        );
+        if err.contains("interrupted again: stopped now (1 unfinished output(s) removed)") {
+            stopped_at_once = true;
+            break;
+        }
+        eprintln!("this run stopped on the first signal: {err}");
+    }
+    assert!(stopped_at_once, "no run stopped at the second signal");
+}
+
+#[test]
 fn openvino_runs_the_embedded_frame_model_end_to_end_close_to_onnx_runtime() {
     if spade_infer::onnx_method::embedded::FRAME.is_none() {
         eprintln!("no embedded frame model in this build");

@@ -1,5 +1,6 @@
 //! The per-frame path of spade-infer (cargo bench -p spade-infer): the classical baselines, and
-//! a model's padding/tiling/window machinery around ONNX Runtime (and OpenVINO in bf16, `_openvino-bf16`),
+//! a model's padding/tiling/window machinery around ONNX Runtime (and OpenVINO in f32 and bf16,
+//! `_openvino-f32`, `_openvino-bf16`),
 //! at 128, 256 and 512; temporal windows of 4, 8 and 16; one thread.
 //! Model timings use whatever models/*.onnx this build embeds; without them only the baselines run.
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
@@ -41,12 +42,15 @@ fn bench(c: &mut Criterion) {
     for n in [128usize, 256, 512] {
         let frames: Vec<Frame> = (0..16).map(|i| frame(n, i)).collect();
         let ort = Backend::Ort;
+        let f32 = Backend::OpenVino(Precision::F32);
         let bf16 = Backend::OpenVino(Precision::Bf16);
         for (kind, backend) in [
             (MethodKind::Identity, ort),
             (MethodKind::Yang2010, ort),
             (MethodKind::Frame, ort),
             (MethodKind::Temporal, ort),
+            (MethodKind::Frame, f32),
+            (MethodKind::Temporal, f32),
             (MethodKind::Frame, bf16),
             (MethodKind::Temporal, bf16),
         ] {

@@ -1,7 +1,7 @@
 //! The working-resolution path at real sizes (cargo bench -p spade-infer --bench working): the
 //! area reduction, the guided upsampling back to full size, and a whole frame through the
 //! embedded frame model at working resolution (dense, and sparse on a frame with one highlight
-//! and on a frame with none), at 720p, 1080p and 4K, beside the same model on the full frame
+//! and on a frame with none; ONNX Runtime f32, OpenVINO f32 and OpenVINO bf16), at 720p, 1080p and 4K, beside the same model on the full frame
 //! tiled (the baseline it replaces; 720p only: seconds per frame).
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use spade_core::Frame;
@@ -43,6 +43,7 @@ fn bench(c: &mut Criterion) {
         });
         for (label, backend) in [
             ("ort", Backend::Ort),
+            ("openvino-f32", Backend::OpenVino(spade_infer::openvino_backend::Precision::F32)),
             ("openvino-bf16", Backend::OpenVino(spade_infer::openvino_backend::Precision::Bf16)),
         ] {
             for (mode, sparse, spots) in [

@@ -238,22 +238,36 @@ impl Ops for OnnxWriter<'_> {
         self.g.node("ReduceSum", &[&a, &axes], vec![attr_int("keepdims", 0)])
     }
     fn blur(&mut self, x: &String, c: i64, sigma: f32) -> String {
-        // A grouped Conv per direction, its taps an initializer.
+        // One Conv per direction, its taps an initializer: the vertical pass grouped (one kx1
+        // kernel per channel), the horizontal one a dense c -> c Conv whose kernels are the taps
+        // on the diagonal and zeros elsewhere (the same sums). OpenVINO 2026.4.1's CPU plugin
+        // never finishes compiling a grouped 1xk Conv with k >= 15 in bf16 on a CPU with
+        // avx512_bf16 and no AMX (measured: k <= 13 and kx1 compile in 0.1 s; the dense form too);
+        // at c = 4 the dense pass costs 4 times a pass that is a few hundred MACs a pixel.
         let taps = crate::net::gaussian_taps(sigma);
         let (k, r) = (taps.len() as i64, taps.len() as i64 / 2);
         let rows: Vec<f32> = (0..c).flat_map(|_| taps.iter().copied()).collect();
+        let mut diagonal = vec![0f32; (c * c * k) as usize];
+        for ch in 0..c as usize {
+            let at = (ch * c as usize + ch) * k as usize;
+            diagonal[at..at + k as usize].copy_from_slice(&taps);
+        }
         self.consts += 1;
-        let gx = self.g.init(&format!("blur{}.x", self.consts), &[c, 1, 1, k], &rows);
+        let gx = self.g.init(&format!("blur{}.x", self.consts), &[c, c, 1, k], &diagonal);
         let gy = self.g.init(&format!("blur{}.y", self.consts), &[c, 1, k, 1], &rows);
-        let conv = |g: &mut Graph, x: &str, w: &str, kernel: [i64; 2], pads: [i64; 4]| {
+        let conv = |g: &mut Graph, x: &str, w: &str, kernel: [i64; 2], pads: [i64; 4], group: i64| {
             g.node(
                 "Conv",
                 &[x, w],
-                vec![attr_ints("kernel_shape", &kernel), attr_ints("pads", &pads), attr_int("group", c)],
+                vec![
+                    attr_ints("kernel_shape", &kernel),
+                    attr_ints("pads", &pads),
+                    attr_int("group", group),
+                ],
             )
         };
-        let y = conv(&mut self.g, x, &gx, [1, k], [0, r, 0, r]);
-        conv(&mut self.g, &y, &gy, [k, 1], [r, 0, r, 0])
+        let y = conv(&mut self.g, x, &gx, [1, k], [0, r, 0, r], 1);
+        conv(&mut self.g, &y, &gy, [k, 1], [r, 0, r, 0], c)
     }
     fn div(&mut self, a: &String, b: &String) -> String {
         self.g.binary("Div", a, b)

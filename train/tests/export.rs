@@ -157,24 +157,14 @@ fn onnx_runtime_matches_tch_for_every_architecture() {
 
 #[test]
 fn the_surround_cue_in_openvino_matches_tch() {
-    // OpenVINO runs the cue's grouped 1xk and kx1 convolutions and the division as tch does, f32
-    // and bf16 (the engine spade-infer picks by default), frame and temporal.
+    // OpenVINO runs the cue's 1xk and kx1 convolutions and the division as tch does, f32 and
+    // bf16 (the engine spade-infer picks by default), frame and temporal.
     use spade_infer::model::Backend;
     use spade_infer::openvino_backend::Precision;
-    // OpenVINO 2026.4.1's CPU plugin did not finish compiling this model in bf16 in 10 minutes
-    // on an AMD EPYC with avx512_bf16 and no AMX (twenty-third session); bf16 is checked where it
-    // was measured to work: AMX (a Xeon), or no bf16 units (f32 inside).
-    let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let flags = flags.lines().find(|l| l.starts_with("flags")).unwrap_or("");
-    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
-    let bf16_ok = has("amx_bf16") || !has("avx512_bf16");
-    if !bf16_ok {
-        eprintln!("OpenVINO bf16 not checked here: avx512_bf16 without AMX (see the comment)");
-    }
-    let precisions: Vec<(Precision, f32)> = [(Precision::F32, 1e-4), (Precision::Bf16, 0.05)]
-        .into_iter()
-        .filter(|(p, _)| *p == Precision::F32 || bf16_ok)
-        .collect();
+    // bf16 on every CPU: OpenVINO 2026.4.1 never finished compiling the cue's horizontal pass as
+    // a grouped 1xk Conv in bf16 on an AMD EPYC with avx512_bf16 and no AMX (twenty-third
+    // session); the exporter writes it as a dense diagonal Conv since (twenty-fourth).
+    let precisions = [(Precision::F32, 1e-4f32), (Precision::Bf16, 0.05)];
     for arch in [Arch::Frame, Arch::Temporal] {
         let (_vs, m) = small_full(arch, TemporalBlock::Lstm, false, true);
         let bytes = export(&m, &meta());

@@ -168,12 +168,7 @@ fn remove_stale_temporaries(dir: &Path, stem: &str, ext: &str) {
             continue;
         };
         if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
-            let p = e.path();
-            let _ = if p.is_dir() {
-                std::fs::remove_dir_all(&p)
-            } else {
-                std::fs::remove_file(&p)
-            };
+            remove_temporary(&e.path());
         }
     }
 }

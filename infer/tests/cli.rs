@@ -25,6 +25,23 @@ fn make_clip_sized(p: &Path, size: &str, frames: u32) {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
+/// The names in a folder, as strings.
+fn names_in(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect()
+}
+
+/// Wait (at most `secs`) until a run's hidden temporary output (`.NAME.part-PID.EXT`) is in `dir`.
+fn wait_for_temporary(dir: &Path, secs: u64) {
+    let t0 = std::time::Instant::now();
+    while !names_in(dir).iter().any(|n| n.contains(".part")) {
+        assert!(t0.elapsed().as_secs() < secs);
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 #[test]
 fn identity_runs_end_to_end_with_default_output_name() {
     let d = tempfile::tempdir().unwrap();
@@ -354,22 +371,12 @@ fn ctrl_c_leaves_nothing_under_the_final_name() {
     for signal in ["-INT", "-TERM"] {
         let mut child = bin().arg(&clip).args(["--method", "yang2010", "-q"]).spawn().unwrap();
         // Wait until the run is under way (its temporary output exists), then signal it.
-        let t0 = std::time::Instant::now();
-        while !std::fs::read_dir(d.path())
-            .unwrap()
-            .any(|e| e.unwrap().file_name().to_string_lossy().contains(".part"))
-        {
-            assert!(t0.elapsed().as_secs() < 30);
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
+        wait_for_temporary(d.path(), 30);
         std::thread::sleep(std::time::Duration::from_millis(300));
         Command::new("kill").args([signal, &child.id().to_string()]).status().unwrap();
         let status = child.wait().unwrap();
         assert_eq!(status.code(), Some(130), "{signal}");
-        let names: Vec<_> = std::fs::read_dir(d.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
+        let names = names_in(d.path());
         assert_eq!(names, vec!["long.mp4".to_string()], "{signal}: only the input remains");
     }
 }
@@ -400,10 +407,7 @@ fn an_interrupt_in_tile_mode_stops_between_tiles() {
     Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130), "the run finished instead of stopping at the next tile");
-    let names: Vec<_> = std::fs::read_dir(d.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
+    let names = names_in(d.path());
     assert_eq!(names, vec!["big.png".to_string()]);
 }
 
@@ -440,14 +444,7 @@ fn a_second_interrupt_stops_at_once_during_a_model_call_and_leaves_nothing() {
             .spawn()
             .unwrap();
         // Under way: its temporary output exists.
-        let t0 = std::time::Instant::now();
-        while !std::fs::read_dir(d.path())
-            .unwrap()
-            .any(|e| e.unwrap().file_name().to_string_lossy().contains(".part"))
-        {
-            assert!(t0.elapsed().as_secs() < 60);
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
+        wait_for_temporary(d.path(), 60);
         std::thread::sleep(std::time::Duration::from_millis(300));
         let pid = child.id().to_string();
         Command::new("kill").args(["-INT", &pid]).status().unwrap();
@@ -458,10 +455,7 @@ fn a_second_interrupt_stops_at_once_during_a_model_call_and_leaves_nothing() {
         assert_eq!(out.status.code(), Some(130), "{err}");
         // The encoder the run started may still be closing the temporary it was writing.
         std::thread::sleep(std::time::Duration::from_millis(500));
-        let names: Vec<_> = std::fs::read_dir(d.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
+        let names = names_in(d.path());
         assert_eq!(names, vec!["big.mp4".to_string()], "{err}");
         assert!(
             err.contains("interrupt again to stop now"),

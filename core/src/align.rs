@@ -855,6 +855,101 @@ impl Gate {
     }
 }
 
+/// A check of each warped neighbour against the centre frame's own texture around every pixel:
+/// where the centre is saturated its pixel cannot be compared, but the surface around the glare
+/// can. For every neighbour candidate, the mean absolute colour difference to the centre over
+/// the pixels where both are comparable (the neighbour valid, the centre not saturated, neither
+/// frame-model highlight map above [`TextureCheck::HIGHLIGHT`]) is averaged over a window of
+/// `radius` (two box passes: weights falling off like a Gaussian of about `radius` 0.8), and the
+/// neighbour is made invalid wherever that average exceeds `limit`. A neighbour whose flow does
+/// not follow the surface (a turning textured object, a plane fitted to the wrong surface) shows
+/// its misalignment on the unsaturated texture beside the glare before it fills the glare with the
+/// wrong pixels. Where fewer than [`TextureCheck::SUPPORT`] of the window is comparable the
+/// neighbour is left as it was (nothing to check it by).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TextureCheck {
+    pub radius: usize,
+    pub limit: f32,
+}
+
+impl TextureCheck {
+    /// A pixel of either frame whose highlight map exceeds this is not compared (highlights move
+    /// across the surface: a neighbour legitimately differs there).
+    pub const HIGHLIGHT: f32 = 0.3;
+    /// The least share of the (weighted) window that must be comparable.
+    pub const SUPPORT: f32 = 0.05;
+
+    /// Each neighbour's averaged difference per pixel (`None` where the support is too small),
+    /// for the slots of `cand` ([`candidates`]' layout over a `w` x `h` region, its neighbours as
+    /// in `slots`; the centre is the slot that is `None`). `blind`: where the centre is
+    /// saturated, over the region.
+    pub fn mismatch(
+        &self,
+        cand: &[f32],
+        slots: &[Option<Option<Neighbour>>],
+        (w, h): (usize, usize),
+        blind: &[bool],
+    ) -> Vec<Option<Vec<Option<f32>>>> {
+        let n = w * h;
+        let c = CANDIDATE_CHANNELS * n;
+        let centre = slots.iter().position(|s| s.is_none()).expect("candidates: one slot is the centre");
+        let cc = &cand[centre * c..(centre + 1) * c];
+        let blur = |v: Vec<f32>| -> Vec<f32> {
+            let g = Grey {
+                width: w,
+                height: h,
+                data: v,
+            };
+            box_blur(&box_blur(&g, self.radius), self.radius).data
+        };
+        slots
+            .iter()
+            .enumerate()
+            .map(|(s, slot)| {
+                if !matches!(slot, Some(Some(_))) {
+                    return None;
+                }
+                let nc = &cand[s * c..(s + 1) * c];
+                let mut m = vec![0.0f32; n];
+                let mut md = vec![0.0f32; n];
+                for i in 0..n {
+                    let ok = nc[4 * n + i] > 0.5 && !blind[i] && cc[3 * n + i] <= Self::HIGHLIGHT && nc[3 * n + i] <= Self::HIGHLIGHT;
+                    if ok {
+                        let d = (0..3).map(|ch| (nc[ch * n + i] - cc[ch * n + i]).abs()).sum::<f32>() / 3.0;
+                        m[i] = 1.0;
+                        md[i] = d;
+                    }
+                }
+                let (bm, bd) = (blur(m), blur(md));
+                Some(bm.iter().zip(&bd).map(|(&a, &b)| (a >= Self::SUPPORT).then(|| b / a)).collect())
+            })
+            .collect()
+    }
+
+    /// The check applied: each neighbour's validity (channel 4) set to 0
+    /// where its [`TextureCheck::mismatch`] exceeds `limit`. Returns the share of the neighbours'
+    /// valid pixels it took away.
+    pub fn apply(&self, cand: &mut [f32], slots: &[Option<Option<Neighbour>>], dims: (usize, usize), blind: &[bool]) -> f64 {
+        let n = dims.0 * dims.1;
+        let c = CANDIDATE_CHANNELS * n;
+        let (mut was, mut taken) = (0usize, 0usize);
+        for (s, mm) in self.mismatch(cand, slots, dims, blind).into_iter().enumerate() {
+            let Some(mm) = mm else { continue };
+            let valid = &mut cand[s * c + 4 * n..s * c + 5 * n];
+            for (v, m) in valid.iter_mut().zip(&mm) {
+                if *v > 0.0 {
+                    was += 1;
+                    if m.is_some_and(|m| m > self.limit) {
+                        *v = 0.0;
+                        taken += 1;
+                    }
+                }
+            }
+        }
+        taken as f64 / was.max(1) as f64
+    }
+}
+
 /// The rule of [`glare_median`] at one pixel over the colours `v` seen there (reordered): ranked
 /// by luma, the mean of the ranks from the lower median down by a quarter of them (m colours:
 /// ranks (m-1)/2 - m/4 ..= (m-1)/2; the lower median alone for up to 3); `None` if `v` is empty
@@ -1085,6 +1180,97 @@ mod tests {
         let mut off = vec![0.9f32; w * h * 3];
         Gate { radius: 0, change: 0.04 }.apply(&mut off, &input, &est, &none, (w, h));
         assert!(off.iter().all(|&v| v == 0.9), "radius 0: no gate");
+    }
+
+    /// The texture check on a 40 x 24 frame of vertical stripes (period 6) whose centre has a
+    /// saturated disc: a neighbour showing the same stripes stays valid under the disc (its
+    /// surroundings match); one whose stripes are three pixels off (a flow that does not follow
+    /// the surface) is made invalid there and around; with the whole centre saturated nothing
+    /// can be compared and nothing changes; the centre and frames beyond the ends are left alone.
+    #[test]
+    fn the_texture_check_drops_the_neighbour_whose_stripes_do_not_line_up() {
+        let (w, h) = (40usize, 24usize);
+        let stripes = |shift: usize| -> Vec<f32> {
+            (0..w * h)
+                .flat_map(|i| {
+                    let v = if (((i % w) + shift) / 3).is_multiple_of(2) { 0.2 } else { 0.6 };
+                    [v; 3]
+                })
+                .collect()
+        };
+        let disc = |i: usize| {
+            let (x, y) = ((i % w) as f32 - 20.0, (i / w) as f32 - 12.0);
+            x * x + y * y <= 25.0
+        };
+        let mut centre = stripes(0);
+        for i in (0..w * h).filter(|&i| disc(i)) {
+            centre[i * 3..i * 3 + 3].copy_from_slice(&[1.0; 3]);
+        }
+        let (good, bad) = (stripes(0), stripes(3));
+        let zero_hl = vec![0.0f32; w * h];
+        let field = Field::zeros(w, h);
+        let all_valid = vec![true; w * h];
+        let view = |input| View {
+            input,
+            highlight: &zero_hl,
+        };
+        let nb = |input| {
+            Some(Some(Neighbour {
+                view: view(input),
+                field: &field,
+                valid: &all_valid,
+            }))
+        };
+        let slots = vec![Some(None), nb(&good), None, nb(&bad)];
+        let blind: Vec<bool> = (0..w * h).map(disc).collect();
+        let mut cand = candidates((w, h), view(&centre), &good, &slots, (0, 0, w, h), 0.0);
+        let before = cand.clone();
+        let check = TextureCheck { radius: 6, limit: 0.1 };
+        let taken = check.apply(&mut cand, &slots, (w, h), &blind);
+        let n = w * h;
+        let valid = |c: &[f32], s: usize, i: usize| c[(s * CANDIDATE_CHANNELS + 4) * n + i];
+        let mid = 12 * w + 20;
+        assert_eq!(valid(&cand, 1, mid), 1.0, "the matching neighbour is kept under the disc");
+        assert!(
+            (0..n).all(|i| valid(&cand, 1, i) == 1.0),
+            "the matching neighbour is kept everywhere"
+        );
+        assert_eq!(valid(&cand, 3, mid), 0.0, "the misaligned neighbour is dropped under the disc");
+        assert!(
+            (0..n).all(|i| valid(&cand, 3, i) == 0.0),
+            "stripes off by half a period: dropped everywhere"
+        );
+        assert!((taken - 0.5).abs() < 1e-9, "half the neighbours' valid pixels taken: {taken}");
+        for s in [0, 2, 4] {
+            assert_eq!(
+                cand[s * CANDIDATE_CHANNELS * n..(s + 1) * CANDIDATE_CHANNELS * n],
+                before[s * CANDIDATE_CHANNELS * n..(s + 1) * CANDIDATE_CHANNELS * n],
+                "slot {s} (beyond the end, the centre, the estimate) untouched"
+            );
+        }
+        let m = check.mismatch(&before, &slots, (w, h), &blind);
+        let bad_m = m[3].as_ref().expect("a neighbour")[mid].expect("supported");
+        assert!((bad_m - 0.4).abs() < 1e-4, "every compared pixel differs by 0.4: {bad_m}");
+        assert_eq!(m[1].as_ref().expect("a neighbour")[mid], Some(0.0));
+        // All saturated: no support anywhere, nothing changed.
+        let mut blank = before.clone();
+        let all = vec![true; n];
+        assert_eq!(check.apply(&mut blank, &slots, (w, h), &all), 0.0);
+        assert_eq!(blank, before);
+        // The neighbour's own highlight over its surroundings is not compared either.
+        let hl_all = vec![1.0f32; n];
+        let lit = Some(Some(Neighbour {
+            view: View {
+                input: &bad,
+                highlight: &hl_all,
+            },
+            field: &field,
+            valid: &all_valid,
+        }));
+        let slots_lit = vec![Some(None), nb(&good), None, lit];
+        let mut c2 = candidates((w, h), view(&centre), &good, &slots_lit, (0, 0, w, h), 0.0);
+        check.apply(&mut c2, &slots_lit, (w, h), &blind);
+        assert_eq!(valid(&c2, 3, mid), 1.0, "a neighbour lit all over has nothing to be checked by");
     }
 
     /// Candidates of uniform grey per slot: (grey, validity, flag), the estimate's colour

@@ -77,6 +77,10 @@ pub struct AlignedMethod {
     /// or the input is saturated (`align::Gate`; metadata `gate_radius`, `gate_change`, set at
     /// export: a rule after the trained stage; files without them: no gate).
     gate: Option<align::Gate>,
+    /// Each warped neighbour checked against the centre's own unsaturated texture around every
+    /// pixel and made invalid where it does not match (`align::TextureCheck`; metadata
+    /// `check_radius`, `check_limit`, as it was trained or set at export; absent: no check).
+    check: Option<align::TextureCheck>,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -200,6 +204,23 @@ impl AlignedMethod {
                 Some(align::Gate { radius, change })
             }
         };
+        let check = match md("check_limit") {
+            None | Some("0") => None,
+            Some(v) => {
+                let limit = v
+                    .parse::<f32>()
+                    .ok()
+                    .filter(|x| x.is_finite() && *x > 0.0)
+                    .ok_or_else(|| refuse("check_limit", v, "a finite number > 0"))?;
+                let r = md("check_radius").unwrap_or("");
+                let radius = r
+                    .parse::<usize>()
+                    .ok()
+                    .filter(|&r| r >= 1)
+                    .ok_or_else(|| refuse("check_radius", r, "a whole number of pixels, 1 or more"))?;
+                Some(align::TextureCheck { radius, limit })
+            }
+        };
         // The flow it was trained on decides how this method aligns: one it does not know would
         // silently get another flow than the one it learned to trust.
         if let Some(f) = fusion.metadata.get("flow")
@@ -233,6 +254,7 @@ impl AlignedMethod {
             median_candidate,
             alternatives,
             gate,
+            check,
             refine: None,
         })
     }
@@ -443,12 +465,18 @@ impl Method for AlignedMethod {
         };
         // Where each input is saturated (`tvl1-plane`: the ring fill and the dominant planes there).
         let waive = self.under_glare && self.exact.is_none();
-        let blind: Vec<Vec<bool>> =
-            if planar || waive || self.glare_median.is_some() || self.median_candidate || self.alternatives || self.gate.is_some() {
-                inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
-            } else {
-                Vec::new()
-            };
+        let blind: Vec<Vec<bool>> = if planar
+            || waive
+            || self.glare_median.is_some()
+            || self.median_candidate
+            || self.alternatives
+            || self.gate.is_some()
+            || self.check.is_some()
+        {
+            inputs.iter().map(|f| motion::saturated(f.data(), pw, ph)).collect()
+        } else {
+            Vec::new()
+        };
         let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
         let mut planes: HashMap<(usize, usize), Option<motion::Homography>> = HashMap::new();
         let fill = motion::FillParams::default();
@@ -574,6 +602,9 @@ impl Method for AlignedMethod {
                 })
             });
             let mut cand = align::candidates((pw, ph), view(t), ests[t].data(), &slots, (0, 0, pw, ph), self.unchecked);
+            if let Some(c) = &self.check {
+                c.apply(&mut cand, &slots, (pw, ph), &blind[t]);
+            }
             let mut k = slots.len() as i64 + 1;
             if self.median_candidate {
                 let under = motion::enclosed(&blind[t], pw, ph);
@@ -597,7 +628,10 @@ impl Method for AlignedMethod {
                         valid: &alt_valid[&j],
                     })
                 });
-                let second = align::candidates((pw, ph), view(t), ests[t].data(), &slots_alt, (0, 0, pw, ph), self.unchecked);
+                let mut second = align::candidates((pw, ph), view(t), ests[t].data(), &slots_alt, (0, 0, pw, ph), self.unchecked);
+                if let Some(c) = &self.check {
+                    c.apply(&mut second, &slots_alt, (pw, ph), &blind[t]);
+                }
                 cand = align::with_alternatives(&cand, k as usize, &second, &slots_alt, (pw, ph), &blind[t]);
                 k += slots_alt.len() as i64 - 1;
             }

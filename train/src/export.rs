@@ -355,6 +355,11 @@ pub struct CandidateRecipe<'a> {
     /// (`FuseConfig::alternatives`: `tvl1-plane`'s plain chain; metadata `alternatives` =
     /// `chain`; absent: none).
     pub alternatives: bool,
+    /// Each neighbour checked against the centre's unsaturated texture around every pixel and
+    /// made invalid where it does not match (`spade_core::align::TextureCheck`; metadata
+    /// `check_radius`, `check_limit`; None: no check): as the run was trained
+    /// (`FuseConfig::check_limit`) or set at export.
+    pub texture_check: Option<spade_core::align::TextureCheck>,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -371,6 +376,7 @@ impl<'a> CandidateRecipe<'a> {
             waive_fit: None,
             trained_on: None,
             alternatives: false,
+            texture_check: None,
         }
     }
     /// A run's recipe.
@@ -386,6 +392,7 @@ impl<'a> CandidateRecipe<'a> {
             waive_fit: None,
             trained_on: None,
             alternatives: cfg.alternatives,
+            texture_check: cfg.texture_check(),
         }
     }
 }
@@ -463,6 +470,10 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     }
     if recipe.alternatives {
         md.push(("alternatives".into(), "chain".into()));
+    }
+    if let Some(c) = &recipe.texture_check {
+        md.push(("check_radius".into(), c.radius.to_string()));
+        md.push(("check_limit".into(), c.limit.to_string()));
     }
     w.g.to_bytes(&md)
 }

@@ -142,6 +142,19 @@ pub struct FuseConfig {
     /// field): one alignment.
     #[serde(default)]
     pub alternatives: bool,
+    /// Each neighbour checked against the centre's own unsaturated texture around every pixel
+    /// (window radius `check_radius`) and made invalid where the mean difference there exceeds
+    /// this (`align::TextureCheck`); 0 (runs from before the field): no check.
+    #[serde(default)]
+    pub check_limit: f32,
+    #[serde(default)]
+    pub check_radius: usize,
+    /// Weight of a loss on the error the output adds over the frame model's estimate per pixel
+    /// (mean over pixels of max(0, |out - target| - |estimate - target|)): the stage pays twice
+    /// where it makes a pixel worse than the frame model already had it. 0 (runs from before the
+    /// field): no such term.
+    #[serde(default)]
+    pub harm_weight: f64,
 }
 
 impl FuseConfig {
@@ -178,7 +191,18 @@ impl FuseConfig {
             waive_under_glare: false,
             median_candidate: false,
             alternatives: false,
+            check_limit: 0.0,
+            check_radius: 0,
+            harm_weight: 0.0,
         }
+    }
+
+    /// The texture check the run's candidates are built with (None: `check_limit` 0).
+    pub fn texture_check(&self) -> Option<align::TextureCheck> {
+        (self.check_limit > 0.0).then_some(align::TextureCheck {
+            radius: self.check_radius,
+            limit: self.check_limit,
+        })
     }
 }
 
@@ -769,12 +793,17 @@ pub fn region_input(
         _ => None,
     });
     let mut cand = align::candidates((s.width, s.height), view(t), &est, &slots, region, unchecked);
-    let blind = (median || cfg.alternatives).then(|| motion::saturated(&inputs[t - lo], s.width, s.height));
+    let check = cfg.texture_check();
+    let blind = (median || cfg.alternatives || check.is_some()).then(|| motion::saturated(&inputs[t - lo], s.width, s.height));
     let in_region = |m: &[bool]| -> Vec<bool> {
         (y0..y0 + h)
             .flat_map(|y| m[y * s.width + x0..y * s.width + x0 + w].to_vec())
             .collect()
     };
+    let blind_here = check.map(|_| in_region(blind.as_ref().expect("computed")));
+    if let (Some(c), Some(b)) = (&check, &blind_here) {
+        c.apply(&mut cand, &slots, (w, h), b);
+    }
     let mut k = slots.len() + 1;
     if median {
         let under = in_region(&motion::enclosed(blind.as_ref().expect("computed"), s.width, s.height));
@@ -798,7 +827,10 @@ pub fn region_input(
             }),
             _ => None,
         });
-        let second = align::candidates((s.width, s.height), view(t), &est, &slots_alt, region, unchecked);
+        let mut second = align::candidates((s.width, s.height), view(t), &est, &slots_alt, region, unchecked);
+        if let (Some(c), Some(b)) = (&check, &blind_here) {
+            c.apply(&mut second, &slots_alt, (w, h), b);
+        }
         cand = align::with_alternatives(&cand, k, &second, &slots_alt, (w, h), &in_region(blind.as_ref().expect("computed")));
     }
     let planar = |buf: &[u8]| -> Vec<f32> {
@@ -881,7 +913,14 @@ fn loss(model: &FusionModel, cfg: &FuseConfig, b: &FuseBatch) -> (Tensor, [f64; 
     let mask = pair_mask(&b.input, &b.target, 0.1, MaskMode::Brighter, 1);
     let hl = (&err * &mask).sum(Kind::Float) / (mask.sum(Kind::Float) * 3.0 + 1.0);
     let ssim: Tensor = 1.0 - ssim_map(&out, &b.target).mean(Kind::Float);
-    let total = &l1 + &hl * cfg.highlight_weight + &ssim * cfg.ssim_weight;
+    let mut total = &l1 + &hl * cfg.highlight_weight + &ssim * cfg.ssim_weight;
+    if cfg.harm_weight > 0.0 {
+        // The estimate is the last candidate's rgb.
+        let k = b.cand.size()[1];
+        let est = b.cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+        let harm = (&err - (&est - &b.target).abs()).relu().mean(Kind::Float);
+        total += harm * cfg.harm_weight;
+    }
     let parts = [l1.double_value(&[]), hl.double_value(&[]), ssim.double_value(&[])];
     (total, parts)
 }
@@ -1098,6 +1137,60 @@ mod tests {
             }
         }
         assert!(links[2][0].is_none(), "a missing link stays missing");
+    }
+
+    /// The harm term costs exactly what the output adds over the estimate's own error: with the
+    /// target the estimate itself it is the whole L1 (weight times it, added to the loss); with
+    /// the estimate at the far end of the range from the target (no output of candidates in
+    /// [0, 1] is worse) it is nothing.
+    #[test]
+    fn the_harm_term_counts_only_what_the_output_adds_over_the_estimate() {
+        tch::manual_seed(3);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let model = FusionModel::new(
+            &vs.root(),
+            &FusionConfig {
+                width: 4,
+                lstm: false,
+                median_prior: 0.0,
+            },
+        );
+        let (k, c) = (3i64, 8i64);
+        let batch = |est: f32, target: f32| {
+            let cand = Tensor::rand([1, k, align::CANDIDATE_CHANNELS as i64, c, c], (Kind::Float, tch::Device::Cpu));
+            let _ = cand.narrow(2, 4, 1).fill_(1.0);
+            let _ = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).fill_(est as f64);
+            FuseBatch {
+                cand,
+                input: Tensor::full([1, 3, c, c], 0.5, (Kind::Float, tch::Device::Cpu)),
+                target: Tensor::full([1, 3, c, c], target as f64, (Kind::Float, tch::Device::Cpu)),
+            }
+        };
+        let mut cfg = FuseConfig::chain("x", 1);
+        cfg.ssim_weight = 1.0;
+        cfg.highlight_weight = 1.0;
+        let with = FuseConfig {
+            harm_weight: 2.0,
+            ..cfg.clone()
+        };
+        let b = batch(0.4, 0.4);
+        let (l0, parts) = loss(&model, &cfg, &b);
+        let (l2, _) = loss(&model, &with, &b);
+        let added = l2.double_value(&[]) - l0.double_value(&[]);
+        assert!(parts[0] > 0.01, "the output differs from the target ({})", parts[0]);
+        assert!(
+            (added - 2.0 * parts[0]).abs() < 1e-5,
+            "target = estimate: the term is 2 x L1 ({added} vs {})",
+            2.0 * parts[0]
+        );
+        let b = batch(1.0, 0.0);
+        let (l0, _) = loss(&model, &cfg, &b);
+        let (l2, _) = loss(&model, &with, &b);
+        assert_eq!(
+            l0.double_value(&[]),
+            l2.double_value(&[]),
+            "the estimate as wrong as can be: no harm to count"
+        );
     }
 
     fn seq(id: &str) -> AlignedSeq {

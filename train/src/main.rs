@@ -210,6 +210,19 @@ enum Cmd {
         /// (`spade_core::align::with_alternatives`; cached beside the flow as flow-...-chain).
         #[arg(long)]
         alternatives: bool,
+        /// Each warped neighbour checked against the centre's own unsaturated texture around
+        /// every pixel and made invalid where their mean difference there exceeds this (0-1
+        /// levels; 0: no check; `spade_core::align::TextureCheck`).
+        #[arg(long, default_value_t = 0.0)]
+        check_limit: f32,
+        /// With --check-limit: the radius of the window the difference is averaged over.
+        #[arg(long, default_value_t = 6)]
+        check_radius: usize,
+        /// Weight of a loss on what the output adds to the frame model's own error per pixel
+        /// (the mean of max(0, |out - target| - |estimate - target|)): a pixel made worse than
+        /// the frame model had it costs more than its L1 alone (0: no such term).
+        #[arg(long, default_value_t = 0.0)]
+        harm_weight: f64,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -339,6 +352,15 @@ enum Cmd {
         /// (`spade_core::motion::explained_blind`; metadata `waive_fit`).
         #[arg(long)]
         waive_fit: Option<f32>,
+        /// At inference each warped neighbour is checked against the centre's own unsaturated
+        /// texture and made invalid where their mean difference around a pixel exceeds this
+        /// (`spade_core::align::TextureCheck`; metadata `check_limit`): overrides the run's own
+        /// (0: no check, even if the run was trained with one).
+        #[arg(long)]
+        check_limit: Option<f32>,
+        /// With --check-limit: the window's radius (default: the run's, or 6).
+        #[arg(long, requires = "check_limit")]
+        check_radius: Option<usize>,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -511,6 +533,9 @@ fn main() -> ExitCode {
             median_candidate,
             median_prior,
             alternatives,
+            check_limit,
+            check_radius,
+            harm_weight,
             width,
             radius,
             epochs,
@@ -546,6 +571,18 @@ fn main() -> ExitCode {
                 "--alternatives goes with --flow tvl1-plane (its plain chain is the second alignment)"
             );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
+            anyhow::ensure!(
+                check_limit.is_finite() && check_limit >= 0.0,
+                "--check-limit {check_limit}: a mean colour difference (0-1 levels), 0 or more"
+            );
+            anyhow::ensure!(
+                harm_weight.is_finite() && harm_weight >= 0.0,
+                "--harm-weight {harm_weight}: a loss weight, 0 or more"
+            );
+            anyhow::ensure!(
+                check_limit == 0.0 || check_radius >= 1,
+                "--check-radius {check_radius}: a window of at least one pixel's radius"
+            );
             anyhow::ensure!(median_prior.is_finite(), "--median-prior {median_prior}: a finite score");
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
             anyhow::ensure!(
@@ -582,6 +619,9 @@ fn main() -> ExitCode {
                 waive_under_glare,
                 median_candidate,
                 alternatives,
+                check_limit,
+                check_radius: if check_limit > 0.0 { check_radius } else { 0 },
+                harm_weight,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -671,6 +711,8 @@ fn main() -> ExitCode {
             gate_change,
             on_estimated_flow,
             waive_fit,
+            check_limit,
+            check_radius,
         } => (|| {
             anyhow::ensure!(
                 gate_change.is_finite() && gate_change >= 0.0,
@@ -706,6 +748,15 @@ fn main() -> ExitCode {
                 waive_fit,
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };
+            if let Some(limit) = check_limit {
+                anyhow::ensure!(
+                    limit.is_finite() && limit >= 0.0,
+                    "--check-limit {limit}: a mean colour difference (0-1 levels), 0 or more"
+                );
+                let radius = check_radius.or(recipe.texture_check.map(|c| c.radius)).unwrap_or(6);
+                anyhow::ensure!(radius >= 1, "--check-radius {radius}: a window of at least one pixel's radius");
+                recipe.texture_check = (limit > 0.0).then_some(spade_core::align::TextureCheck { radius, limit });
+            }
             anyhow::ensure!(
                 !(recipe.alternatives && recipe.waive_fit.is_some()),
                 "{}: --waive-fit limits one alignment's waiver; this run has two (alternatives)",

@@ -1245,3 +1245,36 @@ fn a_working_side_given_at_export_is_what_spade_infer_aims_at_and_survives_a_rou
     assert_eq!(back.training_resolution, Some(128));
     assert_eq!(back.training_data, md.training_data);
 }
+
+/// `check_limit` / `check_radius` (spade-train fuse --check-limit, or export-fusion's) reach
+/// spade-infer: a limit no difference reaches changes nothing (the same weights' output exactly);
+/// a limit every difference reaches takes the warped neighbours out wherever there is texture to
+/// check them by, and the output changes.
+#[test]
+fn the_texture_check_reaches_spade_infer() {
+    let (frames, _) = pan_with_disc(5, (32.0, 24.0, 7.0));
+    let base = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let with = |limit: f32| spade_train::export::CandidateRecipe {
+        texture_check: Some(spade_core::align::TextureCheck { radius: 4, limit }),
+        ..base
+    };
+    let plain = aligned_with(&frames, &base, false);
+    let loose = aligned_with(&frames, &with(10.0), false);
+    let strict = aligned_with(&frames, &with(1e-6), false);
+    for t in 0..frames.len() {
+        assert_eq!(
+            plain[t].data(),
+            loose[t].data(),
+            "frame {t}: a limit nothing reaches changed the output"
+        );
+    }
+    let moved = plain
+        .iter()
+        .zip(&strict)
+        .flat_map(|(a, b)| a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()))
+        .fold(0.0f32, f32::max);
+    assert!(moved > 1e-3, "a limit every difference reaches changed nothing ({moved})");
+}

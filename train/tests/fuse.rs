@@ -106,6 +106,9 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         waive_under_glare: false,
         median_candidate: false,
         alternatives: false,
+        check_limit: 0.0,
+        check_radius: 0,
+        harm_weight: 0.0,
     }
 }
 

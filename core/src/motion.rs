@@ -653,6 +653,17 @@ pub fn glare(input: &[f32], width: usize, height: usize) -> Vec<bool> {
     dilate(&raw, width, height, UNSURE_WIDEN)
 }
 
+/// The centre's pixels treated as glare by the aligned model's rules under it (the waiver of the
+/// forward-backward test, the masked lower median, the second alignment): [`glare`] (every
+/// channel saturated) with `white`, otherwise [`saturated`] (any channel).
+pub fn glare_mask(input: &[f32], width: usize, height: usize, white: bool) -> Vec<bool> {
+    if white {
+        glare(input, width, height)
+    } else {
+        saturated(input, width, height)
+    }
+}
+
 /// The dominant plane of a step a -> b: the homography [`ransac`] finds (default settings) in
 /// `ab` over the textured pixels ([`samples`], every 2nd) where it is forward-backward consistent
 /// with `ba` and not `blind` (saturated). `None` where no model can be fitted.

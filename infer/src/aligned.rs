@@ -81,6 +81,11 @@ pub struct AlignedMethod {
     /// pixel and made invalid where it does not match (`align::TextureCheck`; metadata
     /// `check_radius`, `check_limit`, as it was trained or set at export; absent: no check).
     check: Option<align::TextureCheck>,
+    /// `tvl1-plane`'s dominant planes and the rules under the centre's glare (the waiver, the
+    /// median candidate, the second alignment) take only its white pixels as glare
+    /// (`motion::glare_mask`; metadata `glare_mask` = `white`; `any` or absent: any channel
+    /// saturated, as runs from before it were trained).
+    white_glare: bool,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -221,6 +226,11 @@ impl AlignedMethod {
                 Some(align::TextureCheck { radius, limit })
             }
         };
+        let white_glare = match md("glare_mask") {
+            None | Some("any") => false,
+            Some("white") => true,
+            Some(v) => return Err(refuse("glare_mask", v, "any or white")),
+        };
         // The flow it was trained on decides how this method aligns: one it does not know would
         // silently get another flow than the one it learned to trust.
         if let Some(f) = fusion.metadata.get("flow")
@@ -255,6 +265,7 @@ impl AlignedMethod {
             alternatives,
             gate,
             check,
+            white_glare,
             refine: None,
         })
     }
@@ -477,6 +488,13 @@ impl Method for AlignedMethod {
         } else {
             Vec::new()
         };
+        // What the rules under the glare take as glare (white only, or `blind` itself).
+        let white: Vec<Vec<bool>> = if self.white_glare {
+            inputs.iter().map(|f| motion::glare(f.data(), pw, ph)).collect()
+        } else {
+            Vec::new()
+        };
+        let glare_of = |t: usize| -> &[bool] { if self.white_glare { &white[t] } else { &blind[t] } };
         let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
         let mut planes: HashMap<(usize, usize), Option<motion::Homography>> = HashMap::new();
         let fill = motion::FillParams::default();
@@ -512,7 +530,7 @@ impl Method for AlignedMethod {
                             let (ab, ba) = match &tvl1 {
                                 _ if planar => {
                                     let ((ab, pa), (ba, pb)) =
-                                        spade_core::tvl1::plane_step(&view(k), &view(k + 1), (&blind[k], &blind[k + 1]), &tp);
+                                        spade_core::tvl1::plane_step(&view(k), &view(k + 1), (glare_of(k), glare_of(k + 1)), &tp);
                                     planes.insert((k, k + 1), pa);
                                     planes.insert((k + 1, k), pb);
                                     (ab, ba)
@@ -525,7 +543,7 @@ impl Method for AlignedMethod {
                         }
                     }
                     let f = if planar {
-                        motion::chain_planes(a, b, |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], &blind[a])
+                        motion::chain_planes(a, b, |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], glare_of(a))
                     } else {
                         align::chain_by(a, b, |x, y| &steps[&(x, y)])
                     };
@@ -581,10 +599,10 @@ impl Method for AlignedMethod {
                 };
                 match self.waive_fit {
                     Some(tol) if waive && planar && plane => {
-                        let m = motion::explained_blind((t, j), |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], &blind[t], tol);
+                        let m = motion::explained_blind((t, j), |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], glare_of(t), tol);
                         motion::waive_under_glare(&mut v, &m);
                     }
-                    _ if waive => motion::waive_under_glare(&mut v, &blind[t]),
+                    _ if waive => motion::waive_under_glare(&mut v, glare_of(t)),
                     _ => {}
                 }
                 v
@@ -607,13 +625,13 @@ impl Method for AlignedMethod {
             }
             let mut k = slots.len() as i64 + 1;
             if self.median_candidate {
-                let under = motion::enclosed(&blind[t], pw, ph);
+                let under = motion::enclosed(glare_of(t), pw, ph);
                 cand = align::with_glare_median(&cand, k as usize, (pw, ph), &under, &align::GlareRule::SPREAD_ONLY);
                 k += 1;
             }
             // The rule after the stage (`glare_median`) sees the first alignment only.
             let fill = self.glare_median.as_ref().map(|rule| {
-                let under = motion::enclosed(&blind[t], pw, ph);
+                let under = motion::enclosed(glare_of(t), pw, ph);
                 align::glare_median(&cand, k as usize, (pw, ph), &under, rule)
             });
             if self.alternatives {
@@ -632,7 +650,7 @@ impl Method for AlignedMethod {
                 if let Some(c) = &self.check {
                     c.apply(&mut second, &slots_alt, (pw, ph), &blind[t]);
                 }
-                cand = align::with_alternatives(&cand, k as usize, &second, &slots_alt, (pw, ph), &blind[t]);
+                cand = align::with_alternatives(&cand, k as usize, &second, &slots_alt, (pw, ph), glare_of(t));
                 k += slots_alt.len() as i64 - 1;
             }
             let tf = Instant::now();

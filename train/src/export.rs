@@ -360,6 +360,10 @@ pub struct CandidateRecipe<'a> {
     /// `check_radius`, `check_limit`; None: no check): as the run was trained
     /// (`FuseConfig::check_limit`) or set at export.
     pub texture_check: Option<spade_core::align::TextureCheck>,
+    /// The rules under the centre's glare take only its white pixels as glare (every channel
+    /// saturated; `FuseConfig::white_glare`, or set at export; metadata `glare_mask` = `white`;
+    /// absent: `any` channel).
+    pub white_glare: bool,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -377,6 +381,7 @@ impl<'a> CandidateRecipe<'a> {
             trained_on: None,
             alternatives: false,
             texture_check: None,
+            white_glare: false,
         }
     }
     /// A run's recipe.
@@ -393,6 +398,7 @@ impl<'a> CandidateRecipe<'a> {
             trained_on: None,
             alternatives: cfg.alternatives,
             texture_check: cfg.texture_check(),
+            white_glare: cfg.white_glare,
         }
     }
 }
@@ -474,6 +480,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     if let Some(c) = &recipe.texture_check {
         md.push(("check_radius".into(), c.radius.to_string()));
         md.push(("check_limit".into(), c.limit.to_string()));
+    }
+    if recipe.white_glare {
+        md.push(("glare_mask".into(), "white".into()));
     }
     w.g.to_bytes(&md)
 }

@@ -155,6 +155,13 @@ pub struct FuseConfig {
     /// field): no such term.
     #[serde(default)]
     pub harm_weight: f64,
+    /// `tvl1-plane`'s dominant planes (where they replace the chained dense flow) and the rules
+    /// under the centre's glare (the waiver, the median candidate, the second alignment) take
+    /// only its white pixels (every channel saturated, `motion::glare`) as glare, not a bright
+    /// coloured surface saturated in one channel, whose texture the dense flow follows; false
+    /// (runs from before the field): any channel (`motion::saturated`).
+    #[serde(default)]
+    pub white_glare: bool,
 }
 
 impl FuseConfig {
@@ -194,6 +201,7 @@ impl FuseConfig {
             check_limit: 0.0,
             check_radius: 0,
             harm_weight: 0.0,
+            white_glare: false,
         }
     }
 
@@ -394,7 +402,7 @@ fn compute_links(
     (estimate, highlight): (&[u8], &[u8]),
     radius: usize,
     (flow, chain): (FlowSource, Option<&Path>),
-    waiver: f32,
+    (waiver, white): (f32, bool),
     (specular, refine): (&[u8], Option<&crate::model::FlowModel>),
 ) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
     anyhow::ensure!(
@@ -473,7 +481,7 @@ fn compute_links(
                 .map(|t| motion::unsure(&to_f32(AlignedSeq::rgb(specular, t, n)), &maps[t].data, w, h))
                 .collect();
             let blind: Vec<Vec<bool>> = (0..frames)
-                .map(|t| motion::saturated(&to_f32(AlignedSeq::rgb(specular, t, n)), w, h))
+                .map(|t| motion::glare_mask(&to_f32(AlignedSeq::rgb(specular, t, n)), w, h, white))
                 .collect();
             let view = |t: usize| motion::StepFrame {
                 grey: &grey[t],
@@ -534,12 +542,13 @@ fn compute_links(
 }
 
 /// Each link's validity from centre t with the forward-backward test waived where t's input
-/// (`specular`, frames of `w` x `h` interleaved RGB) is saturated (`motion::waive_under_glare`):
-/// applied to the cached links as they are read, so the flow cache stays the same file.
-pub(crate) fn waive_links_under_glare(links: &mut [Vec<Option<Link>>], specular: &[u8], (w, h): (usize, usize)) {
+/// (`specular`, frames of `w` x `h` interleaved RGB) is saturated (`motion::waive_under_glare`;
+/// `white`: in every channel, `motion::glare_mask`): applied to the cached links as they are read,
+/// so the flow cache stays the same file.
+pub(crate) fn waive_links_under_glare(links: &mut [Vec<Option<Link>>], specular: &[u8], (w, h): (usize, usize), white: bool) {
     let n = w * h;
     for (t, row) in links.iter_mut().enumerate() {
-        let blind = motion::saturated(&to_f32(AlignedSeq::rgb(specular, t, n)), w, h);
+        let blind = motion::glare_mask(&to_f32(AlignedSeq::rgb(specular, t, n)), w, h, white);
         for l in row.iter_mut().flatten() {
             motion::waive_under_glare(&mut l.valid, &blind);
         }
@@ -675,6 +684,11 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                             }
                             _ => tag,
                         };
+                        // White-only glare changes where tvl1-plane's planes replace the flow.
+                        let tag = match cfg.flow {
+                            FlowSource::Tvl1Plane | FlowSource::Tvl1PlaneLearned if cfg.white_glare => format!("{tag}-white"),
+                            _ => tag,
+                        };
                         let lp = c.join(format!("flow-{}{tag}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));
                         let cp = c.join(format!("flow-{}-chain{tag}-r{}.bin", cfg.flow.name(), cfg.radius));
                         let slots = offsets(cfg.radius).len();
@@ -688,7 +702,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                                     (&estimate, &highlight),
                                     cfg.radius,
                                     (cfg.flow, cfg.alternatives.then_some(cp.as_path())),
-                                    cfg.highlight_waiver,
+                                    (cfg.highlight_waiver, cfg.white_glare),
                                     (&specular, refine.as_ref().map(|r| &r.1)),
                                 )?;
                                 write_links(&lp, &l)?;
@@ -697,18 +711,18 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                         };
                         let mut links = links;
                         if cfg.waive_under_glare && cfg.flow != FlowSource::Exact {
-                            waive_links_under_glare(&mut links, &specular, (w, h));
+                            waive_links_under_glare(&mut links, &specular, (w, h), cfg.white_glare);
                         }
                         let alt = if cfg.alternatives {
                             let mut plain = read_links(&cp, frames, slots, w * h)?;
                             if cfg.waive_under_glare {
-                                waive_links_under_glare(&mut plain, &specular, (w, h));
+                                waive_links_under_glare(&mut plain, &specular, (w, h), cfg.white_glare);
                             }
                             plain
                                 .iter()
                                 .enumerate()
                                 .map(|(t, row)| {
-                                    let blind = motion::saturated(&to_f32(AlignedSeq::rgb(&specular, t, w * h)), w, h);
+                                    let blind = motion::glare_mask(&to_f32(AlignedSeq::rgb(&specular, t, w * h)), w, h, cfg.white_glare);
                                     row.iter().map(|l| l.as_ref().map(|l| SparseLink::new(l, &blind))).collect()
                                 })
                                 .collect()
@@ -794,13 +808,14 @@ pub fn region_input(
     });
     let mut cand = align::candidates((s.width, s.height), view(t), &est, &slots, region, unchecked);
     let check = cfg.texture_check();
-    let blind = (median || cfg.alternatives || check.is_some()).then(|| motion::saturated(&inputs[t - lo], s.width, s.height));
+    let blind = (median || cfg.alternatives).then(|| motion::glare_mask(&inputs[t - lo], s.width, s.height, cfg.white_glare));
+    let unseen = check.map(|_| motion::saturated(&inputs[t - lo], s.width, s.height));
     let in_region = |m: &[bool]| -> Vec<bool> {
         (y0..y0 + h)
             .flat_map(|y| m[y * s.width + x0..y * s.width + x0 + w].to_vec())
             .collect()
     };
-    let blind_here = check.map(|_| in_region(blind.as_ref().expect("computed")));
+    let blind_here = unseen.as_ref().map(|u| in_region(u));
     if let (Some(c), Some(b)) = (&check, &blind_here) {
         c.apply(&mut cand, &slots, (w, h), b);
     }
@@ -1124,7 +1139,7 @@ mod tests {
         let mut links: Vec<Vec<Option<Link>>> = (0..frames)
             .map(|t| vec![(t != 2).then(|| Link::new(&f, vec![false; n])), Some(Link::new(&f, vec![false; n]))])
             .collect();
-        waive_links_under_glare(&mut links, &specular, (w, h));
+        waive_links_under_glare(&mut links, &specular, (w, h), false);
         let blind = motion::saturated(&to_f32(AlignedSeq::rgb(&specular, 1, n)), w, h);
         assert!(blind[6 * w + 5] && !blind[0] && blind.iter().filter(|&&b| b).count() < n / 2);
         for (t, row) in links.iter().enumerate() {

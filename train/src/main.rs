@@ -223,6 +223,11 @@ enum Cmd {
         /// the frame model had it costs more than its L1 alone (0: no such term).
         #[arg(long, default_value_t = 0.0)]
         harm_weight: f64,
+        /// The rules under the centre's glare (--waive-under-glare, --median-candidate,
+        /// --alternatives) take only its white pixels (every channel saturated) as glare, not a
+        /// bright coloured surface saturated in one channel.
+        #[arg(long)]
+        white_glare: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -361,6 +366,11 @@ enum Cmd {
         /// With --check-limit: the window's radius (default: the run's, or 6).
         #[arg(long, requires = "check_limit")]
         check_radius: Option<usize>,
+        /// At inference the rules under the centre's glare take only its white pixels (every
+        /// channel saturated) as glare (metadata `glare_mask` = `white`), whether or not the run
+        /// was trained so.
+        #[arg(long)]
+        white_glare: bool,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -536,6 +546,7 @@ fn main() -> ExitCode {
             check_limit,
             check_radius,
             harm_weight,
+            white_glare,
             width,
             radius,
             epochs,
@@ -622,6 +633,7 @@ fn main() -> ExitCode {
                 check_limit,
                 check_radius: if check_limit > 0.0 { check_radius } else { 0 },
                 harm_weight,
+                white_glare,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -713,6 +725,7 @@ fn main() -> ExitCode {
             waive_fit,
             check_limit,
             check_radius,
+            white_glare,
         } => (|| {
             anyhow::ensure!(
                 gate_change.is_finite() && gate_change >= 0.0,
@@ -748,6 +761,7 @@ fn main() -> ExitCode {
                 waive_fit,
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };
+            recipe.white_glare |= white_glare;
             if let Some(limit) = check_limit {
                 anyhow::ensure!(
                     limit.is_finite() && limit >= 0.0,

@@ -1278,3 +1278,54 @@ fn the_texture_check_reaches_spade_infer() {
         .fold(0.0f32, f32::max);
     assert!(moved > 1e-3, "a limit every difference reaches changed nothing ({moved})");
 }
+
+/// `glare_mask` = `white` (spade-train fuse --white-glare) reaches spade-infer: the rules under
+/// the glare take only pixels saturated in every channel as glare. The masked lower median
+/// candidate shows it (without the LSTM each candidate is scored alone): under a white disc it
+/// changes the output either way; under a disc saturated in red only (a bright coloured surface)
+/// it changes the output with any channel taken as glare, and nothing at all with white only
+/// (it is valid nowhere: e^-30 of the others' weight).
+#[test]
+fn white_glare_leaves_a_surface_saturated_in_one_channel_to_the_flow() {
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let mid = n / 2;
+    let (white_disc, _) = pan_with_disc(n, (cx, cy, r));
+    let mut red_disc = white_disc.clone();
+    for p in red_disc[mid].data_mut().chunks_exact_mut(3) {
+        if p.iter().all(|&v| v == 1.0) {
+            p.copy_from_slice(&[1.0, 0.55, 0.45]);
+        }
+    }
+    let recipe = |white: bool, median: bool| spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        median_candidate: median,
+        white_glare: white,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let change = |frames: &[spade_core::Frame], white: bool| -> (f32, f32) {
+        let (plain, cand) = (
+            aligned_with(frames, &recipe(white, false), false),
+            aligned_with(frames, &recipe(white, true), false),
+        );
+        let all = plain
+            .iter()
+            .zip(&cand)
+            .flat_map(|(a, b)| a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()))
+            .fold(0.0f32, f32::max);
+        (disc_diffs(&plain[mid], &cand[mid], (cx, cy, r)).0, all)
+    };
+    assert!(
+        change(&white_disc, false).0 > 1e-3,
+        "white disc, any channel: the median changed nothing"
+    );
+    assert!(
+        change(&white_disc, true).0 > 1e-3,
+        "white disc, white only: the median changed nothing"
+    );
+    assert!(
+        change(&red_disc, false).0 > 1e-3,
+        "red disc, any channel: the median changed nothing"
+    );
+    let (_, all) = change(&red_disc, true);
+    assert!(all < 1e-6, "red disc, white only: the median candidate changed the output by {all}");
+}

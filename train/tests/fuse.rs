@@ -109,6 +109,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         check_limit: 0.0,
         check_radius: 0,
         harm_weight: 0.0,
+        white_glare: false,
     }
 }
 

@@ -86,6 +86,10 @@ pub struct AlignedMethod {
     /// (`motion::glare_mask`; metadata `glare_mask` = `white`; `any` or absent: any channel
     /// saturated, as runs from before it were trained).
     white_glare: bool,
+    /// `tvl1-plane`: in the centre's glare regions whose ring the composed plane does not explain
+    /// within this many pixels (`motion::explained_blind`), every neighbour is invalid: the plane
+    /// moves those pixels to another part of the surface (metadata `plane_check`; absent: none).
+    plane_check: Option<f32>,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -231,6 +235,20 @@ impl AlignedMethod {
             Some("white") => true,
             Some(v) => return Err(refuse("glare_mask", v, "any or white")),
         };
+        let plane_check = match md("plane_check") {
+            None => None,
+            Some(v) => Some(
+                v.parse::<f32>()
+                    .ok()
+                    .filter(|x| x.is_finite() && *x >= 0.0)
+                    .ok_or_else(|| refuse("plane_check", v, "a finite number of pixels >= 0"))?,
+            ),
+        };
+        if plane_check.is_some() && md("flow") != Some("tvl1-plane") {
+            return Err(MethodError::Model(format!(
+                "{id}: the fusion file's `plane_check` tests tvl1-plane's composed planes, and its flow is not tvl1-plane"
+            )));
+        }
         // The flow it was trained on decides how this method aligns: one it does not know would
         // silently get another flow than the one it learned to trust.
         if let Some(f) = fusion.metadata.get("flow")
@@ -266,6 +284,7 @@ impl AlignedMethod {
             gate,
             check,
             white_glare,
+            plane_check,
             refine: None,
         })
     }
@@ -605,6 +624,18 @@ impl Method for AlignedMethod {
                     _ if waive => motion::waive_under_glare(&mut v, glare_of(t)),
                     _ => {}
                 }
+                if let Some(tol) = self.plane_check
+                    && planar
+                    && plane
+                {
+                    let g = glare_of(t);
+                    let m = motion::explained_blind((t, j), |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], g, tol);
+                    for ((v, &g), &m) in v.iter_mut().zip(g).zip(&m) {
+                        if g && !m {
+                            *v = false;
+                        }
+                    }
+                }
                 v
             };
             let valid: HashMap<usize, Vec<bool>> = (lo..=hi).filter(|&j| j != t).map(|j| (j, validity(j, &fields, true))).collect();
@@ -668,7 +699,7 @@ impl Method for AlignedMethod {
                 }
             }
             if let Some(g) = &self.gate {
-                g.apply(d.data_mut(), inputs[t].data(), ests[t].data(), &blind[t], (pw, ph));
+                g.apply(d.data_mut(), inputs[t].data(), ests[t].data(), glare_of(t), (pw, ph));
             }
             out.push(if (pw, ph) == (w, h) { d } else { crop(&d, 0, 0, w, h) });
             // Fields no later centre needs are dropped (memory stays bounded by the window).

@@ -364,6 +364,10 @@ pub struct CandidateRecipe<'a> {
     /// saturated; `FuseConfig::white_glare`, or set at export; metadata `glare_mask` = `white`;
     /// absent: `any` channel).
     pub white_glare: bool,
+    /// `tvl1-plane`: every neighbour invalid in the centre's glare regions whose ring the
+    /// composed plane does not explain within this many pixels (metadata `plane_check`; set at
+    /// export, a rule after the trained stage; None: no such check).
+    pub plane_check: Option<f32>,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -382,6 +386,7 @@ impl<'a> CandidateRecipe<'a> {
             alternatives: false,
             texture_check: None,
             white_glare: false,
+            plane_check: None,
         }
     }
     /// A run's recipe.
@@ -399,6 +404,7 @@ impl<'a> CandidateRecipe<'a> {
             alternatives: cfg.alternatives,
             texture_check: cfg.texture_check(),
             white_glare: cfg.white_glare,
+            plane_check: None,
         }
     }
 }
@@ -483,6 +489,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     }
     if recipe.white_glare {
         md.push(("glare_mask".into(), "white".into()));
+    }
+    if let Some(tol) = recipe.plane_check {
+        md.push(("plane_check".into(), tol.to_string()));
     }
     w.g.to_bytes(&md)
 }

@@ -371,6 +371,11 @@ enum Cmd {
         /// was trained so.
         #[arg(long)]
         white_glare: bool,
+        /// `tvl1-plane`: at inference every neighbour is invalid in the centre's glare regions
+        /// whose ring the composed plane does not explain within this many pixels of the chained
+        /// dense flow (`spade_core::motion::explained_blind`; metadata `plane_check`).
+        #[arg(long)]
+        plane_check: Option<f32>,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -726,6 +731,7 @@ fn main() -> ExitCode {
             check_limit,
             check_radius,
             white_glare,
+            plane_check,
         } => (|| {
             anyhow::ensure!(
                 gate_change.is_finite() && gate_change >= 0.0,
@@ -762,6 +768,19 @@ fn main() -> ExitCode {
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };
             recipe.white_glare |= white_glare;
+            if let Some(tol) = plane_check {
+                anyhow::ensure!(
+                    tol.is_finite() && tol >= 0.0,
+                    "--plane-check {tol}: a distance in pixels, 0 or more"
+                );
+                anyhow::ensure!(
+                    recipe.flow == "tvl1-plane",
+                    "--plane-check tests tvl1-plane's composed planes; {} has flow `{}`",
+                    run.display(),
+                    recipe.flow
+                );
+                recipe.plane_check = Some(tol);
+            }
             if let Some(limit) = check_limit {
                 anyhow::ensure!(
                     limit.is_finite() && limit >= 0.0,

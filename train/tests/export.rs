@@ -1329,3 +1329,62 @@ fn white_glare_leaves_a_surface_saturated_in_one_channel_to_the_flow() {
     let (_, all) = change(&red_disc, true);
     assert!(all < 1e-6, "red disc, white only: the median candidate changed the output by {all}");
 }
+
+/// `plane_check` (spade-train export-fusion --plane-check) reaches spade-infer. On a planar pan
+/// the composed plane explains the glare's ring, and the check changes nothing; where the
+/// surface around the glare moves against the frame's dominant plane (a patch panning the other
+/// way), the neighbours are made invalid under the glare and the output there changes. A file
+/// that asks for it with another flow than tvl1-plane is refused by name.
+#[test]
+fn the_plane_check_drops_the_neighbours_only_where_the_plane_misses_the_ring() {
+    let (n, (cx, cy, r)) = (5usize, (32.0f32, 24.0f32, 5.0f32));
+    let mid = n / 2;
+    let (pan, _) = pan_with_disc(n, (cx, cy, r));
+    let base = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let checked = spade_train::export::CandidateRecipe {
+        plane_check: Some(1.0),
+        ..base
+    };
+    let (plain, chk) = (aligned_with(&pan, &base, false), aligned_with(&pan, &checked, false));
+    let same = plain
+        .iter()
+        .zip(&chk)
+        .flat_map(|(a, b)| a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()))
+        .fold(0.0f32, f32::max);
+    assert!(
+        same < 1e-6,
+        "a planar pan: the plane explains the ring, yet the output changed by {same}"
+    );
+    // The same texture, but a 28 x 28 patch around the disc pans the other way.
+    let (w, h) = (64usize, 48usize);
+    let frames: Vec<spade_core::Frame> = (0..n)
+        .map(|t| {
+            let mut data = Vec::with_capacity(w * h * 3);
+            for y in 0..h {
+                for x in 0..w {
+                    let patch = (x as f32 - cx).abs() <= 14.0 && (y as f32 - cy).abs() <= 14.0;
+                    let s = if patch { -2.0 } else { 2.0 };
+                    let (xf, yf) = (x as f32 - s * t as f32, y as f32 - 0.5 * t as f32);
+                    let v = 0.45 + 0.2 * (0.31 * xf).sin() * (0.23 * yf).cos() + 0.12 * (0.17 * xf + 0.29 * yf).sin();
+                    let inside = t == mid && ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r;
+                    data.extend_from_slice(&if inside { [1.0, 1.0, 1.0] } else { [v, 0.9 * v, 0.8 * v] });
+                }
+            }
+            spade_core::Frame::from_vec(w, h, data).unwrap()
+        })
+        .collect();
+    let (plain, chk) = (aligned_with(&frames, &base, false), aligned_with(&frames, &checked, false));
+    let (under, _) = disc_diffs(&plain[mid], &chk[mid], (cx, cy, r));
+    assert!(
+        under > 1e-3,
+        "the plane misses the patch, yet the check changed nothing under the disc ({under})"
+    );
+    let e = refusal_with(&spade_train::export::CandidateRecipe {
+        plane_check: Some(1.0),
+        ..spade_train::export::CandidateRecipe::new("tvl1", 0.0, 0.0)
+    });
+    assert!(e.contains("plane_check") && e.contains("tvl1-plane"), "{e}");
+}

@@ -147,15 +147,18 @@ impl AlignedMethod {
             Some("true") => true,
             Some(v) => return Err(refuse("waive_under_glare", v, "true or false")),
         };
-        let waive_fit = match md("waive_fit") {
-            None => None,
-            Some(v) => Some(
-                v.parse::<f32>()
-                    .ok()
-                    .filter(|x| x.is_finite() && *x >= 0.0)
-                    .ok_or_else(|| refuse("waive_fit", v, "a finite number of pixels >= 0"))?,
-            ),
+        // A distance in pixels, 0 or more (absent: None).
+        let pixels = |key: &str| -> Result<Option<f32>, MethodError> {
+            md(key)
+                .map(|v| {
+                    v.parse::<f32>()
+                        .ok()
+                        .filter(|x| x.is_finite() && *x >= 0.0)
+                        .ok_or_else(|| refuse(key, v, "a finite number of pixels >= 0"))
+                })
+                .transpose()
         };
+        let waive_fit = pixels("waive_fit")?;
         if waive_fit.is_some() && !(under_glare && md("flow") == Some("tvl1-plane")) {
             return Err(MethodError::Model(format!(
                 "{id}: the fusion file's `waive_fit` limits the waiver under glare of `tvl1-plane`, and it has no such waiver"
@@ -235,15 +238,7 @@ impl AlignedMethod {
             Some("white") => true,
             Some(v) => return Err(refuse("glare_mask", v, "any or white")),
         };
-        let plane_check = match md("plane_check") {
-            None => None,
-            Some(v) => Some(
-                v.parse::<f32>()
-                    .ok()
-                    .filter(|x| x.is_finite() && *x >= 0.0)
-                    .ok_or_else(|| refuse("plane_check", v, "a finite number of pixels >= 0"))?,
-            ),
-        };
+        let plane_check = pixels("plane_check")?;
         if plane_check.is_some() && md("flow") != Some("tvl1-plane") {
             return Err(MethodError::Model(format!(
                 "{id}: the fusion file's `plane_check` tests tvl1-plane's composed planes, and its flow is not tvl1-plane"

@@ -515,6 +515,8 @@ fn a_fusion_file_trained_on_an_unknown_flow_is_refused() {
 
 /// The error `--method aligned` gives for a fusion file exported with `recipe` (it must refuse it).
 fn refusal_with(recipe: &spade_train::export::CandidateRecipe) -> String {
+    // Drawn under the lock, so a test comparing two draws of the same seed is not disturbed.
+    let _rng = seeded(18);
     let (_vs, m) = random_fusion(4, false);
     let d = tempfile::tempdir().unwrap();
     open_aligned(&m, recipe, &d.path().join("fusion.onnx"))
@@ -526,6 +528,8 @@ fn refusal_with(recipe: &spade_train::export::CandidateRecipe) -> String {
 /// The error `--method aligned` gives for a fusion file `name` exported with this `flow` and
 /// `unchecked` metadata (it must refuse it).
 fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
+    // Drawn under the lock, so a test comparing two draws of the same seed is not disturbed.
+    let _rng = seeded(18);
     let (_vs, m) = random_fusion(4, false);
     let d = tempfile::tempdir().unwrap();
     let recipe = spade_train::export::CandidateRecipe::new(flow, 0.0, unchecked);
@@ -861,6 +865,14 @@ fn seeded(seed: i64) -> std::sync::MutexGuard<'static, ()> {
     g
 }
 
+/// The largest difference between two runs' outputs, over every frame and channel.
+fn largest_difference(a: &[spade_core::Frame], b: &[spade_core::Frame]) -> f32 {
+    a.iter()
+        .zip(b)
+        .flat_map(|(a, b)| a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()))
+        .fold(0.0f32, f32::max)
+}
+
 /// The largest difference between `a` and `b` under the disc (cx, cy, r), and beyond the fusion
 /// stage's reach of it (the disc widened by 4 px of saturation and 16 px of receptive field).
 fn disc_diffs(a: &spade_core::Frame, b: &spade_core::Frame, (cx, cy, r): (f32, f32, f32)) -> (f32, f32) {
@@ -1066,6 +1078,8 @@ fn the_waiver_limited_to_regions_the_plane_explains_is_the_waiver_or_none() {
             "frame {t}: explained nowhere, yet not the unwaived output"
         );
     }
+    // Drawn under the lock, so a test comparing two draws of the same seed is not disturbed.
+    let _rng = seeded(19);
     let (_vs, m) = random_fusion(4, false);
     let d = tempfile::tempdir().unwrap();
     let unwaived = spade_train::export::CandidateRecipe {
@@ -1128,6 +1142,8 @@ fn the_glare_median_puts_in_what_the_neighbours_see_under_the_glare() {
 /// `inf` (no check) is read back as such.
 #[test]
 fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
+    // Drawn under the lock, so a test comparing two draws of the same seed is not disturbed.
+    let _rng = seeded(20);
     let (_vs, m) = random_fusion(8, false);
     let d = tempfile::tempdir().unwrap();
     let open = |rule: spade_core::align::GlareRule| {
@@ -1158,6 +1174,8 @@ fn a_glare_rule_check_that_is_not_a_number_at_least_zero_is_refused_by_name() {
 /// change that is not a finite number >= 0, naming the key.
 #[test]
 fn a_gate_change_that_is_not_a_finite_number_at_least_zero_is_refused_by_name() {
+    // Drawn under the lock, so a test comparing two draws of the same seed is not disturbed.
+    let _rng = seeded(21);
     let (_vs, m) = random_fusion(4, false);
     let d = tempfile::tempdir().unwrap();
     let open = |change: f32| {
@@ -1271,11 +1289,7 @@ fn the_texture_check_reaches_spade_infer() {
             "frame {t}: a limit nothing reaches changed the output"
         );
     }
-    let moved = plain
-        .iter()
-        .zip(&strict)
-        .flat_map(|(a, b)| a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()))
-        .fold(0.0f32, f32::max);
+    let moved = largest_difference(&plain, &strict);
     assert!(moved > 1e-3, "a limit every difference reaches changed nothing ({moved})");
 }
 
@@ -1307,11 +1321,7 @@ fn white_glare_leaves_a_surface_saturated_in_one_channel_to_the_flow() {
             aligned_with(frames, &recipe(white, false), false),
             aligned_with(frames, &recipe(white, true), false),
         );
-        let all = plain
-            .iter()
-            .zip(&cand)
-            .flat_map(|(a, b)| a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()))
-            .fold(0.0f32, f32::max);
+        let all = largest_difference(&plain, &cand);
         (disc_diffs(&plain[mid], &cand[mid], (cx, cy, r)).0, all)
     };
     assert!(
@@ -1349,11 +1359,7 @@ fn the_plane_check_drops_the_neighbours_only_where_the_plane_misses_the_ring() {
         ..base
     };
     let (plain, chk) = (aligned_with(&pan, &base, false), aligned_with(&pan, &checked, false));
-    let same = plain
-        .iter()
-        .zip(&chk)
-        .flat_map(|(a, b)| a.data().iter().zip(b.data()).map(|(x, y)| (x - y).abs()))
-        .fold(0.0f32, f32::max);
+    let same = largest_difference(&plain, &chk);
     assert!(
         same < 1e-6,
         "a planar pan: the plane explains the ring, yet the output changed by {same}"

@@ -821,6 +821,10 @@ impl Gate {
     /// resolution uses the same 0.04 for "corrected in full").
     pub const CHANGE: f32 = 0.04;
 
+    /// A change no pixel reaches (levels are 0-1): with it only the glare opens the gate
+    /// (`spade-train fuse --gate`, which trains the stage behind such a gate).
+    pub const GLARE_ONLY: f32 = 2.0;
+
     /// The gate's weight per pixel, 0 to 1: 1 on the changed or saturated pixels and within
     /// `radius` of them, falling to 0 at `3 radius + 1` (the mask widened by `2 radius`, box
     /// blurred over `radius`).

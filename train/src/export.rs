@@ -398,7 +398,7 @@ impl<'a> CandidateRecipe<'a> {
             waive_under_glare: cfg.waive_under_glare,
             glare_median: None,
             median_candidate: cfg.median_candidate,
-            gate: None,
+            gate: cfg.training_gate(),
             waive_fit: None,
             trained_on: None,
             alternatives: cfg.alternatives,

@@ -162,6 +162,15 @@ pub struct FuseConfig {
     /// (runs from before the field): any channel (`motion::saturated`).
     #[serde(default)]
     pub white_glare: bool,
+    /// The stage trained behind a gate that opens only on the centre's glare (`align::Gate` of
+    /// this radius with `Gate::GLARE_ONLY`, on `white_glare`'s mask): the output is the frame
+    /// model's estimate everywhere else, in the loss, in validation and at inference (the export
+    /// carries the gate), so the stage learns only what to put under the glare, not to average
+    /// neighbours over surfaces the centre already shows (which scores as denoising on renders
+    /// with new grain each frame and as a loss on renders whose grain stays put). 0 (runs from
+    /// before the field): no gate.
+    #[serde(default)]
+    pub gate: usize,
 }
 
 impl FuseConfig {
@@ -202,7 +211,16 @@ impl FuseConfig {
             check_radius: 0,
             harm_weight: 0.0,
             white_glare: false,
+            gate: 0,
         }
+    }
+
+    /// The gate the stage is trained behind and exported with (None: `gate` 0).
+    pub fn training_gate(&self) -> Option<align::Gate> {
+        (self.gate > 0).then_some(align::Gate {
+            radius: self.gate,
+            change: align::Gate::GLARE_ONLY,
+        })
     }
 
     /// The texture check the run's candidates are built with (None: `check_limit` 0).
@@ -863,10 +881,41 @@ pub fn region_input(
     (cand, planar(&s.specular), planar(&s.diffuse))
 }
 
+/// The training gate's weight over one region of centre frame t (row-major, `w * h`), computed
+/// on the whole frame (the glare's widening crosses the region's edges) as spade-infer does;
+/// None without a gate.
+pub fn region_gate(s: &AlignedSeq, t: usize, cfg: &FuseConfig, (x0, y0, w, h): (usize, usize, usize, usize)) -> Option<Vec<f32>> {
+    let gate = cfg.training_gate()?;
+    let n = s.frame_len();
+    let input = to_f32(AlignedSeq::rgb(&s.specular, t, n));
+    let est = to_f32(AlignedSeq::rgb(&s.estimate, t, n));
+    let glare = motion::glare_mask(&input, s.width, s.height, cfg.white_glare);
+    let g = gate.weights(&input, &est, &glare, (s.width, s.height));
+    Some(
+        (y0..y0 + h)
+            .flat_map(|y| g[y * s.width + x0..y * s.width + x0 + w].to_vec())
+            .collect(),
+    )
+}
+
+/// The stage's output behind the gate: est + g (out - est), the estimate being the last
+/// candidate's rgb ([B, K, C, h, w] candidates, [B, 1, h, w] gate).
+fn gated(out: &Tensor, cand: &Tensor, gate: Option<&Tensor>) -> Tensor {
+    match gate {
+        None => out.shallow_clone(),
+        Some(g) => {
+            let k = cand.size()[1];
+            let est = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+            &est + g * (out - &est)
+        }
+    }
+}
+
 struct FuseBatch {
     cand: Tensor,
     input: Tensor,
     target: Tensor,
+    gate: Option<Tensor>,
 }
 
 /// One training sequence: a dataset drawn first (each equally often) with `balance`, otherwise
@@ -889,13 +938,14 @@ fn pick<'a>(groups: &'a [Vec<AlignedSeq>], balance: bool, rng: &mut crate::data:
 fn sample(groups: &[Vec<AlignedSeq>], cfg: &FuseConfig, rng: &mut crate::data::Rng) -> FuseBatch {
     let crop = cfg.crop.min(groups.iter().flatten().map(|s| s.width.min(s.height)).min().unwrap()) / 4 * 4;
     let k = candidate_count(cfg);
-    let (mut cand, mut inp, mut tgt) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut cand, mut inp, mut tgt, mut gate) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..cfg.batch {
         let s = pick(groups, cfg.balance, rng);
         let t = rng.below(s.frames);
         let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
         let drops: Vec<bool> = (0..2 * cfg.radius).map(|_| rng.f32() < cfg.drop).collect();
         let (c, i, g) = region_input(s, t, cfg, (x0, y0, crop, crop), &|k| drops[k]);
+        let gw = region_gate(s, t, cfg, (x0, y0, crop, crop));
         let flip = rng.below(2) == 1;
         let fl = |v: Vec<f32>| -> Vec<f32> {
             if !flip {
@@ -912,17 +962,22 @@ fn sample(groups: &[Vec<AlignedSeq>], cfg: &FuseConfig, rng: &mut crate::data::R
         cand.extend(fl(c));
         inp.extend(fl(i));
         tgt.extend(fl(g));
+        if let Some(gw) = gw {
+            gate.extend(fl(gw));
+        }
     }
     let (b, c) = (cfg.batch as i64, crop as i64);
     FuseBatch {
         cand: Tensor::from_slice(&cand).reshape([b, k as i64, align::CANDIDATE_CHANNELS as i64, c, c]),
         input: Tensor::from_slice(&inp).reshape([b, 3, c, c]),
         target: Tensor::from_slice(&tgt).reshape([b, 3, c, c]),
+        gate: (!gate.is_empty()).then(|| Tensor::from_slice(&gate).reshape([b, 1, c, c])),
     }
 }
 
 fn loss(model: &FusionModel, cfg: &FuseConfig, b: &FuseBatch) -> (Tensor, [f64; 3]) {
     let (out, _) = model.forward(&b.cand);
+    let out = gated(&out, &b.cand, b.gate.as_ref());
     let err = (&out - &b.target).abs();
     let l1 = err.mean(Kind::Float);
     let mask = pair_mask(&b.input, &b.target, 0.1, MaskMode::Brighter, 1);
@@ -971,6 +1026,8 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
                 let cand = Tensor::from_slice(&c).reshape([1, k, align::CANDIDATE_CHANNELS as i64, h as i64, w as i64]);
                 let tgt = Tensor::from_slice(&g).reshape([1, 3, h as i64, w as i64]);
                 let (out, _) = model.forward(&cand);
+                let g = region_gate(s, t, cfg, (0, 0, w, h)).map(|g| Tensor::from_slice(&g).reshape([1, 1, h as i64, w as i64]));
+                let out = gated(&out, &cand, g.as_ref());
                 a += psnr(&out.clamp(0.0, 1.0), &tgt);
                 // The estimate is the last candidate's rgb.
                 let est = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
@@ -1179,6 +1236,7 @@ mod tests {
                 cand,
                 input: Tensor::full([1, 3, c, c], 0.5, (Kind::Float, tch::Device::Cpu)),
                 target: Tensor::full([1, 3, c, c], target as f64, (Kind::Float, tch::Device::Cpu)),
+                gate: None,
             }
         };
         let mut cfg = FuseConfig::chain("x", 1);
@@ -1205,6 +1263,80 @@ mod tests {
             l0.double_value(&[]),
             l2.double_value(&[]),
             "the estimate as wrong as can be: no harm to count"
+        );
+    }
+
+    /// The training gate opens on the centre's white glare and nowhere far from it (a pixel
+    /// saturated in red alone, 12 px away, stays shut), the region's weights are the whole
+    /// frame's cut out, and behind it the output is the estimate exactly where the gate is shut
+    /// and the stage's own where it is fully open.
+    #[test]
+    fn the_training_gate_keeps_the_estimate_away_from_the_glare() {
+        let (w, h) = (32usize, 32usize);
+        let n = w * h;
+        let mut specular = vec![100u8; n * 3];
+        specular[(16 * w + 16) * 3..(16 * w + 16) * 3 + 3].copy_from_slice(&[255, 255, 255]);
+        specular[(4 * w + 4) * 3] = 255;
+        let s = AlignedSeq {
+            frames: 1,
+            width: w,
+            height: h,
+            specular,
+            estimate: vec![80u8; n * 3],
+            ..seq("glare")
+        };
+        let mut cfg = FuseConfig::chain("x", 1);
+        assert!(region_gate(&s, 0, &cfg, (0, 0, w, h)).is_none(), "no gate unless asked");
+        cfg.gate = 2;
+        cfg.white_glare = true;
+        let g = region_gate(&s, 0, &cfg, (0, 0, w, h)).expect("a gate");
+        assert_eq!(g[16 * w + 16], 1.0, "open on the glare");
+        assert_eq!(g[4 * w + 4], 0.0, "a surface saturated in red alone is not glare");
+        assert_eq!(g[0], 0.0);
+        assert!(g.iter().all(|&v| (0.0..=1.0).contains(&v)));
+        assert!(g.iter().any(|&v| v > 0.0 && v < 1.0), "feathered");
+        let part = region_gate(&s, 0, &cfg, (8, 10, 16, 12)).expect("a gate");
+        for y in 0..12 {
+            assert_eq!(&part[y * 16..(y + 1) * 16], &g[(10 + y) * w + 8..(10 + y) * w + 24]);
+        }
+        let (k, c) = (3i64, align::CANDIDATE_CHANNELS as i64);
+        let cand = Tensor::rand([1, k, c, h as i64, w as i64], (Kind::Float, tch::Device::Cpu));
+        let out = Tensor::rand([1, 3, h as i64, w as i64], (Kind::Float, tch::Device::Cpu));
+        let gt = Tensor::from_slice(&g).reshape([1, 1, h as i64, w as i64]);
+        let y = gated(&out, &cand, Some(&gt));
+        let est = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+        for ch in 0..3 {
+            let at = |t: &Tensor, yy: i64, xx: i64| t.double_value(&[0, ch, yy, xx]);
+            assert_eq!(at(&y, 0, 0), at(&est, 0, 0), "shut: the estimate");
+            assert_eq!(at(&y, 4, 4), at(&est, 4, 4), "shut: the estimate");
+            assert!((at(&y, 16, 16) - at(&out, 16, 16)).abs() < 1e-6, "open: the stage's output");
+        }
+        assert!(gated(&out, &cand, None).equal(&out), "no gate: the output as it is");
+        // The loss sees the gated output: shut everywhere, its L1 is the estimate's own.
+        tch::manual_seed(5);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let model = FusionModel::new(
+            &vs.root(),
+            &FusionConfig {
+                width: 4,
+                lstm: false,
+                median_prior: 0.0,
+            },
+        );
+        let _ = cand.narrow(2, 4, 1).fill_(1.0);
+        let target = Tensor::rand([1, 3, h as i64, w as i64], (Kind::Float, tch::Device::Cpu));
+        let b = FuseBatch {
+            cand: cand.shallow_clone(),
+            input: target.shallow_clone(),
+            target: target.shallow_clone(),
+            gate: Some(Tensor::zeros([1, 1, h as i64, w as i64], (Kind::Float, tch::Device::Cpu))),
+        };
+        let (_, parts) = loss(&model, &cfg, &b);
+        let own = (&est - &target).abs().mean(Kind::Float).double_value(&[]);
+        assert!(
+            (parts[0] - own).abs() < 1e-6,
+            "gate shut: L1 {} against the estimate's {own}",
+            parts[0]
         );
     }
 

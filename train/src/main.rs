@@ -228,6 +228,12 @@ enum Cmd {
         /// bright coloured surface saturated in one channel.
         #[arg(long)]
         white_glare: bool,
+        /// Train the stage behind a gate that opens only on the centre's glare (widened by GATE
+        /// pixels, feathered over 2 GATE more; `spade_core::align::Gate` with `GLARE_ONLY`, on
+        /// --white-glare's mask if given): the output is the frame model's estimate everywhere
+        /// else, in the loss, in validation and in the exported file (0: no gate).
+        #[arg(long, default_value_t = 0)]
+        gate: usize,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -552,6 +558,7 @@ fn main() -> ExitCode {
             check_radius,
             harm_weight,
             white_glare,
+            gate,
             width,
             radius,
             epochs,
@@ -639,6 +646,7 @@ fn main() -> ExitCode {
                 check_radius: if check_limit > 0.0 { check_radius } else { 0 },
                 harm_weight,
                 white_glare,
+                gate,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -760,10 +768,13 @@ fn main() -> ExitCode {
             };
             let mut recipe = spade_train::export::CandidateRecipe {
                 glare_median,
-                gate: (gate > 0).then_some(spade_core::align::Gate {
-                    radius: gate,
-                    change: gate_change,
-                }),
+                // A stage trained behind a gate keeps it unless --gate gives another.
+                gate: (gate > 0)
+                    .then_some(spade_core::align::Gate {
+                        radius: gate,
+                        change: gate_change,
+                    })
+                    .or(cfg.training_gate()),
                 waive_fit,
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };

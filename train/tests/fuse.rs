@@ -109,6 +109,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         check_limit: 0.0,
         check_radius: 0,
         harm_weight: 0.0,
+        gate: 0,
         white_glare: false,
     }
 }
@@ -144,6 +145,48 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
         .expect_err("another sampling is refused")
         .to_string();
     assert!(e.contains("config.json") && e.contains("--resume"), "{e}");
+}
+
+/// A stage trained behind the glare gate (`--gate`): where no pixel is white glare (these
+/// datasets' highlights saturate one or two channels) the gate stays shut, so validation scores
+/// the frame model's estimate itself; with glare taken as any saturated channel it opens on the
+/// highlight and the output differs. The exported recipe carries the gate.
+#[test]
+fn a_stage_trained_behind_the_glare_gate_is_the_estimate_where_nothing_is_glare() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("big"), d.path().join("small"));
+    make_dataset(&a, &[Split::Train, Split::Val], [0.7, 0.3, 0.2]);
+    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let val = |white: bool| -> (f64, f64) {
+        let run = d.path().join(format!("run-{white}"));
+        let cfg = FuseConfig {
+            gate: 2,
+            white_glare: white,
+            ..config(&a, &b, true)
+        };
+        let recipe = spade_train::export::CandidateRecipe::of(&cfg);
+        assert_eq!(
+            recipe.gate,
+            Some(spade_core::align::Gate {
+                radius: 2,
+                change: spade_core::align::Gate::GLARE_ONLY
+            })
+        );
+        fit_fusion(&run, cfg, false, true).unwrap();
+        let csv = std::fs::read_to_string(run.join("epochs.csv")).unwrap();
+        let row: Vec<f64> = csv.lines().nth(1).unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+        (row[5], row[6])
+    };
+    let (out, est) = val(true);
+    assert!(
+        (out - est).abs() < 1e-9,
+        "no white glare: the gate is shut, val {out} against the estimate's {est}"
+    );
+    let (out, est) = val(false);
+    assert!(
+        (out - est).abs() > 1e-3,
+        "glare in any channel opens the gate: val {out} against {est}"
+    );
 }
 
 /// TV-L1's chained steps as the flow, plain, with the glare regions filled by ring planes, and

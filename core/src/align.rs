@@ -814,6 +814,13 @@ pub const GLARE_SPREAD: f32 = 0.12;
 pub struct Gate {
     pub radius: usize,
     pub change: f32,
+    /// Only glare regions at least this deep open the gate (`motion::deep_regions` of the mask
+    /// it is given, which in the aligned model is `motion::glare_mask`'s, widened by
+    /// `motion::UNSURE_WIDEN`: one saturated pixel is 5 deep there; 0 or 1: every one): a glint
+    /// a few pixels wide is the frame model's to fill from the surface around
+    /// it, which it does within a few hundredths on SPADE-mini, while the neighbours' fill of a
+    /// turning object's glint is as often another part of it.
+    pub depth: usize,
 }
 
 impl Gate {
@@ -829,6 +836,13 @@ impl Gate {
     /// `radius` of them, falling to 0 at `3 radius + 1` (the mask widened by `2 radius`, box
     /// blurred over `radius`).
     pub fn weights(&self, input: &[f32], est: &[f32], saturated: &[bool], (w, h): (usize, usize)) -> Vec<f32> {
+        let deep;
+        let saturated = if self.depth > 1 {
+            deep = crate::motion::deep_regions(saturated, w, h, self.depth);
+            &deep[..]
+        } else {
+            saturated
+        };
         let open: Vec<bool> = input
             .chunks_exact(3)
             .zip(est.chunks_exact(3))
@@ -1158,7 +1172,11 @@ mod tests {
         let mut est = input.clone();
         est[(4 * w + 10) * 3 + 1] = 0.3;
         let none = vec![false; w * h];
-        let g = Gate { radius: 2, change: 0.04 };
+        let g = Gate {
+            radius: 2,
+            change: 0.04,
+            depth: 0,
+        };
         let wts = g.weights(&input, &est, &none, (w, h));
         for x in 0..w {
             let d = x.abs_diff(10);
@@ -1182,8 +1200,53 @@ mod tests {
         g.apply(&mut sat, &input, &input, &all, (w, h));
         assert!(sat.iter().all(|&v| v == 0.9), "all saturated: the output untouched");
         let mut off = vec![0.9f32; w * h * 3];
-        Gate { radius: 0, change: 0.04 }.apply(&mut off, &input, &est, &none, (w, h));
+        Gate {
+            radius: 0,
+            change: 0.04,
+            depth: 0,
+        }
+        .apply(&mut off, &input, &est, &none, (w, h));
         assert!(off.iter().all(|&v| v == 0.9), "radius 0: no gate");
+    }
+
+    /// With a depth, a glint 3 px across (depth 2) keeps the gate shut while a 7 x 7 glare
+    /// (depth 4) opens it, and the wide one opens it as a depth-less gate would; depth 1 is every
+    /// region.
+    #[test]
+    fn the_gate_opens_only_on_glare_regions_as_deep_as_asked() {
+        let (w, h) = (40usize, 20usize);
+        let input = vec![0.5f32; w * h * 3];
+        let mut sat = vec![false; w * h];
+        for (y, x) in (9..12).flat_map(|y| (5..8).map(move |x| (y, x))) {
+            sat[y * w + x] = true;
+        }
+        for (y, x) in (7..14).flat_map(|y| (26..33).map(move |x| (y, x))) {
+            sat[y * w + x] = true;
+        }
+        let deep = crate::motion::deep_regions(&sat, w, h, 3);
+        assert!(
+            !deep[10 * w + 6] && deep[10 * w + 29] && deep[7 * w + 26],
+            "the wide region whole, the glint not"
+        );
+        assert_eq!(crate::motion::deep_regions(&sat, w, h, 4), deep, "7 x 7 is 4 deep");
+        assert!(!crate::motion::deep_regions(&sat, w, h, 5).iter().any(|&d| d), "nothing 5 deep");
+        assert_eq!(crate::motion::deep_regions(&sat, w, h, 1), sat);
+        let gate = |depth| Gate {
+            radius: 1,
+            change: Gate::GLARE_ONLY,
+            depth,
+        };
+        let (all, some) = (
+            gate(0).weights(&input, &input, &sat, (w, h)),
+            gate(3).weights(&input, &input, &sat, (w, h)),
+        );
+        assert_eq!(all[10 * w + 6], 1.0, "no depth: the glint opens it");
+        assert_eq!(some[10 * w + 6], 0.0, "depth 3: the glint does not");
+        assert!(
+            (0..w).all(|x| x < 16 || some[10 * w + x] == all[10 * w + x]),
+            "the wide one as before"
+        );
+        assert_eq!(gate(1).weights(&input, &input, &sat, (w, h)), all);
     }
 
     /// The texture check on a 40 x 24 frame of vertical stripes (period 6) whose centre has a

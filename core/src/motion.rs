@@ -718,6 +718,34 @@ pub fn enclosed(m: &[bool], w: usize, h: usize) -> Vec<bool> {
     out
 }
 
+/// The regions of `m` (4-connected) at least `depth` pixels deep: those holding a pixel that
+/// survives `depth - 1` erosions by the 4-neighbour cross (a diamond of `2 depth - 1` pixels
+/// across fits inside); `depth` 0 or 1: every region.
+pub fn deep_regions(m: &[bool], w: usize, h: usize, depth: usize) -> Vec<bool> {
+    if depth <= 1 {
+        return m.to_vec();
+    }
+    let mut core = m.to_vec();
+    for _ in 1..depth {
+        let prev = core.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                core[i] = prev[i] && x > 0 && prev[i - 1] && x + 1 < w && prev[i + 1] && y > 0 && prev[i - w] && y + 1 < h && prev[i + w];
+            }
+        }
+    }
+    let mut out = vec![false; m.len()];
+    for region in regions(m, w, h) {
+        if region.iter().any(|&i| core[i]) {
+            for i in region {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
 /// The 4-connected regions of `m` (`w` x `h`), each as its pixels' indices.
 pub fn regions(m: &[bool], w: usize, h: usize) -> Vec<Vec<usize>> {
     let mut seen = vec![false; m.len()];

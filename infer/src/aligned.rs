@@ -213,7 +213,13 @@ impl AlignedMethod {
                         .filter(|x| x.is_finite() && *x >= 0.0)
                         .ok_or_else(|| refuse("gate_change", c, "a finite number >= 0"))?,
                 };
-                Some(align::Gate { radius, change })
+                let depth = match md("gate_depth") {
+                    None => 0,
+                    Some(d) => d
+                        .parse::<usize>()
+                        .map_err(|_| refuse("gate_depth", d, "a whole number of pixels"))?,
+                };
+                Some(align::Gate { radius, change, depth })
             }
         };
         let check = match md("check_limit") {

@@ -473,6 +473,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     if let Some(g) = &recipe.gate {
         md.push(("gate_radius".into(), g.radius.to_string()));
         md.push(("gate_change".into(), g.change.to_string()));
+        if g.depth > 1 {
+            md.push(("gate_depth".into(), g.depth.to_string()));
+        }
     }
     if let Some(tol) = recipe.waive_fit {
         md.push(("waive_fit".into(), tol.to_string()));

@@ -171,6 +171,10 @@ pub struct FuseConfig {
     /// before the field): no gate.
     #[serde(default)]
     pub gate: usize,
+    /// With `gate`: only glare regions at least this deep open it (`align::Gate::depth`; 0:
+    /// every region).
+    #[serde(default)]
+    pub gate_depth: usize,
 }
 
 impl FuseConfig {
@@ -212,6 +216,7 @@ impl FuseConfig {
             harm_weight: 0.0,
             white_glare: false,
             gate: 0,
+            gate_depth: 0,
         }
     }
 
@@ -220,6 +225,7 @@ impl FuseConfig {
         (self.gate > 0).then_some(align::Gate {
             radius: self.gate,
             change: align::Gate::GLARE_ONLY,
+            depth: self.gate_depth,
         })
     }
 

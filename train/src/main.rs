@@ -234,6 +234,11 @@ enum Cmd {
         /// else, in the loss, in validation and in the exported file (0: no gate).
         #[arg(long, default_value_t = 0)]
         gate: usize,
+        /// With --gate: only glare regions at least this many pixels deep open it (0: every
+        /// region; counted on the glare mask widened by 4 px, so a single saturated pixel is 5
+        /// deep; `spade_core::align::Gate::depth`).
+        #[arg(long, default_value_t = 0, requires = "gate")]
+        gate_depth: usize,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -352,6 +357,12 @@ enum Cmd {
         /// With --gate: the change (largest channel, 0-1) that opens the gate.
         #[arg(long, default_value_t = spade_core::align::Gate::CHANGE)]
         gate_change: f32,
+        /// Only glare regions at least this many pixels deep open the gate (0: every region;
+        /// counted on the glare mask widened by 4 px, so a single saturated pixel is 5 deep;
+        /// `spade_core::align::Gate::depth`): with --gate a new gate, without it the run's own
+        /// training gate with this depth.
+        #[arg(long)]
+        gate_depth: Option<usize>,
         /// Run a stage trained on the exact flow on `tvl1-plane`'s estimated flow instead, the
         /// forward-backward test waived under the centre's glare (metadata `flow` = tvl1-plane,
         /// `trained_on_flow` = exact): what it does when its candidates are only as good as the
@@ -559,6 +570,7 @@ fn main() -> ExitCode {
             harm_weight,
             white_glare,
             gate,
+            gate_depth,
             width,
             radius,
             epochs,
@@ -647,6 +659,7 @@ fn main() -> ExitCode {
                 harm_weight,
                 white_glare,
                 gate,
+                gate_depth,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -734,6 +747,7 @@ fn main() -> ExitCode {
             glare_edge,
             gate,
             gate_change,
+            gate_depth,
             on_estimated_flow,
             waive_fit,
             check_limit,
@@ -773,8 +787,13 @@ fn main() -> ExitCode {
                     .then_some(spade_core::align::Gate {
                         radius: gate,
                         change: gate_change,
+                        depth: 0,
                     })
-                    .or(cfg.training_gate()),
+                    .or(cfg.training_gate())
+                    .map(|g| spade_core::align::Gate {
+                        depth: gate_depth.unwrap_or(g.depth),
+                        ..g
+                    }),
                 waive_fit,
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };

@@ -977,7 +977,11 @@ fn the_gate_keeps_the_frame_models_estimate_wherever_it_changed_nothing() {
     };
     // The frame model, trained on renders, changes this synthetic texture by 0.04 or more almost
     // everywhere; at 0.2 only the disc and its rim open the gate.
-    let gate = spade_core::align::Gate { radius: 2, change: 0.2 };
+    let gate = spade_core::align::Gate {
+        radius: 2,
+        change: 0.2,
+        depth: 0,
+    };
     let gated_recipe = spade_train::export::CandidateRecipe { gate: Some(gate), ..base };
     let (plain, gated) = (aligned_with(&frames, &base, true), aligned_with(&frames, &gated_recipe, true));
     let opts = MethodOptions {
@@ -1022,6 +1026,38 @@ fn the_gate_keeps_the_frame_models_estimate_wherever_it_changed_nothing() {
         kept_apart > 1e-3,
         "ungated, the output is the estimate wherever the gate closes ({kept_apart})"
     );
+}
+
+/// A glare-only gate's depth in a fusion file (`gate_depth`) reaches spade-infer: on a pan with
+/// a saturated disc 14 px across in the middle frame, the gate opens on the disc when every region
+/// counts (the output there differs from the frame model's estimate) and stays shut when only
+/// regions deeper than the disc count (the output is the estimate in every frame, to the bit).
+#[test]
+fn the_gate_depth_reaches_spade_infer() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    let (n, disc) = (5usize, (32.0f32, 24.0f32, 7.0f32));
+    let (frames, _) = pan_with_disc(n, disc);
+    let gate = |depth| spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        gate: Some(spade_core::align::Gate {
+            radius: 2,
+            change: spade_core::align::Gate::GLARE_ONLY,
+            depth,
+        }),
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let opts = MethodOptions {
+        model: Some(frame_model()),
+        threads: 1,
+        ..Default::default()
+    };
+    let est = open_method_with(MethodKind::Frame, &opts).unwrap().process(&frames).unwrap();
+    let (every, deep) = (aligned_with(&frames, &gate(0), true), aligned_with(&frames, &gate(40), true));
+    assert!(
+        largest_difference(&every[n / 2..n / 2 + 1], &est[n / 2..n / 2 + 1]) > 1e-3,
+        "every region: the gate opens on the disc"
+    );
+    assert_eq!(largest_difference(&deep, &est), 0.0, "no region 40 deep: the estimate everywhere");
 }
 
 /// `waive_under_glare` in a fusion file reaches spade-infer: on a pan with a saturated disc in the
@@ -1180,7 +1216,11 @@ fn a_gate_change_that_is_not_a_finite_number_at_least_zero_is_refused_by_name() 
     let d = tempfile::tempdir().unwrap();
     let open = |change: f32| {
         let recipe = spade_train::export::CandidateRecipe {
-            gate: Some(spade_core::align::Gate { radius: 4, change }),
+            gate: Some(spade_core::align::Gate {
+                radius: 4,
+                change,
+                depth: 0,
+            }),
             ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
         };
         open_aligned(&m, &recipe, &d.path().join("gated.onnx"))

@@ -110,6 +110,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         check_radius: 0,
         harm_weight: 0.0,
         gate: 0,
+        gate_depth: 0,
         white_glare: false,
     }
 }
@@ -169,7 +170,8 @@ fn a_stage_trained_behind_the_glare_gate_is_the_estimate_where_nothing_is_glare(
             recipe.gate,
             Some(spade_core::align::Gate {
                 radius: 2,
-                change: spade_core::align::Gate::GLARE_ONLY
+                change: spade_core::align::Gate::GLARE_ONLY,
+                depth: 0,
             })
         );
         fit_fusion(&run, cfg, false, true).unwrap();

@@ -1175,11 +1175,21 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
 
 /// A fusion run's model from its best checkpoint, with its settings.
 pub fn load_fusion_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FusionModel, FuseConfig, State)> {
+    load_fusion_checkpoint(dir, false)
+}
+
+/// A fusion run's best checkpoint, or with `last` its last epoch's (`last.safetensors`); the
+/// state then says that epoch is the one exported (`State::exported_epoch`).
+pub fn load_fusion_checkpoint(dir: &Path, last: bool) -> anyhow::Result<(nn::VarStore, FusionModel, FuseConfig, State)> {
     let cfg: FuseConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json"))?)?;
-    let state: State = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+    let mut state: State = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
     let mut vs = nn::VarStore::new(Device::Cpu);
     let model = FusionModel::new(&vs.root(), &cfg.fusion);
-    vs.load(dir.join("best.safetensors"))?;
+    let file = dir.join(if last { "last.safetensors" } else { "best.safetensors" });
+    vs.load(&file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    if last {
+        state.best_epoch = state.epoch;
+    }
     Ok((vs, model, cfg, state))
 }
 

@@ -393,6 +393,10 @@ enum Cmd {
         /// dense flow (`spade_core::motion::explained_blind`; metadata `plane_check`).
         #[arg(long)]
         plane_check: Option<f32>,
+        /// Export the last epoch's weights (`last.safetensors`) instead of the best one's; the
+        /// file's `training_epochs` says that epoch.
+        #[arg(long)]
+        last: bool,
     },
     /// Print a model card (markdown) for a run: data, every setting, epochs, wall time, size, cost.
     Card { run: PathBuf },
@@ -754,6 +758,7 @@ fn main() -> ExitCode {
             check_radius,
             white_glare,
             plane_check,
+            last,
         } => (|| {
             anyhow::ensure!(
                 gate_change.is_finite() && gate_change >= 0.0,
@@ -772,7 +777,7 @@ fn main() -> ExitCode {
                 edge: glare_edge,
                 ..spade_core::align::GlareRule::SPREAD_ONLY
             });
-            let (_vs, model, cfg, state) = spade_train::fuse::load_fusion_run(&run)?;
+            let (_vs, model, cfg, state) = spade_train::fuse::load_fusion_checkpoint(&run, last)?;
             let meta = spade_train::export::Metadata {
                 training_data: cfg.dataset_id.clone(),
                 epochs: state.exported_epoch(),

@@ -140,6 +140,11 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
     more.epochs = 2;
     let s2 = fit_fusion(&run, more, true, true).unwrap();
     assert_eq!(s2.epoch, 2);
+    // The last epoch's weights export as that epoch, whichever the best one was.
+    let (_, _, _, last) = spade_train::fuse::load_fusion_checkpoint(&run, true).unwrap();
+    assert_eq!(last.exported_epoch(), 2);
+    let (_, _, _, best) = spade_train::fuse::load_fusion_checkpoint(&run, false).unwrap();
+    assert_eq!(best.exported_epoch(), s2.best_epoch);
     let mut other = config(&a, &b, false);
     other.epochs = 3;
     let e = fit_fusion(&run, other, true, true)

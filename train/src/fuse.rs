@@ -904,14 +904,20 @@ pub fn region_gate(s: &AlignedSeq, t: usize, cfg: &FuseConfig, (x0, y0, w, h): (
     )
 }
 
-/// The stage's output behind the gate: est + g (out - est), the estimate being the last
-/// candidate's rgb ([B, K, C, h, w] candidates, [B, 1, h, w] gate).
+/// The frame model's estimate in a batch of candidates ([B, K, C, h, w] -> [B, 3, h, w]): the last
+/// candidate's rgb.
+fn estimate_of(cand: &Tensor) -> Tensor {
+    let k = cand.size()[1];
+    cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1)
+}
+
+/// The stage's output behind the gate: est + g (out - est) ([B, K, C, h, w] candidates,
+/// [B, 1, h, w] gate).
 fn gated(out: &Tensor, cand: &Tensor, gate: Option<&Tensor>) -> Tensor {
     match gate {
         None => out.shallow_clone(),
         Some(g) => {
-            let k = cand.size()[1];
-            let est = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+            let est = estimate_of(cand);
             &est + g * (out - &est)
         }
     }
@@ -991,9 +997,7 @@ fn loss(model: &FusionModel, cfg: &FuseConfig, b: &FuseBatch) -> (Tensor, [f64; 
     let ssim: Tensor = 1.0 - ssim_map(&out, &b.target).mean(Kind::Float);
     let mut total = &l1 + &hl * cfg.highlight_weight + &ssim * cfg.ssim_weight;
     if cfg.harm_weight > 0.0 {
-        // The estimate is the last candidate's rgb.
-        let k = b.cand.size()[1];
-        let est = b.cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+        let est = estimate_of(&b.cand);
         let harm = (&err - (&est - &b.target).abs()).relu().mean(Kind::Float);
         total += harm * cfg.harm_weight;
     }
@@ -1035,8 +1039,7 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
                 let g = region_gate(s, t, cfg, (0, 0, w, h)).map(|g| Tensor::from_slice(&g).reshape([1, 1, h as i64, w as i64]));
                 let out = gated(&out, &cand, g.as_ref());
                 a += psnr(&out.clamp(0.0, 1.0), &tgt);
-                // The estimate is the last candidate's rgb.
-                let est = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+                let est = estimate_of(&cand);
                 e += psnr(&est, &tgt);
                 n += 1;
             }
@@ -1234,15 +1237,7 @@ mod tests {
     #[test]
     fn the_harm_term_counts_only_what_the_output_adds_over_the_estimate() {
         tch::manual_seed(3);
-        let vs = nn::VarStore::new(tch::Device::Cpu);
-        let model = FusionModel::new(
-            &vs.root(),
-            &FusionConfig {
-                width: 4,
-                lstm: false,
-                median_prior: 0.0,
-            },
-        );
+        let (_vs, model) = tiny_model();
         let (k, c) = (3i64, 8i64);
         let batch = |est: f32, target: f32| {
             let cand = Tensor::rand([1, k, align::CANDIDATE_CHANNELS as i64, c, c], (Kind::Float, tch::Device::Cpu));
@@ -1320,7 +1315,7 @@ mod tests {
         let out = Tensor::rand([1, 3, h as i64, w as i64], (Kind::Float, tch::Device::Cpu));
         let gt = Tensor::from_slice(&g).reshape([1, 1, h as i64, w as i64]);
         let y = gated(&out, &cand, Some(&gt));
-        let est = cand.narrow(1, k - 1, 1).narrow(2, 0, 3).squeeze_dim(1);
+        let est = estimate_of(&cand);
         for ch in 0..3 {
             let at = |t: &Tensor, yy: i64, xx: i64| t.double_value(&[0, ch, yy, xx]);
             assert_eq!(at(&y, 0, 0), at(&est, 0, 0), "shut: the estimate");
@@ -1330,15 +1325,7 @@ mod tests {
         assert!(gated(&out, &cand, None).equal(&out), "no gate: the output as it is");
         // The loss sees the gated output: shut everywhere, its L1 is the estimate's own.
         tch::manual_seed(5);
-        let vs = nn::VarStore::new(tch::Device::Cpu);
-        let model = FusionModel::new(
-            &vs.root(),
-            &FusionConfig {
-                width: 4,
-                lstm: false,
-                median_prior: 0.0,
-            },
-        );
+        let (_vs, model) = tiny_model();
         let _ = cand.narrow(2, 4, 1).fill_(1.0);
         let target = Tensor::rand([1, 3, h as i64, w as i64], (Kind::Float, tch::Device::Cpu));
         let b = FuseBatch {
@@ -1354,6 +1341,20 @@ mod tests {
             "gate shut: L1 {} against the estimate's {own}",
             parts[0]
         );
+    }
+
+    /// A fusion stage of width 4 without its LSTM, drawn from libtorch's generator as seeded.
+    fn tiny_model() -> (nn::VarStore, FusionModel) {
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let model = FusionModel::new(
+            &vs.root(),
+            &FusionConfig {
+                width: 4,
+                lstm: false,
+                median_prior: 0.0,
+            },
+        );
+        (vs, model)
     }
 
     fn seq(id: &str) -> AlignedSeq {

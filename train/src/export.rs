@@ -272,6 +272,57 @@ impl Ops for OnnxWriter<'_> {
     fn div(&mut self, a: &String, b: &String) -> String {
         self.g.binary("Div", a, b)
     }
+    fn agreement(&mut self, x: &String, a: &crate::net::Agreement) -> String {
+        use crate::net::Agreement;
+        // [N*T, 9, H, W] -> [N, T, 9, H, W]; the pairs as a broadcast [N, T, T, ., H, W].
+        let nt = self.nt();
+        let chw = self.dims(x, &[1, 2, 3]);
+        let shp = self.g.concat(&[&nt, &chw], 0);
+        let x5 = self.g.reshape(x, &shp);
+        let slice = |g: &mut Graph, from: i64, to: i64| {
+            let starts = g.constant_i64(&[from]);
+            let ends = g.constant_i64(&[to]);
+            let axes = g.constant_i64(&[2]);
+            g.node("Slice", &[&x5, &starts, &ends, &axes], vec![])
+        };
+        let rgb = slice(&mut self.g, 0, 3);
+        let hl = slice(&mut self.g, 3, 4);
+        let valid = slice(&mut self.g, 4, 5);
+        self.consts += 1;
+        let k = self.consts;
+        let one = self.g.init(&format!("agree{k}.one"), &[1], &[1.0]);
+        let scale = self.g.init(&format!("agree{k}.scale"), &[1], &[-1.0 / (a.sigma * a.sigma)]);
+        let eps = self.g.init(&format!("agree{k}.eps"), &[1], &[Agreement::EPS]);
+        let per = self.g.init(&format!("agree{k}.count"), &[1], &[1.0 / Agreement::COUNT]);
+        let clear = self.g.binary("Sub", &one, &hl);
+        let w = self.g.binary("Mul", &valid, &clear);
+        let w = self.g.unary("Relu", &w);
+        let (ax1, ax2, ax3) = (self.g.constant_i64(&[1]), self.g.constant_i64(&[2]), self.g.constant_i64(&[3]));
+        let rk = self.g.node("Unsqueeze", &[&rgb, &ax2], vec![]);
+        let rj = self.g.node("Unsqueeze", &[&rgb, &ax1], vec![]);
+        let d = self.g.binary("Sub", &rk, &rj);
+        let d2 = self.g.binary("Mul", &d, &d);
+        let d2 = self.g.node("ReduceSum", &[&d2, &ax3], vec![attr_int("keepdims", 1)]);
+        let e = self.g.binary("Mul", &d2, &scale);
+        let gk = self.g.unary("Exp", &e);
+        let wj = self.g.node("Unsqueeze", &[&w, &ax1], vec![]);
+        let gw = self.g.binary("Mul", &gk, &wj);
+        let num = self.g.node("ReduceSum", &[&gw, &ax2], vec![attr_int("keepdims", 0)]);
+        let num = self.g.binary("Sub", &num, &w);
+        let num = self.g.unary("Relu", &num);
+        let all = self.g.node("ReduceSum", &[&w, &ax1], vec![attr_int("keepdims", 1)]);
+        let den = self.g.binary("Sub", &all, &w);
+        let den = self.g.unary("Relu", &den);
+        let den = self.g.binary("Add", &den, &eps);
+        let support = self.g.binary("Div", &num, &den);
+        let count = self.g.binary("Mul", &num, &per);
+        let out = self.g.concat(&[&support, &count], 2);
+        let hw = self.dims(x, &[2, 3]);
+        let m1 = self.g.constant_i64(&[-1]);
+        let two = self.g.constant_i64(&[Agreement::CHANNELS]);
+        let back = self.g.concat(&[&m1, &two, &hw], 0);
+        self.g.reshape(&out, &back)
+    }
 }
 
 pub fn export(model: &Remover, meta: &Metadata) -> Vec<u8> {
@@ -452,6 +503,7 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
         ("macs_per_frame_128".into(), macs.to_string()),
         ("lstm".into(), model.config.lstm.to_string()),
         ("median_prior".into(), model.config.median_prior.to_string()),
+        ("agreement".into(), model.config.agreement.to_string()),
         ("highlight_waiver".into(), recipe.highlight_waiver.to_string()),
         ("unchecked".into(), recipe.unchecked.to_string()),
         ("waive_under_glare".into(), recipe.waive_under_glare.to_string()),

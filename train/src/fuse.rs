@@ -186,6 +186,7 @@ impl FuseConfig {
                 width: 0,
                 lstm: false,
                 median_prior: 0.0,
+                agreement: 0.0,
             },
             data: PathBuf::new(),
             mix: Vec::new(),
@@ -1352,6 +1353,7 @@ mod tests {
                 width: 4,
                 lstm: false,
                 median_prior: 0.0,
+                agreement: 0.0,
             },
         );
         (vs, model)

@@ -204,6 +204,13 @@ enum Cmd {
         /// stage starts as the rule under the glare and learns where to overrule it (0: none).
         #[arg(long, default_value_t = 0.0, requires = "median_candidate")]
         median_prior: f32,
+        /// The candidates' agreement as two more inputs of the stage (`net::Agreement`): per
+        /// pixel, the share (and the number) of the other valid candidates, not themselves under
+        /// a highlight, whose colour lies within about this distance of each one's (0-1 levels,
+        /// Euclidean over rgb; 0: none). Where an alignment is right the neighbours that show a
+        /// point agree; where it is wrong they do not.
+        #[arg(long, default_value_t = 0.0)]
+        agreement: f32,
         /// --flow tvl1-plane: each neighbour also aligned by the plain chain of the same TV-L1
         /// steps (no composed planes), as more candidates valid only under the centre's glare,
         /// where the two differ: the stage learns which alignment to trust there
@@ -568,6 +575,7 @@ fn main() -> ExitCode {
             waive_under_glare,
             median_candidate,
             median_prior,
+            agreement,
             alternatives,
             check_limit,
             check_radius,
@@ -623,6 +631,10 @@ fn main() -> ExitCode {
                 "--check-radius {check_radius}: a window of at least one pixel's radius"
             );
             anyhow::ensure!(median_prior.is_finite(), "--median-prior {median_prior}: a finite score");
+            anyhow::ensure!(
+                agreement == 0.0 || (agreement.is_finite() && agreement >= 0.01),
+                "--agreement {agreement}: a colour distance of 0.01 or more (0-1 levels), or 0 for none"
+            );
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
             anyhow::ensure!(
                 (0.0..1.0).contains(&unchecked),
@@ -633,6 +645,7 @@ fn main() -> ExitCode {
                     width,
                     lstm: !no_lstm,
                     median_prior,
+                    agreement,
                 },
                 data,
                 mix,

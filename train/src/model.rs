@@ -266,6 +266,9 @@ pub struct FusionConfig {
     /// `net::Fusion::median_prior` (0 for runs from before the field).
     #[serde(default)]
     pub median_prior: f32,
+    /// `net::Fusion::agreement`'s sigma (0: none, as for runs from before the field).
+    #[serde(default)]
+    pub agreement: f32,
 }
 
 impl FusionConfig {
@@ -285,7 +288,9 @@ pub struct FusionModel {
 
 impl FusionModel {
     pub fn new(vs: &nn::Path, config: &FusionConfig) -> FusionModel {
-        let net = crate::net::Fusion::new(config.width, config.lstm).with_median_prior(config.median_prior);
+        let net = crate::net::Fusion::new(config.width, config.lstm)
+            .with_median_prior(config.median_prior)
+            .with_agreement(config.agreement);
         let vars = create_vars(vs, &net.layers());
         FusionModel {
             config: config.clone(),
@@ -497,12 +502,105 @@ impl Ops for Tch<'_> {
     fn div(&mut self, a: &Tensor, b: &Tensor) -> Tensor {
         a / b
     }
+    fn agreement(&mut self, x: &Tensor, a: &crate::net::Agreement) -> Tensor {
+        use crate::net::Agreement;
+        let (n, t) = self.nt;
+        let s = x.size();
+        let x5 = x.to_kind(Kind::Float).contiguous().reshape([n, t, s[1], s[2], s[3]]);
+        let rgb = x5.narrow(2, 0, 3);
+        let hl = x5.narrow(2, 3, 1);
+        let valid = x5.narrow(2, 4, 1);
+        // [N, T, 1, H, W]
+        let clear: Tensor = 1.0 - &hl;
+        let w = (&valid * clear).clamp_min(0.0);
+        // [N, T, T, 1, H, W]: candidate k (dim 1) against candidate j (dim 2).
+        let d = rgb.unsqueeze(2) - rgb.unsqueeze(1);
+        let d2 = (&d * &d).sum_dim_intlist(3, true, Kind::Float);
+        let g = (d2 * (-1.0 / (a.sigma as f64 * a.sigma as f64))).exp();
+        // The others only: g(k, k) = 1, so w_k comes off the sum.
+        let num = ((g * w.unsqueeze(1)).sum_dim_intlist(2, false, Kind::Float) - &w).clamp_min(0.0);
+        let den = (w.sum_dim_intlist(1, true, Kind::Float) - &w).clamp_min(0.0);
+        let support = &num / (den + Agreement::EPS as f64);
+        let count = num * (1.0 / Agreement::COUNT as f64);
+        let out = Tensor::cat(&[support, count], 2).reshape([n * t, Agreement::CHANNELS, s[2], s[3]]);
+        if self.channels_last { to_channels_last(&out) } else { out }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::net::Surround;
+
+    /// One window of `cands` candidates (rgb, highlight, valid) at one pixel, the other channels 0,
+    /// through `Tch::agreement` (channels last or not): [(support, count)] per candidate.
+    fn agreement_of(cands: &[([f32; 3], f32, f32)], sigma: f32, channels_last: bool) -> Vec<(f32, f32)> {
+        let vars = HashMap::new();
+        let mut o = Tch::new(&vars, false, channels_last);
+        let t = cands.len() as i64;
+        let mut v = vec![0f32; cands.len() * 9 * 4];
+        for (k, (rgb, hl, valid)) in cands.iter().enumerate() {
+            // A 2x2 region, every pixel the same.
+            for p in 0..4 {
+                for c in 0..3 {
+                    v[(k * 9 + c) * 4 + p] = rgb[c];
+                }
+                v[(k * 9 + 3) * 4 + p] = *hl;
+                v[(k * 9 + 4) * 4 + p] = *valid;
+            }
+        }
+        let x = Tensor::from_slice(&v).reshape([1, t, 9, 2, 2]);
+        let f = o.frames(&x, true);
+        let a = o.agreement(&f, &crate::net::Agreement { sigma });
+        assert_eq!(a.size(), [t, 2, 2, 2]);
+        let a = a.contiguous();
+        let at = |k: i64, c: i64| a.double_value(&[k, c, 1, 0]) as f32;
+        (0..t).map(|k| (at(k, 0), at(k, 1))).collect()
+    }
+
+    #[test]
+    fn the_candidates_agreement_is_the_share_of_the_others_that_show_the_same_colour() {
+        use crate::net::Agreement;
+        let grey = [0.2f32, 0.2, 0.2];
+        let cands = [
+            (grey, 0.0, 1.0),
+            (grey, 0.0, 1.0),
+            // Far in colour, half under a highlight: weight 0.5, agrees with no one.
+            ([0.9, 0.9, 0.9], 0.5, 1.0),
+            // The same colour as the first two but invalid: no weight for the others.
+            (grey, 0.0, 0.0),
+            // Near the grey (distance sigma / sqrt(3) per channel: exactly sigma).
+            ([0.2 + 0.1 / 3f32.sqrt(); 3], 0.0, 1.0),
+        ];
+        for cl in [false, true] {
+            let a = agreement_of(&cands, 0.1, cl);
+            let e1 = (-1f32).exp();
+            let eps = Agreement::EPS;
+            let (c, n) = (Agreement::COUNT, 3.5f32);
+            // Candidate 0: the others weigh 1 + 0.5 + 0 + 1; candidate 1 agrees fully, 4 by e^-1.
+            let num0 = 1.0 + e1;
+            let want = [
+                (num0 / (n - 1.0 + eps), num0 / c),
+                (num0 / (n - 1.0 + eps), num0 / c),
+                (0.0, 0.0),
+                ((2.0 + e1) / (n + eps), (2.0 + e1) / c),
+                (2.0 * e1 / (n - 1.0 + eps), 2.0 * e1 / c),
+            ];
+            for (k, (got, want)) in a.iter().zip(want).enumerate() {
+                assert!(
+                    (got.0 - want.0).abs() < 1e-5 && (got.1 - want.1).abs() < 1e-5,
+                    "channels last {cl}, candidate {k}: {got:?}, want {want:?}"
+                );
+            }
+        }
+        // Stiff: nothing valid, or everything under a highlight: no support, finite.
+        for (hl, valid) in [(0.0, 0.0), (1.0, 1.0)] {
+            let a = agreement_of(&[(grey, hl, valid); 4], 0.1, false);
+            assert!(a.iter().all(|&(s, c)| s == 0.0 && c == 0.0), "{a:?}");
+        }
+        // A single candidate has no others.
+        assert_eq!(agreement_of(&[(grey, 0.0, 1.0)], 0.1, false), vec![(0.0, 0.0)]);
+    }
 
     #[test]
     fn the_surround_cue_is_the_surfaces_colour_under_a_highlight_and_exact_at_the_borders() {

@@ -186,6 +186,33 @@ pub trait Ops {
     fn blur(&mut self, x: &Self::V, channels: i64, sigma: f32) -> Self::V;
     /// a / b, elementwise (b broadcast over channels).
     fn div(&mut self, a: &Self::V, b: &Self::V) -> Self::V;
+    /// [`Agreement`] of the window's candidates [N*T, 9, H, W] (f32) -> [N*T, 2, H, W] (f32).
+    fn agreement(&mut self, x: &Self::V, a: &Agreement) -> Self::V;
+}
+
+/// How far the other candidates of a window agree with each candidate's colour, per pixel: the
+/// fusion stage's cue of where an alignment is right. Aligned, the neighbours that show a surface
+/// point see the same colour there; misaligned, each shows a different point. With
+/// w_j = max(0, valid_j (1 - highlight_j)) (a candidate counts where it is valid and not itself
+/// under a highlight) and g(k, j) = exp(-|rgb_k - rgb_j|^2 / sigma^2), over the other candidates
+/// j != k:
+///
+/// - support_k = num_k / (den_k + EPS), num_k = sum_j w_j g(k, j), den_k = sum_j w_j: the share of
+///   the others' weight that agrees with k, in [0, 1);
+/// - count_k = num_k / COUNT: how many of them agree (soft), scaled to about [0, 1] at window 17.
+///
+/// Computed from the candidates themselves (no parameters), so the ONNX graph computes it too
+/// and the candidates' format (`spade_core::align::CANDIDATE_CHANNELS`) is unchanged.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Agreement {
+    /// The colour distance (Euclidean over rgb, 0-1 levels) at which agreement falls to 1/e.
+    pub sigma: f32,
+}
+
+impl Agreement {
+    pub const CHANNELS: i64 = 2;
+    pub const EPS: f32 = 1e-3;
+    pub const COUNT: f32 = 16.0;
 }
 
 /// The taps of a Gaussian of standard deviation `sigma` pixels, radius ceil(3 sigma), summing to 1.
@@ -720,6 +747,9 @@ pub struct Fusion {
     /// rule under the glare, which training can overrule where the rule is wrong. 0: no prior
     /// (and no operators for it in the graph).
     pub median_prior: f32,
+    /// The candidates' [`Agreement`] as two more input channels of `fus1` (None: not computed,
+    /// as in every stage trained before it).
+    pub agreement: Option<Agreement>,
 }
 
 /// The fusion network's two outputs.
@@ -760,7 +790,16 @@ impl Fusion {
             fus4: Conv2d::new("fus4", 3 * c, c, 1),
             fus5: Conv2d::new("fus5", c, 1, 1),
             median_prior: 0.0,
+            agreement: None,
         }
+    }
+
+    /// The network with the candidates' [`Agreement`] at `sigma` as input (0: none).
+    pub fn with_agreement(mut self, sigma: f32) -> Self {
+        let extra = if sigma > 0.0 { Agreement::CHANNELS } else { 0 };
+        self.fus1 = Conv2d::new("fus1", Self::CHANNELS + extra, self.fus1.cout, 1);
+        self.agreement = (sigma > 0.0).then_some(Agreement { sigma });
+        self
     }
 
     /// The network with [`Fusion::median_prior`] = `p`.
@@ -771,7 +810,14 @@ impl Fusion {
 
     pub fn forward<O: Ops>(&self, o: &mut O, input: &O::V) -> FusionOut<O::V> {
         let x = o.frames(input, true);
-        let xk = o.compute(&x);
+        let xk = match &self.agreement {
+            Some(a) => {
+                let agree = o.agreement(&x, a);
+                let xa = o.cat(&[&x, &agree]);
+                o.compute(&xa)
+            }
+            None => o.compute(&x),
+        };
         let c = o.conv2d(&self.fus1, &xk);
         let f1 = o.relu(&c);
         let c = o.conv2d(&self.fus2, &f1);
@@ -1071,6 +1117,13 @@ impl Ops for Counter {
     fn div(&mut self, a: &Shape, b: &Shape) -> Shape {
         self.mul(a, b)
     }
+    fn agreement(&mut self, x: &Shape, _a: &Agreement) -> Shape {
+        // Per pixel, each of the T candidates against the T others: 3 differences, their squares
+        // and one weight each (counted as multiply-adds), no parameters.
+        let t = self.nt.1;
+        self.macs += x[0] * t * 7 * x[2] * x[3];
+        vec![x[0], Agreement::CHANNELS, x[2], x[3]]
+    }
 }
 
 #[cfg(test)]
@@ -1185,6 +1238,10 @@ mod tests {
         assert_eq!(m - m0, 2 * 4 * h * (i + h) * 6 * 32 * 32);
         // Linear in the number of candidates.
         assert_eq!(Fusion::new(16, false).cost(12, 64, 64).1, 2 * m0);
+        // The candidates' agreement: two more input channels of fus1, no other parameters.
+        let (pa, _) = Fusion::new(16, false).with_agreement(0.1).cost(6, 64, 64);
+        assert_eq!(pa - p0, Agreement::CHANNELS * 16 * 9);
+        assert_eq!(Fusion::new(16, false).with_agreement(0.0), Fusion::new(16, false));
     }
 
     #[test]

@@ -378,13 +378,14 @@ fn import_refuses_files_that_are_not_this_network() {
 }
 
 /// The aligned model's fusion stage (Slice, Softmax over the candidates, ReduceSum, the LSTM
-/// across candidates) runs in ONNX Runtime as in tch, for two candidate counts and sizes, and
-/// its weights are a softmax: positive, summing to 1, invalid candidates near 0.
+/// across candidates, the candidates' agreement) runs in ONNX Runtime as in tch, for two
+/// candidate counts and sizes, and its weights are a softmax: positive, summing to 1, invalid
+/// candidates near 0.
 #[test]
 fn the_fusion_stage_in_onnx_runtime_matches_tch() {
-    for lstm in [true, false] {
+    for (lstm, agreement) in [(true, 0.0), (false, 0.0), (true, 0.1)] {
         let _rng = seeded(5);
-        let (_vs, m) = random_fusion(8, lstm);
+        let (_vs, m) = random_fusion_with(8, lstm, agreement);
         let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("estimated", 0.0, 0.0));
         let mut ort = OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
         assert_eq!(ort.names, spade_infer::model::Names::FUSION);
@@ -398,7 +399,10 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
             assert_eq!(out.shape, vec![1, 3, h, w]);
             let dd = max_diff(&out.diffuse, &to_vec(&d));
             let dw = max_diff(&out.highlight, &to_vec(&wt));
-            assert!(dd < 1e-5 && dw < 1e-5, "lstm {lstm} k {k}: diffuse {dd}, weights {dw}");
+            assert!(
+                dd < 1e-5 && dw < 1e-5,
+                "lstm {lstm} agreement {agreement} k {k}: diffuse {dd}, weights {dw}"
+            );
             let sums = wt.sum_dim_intlist(1, false, Kind::Float);
             assert!(max_diff(&to_vec(&sums), &vec![1.0; (h * w) as usize]) < 1e-5);
             assert!(wt.narrow(1, 1, 1).max().double_value(&[]) < 1e-9);
@@ -416,9 +420,9 @@ fn the_fusion_stage_in_onnx_runtime_matches_tch() {
 fn the_fusion_stage_in_openvino_matches_tch() {
     use spade_infer::model::Backend;
     use spade_infer::openvino_backend::Precision;
-    for lstm in [true, false] {
+    for (lstm, agreement) in [(true, 0.0), (false, 0.0), (false, 0.1)] {
         let _rng = seeded(6);
-        let (_vs, m) = random_fusion(8, lstm);
+        let (_vs, m) = random_fusion_with(8, lstm, agreement);
         let bytes = spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("model", 0.0, 0.0));
         let mut ov = OnnxModel::from_bytes_on(&bytes, "fusion", 1, Backend::OpenVino(Precision::F32)).unwrap();
         for (k, h, w) in [(6i64, 16i64, 24i64), (9, 32, 20)] {
@@ -430,8 +434,11 @@ fn the_fusion_stage_in_openvino_matches_tch() {
             assert_eq!(out.shape, vec![1, 3, h, w]);
             let dd = max_diff(&out.diffuse, &to_vec(&d));
             let dw = max_diff(&out.highlight, &to_vec(&wt));
-            eprintln!("OpenVINO f32 vs tch, lstm {lstm}, {k} candidates: diffuse {dd:e}, weights {dw:e}");
-            assert!(dd < 1e-4 && dw < 1e-4, "OpenVINO, lstm {lstm} k {k}: diffuse {dd}, weights {dw}");
+            eprintln!("OpenVINO f32 vs tch, lstm {lstm}, agreement {agreement}, {k} candidates: diffuse {dd:e}, weights {dw:e}");
+            assert!(
+                dd < 1e-4 && dw < 1e-4,
+                "OpenVINO, lstm {lstm} agreement {agreement} k {k}: diffuse {dd}, weights {dw}"
+            );
         }
     }
 }
@@ -538,6 +545,11 @@ fn refusal(name: &str, flow: &str, unchecked: f32) -> String {
 
 /// A fusion stage of `width` with random weights, with or without its LSTM (the store holds them).
 fn random_fusion(width: i64, lstm: bool) -> (nn::VarStore, spade_train::model::FusionModel) {
+    random_fusion_with(width, lstm, 0.0)
+}
+
+/// [`random_fusion`] with the candidates' agreement at `agreement` (0: none) as input.
+fn random_fusion_with(width: i64, lstm: bool, agreement: f32) -> (nn::VarStore, spade_train::model::FusionModel) {
     use spade_train::model::{FusionConfig, FusionModel};
     let vs = nn::VarStore::new(Device::Cpu);
     let m = FusionModel::new(
@@ -546,6 +558,7 @@ fn random_fusion(width: i64, lstm: bool) -> (nn::VarStore, spade_train::model::F
             width,
             lstm,
             median_prior: 0.0,
+            agreement,
         },
     );
     (vs, m)
@@ -1263,6 +1276,7 @@ fn the_median_prior_raises_only_the_median_candidates_score_in_onnx_runtime_as_i
                 width: 8,
                 lstm: false,
                 median_prior: prior,
+                agreement: 0.0,
             },
         );
         let (d, wt) = tch::no_grad(|| m.forward(&x));

@@ -81,6 +81,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
             width: 4,
             lstm: true,
             median_prior: 0.0,
+            agreement: 0.0,
         },
         data: data.into(),
         mix: vec![mix.into()],
@@ -151,6 +152,41 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
         .expect_err("another sampling is refused")
         .to_string();
     assert!(e.contains("config.json") && e.contains("--resume"), "{e}");
+}
+
+/// A stage given the candidates' agreement (`--agreement`) trains, records the sigma in its
+/// config, loads back with the two extra inputs, and its exported file computes the same
+/// agreement in ONNX Runtime as tch does.
+#[test]
+fn a_stage_with_the_candidates_agreement_trains_loads_and_exports() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("big"), d.path().join("small"));
+    make_dataset(&a, &[Split::Train, Split::Val], [0.7, 0.3, 0.2]);
+    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let run = d.path().join("run");
+    let mut cfg = config(&a, &b, true);
+    cfg.fusion.agreement = 0.1;
+    let s = fit_fusion(&run, cfg, false, true).unwrap();
+    assert!(s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0, "val PSNR {}", s.best_val_psnr);
+    let (_vs, m, cfg, _) = spade_train::fuse::load_fusion_checkpoint(&run, false).unwrap();
+    assert_eq!(cfg.fusion.agreement, 0.1);
+    assert_eq!(m.net.agreement, Some(spade_train::net::Agreement { sigma: 0.1 }));
+    assert_eq!(m.net.fus1.cin, 11);
+    let meta = spade_train::export::Metadata {
+        training_data: "big+small".into(),
+        epochs: 1,
+        window: 3,
+        commit: "test".into(),
+        training_resolution: None,
+    };
+    let bytes = spade_train::export::export_fusion(&m, &meta, &spade_train::export::CandidateRecipe::of(&cfg));
+    let mut ort = spade_infer::model::OnnxModel::from_bytes(&bytes, "fusion", 1).unwrap();
+    let x = tch::Tensor::rand([1, 4, 9, 12, 10], (tch::Kind::Float, tch::Device::Cpu));
+    let (want, _) = tch::no_grad(|| m.forward(&x));
+    let flat = |t: &tch::Tensor| Vec::<f32>::try_from(t.flatten(0, -1)).unwrap();
+    let got = ort.run(&[1, 4, 9, 12, 10], &flat(&x)).unwrap();
+    let diff = got.diffuse.iter().zip(flat(&want)).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(diff < 1e-5, "ONNX Runtime against tch: {diff}");
 }
 
 /// A stage trained behind the glare gate (`--gate`): where no pixel is white glare (these

@@ -821,6 +821,11 @@ pub struct Gate {
     /// it, which it does within a few hundredths on SPADE-mini, while the neighbours' fill of a
     /// turning object's glint is as often another part of it.
     pub depth: usize,
+    /// Only glare regions that touch no edge of the frame open the gate (`motion::enclosed`):
+    /// what is white up to the frame's edge is as often the world behind the scene (a white
+    /// backdrop, a sky, a window), white in the clean target too, and a neighbour misaligned
+    /// there pulls the object over it (SPADE-2g heldout seq_00026, docs/aligned.md).
+    pub enclosed: bool,
 }
 
 impl Gate {
@@ -836,6 +841,13 @@ impl Gate {
     /// `radius` of them, falling to 0 at `3 radius + 1` (the mask widened by `2 radius`, box
     /// blurred over `radius`).
     pub fn weights(&self, input: &[f32], est: &[f32], saturated: &[bool], (w, h): (usize, usize)) -> Vec<f32> {
+        let inside;
+        let saturated = if self.enclosed {
+            inside = crate::motion::enclosed(saturated, w, h);
+            &inside[..]
+        } else {
+            saturated
+        };
         let deep;
         let saturated = if self.depth > 1 {
             deep = crate::motion::deep_regions(saturated, w, h, self.depth);
@@ -1176,6 +1188,7 @@ mod tests {
             radius: 2,
             change: 0.04,
             depth: 0,
+            enclosed: false,
         };
         let wts = g.weights(&input, &est, &none, (w, h));
         for x in 0..w {
@@ -1204,9 +1217,45 @@ mod tests {
             radius: 0,
             change: 0.04,
             depth: 0,
+            enclosed: false,
         }
         .apply(&mut off, &input, &est, &none, (w, h));
         assert!(off.iter().all(|&v| v == 0.9), "radius 0: no gate");
+    }
+
+    /// Enclosed: a white region reaching the frame's edge (a backdrop) keeps the gate shut, a
+    /// glare inside the frame opens it as before; with the frame all white nothing opens it.
+    #[test]
+    fn the_enclosed_gate_opens_only_on_glare_that_touches_no_edge() {
+        let (w, h) = (30usize, 12usize);
+        let input = vec![0.5f32; w * h * 3];
+        let mut sat = vec![false; w * h];
+        // A backdrop: the left five columns, top to bottom.
+        for y in 0..h {
+            for x in 0..5 {
+                sat[y * w + x] = true;
+            }
+        }
+        // A glare disc inside.
+        for (y, x) in (5..8).flat_map(|y| (20..23).map(move |x| (y, x))) {
+            sat[y * w + x] = true;
+        }
+        let gate = |enclosed| Gate {
+            radius: 1,
+            change: Gate::GLARE_ONLY,
+            depth: 0,
+            enclosed,
+        };
+        let (all, inside) = (
+            gate(false).weights(&input, &input, &sat, (w, h)),
+            gate(true).weights(&input, &input, &sat, (w, h)),
+        );
+        assert_eq!(all[6 * w + 2], 1.0, "every region: the backdrop opens it");
+        assert_eq!(inside[6 * w + 2], 0.0, "enclosed: the backdrop does not");
+        assert!((12..w).all(|x| inside[6 * w + x] == all[6 * w + x]), "the disc as before");
+        assert_eq!(inside[6 * w + 21], 1.0);
+        let white = gate(true).weights(&input, &input, &vec![true; w * h], (w, h));
+        assert!(white.iter().all(|&v| v == 0.0), "a white frame is all backdrop");
     }
 
     /// With a depth, a glint 3 px across (depth 2) keeps the gate shut while a 7 x 7 glare
@@ -1235,6 +1284,7 @@ mod tests {
             radius: 1,
             change: Gate::GLARE_ONLY,
             depth,
+            enclosed: false,
         };
         let (all, some) = (
             gate(0).weights(&input, &input, &sat, (w, h)),

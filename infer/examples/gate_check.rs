@@ -31,7 +31,14 @@ fn main() -> anyhow::Result<()> {
     let frame_model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
     let gates: Vec<Gate> = [2usize, 4, 8]
         .iter()
-        .flat_map(|&radius| [0.04f32, 0.08, 0.16].map(|change| Gate { radius, change, depth: 0 }))
+        .flat_map(|&radius| {
+            [0.04f32, 0.08, 0.16].map(|change| Gate {
+                radius,
+                change,
+                depth: 0,
+                enclosed: false,
+            })
+        })
         .collect();
     let mut rows = vec![(0.0f64, 0.0f64); gates.len()];
     let (mut frame_sum, mut plain_sum, mut n) = (0.0f64, 0.0f64, 0usize);

@@ -219,7 +219,17 @@ impl AlignedMethod {
                         .parse::<usize>()
                         .map_err(|_| refuse("gate_depth", d, "a whole number of pixels"))?,
                 };
-                Some(align::Gate { radius, change, depth })
+                let enclosed = match md("gate_enclosed") {
+                    None | Some("false") => false,
+                    Some("true") => true,
+                    Some(e) => return Err(refuse("gate_enclosed", e, "true or false")),
+                };
+                Some(align::Gate {
+                    radius,
+                    change,
+                    depth,
+                    enclosed,
+                })
             }
         };
         let check = match md("check_limit") {

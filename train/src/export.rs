@@ -528,6 +528,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
         if g.depth > 1 {
             md.push(("gate_depth".into(), g.depth.to_string()));
         }
+        if g.enclosed {
+            md.push(("gate_enclosed".into(), "true".into()));
+        }
     }
     if let Some(tol) = recipe.waive_fit {
         md.push(("waive_fit".into(), tol.to_string()));

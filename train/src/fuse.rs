@@ -175,6 +175,10 @@ pub struct FuseConfig {
     /// every region).
     #[serde(default)]
     pub gate_depth: usize,
+    /// With `gate`: only glare regions that touch no edge of the frame open it
+    /// (`align::Gate::enclosed`).
+    #[serde(default)]
+    pub gate_enclosed: bool,
 }
 
 impl FuseConfig {
@@ -218,6 +222,7 @@ impl FuseConfig {
             white_glare: false,
             gate: 0,
             gate_depth: 0,
+            gate_enclosed: false,
         }
     }
 
@@ -227,6 +232,7 @@ impl FuseConfig {
             radius: self.gate,
             change: align::Gate::GLARE_ONLY,
             depth: self.gate_depth,
+            enclosed: self.gate_enclosed,
         })
     }
 

@@ -246,6 +246,10 @@ enum Cmd {
         /// deep; `spade_core::align::Gate::depth`).
         #[arg(long, default_value_t = 0, requires = "gate")]
         gate_depth: usize,
+        /// With --gate: only glare regions that touch no edge of the frame open it (what is white
+        /// up to the edge is as often the world behind the scene; `spade_core::align::Gate::enclosed`).
+        #[arg(long, requires = "gate")]
+        gate_enclosed: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -370,6 +374,11 @@ enum Cmd {
         /// training gate with this depth.
         #[arg(long)]
         gate_depth: Option<usize>,
+        /// Only glare regions that touch no edge of the frame open the gate
+        /// (`spade_core::align::Gate::enclosed`): with --gate a new gate, without it the run's own
+        /// training gate made so.
+        #[arg(long)]
+        gate_enclosed: bool,
         /// Run a stage trained on the exact flow on `tvl1-plane`'s estimated flow instead, the
         /// forward-backward test waived under the centre's glare (metadata `flow` = tvl1-plane,
         /// `trained_on_flow` = exact): what it does when its candidates are only as good as the
@@ -583,6 +592,7 @@ fn main() -> ExitCode {
             white_glare,
             gate,
             gate_depth,
+            gate_enclosed,
             width,
             radius,
             epochs,
@@ -677,6 +687,7 @@ fn main() -> ExitCode {
                 white_glare,
                 gate,
                 gate_depth,
+                gate_enclosed,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(
@@ -765,6 +776,7 @@ fn main() -> ExitCode {
             gate,
             gate_change,
             gate_depth,
+            gate_enclosed,
             on_estimated_flow,
             waive_fit,
             check_limit,
@@ -806,15 +818,21 @@ fn main() -> ExitCode {
                         radius: gate,
                         change: gate_change,
                         depth: 0,
+                        enclosed: false,
                     })
                     .or(cfg.training_gate())
                     .map(|g| spade_core::align::Gate {
                         depth: gate_depth.unwrap_or(g.depth),
+                        enclosed: g.enclosed || gate_enclosed,
                         ..g
                     }),
                 waive_fit,
                 ..spade_train::export::CandidateRecipe::of(&cfg)
             };
+            anyhow::ensure!(
+                !gate_enclosed || recipe.gate.is_some(),
+                "--gate-enclosed: no gate to make so (give --gate, or export a run trained behind one)"
+            );
             recipe.white_glare |= white_glare;
             if let Some(tol) = plane_check {
                 anyhow::ensure!(

@@ -994,6 +994,7 @@ fn the_gate_keeps_the_frame_models_estimate_wherever_it_changed_nothing() {
         radius: 2,
         change: 0.2,
         depth: 0,
+        enclosed: false,
     };
     let gated_recipe = spade_train::export::CandidateRecipe { gate: Some(gate), ..base };
     let (plain, gated) = (aligned_with(&frames, &base, true), aligned_with(&frames, &gated_recipe, true));
@@ -1050,15 +1051,7 @@ fn the_gate_depth_reaches_spade_infer() {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     let (n, disc) = (5usize, (32.0f32, 24.0f32, 7.0f32));
     let (frames, _) = pan_with_disc(n, disc);
-    let gate = |depth| spade_train::export::CandidateRecipe {
-        waive_under_glare: true,
-        gate: Some(spade_core::align::Gate {
-            radius: 2,
-            change: spade_core::align::Gate::GLARE_ONLY,
-            depth,
-        }),
-        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
-    };
+    let gate = |depth| glare_gate(depth, false);
     let opts = MethodOptions {
         model: Some(frame_model()),
         threads: 1,
@@ -1071,6 +1064,54 @@ fn the_gate_depth_reaches_spade_infer() {
         "every region: the gate opens on the disc"
     );
     assert_eq!(largest_difference(&deep, &est), 0.0, "no region 40 deep: the estimate everywhere");
+}
+
+/// A glare-only gate on a fusion file's recipe, `depth` and `enclosed` as given.
+fn glare_gate(depth: usize, enclosed: bool) -> spade_train::export::CandidateRecipe<'static> {
+    spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        gate: Some(spade_core::align::Gate {
+            radius: 2,
+            change: spade_core::align::Gate::GLARE_ONLY,
+            depth,
+            enclosed,
+        }),
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    }
+}
+
+/// An enclosed glare-only gate (`gate_enclosed`) reaches spade-infer: a saturated disc inside the
+/// frame opens it as a plain gate does (the same output to the bit), and a disc cut by the frame's
+/// left edge, which a plain gate opens on, leaves the output the frame model's estimate
+/// everywhere.
+#[test]
+fn the_enclosed_gate_reaches_spade_infer_and_shuts_on_glare_at_the_edge() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    let n = 5usize;
+    let opts = MethodOptions {
+        model: Some(frame_model()),
+        threads: 1,
+        ..Default::default()
+    };
+    let (inside, _) = pan_with_disc(n, (32.0, 24.0, 7.0));
+    assert_eq!(
+        largest_difference(
+            &aligned_with(&inside, &glare_gate(0, true), true),
+            &aligned_with(&inside, &glare_gate(0, false), true)
+        ),
+        0.0,
+        "a disc inside the frame: enclosed or not, the same gate"
+    );
+    let (edge, _) = pan_with_disc(n, (3.0, 24.0, 7.0));
+    let est = open_method_with(MethodKind::Frame, &opts).unwrap().process(&edge).unwrap();
+    let mid = n / 2..n / 2 + 1;
+    let plain = aligned_with(&edge, &glare_gate(0, false), true);
+    assert!(
+        largest_difference(&plain[mid.clone()], &est[mid]) > 1e-3,
+        "a plain gate opens on the cut disc"
+    );
+    let enclosed = aligned_with(&edge, &glare_gate(0, true), true);
+    assert_eq!(largest_difference(&enclosed, &est), 0.0, "enclosed: the estimate everywhere");
 }
 
 /// `waive_under_glare` in a fusion file reaches spade-infer: on a pan with a saturated disc in the
@@ -1233,6 +1274,7 @@ fn a_gate_change_that_is_not_a_finite_number_at_least_zero_is_refused_by_name() 
                 radius: 4,
                 change,
                 depth: 0,
+                enclosed: false,
             }),
             ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
         };

@@ -112,6 +112,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         harm_weight: 0.0,
         gate: 0,
         gate_depth: 0,
+        gate_enclosed: false,
         white_glare: false,
     }
 }
@@ -213,6 +214,7 @@ fn a_stage_trained_behind_the_glare_gate_is_the_estimate_where_nothing_is_glare(
                 radius: 2,
                 change: spade_core::align::Gate::GLARE_ONLY,
                 depth: 0,
+                enclosed: false,
             })
         );
         fit_fusion(&run, cfg, false, true).unwrap();

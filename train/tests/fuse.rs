@@ -75,6 +75,15 @@ fn make_dataset(root: &Path, splits: &[Split], colour: [f32; 3]) {
     m.save(root).unwrap();
 }
 
+/// Two one-sequence-per-split datasets under `root` ("big" reddish, "small" bluish), each with
+/// a train and a val sequence.
+fn two_datasets(root: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let (a, b) = (root.join("big"), root.join("small"));
+    make_dataset(&a, &[Split::Train, Split::Val], [0.7, 0.3, 0.2]);
+    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    (a, b)
+}
+
 fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
     FuseConfig {
         fusion: FusionConfig {
@@ -161,9 +170,7 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
 #[test]
 fn a_stage_with_the_candidates_agreement_trains_loads_and_exports() {
     let d = tempfile::tempdir().unwrap();
-    let (a, b) = (d.path().join("big"), d.path().join("small"));
-    make_dataset(&a, &[Split::Train, Split::Val], [0.7, 0.3, 0.2]);
-    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let (a, b) = two_datasets(d.path());
     let run = d.path().join("run");
     let mut cfg = config(&a, &b, true);
     cfg.fusion.agreement = 0.1;
@@ -197,9 +204,7 @@ fn a_stage_with_the_candidates_agreement_trains_loads_and_exports() {
 #[test]
 fn a_stage_trained_behind_the_glare_gate_is_the_estimate_where_nothing_is_glare() {
     let d = tempfile::tempdir().unwrap();
-    let (a, b) = (d.path().join("big"), d.path().join("small"));
-    make_dataset(&a, &[Split::Train, Split::Val], [0.7, 0.3, 0.2]);
-    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let (a, b) = two_datasets(d.path());
     let val = |white: bool| -> (f64, f64) {
         let run = d.path().join(format!("run-{white}"));
         let cfg = FuseConfig {

@@ -59,6 +59,13 @@ impl OnnxWriter<'_> {
         let s = self.g.shape(x);
         self.g.gather(&s, idx)
     }
+    /// `x`'s indices [from, to) along `axis`.
+    fn slice(&mut self, x: &str, from: i64, to: i64, axis: i64) -> String {
+        let starts = self.g.constant_i64(&[from]);
+        let ends = self.g.constant_i64(&[to]);
+        let axes = self.g.constant_i64(&[axis]);
+        self.g.node("Slice", &[x, &starts, &ends, &axes], vec![])
+    }
 }
 
 impl Ops for OnnxWriter<'_> {
@@ -207,10 +214,7 @@ impl Ops for OnnxWriter<'_> {
         self.g.reshape(&y, &shp)
     }
     fn channels(&mut self, x: &String, from: i64, to: i64) -> String {
-        let starts = self.g.constant_i64(&[from]);
-        let ends = self.g.constant_i64(&[to]);
-        let axes = self.g.constant_i64(&[1]);
-        self.g.node("Slice", &[x, &starts, &ends, &axes], vec![])
+        self.slice(x, from, to, 1)
     }
     fn affine(&mut self, x: &String, a: f32, b: f32) -> String {
         self.consts += 1;
@@ -279,15 +283,9 @@ impl Ops for OnnxWriter<'_> {
         let chw = self.dims(x, &[1, 2, 3]);
         let shp = self.g.concat(&[&nt, &chw], 0);
         let x5 = self.g.reshape(x, &shp);
-        let slice = |g: &mut Graph, from: i64, to: i64| {
-            let starts = g.constant_i64(&[from]);
-            let ends = g.constant_i64(&[to]);
-            let axes = g.constant_i64(&[2]);
-            g.node("Slice", &[&x5, &starts, &ends, &axes], vec![])
-        };
-        let rgb = slice(&mut self.g, 0, 3);
-        let hl = slice(&mut self.g, 3, 4);
-        let valid = slice(&mut self.g, 4, 5);
+        let rgb = self.slice(&x5, 0, 3, 2);
+        let hl = self.slice(&x5, 3, 4, 2);
+        let valid = self.slice(&x5, 4, 5, 2);
         self.consts += 1;
         let k = self.consts;
         let one = self.g.init(&format!("agree{k}.one"), &[1], &[1.0]);

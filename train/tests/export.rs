@@ -857,15 +857,29 @@ fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<sp
 }
 
 /// The aligned method's output on `frames` at window 5 for a random fusion stage (seed 5; with
-/// or without its LSTM) exported with `recipe`.
+/// or without its LSTM) exported with `recipe`. The stage is built once per test (each test runs
+/// on its own thread) and kept: the tests compare two recipes on the same weights, and a second
+/// build could differ, since the tests that draw from libtorch's one generator without the
+/// [`seeded`] guard (a model's import, a random input) may draw between the seed and the build.
 fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::CandidateRecipe, lstm: bool) -> Vec<spade_core::Frame> {
-    let _rng = seeded(5);
-    let (_vs, m) = random_fusion(8, lstm);
-    let d = tempfile::tempdir().unwrap();
-    open_aligned(&m, recipe, &d.path().join("fusion.onnx"))
-        .unwrap()
-        .process(frames)
-        .unwrap()
+    thread_local! {
+        static STAGES: std::cell::RefCell<Vec<(bool, nn::VarStore, spade_train::model::FusionModel)>> =
+            const { std::cell::RefCell::new(Vec::new()) };
+    }
+    STAGES.with(|stages| {
+        let mut stages = stages.borrow_mut();
+        if !stages.iter().any(|(l, ..)| *l == lstm) {
+            let _rng = seeded(5);
+            let (vs, m) = random_fusion(8, lstm);
+            stages.push((lstm, vs, m));
+        }
+        let (_, _, m) = stages.iter().find(|(l, ..)| *l == lstm).unwrap();
+        let d = tempfile::tempdir().unwrap();
+        open_aligned(m, recipe, &d.path().join("fusion.onnx"))
+            .unwrap()
+            .process(frames)
+            .unwrap()
+    })
 }
 
 /// libtorch's one global generator seeded with `seed`, and no other test of this file drawing

@@ -490,7 +490,7 @@ fn main() -> ExitCode {
             ExitCode::from(130)
         }
         Err(e) => {
-            eprintln!("spade-datagen: error: {e:#}");
+            eprintln!("spade-datagen: error: {}", spade_core::error::describe(e.as_ref()));
             ExitCode::from(2)
         }
     }

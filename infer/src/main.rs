@@ -42,7 +42,7 @@ fn main() -> ExitCode {
             ExitCode::from(130)
         }
         Err(Failure::Error(e)) => {
-            eprintln!("spade-infer: error: {e:#}");
+            eprintln!("spade-infer: error: {}", spade_core::error::describe(e.as_ref()));
             ExitCode::from(2)
         }
     }

@@ -91,7 +91,10 @@ fn missing_input_and_non_video_exit_2_naming_the_file() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("nope.mp4"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("nope.mp4"), "{err}");
+    // What is wrong, said once (the error's cause is not printed again after its own message).
+    assert_eq!(err.matches("no such file or folder").count(), 1, "{err}");
     let txt = d.path().join("text.mov");
     std::fs::write(&txt, "hello").unwrap();
     let out = bin().arg(&txt).args(["--method", "identity"]).output().unwrap();

@@ -653,7 +653,7 @@ fn main() -> ExitCode {
     match r {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("spade-report: error: {e:#}");
+            eprintln!("spade-report: error: {}", spade_core::error::describe(e.as_ref()));
             ExitCode::from(2)
         }
     }

@@ -926,7 +926,7 @@ fn main() -> ExitCode {
     match r {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("spade-train: error: {e:#}");
+            eprintln!("spade-train: error: {}", spade_core::error::describe(e.as_ref()));
             ExitCode::from(2)
         }
     }

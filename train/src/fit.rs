@@ -515,8 +515,8 @@ pub fn fit(dir: &Path, mut cfg: FitConfig, resume: bool, quiet: bool) -> anyhow:
             "{}: --resume needs the same settings as the run (only --epochs may change)",
             cfg_path.display()
         );
-        state = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
-        vs.load(dir.join("last.safetensors"))?;
+        state = crate::runfile::read_json(&dir.join("state.json"))?;
+        crate::runfile::load_vars(&mut vs, &dir.join("last.safetensors"))?;
         state.stopped_early = false;
     } else {
         anyhow::ensure!(
@@ -772,7 +772,7 @@ pub fn read_run(dir: &Path) -> anyhow::Result<(FitConfig, State)> {
     let cfg: FitConfig = serde_json::from_str(
         &std::fs::read_to_string(dir.join("config.json")).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("config.json").display()))?,
     )?;
-    let state: State = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+    let state: State = crate::runfile::read_json(&dir.join("state.json"))?;
     Ok((cfg, state))
 }
 
@@ -782,7 +782,7 @@ pub fn load_run(dir: &Path) -> anyhow::Result<(nn::VarStore, Remover, FitConfig,
     let mut vs = nn::VarStore::new(Device::Cpu);
     let model = Remover::new(&vs.root(), &cfg.model);
     let best = dir.join("best.safetensors");
-    vs.load(if best.exists() { best } else { dir.join("last.safetensors") })?;
+    crate::runfile::load_vars(&mut vs, &if best.exists() { best } else { dir.join("last.safetensors") })?;
     Ok((vs, model, cfg, state))
 }
 

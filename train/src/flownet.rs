@@ -507,7 +507,7 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
     let mut model = FlowModel::new(&vs.root(), cfg.width);
     let mut state = FlowState::default();
     if resume && dir.join("state.json").is_file() {
-        let saved: FlowFitConfig = serde_json::from_str(&std::fs::read_to_string(&cfg_path)?)?;
+        let saved: FlowFitConfig = crate::runfile::read_json(&cfg_path)?;
         let mut a = saved.clone();
         a.epochs = cfg.epochs;
         anyhow::ensure!(
@@ -515,8 +515,8 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
             "{}: --resume needs the same settings (only --epochs may change)",
             cfg_path.display()
         );
-        state = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
-        vs.load(dir.join("last.safetensors"))?;
+        state = crate::runfile::read_json(&dir.join("state.json"))?;
+        crate::runfile::load_vars(&mut vs, &dir.join("last.safetensors"))?;
     } else {
         write_json(&cfg_path, &cfg)?;
         std::fs::write(dir.join("epochs.csv"), "epoch,train_loss,val_epe,val_epe_initial,seconds\n")?;
@@ -566,7 +566,7 @@ pub fn fit_flow(dir: &Path, mut cfg: FlowFitConfig, resume: bool, quiet: bool) -
             state.best_epoch = epoch;
             save_vs(&vs, &dir.join("best.safetensors"))?;
         }
-        let mut csv = std::fs::read_to_string(dir.join("epochs.csv"))?;
+        let mut csv = crate::runfile::read_text(&dir.join("epochs.csv"))?;
         csv.push_str(&format!("{epoch},{train_loss:.4},{val_epe:.4},{init_epe:.4},{secs:.2}\n"));
         spade_core::atomic::write_atomic(dir.join("epochs.csv"), csv.as_bytes())?;
         write_json(&dir.join("state.json"), &state)?;
@@ -602,7 +602,7 @@ pub fn load_flow_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FlowModel, Flo
     let bytes = std::fs::read(&best).with_context(|| format!("{}", best.display()))?;
     let mut vs = nn::VarStore::new(Device::Cpu);
     let model = FlowModel::new(&vs.root(), cfg.width);
-    vs.load(&best)?;
+    crate::runfile::load_vars(&mut vs, &best)?;
     // FNV-1a, as spade-infer's model_hash (a dev-dependency only here).
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in &bytes {

@@ -621,7 +621,7 @@ pub(crate) fn write_links(path: &Path, links: &[Vec<Option<Link>>]) -> anyhow::R
 }
 
 pub fn read_links(path: &Path, frames: usize, slots: usize, n: usize) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
-    let b = std::fs::read(path)?;
+    let b = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     anyhow::ensure!(b.starts_with(MAGIC), "{}: not a SPADE flow cache", path.display());
     let mut p = MAGIC.len();
     let mut out = Vec::with_capacity(frames);
@@ -1092,7 +1092,7 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
     let mut model = FusionModel::new(&vs.root(), &cfg.fusion);
     let mut state = State::default();
     if resume && dir.join("state.json").is_file() {
-        let saved: FuseConfig = serde_json::from_str(&std::fs::read_to_string(&cfg_path)?)?;
+        let saved: FuseConfig = crate::runfile::read_json(&cfg_path)?;
         let mut a = saved.clone();
         a.epochs = cfg.epochs;
         anyhow::ensure!(
@@ -1100,8 +1100,8 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
             "{}: --resume needs the same settings (only --epochs may change)",
             cfg_path.display()
         );
-        state = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
-        vs.load(dir.join("last.safetensors"))?;
+        state = crate::runfile::read_json(&dir.join("state.json"))?;
+        crate::runfile::load_vars(&mut vs, &dir.join("last.safetensors"))?;
     } else {
         write_json(&cfg_path, &cfg)?;
         std::fs::write(
@@ -1162,7 +1162,7 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
             parts[1] / steps,
             parts[2] / steps
         );
-        let mut csv = std::fs::read_to_string(dir.join("epochs.csv"))?;
+        let mut csv = crate::runfile::read_text(&dir.join("epochs.csv"))?;
         csv.push_str(&line);
         spade_core::atomic::write_atomic(dir.join("epochs.csv"), csv.as_bytes())?;
         write_json(&dir.join("state.json"), &state)?;
@@ -1191,21 +1191,43 @@ pub fn load_fusion_run(dir: &Path) -> anyhow::Result<(nn::VarStore, FusionModel,
 /// A fusion run's best checkpoint, or with `last` its last epoch's (`last.safetensors`); the
 /// state then says that epoch is the one exported (`State::exported_epoch`).
 pub fn load_fusion_checkpoint(dir: &Path, last: bool) -> anyhow::Result<(nn::VarStore, FusionModel, FuseConfig, State)> {
-    let cfg: FuseConfig = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json"))?)?;
-    let mut state: State = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)?;
+    let cfg: FuseConfig = read_run_json(&dir.join("config.json"))?;
+    let mut state: State = read_run_json(&dir.join("state.json"))?;
     let mut vs = nn::VarStore::new(Device::Cpu);
     let model = FusionModel::new(&vs.root(), &cfg.fusion);
     let file = dir.join(if last { "last.safetensors" } else { "best.safetensors" });
-    vs.load(&file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    crate::runfile::load_vars(&mut vs, &file)?;
     if last {
         state.best_epoch = state.epoch;
     }
     Ok((vs, model, cfg, state))
 }
 
+/// A fusion run's JSON file; where it is missing, the error also says what folder was expected.
+fn read_run_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    if !path.is_file() {
+        anyhow::bail!(
+            "{}: no such file (a `spade-train fuse --out` folder holds config.json, state.json and its checkpoints)",
+            path.display()
+        );
+    }
+    crate::runfile::read_json(path)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A folder that is not a fusion run, or whose config is damaged, is refused naming the file.
+    #[test]
+    fn loading_a_folder_that_is_not_a_fusion_run_names_the_missing_or_damaged_file() {
+        let d = tempfile::tempdir().unwrap();
+        let e = load_fusion_checkpoint(d.path(), false).err().expect("refused").to_string();
+        assert!(e.contains("config.json") && e.contains("spade-train fuse --out"), "{e}");
+        std::fs::write(d.path().join("config.json"), "{ not json").unwrap();
+        let e = load_fusion_checkpoint(d.path(), false).err().expect("refused").to_string();
+        assert!(e.contains("config.json") && e.contains("not this run's format"), "{e}");
+    }
 
     /// The waiver lets a link through exactly where its centre's input is saturated (widened as
     /// `motion::saturated` widens it), in every slot of that centre and no other.

@@ -9,6 +9,7 @@ pub mod flownet;
 pub mod fuse;
 pub mod model;
 pub mod net;
+pub mod runfile;
 pub mod vgg;
 
 /// Threads libtorch uses for intra-op work. On 2 shared cores one thread was faster than two and

@@ -834,6 +834,18 @@ fn main() -> ExitCode {
                 "--gate-enclosed: no gate to make so (give --gate, or export a run trained behind one)"
             );
             recipe.white_glare |= white_glare;
+            // The flow the file will run on, before the checks that depend on it.
+            if on_estimated_flow {
+                anyhow::ensure!(
+                    cfg.flow == spade_train::fuse::FlowSource::Exact,
+                    "{}: --on-estimated-flow is for a stage trained on the exact flow; this one was trained on `{}`",
+                    run.display(),
+                    cfg.flow.name()
+                );
+                recipe.trained_on = Some(recipe.flow);
+                recipe.flow = spade_train::fuse::FlowSource::Tvl1Plane.name();
+                recipe.waive_under_glare = true;
+            }
             if let Some(tol) = plane_check {
                 anyhow::ensure!(
                     tol.is_finite() && tol >= 0.0,
@@ -861,17 +873,6 @@ fn main() -> ExitCode {
                 "{}: --waive-fit limits one alignment's waiver; this run has two (alternatives)",
                 run.display()
             );
-            if on_estimated_flow {
-                anyhow::ensure!(
-                    cfg.flow == spade_train::fuse::FlowSource::Exact,
-                    "{}: --on-estimated-flow is for a stage trained on the exact flow; this one was trained on `{}`",
-                    run.display(),
-                    cfg.flow.name()
-                );
-                recipe.trained_on = Some(recipe.flow);
-                recipe.flow = spade_train::fuse::FlowSource::Tvl1Plane.name();
-                recipe.waive_under_glare = true;
-            }
             if let Some(tol) = waive_fit {
                 anyhow::ensure!(tol.is_finite() && tol >= 0.0, "--waive-fit {tol}: a distance in pixels, 0 or more");
                 anyhow::ensure!(

@@ -348,3 +348,42 @@ fn a_mixed_dataset_without_training_sequences_is_refused_by_name() {
         .to_string();
     assert!(e.contains("valonly") && e.contains("no training sequences"), "{e}");
 }
+
+/// `export-fusion --on-estimated-flow` makes the file run on `tvl1-plane`, so the checks that
+/// need that flow (`--plane-check`) are allowed with it: a stage trained on the exact flow
+/// (here a tiny run whose config is made to say so) exports with the plane check and the flow it
+/// will run on in its metadata; without `--on-estimated-flow` the check is refused by name.
+#[test]
+fn an_exact_flow_stage_exported_on_the_estimated_flow_takes_the_plane_check() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = two_datasets(d.path());
+    let run = d.path().join("run");
+    fit_fusion(&run, config(&a, &b, true), false, true).unwrap();
+    let cfg_path = run.join("config.json");
+    let mut cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cfg_path).unwrap()).unwrap();
+    cfg["flow"] = "exact".into();
+    std::fs::write(&cfg_path, cfg.to_string()).unwrap();
+    let export = |extra: &[&str], out: &Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_spade-train"))
+            .arg("export-fusion")
+            .arg(&run)
+            .args(extra)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let file = d.path().join("est.onnx");
+    let o = export(&["--on-estimated-flow", "--plane-check", "1"], &file);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = spade_infer::model::OnnxModel::from_bytes(&std::fs::read(&file).unwrap(), "fusion", 1).unwrap();
+    assert_eq!(m.metadata.get("flow").map(String::as_str), Some("tvl1-plane"));
+    assert_eq!(m.metadata.get("trained_on_flow").map(String::as_str), Some("exact"));
+    assert_eq!(m.metadata.get("plane_check").map(String::as_str), Some("1"));
+    let refused = d.path().join("exact.onnx");
+    let o = export(&["--plane-check", "1"], &refused);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--plane-check") && err.contains("`exact`"), "{err}");
+    assert!(!refused.exists());
+}

@@ -62,15 +62,14 @@ impl ImageFolder {
                 ));
             }
             if b - a != 1 {
+                let missing = if b - a == 2 {
+                    format!("frame {} missing", a + 1)
+                } else {
+                    format!("frames {} to {} missing", a + 1, b - 1)
+                };
                 return Err(Error::format(
                     dir,
-                    format!(
-                        "gap in frame numbers: {} is followed by {} (frames {}..{} missing)",
-                        name(pa),
-                        name(pb),
-                        a + 1,
-                        b - 1
-                    ),
+                    format!("gap in frame numbers: {} is followed by {} ({missing})", name(pa), name(pb)),
                 ));
             }
             if *kb != kind0 {
@@ -242,9 +241,16 @@ mod tests {
         }
         let err = ImageFolder::open(d.path()).unwrap_err().to_string();
         assert!(
-            err.contains("gap") && err.contains("0002.png") && err.contains("0005.png") && err.contains("3..4"),
+            err.contains("gap") && err.contains("0002.png") && err.contains("0005.png") && err.contains("frames 3 to 4 missing"),
             "{err}"
         );
+        // One frame missing is said as one.
+        let d = tempfile::tempdir().unwrap();
+        for n in [1, 3] {
+            put(d.path(), &format!("{n:04}.png"), 4, 3);
+        }
+        let err = ImageFolder::open(d.path()).unwrap_err().to_string();
+        assert!(err.contains("(frame 2 missing)"), "{err}");
     }
 
     #[test]

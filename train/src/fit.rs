@@ -769,9 +769,7 @@ fn tempfile_checkpoint(init: &Path, from_onnx: bool) -> anyhow::Result<Option<Pa
 
 /// A run's settings and state (config.json, state.json), without its weights.
 pub fn read_run(dir: &Path) -> anyhow::Result<(FitConfig, State)> {
-    let cfg: FitConfig = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("config.json")).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join("config.json").display()))?,
-    )?;
+    let cfg: FitConfig = crate::runfile::read_json(&dir.join("config.json"))?;
     let state: State = crate::runfile::read_json(&dir.join("state.json"))?;
     Ok((cfg, state))
 }

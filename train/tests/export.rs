@@ -863,17 +863,16 @@ fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<sp
 /// [`seeded`] guard (a model's import, a random input) may draw between the seed and the build.
 fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::CandidateRecipe, lstm: bool) -> Vec<spade_core::Frame> {
     thread_local! {
-        static STAGES: std::cell::RefCell<Vec<(bool, nn::VarStore, spade_train::model::FusionModel)>> =
-            const { std::cell::RefCell::new(Vec::new()) };
+        /// Without and with the LSTM.
+        static STAGES: std::cell::RefCell<[Option<(nn::VarStore, spade_train::model::FusionModel)>; 2]> =
+            const { std::cell::RefCell::new([None, None]) };
     }
     STAGES.with(|stages| {
         let mut stages = stages.borrow_mut();
-        if !stages.iter().any(|(l, ..)| *l == lstm) {
+        let (_, m) = stages[lstm as usize].get_or_insert_with(|| {
             let _rng = seeded(5);
-            let (vs, m) = random_fusion(8, lstm);
-            stages.push((lstm, vs, m));
-        }
-        let (_, _, m) = stages.iter().find(|(l, ..)| *l == lstm).unwrap();
+            random_fusion(8, lstm)
+        });
         let d = tempfile::tempdir().unwrap();
         open_aligned(m, recipe, &d.path().join("fusion.onnx"))
             .unwrap()

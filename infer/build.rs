@@ -17,7 +17,7 @@ fn main() {
     let models = std::path::Path::new(&manifest).join("../models");
     println!("cargo:rerun-if-changed={}", models.display());
     let mut code = String::new();
-    for name in ["frame", "temporal"] {
+    for name in ["frame", "temporal", "aligned"] {
         let p = models.join(format!("{name}.onnx"));
         println!("cargo:rerun-if-changed={}", p.display());
         let konst = name.to_ascii_uppercase();

@@ -51,7 +51,7 @@ for spec in "frame 256 assets/demo/input.mp4" "frame 512 $OUT/demo512.mp4" "temp
   model=$1 size=$2 clip=$3
   for rep in $(seq "$REPS"); do
     # Alternate them so that drifting machine load hits all alike.
-    if [ "$model" = temporal ]; then extra=(--temporal --window 8 --overlap 0); else extra=(); fi
+    if [ "$model" = temporal ]; then extra=(--method temporal --window 8 --overlap 0); else extra=(); fi
     t0=$(date +%s.%N)
     # The full frame on each engine, as the Python pipeline does (spade-infer's defaults, working
     # resolution and the automatic engine, are measured at 720p/1080p by scripts/bench_realres.sh).

@@ -37,7 +37,7 @@ for size in 720 1080; do
   clip="$OUT/cup_${size}_${FRAMES}f.mp4"
   ffmpeg -v error -y -i "$CLIPS/cup_${size}.mp4" -frames:v "$FRAMES" -c:v libx264 -crf 16 -pix_fmt yuv420p "$clip"
   for model in frame temporal; do
-    t=(); [ "$model" = temporal ] && t=(--temporal --window 8 --overlap 0)
+    t=(); [ "$model" = temporal ] && t=(--method temporal --window 8 --overlap 0)
     for rep in $(seq "$REPS"); do
       a=$(date +%s.%N)
       target/release/spade-infer "$clip" -o "$OUT/rs.mp4" --model "models/$model.onnx" --threads "$THREADS" "${t[@]}" --force --json > "$OUT/rs.json"

@@ -7,7 +7,7 @@ BIN="${CARGO_TARGET_DIR:-$REPO/target}/release"
 SEQ="$1"; OUTPNG="$2"
 T="$(mktemp -d)"; trap 'rm -rf "$T"' EXIT
 "$BIN/spade-infer" "$SEQ/specular" -o "$T/frame" --method frame -q
-"$BIN/spade-infer" "$SEQ/specular" -o "$T/temporal" --temporal --window 8 --overlap 2 -q
+"$BIN/spade-infer" "$SEQ/specular" -o "$T/temporal" --temporal -q
 i=0
 for d in "$SEQ/specular" "$T/frame" "$T/temporal" "$SEQ/diffuse"; do
   ffmpeg -v error -nostdin -y -framerate 30 -i "$d/%04d.png" -vf "select='not(mod(n\,4))',tile=8x1" -frames:v 1 "$T/row$i.png"

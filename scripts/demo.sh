@@ -19,7 +19,7 @@ if "$BIN/spade-infer" "$CLIP" --temporal -o "$OUT/temporal.mp4" --force; then
   echo "demo: PSNR against the ground truth: input $(psnr "$CLIP"), frame $(psnr "$OUT/frame.mp4"), temporal $(psnr "$OUT/temporal.mp4")"
   echo "demo: wrote $OUT/temporal.mp4 and $OUT/side_by_side.mp4 (input | frame | temporal | ground truth)"
 else
-  echo "demo: this build has no trained temporal model embedded (models/temporal.onnx is missing)."
+  echo "demo: this build has no trained temporal model embedded (models/aligned.onnx is missing)."
   echo "demo: running the classical Yang et al. 2010 baseline through the same path instead:"
   "$BIN/spade-infer" "$CLIP" --method yang2010 -o "$OUT/yang2010.mp4" --force
   echo "demo: PSNR against the ground truth: input $(psnr "$CLIP"), yang2010 $(psnr "$OUT/yang2010.mp4")"

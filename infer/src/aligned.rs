@@ -30,6 +30,20 @@ use spade_core::tvl1::StepFill;
 use std::collections::HashMap;
 use std::time::Instant;
 
+/// A flow step a -> a + 1 both ways, with the dominant planes `tvl1-plane` found.
+type StepEntry = (Field, Field, Option<motion::Homography>, Option<motion::Homography>);
+
+/// Identifies a frame by its content (working-resolution frames or tiles: cheap to hash).
+fn frame_key(f: &Frame) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    f.dims().hash(&mut h);
+    for v in f.data() {
+        v.to_bits().hash(&mut h);
+    }
+    h.finish()
+}
+
 pub struct AlignedMethod {
     frame: OnnxMethod,
     fusion: OnnxModel,
@@ -94,6 +108,18 @@ pub struct AlignedMethod {
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
     refine: Option<OnnxModel>,
+    /// The centres whose outputs are used in the next calls (`Method::set_emit`; `None`: all).
+    emit: Option<std::ops::Range<usize>>,
+    /// The last call's frame-model outputs (estimate, highlight map) and flow steps, by the
+    /// content of the frames they are of: overlapping windows share frames, and what was computed
+    /// for them is not computed again.
+    /// Each entry carries the window (`epoch`) it was last used in; entries older than the last
+    /// window are dropped. A window is one `set_emit` (the tiles of a window are several calls),
+    /// or one call where no `set_emit` comes (spade-report's whole sequences).
+    est_cache: HashMap<u64, ((Frame, Frame), u64)>,
+    step_cache: HashMap<(u64, u64), (StepEntry, u64)>,
+    epoch: u64,
+    hinted: bool,
 }
 
 /// Neighbours before and after the centre for a window of `w` frames (w >= 1).
@@ -297,6 +323,11 @@ impl AlignedMethod {
             white_glare,
             plane_check,
             refine: None,
+            emit: None,
+            est_cache: HashMap::new(),
+            step_cache: HashMap::new(),
+            epoch: 0,
+            hinted: false,
         })
     }
     /// Align by the learned flow refinement (`pair` -> `flow`); `hash` identifies it in the id.
@@ -433,6 +464,14 @@ impl Method for AlignedMethod {
     fn set_highlights(&mut self, on: bool) {
         self.highlights = on;
     }
+    fn context(&self) -> usize {
+        self.before.max(self.after)
+    }
+    fn set_emit(&mut self, range: std::ops::Range<usize>) {
+        self.emit = Some(range);
+        self.hinted = true;
+        self.epoch += 1;
+    }
     fn set_exact_flow(&mut self, flows: Option<Vec<spade_core::flow::Flow>>) {
         self.exact = flows.filter(|_| self.oracle).map(|f| {
             let fwd = f.iter().map(|x| Field::from_flow(x, true)).collect();
@@ -445,10 +484,37 @@ impl Method for AlignedMethod {
             return Ok(Vec::new());
         }
         let t0 = Instant::now();
-        let estimates = self.frame.process(frames)?;
-        let maps = self.frame.take_highlight().unwrap_or_default();
-        if maps.len() != frames.len() {
+        if !self.hinted {
+            self.epoch += 1;
+        }
+        let epoch = self.epoch;
+        self.est_cache.retain(|_, (_, g)| *g + 1 >= epoch);
+        self.step_cache.retain(|_, (_, g)| *g + 1 >= epoch);
+        let keys: Vec<u64> = frames.iter().map(frame_key).collect();
+        let todo: Vec<usize> = (0..frames.len()).filter(|i| !self.est_cache.contains_key(&keys[*i])).collect();
+        let fresh: Vec<Frame> = todo.iter().map(|&i| frames[i].clone()).collect();
+        let (mut fresh_est, mut fresh_maps) = if fresh.is_empty() {
+            (Vec::new(), Vec::new())
+        } else {
+            (self.frame.process(&fresh)?, self.frame.take_highlight().unwrap_or_default())
+        };
+        if fresh_maps.len() != fresh.len() {
             return Err(MethodError::Model(format!("{}: the frame model gave no highlight maps", self.id)));
+        }
+        let mut fresh_iter = todo.iter().rev();
+        let mut from_model: HashMap<usize, (Frame, Frame)> = HashMap::new();
+        while let (Some(&i), Some(e), Some(m)) = (fresh_iter.next(), fresh_est.pop(), fresh_maps.pop()) {
+            from_model.insert(i, (e, m));
+        }
+        let (mut estimates, mut maps) = (Vec::with_capacity(frames.len()), Vec::with_capacity(frames.len()));
+        for (i, key) in keys.iter().enumerate() {
+            if let Some(em) = from_model.remove(&i) {
+                self.est_cache.insert(*key, (em, epoch));
+            }
+            let ((e, m), g) = self.est_cache.get_mut(key).expect("computed or cached above");
+            *g = epoch;
+            estimates.push(e.clone());
+            maps.push(m.clone());
         }
         self.timing[0] += t0.elapsed().as_secs_f64() * 1e3;
         let (w, h) = frames[0].dims();
@@ -528,6 +594,8 @@ impl Method for AlignedMethod {
         let mut steps: HashMap<(usize, usize), Field> = HashMap::new();
         let mut planes: HashMap<(usize, usize), Option<motion::Homography>> = HashMap::new();
         let fill = motion::FillParams::default();
+        let mut step_cache = std::mem::take(&mut self.step_cache);
+        let keys = &keys;
         let mut flow_of = |a: usize,
                            b: usize,
                            fields: &mut HashMap<(usize, usize), Field>,
@@ -550,6 +618,15 @@ impl Method for AlignedMethod {
                 (None, refined) if chained => {
                     let (lo, hi) = (a.min(b), a.max(b));
                     for k in lo..hi {
+                        if !steps.contains_key(&(k, k + 1))
+                            && let Some(((ab, ba, pa, pb), g)) = step_cache.get_mut(&(keys[k], keys[k + 1]))
+                        {
+                            *g = epoch;
+                            steps.insert((k, k + 1), ab.clone());
+                            steps.insert((k + 1, k), ba.clone());
+                            planes.insert((k, k + 1), *pa);
+                            planes.insert((k + 1, k), *pb);
+                        }
                         if !steps.contains_key(&(k, k + 1)) {
                             let view = |t: usize| motion::StepFrame {
                                 grey: &greys[t],
@@ -568,6 +645,11 @@ impl Method for AlignedMethod {
                                 Some(filled) => spade_core::tvl1::step(&view(k), &view(k + 1), &tp, filled),
                                 None => motion::step(&view(k), &view(k + 1), &params, &fill),
                             };
+                            let (pa, pb) = (
+                                planes.get(&(k, k + 1)).copied().flatten(),
+                                planes.get(&(k + 1, k)).copied().flatten(),
+                            );
+                            step_cache.insert((keys[k], keys[k + 1]), ((ab.clone(), ba.clone(), pa, pb), epoch));
                             steps.insert((k, k + 1), ab);
                             steps.insert((k + 1, k), ba);
                         }
@@ -592,7 +674,13 @@ impl Method for AlignedMethod {
         let mut alt_fields: HashMap<(usize, usize), Field> = HashMap::new();
         let mut out = Vec::with_capacity(n);
         let mut fusion_ms = 0.0;
+        let emit = self.emit.clone().unwrap_or(0..n);
         for t in 0..n {
+            if !emit.contains(&t) {
+                // Not used (the pipeline takes it from another window): the estimate stands in.
+                out.push(estimates[t].clone());
+                continue;
+            }
             let lo = t.saturating_sub(self.before);
             let hi = (t + self.after).min(n - 1);
             for j in lo..=hi {
@@ -719,6 +807,7 @@ impl Method for AlignedMethod {
             planes.retain(|&(a, b), _| a.max(b) + self.before > t);
             alt_fields.retain(|&(a, b), _| a.max(b) + self.before > t);
         }
+        self.step_cache = step_cache;
         self.timing[1] += t1.elapsed().as_secs_f64() * 1e3 - fusion_ms;
         self.timing[2] += fusion_ms;
         self.last_highlight = if self.highlights { maps } else { Vec::new() };

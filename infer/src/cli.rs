@@ -25,10 +25,12 @@ pub struct Args {
     /// Output: .mp4/.mkv/.mov, a folder (PNG or EXR frames) or an image. Default: INPUT_diffuse.EXT beside the input.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
-    /// Use the temporal model (same as --method temporal).
+    /// Use the shipped temporal model: the aligned one (same as --method aligned): each frame's
+    /// neighbours warped into it by flow estimated from the video, then fused.
     #[arg(long)]
     pub temporal: bool,
-    /// frame | temporal | aligned | yang2010 | identity
+    /// frame | aligned (the temporal model --temporal runs) | temporal (the unaligned LSTM model,
+    /// kept for the ablation) | yang2010 | identity
     #[arg(long, default_value = "frame")]
     pub method: String,
     /// An ONNX model instead of the embedded default (`--method aligned`: its fusion stage, from
@@ -237,6 +239,39 @@ pub fn fit_memory(
     }
 }
 
+/// Windows for a method that looks `context` frames each side of an output (the aligned model):
+/// windows of `window` frames (at least `4 * context`, so that half of each window is output)
+/// overlapping by twice the context, each frame output from the window where it is centred
+/// (`pipeline::run_context`). They hold the window's inputs and up to as many outputs (the last window gives all of its own), two
+/// frames decoded ahead and two being encoded, and the engine's memory for a batch of 4 frames
+/// (the frame model's; the fusion runs one centre at a time, so neither grows with the window);
+/// the window shrinks to fit `budget_gb`, and below `2 * context + 1` frames the context with it,
+/// with a note. `MemoryFit::overlap` is the context.
+pub fn fit_context(width: usize, height: usize, window: usize, context: usize, budget_gb: f64, model_bytes_per_frame: f64) -> MemoryFit {
+    let frame = (width * height * 3 * 4) as f64;
+    let want = window.max(4 * context).max(1);
+    let need = |w: usize| (2 * w + 4) as f64 * frame + 4.0 * model_bytes_per_frame;
+    let mut w = want;
+    while w > 1 && need(w) > budget_gb * 1e9 {
+        w -= 1;
+    }
+    let c = crate::pipeline::context_for(w, context);
+    // Shorter windows only cost time (more shared frames); a shorter context changes the output,
+    // and that is said.
+    let note = (c < context).then(|| {
+        format!(
+            "windows of {want} frames of {width}x{height} would hold about {:.1} GB of frames; using windows of {w}, each frame fused with {c} neighbours each side instead of {context}, to stay within --max-memory {budget_gb} GB",
+            need(want) / 1e9
+        )
+    });
+    MemoryFit {
+        window: w,
+        overlap: c,
+        chunk: 4,
+        note,
+    }
+}
+
 /// Seconds between progress lines when stderr is not a terminal.
 pub const PROGRESS_EVERY_S: f64 = 10.0;
 
@@ -269,7 +304,7 @@ impl<E: Into<anyhow::Error>> From<E> for Failure {
 /// Run the command; the caller prints the report. `interrupted` (set by a signal handler) stops
 /// the run at the next window with nothing left under the output names.
 pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
-    let kind: MethodKind = if cli.temporal { MethodKind::Temporal } else { cli.method.parse()? };
+    let kind: MethodKind = if cli.temporal { MethodKind::Aligned } else { cli.method.parse()? };
     let (backend, why) = Backend::choose(&cli.backend, &cli.precision)?;
     let verbose = |msg: &str| {
         if cli.verbose {
@@ -475,15 +510,19 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     } else {
         0.0
     };
-    let fit = fit_memory(
-        info.width,
-        info.height,
-        cli.window,
-        cli.overlap,
-        method.is_temporal(),
-        cli.max_memory,
-        model_bytes,
-    );
+    let fit = if method.is_temporal() && method.context() > 0 {
+        fit_context(info.width, info.height, cli.window, method.context(), cli.max_memory, model_bytes)
+    } else {
+        fit_memory(
+            info.width,
+            info.height,
+            cli.window,
+            cli.overlap,
+            method.is_temporal(),
+            cli.max_memory,
+            model_bytes,
+        )
+    };
     if let Some(msg) = &fit.note {
         note(msg.clone());
     }
@@ -697,6 +736,30 @@ mod tests {
         assert_eq!(progress_line(50, Some(18000), 10.0), "50/18000 frames, 5.0 fps, 59 min 50 s left");
         assert_eq!(progress_line(7, None, 2.0), "7 frames, 3.5 fps");
         assert_eq!(progress_line(0, Some(10), 0.0), "0 frames, 0.0 fps");
+    }
+
+    #[test]
+    fn the_aligned_models_windows_keep_its_context_until_the_frames_do_not_fit() {
+        // 1080p: windows shorter than 4 x 8 = 32 fit 1.5 GB, with the full radius of 8 and no
+        // note (shorter windows only cost time).
+        let hd = fit_context(1920, 1080, 16, 8, 1.5, 0.0);
+        assert_eq!((hd.window, hd.overlap, hd.note.is_some()), (28, 8, false), "{hd:?}");
+        assert_eq!(fit_context(1280, 720, 16, 8, 1.5, 0.0).window, 32);
+        // 4K: the window shrinks, and below 17 frames the radius with it, said in the note.
+        let uhd = fit_context(3840, 2160, 16, 8, 1.5, 0.0);
+        assert!(uhd.window < 17 && uhd.window >= 2, "{uhd:?}");
+        assert_eq!(uhd.overlap, crate::pipeline::context_for(uhd.window, 8));
+        assert!((2 * uhd.window + 4) as f64 * 3840.0 * 2160.0 * 12.0 <= 1.5e9);
+        let note = uhd.note.unwrap();
+        assert!(
+            note.contains("windows of 32") && note.contains("neighbours each side instead of 8"),
+            "{note}"
+        );
+        // A window given larger than 4 x the context is kept.
+        assert_eq!(fit_context(640, 480, 48, 8, 1.5, 0.0).window, 48);
+        // Nothing fits: one frame a window, no context, still a run.
+        let tiny = fit_context(7680, 4320, 16, 8, 0.1, 0.0);
+        assert_eq!((tiny.window, tiny.overlap), (1, 0));
     }
 
     #[test]

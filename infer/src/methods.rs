@@ -105,6 +105,19 @@ pub trait Method: Send {
     fn tile_stats(&self) -> Option<crate::working::TileStats> {
         None
     }
+    /// Frames each side of an output frame the method looks at (the aligned model's fusion
+    /// radius; 0 for the others). The pipeline then overlaps windows by twice this and takes each
+    /// frame's output from a window where it has this many neighbours each side (except at the
+    /// video's ends), as when the method sees the whole sequence at once.
+    fn context(&self) -> usize {
+        0
+    }
+    /// The frames of the next `process` call whose outputs will be used; the others may be
+    /// returned as placeholders (a method with context skips their fusion). Default: all.
+    fn set_emit(&mut self, _range: std::ops::Range<usize>) {}
+    /// The first `n` frames of the next `process` call are the last `n` of the previous one
+    /// (windows overlapping by `n`), so what was computed for them can be kept.
+    fn carried(&mut self, _n: usize) {}
 }
 
 pub struct Identity;
@@ -200,8 +213,15 @@ pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dy
 fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {
     match kind {
         MethodKind::Aligned => {
-            let fusion_path = opts.model.as_ref().ok_or(MethodError::NoModel("aligned"))?;
-            let fusion_bytes = read_model(fusion_path)?;
+            // The embedded fusion stage (models/aligned.onnx) unless a file is given.
+            let (fusion_bytes, fusion_path): (std::borrow::Cow<[u8]>, std::path::PathBuf) = match &opts.model {
+                Some(p) => (read_model(p)?.into(), p.clone()),
+                None => (
+                    crate::onnx_method::embedded::ALIGNED.ok_or(MethodError::NoModel("aligned"))?.into(),
+                    "embedded aligned model".into(),
+                ),
+            };
+            let fusion_path = &fusion_path;
             let frame = open_onnx(
                 MethodKind::Frame,
                 &MethodOptions {

@@ -77,6 +77,9 @@ pub fn run(
     emit: &mut dyn FnMut(Emitted) -> Result<(), RunError>,
 ) -> Result<Summary, RunError> {
     let temporal = method.is_temporal();
+    if temporal && method.context() > 0 {
+        return run_context(source, method, opts, interrupted, emit);
+    }
     // A frame is in at most two windows: the overlap is at most half the window.
     let (w, o) = if temporal {
         (opts.window.max(1), opts.overlap.min(opts.window / 2))
@@ -204,6 +207,115 @@ pub fn run(
     Ok(s)
 }
 
+/// The context radius a window of `window` frames can give: at least one frame of each window
+/// is output with `c` neighbours each side, so `window >= 2c + 1`.
+pub fn context_for(window: usize, wanted: usize) -> usize {
+    wanted.min(window.saturating_sub(1) / 2)
+}
+
+/// Windows for a method with context `c` (`Method::context`): consecutive windows share `2c`
+/// frames; each frame's output is taken, whole (no cross-fade), from the window in which it has
+/// `c` neighbours each side (at the video's ends, as many as there are), so the output is what
+/// the method gives on the whole sequence at once. `opts.overlap` is not used; a window too short
+/// for `c` lowers it to `context_for(window, c)`.
+fn run_context(
+    source: &mut dyn Iterator<Item = spade_core::Result<Frame>>,
+    method: &mut dyn Method,
+    opts: &RunOptions,
+    interrupted: &AtomicBool,
+    emit: &mut dyn FnMut(Emitted) -> Result<(), RunError>,
+) -> Result<Summary, RunError> {
+    let w = opts.window.max(1);
+    let c = context_for(w, method.context());
+    let mut source = source.peekable();
+    let mut s = Summary::default();
+    let mut buf: Vec<Frame> = Vec::with_capacity(w);
+    let mut kept = 0usize;
+    // Whether the method ran on the previous window (what it kept is of that call's frames).
+    let mut ran = false;
+    let mut next_index = 0u64;
+    let mut emitted = 0u64;
+    loop {
+        if interrupted.load(Ordering::Relaxed) {
+            return Err(RunError::Interrupted);
+        }
+        while buf.len() < w {
+            match source.next() {
+                Some(f) => {
+                    let f = f.map_err(|e| RunError::Io(e.to_string()))?;
+                    check_input(next_index, &f)?;
+                    if let Some(first) = buf.first()
+                        && first.dims() != f.dims()
+                    {
+                        return Err(RunError::Io(format!(
+                            "frame {next_index} is {}x{}, earlier frames are {}x{}",
+                            f.width(),
+                            f.height(),
+                            first.width(),
+                            first.height()
+                        )));
+                    }
+                    next_index += 1;
+                    buf.push(f);
+                }
+                None => break,
+            }
+        }
+        // The last window is known before it runs, so its last frames come from it.
+        let eof = source.peek().is_none();
+        s.max_frames_held = s.max_frames_held.max(buf.len());
+        if buf.len() == kept {
+            break; // nothing new (an empty video)
+        }
+        s.windows += 1;
+        let from = if emitted == 0 { 0 } else { c };
+        let to = if eof { buf.len() } else { buf.len() - c };
+        let skip = opts.skip_clean.is_some_and(|t| buf.iter().all(|f| is_clean(f, t)));
+        let (outs, hls): (Vec<Frame>, Option<Vec<Frame>>) = if skip {
+            s.skipped += (to - from) as u64;
+            ran = false;
+            (buf.clone(), None)
+        } else {
+            method.carried(if ran { kept } else { 0 });
+            ran = true;
+            method.set_emit(from..to);
+            let t0 = Instant::now();
+            let outs = method.process(&buf)?;
+            s.method_ms += t0.elapsed().as_secs_f64() * 1e3;
+            (outs, method.take_highlight())
+        };
+        if outs.len() < buf.len() {
+            return Err(RunError::Method(MethodError::Model(format!(
+                "the method gave {} outputs for {} frames",
+                outs.len(),
+                buf.len()
+            ))));
+        }
+        let mut hls: Vec<Option<Frame>> = match hls {
+            Some(h) => h.into_iter().map(Some).collect(),
+            None => Vec::new(),
+        };
+        for (i, out) in outs.into_iter().enumerate().take(to).skip(from) {
+            let hl = hls.get_mut(i).and_then(Option::take);
+            emit(Emitted {
+                index: emitted,
+                input: &buf[i],
+                output: out,
+                highlight: hl.as_ref(),
+            })?;
+            emitted += 1;
+        }
+        s.frames = emitted;
+        if eof {
+            break;
+        }
+        buf.drain(..buf.len() - 2 * c);
+        kept = buf.len();
+    }
+    s.frames = emitted;
+    Ok(s)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -220,6 +332,121 @@ mod tests {
         }
         fn is_temporal(&self) -> bool {
             true
+        }
+    }
+
+    /// A method with context `c`: frame t's output is the sum of the values of the frames within
+    /// `c` of it in the call (as the aligned model fuses the neighbours it is given), plus 1000
+    /// for every one missing (cut off by the call's ends), so a frame output from a window where
+    /// it is not centred shows as a value the whole sequence does not give. Frames outside
+    /// `set_emit` come back as a placeholder.
+    struct ContextSum {
+        c: usize,
+        emit: Option<std::ops::Range<usize>>,
+        carried: Vec<usize>,
+    }
+    impl Method for ContextSum {
+        fn kind(&self) -> crate::methods::MethodKind {
+            crate::methods::MethodKind::Aligned
+        }
+        fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
+            let n = frames.len();
+            let emit = self.emit.take().unwrap_or(0..n);
+            Ok((0..n)
+                .map(|t| {
+                    if !emit.contains(&t) {
+                        return Frame::new(0, 0);
+                    }
+                    let lo = t.saturating_sub(self.c);
+                    let hi = (t + self.c).min(n - 1);
+                    let sum: f32 = (lo..=hi).map(|j| frames[j].pixel(0, 0)[0]).sum();
+                    let missing = (2 * self.c + 1) - (hi - lo + 1);
+                    Frame::filled(1, 1, [sum + 1000.0 * missing as f32, 0.0, 0.0])
+                })
+                .collect())
+        }
+        fn is_temporal(&self) -> bool {
+            true
+        }
+        fn context(&self) -> usize {
+            self.c
+        }
+        fn set_emit(&mut self, range: std::ops::Range<usize>) {
+            self.emit = Some(range);
+        }
+        fn carried(&mut self, n: usize) {
+            self.carried.push(n);
+        }
+    }
+
+    #[test]
+    fn a_method_with_context_gives_in_windows_what_it_gives_on_the_whole_sequence() {
+        for (n, w, c) in [
+            (1, 16, 8),
+            (5, 17, 8),
+            (17, 17, 8),
+            (18, 17, 8),
+            (40, 17, 8),
+            (40, 32, 8),
+            (33, 32, 8),
+            (9, 5, 2),
+            (30, 6, 2),
+            (12, 4, 8),
+        ] {
+            let all: Vec<Frame> = frames(n).into_iter().map(|f| f.unwrap()).collect();
+            let whole = ContextSum {
+                c,
+                emit: None,
+                carried: Vec::new(),
+            }
+            .process(&all)
+            .unwrap();
+            let mut m = ContextSum {
+                c,
+                emit: None,
+                carried: Vec::new(),
+            };
+            let mut src = frames(n).into_iter();
+            let mut got = Vec::new();
+            let s = run(
+                &mut src,
+                &mut m,
+                &RunOptions {
+                    window: w,
+                    overlap: 0,
+                    skip_clean: None,
+                    ..Default::default()
+                },
+                &AtomicBool::new(false),
+                &mut |e| {
+                    got.push((e.index, e.output.pixel(0, 0)[0], e.input.pixel(0, 0)[0]));
+                    Ok(())
+                },
+            )
+            .unwrap();
+            assert_eq!(s.frames as usize, n, "{n} {w} {c}");
+            assert_eq!(got.len(), n);
+            for (k, (i, out, inp)) in got.iter().enumerate() {
+                assert_eq!(*i as usize, k, "{n} {w} {c}: in order, once each");
+                assert!((inp - k as f32 / 100.0).abs() < 1e-6);
+                // A window shorter than 2c + 1 cannot give every frame its context.
+                assert!(
+                    w < 2 * c + 1 || (out - whole[k].pixel(0, 0)[0]).abs() < 1e-4,
+                    "{n} {w} {c}: frame {k} gave {out}, the whole sequence {}",
+                    whole[k].pixel(0, 0)[0]
+                );
+            }
+            assert!(s.max_frames_held <= w, "{n} {w} {c}: held {}", s.max_frames_held);
+            let cc = context_for(w, c);
+            // Windows share 2c frames, the first shares none.
+            assert_eq!(m.carried.first(), Some(&0));
+            assert!(m.carried.iter().skip(1).all(|&k| k == 2 * cc), "{n} {w} {c}: {:?}", m.carried);
+            let step = (w - 2 * cc).max(1);
+            assert_eq!(
+                s.windows as usize,
+                if n <= w { 1 } else { 1 + (n - w).div_ceil(step) },
+                "{n} {w} {c}"
+            );
         }
     }
 

@@ -468,6 +468,12 @@ pub struct Working {
     pub stats: TileStats,
     /// The working size of the last call.
     pub last_working: Option<(usize, usize)>,
+    /// The frames of the next call whose outputs are used (`Method::set_emit`; `None`: all).
+    emit: Option<std::ops::Range<usize>>,
+    /// Frames the next call shares with the last one (`Method::carried`), whose working frames
+    /// (`low_cache`, the last call's) are kept rather than made again.
+    carry: usize,
+    low_cache: Vec<Frame>,
 }
 
 impl Working {
@@ -481,6 +487,9 @@ impl Working {
             last_highlight: Vec::new(),
             stats: TileStats::default(),
             last_working: None,
+            emit: None,
+            carry: 0,
+            low_cache: Vec::new(),
         }
     }
 
@@ -489,11 +498,20 @@ impl Working {
         let (w, h) = frames[0].dims();
         let (lw, lh) = working_dims(w, h, self.factor(w, h));
         self.last_working = Some((lw, lh));
+        let carry = std::mem::take(&mut self.carry);
+        let emit = self.emit.take().unwrap_or(0..frames.len());
+        let reuse = carry <= frames.len() && carry <= self.low_cache.len() && self.low_cache.first().is_some_and(|f| f.dims() == (lw, lh));
         let low: Vec<Frame> = if (lw, lh) == (w, h) {
             frames.to_vec()
         } else {
-            frames.iter().map(|f| resize_area(f, lw, lh)).collect()
+            let kept = if reuse { carry } else { 0 };
+            let mut low: Vec<Frame> = self.low_cache.drain(self.low_cache.len() - kept..).collect();
+            low.extend(frames[kept..].iter().map(|f| resize_area(f, lw, lh)));
+            low
         };
+        // The inner method gets the same hints, for the same frames.
+        self.inner.carried(if reuse || (lw, lh) == (w, h) { carry } else { 0 });
+        self.inner.set_emit(emit.clone());
         let inner = &mut self.inner;
         inner.set_highlights(self.highlights);
         let mut run = |fs: &[Frame]| -> Result<(Vec<Frame>, Vec<Frame>), MethodError> {
@@ -531,20 +549,31 @@ impl Working {
                 }
             }
         };
+        // Outside the frames whose outputs are used, empty placeholders (nothing brought back).
+        let used = |i: usize| emit.contains(&i);
         self.last_highlight = if self.highlights && !low_hl.is_empty() {
-            low_hl.iter().map(|m| upsample_bilinear(m, w, h)).collect()
+            low_hl
+                .iter()
+                .enumerate()
+                .map(|(i, m)| if used(i) { upsample_bilinear(m, w, h) } else { Frame::new(0, 0) })
+                .collect()
         } else {
             Vec::new()
         };
         if (lw, lh) == (w, h) {
             return Ok(low_out);
         }
-        Ok(frames
+        let out = frames
             .iter()
             .zip(&low)
             .zip(&low_out)
-            .map(|((full, li), lo)| guided_upsample(full, li, lo))
-            .collect())
+            .enumerate()
+            .map(|(i, ((full, li), lo))| if used(i) { guided_upsample(full, li, lo) } else { Frame::new(0, 0) })
+            .collect();
+        if self.inner.context() > 0 {
+            self.low_cache = low;
+        }
+        Ok(out)
     }
 
     /// Working size over full size for frames of `w` x `h`.
@@ -596,6 +625,15 @@ impl Method for Working {
     }
     fn set_exact_flow(&mut self, flows: Option<Vec<spade_core::flow::Flow>>) {
         self.inner.set_exact_flow(flows)
+    }
+    fn context(&self) -> usize {
+        self.inner.context()
+    }
+    fn set_emit(&mut self, range: std::ops::Range<usize>) {
+        self.emit = Some(range);
+    }
+    fn carried(&mut self, n: usize) {
+        self.carry = n;
     }
     fn training_side(&self) -> Option<usize> {
         self.train_side

@@ -62,23 +62,38 @@ fn identity_runs_end_to_end_with_default_output_name() {
 }
 
 #[test]
-fn temporal_runs_the_embedded_default_or_says_plainly_there_is_none() {
+fn temporal_runs_the_embedded_aligned_model_or_says_plainly_there_is_none() {
     let d = tempfile::tempdir().unwrap();
     let clip = d.path().join("clip.mp4");
     make_clip(&clip, 3);
     let out = bin().arg(&clip).arg("--temporal").arg("--json").output().unwrap();
     let produced = d.path().join("clip_diffuse.mp4");
-    if spade_infer::onnx_method::embedded::TEMPORAL.is_some() {
+    if spade_infer::onnx_method::embedded::ALIGNED.is_some() {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(v["frames"], 3);
-        assert!(v["method"].as_str().unwrap().starts_with("temporal@"));
+        // The shipped temporal model is the aligned one, on the embedded frame model.
+        let method = v["method"].as_str().unwrap();
+        assert!(method.starts_with("aligned@") && method.contains("+frame@"), "{method}");
         assert_eq!(spade_core::video::probe(&produced).unwrap().frames, Some(3));
     } else {
         assert_eq!(out.status.code(), Some(2));
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains("no trained temporal model"), "{err}");
+        assert!(err.contains("no trained aligned model"), "{err}");
         assert!(!produced.exists());
+    }
+    // The unaligned LSTM model stays for the ablation: --method temporal.
+    let lstm = d.path().join("lstm.mp4");
+    let out = bin()
+        .arg(&clip)
+        .args(["--method", "temporal", "--json", "-o"])
+        .arg(&lstm)
+        .output()
+        .unwrap();
+    if spade_infer::onnx_method::embedded::TEMPORAL.is_some() {
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(v["method"].as_str().unwrap().starts_with("temporal@"));
     }
 }
 
@@ -189,17 +204,17 @@ fn onnx_models_run_padded_tiled_and_windowed_without_changing_a_pass_through() {
         ("frame_tiled", vec!["--method", "frame", "--tile", "16"], &frame_model),
         (
             "t_one_window",
-            vec!["--temporal", "--window", "16", "--overlap", "0"],
+            vec!["--method", "temporal", "--window", "16", "--overlap", "0"],
             &temporal_model,
         ),
         (
             "t_many_windows",
-            vec!["--temporal", "--window", "4", "--overlap", "2"],
+            vec!["--method", "temporal", "--window", "4", "--overlap", "2"],
             &temporal_model,
         ),
         (
             "t_tiled",
-            vec!["--temporal", "--window", "5", "--overlap", "1", "--tile", "16"],
+            vec!["--method", "temporal", "--window", "5", "--overlap", "1", "--tile", "16"],
             &temporal_model,
         ),
     ];
@@ -317,7 +332,15 @@ fn bad_models_bad_options_and_huge_frames_are_clear_errors_that_write_nothing() 
         &["temporal model but --method frame"],
     );
     assert_fails_cleanly(
-        &[&inp, &os("--temporal"), &os("--window"), &os("4"), &os("--overlap"), &os("3")],
+        &[
+            &inp,
+            &os("--method"),
+            &os("temporal"),
+            &os("--window"),
+            &os("4"),
+            &os("--overlap"),
+            &os("3"),
+        ],
         p,
         &["more than half"],
     );

@@ -1503,3 +1503,61 @@ fn the_plane_check_drops_the_neighbours_only_where_the_plane_misses_the_ring() {
     });
     assert!(e.contains("plane_check") && e.contains("tvl1-plane"), "{e}");
 }
+
+/// spade-infer runs the aligned model on windows overlapping by twice its fusion radius, each
+/// frame output from the window where it is centred, and keeps the frame model's outputs and
+/// the flow steps of the frames two windows share: the output is the one it gives on the whole
+/// sequence at once (as spade-report's evaluation runs it), bit for bit, with the frame model
+/// run once per frame.
+#[test]
+fn the_aligned_model_in_windows_gives_what_it_gives_on_the_whole_sequence() {
+    use spade_infer::pipeline::{RunOptions, run};
+    let (frames, _) = pan_with_disc(14, (30.0, 22.0, 6.0));
+    let recipe = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        median_candidate: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let d = tempfile::tempdir().unwrap();
+    let stage = {
+        let _rng = seeded(11);
+        random_fusion(8, true)
+    };
+    let whole = open_aligned(&stage.1, &recipe, &d.path().join("a.onnx"))
+        .unwrap()
+        .process(&frames)
+        .unwrap();
+    // Window 5: a radius of 2; windows of 6 output two frames each (the first three, the last
+    // whatever is left).
+    let mut m = open_aligned(&stage.1, &recipe, &d.path().join("b.onnx")).unwrap();
+    assert_eq!(m.context(), 2);
+    let mut got = Vec::new();
+    let mut src = frames.iter().cloned().map(Ok);
+    let s = run(
+        &mut src,
+        m.as_mut(),
+        &RunOptions {
+            window: 6,
+            overlap: 0,
+            skip_clean: None,
+            ..Default::default()
+        },
+        &std::sync::atomic::AtomicBool::new(false),
+        &mut |e| {
+            got.push(e.output);
+            Ok(())
+        },
+    )
+    .unwrap();
+    assert_eq!(s.frames, 14);
+    assert!(s.windows >= 5, "{s:?}");
+    assert_eq!(got.len(), whole.len());
+    assert_eq!(largest_difference(&got, &whole), 0.0);
+    // The neighbours count: the centre frame alone gives another output (so equal outputs are
+    // not equal for want of neighbours).
+    let alone = open_aligned(&stage.1, &recipe, &d.path().join("c.onnx"))
+        .unwrap()
+        .process(&frames[6..7])
+        .unwrap();
+    assert!(largest_difference(&whole[6..7], &alone) > 1e-3);
+}

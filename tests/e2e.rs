@@ -61,7 +61,7 @@ fn render_train_export_infer_report() {
         .arg(seq.join("specular"))
         .arg("-o")
         .arg(p("out"))
-        .args(["--temporal", "--window", "4", "--overlap", "1", "--json", "--model"])
+        .args(["--method", "temporal", "--window", "4", "--overlap", "1", "--json", "--model"])
         .arg(p("m.onnx")));
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["frames"], 4);

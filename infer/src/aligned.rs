@@ -149,7 +149,7 @@ impl AlignedMethod {
     pub fn new(frame: OnnxMethod, fusion: OnnxModel, window: usize, id: String) -> Result<AlignedMethod, MethodError> {
         if fusion.names != crate::model::Names::FUSION {
             return Err(MethodError::Model(format!(
-                "{id}: the fusion stage must take `candidates` (a spade-train export-fusion file)"
+                "{id}: the fusion stage must take `candidates` (a spade-train export-fusion file); --temporal runs the aligned model, whose --model is its fusion stage: a frame or LSTM temporal model runs with --method frame or --method temporal"
             )));
         }
         if frame.is_temporal() {

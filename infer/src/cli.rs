@@ -239,33 +239,48 @@ pub fn fit_memory(
     }
 }
 
-/// Windows for a method that looks `context` frames each side of an output (the aligned model):
-/// windows of `window` frames (at least `4 * context`, so that half of each window is output)
-/// overlapping by twice the context, each frame output from the window where it is centred
-/// (`pipeline::run_context`). They hold the window's inputs and up to as many outputs (the last window gives all of its own), two
-/// frames decoded ahead and two being encoded, and the engine's memory for a batch of 4 frames
-/// (the frame model's; the fusion runs one centre at a time, so neither grows with the window);
-/// the window shrinks to fit `budget_gb`, and below `2 * context + 1` frames the context with it,
+/// Windows for a method that looks `context` frames each side of an output (the aligned model,
+/// `pipeline::run_context`): each call outputs `window - 2 * context` frames (by default as many
+/// as the context's two sides, `window` at least `4 * context`) with their context around them.
+/// A run holds the frames not yet output (`hollow`: the working-resolution wrapper keeps the
+/// reduced copies of those output, so the pipeline drops their pixels) or the whole window, the
+/// outputs of one call, two frames decoded ahead and two being encoded, and the engine's memory
+/// for a batch of 4 frames (the frame model's; the fusion runs one centre at a time). The
+/// outputs per call shrink to fit `budget_gb`, down to one; below that the context shrinks too,
 /// with a note. `MemoryFit::overlap` is the context.
-pub fn fit_context(width: usize, height: usize, window: usize, context: usize, budget_gb: f64, model_bytes_per_frame: f64) -> MemoryFit {
+pub fn fit_context(
+    width: usize,
+    height: usize,
+    window: usize,
+    context: usize,
+    budget_gb: f64,
+    model_bytes_per_frame: f64,
+    hollow: bool,
+) -> MemoryFit {
     let frame = (width * height * 3 * 4) as f64;
     let want = window.max(4 * context).max(1);
-    let need = |w: usize| (2 * w + 4) as f64 * frame + 4.0 * model_bytes_per_frame;
-    let mut w = want;
-    while w > 1 && need(w) > budget_gb * 1e9 {
-        w -= 1;
+    let need = |per_call: usize, c: usize| {
+        let held = per_call + c + if hollow { 0 } else { c };
+        (held + per_call + 4) as f64 * frame + 4.0 * model_bytes_per_frame
+    };
+    let fits = |p: usize, c: usize| need(p, c) <= budget_gb * 1e9;
+    let mut c = context;
+    let mut per_call = want.saturating_sub(2 * context).max(1);
+    while per_call > 1 && !fits(per_call, c) {
+        per_call -= 1;
     }
-    let c = crate::pipeline::context_for(w, context);
-    // Shorter windows only cost time (more shared frames); a shorter context changes the output,
-    // and that is said.
+    while c > 0 && !fits(per_call, c) {
+        c -= 1;
+    }
+    // Shorter calls only cost time; a shorter context changes the output, and that is said.
     let note = (c < context).then(|| {
         format!(
-            "windows of {want} frames of {width}x{height} would hold about {:.1} GB of frames; using windows of {w}, each frame fused with {c} neighbours each side instead of {context}, to stay within --max-memory {budget_gb} GB",
-            need(want) / 1e9
+            "frames of {width}x{height} with {context} neighbours each side would hold about {:.1} GB; each frame is fused with {c} neighbours each side instead, to stay within --max-memory {budget_gb} GB",
+            need(1, context) / 1e9
         )
     });
     MemoryFit {
-        window: w,
+        window: per_call + 2 * c,
         overlap: c,
         chunk: 4,
         note,
@@ -511,7 +526,16 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         0.0
     };
     let fit = if method.is_temporal() && method.context() > 0 {
-        fit_context(info.width, info.height, cli.window, method.context(), cli.max_memory, model_bytes)
+        // Frames reduced to a working size are kept reduced once output (`holds_carried`).
+        fit_context(
+            info.width,
+            info.height,
+            cli.window,
+            method.context(),
+            cli.max_memory,
+            model_bytes,
+            (ww, wh) != (info.width, info.height),
+        )
     } else {
         fit_memory(
             info.width,
@@ -740,25 +764,22 @@ mod tests {
 
     #[test]
     fn the_aligned_models_windows_keep_its_context_until_the_frames_do_not_fit() {
-        // 1080p: windows shorter than 4 x 8 = 32 fit 1.5 GB, with the full radius of 8 and no
-        // note (shorter windows only cost time).
-        let hd = fit_context(1920, 1080, 16, 8, 1.5, 0.0);
-        assert_eq!((hd.window, hd.overlap, hd.note.is_some()), (28, 8, false), "{hd:?}");
-        assert_eq!(fit_context(1280, 720, 16, 8, 1.5, 0.0).window, 32);
-        // 4K: the window shrinks, and below 17 frames the radius with it, said in the note.
-        let uhd = fit_context(3840, 2160, 16, 8, 1.5, 0.0);
-        assert!(uhd.window < 17 && uhd.window >= 2, "{uhd:?}");
-        assert_eq!(uhd.overlap, crate::pipeline::context_for(uhd.window, 8));
-        assert!((2 * uhd.window + 4) as f64 * 3840.0 * 2160.0 * 12.0 <= 1.5e9);
-        let note = uhd.note.unwrap();
-        assert!(
-            note.contains("windows of 32") && note.contains("neighbours each side instead of 8"),
-            "{note}"
-        );
+        // 1080p, reduced frames kept: 16 outputs a call with the full radius of 8, no note.
+        let hd = fit_context(1920, 1080, 16, 8, 1.5, 0.0, true);
+        assert_eq!((hd.window, hd.overlap, hd.note.is_some()), (32, 8, false), "{hd:?}");
+        // 4K: fewer outputs a call, still the radius of 8 (9 full frames held, 1 output, 4 in
+        // flight: 1.4 GB).
+        let uhd = fit_context(3840, 2160, 16, 8, 1.5, 0.0, true);
+        assert_eq!((uhd.window, uhd.overlap, uhd.note.is_none()), (17, 8, true), "{uhd:?}");
+        // Without the reduced copies the whole window is held: the radius shrinks, said.
+        let full = fit_context(3840, 2160, 16, 8, 1.5, 0.0, false);
+        assert!(full.overlap < 8 && full.window == 2 * full.overlap + 1, "{full:?}");
+        let note = full.note.unwrap();
+        assert!(note.contains("8 neighbours each side") && note.contains("instead"), "{note}");
         // A window given larger than 4 x the context is kept.
-        assert_eq!(fit_context(640, 480, 48, 8, 1.5, 0.0).window, 48);
-        // Nothing fits: one frame a window, no context, still a run.
-        let tiny = fit_context(7680, 4320, 16, 8, 0.1, 0.0);
+        assert_eq!(fit_context(640, 480, 48, 8, 1.5, 0.0, true).window, 48);
+        // Nothing fits: one frame a call, no context, still a run.
+        let tiny = fit_context(7680, 4320, 16, 8, 0.1, 0.0, true);
         assert_eq!((tiny.window, tiny.overlap), (1, 0));
     }
 

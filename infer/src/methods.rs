@@ -118,6 +118,13 @@ pub trait Method: Send {
     /// The first `n` frames of the next `process` call are the last `n` of the previous one
     /// (windows overlapping by `n`), so what was computed for them can be kept.
     fn carried(&mut self, _n: usize) {}
+    /// Whether the method keeps what it needs of the frames of its last call, so that the
+    /// pipeline may hand the carried ones again as empty placeholders (frames already output):
+    /// the working-resolution wrapper of a method with context does (it keeps their reduced
+    /// copies).
+    fn holds_carried(&self) -> bool {
+        false
+    }
 }
 
 pub struct Identity;

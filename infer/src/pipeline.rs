@@ -213,11 +213,14 @@ pub fn context_for(window: usize, wanted: usize) -> usize {
     wanted.min(window.saturating_sub(1) / 2)
 }
 
-/// Windows for a method with context `c` (`Method::context`): consecutive windows share `2c`
-/// frames; each frame's output is taken, whole (no cross-fade), from the window in which it has
-/// `c` neighbours each side (at the video's ends, as many as there are), so the output is what
-/// the method gives on the whole sequence at once. `opts.overlap` is not used; a window too short
-/// for `c` lowers it to `context_for(window, c)`.
+/// Windows for a method with context `c` (`Method::context`): each call outputs up to
+/// `window - 2c` frames (at least one), each with its `c` neighbours each side in the call (at
+/// the video's ends, as many as there are), and the next call carries those neighbours over, so
+/// the output is what the method gives on the whole sequence at once. Each frame's output is
+/// taken whole (no cross-fade; `opts.overlap` is not used). Where the method keeps what it made of
+/// the frames it was handed (`Method::holds_carried`: the working-resolution wrapper keeps their
+/// reduced copies), the frames already output are kept only as empty placeholders, so the
+/// full-resolution frames held are those not yet output: at most `window - c`.
 fn run_context(
     source: &mut dyn Iterator<Item = spade_core::Result<Frame>>,
     method: &mut dyn Method,
@@ -227,35 +230,39 @@ fn run_context(
 ) -> Result<Summary, RunError> {
     let w = opts.window.max(1);
     let c = context_for(w, method.context());
+    let per_call = (w - 2 * c).max(1);
     let mut source = source.peekable();
     let mut s = Summary::default();
+    // The window: frames `first..first + buf.len()` of the video; those before `emitted` are out.
     let mut buf: Vec<Frame> = Vec::with_capacity(w);
-    let mut kept = 0usize;
-    // Whether the method ran on the previous window (what it kept is of that call's frames).
-    let mut ran = false;
-    let mut next_index = 0u64;
-    let mut emitted = 0u64;
+    let mut first = 0usize;
+    let mut emitted = 0usize;
+    let mut dims: Option<(usize, usize)> = None;
+    // Frames of `buf` the last call of the method had too (0 after a window left out).
+    let mut shared = 0usize;
     loop {
         if interrupted.load(Ordering::Relaxed) {
             return Err(RunError::Interrupted);
         }
-        while buf.len() < w {
+        // Enough frames to output `per_call` with their context after them.
+        while first + buf.len() < emitted + per_call + c {
             match source.next() {
                 Some(f) => {
                     let f = f.map_err(|e| RunError::Io(e.to_string()))?;
-                    check_input(next_index, &f)?;
-                    if let Some(first) = buf.first()
-                        && first.dims() != f.dims()
-                    {
-                        return Err(RunError::Io(format!(
-                            "frame {next_index} is {}x{}, earlier frames are {}x{}",
-                            f.width(),
-                            f.height(),
-                            first.width(),
-                            first.height()
-                        )));
+                    let index = (first + buf.len()) as u64;
+                    check_input(index, &f)?;
+                    match dims {
+                        Some(d) if d != f.dims() => {
+                            return Err(RunError::Io(format!(
+                                "frame {index} is {}x{}, earlier frames are {}x{}",
+                                f.width(),
+                                f.height(),
+                                d.0,
+                                d.1
+                            )));
+                        }
+                        _ => dims = Some(f.dims()),
                     }
-                    next_index += 1;
                     buf.push(f);
                 }
                 None => break,
@@ -263,56 +270,81 @@ fn run_context(
         }
         // The last window is known before it runs, so its last frames come from it.
         let eof = source.peek().is_none();
-        s.max_frames_held = s.max_frames_held.max(buf.len());
-        if buf.len() == kept {
-            break; // nothing new (an empty video)
+        let held = buf.iter().filter(|f| f.width() > 0).count();
+        s.max_frames_held = s.max_frames_held.max(held);
+        if first + buf.len() == emitted {
+            break; // nothing left to output (or an empty video)
         }
         s.windows += 1;
-        let from = if emitted == 0 { 0 } else { c };
+        let from = emitted - first;
         let to = if eof { buf.len() } else { buf.len() - c };
-        let skip = opts.skip_clean.is_some_and(|t| buf.iter().all(|f| is_clean(f, t)));
-        let (outs, hls): (Vec<Frame>, Option<Vec<Frame>>) = if skip {
+        // A window is left out only whole and with every frame's pixels at hand.
+        let skip = held == buf.len() && opts.skip_clean.is_some_and(|t| buf.iter().all(|f| is_clean(f, t)));
+        if skip {
             s.skipped += (to - from) as u64;
-            ran = false;
-            (buf.clone(), None)
+            for (i, f) in buf.iter().enumerate().take(to).skip(from) {
+                emit(Emitted {
+                    index: (first + i) as u64,
+                    input: f,
+                    output: f.clone(),
+                    highlight: None,
+                })?;
+            }
+            shared = 0;
         } else {
-            method.carried(if ran { kept } else { 0 });
-            ran = true;
-            method.set_emit(from..to);
-            let t0 = Instant::now();
-            let outs = method.process(&buf)?;
-            s.method_ms += t0.elapsed().as_secs_f64() * 1e3;
-            (outs, method.take_highlight())
-        };
-        if outs.len() < buf.len() {
-            return Err(RunError::Method(MethodError::Model(format!(
-                "the method gave {} outputs for {} frames",
-                outs.len(),
-                buf.len()
-            ))));
+            // At the video's end a window can have more to output than one call gives: the same
+            // frames again, the next part (what the method made of them is kept).
+            let mut a = from;
+            while a < to {
+                let b = (a + per_call).min(to);
+                method.carried(shared);
+                method.set_emit(a..b);
+                let t0 = Instant::now();
+                let outs = method.process(&buf)?;
+                s.method_ms += t0.elapsed().as_secs_f64() * 1e3;
+                let hls = method.take_highlight();
+                if outs.len() < buf.len() {
+                    return Err(RunError::Method(MethodError::Model(format!(
+                        "the method gave {} outputs for {} frames",
+                        outs.len(),
+                        buf.len()
+                    ))));
+                }
+                let mut hls: Vec<Option<Frame>> = match hls {
+                    Some(h) => h.into_iter().map(Some).collect(),
+                    None => Vec::new(),
+                };
+                for (i, out) in outs.into_iter().enumerate().take(b).skip(a) {
+                    let hl = hls.get_mut(i).and_then(Option::take);
+                    emit(Emitted {
+                        index: (first + i) as u64,
+                        input: &buf[i],
+                        output: out,
+                        highlight: hl.as_ref(),
+                    })?;
+                }
+                shared = buf.len();
+                a = b;
+            }
         }
-        let mut hls: Vec<Option<Frame>> = match hls {
-            Some(h) => h.into_iter().map(Some).collect(),
-            None => Vec::new(),
-        };
-        for (i, out) in outs.into_iter().enumerate().take(to).skip(from) {
-            let hl = hls.get_mut(i).and_then(Option::take);
-            emit(Emitted {
-                index: emitted,
-                input: &buf[i],
-                output: out,
-                highlight: hl.as_ref(),
-            })?;
-            emitted += 1;
-        }
-        s.frames = emitted;
+        emitted = first + to;
+        s.frames = emitted as u64;
         if eof {
             break;
         }
-        buf.drain(..buf.len() - 2 * c);
-        kept = buf.len();
+        // Frames no later output needs as a neighbour leave; those output stay as neighbours,
+        // as placeholders where the method keeps what it made of them.
+        let drop = (emitted - first).saturating_sub(c);
+        buf.drain(..drop);
+        first += drop;
+        shared = shared.saturating_sub(drop);
+        if shared > 0 && method.holds_carried() {
+            for f in &mut buf[..emitted - first] {
+                *f = Frame::new(0, 0);
+            }
+        }
     }
-    s.frames = emitted;
+    s.frames = emitted as u64;
     Ok(s)
 }
 
@@ -337,13 +369,34 @@ mod tests {
 
     /// A method with context `c`: frame t's output is the sum of the values of the frames within
     /// `c` of it in the call (as the aligned model fuses the neighbours it is given), plus 1000
-    /// for every one missing (cut off by the call's ends), so a frame output from a window where
+    /// for every one missing (cut off by the call's ends), so a frame output from a call where
     /// it is not centred shows as a value the whole sequence does not give. Frames outside
-    /// `set_emit` come back as a placeholder.
+    /// `set_emit` come back as a placeholder. With `holds` it keeps the values of its last call's
+    /// frames and reads carried frames from them (they may come as placeholders); it records
+    /// the frames new to each call and how many outputs each call was asked for.
     struct ContextSum {
         c: usize,
+        holds: bool,
         emit: Option<std::ops::Range<usize>>,
+        carry: usize,
+        last: Vec<f32>,
         carried: Vec<usize>,
+        fresh: Vec<f32>,
+        asked: Vec<usize>,
+    }
+    impl ContextSum {
+        fn new(c: usize, holds: bool) -> ContextSum {
+            ContextSum {
+                c,
+                holds,
+                emit: None,
+                carry: 0,
+                last: Vec::new(),
+                carried: Vec::new(),
+                fresh: Vec::new(),
+                asked: Vec::new(),
+            }
+        }
     }
     impl Method for ContextSum {
         fn kind(&self) -> crate::methods::MethodKind {
@@ -352,6 +405,19 @@ mod tests {
         fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
             let n = frames.len();
             let emit = self.emit.take().unwrap_or(0..n);
+            self.asked.push(emit.len());
+            let k = std::mem::take(&mut self.carry);
+            assert!(k <= self.last.len() && k <= n);
+            let mut vals: Vec<f32> = self.last[self.last.len() - k..].to_vec();
+            for f in &frames[k..] {
+                assert!(f.width() > 0, "a placeholder outside the carried frames");
+                vals.push(f.pixel(0, 0)[0]);
+                self.fresh.push(f.pixel(0, 0)[0]);
+            }
+            if !self.holds {
+                assert!(frames.iter().all(|f| f.width() > 0), "placeholders for a method that does not hold");
+            }
+            self.last = vals.clone();
             Ok((0..n)
                 .map(|t| {
                     if !emit.contains(&t) {
@@ -359,7 +425,7 @@ mod tests {
                     }
                     let lo = t.saturating_sub(self.c);
                     let hi = (t + self.c).min(n - 1);
-                    let sum: f32 = (lo..=hi).map(|j| frames[j].pixel(0, 0)[0]).sum();
+                    let sum: f32 = vals[lo..=hi].iter().sum();
                     let missing = (2 * self.c + 1) - (hi - lo + 1);
                     Frame::filled(1, 1, [sum + 1000.0 * missing as f32, 0.0, 0.0])
                 })
@@ -375,78 +441,75 @@ mod tests {
             self.emit = Some(range);
         }
         fn carried(&mut self, n: usize) {
+            self.carry = n;
             self.carried.push(n);
+        }
+        fn holds_carried(&self) -> bool {
+            self.holds
         }
     }
 
     #[test]
     fn a_method_with_context_gives_in_windows_what_it_gives_on_the_whole_sequence() {
-        for (n, w, c) in [
-            (1, 16, 8),
-            (5, 17, 8),
-            (17, 17, 8),
-            (18, 17, 8),
-            (40, 17, 8),
-            (40, 32, 8),
-            (33, 32, 8),
-            (9, 5, 2),
-            (30, 6, 2),
-            (12, 4, 8),
-        ] {
-            let all: Vec<Frame> = frames(n).into_iter().map(|f| f.unwrap()).collect();
-            let whole = ContextSum {
-                c,
-                emit: None,
-                carried: Vec::new(),
+        for holds in [false, true] {
+            for (n, w, c) in [
+                (1, 16, 8),
+                (5, 17, 8),
+                (17, 17, 8),
+                (18, 17, 8),
+                (40, 17, 8),
+                (40, 32, 8),
+                (33, 32, 8),
+                (9, 5, 2),
+                (30, 6, 2),
+                (12, 4, 8),
+            ] {
+                let all: Vec<Frame> = frames(n).into_iter().map(|f| f.unwrap()).collect();
+                let whole = ContextSum::new(c, false).process(&all).unwrap();
+                let mut m = ContextSum::new(c, holds);
+                let mut src = frames(n).into_iter();
+                let mut got = Vec::new();
+                let s = run(
+                    &mut src,
+                    &mut m,
+                    &RunOptions {
+                        window: w,
+                        overlap: 0,
+                        skip_clean: None,
+                        ..Default::default()
+                    },
+                    &AtomicBool::new(false),
+                    &mut |e| {
+                        got.push((e.index, e.output.pixel(0, 0)[0], e.input.pixel(0, 0)[0]));
+                        Ok(())
+                    },
+                )
+                .unwrap();
+                let case = format!("n {n} window {w} context {c} holds {holds}");
+                assert_eq!(s.frames as usize, n, "{case}");
+                assert_eq!(got.len(), n, "{case}");
+                for (k, (i, out, inp)) in got.iter().enumerate() {
+                    assert_eq!(*i as usize, k, "{case}: in order, once each");
+                    assert!((inp - k as f32 / 100.0).abs() < 1e-6);
+                    // A window shorter than 2c + 1 cannot give every frame its context.
+                    assert!(
+                        w < 2 * c + 1 || (out - whole[k].pixel(0, 0)[0]).abs() < 1e-4,
+                        "{case}: frame {k} gave {out}, the whole sequence {}",
+                        whole[k].pixel(0, 0)[0]
+                    );
+                }
+                let cc = context_for(w, c);
+                let per_call = (w - 2 * cc).max(1);
+                // Each frame is new to exactly one call (nothing made twice), each call outputs at
+                // most `per_call` frames, and the first call shares nothing.
+                let want: Vec<f32> = (0..n).map(|k| k as f32 / 100.0).collect();
+                assert_eq!(m.fresh, want, "{case}");
+                assert!(m.asked.iter().all(|&a| a >= 1 && a <= per_call), "{case}: {:?}", m.asked);
+                assert_eq!(m.carried.first(), Some(&0), "{case}");
+                // The full frames held: the window, or (holds) those not yet output.
+                let cap = if holds { per_call + cc } else { w };
+                assert!(s.max_frames_held <= cap.max(1), "{case}: held {}", s.max_frames_held);
             }
-            .process(&all)
-            .unwrap();
-            let mut m = ContextSum {
-                c,
-                emit: None,
-                carried: Vec::new(),
-            };
-            let mut src = frames(n).into_iter();
-            let mut got = Vec::new();
-            let s = run(
-                &mut src,
-                &mut m,
-                &RunOptions {
-                    window: w,
-                    overlap: 0,
-                    skip_clean: None,
-                    ..Default::default()
-                },
-                &AtomicBool::new(false),
-                &mut |e| {
-                    got.push((e.index, e.output.pixel(0, 0)[0], e.input.pixel(0, 0)[0]));
-                    Ok(())
-                },
-            )
-            .unwrap();
-            assert_eq!(s.frames as usize, n, "{n} {w} {c}");
-            assert_eq!(got.len(), n);
-            for (k, (i, out, inp)) in got.iter().enumerate() {
-                assert_eq!(*i as usize, k, "{n} {w} {c}: in order, once each");
-                assert!((inp - k as f32 / 100.0).abs() < 1e-6);
-                // A window shorter than 2c + 1 cannot give every frame its context.
-                assert!(
-                    w < 2 * c + 1 || (out - whole[k].pixel(0, 0)[0]).abs() < 1e-4,
-                    "{n} {w} {c}: frame {k} gave {out}, the whole sequence {}",
-                    whole[k].pixel(0, 0)[0]
-                );
-            }
-            assert!(s.max_frames_held <= w, "{n} {w} {c}: held {}", s.max_frames_held);
-            let cc = context_for(w, c);
-            // Windows share 2c frames, the first shares none.
-            assert_eq!(m.carried.first(), Some(&0));
-            assert!(m.carried.iter().skip(1).all(|&k| k == 2 * cc), "{n} {w} {c}: {:?}", m.carried);
-            let step = (w - 2 * cc).max(1);
-            assert_eq!(
-                s.windows as usize,
-                if n <= w { 1 } else { 1 + (n - w).div_ceil(step) },
-                "{n} {w} {c}"
-            );
         }
     }
 

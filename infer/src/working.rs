@@ -474,6 +474,9 @@ pub struct Working {
     /// (`low_cache`, the last call's) are kept rather than made again.
     carry: usize,
     low_cache: Vec<Frame>,
+    /// The last call reduced its frames and kept them (`low_cache`): carried frames may come as
+    /// placeholders.
+    kept_reduced: bool,
 }
 
 impl Working {
@@ -490,17 +493,29 @@ impl Working {
             emit: None,
             carry: 0,
             low_cache: Vec::new(),
+            kept_reduced: false,
         }
     }
 
     /// One call of the inner method on all of `frames` (a temporal window, or one frame).
     fn process_group(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
-        let (w, h) = frames[0].dims();
+        // The last frame: carried ones may be placeholders (`holds_carried`), never the last.
+        let (w, h) = frames[frames.len() - 1].dims();
         let (lw, lh) = working_dims(w, h, self.factor(w, h));
         self.last_working = Some((lw, lh));
         let carry = std::mem::take(&mut self.carry);
         let emit = self.emit.take().unwrap_or(0..frames.len());
         let reuse = carry <= frames.len() && carry <= self.low_cache.len() && self.low_cache.first().is_some_and(|f| f.dims() == (lw, lh));
+        // Placeholders only where the reduced copy is kept.
+        let kept_here = if reuse && (lw, lh) != (w, h) { carry } else { 0 };
+        if let Some(i) = (kept_here..frames.len()).find(|&i| frames[i].dims() != (w, h)) {
+            return Err(MethodError::Model(format!(
+                "{}: frame {i} of the call is {}x{}, not {w}x{h}, and was not carried over",
+                self.inner.id(),
+                frames[i].width(),
+                frames[i].height()
+            )));
+        }
         let low: Vec<Frame> = if (lw, lh) == (w, h) {
             frames.to_vec()
         } else {
@@ -570,7 +585,8 @@ impl Working {
             .enumerate()
             .map(|(i, ((full, li), lo))| if used(i) { guided_upsample(full, li, lo) } else { Frame::new(0, 0) })
             .collect();
-        if self.inner.context() > 0 {
+        self.kept_reduced = self.inner.context() > 0;
+        if self.kept_reduced {
             self.low_cache = low;
         }
         Ok(out)
@@ -634,6 +650,9 @@ impl Method for Working {
     }
     fn carried(&mut self, n: usize) {
         self.carry = n;
+    }
+    fn holds_carried(&self) -> bool {
+        self.kept_reduced
     }
     fn training_side(&self) -> Option<usize> {
         self.train_side

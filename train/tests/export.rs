@@ -1560,4 +1560,52 @@ fn the_aligned_model_in_windows_gives_what_it_gives_on_the_whole_sequence() {
         .process(&frames[6..7])
         .unwrap();
     assert!(largest_difference(&whole[6..7], &alone) > 1e-3);
+
+    // At a working resolution the wrapper keeps the reduced copies of the frames output, so the
+    // pipeline drops their pixels: the frames held are those not yet output (2 a call + the
+    // radius), and the output is still the whole sequence's (no sparse tiles: those are chosen
+    // per window).
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    let reduced = |name: &str| {
+        let file = d.path().join(name);
+        std::fs::write(&file, spade_train::export::export_fusion(&stage.1, &meta(), &recipe)).unwrap();
+        open_method_with(
+            MethodKind::Aligned,
+            &MethodOptions {
+                model: Some(file),
+                frame_model: Some(frame_model()),
+                fusion_window: 5,
+                threads: 1,
+                scale: Some(spade_infer::working::Scale::Factor(0.5)),
+                sparse: None,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let whole = reduced("d.onnx").process(&frames).unwrap();
+    let mut m = reduced("e.onnx");
+    assert!(!m.holds_carried(), "nothing kept before a call");
+    let mut got = Vec::new();
+    let mut src = frames.iter().cloned().map(Ok);
+    let s = run(
+        &mut src,
+        m.as_mut(),
+        &RunOptions {
+            window: 6,
+            overlap: 0,
+            skip_clean: None,
+            ..Default::default()
+        },
+        &std::sync::atomic::AtomicBool::new(false),
+        &mut |e| {
+            got.push(e.output);
+            Ok(())
+        },
+    )
+    .unwrap();
+    assert!(m.holds_carried());
+    assert_eq!((s.frames, got.len()), (14, 14));
+    assert!(s.max_frames_held <= 4, "{s:?}");
+    assert_eq!(largest_difference(&got, &whole), 0.0);
 }

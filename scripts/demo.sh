@@ -18,6 +18,15 @@ if "$BIN/spade-infer" "$CLIP" --temporal -o "$OUT/temporal.mp4" --force; then
     -filter_complex "hstack=inputs=4" -c:v libx264 -crf 18 -pix_fmt yuv420p "$OUT/side_by_side.mp4"
   echo "demo: PSNR against the ground truth: input $(psnr "$CLIP"), frame $(psnr "$OUT/frame.mp4"), temporal $(psnr "$OUT/temporal.mp4")"
   echo "demo: wrote $OUT/temporal.mp4 and $OUT/side_by_side.mp4 (input | frame | temporal | ground truth)"
+  # Glare over print (SPADE-2 held-out): where the neighbours see what the glare hides.
+  P="$REPO/assets/demo/print_input.mp4"; PGT="$REPO/assets/demo/print_ground_truth.mp4"
+  "$BIN/spade-infer" "$P" --temporal -o "$OUT/print_temporal.mp4" --force -q
+  "$BIN/spade-infer" "$P" --method frame -o "$OUT/print_frame.mp4" --force -q
+  ffmpeg -v error -nostdin -y -i "$P" -i "$OUT/print_frame.mp4" -i "$OUT/print_temporal.mp4" -i "$PGT" \
+    -filter_complex "hstack=inputs=4" -c:v libx264 -crf 18 -pix_fmt yuv420p "$OUT/print_side_by_side.mp4"
+  GT="$PGT"
+  echo "demo: glare over print: input $(psnr "$P"), frame $(psnr "$OUT/print_frame.mp4"), temporal $(psnr "$OUT/print_temporal.mp4")"
+  echo "demo: wrote $OUT/print_side_by_side.mp4 (input | frame | temporal | ground truth)"
 else
   echo "demo: this build has no trained temporal model embedded (models/aligned.onnx is missing)."
   echo "demo: running the classical Yang et al. 2010 baseline through the same path instead:"

@@ -84,7 +84,8 @@ rm -f "$J"
   echo "the spot-free unsaturated pixels within 3% of the short side (output / input: 0 = the surface's colour);"
   echo "PSNR outside = output against input away"
   echo "from highlight candidates; flicker = warping error along the input's estimated flow (output / input)."
-  echo "frame@auto and temporal@auto run at the working resolution (spade-infer's default), @1 on the full frame."
+  echo "frame@auto, aligned@auto (the temporal model \`--temporal\` runs) and temporal@auto (the unaligned LSTM model,"
+  echo "\`--method temporal\`) run at the working resolution (spade-infer's default), @1 on the full frame."
   echo
 } > "$T.part"
 for size in 480 720 1080 2160; do
@@ -95,7 +96,8 @@ for size in 480 720 1080 2160; do
   done
   echo "## ${size}p" >> "$T.part"; echo >> "$T.part"
   # yang2010 (seconds per frame above 720p) at 480p and 720p only.
-  methods=identity,frame,temporal; [ "$size" -le 720 ] && methods=identity,yang2010,frame,temporal
+  # aligned: the temporal model --temporal runs; temporal: the unaligned LSTM model (--method temporal).
+  methods=identity,frame,aligned,temporal; [ "$size" -le 720 ] && methods=identity,yang2010,frame,aligned,temporal
   "$R" realworld "${clips[@]}" --methods "$methods" --frames "$FRAMES" --backend "${BACKEND:-auto}" --json "$J" >> "$T.part"
   # The full-resolution baseline (seconds per frame at 1080p): 3 frames above 480p.
   n=$FRAMES; [ "$size" != 480 ] && n=3

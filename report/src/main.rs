@@ -450,7 +450,13 @@ fn realworld(a: RealworldArgs) -> anyhow::Result<()> {
             )?;
             let opts = RealworldOptions {
                 frames: a.frames,
-                window: win.unwrap_or(16),
+                // An aligned method's :W is its fusion window; it runs as spade-infer runs it,
+                // up to 2 x its radius output a call.
+                window: if kind == spade_infer::methods::MethodKind::Aligned {
+                    (4 * m.context()).max(1)
+                } else {
+                    win.unwrap_or(16)
+                },
                 ..Default::default()
             };
             let row = score_clip(clip, m.as_mut(), &opts).with_context(|| format!("{}: {spec}", clip.display()))?;

@@ -283,23 +283,68 @@ fn box_sum(planes: &mut [Vec<f32>], w: usize, h: usize, r: usize) {
 /// 3x3 median (clamped at the borders).
 pub(crate) fn median3(c: &[f32], w: usize, h: usize) -> Vec<f32> {
     let mut out = vec![0.0; c.len()];
-    let mut win = [0.0f32; 9];
-    for y in 0..h {
-        for x in 0..w {
-            let mut k = 0;
-            for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
-                    let xx = (x as i64 + dx).clamp(0, w as i64 - 1) as usize;
-                    win[k] = c[yy * w + xx];
-                    k += 1;
-                }
+    // The edge pixels, their window clamped at the frame's border.
+    let clamped = |x: usize, y: usize| {
+        let mut win = [0.0f32; 9];
+        let mut k = 0;
+        for dy in -1i64..=1 {
+            for dx in -1i64..=1 {
+                let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
+                let xx = (x as i64 + dx).clamp(0, w as i64 - 1) as usize;
+                win[k] = c[yy * w + xx];
+                k += 1;
             }
-            win.sort_unstable_by(|a, b| a.total_cmp(b));
-            out[y * w + x] = win[4];
+        }
+        median9(win)
+    };
+    for y in 0..h {
+        let edge_row = y == 0 || y + 1 >= h;
+        for x in 0..w {
+            out[y * w + x] = if edge_row || x == 0 || x + 1 >= w {
+                clamped(x, y)
+            } else {
+                let (a, b, d) = ((y - 1) * w + x, y * w + x, (y + 1) * w + x);
+                median9([c[a - 1], c[a], c[a + 1], c[b - 1], c[b], c[b + 1], c[d - 1], c[d], c[d + 1]])
+            };
         }
     }
     out
+}
+
+/// The median of nine finite values by a 19-exchange network (Paeth), the same value a sort
+/// gives.
+#[inline]
+fn median9(mut p: [f32; 9]) -> f32 {
+    #[inline(always)]
+    fn sort2(p: &mut [f32; 9], i: usize, j: usize) {
+        if p[i] > p[j] {
+            p.swap(i, j);
+        }
+    }
+    for (i, j) in [
+        (1, 2),
+        (4, 5),
+        (7, 8),
+        (0, 1),
+        (3, 4),
+        (6, 7),
+        (1, 2),
+        (4, 5),
+        (7, 8),
+        (0, 3),
+        (5, 8),
+        (4, 7),
+        (3, 6),
+        (1, 4),
+        (2, 5),
+        (4, 7),
+        (4, 2),
+        (6, 4),
+        (4, 2),
+    ] {
+        sort2(&mut p, i, j);
+    }
+    p[4]
 }
 
 // Per-pixel arithmetic over parallel planes reads clearest indexed.
@@ -1172,6 +1217,32 @@ pub fn valid_waived(a: &Grey, b: &Grey, ab: &Field, ba: &Field, maps: Option<(&G
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_median_filter_is_the_sorted_windows_middle_value_everywhere() {
+        // Against the window sorted, clamped at the border, on sizes with and without interior.
+        let mut r = crate::rng::Rng::new(7);
+        for (w, h) in [(1, 1), (2, 3), (3, 3), (7, 5), (16, 9)] {
+            let c: Vec<f32> = (0..w * h).map(|_| (r.f64() * 8.0 - 4.0) as f32).collect();
+            let got = median3(&c, w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut win = Vec::new();
+                    for dy in -1i64..=1 {
+                        for dx in -1i64..=1 {
+                            let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
+                            let xx = (x as i64 + dx).clamp(0, w as i64 - 1) as usize;
+                            win.push(c[yy * w + xx]);
+                        }
+                    }
+                    win.sort_by(|a, b| a.total_cmp(b));
+                    assert_eq!(got[y * w + x], win[4], "{w}x{h} at {x},{y}");
+                }
+            }
+        }
+        // Ties and equal values.
+        assert_eq!(median3(&[1.0; 12], 4, 3), vec![1.0; 12]);
+    }
 
     /// The gate on a 21 x 9 frame whose estimate differs from the input at one pixel (10, 4):
     /// open there and within the radius, falling to 0 by three radii, 0 beyond; nothing

@@ -290,39 +290,71 @@ pub fn gradient(c: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
 /// One dual step of Chambolle's projection with weights g: p <- (p + s grad r) / (1 + s |grad r| / g)
 /// (so that |p| <= g), forward differences (zero at the last column / row, Neumann).
 fn dual_step(r: &[f32], (px, py): (&mut [f32], &mut [f32]), g: &[f32], (w, h): (usize, usize), s: f32) {
+    // One pixel's update; `gx`, `gy` the forward differences (0 past the last column / row).
+    #[inline(always)]
+    fn update(px: &mut f32, py: &mut f32, gx: f32, gy: f32, g: f32, s: f32) {
+        let norm = 1.0 + s * (gx * gx + gy * gy).sqrt() / g;
+        *px = (*px + s * gx) / norm;
+        *py = (*py + s * gy) / norm;
+    }
+    if w == 0 {
+        return;
+    }
     for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            let gx = if x + 1 < w { r[i + 1] - r[i] } else { 0.0 };
-            let gy = if y + 1 < h { r[i + w] - r[i] } else { 0.0 };
-            let norm = 1.0 + s * (gx * gx + gy * gy).sqrt() / g[i];
-            px[i] = (px[i] + s * gx) / norm;
-            py[i] = (py[i] + s * gy) / norm;
+        let row = y * w;
+        let last_row = y + 1 == h;
+        // The row's pixels but the last, without a branch (the compiler vectorises it); the
+        // same arithmetic in the same order as pixel by pixel, so the same values.
+        for x in 0..w - 1 {
+            let i = row + x;
+            let gx = r[i + 1] - r[i];
+            let gy = if last_row { 0.0 } else { r[i + w] - r[i] };
+            update(&mut px[i], &mut py[i], gx, gy, g[i], s);
         }
+        let i = row + w - 1;
+        let gy = if last_row { 0.0 } else { r[i + w] - r[i] };
+        update(&mut px[i], &mut py[i], 0.0, gy, g[i], s);
     }
 }
 
 /// The divergence adjoint to [`dual_step`]'s forward differences (backward differences).
 fn divergence(px: &[f32], py: &[f32], w: usize, h: usize) -> Vec<f32> {
     let mut d = vec![0.0f32; w * h];
+    // The backward difference of `p` at index `i` along a line of `n` steps `s` apart (`k` the
+    // position on the line): p[i] at the start, -p[i - s] at the end, the difference between.
+    #[inline(always)]
+    fn back(p: &[f32], i: usize, k: usize, n: usize, s: usize) -> f32 {
+        if k + 1 == n {
+            if k > 0 { -p[i - s] } else { 0.0 }
+        } else if k == 0 {
+            p[i]
+        } else {
+            p[i] - p[i - s]
+        }
+    }
     for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            let dx = if x + 1 == w {
-                if x > 0 { -px[i - 1] } else { 0.0 }
-            } else if x == 0 {
-                px[i]
+        let row = y * w;
+        if w >= 3 {
+            d[row] = back(px, row, 0, w, 1) + back(py, row, y, h, w);
+            // The interior of the row without a branch on x (the compiler vectorises it); the
+            // same sums as pixel by pixel.
+            if y > 0 && y + 1 < h {
+                for i in row + 1..row + w - 1 {
+                    d[i] = (px[i] - px[i - 1]) + (py[i] - py[i - w]);
+                }
             } else {
-                px[i] - px[i - 1]
-            };
-            let dy = if y + 1 == h {
-                if y > 0 { -py[i - w] } else { 0.0 }
-            } else if y == 0 {
-                py[i]
-            } else {
-                py[i] - py[i - w]
-            };
-            d[i] = dx + dy;
+                for x in 1..w - 1 {
+                    let i = row + x;
+                    d[i] = (px[i] - px[i - 1]) + back(py, i, y, h, w);
+                }
+            }
+            let i = row + w - 1;
+            d[i] = back(px, i, w - 1, w, 1) + back(py, i, y, h, w);
+        } else {
+            for x in 0..w {
+                let i = row + x;
+                d[i] = back(px, i, x, w, 1) + back(py, i, y, h, w);
+            }
         }
     }
     d
@@ -331,6 +363,73 @@ fn divergence(px: &[f32], py: &[f32], w: usize, h: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_dual_step_is_the_pixel_by_pixel_update_at_every_size() {
+        let mut r = crate::rng::Rng::new(5);
+        for (w, h) in [(1, 1), (1, 3), (3, 1), (4, 4), (9, 6)] {
+            let n = w * h;
+            let rr: Vec<f32> = (0..n).map(|_| r.f64() as f32).collect();
+            let g: Vec<f32> = (0..n).map(|_| 0.2 + r.f64() as f32).collect();
+            let (mut px, mut py): (Vec<f32>, Vec<f32>) = (
+                (0..n).map(|_| r.f64() as f32 - 0.5).collect(),
+                (0..n).map(|_| r.f64() as f32 - 0.5).collect(),
+            );
+            let (mut qx, mut qy) = (px.clone(), py.clone());
+            dual_step(&rr, (&mut px, &mut py), &g, (w, h), 0.25);
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let gx = if x + 1 < w { rr[i + 1] - rr[i] } else { 0.0 };
+                    let gy = if y + 1 < h { rr[i + w] - rr[i] } else { 0.0 };
+                    let norm = 1.0 + 0.25 * (gx * gx + gy * gy).sqrt() / g[i];
+                    qx[i] = (qx[i] + 0.25 * gx) / norm;
+                    qy[i] = (qy[i] + 0.25 * gy) / norm;
+                }
+            }
+            assert_eq!(
+                px.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                qx.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "{w}x{h}"
+            );
+            assert_eq!(
+                py.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                qy.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "{w}x{h}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_divergence_is_the_backward_difference_at_every_size() {
+        // Against the definition pixel by pixel, bit for bit, with and without an interior.
+        let mut r = crate::rng::Rng::new(3);
+        for (w, h) in [(1, 1), (1, 4), (2, 2), (3, 1), (3, 3), (9, 6)] {
+            let px: Vec<f32> = (0..w * h).map(|_| r.f64() as f32 - 0.5).collect();
+            let py: Vec<f32> = (0..w * h).map(|_| r.f64() as f32 - 0.5).collect();
+            let d = divergence(&px, &py, w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let dx = if x + 1 == w {
+                        if x > 0 { -px[i - 1] } else { 0.0 }
+                    } else if x == 0 {
+                        px[i]
+                    } else {
+                        px[i] - px[i - 1]
+                    };
+                    let dy = if y + 1 == h {
+                        if y > 0 { -py[i - w] } else { 0.0 }
+                    } else if y == 0 {
+                        py[i]
+                    } else {
+                        py[i] - py[i - w]
+                    };
+                    assert_eq!(d[i].to_bits(), (dx + dy).to_bits(), "{w}x{h} at {x},{y}");
+                }
+            }
+        }
+    }
 
     /// A smooth, textured pattern (sums of sines), in [0, 1].
     fn pattern(w: usize, h: usize, dx: f32, dy: f32) -> Grey {

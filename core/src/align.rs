@@ -295,56 +295,65 @@ pub(crate) fn median3(c: &[f32], w: usize, h: usize) -> Vec<f32> {
                 k += 1;
             }
         }
-        median9(win)
+        win.sort_unstable_by(|a, b| a.total_cmp(b));
+        win[4]
     };
+    // The interior a row at a time: the nine neighbours of every pixel as nine planes, put in
+    // order by a 19-exchange network (Paeth) run on whole planes (min and max, which the
+    // compiler vectorises), whose middle plane is the median: the value a sort gives, for
+    // finite values.
+    let n = w.saturating_sub(2);
+    let mut p: [Vec<f32>; 9] = std::array::from_fn(|_| vec![0.0f32; n]);
     for y in 0..h {
-        let edge_row = y == 0 || y + 1 >= h;
-        for x in 0..w {
-            out[y * w + x] = if edge_row || x == 0 || x + 1 >= w {
-                clamped(x, y)
-            } else {
-                let (a, b, d) = ((y - 1) * w + x, y * w + x, (y + 1) * w + x);
-                median9([c[a - 1], c[a], c[a + 1], c[b - 1], c[b], c[b + 1], c[d - 1], c[d], c[d + 1]])
-            };
+        if y == 0 || y + 1 >= h || n == 0 {
+            for x in 0..w {
+                out[y * w + x] = clamped(x, y);
+            }
+            continue;
         }
+        for (k, plane) in p.iter_mut().enumerate() {
+            let (dy, dx) = (k / 3, k % 3);
+            let start = (y + dy - 1) * w + dx;
+            plane.copy_from_slice(&c[start..start + n]);
+        }
+        for (a, b) in [
+            (1, 2),
+            (4, 5),
+            (7, 8),
+            (0, 1),
+            (3, 4),
+            (6, 7),
+            (1, 2),
+            (4, 5),
+            (7, 8),
+            (0, 3),
+            (5, 8),
+            (4, 7),
+            (3, 6),
+            (1, 4),
+            (2, 5),
+            (4, 7),
+            (4, 2),
+            (6, 4),
+            (4, 2),
+        ] {
+            let (lo, hi) = if a < b { p.split_at_mut(b) } else { p.split_at_mut(a) };
+            let (pa, pb) = if a < b {
+                (&mut lo[a], &mut hi[0])
+            } else {
+                (&mut hi[0], &mut lo[b])
+            };
+            for (u, v) in pa.iter_mut().zip(pb.iter_mut()) {
+                let (s, t) = (u.min(*v), u.max(*v));
+                *u = s;
+                *v = t;
+            }
+        }
+        out[y * w] = clamped(0, y);
+        out[y * w + 1..y * w + 1 + n].copy_from_slice(&p[4]);
+        out[y * w + w - 1] = clamped(w - 1, y);
     }
     out
-}
-
-/// The median of nine finite values by a 19-exchange network (Paeth), the same value a sort
-/// gives.
-#[inline]
-fn median9(mut p: [f32; 9]) -> f32 {
-    #[inline(always)]
-    fn sort2(p: &mut [f32; 9], i: usize, j: usize) {
-        if p[i] > p[j] {
-            p.swap(i, j);
-        }
-    }
-    for (i, j) in [
-        (1, 2),
-        (4, 5),
-        (7, 8),
-        (0, 1),
-        (3, 4),
-        (6, 7),
-        (1, 2),
-        (4, 5),
-        (7, 8),
-        (0, 3),
-        (5, 8),
-        (4, 7),
-        (3, 6),
-        (1, 4),
-        (2, 5),
-        (4, 7),
-        (4, 2),
-        (6, 4),
-        (4, 2),
-    ] {
-        sort2(&mut p, i, j);
-    }
-    p[4]
 }
 
 // Per-pixel arithmetic over parallel planes reads clearest indexed.

@@ -18,6 +18,8 @@ else
 fi
 METHODS="$METHODS,temporal=$REPO/models/temporal.onnx"
 METHODS="$METHODS,temporal:4=$REPO/models/temporal.onnx,temporal:16=$REPO/models/temporal.onnx"
+# The shipped temporal model (--temporal): the aligned one, filed as aligned-w17.
+METHODS="$METHODS,aligned:17=$REPO/models/aligned.onnx"
 "$BIN/spade-report" eval --data "$DATASET" --split test --out "$RESULTS" --methods "$METHODS" --window 8 --overlap 2
 # The shipped models again on OpenVINO in bf16 (filed as frame-openvino-bf16, temporal-openvino-bf16):
 # the fast engine's point on the error-against-run-time chart.

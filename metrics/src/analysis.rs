@@ -109,6 +109,10 @@ pub fn default_pairs(methods: &[String], extra: &[(String, String)]) -> Vec<(Str
         ("temporal", "frame"),
         ("temporal", "temporal-nolstm"),
         ("temporal-nolstm", "frame"),
+        // The shipped temporal model (the aligned one, window 17) against the frame model and
+        // the unaligned LSTM model.
+        ("aligned-w17", "frame"),
+        ("aligned-w17", "temporal"),
     ]
     .iter()
     .map(|(a, b)| (a.to_string(), b.to_string()))
@@ -518,14 +522,23 @@ mod tests {
 
     #[test]
     fn default_pairs_keep_only_methods_with_results() {
-        let m: Vec<String> = ["identity", "frame", "temporal", "frame-openvino-bf16", "temporal-conv3d"]
-            .map(String::from)
-            .to_vec();
+        let m: Vec<String> = [
+            "identity",
+            "frame",
+            "temporal",
+            "aligned-w17",
+            "frame-openvino-bf16",
+            "temporal-conv3d",
+        ]
+        .map(String::from)
+        .to_vec();
         let p = default_pairs(&m, &[("temporal".into(), "identity".into())]);
         let want: Vec<(String, String)> = [
             ("frame", "identity"),
             ("temporal", "identity"),
             ("temporal", "frame"),
+            ("aligned-w17", "frame"),
+            ("aligned-w17", "temporal"),
             ("temporal-conv3d", "frame"),
             ("frame-openvino-bf16", "frame"),
             ("temporal", "identity"),

@@ -69,6 +69,20 @@ pub struct Emitted<'a> {
     pub highlight: Option<&'a Frame>,
 }
 
+/// A frame read from the source, checked: decoded, finite, and the size of the earlier ones.
+fn checked(f: spade_core::Result<Frame>, index: u64, earlier: Option<(usize, usize)>) -> Result<Frame, RunError> {
+    let f = f.map_err(|e| RunError::Io(e.to_string()))?;
+    check_input(index, &f)?;
+    match earlier {
+        Some((w, h)) if (w, h) != f.dims() => Err(RunError::Io(format!(
+            "frame {index} is {}x{}, earlier frames are {w}x{h}",
+            f.width(),
+            f.height()
+        ))),
+        _ => Ok(f),
+    }
+}
+
 pub fn run(
     source: &mut dyn Iterator<Item = spade_core::Result<Frame>>,
     method: &mut dyn Method,
@@ -100,19 +114,7 @@ pub fn run(
         while buf.len() < w {
             match source.next() {
                 Some(f) => {
-                    let f = f.map_err(|e| RunError::Io(e.to_string()))?;
-                    check_input(next_index, &f)?;
-                    if let Some(first) = buf.first()
-                        && first.dims() != f.dims()
-                    {
-                        return Err(RunError::Io(format!(
-                            "frame {next_index} is {}x{}, earlier frames are {}x{}",
-                            f.width(),
-                            f.height(),
-                            first.width(),
-                            first.height()
-                        )));
-                    }
+                    let f = checked(f, next_index, buf.first().map(Frame::dims))?;
                     next_index += 1;
                     buf.push(f);
                 }
@@ -248,21 +250,8 @@ fn run_context(
         while first + buf.len() < emitted + per_call + c {
             match source.next() {
                 Some(f) => {
-                    let f = f.map_err(|e| RunError::Io(e.to_string()))?;
-                    let index = (first + buf.len()) as u64;
-                    check_input(index, &f)?;
-                    match dims {
-                        Some(d) if d != f.dims() => {
-                            return Err(RunError::Io(format!(
-                                "frame {index} is {}x{}, earlier frames are {}x{}",
-                                f.width(),
-                                f.height(),
-                                d.0,
-                                d.1
-                            )));
-                        }
-                        _ => dims = Some(f.dims()),
-                    }
+                    let f = checked(f, (first + buf.len()) as u64, dims)?;
+                    dims = Some(f.dims());
                     buf.push(f);
                 }
                 None => break,
@@ -467,24 +456,7 @@ mod tests {
                 let all: Vec<Frame> = frames(n).into_iter().map(|f| f.unwrap()).collect();
                 let whole = ContextSum::new(c, false).process(&all).unwrap();
                 let mut m = ContextSum::new(c, holds);
-                let mut src = frames(n).into_iter();
-                let mut got = Vec::new();
-                let s = run(
-                    &mut src,
-                    &mut m,
-                    &RunOptions {
-                        window: w,
-                        overlap: 0,
-                        skip_clean: None,
-                        ..Default::default()
-                    },
-                    &AtomicBool::new(false),
-                    &mut |e| {
-                        got.push((e.index, e.output.pixel(0, 0)[0], e.input.pixel(0, 0)[0]));
-                        Ok(())
-                    },
-                )
-                .unwrap();
+                let (s, got) = run_on(n, &mut m, w, 0);
                 let case = format!("n {n} window {w} context {c} holds {holds}");
                 assert_eq!(s.frames as usize, n, "{case}");
                 assert_eq!(got.len(), n, "{case}");
@@ -513,6 +485,47 @@ mod tests {
         }
     }
 
+    #[test]
+    fn a_frame_of_another_size_is_refused_by_index_with_or_without_context() {
+        for context in [0, 2] {
+            let mut src = vec![
+                Ok(Frame::filled(4, 2, [0.1, 0.2, 0.3])),
+                Ok(Frame::filled(4, 2, [0.1, 0.2, 0.3])),
+                Ok(Frame::filled(5, 2, [0.1, 0.2, 0.3])),
+            ]
+            .into_iter();
+            let mut m = ContextSum::new(context, false);
+            let mut marker = WindowMarker;
+            let method: &mut dyn Method = if context > 0 { &mut m } else { &mut marker };
+            let err = run(&mut src, method, &RunOptions::default(), &AtomicBool::new(false), &mut |_| Ok(())).unwrap_err();
+            assert_eq!(err.to_string(), "frame 2 is 5x2, earlier frames are 4x2", "context {context}");
+        }
+    }
+
+    /// `m` run on `frames(n)` in windows of `w` overlapping by `o`: the summary and, per output
+    /// frame, its index, the output's and the input's first value.
+    fn run_on(n: usize, m: &mut dyn Method, w: usize, o: usize) -> (Summary, Vec<(u64, f32, f32)>) {
+        let mut src = frames(n).into_iter();
+        let mut got = Vec::new();
+        let s = run(
+            &mut src,
+            m,
+            &RunOptions {
+                window: w,
+                overlap: o,
+                skip_clean: None,
+                ..Default::default()
+            },
+            &AtomicBool::new(false),
+            &mut |e| {
+                got.push((e.index, e.output.pixel(0, 0)[0], e.input.pixel(0, 0)[0]));
+                Ok(())
+            },
+        )
+        .unwrap();
+        (s, got)
+    }
+
     fn frames(n: usize) -> Vec<spade_core::Result<Frame>> {
         (0..n).map(|i| Ok(Frame::filled(4, 2, [i as f32 / 100.0, 0.2, 0.3]))).collect()
     }
@@ -531,24 +544,7 @@ mod tests {
             (7, 4, 0),
             (6, 4, 3),
         ] {
-            let mut src = frames(n).into_iter();
-            let mut got = Vec::new();
-            let s = run(
-                &mut src,
-                &mut WindowMarker,
-                &RunOptions {
-                    window: w,
-                    overlap: o,
-                    skip_clean: None,
-                    ..Default::default()
-                },
-                &AtomicBool::new(false),
-                &mut |e| {
-                    got.push((e.index, e.output.pixel(0, 0)[0], e.input.pixel(0, 0)[0]));
-                    Ok(())
-                },
-            )
-            .unwrap();
+            let (s, got) = run_on(n, &mut WindowMarker, w, o);
             assert_eq!(s.frames as usize, n, "{n} {w} {o}");
             for (k, (i, out, inp)) in got.iter().enumerate() {
                 assert_eq!(*i as usize, k);

@@ -1504,6 +1504,35 @@ fn the_plane_check_drops_the_neighbours_only_where_the_plane_misses_the_ring() {
     assert!(e.contains("plane_check") && e.contains("tvl1-plane"), "{e}");
 }
 
+/// `m` run through spade-infer's pipeline on `frames` in windows of `w`: the summary and the
+/// outputs in order.
+fn in_windows(
+    m: &mut dyn spade_infer::methods::Method,
+    frames: &[spade_core::Frame],
+    w: usize,
+) -> (spade_infer::pipeline::Summary, Vec<spade_core::Frame>) {
+    use spade_infer::pipeline::{RunOptions, run};
+    let mut got = Vec::new();
+    let mut src = frames.iter().cloned().map(Ok);
+    let s = run(
+        &mut src,
+        m,
+        &RunOptions {
+            window: w,
+            overlap: 0,
+            skip_clean: None,
+            ..Default::default()
+        },
+        &std::sync::atomic::AtomicBool::new(false),
+        &mut |e| {
+            got.push(e.output);
+            Ok(())
+        },
+    )
+    .unwrap();
+    (s, got)
+}
+
 /// spade-infer runs the aligned model on windows overlapping by twice its fusion radius, each
 /// frame output from the window where it is centred, and keeps the frame model's outputs and
 /// the flow steps of the frames two windows share: the output is the one it gives on the whole
@@ -1511,7 +1540,6 @@ fn the_plane_check_drops_the_neighbours_only_where_the_plane_misses_the_ring() {
 /// run once per frame.
 #[test]
 fn the_aligned_model_in_windows_gives_what_it_gives_on_the_whole_sequence() {
-    use spade_infer::pipeline::{RunOptions, run};
     let (frames, _) = pan_with_disc(14, (30.0, 22.0, 6.0));
     let recipe = spade_train::export::CandidateRecipe {
         waive_under_glare: true,
@@ -1531,24 +1559,7 @@ fn the_aligned_model_in_windows_gives_what_it_gives_on_the_whole_sequence() {
     // whatever is left).
     let mut m = open_aligned(&stage.1, &recipe, &d.path().join("b.onnx")).unwrap();
     assert_eq!(m.context(), 2);
-    let mut got = Vec::new();
-    let mut src = frames.iter().cloned().map(Ok);
-    let s = run(
-        &mut src,
-        m.as_mut(),
-        &RunOptions {
-            window: 6,
-            overlap: 0,
-            skip_clean: None,
-            ..Default::default()
-        },
-        &std::sync::atomic::AtomicBool::new(false),
-        &mut |e| {
-            got.push(e.output);
-            Ok(())
-        },
-    )
-    .unwrap();
+    let (s, got) = in_windows(m.as_mut(), &frames, 6);
     assert_eq!(s.frames, 14);
     assert!(s.windows >= 5, "{s:?}");
     assert_eq!(got.len(), whole.len());
@@ -1586,24 +1597,7 @@ fn the_aligned_model_in_windows_gives_what_it_gives_on_the_whole_sequence() {
     let whole = reduced("d.onnx").process(&frames).unwrap();
     let mut m = reduced("e.onnx");
     assert!(!m.holds_carried(), "nothing kept before a call");
-    let mut got = Vec::new();
-    let mut src = frames.iter().cloned().map(Ok);
-    let s = run(
-        &mut src,
-        m.as_mut(),
-        &RunOptions {
-            window: 6,
-            overlap: 0,
-            skip_clean: None,
-            ..Default::default()
-        },
-        &std::sync::atomic::AtomicBool::new(false),
-        &mut |e| {
-            got.push(e.output);
-            Ok(())
-        },
-    )
-    .unwrap();
+    let (s, got) = in_windows(m.as_mut(), &frames, 6);
     assert!(m.holds_carried());
     assert_eq!((s.frames, got.len()), (14, 14));
     assert!(s.max_frames_held <= 4, "{s:?}");

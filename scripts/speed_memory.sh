@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # End-to-end speed (decode to encode) and peak memory of spade-infer's defaults on the real clips
 # (scripts/realworld.sh builds them) at 720p, 1080p and 4K, frame and --temporal; with LONG=1 also
-# a 10-minute 1080p clip (the cup clip looped to 18000 frames). Peak RSS from GNU time.
+# a 10-minute 1080p clip (the cup clip looped to 18000 frames), frame and --temporal (LONG=1
+# LONG_METHODS=temporal: the long clip with --temporal only; LONG_ONLY=1: the long clip only).
+# Peak RSS from GNU time.
 #   CLIPS=data/realworld LONG=1 scripts/speed_memory.sh > docs/speed_memory.md
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-B="${CARGO_TARGET_DIR:-$REPO/target}/release/spade-infer"
+B="${B:-${CARGO_TARGET_DIR:-$REPO/target}/release/spade-infer}"
 CLIPS="${CLIPS:-$REPO/data/realworld}"
 W="$(mktemp -d)"
 trap 'rm -rf "$W"' EXIT
@@ -26,14 +28,18 @@ row() { # CLIP LABEL ARGS...
 }
 echo "| clip | size | method | frames | working size | engine | fps (decode to encode) | ms/frame | in the method | tiles left out | peak RSS (MB) |"
 echo "|---|---|---|---|---|---|---|---|---|---|---|"
-for size in 720 1080 2160; do
-  for c in cup coffee; do
-    row "$CLIPS/${c}_${size}.mp4" frame
-    row "$CLIPS/${c}_${size}.mp4" temporal --temporal
+if [ "${LONG_ONLY:-0}" != 1 ]; then
+  for size in 720 1080 2160; do
+    for c in cup coffee; do
+      row "$CLIPS/${c}_${size}.mp4" frame
+      row "$CLIPS/${c}_${size}.mp4" "--temporal (aligned)" --temporal
+    done
   done
-done
+fi
 if [ "${LONG:-0}" = 1 ]; then
   long="$W/cup_10min_1080.mp4"
   ffmpeg -v error -y -stream_loop 600 -i "$CLIPS/cup_1080.mp4" -frames:v 18000 -c:v libx264 -preset ultrafast -crf 20 -pix_fmt yuv420p "$long"
-  row "$long" frame
+  for m in ${LONG_METHODS:-frame temporal}; do
+    if [ "$m" = frame ]; then row "$long" frame; else row "$long" "--temporal (aligned)" --temporal; fi
+  done
 fi

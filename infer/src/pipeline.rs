@@ -83,6 +83,26 @@ fn checked(f: spade_core::Result<Frame>, index: u64, earlier: Option<(usize, usi
     }
 }
 
+/// One call of the method on a window: its outputs, checked to be one a frame, and its highlight
+/// maps (none where it gives none); the call's time goes into `s.method_ms`.
+fn call(method: &mut dyn Method, buf: &[Frame], s: &mut Summary) -> Result<(Vec<Frame>, Vec<Option<Frame>>), RunError> {
+    let t0 = Instant::now();
+    let outs = method.process(buf)?;
+    s.method_ms += t0.elapsed().as_secs_f64() * 1e3;
+    if outs.len() < buf.len() {
+        return Err(RunError::Method(MethodError::Model(format!(
+            "the method gave {} outputs for {} frames",
+            outs.len(),
+            buf.len()
+        ))));
+    }
+    let hls = match method.take_highlight() {
+        Some(h) => h.into_iter().map(Some).collect(),
+        None => Vec::new(),
+    };
+    Ok((outs, hls))
+}
+
 pub fn run(
     source: &mut dyn Iterator<Item = spade_core::Result<Frame>>,
     method: &mut dyn Method,
@@ -142,28 +162,14 @@ pub fn run(
             s.windows += 1;
         }
         let skip = opts.skip_clean.is_some_and(|t| buf.iter().all(|f| is_clean(f, t)));
-        let (outs, hls): (Vec<Frame>, Option<Vec<Frame>>) = if skip {
+        let (outs, mut hls) = if skip {
             s.skipped += fresh as u64;
-            (buf.clone(), None)
+            (buf.clone(), Vec::new())
         } else {
-            let t0 = Instant::now();
-            let outs = method.process(&buf)?;
-            s.method_ms += t0.elapsed().as_secs_f64() * 1e3;
-            (outs, method.take_highlight())
-        };
-        let mut hls: Vec<Option<Frame>> = match hls {
-            Some(h) => h.into_iter().map(Some).collect(),
-            None => Vec::new(),
+            call(method, &buf, &mut s)?
         };
         let keep_from = if eof { buf.len() } else { buf.len() - o };
         let mut next_pending = Vec::new();
-        if outs.len() < buf.len() {
-            return Err(RunError::Method(MethodError::Model(format!(
-                "the method gave {} outputs for {} frames",
-                outs.len(),
-                buf.len()
-            ))));
-        }
         // Each output moves out once: to the writer, or into the overlap carried over.
         let mut outs = outs.into_iter();
         for i in 0..buf.len() {
@@ -288,21 +294,7 @@ fn run_context(
                 let b = (a + per_call).min(to);
                 method.carried(shared);
                 method.set_emit(a..b);
-                let t0 = Instant::now();
-                let outs = method.process(&buf)?;
-                s.method_ms += t0.elapsed().as_secs_f64() * 1e3;
-                let hls = method.take_highlight();
-                if outs.len() < buf.len() {
-                    return Err(RunError::Method(MethodError::Model(format!(
-                        "the method gave {} outputs for {} frames",
-                        outs.len(),
-                        buf.len()
-                    ))));
-                }
-                let mut hls: Vec<Option<Frame>> = match hls {
-                    Some(h) => h.into_iter().map(Some).collect(),
-                    None => Vec::new(),
-                };
+                let (outs, mut hls) = call(method, &buf, &mut s)?;
                 for (i, out) in outs.into_iter().enumerate().take(b).skip(a) {
                     let hl = hls.get_mut(i).and_then(Option::take);
                     emit(Emitted {

@@ -6,14 +6,62 @@
 //! displayed size (stored size swapped for 90/270 degrees) and the output carries no rotation.
 //! Variable frame rate: decoded with `-fps_mode passthrough`, so no frame is duplicated or
 //! dropped; the output is written at the average frame rate.
+//!
+//! Signals: the decoder and encoder run in a process group of their own, so a terminal's Ctrl-C
+//! (sent to the whole foreground group) reaches only the program, which stops in order and ends
+//! them (dropping a reader or writer kills its ffmpeg); [`end_children`] ends them on a hard stop.
 
 use crate::atomic::AtomicPath;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
 use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::process::{Child, ChildStdin, ChildStdout, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
+
+/// Process ids of the decoders and encoders running now (spawned, not yet waited for).
+static RUNNING: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+
+fn running() -> std::sync::MutexGuard<'static, Vec<u32>> {
+    RUNNING.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Spawn an ffmpeg decoder or encoder in a process group of its own, and track it.
+fn spawn_tracked(cmd: &mut Command) -> std::io::Result<Child> {
+    use std::os::unix::process::CommandExt;
+    cmd.process_group(0);
+    // Held across the spawn, so that `end_children` cannot miss a child being started.
+    let mut ids = running();
+    let child = cmd.spawn()?;
+    ids.push(child.id());
+    Ok(child)
+}
+
+/// Wait for a tracked child (killed first if `kill`) and stop tracking it. A waited-for process
+/// id may be reused, so it leaves the list right after the wait.
+fn reap(mut child: Child, kill: bool) -> Option<ExitStatus> {
+    if kill {
+        let _ = child.kill();
+    }
+    let status = child.wait().ok();
+    let id = child.id();
+    running().retain(|&p| p != id);
+    status
+}
+
+/// Kill every ffmpeg decoder and encoder still running (for a program that stops at once, e.g. on
+/// a second Ctrl-C, without dropping its readers and writers): their group does not get the
+/// terminal's signals. Returns how many there were.
+pub fn end_children() -> usize {
+    let ids = running();
+    for &p in ids.iter() {
+        // SAFETY: kill(2) with a process id this program spawned and has not waited for.
+        unsafe {
+            libc::kill(p as libc::pid_t, libc::SIGKILL);
+        }
+    }
+    ids.len()
+}
 
 /// A frame rate as ffmpeg states it, `num/den`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -210,8 +258,8 @@ impl VideoReader {
         let path = path.as_ref().to_path_buf();
         let info = probe(&path)?;
         let pix = if info.high_bit_depth { "rgb48le" } else { "rgb24" };
-        let mut child = Command::new(ffmpeg()?)
-            .args(["-v", "error", "-nostdin", "-xerror", "-i"])
+        let mut cmd = Command::new(ffmpeg()?);
+        cmd.args(["-v", "error", "-nostdin", "-xerror", "-i"])
             .arg(&path)
             .args([
                 "-map",
@@ -226,12 +274,11 @@ impl VideoReader {
             ])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| Error::MissingTool {
-                tool: "ffmpeg".into(),
-                why: e.to_string(),
-            })?;
+            .stderr(Stdio::piped());
+        let mut child = spawn_tracked(&mut cmd).map_err(|e| Error::MissingTool {
+            tool: "ffmpeg".into(),
+            why: e.to_string(),
+        })?;
         let stderr = drain_stderr(&mut child);
         let stdout = child.stdout.take().map(|s| BufReader::with_capacity(1 << 20, s));
         let bytes = info.width * info.height * 3 * if info.high_bit_depth { 2 } else { 1 };
@@ -258,9 +305,8 @@ impl VideoReader {
 
     fn fail(&mut self, msg: String) -> Option<Result<Frame>> {
         self.done = true;
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
+        if let Some(c) = self.child.take() {
+            reap(c, true);
         }
         Some(Err(Error::format(&self.path, msg)))
     }
@@ -269,7 +315,7 @@ impl VideoReader {
     fn finish(&mut self) -> Option<Result<Frame>> {
         self.done = true;
         self.stdout = None;
-        let status = self.child.take().and_then(|mut c| c.wait().ok());
+        let status = self.child.take().and_then(|c| reap(c, false));
         let err = self.stderr.lock().unwrap().clone();
         let n = self.decoded;
         if !status.is_some_and(|s| s.success()) {
@@ -338,9 +384,8 @@ impl Iterator for VideoReader {
 
 impl Drop for VideoReader {
     fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
+        if let Some(c) = self.child.take() {
+            reap(c, true);
         }
     }
 }
@@ -492,15 +537,11 @@ impl VideoWriter {
             cmd.args(["-movflags", "+faststart"]);
         }
         cmd.arg(out.temp());
-        let mut child = cmd
-            .stdin(Stdio::piped())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| Error::MissingTool {
-                tool: "ffmpeg".into(),
-                why: e.to_string(),
-            })?;
+        cmd.stdin(Stdio::piped()).stdout(Stdio::null()).stderr(Stdio::piped());
+        let mut child = spawn_tracked(&mut cmd).map_err(|e| Error::MissingTool {
+            tool: "ffmpeg".into(),
+            why: e.to_string(),
+        })?;
         let stderr = drain_stderr(&mut child);
         let stdin = child.stdin.take();
         Ok(VideoWriter {
@@ -563,7 +604,7 @@ impl VideoWriter {
 
     fn finish_with(mut self, commit: fn(AtomicPath) -> Result<PathBuf>) -> Result<PathBuf> {
         drop(self.stdin.take());
-        let status = self.child.take().and_then(|mut c| c.wait().ok());
+        let status = self.child.take().and_then(|c| reap(c, false));
         let err = self.stderr.lock().unwrap().clone();
         if self.written == 0 {
             return Err(Error::format(self.path(), "no frames to encode"));
@@ -578,9 +619,8 @@ impl VideoWriter {
 impl Drop for VideoWriter {
     fn drop(&mut self) {
         drop(self.stdin.take());
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
+        if let Some(c) = self.child.take() {
+            reap(c, true);
         }
         // `out` drops after this and removes the temporary.
     }

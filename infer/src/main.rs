@@ -13,12 +13,16 @@ fn main() -> ExitCode {
     let (json, quiet) = (args.json, args.quiet);
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = interrupted.clone();
-    // Ctrl-C and SIGTERM: stop at the next window or tile; unfinished outputs are removed on the
-    // way out. A second one stops at once (an engine call or an OpenVINO compile can take minutes
-    // and is not interruptible): the unfinished outputs' temporaries are removed and the process
-    // exits 130 without waiting for the call.
+    // Ctrl-C and SIGTERM: stop at the next window or tile; unfinished outputs are removed and the
+    // ffmpeg children ended on the way out. A second one stops at once (an engine call or an
+    // OpenVINO compile can take minutes and is not interruptible): the ffmpeg children are
+    // killed, the unfinished outputs' temporaries removed, and the process exits 130 without
+    // waiting for the call.
     let _ = ctrlc::set_handler(move || {
         if flag.swap(true, Ordering::Relaxed) {
+            // The ffmpeg decoder and encoder run in their own process group (the terminal's
+            // Ctrl-C does not reach them): ended first, so no encoder finishes a removed output.
+            spade_core::video::end_children();
             let n = spade_core::atomic::remove_unfinished();
             eprintln!("\nspade-infer: interrupted again: stopped now ({n} unfinished output(s) removed); no output written");
             std::process::exit(130);

@@ -407,6 +407,74 @@ fn ctrl_c_leaves_nothing_under_the_final_name() {
     }
 }
 
+/// Ctrl-C in a terminal signals the whole foreground process group: spade-infer and its ffmpeg
+/// decoder and encoder alike. The children run in a group of their own, so the run still stops in
+/// order ("interrupted", 130, nothing left) instead of failing on a dead encoder's broken pipe; a
+/// second Ctrl-C, which stops at once, ends them too.
+#[test]
+fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
+    use std::os::unix::process::CommandExt;
+    let d = tempfile::tempdir().unwrap();
+    let clip = d.path().join("long.mp4");
+    make_clip_sized(&clip, "320x240", 600);
+    // The aligned model's calls take a window of frames at a time, so the signal lands inside a
+    // call and the frames after it meet an encoder the signal reached too (where that was seen).
+    let method = if spade_infer::onnx_method::embedded::ALIGNED.is_some() {
+        "aligned"
+    } else {
+        "yang2010"
+    };
+    for twice in [false, true] {
+        let mut child = bin()
+            .arg(&clip)
+            .args(["--method", method])
+            .process_group(0)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let group = format!("-{}", child.id());
+        wait_for_temporary(d.path(), 30);
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        // The ffmpeg processes this run started, to check that none outlives it.
+        let ffmpegs: Vec<String> = String::from_utf8(
+            Command::new("pgrep")
+                .args(["-P", &child.id().to_string(), "ffmpeg"])
+                .output()
+                .unwrap()
+                .stdout,
+        )
+        .unwrap()
+        .split_whitespace()
+        .map(str::to_string)
+        .collect();
+        assert!(!ffmpegs.is_empty(), "no ffmpeg child found");
+        Command::new("kill").args(["-INT", "--", &group]).status().unwrap();
+        if twice {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            Command::new("kill").args(["-INT", "--", &group]).status().unwrap();
+        }
+        let status = child.wait().unwrap();
+        let err = std::io::read_to_string(child.stderr.take().unwrap()).unwrap();
+        assert_eq!(status.code(), Some(130), "twice {twice}: {err}");
+        assert!(err.contains("no output written"), "twice {twice}: {err}");
+        // The second signal lands while the first waits for the model call: the hard stop.
+        if method == "aligned" {
+            assert_eq!(err.contains("interrupted again"), twice, "{err}");
+        }
+        assert!(!err.contains("error"), "twice {twice}: {err}");
+        let t0 = std::time::Instant::now();
+        while ffmpegs.iter().any(|p| Path::new("/proc").join(p).exists()) {
+            assert!(t0.elapsed().as_secs() < 5, "twice {twice}: ffmpeg {ffmpegs:?} still running");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        assert_eq!(
+            names_in(d.path()),
+            vec!["long.mp4".to_string()],
+            "twice {twice}: only the input remains"
+        );
+    }
+}
+
 #[test]
 fn an_interrupt_in_tile_mode_stops_between_tiles() {
     // Issue 20, case 5: with --tile on a large frame SIGINT waited for every tile of the frame.

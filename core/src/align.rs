@@ -895,6 +895,27 @@ impl Gate {
     /// `radius` of them, falling to 0 at `3 radius + 1` (the mask widened by `2 radius`, box
     /// blurred over `radius`).
     pub fn weights(&self, input: &[f32], est: &[f32], saturated: &[bool], (w, h): (usize, usize)) -> Vec<f32> {
+        let open = self.open(input, est, saturated, (w, h));
+        let wide = crate::motion::dilate(&open, w, h, 2 * self.radius);
+        let g = Grey {
+            width: w,
+            height: h,
+            data: wide.iter().map(|&o| if o { 1.0 } else { 0.0 }).collect(),
+        };
+        box_blur(&g, self.radius).data
+    }
+
+    /// Whether the gate is shut on the whole frame: no pixel opens it (no glare region that
+    /// counts, no pixel changed by `change`), so that `apply` leaves every pixel the estimate
+    /// whatever the stage's output was (the aligned model then skips the flow and the stage).
+    /// A gate of radius 0 is no gate: never shut.
+    pub fn is_shut(&self, input: &[f32], est: &[f32], saturated: &[bool], dims: (usize, usize)) -> bool {
+        self.radius > 0 && !self.open(input, est, saturated, dims).contains(&true)
+    }
+
+    /// The pixels that open the gate, before it is widened: the glare regions that count
+    /// (enclosed, deep enough) and the pixels the frame model changed by `change` or more.
+    fn open(&self, input: &[f32], est: &[f32], saturated: &[bool], (w, h): (usize, usize)) -> Vec<bool> {
         let inside;
         let saturated = if self.enclosed {
             inside = crate::motion::enclosed(saturated, w, h);
@@ -909,19 +930,12 @@ impl Gate {
         } else {
             saturated
         };
-        let open: Vec<bool> = input
+        input
             .chunks_exact(3)
             .zip(est.chunks_exact(3))
             .zip(saturated)
             .map(|((a, b), &s)| s || (0..3).map(|c| (a[c] - b[c]).abs()).fold(0.0, f32::max) >= self.change)
-            .collect();
-        let wide = crate::motion::dilate(&open, w, h, 2 * self.radius);
-        let g = Grey {
-            width: w,
-            height: h,
-            data: wide.iter().map(|&o| if o { 1.0 } else { 0.0 }).collect(),
-        };
-        box_blur(&g, self.radius).data
+            .collect()
     }
 
     /// `out` (interleaved RGB) brought back to `est` where the gate is closed:
@@ -1301,6 +1315,12 @@ mod tests {
         }
         .apply(&mut off, &input, &est, &none, (w, h));
         assert!(off.iter().all(|&v| v == 0.9), "radius 0: no gate");
+        // Shut on the whole frame exactly when nothing opens it.
+        assert!(!g.is_shut(&input, &est, &none, (w, h)), "one changed pixel opens it");
+        assert!(g.is_shut(&input, &input, &none, (w, h)), "nothing changed: shut");
+        assert!(!g.is_shut(&input, &input, &all, (w, h)), "saturated: open");
+        let radius0 = Gate { radius: 0, ..g };
+        assert!(!radius0.is_shut(&input, &input, &none, (w, h)), "no gate is never shut");
     }
 
     /// Enclosed: a white region reaching the frame's edge (a backdrop) keeps the gate shut, a
@@ -1336,6 +1356,14 @@ mod tests {
         assert_eq!(inside[6 * w + 21], 1.0);
         let white = gate(true).weights(&input, &input, &vec![true; w * h], (w, h));
         assert!(white.iter().all(|&v| v == 0.0), "a white frame is all backdrop");
+        assert!(gate(true).is_shut(&input, &input, &vec![true; w * h], (w, h)));
+        assert!(!gate(true).is_shut(&input, &input, &sat, (w, h)), "the disc opens it");
+        let mut backdrop = sat.clone();
+        for (y, x) in (5..8).flat_map(|y| (20..23).map(move |x| (y, x))) {
+            backdrop[y * w + x] = false;
+        }
+        assert!(gate(true).is_shut(&input, &input, &backdrop, (w, h)), "the backdrop alone: shut");
+        assert!(!gate(false).is_shut(&input, &input, &backdrop, (w, h)), "not enclosed: open");
     }
 
     /// With a depth, a glint 3 px across (depth 2) keeps the gate shut while a 7 x 7 glare
@@ -1377,6 +1405,7 @@ mod tests {
             "the wide one as before"
         );
         assert_eq!(gate(1).weights(&input, &input, &sat, (w, h)), all);
+        assert!(!gate(4).is_shut(&input, &input, &sat, (w, h)) && gate(5).is_shut(&input, &input, &sat, (w, h)));
     }
 
     /// The texture check on a 40 x 24 frame of vertical stripes (period 6) whose centre has a

@@ -120,6 +120,19 @@ pub struct AlignedMethod {
     step_cache: HashMap<(u64, u64), (StepEntry, u64)>,
     epoch: u64,
     hinted: bool,
+    /// Run the flow and the stage also for centres whose gate is shut on the whole frame, whose
+    /// output is the estimate either way (`align::Gate::is_shut`): a check of that, slower.
+    pub fuse_everywhere: bool,
+    /// Centres output so far: fused, and passed by a gate shut on the whole frame.
+    gate_counts: GateCounts,
+}
+
+/// The aligned model's centres so far: how many went through the flow and the fusion stage, and
+/// how many its gate was shut on (no glare it opens on: the frame model's estimate, no flow).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GateCounts {
+    pub fused: u64,
+    pub shut: u64,
 }
 
 /// Neighbours before and after the centre for a window of `w` frames (w >= 1).
@@ -328,6 +341,8 @@ impl AlignedMethod {
             step_cache: HashMap::new(),
             epoch: 0,
             hinted: false,
+            fuse_everywhere: false,
+            gate_counts: GateCounts::default(),
         })
     }
     /// Align by the learned flow refinement (`pair` -> `flow`); `hash` identifies it in the id.
@@ -466,6 +481,9 @@ impl Method for AlignedMethod {
     }
     fn context(&self) -> usize {
         self.before.max(self.after)
+    }
+    fn gate_counts(&self) -> Option<GateCounts> {
+        self.gate.map(|_| self.gate_counts)
     }
     fn set_emit(&mut self, range: std::ops::Range<usize>) {
         self.emit = Some(range);
@@ -672,15 +690,33 @@ impl Method for AlignedMethod {
         // The second alignment (`alternatives`): the plain chain of the same steps (the oracle's
         // exact flow again, where it aligns).
         let mut alt_fields: HashMap<(usize, usize), Field> = HashMap::new();
+        let mut counts = GateCounts::default();
         let mut out = Vec::with_capacity(n);
         let mut fusion_ms = 0.0;
         let emit = self.emit.clone().unwrap_or(0..n);
         for t in 0..n {
+            // Fields no centre from t on needs are dropped (memory stays bounded by the window).
+            fields.retain(|&(a, b), _| a.max(b) + self.before >= t);
+            steps.retain(|&(a, b), _| a.max(b) + self.before >= t);
+            planes.retain(|&(a, b), _| a.max(b) + self.before >= t);
+            alt_fields.retain(|&(a, b), _| a.max(b) + self.before >= t);
             if !emit.contains(&t) {
                 // Not used (the pipeline takes it from another window): the estimate stands in.
                 out.push(estimates[t].clone());
                 continue;
             }
+            // No glare the gate opens on in this frame: the gate would bring every pixel of the
+            // stage's output back to the estimate, so the estimate is the output to the bit,
+            // without the flow, the candidates or the stage.
+            if let Some(g) = &self.gate
+                && !self.fuse_everywhere
+                && g.is_shut(inputs[t].data(), ests[t].data(), glare_of(t), (pw, ph))
+            {
+                counts.shut += 1;
+                out.push(estimates[t].clone());
+                continue;
+            }
+            counts.fused += 1;
             let lo = t.saturating_sub(self.before);
             let hi = (t + self.after).min(n - 1);
             for j in lo..=hi {
@@ -801,12 +837,9 @@ impl Method for AlignedMethod {
                 g.apply(d.data_mut(), inputs[t].data(), ests[t].data(), glare_of(t), (pw, ph));
             }
             out.push(if (pw, ph) == (w, h) { d } else { crop(&d, 0, 0, w, h) });
-            // Fields no later centre needs are dropped (memory stays bounded by the window).
-            fields.retain(|&(a, b), _| a.max(b) + self.before > t);
-            steps.retain(|&(a, b), _| a.max(b) + self.before > t);
-            planes.retain(|&(a, b), _| a.max(b) + self.before > t);
-            alt_fields.retain(|&(a, b), _| a.max(b) + self.before > t);
         }
+        self.gate_counts.fused += counts.fused;
+        self.gate_counts.shut += counts.shut;
         self.step_cache = step_cache;
         self.timing[1] += t1.elapsed().as_secs_f64() * 1e3 - fusion_ms;
         self.timing[2] += fusion_ms;

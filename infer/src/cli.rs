@@ -414,6 +414,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         flow_model: cli.flow_model.clone(),
         scale: Some(scale),
         sparse,
+        fuse_everywhere: false,
     };
     let (mut method, backend) = match open_method_with(kind, &method_opts(backend)) {
         Ok(m) => (m, backend),
@@ -635,6 +636,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         size: (info.width, info.height),
         working: (ww, wh),
         tiles: method.tile_stats(),
+        gate: method.gate_counts(),
     })
 }
 
@@ -660,6 +662,8 @@ pub struct RunReport {
     pub working: (usize, usize),
     /// Tiles of the working frames the model ran on and left out (sparse tiles; `None`: dense).
     pub tiles: Option<crate::working::TileStats>,
+    /// The aligned model's frames fused and passed by its shut gate (`None`: no gate).
+    pub gate: Option<crate::aligned::GateCounts>,
 }
 
 impl RunReport {
@@ -695,6 +699,7 @@ impl RunReport {
             "max_frames_held": self.max_frames_held,
             "size": [self.size.0, self.size.1], "working_size": [self.working.0, self.working.1],
             "tiles_run": self.tiles.map(|t| t.run), "tiles_skipped": self.tiles.map(|t| t.skipped),
+            "frames_fused": self.gate.map(|g| g.fused), "frames_gate_shut": self.gate.map(|g| g.shut),
         })
     }
 
@@ -709,13 +714,21 @@ impl RunReport {
             ),
             None => String::new(),
         };
+        let gate = match self.gate {
+            Some(g) if g.shut > 0 => format!(
+                ", {} of {} frames with no glare for the neighbours to fill (the frame model's output, no flow)",
+                g.shut,
+                g.fused + g.shut
+            ),
+            _ => String::new(),
+        };
         let working = if self.working != self.size {
             format!(" at {}x{}", self.working.0, self.working.1)
         } else {
             String::new()
         };
         format!(
-            "spade-infer: {} frames of {}x{}{working}, {:.2} fps, {:.1} ms/frame ({:.1} in the method), {} windows, {} skipped{tiles}; {} -> {}",
+            "spade-infer: {} frames of {}x{}{working}, {:.2} fps, {:.1} ms/frame ({:.1} in the method), {} windows, {} skipped{tiles}{gate}; {} -> {}",
             self.frames,
             self.size.0,
             self.size.1,
@@ -850,14 +863,32 @@ mod tests {
             size: (64, 48),
             working: (64, 48),
             tiles: None,
+            gate: None,
         };
         let j = r.to_json();
         assert_eq!(j["frames"], 4);
         assert_eq!(j["output"], "/v/out.mp4");
         assert!(j["input"].as_str().unwrap().starts_with("/v/caf"));
+        assert!(j["frames_gate_shut"].is_null());
         assert!(
             r.to_text()
                 .contains("4 frames of 64x48, 400.00 fps, 2.5 ms/frame (2.0 in the method), 0 windows, 1 skipped; frame@abc -> /v/out.mp4")
+        );
+        // The aligned model's gate: the frames it was shut on are said.
+        let g = RunReport {
+            gate: Some(crate::aligned::GateCounts { fused: 1, shut: 3 }),
+            ..r
+        };
+        assert_eq!(
+            (g.to_json()["frames_fused"].clone(), g.to_json()["frames_gate_shut"].clone()),
+            (1.into(), 3.into())
+        );
+        assert!(
+            g.to_text().contains(
+                "1 skipped, 3 of 4 frames with no glare for the neighbours to fill (the frame model's output, no flow); frame@abc"
+            ),
+            "{}",
+            g.to_text()
         );
     }
 }

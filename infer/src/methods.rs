@@ -105,6 +105,11 @@ pub trait Method: Send {
     fn tile_stats(&self) -> Option<crate::working::TileStats> {
         None
     }
+    /// Frames the aligned model fused so far, and frames its gate was shut on (passed as the
+    /// frame model's estimate, without flow); `None` for methods without a gate.
+    fn gate_counts(&self) -> Option<crate::aligned::GateCounts> {
+        None
+    }
     /// Frames each side of an output frame the method looks at (the aligned model's fusion
     /// radius; 0 for the others). The pipeline then overlaps windows by twice this and takes each
     /// frame's output from a window where it has this many neighbours each side (except at the
@@ -176,6 +181,9 @@ pub struct MethodOptions {
     pub scale: Option<crate::working::Scale>,
     /// Leave out tiles without highlight candidates (`None`: run every tile).
     pub sparse: Option<crate::working::Sparse>,
+    /// The aligned model: run the flow and the fusion stage also on frames its gate is shut on
+    /// (their output is the frame model's estimate either way; a check, slower).
+    pub fuse_everywhere: bool,
 }
 
 /// FNV-1a of the model bytes: identifies a model in cached results.
@@ -261,6 +269,7 @@ fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, 
                 other => other,
             })?;
             m.oracle = exact;
+            m.fuse_everywhere = opts.fuse_everywhere;
             // The learned flow goes only to a fusion stage trained on it (others align by
             // Lucas-Kanade on the frame model's estimates, as they were trained).
             if m.wants_learned_flow() && !exact {

@@ -660,6 +660,9 @@ impl Method for Working {
     fn tile_stats(&self) -> Option<TileStats> {
         self.sparse.map(|_| self.stats)
     }
+    fn gate_counts(&self) -> Option<crate::aligned::GateCounts> {
+        self.inner.gate_counts()
+    }
 }
 
 #[cfg(test)]

@@ -539,6 +539,8 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             flow_model: flow_model.clone(),
             scale,
             sparse,
+            // Frames the aligned model's gate is shut on are its estimate either way.
+            fuse_everywhere: false,
         };
         let mut m = open_method_with(kind, &opts)?;
         let w = win.unwrap_or(window);

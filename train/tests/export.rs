@@ -576,6 +576,16 @@ fn open_aligned(
     recipe: &spade_train::export::CandidateRecipe,
     file: &std::path::Path,
 ) -> Result<Box<dyn spade_infer::methods::Method>, spade_infer::methods::MethodError> {
+    open_aligned_fusing(m, recipe, file, false)
+}
+
+/// As [`open_aligned`], with the flow and the stage run also where the gate is shut if asked.
+fn open_aligned_fusing(
+    m: &spade_train::model::FusionModel,
+    recipe: &spade_train::export::CandidateRecipe,
+    file: &std::path::Path,
+    fuse_everywhere: bool,
+) -> Result<Box<dyn spade_infer::methods::Method>, spade_infer::methods::MethodError> {
     use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
     std::fs::write(file, spade_train::export::export_fusion(m, &meta(), recipe)).unwrap();
     let opts = MethodOptions {
@@ -583,6 +593,7 @@ fn open_aligned(
         frame_model: Some(frame_model()),
         fusion_window: 5,
         threads: 1,
+        fuse_everywhere,
         ..Default::default()
     };
     open_method_with(MethodKind::Aligned, &opts)
@@ -862,6 +873,17 @@ fn aligned_on(frames: &[spade_core::Frame], waive: bool, median: bool) -> Vec<sp
 /// build could differ, since the tests that draw from libtorch's one generator without the
 /// [`seeded`] guard (a model's import, a random input) may draw between the seed and the build.
 fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::CandidateRecipe, lstm: bool) -> Vec<spade_core::Frame> {
+    aligned_counted(frames, recipe, lstm, false).0
+}
+
+/// As [`aligned_with`], with the flow and the stage run also where the gate is shut if asked, and
+/// the method's count of frames fused and passed by its shut gate.
+fn aligned_counted(
+    frames: &[spade_core::Frame],
+    recipe: &spade_train::export::CandidateRecipe,
+    lstm: bool,
+    fuse_everywhere: bool,
+) -> (Vec<spade_core::Frame>, Option<spade_infer::aligned::GateCounts>) {
     thread_local! {
         /// Without and with the LSTM.
         static STAGES: std::cell::RefCell<[Option<(nn::VarStore, spade_train::model::FusionModel)>; 2]> =
@@ -874,10 +896,9 @@ fn aligned_with(frames: &[spade_core::Frame], recipe: &spade_train::export::Cand
             random_fusion(8, lstm)
         });
         let d = tempfile::tempdir().unwrap();
-        open_aligned(m, recipe, &d.path().join("fusion.onnx"))
-            .unwrap()
-            .process(frames)
-            .unwrap()
+        let mut method = open_aligned_fusing(m, recipe, &d.path().join("fusion.onnx"), fuse_everywhere).unwrap();
+        let out = method.process(frames).unwrap();
+        (out, method.gate_counts())
     })
 }
 
@@ -1077,6 +1098,32 @@ fn the_gate_depth_reaches_spade_infer() {
         "every region: the gate opens on the disc"
     );
     assert_eq!(largest_difference(&deep, &est), 0.0, "no region 40 deep: the estimate everywhere");
+}
+
+/// Where the gate is shut on a whole frame (no glare it opens on), the aligned model outputs the
+/// frame model's estimate without the flow or the stage: on the pan whose middle frame alone has
+/// a saturated disc, the output is the one with the stage run on every frame, to the bit, with
+/// one frame fused and four passed (every frame fused when asked, none passed); a file without a
+/// gate fuses every frame and counts nothing.
+#[test]
+fn frames_the_gate_is_shut_on_skip_the_flow_and_the_stage_and_give_the_same_output() {
+    let n = 5usize;
+    let (frames, _) = pan_with_disc(n, (32.0, 24.0, 7.0));
+    for enclosed in [false, true] {
+        let gate = glare_gate(0, enclosed);
+        let (skipped, counts) = aligned_counted(&frames, &gate, true, false);
+        let (fused, all) = aligned_counted(&frames, &gate, true, true);
+        assert_eq!(largest_difference(&skipped, &fused), 0.0, "enclosed {enclosed}: the same output");
+        assert!(skipped.iter().zip(&fused).all(|(a, b)| a.data() == b.data()), "to the bit");
+        use spade_infer::aligned::GateCounts;
+        assert_eq!(counts, Some(GateCounts { fused: 1, shut: 4 }), "enclosed {enclosed}");
+        assert_eq!(all, Some(GateCounts { fused: 5, shut: 0 }), "enclosed {enclosed}");
+    }
+    let ungated = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    assert_eq!(aligned_counted(&frames, &ungated, true, false).1, None, "no gate, no count");
 }
 
 /// A glare-only gate on a fusion file's recipe, `depth` and `enclosed` as given.

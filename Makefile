@@ -41,7 +41,9 @@ bench-peers: bootstrap-full
 	JOBS=$(JOBS) bash scripts/bench_peers.sh
 
 ## make report: evaluate every method on the test split of $(DATASET) (cached in $(RESULTS)) and
-## regenerate docs/results_tables.md, docs/results.csv and docs/plots/.
+## regenerate docs/results_tables.md, docs/results.csv and docs/plots/; then the shipped models on
+## SPADE-2's test and held-out splits where rendered (data/spade-2g, else data/spade-2; cached in
+## results-spade2) -> docs/results_spade2.md.
 RESULTS ?= results
 report: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-report -p spade-infer
@@ -77,8 +79,8 @@ dataset-2: bootstrap-full
 ## make aligned: the aligned temporal model (docs/aligned.md): the shipped frame model's outputs
 ## cached, the fusion stage on the motion model's flow, on the exact flow (the oracle) and without
 ## the LSTM (scripts/aligned.sh, resumable), then the ablation tables (scripts/aligned_eval.sh).
-## Needs data/spade-2 (data/spade-mini mixed in when present). Not shipped: it does not yet beat
-## the frame model by the issue's margin (docs/aligned.md).
+## Needs data/spade-2 (data/spade-mini mixed in when present). The shipped stage
+## (models/aligned.onnx, --temporal) came from `spade-train fuse` runs recorded in docs/aligned.md.
 aligned: bootstrap-full
 	$(CARGO) build --release -j $(JOBS) -p spade-train -p spade-infer -p spade-report
 	scripts/aligned.sh

@@ -54,3 +54,5 @@ for m in frame temporal; do
   } > "$card.part" && mv "$card.part" "$card"
 done
 echo "results: $OUT/results_tables.md, $OUT/results.csv, $OUT/plots/, test tables in models/*.md"
+# SPADE-2's test and held-out splits, where rendered (the shipped models; docs/results_spade2.md).
+"$REPO/scripts/results_spade2.sh"

@@ -432,7 +432,6 @@ fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
-        let group = format!("-{}", child.id());
         wait_for_temporary(d.path(), 30);
         std::thread::sleep(std::time::Duration::from_millis(300));
         // The ffmpeg processes this run started, to check that none outlives it.
@@ -448,13 +447,37 @@ fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
         .map(str::to_string)
         .collect();
         assert!(!ffmpegs.is_empty(), "no ffmpeg child found");
-        Command::new("kill").args(["-INT", "--", &group]).status().unwrap();
+        // Its stderr read on a thread, line by line, so the second signal can follow the first's
+        // answer at once (while the run still waits for the model call under way).
+        let (tx, rx) = std::sync::mpsc::channel::<String>();
+        let stderr = child.stderr.take().unwrap();
+        let reader = std::thread::spawn(move || {
+            use std::io::BufRead;
+            let mut all = String::new();
+            for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = tx.send(line.clone());
+                all.push_str(&line);
+                all.push('\n');
+            }
+            all
+        });
+        let group = -(child.id() as libc::pid_t);
+        // SAFETY: kill(2) on the process group this test started.
+        assert_eq!(unsafe { libc::kill(group, libc::SIGINT) }, 0);
         if twice {
-            std::thread::sleep(std::time::Duration::from_millis(20));
-            Command::new("kill").args(["-INT", "--", &group]).status().unwrap();
+            let t0 = std::time::Instant::now();
+            while !rx
+                .recv_timeout(std::time::Duration::from_secs(30))
+                .unwrap()
+                .contains("stopping after")
+            {
+                assert!(t0.elapsed().as_secs() < 30);
+            }
+            // SAFETY: as above.
+            unsafe { libc::kill(group, libc::SIGINT) };
         }
         let status = child.wait().unwrap();
-        let err = std::io::read_to_string(child.stderr.take().unwrap()).unwrap();
+        let err = reader.join().unwrap();
         assert_eq!(status.code(), Some(130), "twice {twice}: {err}");
         assert!(err.contains("no output written"), "twice {twice}: {err}");
         // The second signal lands while the first waits for the model call: the hard stop.

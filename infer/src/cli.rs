@@ -392,6 +392,18 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
             output.display()
         ));
     }
+    // One frame (an image, a one-frame folder or video): a temporal method has no neighbours.
+    if info.frames == Some(1) && matches!(kind, MethodKind::Aligned | MethodKind::Temporal) {
+        note(format!(
+            "{} is one frame: {} has no neighbouring frames to take what lies under the glare from, so it adds nothing to the frame model; it needs a video or a folder of frames",
+            cli.input.display(),
+            if kind == MethodKind::Aligned {
+                "--temporal"
+            } else {
+                "--method temporal"
+            }
+        ));
+    }
     let is_model = kind.is_model();
     let scale: crate::working::Scale = cli.scale.parse()?;
     // Sparse tiles are the working frame's tiles (--tile sets their size); --dense hands --tile

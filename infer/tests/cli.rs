@@ -143,6 +143,55 @@ fn a_frame_folder_goes_to_a_frame_folder() {
     );
 }
 
+/// `--temporal` on one picture runs, and says it has no neighbours to take the glare from; on a
+/// folder of frames it says nothing of the kind.
+#[test]
+fn temporal_on_one_frame_says_it_has_no_neighbours() {
+    if spade_infer::onnx_method::embedded::ALIGNED.is_none() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let frames = d.path().join("frames");
+    std::fs::create_dir(&frames).unwrap();
+    for i in 1..=3 {
+        spade_core::image_io::write_png(
+            frames.join(format!("{i:04}.png")),
+            &spade_core::Frame::filled(16, 12, [0.1, 0.5, 0.9]),
+            spade_core::image_io::PngDepth::Eight,
+        )
+        .unwrap();
+    }
+    let one = frames.join("0001.png");
+    let out = bin()
+        .arg(&one)
+        .arg("--temporal")
+        .arg("-o")
+        .arg(d.path().join("one.png"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("is one frame: --temporal has no neighbouring frames"), "{err}");
+    assert!(d.path().join("one.png").exists());
+    let out = bin().arg(&frames).arg("--temporal").output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("one frame"), "{err}");
+    // -q: no note.
+    let out = bin()
+        .arg(&one)
+        .args(["--temporal", "-q", "--force"])
+        .arg("-o")
+        .arg(d.path().join("one.png"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success() && out.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 #[test]
 fn the_product_binary_does_not_link_libtorch() {
     let out = Command::new("readelf")

@@ -27,12 +27,15 @@ fn running() -> std::sync::MutexGuard<'static, Vec<u32>> {
 }
 
 /// Spawn an ffmpeg decoder or encoder in a process group of its own, and track it.
-fn spawn_tracked(cmd: &mut Command) -> std::io::Result<Child> {
+fn spawn_tracked(cmd: &mut Command) -> Result<Child> {
     use std::os::unix::process::CommandExt;
     cmd.process_group(0);
     // Held across the spawn, so that `end_children` cannot miss a child being started.
     let mut ids = running();
-    let child = cmd.spawn()?;
+    let child = cmd.spawn().map_err(|e| Error::MissingTool {
+        tool: "ffmpeg".into(),
+        why: e.to_string(),
+    })?;
     ids.push(child.id());
     Ok(child)
 }
@@ -275,10 +278,7 @@ impl VideoReader {
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        let mut child = spawn_tracked(&mut cmd).map_err(|e| Error::MissingTool {
-            tool: "ffmpeg".into(),
-            why: e.to_string(),
-        })?;
+        let mut child = spawn_tracked(&mut cmd)?;
         let stderr = drain_stderr(&mut child);
         let stdout = child.stdout.take().map(|s| BufReader::with_capacity(1 << 20, s));
         let bytes = info.width * info.height * 3 * if info.high_bit_depth { 2 } else { 1 };
@@ -538,10 +538,7 @@ impl VideoWriter {
         }
         cmd.arg(out.temp());
         cmd.stdin(Stdio::piped()).stdout(Stdio::null()).stderr(Stdio::piped());
-        let mut child = spawn_tracked(&mut cmd).map_err(|e| Error::MissingTool {
-            tool: "ffmpeg".into(),
-            why: e.to_string(),
-        })?;
+        let mut child = spawn_tracked(&mut cmd)?;
         let stderr = drain_stderr(&mut child);
         let stdin = child.stdin.take();
         Ok(VideoWriter {

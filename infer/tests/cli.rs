@@ -120,19 +120,25 @@ fn missing_input_and_non_video_exit_2_naming_the_file() {
     assert_eq!(names.len(), 1, "nothing written: {names:?}");
 }
 
-#[test]
-fn a_frame_folder_goes_to_a_frame_folder() {
-    let d = tempfile::tempdir().unwrap();
-    let frames = d.path().join("frames");
+/// A folder `dir/frames` of `n` PNG frames (0001.png ...) of one flat colour, [0.1, 0.5, 0.9].
+fn flat_frames(dir: &Path, n: usize, (w, h): (usize, usize)) -> std::path::PathBuf {
+    let frames = dir.join("frames");
     std::fs::create_dir(&frames).unwrap();
-    for i in 1..=3 {
+    for i in 1..=n {
         spade_core::image_io::write_png(
             frames.join(format!("{i:04}.png")),
-            &spade_core::Frame::filled(8, 6, [0.1, 0.5, 0.9]),
+            &spade_core::Frame::filled(w, h, [0.1, 0.5, 0.9]),
             spade_core::image_io::PngDepth::Eight,
         )
         .unwrap();
     }
+    frames
+}
+
+#[test]
+fn a_frame_folder_goes_to_a_frame_folder() {
+    let d = tempfile::tempdir().unwrap();
+    let frames = flat_frames(d.path(), 3, (8, 6));
     let out = bin().arg(&frames).args(["--method", "identity", "-q"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let f = spade_core::folder::ImageFolder::open(d.path().join("frames_diffuse")).unwrap();
@@ -151,16 +157,7 @@ fn temporal_on_one_frame_says_it_has_no_neighbours() {
         return;
     }
     let d = tempfile::tempdir().unwrap();
-    let frames = d.path().join("frames");
-    std::fs::create_dir(&frames).unwrap();
-    for i in 1..=3 {
-        spade_core::image_io::write_png(
-            frames.join(format!("{i:04}.png")),
-            &spade_core::Frame::filled(16, 12, [0.1, 0.5, 0.9]),
-            spade_core::image_io::PngDepth::Eight,
-        )
-        .unwrap();
-    }
+    let frames = flat_frames(d.path(), 3, (16, 12));
     let one = frames.join("0001.png");
     let out = bin()
         .arg(&one)

@@ -120,6 +120,12 @@ pub struct FuseConfig {
     /// every sequence equally often, validation over the frames pooled.
     #[serde(default)]
     pub balance: bool,
+    /// With `balance`: the share of training crops drawn from the `mix` datasets together (split
+    /// equally among them), `data` taking the rest, and the checkpoint criterion weighting the
+    /// datasets' validation PSNR alike; 0 (runs from before the field): every dataset equally
+    /// often (`data` and one `mix`: 0.5 each).
+    #[serde(default)]
+    pub mix_share: f32,
     /// The validity given to a neighbour's pixel in view that failed the flow's checks
     /// (`align::candidates`): 0 (runs from before the field) masks it; in (0, 1) a soft prior.
     #[serde(default)]
@@ -212,6 +218,7 @@ impl FuseConfig {
             highlight_waiver: 0.0,
             flow_run: None,
             balance: false,
+            mix_share: 0.0,
             unchecked: 0.0,
             waive_under_glare: false,
             median_candidate: false,
@@ -937,11 +944,36 @@ struct FuseBatch {
     gate: Option<Tensor>,
 }
 
-/// One training sequence: a dataset drawn first (each equally often) with `balance`, otherwise
+/// The chance of each dataset (`data` first, then every `mix`) being drawn with `balance`:
+/// equal, or with `mix_share` the mix datasets together that share and `data` the rest. None
+/// without `balance` (every sequence equally often).
+fn dataset_shares(cfg: &FuseConfig, datasets: usize) -> Option<Vec<f64>> {
+    if !cfg.balance || datasets == 0 {
+        return None;
+    }
+    if cfg.mix_share <= 0.0 || datasets == 1 {
+        return Some(vec![1.0 / datasets as f64; datasets]);
+    }
+    let m = f64::from(cfg.mix_share);
+    let mut w = vec![m / (datasets - 1) as f64; datasets];
+    w[0] = 1.0 - m;
+    Some(w)
+}
+
+/// One training sequence: a dataset drawn first by `shares` (see [`dataset_shares`]), otherwise
 /// every sequence equally often. `groups` are the datasets' sequences; none is empty.
-fn pick<'a>(groups: &'a [Vec<AlignedSeq>], balance: bool, rng: &mut crate::data::Rng) -> &'a AlignedSeq {
-    if balance {
-        let g = &groups[rng.below(groups.len())];
+fn pick<'a>(groups: &'a [Vec<AlignedSeq>], shares: Option<&[f64]>, rng: &mut crate::data::Rng) -> &'a AlignedSeq {
+    if let Some(w) = shares {
+        let u = f64::from(rng.f32()) * w.iter().sum::<f64>();
+        let (mut acc, mut k) = (0.0, groups.len() - 1);
+        for (i, wi) in w.iter().enumerate() {
+            acc += wi;
+            if u < acc {
+                k = i;
+                break;
+            }
+        }
+        let g = &groups[k];
         return &g[rng.below(g.len())];
     }
     let mut i = rng.below(groups.iter().map(Vec::len).sum());
@@ -958,8 +990,9 @@ fn sample(groups: &[Vec<AlignedSeq>], cfg: &FuseConfig, rng: &mut crate::data::R
     let crop = cfg.crop.min(groups.iter().flatten().map(|s| s.width.min(s.height)).min().unwrap()) / 4 * 4;
     let k = candidate_count(cfg);
     let (mut cand, mut inp, mut tgt, mut gate) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let shares = dataset_shares(cfg, groups.len());
     for _ in 0..cfg.batch {
-        let s = pick(groups, cfg.balance, rng);
+        let s = pick(groups, shares.as_deref(), rng);
         let t = rng.below(s.frames);
         let (x0, y0) = (rng.below(s.width - crop + 1), rng.below(s.height - crop + 1));
         let drops: Vec<bool> = (0..2 * cfg.radius).map(|_| rng.f32() < cfg.drop).collect();
@@ -1014,15 +1047,25 @@ fn loss(model: &FusionModel, cfg: &FuseConfig, b: &FuseBatch) -> (Tensor, [f64; 
 
 /// Validation over the datasets' val sequences: per dataset, the mean PSNR over every 4th frame
 /// (whole frames) of the fused output and of the frame model's estimate (what the fusion has to
-/// beat); and the two figures the run is judged by: with `balance` the datasets' means averaged
-/// (a dataset without val sequences left out), otherwise the frames pooled.
+/// beat); and the two figures the run is judged by: with `balance` the datasets' means weighted
+/// by their training shares ([`dataset_shares`]; a dataset without val sequences left out),
+/// otherwise the frames pooled.
 fn validate_all(model: &FusionModel, cfg: &FuseConfig, groups: &[Vec<AlignedSeq>]) -> (f64, f64, Vec<(f64, f64)>) {
     let per: Vec<(f64, f64, usize)> = groups.iter().map(|g| validate(model, cfg, g)).collect();
     let means: Vec<(f64, f64)> = per.iter().map(|&(a, e, n)| (a / n.max(1) as f64, e / n.max(1) as f64)).collect();
-    let (a, e) = if cfg.balance {
-        let used: Vec<&(f64, f64)> = means.iter().zip(&per).filter(|(_, p)| p.2 > 0).map(|(m, _)| m).collect();
-        let k = used.len().max(1) as f64;
-        (used.iter().map(|m| m.0).sum::<f64>() / k, used.iter().map(|m| m.1).sum::<f64>() / k)
+    let (a, e) = if let Some(w) = dataset_shares(cfg, groups.len()) {
+        let used: Vec<(&(f64, f64), f64)> = means
+            .iter()
+            .zip(&per)
+            .zip(&w)
+            .filter(|((_, p), _)| p.2 > 0)
+            .map(|((m, _), &w)| (m, w))
+            .collect();
+        let k = used.iter().map(|u| u.1).sum::<f64>().max(f64::MIN_POSITIVE);
+        (
+            used.iter().map(|(m, w)| m.0 * w).sum::<f64>() / k,
+            used.iter().map(|(m, w)| m.1 * w).sum::<f64>() / k,
+        )
     } else {
         let n = per.iter().map(|p| p.2).sum::<usize>().max(1) as f64;
         (per.iter().map(|p| p.0).sum::<f64>() / n, per.iter().map(|p| p.1).sum::<f64>() / n)
@@ -1404,16 +1447,42 @@ mod tests {
     }
 
     /// One dataset of 1 sequence beside one of 9: balanced, each is drawn about half the time;
-    /// otherwise the small one about a tenth of the time, as each sequence is drawn alike.
+    /// otherwise the small one about a tenth of the time, as each sequence is drawn alike; with a
+    /// mix share of 0.2 the mix (the big one here) a fifth of the time, and with two mix datasets
+    /// they split it.
     #[test]
-    fn balance_draws_each_dataset_equally_often() {
-        let groups = vec![vec![seq("small")], (0..9).map(|i| seq(&format!("big{i}"))).collect()];
-        for (balance, want) in [(true, 0.5), (false, 0.1)] {
+    fn balance_draws_each_dataset_equally_often_or_by_the_mix_share() {
+        let small = || vec![seq("small")];
+        let big = |p: &str| (0..9).map(|i| seq(&format!("{p}{i}"))).collect::<Vec<_>>();
+        let cfg = |balance, mix_share| FuseConfig {
+            balance,
+            mix_share,
+            ..FuseConfig::chain("c", 1)
+        };
+        for (groups, c, want) in [
+            (vec![small(), big("big")], cfg(true, 0.0), vec![0.5, 0.5]),
+            (vec![small(), big("big")], cfg(false, 0.0), vec![0.1, 0.9]),
+            (vec![small(), big("big")], cfg(true, 0.2), vec![0.8, 0.2]),
+            (vec![small(), big("big"), big("other")], cfg(true, 0.2), vec![0.8, 0.1, 0.1]),
+            (vec![small(), big("big"), big("other")], cfg(true, 0.0), vec![1.0 / 3.0; 3]),
+        ] {
             let mut rng = crate::data::Rng::new(7);
             let n = 20_000;
-            let small = (0..n).filter(|_| pick(&groups, balance, &mut rng).id == "small").count();
-            let share = small as f64 / n as f64;
-            assert!((share - want).abs() < 0.02, "balance {balance}: small drawn {share}, want {want}");
+            let shares = dataset_shares(&c, groups.len());
+            let mut got = vec![0usize; groups.len()];
+            for _ in 0..n {
+                let id = &pick(&groups, shares.as_deref(), &mut rng).id;
+                got[groups.iter().position(|g| g.iter().any(|s| &s.id == id)).unwrap()] += 1;
+            }
+            for (k, (&g, w)) in got.iter().zip(&want).enumerate() {
+                let share = g as f64 / n as f64;
+                assert!(
+                    (share - w).abs() < 0.02,
+                    "balance {} mix share {}: dataset {k} drawn {share}, want {w}",
+                    c.balance,
+                    c.mix_share
+                );
+            }
         }
     }
 }

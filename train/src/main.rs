@@ -186,6 +186,11 @@ enum Cmd {
         /// every sequence is drawn equally often and validation pools the frames.
         #[arg(long)]
         balance: bool,
+        /// With --balance: the share of training crops drawn from the --mix datasets together
+        /// (split equally among them), --data taking the rest; the checkpoint criterion weights
+        /// the datasets' validation PSNR alike (default: every dataset equally often).
+        #[arg(long, requires = "balance")]
+        mix_share: Option<f32>,
         /// The validity channel's value where a warped neighbour is in view but failed the flow's
         /// forward-backward or photometric check: 0 masks it out of the softmax; v in (0, 1)
         /// costs its score 30 (1 - v), a prior the fusion stage can learn to overrule.
@@ -580,6 +585,7 @@ fn main() -> ExitCode {
             out,
             no_lstm,
             balance,
+            mix_share,
             unchecked,
             waive_under_glare,
             median_candidate,
@@ -646,6 +652,13 @@ fn main() -> ExitCode {
                 "--agreement {agreement}: a colour distance of 0.01 or more (0-1 levels), or 0 for none"
             );
             anyhow::ensure!((0.0..1.0).contains(&drop), "--drop {drop}: a probability below 1");
+            if let Some(m) = mix_share {
+                anyhow::ensure!(
+                    m > 0.0 && m < 1.0,
+                    "--mix-share {m}: the --mix datasets' share of the crops, above 0 and below 1"
+                );
+                anyhow::ensure!(!mix.is_empty(), "--mix-share {m}: give --mix");
+            }
             anyhow::ensure!(
                 (0.0..1.0).contains(&unchecked),
                 "--unchecked {unchecked}: from 0 (masked) to below 1 (as valid)"
@@ -677,6 +690,7 @@ fn main() -> ExitCode {
                 highlight_waiver,
                 flow_run,
                 balance,
+                mix_share: mix_share.unwrap_or(0.0),
                 unchecked,
                 waive_under_glare,
                 median_candidate,

@@ -112,6 +112,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         highlight_waiver: 0.0,
         flow_run: None,
         balance,
+        mix_share: 0.0,
         unchecked: 0.9,
         waive_under_glare: false,
         median_candidate: false,

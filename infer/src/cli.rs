@@ -54,6 +54,12 @@ pub struct Args {
     /// dB on SPADE-2's held-out renders (docs/realworld.md)
     #[arg(long, value_name = "PX")]
     pub gate_depth: Option<usize>,
+    /// Leave the model's output as it is under the highlights: without this, pixels under a
+    /// highlight the model dimmed but left pale take the colour of the surface around them
+    /// (small regions only, where that surface is more saturated; docs/realworld.md, "The
+    /// surface colour under the glint").
+    #[arg(long)]
+    pub no_recolour: bool,
     /// Frames per temporal window.
     #[arg(long, default_value_t = 16)]
     pub window: usize,
@@ -442,6 +448,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         sparse,
         fuse_everywhere: false,
         gate_depth: cli.gate_depth,
+        recolour: !cli.no_recolour,
     };
     let (mut method, backend) = match open_method_with(kind, &method_opts(backend)) {
         Ok(m) => (m, backend),

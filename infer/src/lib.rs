@@ -10,5 +10,6 @@ pub mod model;
 pub mod onnx_method;
 pub mod openvino_backend;
 pub mod pipeline;
+pub mod recolour;
 pub mod runtime;
 pub mod working;

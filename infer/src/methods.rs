@@ -188,6 +188,9 @@ pub struct MethodOptions {
     /// resolution) open its gate, instead of the fusion file's `gate_depth` (`align::Gate::depth`):
     /// smaller glints keep the frame model's output. Refused for a fusion stage without a gate.
     pub gate_depth: Option<usize>,
+    /// Give the pixels under the highlights the model dimmed the surface's colour around them
+    /// (`crate::recolour`, at working resolution); models only.
+    pub recolour: bool,
 }
 
 /// FNV-1a of the model bytes: identifies a model in cached results.
@@ -217,16 +220,14 @@ fn read_model(p: &std::path::Path) -> Result<Vec<u8>, MethodError> {
 pub fn open_method_with(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {
     let m = open_bare(kind, opts)?;
     // Working resolution and sparse tiles are for the models; identity and yang2010 run as they are.
-    if !kind.is_model() || (opts.scale.is_none() && opts.sparse.is_none()) {
+    if !kind.is_model() || (opts.scale.is_none() && opts.sparse.is_none() && !opts.recolour) {
         return Ok(m);
     }
     let side = m.training_side();
-    Ok(Box::new(crate::working::Working::new(
-        m,
-        opts.scale.unwrap_or(crate::working::Scale::Factor(1.0)),
-        side,
-        opts.sparse,
-    )))
+    Ok(Box::new(
+        crate::working::Working::new(m, opts.scale.unwrap_or(crate::working::Scale::Factor(1.0)), side, opts.sparse)
+            .with_recolour(opts.recolour.then(crate::recolour::Recolour::default)),
+    ))
 }
 
 fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, MethodError> {

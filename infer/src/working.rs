@@ -477,6 +477,11 @@ pub struct Working {
     /// The last call reduced its frames and kept them (`low_cache`): carried frames may come as
     /// placeholders.
     kept_reduced: bool,
+    /// The surface's colour under the highlights the model dimmed (`crate::recolour`), applied
+    /// to its output at working resolution; None: the model's output as it is.
+    recolour: Option<crate::recolour::Recolour>,
+    /// Working pixels the recolouring changed, over a run.
+    pub recoloured: u64,
 }
 
 impl Working {
@@ -494,7 +499,15 @@ impl Working {
             carry: 0,
             low_cache: Vec::new(),
             kept_reduced: false,
+            recolour: None,
+            recoloured: 0,
         }
+    }
+
+    /// Recolour the model's output under the highlights it dimmed (`crate::recolour`).
+    pub fn with_recolour(mut self, r: Option<crate::recolour::Recolour>) -> Working {
+        self.recolour = r;
+        self
     }
 
     /// One call of the inner method on all of `frames` (a temporal window, or one frame).
@@ -528,13 +541,14 @@ impl Working {
         self.inner.carried(if reuse || (lw, lh) == (w, h) { carry } else { 0 });
         self.inner.set_emit(emit.clone());
         let inner = &mut self.inner;
-        inner.set_highlights(self.highlights);
+        // The recolouring reads the model's highlight maps.
+        inner.set_highlights(self.highlights || self.recolour.is_some());
         let mut run = |fs: &[Frame]| -> Result<(Vec<Frame>, Vec<Frame>), MethodError> {
             let d = inner.process(fs)?;
             let hl = inner.take_highlight().unwrap_or_default();
             Ok((d, hl))
         };
-        let (low_out, low_hl) = match self.sparse {
+        let (mut low_out, low_hl) = match self.sparse {
             None => run(&low)?,
             Some(sp) => {
                 let cands = Candidates::new(&low, &sp);
@@ -566,6 +580,15 @@ impl Working {
         };
         // Outside the frames whose outputs are used, empty placeholders (nothing brought back).
         let used = |i: usize| emit.contains(&i);
+        if let Some(r) = &self.recolour {
+            for (i, ((li, lo), m)) in low.iter().zip(low_out.iter_mut()).zip(&low_hl).enumerate() {
+                if used(i) && m.dims() == lo.dims() {
+                    let (o, n) = r.apply(li, lo, m);
+                    *lo = o;
+                    self.recoloured += n as u64;
+                }
+            }
+        }
         self.last_highlight = if self.highlights && !low_hl.is_empty() {
             low_hl
                 .iter()
@@ -614,7 +637,8 @@ impl Method for Working {
             Some(s) => format!("+sparse{}t{}r{}", s.threshold, s.tile, s.reach),
             None => String::new(),
         };
-        format!("{}+scale-{scale}{sparse}", self.inner.id())
+        let recolour = if self.recolour.is_some() { "+recolour" } else { "" };
+        format!("{}+scale-{scale}{sparse}{recolour}", self.inner.id())
     }
     fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {
         if self.inner.is_temporal() || frames.len() <= 1 {

@@ -1053,3 +1053,65 @@ fn killed_at_any_point_nothing_under_the_final_name_and_the_next_run_works() {
         std::fs::remove_file(&dst).unwrap();
     }
 }
+
+/// The shipped frame model on a white glint over a flat red surface (a Gaussian of sigma 3 px,
+/// peak 3 before clipping, on a 256x256 image): it takes a white amount of light off and leaves
+/// a pale pink; by default the glint then takes the red's proportions at the brightness the model
+/// gave it, and `--no-recolour` gives the model's output as it is. Outside the glint both are the
+/// input's own pixels.
+#[test]
+fn a_glint_on_a_red_surface_takes_the_surface_colour_unless_told_not_to() {
+    if spade_infer::onnx_method::embedded::FRAME.is_none() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let img = d.path().join("red.png");
+    let red = [0.58f32, 0.14, 0.05];
+    let mut f = spade_core::Frame::filled(256, 256, red);
+    for y in 0..256 {
+        for x in 0..256 {
+            let g = 3.0 * (-(((x as f32 - 128.0).powi(2) + (y as f32 - 128.0).powi(2)) / 18.0)).exp();
+            f.set_pixel(x, y, red.map(|c| (c + g).min(1.0)));
+        }
+    }
+    spade_core::image_io::write_png(&img, &f, spade_core::image_io::PngDepth::Eight).unwrap();
+    let input = spade_core::image_io::read_image(&img).unwrap();
+    let run = |extra: &[&str], name: &str| {
+        let o = d.path().join(name);
+        let out = bin()
+            .arg(&img)
+            .arg("-o")
+            .arg(&o)
+            .args(extra)
+            .args(["--threads", "1", "-q"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        spade_core::image_io::read_image(&o).unwrap()
+    };
+    let (plain, coloured) = (run(&["--no-recolour"], "plain.png"), run(&[], "coloured.png"));
+    // The centre's 5x5 mean: green over red.
+    let ratio = |f: &spade_core::Frame| {
+        let (mut r, mut g) = (0.0, 0.0);
+        for y in 126..131 {
+            for x in 126..131 {
+                let p = f.pixel(x, y);
+                (r, g) = (r + p[0], g + p[1]);
+            }
+        }
+        g / r
+    };
+    let (rp, rc) = (ratio(&plain), ratio(&coloured));
+    assert!(rp > 0.6, "the model alone leaves a pale glint (green / red {rp:.3})");
+    assert!(
+        rc < 0.45,
+        "recoloured, the glint takes the red's proportions (0.24): green / red {rc:.3}"
+    );
+    // The brightness the model gave the glint (its largest channel) is kept.
+    assert!((coloured.pixel(128, 128)[0] - plain.pixel(128, 128)[0]).abs() < 0.02);
+    // Far from the glint, both are the input to the bit.
+    for (x, y) in [(10, 10), (200, 60), (128, 20)] {
+        assert_eq!(plain.pixel(x, y), input.pixel(x, y));
+        assert_eq!(coloured.pixel(x, y), input.pixel(x, y));
+    }
+}

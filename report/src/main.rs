@@ -341,6 +341,11 @@ struct EvalArgs {
     /// fusion file's depth (spade-infer --gate-depth); results are filed under LABEL-gate-depth-PX.
     #[arg(long, value_name = "PX")]
     gate_depth: Option<usize>,
+    /// Models: the pixels under the highlights the model dimmed take the surrounding surface's
+    /// colour (spade-infer's default, `--no-recolour` there); results are filed under
+    /// LABEL-recolour.
+    #[arg(long)]
+    recolour: bool,
     /// Also write every output frame as PNG to DIR/LABEL/SEQUENCE/NNNN.png (the sequences
     /// evaluated in this run: those already cached in --out are skipped), e.g. for a contact sheet
     /// of a method spade-infer cannot run, such as the exact-flow oracle.
@@ -362,6 +367,10 @@ struct RealworldArgs {
     /// Run every tile (no sparse tiles).
     #[arg(long)]
     dense: bool,
+    /// Models: the pixels under the highlights the model dimmed take the surrounding surface's
+    /// colour (spade-infer's default); filed as LABEL@SCALE recolour.
+    #[arg(long)]
+    recolour: bool,
     /// Highlight-candidate level of the sparse tiles, as spade-infer's --candidates.
     #[arg(long, default_value_t = spade_infer::working::CANDIDATE_THRESHOLD)]
     candidates: f32,
@@ -432,6 +441,11 @@ fn realworld(a: RealworldArgs) -> anyhow::Result<()> {
                 }
                 (true, false) => format!("{label}@{}", a.scale),
             };
+            let label = if is_model && a.recolour {
+                format!("{label} recolour")
+            } else {
+                label
+            };
             let mut m = open_method_with(
                 kind,
                 &MethodOptions {
@@ -449,6 +463,7 @@ fn realworld(a: RealworldArgs) -> anyhow::Result<()> {
                         threshold: a.candidates,
                         ..Default::default()
                     }),
+                    recolour: a.recolour && is_model,
                     ..Default::default()
                 },
             )?;
@@ -502,6 +517,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         scale: scale_arg,
         sparse: sparse_arg,
         gate_depth: gate_depth_arg,
+        recolour,
         frames_out,
     } = a;
     let backend = Backend::parse(&backend, &precision)?;
@@ -535,6 +551,10 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         if let Some(d) = gate_depth {
             file_label = format!("{file_label}-gate-depth-{d}");
         }
+        let recolour = recolour && is_model;
+        if recolour {
+            file_label = format!("{file_label}-recolour");
+        }
         let opts = MethodOptions {
             model,
             threads: 1,
@@ -552,6 +572,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             // Frames the aligned model's gate is shut on are its estimate either way.
             fuse_everywhere: false,
             gate_depth,
+            recolour,
         };
         let mut m = open_method_with(kind, &opts)?;
         let w = win.unwrap_or(window);

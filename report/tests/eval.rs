@@ -330,6 +330,36 @@ fn eval_gate_depth_goes_to_the_aligned_methods_under_a_label_of_its_own() {
     }
 }
 
+/// `--recolour` reaches the models only, and files their results apart (`frame-recolour`, the
+/// method id ending `+recolour`), identity under its own name.
+#[test]
+fn eval_recolour_goes_to_the_models_under_a_label_of_its_own() {
+    let frame = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
+    if !frame.exists() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+        .args(["eval", "--quiet", "--recolour", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(d.path().join("results"))
+        .arg("--methods")
+        .arg(format!("identity,frame={}", frame.display()))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let recs = load_results(&d.path().join("results"), None).unwrap();
+    let ids: std::collections::BTreeSet<&str> = recs.iter().map(|r| r.method.as_str()).collect();
+    assert_eq!(ids, ["frame-recolour", "identity"].into_iter().collect());
+    for r in &recs {
+        assert_eq!(r.method_id.ends_with("+recolour"), r.method != "identity", "{}", r.method_id);
+    }
+}
+
 #[test]
 fn separation_draws_the_tables_bootstrap() {
     // `spade-report separation` prints the tables' intervals (bootstrap_mean) and a threshold that

@@ -21,6 +21,7 @@
 //! from `[0.756, 0.562, 0.336]` to about the handle's red; on the renders a few hundredths of a dB
 //! either way.
 
+use crate::working::box_mean;
 use spade_core::frame::Frame;
 
 /// The step's settings (see the module documentation); [`Default`] is what ships.
@@ -54,32 +55,6 @@ impl Default for Recolour {
 
 fn ramp(v: f32, lo: f32, hi: f32) -> f32 {
     ((v - lo) / (hi - lo)).clamp(0.0, 1.0)
-}
-
-/// Mean over the (2r+1)^2 window, the window clamped at the edges (so a constant stays itself).
-fn box_mean(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
-    let mut tmp = vec![0.0f32; w * h];
-    let mut prefix = vec![0.0f64; w.max(h) + 1];
-    for y in 0..h {
-        for x in 0..w {
-            prefix[x + 1] = prefix[x] + v[y * w + x] as f64;
-        }
-        for x in 0..w {
-            let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
-            tmp[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
-        }
-    }
-    let mut out = vec![0.0f32; w * h];
-    for x in 0..w {
-        for y in 0..h {
-            prefix[y + 1] = prefix[y] + tmp[y * w + x] as f64;
-        }
-        for y in 0..h {
-            let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
-            out[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
-        }
-    }
-    out
 }
 
 /// Three box passes: about a Gaussian of `sigma`.

@@ -135,6 +135,34 @@ pub fn resize_area(f: &Frame, w: usize, h: usize) -> Frame {
     Frame::from_vec(w, h, out).expect("resize size")
 }
 
+/// Mean over the (2r+1)^2 window of a `w` x `h` plane, the window clamped at the edges (so a
+/// constant stays itself); separable prefix sums, constant time per pixel whatever the radius.
+pub(crate) fn box_mean(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let mut tmp = vec![0.0f32; w * h];
+    let mut prefix = vec![0.0f64; w.max(h) + 1];
+    for y in 0..h {
+        let row = &v[y * w..(y + 1) * w];
+        for x in 0..w {
+            prefix[x + 1] = prefix[x] + row[x] as f64;
+        }
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
+            tmp[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
+        }
+    }
+    let mut out = vec![0.0f32; w * h];
+    for x in 0..w {
+        for y in 0..h {
+            prefix[y + 1] = prefix[y] + tmp[y * w + x] as f64;
+        }
+        for y in 0..h {
+            let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
+            out[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
+        }
+    }
+    out
+}
+
 /// A single-channel image.
 #[derive(Clone, Debug)]
 struct Plane {
@@ -152,33 +180,13 @@ impl Plane {
         }
     }
 
-    /// Mean over the (2r+1)^2 window, clamped at the edges (separable prefix sums: constant time
-    /// per pixel whatever the radius).
+    /// Mean over the (2r+1)^2 window, clamped at the edges ([`box_mean`]).
     fn box_mean(&self, r: usize) -> Plane {
-        let (w, h) = (self.w, self.h);
-        let mut tmp = vec![0.0f32; w * h];
-        let mut prefix = vec![0.0f64; w.max(h) + 1];
-        for y in 0..h {
-            let row = &self.v[y * w..(y + 1) * w];
-            for x in 0..w {
-                prefix[x + 1] = prefix[x] + row[x] as f64;
-            }
-            for x in 0..w {
-                let (a, b) = (x.saturating_sub(r), (x + r + 1).min(w));
-                tmp[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
-            }
+        Plane {
+            w: self.w,
+            h: self.h,
+            v: box_mean(&self.v, self.w, self.h, r),
         }
-        let mut out = vec![0.0f32; w * h];
-        for x in 0..w {
-            for y in 0..h {
-                prefix[y + 1] = prefix[y] + tmp[y * w + x] as f64;
-            }
-            for y in 0..h {
-                let (a, b) = (y.saturating_sub(r), (y + r + 1).min(h));
-                out[y * w + x] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
-            }
-        }
-        Plane { w, h, v: out }
     }
 
     /// Bilinear sample at full-resolution pixel (x, y) of a `fw` x `fh` frame (pixel centres

@@ -299,6 +299,26 @@ fn eval_runs_model_files_under_their_label_and_window() {
     }
 }
 
+/// `spade-report eval --quiet EXTRA --methods METHODS` on `make_dataset`'s sequences; the records.
+fn eval_on_a_small_dataset(extra: &[&str], methods: &str) -> Vec<spade_metrics::records::SequenceRecord> {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    std::fs::create_dir(&data).unwrap();
+    make_dataset(&data);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
+        .args(["eval", "--quiet"])
+        .args(extra)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(d.path().join("results"))
+        .args(["--methods", methods])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    load_results(&d.path().join("results"), None).unwrap()
+}
+
 /// `--gate-depth` reaches the aligned methods only, and files their results apart: the shipped
 /// fusion stage at depth 7 under `aligned-w5-gate-depth-7` (its method id saying so), identity
 /// under its own name.
@@ -308,21 +328,7 @@ fn eval_gate_depth_goes_to_the_aligned_methods_under_a_label_of_its_own() {
     if !fusion.exists() {
         return;
     }
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("data");
-    std::fs::create_dir(&data).unwrap();
-    make_dataset(&data);
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
-        .args(["eval", "--quiet", "--gate-depth", "7", "--data"])
-        .arg(&data)
-        .arg("--out")
-        .arg(d.path().join("results"))
-        .arg("--methods")
-        .arg(format!("identity,aligned:5={}", fusion.display()))
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let recs = load_results(&d.path().join("results"), None).unwrap();
+    let recs = eval_on_a_small_dataset(&["--gate-depth", "7"], &format!("identity,aligned:5={}", fusion.display()));
     let ids: std::collections::BTreeSet<&str> = recs.iter().map(|r| r.method.as_str()).collect();
     assert_eq!(ids, ["aligned-w5-gate-depth-7", "identity"].into_iter().collect());
     for r in &recs {
@@ -338,21 +344,7 @@ fn eval_recolour_goes_to_the_models_under_a_label_of_its_own() {
     if !frame.exists() {
         return;
     }
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("data");
-    std::fs::create_dir(&data).unwrap();
-    make_dataset(&data);
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_spade-report"))
-        .args(["eval", "--quiet", "--recolour", "--data"])
-        .arg(&data)
-        .arg("--out")
-        .arg(d.path().join("results"))
-        .arg("--methods")
-        .arg(format!("identity,frame={}", frame.display()))
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let recs = load_results(&d.path().join("results"), None).unwrap();
+    let recs = eval_on_a_small_dataset(&["--recolour"], &format!("identity,frame={}", frame.display()));
     let ids: std::collections::BTreeSet<&str> = recs.iter().map(|r| r.method.as_str()).collect();
     assert_eq!(ids, ["frame-recolour", "identity"].into_iter().collect());
     for r in &recs {

@@ -488,8 +488,6 @@ pub struct Working {
     /// The surface's colour under the highlights the model dimmed (`crate::recolour`), applied
     /// to its output at working resolution; None: the model's output as it is.
     recolour: Option<crate::recolour::Recolour>,
-    /// Working pixels the recolouring changed, over a run.
-    pub recoloured: u64,
 }
 
 impl Working {
@@ -508,7 +506,6 @@ impl Working {
             low_cache: Vec::new(),
             kept_reduced: false,
             recolour: None,
-            recoloured: 0,
         }
     }
 
@@ -591,9 +588,7 @@ impl Working {
         if let Some(r) = &self.recolour {
             for (i, ((li, lo), m)) in low.iter().zip(low_out.iter_mut()).zip(&low_hl).enumerate() {
                 if used(i) && m.dims() == lo.dims() {
-                    let (o, n) = r.apply(li, lo, m);
-                    *lo = o;
-                    self.recoloured += n as u64;
+                    *lo = r.apply(li, lo, m).0;
                 }
             }
         }

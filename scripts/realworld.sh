@@ -86,6 +86,8 @@ rm -f "$J"
   echo "from highlight candidates; flicker = warping error along the input's estimated flow (output / input)."
   echo "frame@auto, aligned@auto (the temporal model \`--temporal\` runs) and temporal@auto (the unaligned LSTM model,"
   echo "\`--method temporal\`) run at the working resolution (spade-infer's default), @1 on the full frame."
+  echo "Rows marked recolour add the surface-colour step after the model (spade-infer's default, \`--no-recolour\`"
+  echo "turns it off); the rows without it are the models' own output."
   echo
 } > "$T.part"
 for size in 480 720 1080 2160; do
@@ -99,6 +101,8 @@ for size in 480 720 1080 2160; do
   # aligned: the temporal model --temporal runs; temporal: the unaligned LSTM model (--method temporal).
   methods=identity,frame,aligned,temporal; [ "$size" -le 720 ] && methods=identity,yang2010,frame,aligned,temporal
   "$R" realworld "${clips[@]}" --methods "$methods" --frames "$FRAMES" --backend "${BACKEND:-auto}" --json "$J" >> "$T.part"
+  # What spade-infer runs by default: the frame and aligned models with the surface-colour step.
+  "$R" realworld "${clips[@]}" --methods frame,aligned --recolour --frames "$FRAMES" --backend "${BACKEND:-auto}" --json "$J" | tail -n +3 >> "$T.part"
   # The full-resolution baseline (seconds per frame at 1080p): 3 frames above 480p.
   n=$FRAMES; [ "$size" != 480 ] && n=3
   [ "$size" = 2160 ] || "$R" realworld "${clips[@]}" --methods frame --scale 1 --frames "$n" --backend "${BACKEND:-auto}" --json "$J" | tail -n +3 >> "$T.part"

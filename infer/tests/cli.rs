@@ -37,7 +37,7 @@ fn names_in(dir: &Path) -> Vec<String> {
 fn wait_for_temporary(dir: &Path, secs: u64) {
     let t0 = std::time::Instant::now();
     while !names_in(dir).iter().any(|n| n.contains(".part")) {
-        assert!(t0.elapsed().as_secs() < secs);
+        assert!(t0.elapsed().as_secs() < secs, "no temporary output in {} after {secs} s", dir.display());
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
@@ -527,7 +527,9 @@ fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
-        wait_for_temporary(d.path(), 30);
+        // Generous waits: under a load average near 5 (an evaluation and a render beside the test
+        // build) the run took over 30 s to write its first output; the waits only bound a broken run.
+        wait_for_temporary(d.path(), 120);
         std::thread::sleep(std::time::Duration::from_millis(300));
         // The ffmpeg processes this run started, to check that none outlives it.
         let ffmpegs: Vec<String> = String::from_utf8(
@@ -562,11 +564,11 @@ fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
         if twice {
             let t0 = std::time::Instant::now();
             while !rx
-                .recv_timeout(std::time::Duration::from_secs(30))
+                .recv_timeout(std::time::Duration::from_secs(120))
                 .unwrap()
                 .contains("stopping after")
             {
-                assert!(t0.elapsed().as_secs() < 30);
+                assert!(t0.elapsed().as_secs() < 120);
             }
             // SAFETY: as above.
             unsafe { libc::kill(group, libc::SIGINT) };

@@ -37,7 +37,11 @@ fn names_in(dir: &Path) -> Vec<String> {
 fn wait_for_temporary(dir: &Path, secs: u64) {
     let t0 = std::time::Instant::now();
     while !names_in(dir).iter().any(|n| n.contains(".part")) {
-        assert!(t0.elapsed().as_secs() < secs, "no temporary output in {} after {secs} s", dir.display());
+        assert!(
+            t0.elapsed().as_secs() < secs,
+            "no temporary output in {} after {secs} s",
+            dir.display()
+        );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }

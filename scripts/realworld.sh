@@ -71,6 +71,8 @@ enc() { ffmpeg -v error -y "$@" -c:v libx264 -crf 16 -pix_fmt yuv420p; }
 [ "${CLIPS_ONLY:-0}" = 1 ] && exit 0
 
 R="$BIN/spade-report"
+# spade-report realworld on this run's engine, every row also appended to the JSON lines.
+rw() { "$R" realworld "$@" --backend "${BACKEND:-auto}" --json "$J"; }
 T="$REPO/docs/realworld_tables.md"
 J="$OUT/realworld.jsonl"
 rm -f "$J"
@@ -100,12 +102,12 @@ for size in 480 720 1080 2160; do
   # yang2010 (seconds per frame above 720p) at 480p and 720p only.
   # aligned: the temporal model --temporal runs; temporal: the unaligned LSTM model (--method temporal).
   methods=identity,frame,aligned,temporal; [ "$size" -le 720 ] && methods=identity,yang2010,frame,aligned,temporal
-  "$R" realworld "${clips[@]}" --methods "$methods" --frames "$FRAMES" --backend "${BACKEND:-auto}" --json "$J" >> "$T.part"
+  rw "${clips[@]}" --methods "$methods" --frames "$FRAMES" >> "$T.part"
   # What spade-infer runs by default: the frame and aligned models with the surface-colour step.
-  "$R" realworld "${clips[@]}" --methods frame,aligned --recolour --frames "$FRAMES" --backend "${BACKEND:-auto}" --json "$J" | tail -n +3 >> "$T.part"
+  rw "${clips[@]}" --methods frame,aligned --recolour --frames "$FRAMES" | tail -n +3 >> "$T.part"
   # The full-resolution baseline (seconds per frame at 1080p): 3 frames above 480p.
   n=$FRAMES; [ "$size" != 480 ] && n=3
-  [ "$size" = 2160 ] || "$R" realworld "${clips[@]}" --methods frame --scale 1 --frames "$n" --backend "${BACKEND:-auto}" --json "$J" | tail -n +3 >> "$T.part"
+  [ "$size" = 2160 ] || rw "${clips[@]}" --methods frame --scale 1 --frames "$n" | tail -n +3 >> "$T.part"
   echo >> "$T.part"
 done
 mv "$T.part" "$T"

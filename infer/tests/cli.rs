@@ -523,6 +523,9 @@ fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
     } else {
         "yang2010"
     };
+    // Generous waits: under a load average near 5 (an evaluation and a render beside the test
+    // build) the run took over 30 s to write its first output; the waits only bound a broken run.
+    const PATIENCE_S: u64 = 120;
     for twice in [false, true] {
         let mut child = bin()
             .arg(&clip)
@@ -531,9 +534,7 @@ fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
-        // Generous waits: under a load average near 5 (an evaluation and a render beside the test
-        // build) the run took over 30 s to write its first output; the waits only bound a broken run.
-        wait_for_temporary(d.path(), 120);
+        wait_for_temporary(d.path(), PATIENCE_S);
         std::thread::sleep(std::time::Duration::from_millis(300));
         // The ffmpeg processes this run started, to check that none outlives it.
         let ffmpegs: Vec<String> = String::from_utf8(
@@ -568,11 +569,11 @@ fn ctrl_c_to_the_terminal_group_stops_in_order_and_a_second_one_ends_ffmpeg() {
         if twice {
             let t0 = std::time::Instant::now();
             while !rx
-                .recv_timeout(std::time::Duration::from_secs(120))
+                .recv_timeout(std::time::Duration::from_secs(PATIENCE_S))
                 .unwrap()
                 .contains("stopping after")
             {
-                assert!(t0.elapsed().as_secs() < 120);
+                assert!(t0.elapsed().as_secs() < PATIENCE_S);
             }
             // SAFETY: as above.
             unsafe { libc::kill(group, libc::SIGINT) };

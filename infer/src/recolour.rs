@@ -9,17 +9,24 @@
 //! - the model's highlight map marks the pixel (ramp from [`Recolour::map_lo`] to `map_hi`);
 //! - the input is bright there (largest channel from `bright_lo` to `bright_lo` + 0.1);
 //! - the model already took light off it (mean over channels of input - output, from a third of
-//!   `took` to `took`): the step finishes the model's own corrections, it starts none;
+//!   `took` to `took`): the step finishes the model's own corrections, it starts none, and where
+//!   the model took little off (a white rim it barely dimmed) it does little;
 //! - the surround (a normalised Gaussian of the output where the map is under `surround_below`,
 //!   sigma a 64th of the short side) is there (support) and **more saturated** than the output
 //!   (chromaticity max - min, by `saturation_gain` or more): a residue paler than the surface
 //!   around it, not a coloured edge beside a grey background;
+//! - the output is not far brighter than the surround (its largest channel over the surround's,
+//!   weight falling from [`Recolour::brighter_lo`] to `brighter_hi`): what the model leaves much
+//!   brighter than the surface around it is another surface (a white rim between a dark glaze and
+//!   a pale inside), not a residue on that surface;
 //! - the connected region of such pixels covers at most `max_area` of the frame: a white cup's
 //!   rim or a white object is large, a glint is not.
 //!
 //! Measured (docs/realworld.md, "The surface colour under the glint"): the handle's glint goes
 //! from `[0.756, 0.562, 0.336]` to about the handle's red; on the renders a few hundredths of a dB
-//! either way.
+//! either way. The brightness condition and `took` at 0.2 (0.12 before, thirty-fifth session) keep
+//! the white and pastel rims of a real photograph of glazed mugs from taking the glaze's purple or
+//! blue (the pixels the step changes by more than 0.05 there: 3.0% -> 0.8%).
 
 use crate::working::box_mean;
 use spade_core::frame::Frame;
@@ -36,6 +43,8 @@ pub struct Recolour {
     pub max_area: f32,
     /// The surround's Gaussian sigma as a share of the frame's short side.
     pub sigma: f32,
+    pub brighter_lo: f32,
+    pub brighter_hi: f32,
 }
 
 impl Default for Recolour {
@@ -45,10 +54,12 @@ impl Default for Recolour {
             map_lo: 0.02,
             map_hi: 0.15,
             bright_lo: 0.75,
-            took: 0.12,
+            took: 0.2,
             saturation_gain: 0.1,
             max_area: 0.01,
             sigma: 1.0 / 64.0,
+            brighter_lo: 1.3,
+            brighter_hi: 2.0,
         }
     }
 }
@@ -104,6 +115,13 @@ fn chroma_spread(p: [f32; 3]) -> Option<f32> {
 }
 
 impl Recolour {
+    /// How this step is named in a method's id (`recolour-` and a fingerprint of its settings), so
+    /// that results cached under other settings are not taken for its own.
+    pub fn id(&self) -> String {
+        let fp = crate::methods::model_hash(format!("{self:?}").as_bytes());
+        format!("recolour-{}", &fp[..8])
+    }
+
     /// The output with the surface's colour under the highlights the step takes (see the module
     /// documentation), and how many pixels it changed. `input`, `output` and `map` (the model's
     /// highlight map; its first channel is read) are of one size.
@@ -157,9 +175,12 @@ impl Recolour {
                 a[i] = 0.0;
                 continue;
             };
-            a[i] *= (den[i] / 0.5).min(1.0) * ramp(ss - se, 0.0, self.saturation_gain);
             let smax = s[0].max(s[1]).max(s[2]);
             let emax = ei[0].max(ei[1]).max(ei[2]);
+            let brighter = if smax > 1e-4 { emax / smax } else { f32::INFINITY };
+            a[i] *= (den[i] / 0.5).min(1.0)
+                * ramp(ss - se, 0.0, self.saturation_gain)
+                * (1.0 - ramp(brighter, self.brighter_lo, self.brighter_hi));
             target[i] = [0, 1, 2].map(|c| (s[c] / smax * emax).clamp(0.0, 1.0));
         }
         let mask: Vec<bool> = a.iter().map(|&v| v > 0.0).collect();
@@ -230,6 +251,49 @@ mod tests {
         assert_eq!(out.data(), e.data());
     }
 
+    /// A white rim seen from above, as on the real cups of KDE's "Colorful Cups" photograph: a
+    /// dark purple glaze on the left, a pale pink inside on the right (the map marks its first
+    /// pixels a little), and between them a 2 px band, 40 tall, that the model dimmed a little
+    /// and left pale. The glaze is far darker than the band.
+    fn rim() -> (Frame, Frame, Frame) {
+        let (glaze, inside) = ([0.16, 0.03, 0.18], [0.8, 0.67, 0.7]);
+        let (mut x, mut e, mut m) = (Frame::new(128, 128), Frame::new(128, 128), Frame::new(128, 128));
+        for yy in 0..128 {
+            for xx in 0..128 {
+                let band = (64..66).contains(&xx) && (44..84).contains(&yy);
+                let (xi, ei, mi) = if band {
+                    ([0.96, 0.87, 0.83], [0.85, 0.72, 0.66], 0.6)
+                } else if xx < 65 {
+                    (glaze, glaze, 0.0)
+                } else {
+                    (inside, inside, if xx < 70 { 0.15 } else { 0.0 })
+                };
+                x.set_pixel(xx, yy, xi);
+                e.set_pixel(xx, yy, ei);
+                m.set_pixel(xx, yy, [mi; 3]);
+            }
+        }
+        (x, e, m)
+    }
+
+    #[test]
+    fn a_pale_band_far_brighter_than_its_surround_is_another_surface_and_kept() {
+        let (x, e, m) = rim();
+        let (out, changed) = Recolour::default().apply(&x, &e, &m);
+        assert_eq!(changed, 0);
+        assert_eq!(out.data(), e.data());
+        // The control: without the brightness condition the band would take the glaze's purple.
+        let loose = Recolour {
+            brighter_lo: 100.0,
+            brighter_hi: 200.0,
+            ..Recolour::default()
+        };
+        let (out, changed) = loose.apply(&x, &e, &m);
+        assert!(changed >= 40, "changed {changed}");
+        let p = out.pixel(64, 64);
+        assert!(p[1] / p[0] < 0.6, "the band would turn purple: {p:?}");
+    }
+
     #[test]
     fn what_the_model_did_not_dim_is_not_recoloured() {
         // A white spot the model left white (a white print detail): no light taken off.
@@ -246,6 +310,14 @@ mod tests {
         let (out, changed) = Recolour::default().apply(&x, &e, &m);
         assert_eq!(changed, 0);
         assert_eq!(out.data(), e.data());
+    }
+
+    #[test]
+    fn the_id_changes_with_the_settings() {
+        let r = Recolour::default();
+        assert!(r.id().starts_with("recolour-") && r.id().len() == 17, "{}", r.id());
+        assert_eq!(r.id(), Recolour::default().id());
+        assert_ne!(r.id(), Recolour { took: 0.12, ..r }.id());
     }
 
     #[test]

@@ -640,7 +640,7 @@ impl Method for Working {
             Some(s) => format!("+sparse{}t{}r{}", s.threshold, s.tile, s.reach),
             None => String::new(),
         };
-        let recolour = if self.recolour.is_some() { "+recolour" } else { "" };
+        let recolour = self.recolour.map(|r| format!("+{}", r.id())).unwrap_or_default();
         format!("{}+scale-{scale}{sparse}{recolour}", self.inner.id())
     }
     fn process(&mut self, frames: &[Frame]) -> Result<Vec<Frame>, MethodError> {

@@ -337,7 +337,7 @@ fn eval_gate_depth_goes_to_the_aligned_methods_under_a_label_of_its_own() {
 }
 
 /// `--recolour` reaches the models only, and files their results apart (`frame-recolour`, the
-/// method id ending `+recolour`), identity under its own name.
+/// method id ending `+recolour-` and the step's fingerprint), identity under its own name.
 #[test]
 fn eval_recolour_goes_to_the_models_under_a_label_of_its_own() {
     let frame = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/frame.onnx");
@@ -348,7 +348,7 @@ fn eval_recolour_goes_to_the_models_under_a_label_of_its_own() {
     let ids: std::collections::BTreeSet<&str> = recs.iter().map(|r| r.method.as_str()).collect();
     assert_eq!(ids, ["frame-recolour", "identity"].into_iter().collect());
     for r in &recs {
-        assert_eq!(r.method_id.ends_with("+recolour"), r.method != "identity", "{}", r.method_id);
+        assert_eq!(r.method_id.contains("+recolour-"), r.method != "identity", "{}", r.method_id);
     }
 }
 

@@ -102,6 +102,7 @@ fn render(c: &mut Criterion) {
                         grain: spade_datagen::plan::Grain::Fixed,
                         glint_lights: 0.0,
                         window_lights: 0.0,
+                        white_glaze: 0.0,
                     },
                     shard: (0, 1),
                     only: None,

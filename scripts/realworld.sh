@@ -9,8 +9,14 @@
 #     BSD-3-Clause, debian/copyright), 640x480;
 #   coffee.png: a photograph of an espresso cup, scikit-image 0.26.0's sample data (PyPI wheel,
 #     skimage/data/coffee.png; "CC0 by the photographer (Rachel Michetti)"), 600x400, panned.
-# The 720p, 1080p and 4K versions are these, enlarged (Lanczos): highlights as many pixels wide as
-# at those sizes, but no finer detail than the originals hold.
+#   mugs.jpg: a photograph of rows of glazed mugs, white or pastel inside, 2560x1600, KDE's
+#     "Colorful Cups" wallpaper by Dmitri Popov (Debian package plasma-workspace-wallpapers
+#     4:5.27.5-2, usr/share/wallpapers/ColorfulCups/contents/images/2560x1600.jpg; its
+#     metadata.json: LGPLv3, the package's copyright file: GPL-2+), panned.
+# The 720p, 1080p and 4K versions of the first three are these, enlarged (Lanczos): highlights as
+# many pixels wide as at those sizes, but no finer detail than the originals hold. The mugs are the
+# one native high-resolution picture: its 1080p pan is a window over the photograph's own pixels
+# (480p and 720p reduced from it), its 4K pan a 2560x1440 window enlarged 1.5x.
 #   OUT=data/realworld FRAMES=30 scripts/realworld.sh
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -49,9 +55,26 @@ if ! check "$SRC/coffee.png" cc02f8ca188b167c775a7101b5d767d1e71792cf762c33d6fa1
   rm -rf "$tmp"
 fi
 
+KDE_DEB="plasma-workspace-wallpapers_4%3a5.27.5-2_all.deb"
+KDE_SHA=32cd18b71c8c938a18b3b351f217c02ac590e323caa3cf322fbb875ce8892f8b
+if ! check "$SRC/mugs.jpg" 6e0f3a72feb5a4a9fec191b77e34874c3c69e2d93040deb3f07773e73385023d; then
+  tmp="$(mktemp -d)"
+  log "downloading plasma-workspace-wallpapers (94 MB) from Debian (its Colorful Cups photograph)"
+  ( cd "$tmp" && apt-get download -q "plasma-workspace-wallpapers=4:5.27.5-2" >/dev/null )
+  check "$tmp/$KDE_DEB" "$KDE_SHA" || { log "sha256 mismatch for $KDE_DEB"; exit 1; }
+  dpkg -x "$tmp/$KDE_DEB" "$tmp/x"
+  w="$tmp/x/usr/share/wallpapers/ColorfulCups"
+  cp "$w/metadata.json" "$SRC/mugs.metadata.json"
+  cp "$tmp/x/usr/share/doc/plasma-workspace-wallpapers/copyright" "$SRC/plasma-workspace-wallpapers.copyright"
+  cp "$w/contents/images/2560x1600.jpg" "$SRC/mugs.jpg.part" && mv "$SRC/mugs.jpg.part" "$SRC/mugs.jpg"
+  rm -rf "$tmp"
+fi
+
 # The clip set: each at its own size (480p) and enlarged to 720p, 1080p and 4K (4K: 10 frames).
 enc() { ffmpeg -v error -y "$@" -c:v libx264 -crf 16 -pix_fmt yuv420p; }
-[ -f "$OUT/.ok" ] && [ "$(cat "$OUT/.ok")" = "$FRAMES" ] || {
+# The marker names the frame count and the clips, so that a set built before a clip was added is built again.
+SET="$FRAMES frames: cup box coffee mugs"
+[ -f "$OUT/.ok" ] && [ "$(cat "$OUT/.ok")" = "$SET" ] || {
   log "building the clip set in $OUT"
   enc -i "$SRC/cup.mp4" -frames:v "$FRAMES" "$OUT/cup_480.mp4"
   # The box: from 4 s in, where it turns under the window light.
@@ -66,7 +89,13 @@ enc() { ffmpeg -v error -y "$@" -c:v libx264 -crf 16 -pix_fmt yuv420p; }
   enc -i "$OUT/coffee_320.mp4" -vf scale=1080:720:flags=lanczos "$OUT/coffee_720.mp4"
   enc -i "$OUT/coffee_320.mp4" -vf scale=1620:1080:flags=lanczos "$OUT/coffee_1080.mp4"
   enc -i "$OUT/coffee_320.mp4" -frames:v 10 -vf scale=3240:2160:flags=lanczos "$OUT/coffee_2160.mp4"
-  echo "$FRAMES" > "$OUT/.ok"
+  # The mugs: a pan over the photograph's own pixels (4 and 2 pixels a frame at 1080p), 480p and
+  # 720p reduced from it, 4K a 2560x1440 pan enlarged 1.5x.
+  enc -loop 1 -i "$SRC/mugs.jpg" -vf "crop=1920:1080:'min(4*n,640)':'min(2*n,520)'" -r 30 -frames:v "$FRAMES" "$OUT/mugs_1080.mp4"
+  enc -i "$OUT/mugs_1080.mp4" -vf scale=854:480:flags=area "$OUT/mugs_480.mp4"
+  enc -i "$OUT/mugs_1080.mp4" -vf scale=1280:720:flags=area "$OUT/mugs_720.mp4"
+  enc -loop 1 -i "$SRC/mugs.jpg" -vf "crop=2560:1440:0:'min(2*n,160)',scale=3840:2160:flags=lanczos" -r 30 -frames:v 10 "$OUT/mugs_2160.mp4"
+  echo "$SET" > "$OUT/.ok"
 }
 [ "${CLIPS_ONLY:-0}" = 1 ] && exit 0
 
@@ -94,7 +123,7 @@ rm -f "$J"
 } > "$T.part"
 for size in 480 720 1080 2160; do
   clips=()
-  for c in cup box coffee; do
+  for c in cup box coffee mugs; do
     f="$OUT/${c}_${size}.mp4"; [ "$c" = coffee ] && [ "$size" = 480 ] && f="$OUT/coffee_320.mp4"
     clips+=("$f")
   done

@@ -258,6 +258,24 @@ elif kind == "wave":
     t.inputs["Distortion"].default_value = tx["detail"] * 2.0
     t.inputs["Detail"].default_value = tx["detail"]
     fac = t.outputs["Fac"]
+elif kind == "two_tone":
+    # A glazed vessel: color_b where the surface faces the vessel's (vertical) axis, its inside and
+    # the rim facing up, color_a outside. The shading normal faces the viewer, so the test holds on
+    # whichever shell of the solidified wall is seen.
+    geo = nt.nodes.new("ShaderNodeNewGeometry")
+    flat = nt.nodes.new("ShaderNodeVectorMath")
+    flat.operation = "MULTIPLY"
+    flat.inputs[1].default_value = (1.0, 1.0, 0.0)
+    nt.links.new(geo.outputs["Position"], flat.inputs[0])
+    d = nt.nodes.new("ShaderNodeVectorMath")
+    d.operation = "DOT_PRODUCT"
+    nt.links.new(geo.outputs["Normal"], d.inputs[0])
+    nt.links.new(flat.outputs["Vector"], d.inputs[1])
+    t = nt.nodes.new("ShaderNodeMath")
+    t.operation = "LESS_THAN"
+    t.inputs[1].default_value = 0.02
+    nt.links.new(d.outputs["Value"], t.inputs[0])
+    fac = t.outputs[0]
 elif kind == "checker":
     t = nt.nodes.new("ShaderNodeTexChecker")
     t.inputs["Scale"].default_value = tx["scale"]
@@ -272,7 +290,8 @@ else:  # stripes: a sine wave thresholded
     nt.links.new(t.outputs["Fac"], g.inputs[0])
     fac = g.outputs[0]
 if fac is not None:
-    nt.links.new(coord.outputs["Object"], t.inputs["Vector"])
+    if kind != "two_tone":
+        nt.links.new(coord.outputs["Object"], t.inputs["Vector"])
     nt.links.new(fac, mix.inputs["Fac"])
     nt.links.new(mix.outputs["Color"], bsdf.inputs["Base Color"])
 spec_name = "Specular" if "Specular" in bsdf.inputs else "Specular IOR Level"

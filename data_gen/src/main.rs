@@ -222,6 +222,11 @@ struct SettingsArgs {
     /// unclipped, the target and the exposure those of the scene without it [default: 0]
     #[arg(long, default_value_t = 0.0)]
     window_lights: f64,
+    /// mini: the share of sequences whose object is a glazed cup or bowl, white inside and coloured
+    /// outside (one in five white all over): the lit white insides and rims of real crockery
+    /// [default: 0]
+    #[arg(long, default_value_t = 0.0)]
+    white_glaze: f64,
     /// Folder of object files (.blend, .obj, .glb, .gltf, .fbx) to use instead of the procedural library.
     #[arg(long)]
     assets: Option<PathBuf>,
@@ -402,6 +407,15 @@ impl SettingsArgs {
                 "{flag}: only with --preset spade-2 (SPADE-mini's plans have no place for it)"
             );
         }
+        anyhow::ensure!(
+            self.white_glaze.is_finite() && (0.0..=1.0).contains(&self.white_glaze),
+            "--white-glaze {}: a share of the sequences, between 0 (none) and 1",
+            self.white_glaze
+        );
+        anyhow::ensure!(
+            !spade2 || self.white_glaze == 0.0,
+            "--white-glaze: only with the mini preset (SPADE-2 plans its own scene families)"
+        );
         Ok(plan::Settings {
             sequences: self.sequences.unwrap_or(if spade2 { 200 } else { 60 }),
             frames: self.frames.unwrap_or(24),
@@ -427,6 +441,7 @@ impl SettingsArgs {
             sources,
             glint_lights: self.glint_lights,
             window_lights: self.window_lights,
+            white_glaze: self.white_glaze,
         })
     }
 }

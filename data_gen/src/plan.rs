@@ -60,6 +60,12 @@ pub struct Settings {
     /// of light over the surface (`spade2::window_lights`); 0, absent from the manifest: none.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub window_lights: f64,
+    /// SPADE-mini: the share of sequences whose object is a glazed cup or bowl, white (or pale)
+    /// inside and coloured outside (`white_glaze`): the lit white insides and rims of real
+    /// crockery, which the mini recipe otherwise lacks beside its broad highlights on tan wood; 0,
+    /// absent from the manifest: none, and the plans are as before (drawn from their own stream).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub white_glaze: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -396,6 +402,9 @@ pub struct TablePlan {
 pub const POLAR_MIN_DEG: f64 = 36.0; // 0.2 pi
 pub const POLAR_MAX_DEG: f64 = 144.0; // 0.8 pi
 pub const MAX_STEP_DEG: f64 = 10.0;
+/// `--white-glaze`: how far the camera's walk is tilted down, and how near the vertical it may go.
+pub const GLAZE_TILT_DEG: f64 = 55.0;
+pub const GLAZE_POLAR_MIN_DEG: f64 = 15.0;
 pub const TARGET_FILL: f64 = 0.8;
 pub const MIN_FILL: f64 = 0.3;
 pub const FRAMING_FACTORS: [f64; 3] = [0.8, 0.6, 0.4];
@@ -685,6 +694,11 @@ pub(crate) fn plan_material(rng: &mut Rng, gt: GtMode) -> MaterialPlan {
 
 pub(crate) fn plan_object(rng: &mut Rng) -> ObjectPlan {
     let family = *rng.pick(&Family::ALL);
+    plan_object_of(rng, family)
+}
+
+/// An object of the given (procedural) family.
+pub(crate) fn plan_object_of(rng: &mut Rng, family: Family) -> ObjectPlan {
     let a = family.aspect();
     let raw: Vec<f64> = a.iter().map(|v| v * rng.range(0.85, 1.15)).collect();
     let (w, d, h) = if matches!(family, Family::Vessel | Family::Bottle | Family::Can | Family::Blob | Family::Torus) {
@@ -851,6 +865,55 @@ pub(crate) fn render_plan(settings: &Settings, rng: &mut Rng, exposure_ev: Optio
 }
 
 /// The complete plan of sequence `index`, or why it was rejected.
+/// The glazed cup or bowl of sequence `index`, with probability `share`: a vessel or a cup
+/// (with its handle) whose inside, and the rim that faces up, is a white glaze (value 0.82-0.96,
+/// saturation under 0.08, warm or cool), and whose outside is a coloured glaze (any hue,
+/// saturation 0.45-0.95, value 0.25-0.8; one in five white outside too); glossy as every mini
+/// material, its target the same surface matte. `Texture::kind` "two_tone": the render script
+/// gives a surface the inside colour where its normal faces the vessel's axis. Drawn from its own
+/// random stream: the rest of the scene is planned as without it.
+pub fn white_glaze(seed: u64, index: usize, share: f64, gt: GtMode) -> Option<(ObjectPlan, MaterialPlan)> {
+    let mut rng = Rng::for_sequence(seed ^ 0x0061_A2E5, index as u64);
+    if rng.f64() >= share {
+        return None;
+    }
+    let family = if rng.f64() < 0.5 { Family::Cup } else { Family::Vessel };
+    let mut object = plan_object_of(&mut rng, family);
+    // Crockery's walls and rims are thicker than the mini vessels' (0.03-0.07).
+    object.params["wall"] = serde_json::json!(rng.range(0.06, 0.12));
+    let inside = hsv(
+        if rng.f64() < 0.6 {
+            rng.range(0.05, 0.15)
+        } else {
+            rng.range(0.5, 0.65)
+        },
+        rng.range(0.0, 0.08),
+        rng.range(0.82, 0.96),
+    );
+    let outside = if rng.f64() < 0.2 {
+        inside
+    } else {
+        hsv(rng.f64(), rng.range(0.45, 0.95), rng.range(0.25, 0.8))
+    };
+    let mut m = plan_material(&mut rng, gt);
+    m.class = MaterialClass::CeramicStone;
+    m.texture = TexturePlan {
+        kind: "two_tone".into(),
+        scale: 1.0,
+        detail: 0.0,
+        color_a: outside,
+        color_b: inside,
+        image: None,
+    };
+    m.albedo_luminance = 0.5 * (luminance(outside) + luminance(inside));
+    m.specular_bsdf = BsdfPlan {
+        metallic: 0.0,
+        specular: if m.albedo_luminance > 0.7 { 1.1 } else { 1.0 },
+        roughness: m.specular_bsdf.roughness,
+    };
+    Some((object, m))
+}
+
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     if settings.recipe == Recipe::Spade2 {
         return crate::spade2::plan(settings, index);
@@ -869,9 +932,23 @@ pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
             .unwrap_or_default();
         (format!("asset_{a:04}_{stem}"), split_of(settings.seed, settings.assets.len(), a))
     };
-    let material = plan_material(&mut rng, settings.gt);
+    let mut material = plan_material(&mut rng, settings.gt);
+    let mut glazed = false;
+    if settings.assets.is_empty()
+        && settings.white_glaze > 0.0
+        && let Some((o, m)) = white_glaze(settings.seed, index, settings.white_glaze, settings.gt)
+    {
+        (object, material, glazed) = (o, m, true);
+    }
     let world = plan_world(&mut rng, &settings.hdris);
-    let keys = random_walk(&mut rng, settings.keyframes.max(1));
+    let mut keys = random_walk(&mut rng, settings.keyframes.max(1));
+    if glazed {
+        // Crockery is mostly seen from above, into the cup: the walk tilted 55 degrees down, to
+        // 15 degrees from the vertical at most (the walk's own limit is 36).
+        for k in &mut keys {
+            k[1] = (k[1] - GLAZE_TILT_DEG).max(GLAZE_POLAR_MIN_DEG);
+        }
+    }
     let frames = interpolate(&keys, settings.frames.max(1));
     let half_fov_tan = SENSOR_MM / 2.0 / LENS_MM;
     let (distance, fill_first, fill_min, fill_max, framing_factor) = frame_camera(object.dims, &frames, half_fov_tan)?;
@@ -955,6 +1032,7 @@ mod tests {
             grain: Grain::Fixed,
             glint_lights: 0.0,
             window_lights: 0.0,
+            white_glaze: 0.0,
         }
     }
 
@@ -1050,6 +1128,45 @@ mod tests {
         let mut other = s.clone();
         other.seed = 8;
         assert_ne!(plan(&s, 3).unwrap().camera.keys, plan(&other, 3).unwrap().camera.keys);
+    }
+
+    #[test]
+    fn white_glaze_replaces_a_share_of_the_objects_and_leaves_the_rest_as_they_were() {
+        let plain = settings();
+        let mut half = settings();
+        half.white_glaze = 0.5;
+        let (mut glazed, mut n) = (0, 0);
+        for i in 0..200 {
+            let (a, b) = (plan(&plain, i).unwrap(), plan(&half, i).unwrap());
+            n += 1;
+            if b.material.texture.kind == "two_tone" {
+                glazed += 1;
+                assert!(matches!(b.object.family, Family::Cup | Family::Vessel), "{:?}", b.object.family);
+                let wall = b.object.params["wall"].as_f64().unwrap();
+                assert!((0.06..0.12).contains(&wall), "a thick wall: {wall}");
+                let inside = b.material.texture.color_b;
+                let (mx, mn) = (
+                    inside.iter().cloned().fold(0.0, f64::max),
+                    inside.iter().cloned().fold(1.0, f64::min),
+                );
+                assert!(mx >= 0.82 && mx - mn <= 0.08 * mx + 1e-9, "a white inside: {inside:?}");
+                // Seen from above: every key tilted down (or at the walk's limit).
+                for (ka, kb) in a.camera.keys.iter().zip(&b.camera.keys) {
+                    assert!(kb.polar_deg <= ka.polar_deg && kb.polar_deg >= GLAZE_POLAR_MIN_DEG - 1e-9);
+                }
+                // The world is the scene's own, as without the glaze; the lights the same lamps,
+                // placed relative to the tilted view.
+                assert_eq!(a.world, b.world);
+                let lamps = |p: &ScenePlan| p.lights.iter().map(|l| (l.energy_w, l.color)).collect::<Vec<_>>();
+                assert_eq!(lamps(&a), lamps(&b));
+            } else {
+                assert_eq!(a, b, "sequence {i}: no glaze drawn, the plan as without the option");
+            }
+        }
+        assert!((70..130).contains(&glazed), "{glazed} of {n} glazed at a share of 0.5");
+        let mut all = settings();
+        all.white_glaze = 1.0;
+        assert!((0..20).all(|i| plan(&all, i).unwrap().material.texture.kind == "two_tone"));
     }
 
     #[test]

@@ -126,7 +126,7 @@ const PLAN_REJECTED: &str = "plan rejected: ";
 
 fn dataset_id(s: &Settings) -> String {
     format!(
-        "spade-s{}-n{}-f{}-r{}-spp{}-{}{}{}{}",
+        "spade-s{}-n{}-f{}-r{}-spp{}-{}{}{}{}{}",
         s.seed,
         s.sequences,
         s.frames,
@@ -135,7 +135,8 @@ fn dataset_id(s: &Settings) -> String {
         serde_json::to_value(s.gt).unwrap().as_str().unwrap(),
         if s.grain.is_fixed() { "" } else { "-grain-indep" },
         share_suffix("glints", s.glint_lights),
-        share_suffix("windows", s.window_lights)
+        share_suffix("windows", s.window_lights),
+        share_suffix("glaze", s.white_glaze)
     )
 }
 

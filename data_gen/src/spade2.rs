@@ -595,6 +595,7 @@ mod tests {
             grain: crate::plan::Grain::Independent,
             glint_lights: 0.0,
             window_lights: 0.0,
+            white_glaze: 0.0,
         }
     }
 

@@ -727,3 +727,95 @@ fn resuming_with_other_settings_names_them() {
         "the manifest is untouched"
     );
 }
+
+/// `--white-glaze 1`: every object a glazed cup or bowl seen from above, white or pale inside and
+/// coloured outside. In the matte target (no highlights), an object coloured outside shows both:
+/// pixels about as pale as the inside glaze and pixels about as saturated as the outside one.
+#[test]
+fn white_glaze_renders_cups_pale_inside_and_coloured_outside() {
+    let d = tempfile::tempdir().unwrap();
+    // A share out of range, and the option on the SPADE-2 preset, are refused before anything is written.
+    for (extra, says) in [
+        (&["--white-glaze", "1.5"][..], "--white-glaze 1.5: a share of the sequences"),
+        (
+            &["--preset", "spade-2", "--white-glaze", "0.5"][..],
+            "--white-glaze: only with the mini preset",
+        ),
+    ] {
+        let bad = d.path().join("refused");
+        let st = datagen().args(["render", "--out"]).arg(&bad).args(extra).output().unwrap();
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert!(!st.status.success() && err.contains(says), "{extra:?}: {err}");
+        assert!(!bad.join("manifest.json").exists());
+    }
+    let st = datagen()
+        .args([
+            "render",
+            "--sequences",
+            "4",
+            "--frames",
+            "2",
+            "--res",
+            "48",
+            "--samples",
+            "8",
+            "--seed",
+            "11",
+        ])
+        .args(["--white-glaze", "1", "-q", "--out"])
+        .arg(d.path())
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let m = Manifest::load(d.path()).unwrap();
+    assert!(m.dataset_id.ends_with("-glaze1"), "{}", m.dataset_id);
+    // HSV saturation: (max - min) / max.
+    let chroma = |p: &[f32]| {
+        let mx = p.iter().cloned().fold(0.0, f32::max);
+        if mx < 0.02 {
+            0.0
+        } else {
+            (mx - p.iter().cloned().fold(1.0, f32::min)) / mx
+        }
+    };
+    let mut two_tone = 0;
+    for s in &m.sequences {
+        let dir = d.path().join(&s.path);
+        let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("meta.json")).unwrap()).unwrap();
+        let tex = &meta["material"]["params"]["texture"];
+        assert_eq!(tex["kind"], "two_tone", "{}", s.id);
+        let col = |k: &str| {
+            tex[k]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap() as f32)
+                .collect::<Vec<_>>()
+        };
+        let (outside, inside) = (col("color_a"), col("color_b"));
+        assert!(chroma(&inside) <= 0.08 + 1e-6, "{}: a white or pale inside {inside:?}", s.id);
+        if chroma(&outside) < 0.4 {
+            continue; // white all over
+        }
+        let (mut pale, mut coloured, mut n) = (0, 0, 0);
+        for (t, mk) in frames(&dir.join("diffuse")).iter().zip(&frames(&dir.join("mask"))) {
+            for (p, q) in t.data().chunks(3).zip(mk.data().chunks(3)) {
+                if q[0] > 0.5 && p.iter().sum::<f32>() > 0.15 {
+                    n += 1;
+                    let c = chroma(p);
+                    pale += (c < 0.15) as usize;
+                    coloured += (c > 0.6 * chroma(&outside)) as usize;
+                }
+            }
+        }
+        eprintln!("{}: {pale} pale, {coloured} coloured of {n} lit object pixels", s.id);
+        // Seen from above, the inside fills most of the object; the outside shows at its edge.
+        assert!(
+            pale * 50 >= n && coloured * 200 >= n,
+            "{}: {pale} pale and {coloured} coloured of {n}",
+            s.id
+        );
+        two_tone += 1;
+    }
+    assert!(two_tone >= 2, "{two_tone} of 4 objects coloured outside");
+}

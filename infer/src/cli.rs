@@ -56,8 +56,8 @@ pub struct Args {
     pub gate_depth: Option<usize>,
     /// Leave the model's output as it is under the highlights: without this, pixels under a
     /// highlight the model dimmed but left pale take the colour of the surface around them
-    /// (small regions only, where that surface is more saturated; docs/realworld.md, "The
-    /// surface colour under the glint").
+    /// (small regions only, where that surface is more saturated and not far darker: a white rim
+    /// beside a dark glaze is left white; docs/realworld.md, "The surface colour under the glint").
     #[arg(long)]
     pub no_recolour: bool,
     /// Frames per temporal window.

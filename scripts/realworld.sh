@@ -29,6 +29,13 @@ log() { echo "realworld: $*" >&2; }
 mkdir -p "$SRC" "$OUT"
 
 check() { echo "$2  $1" | sha256sum -c --status; }
+# deb PACKAGE=VERSION FILE SHA256 DIR: download a Debian package, check it and unpack it in DIR/x.
+deb() {
+  log "downloading $2 from Debian"
+  ( cd "$4" && apt-get download -q "$1" >/dev/null )
+  check "$4/$2" "$3" || { log "sha256 mismatch for $2"; exit 1; }
+  dpkg -x "$4/$2" "$4/x"
+}
 OCV_DEB="opencv-doc_4.6.0+dfsg-12_all.deb"
 OCV_SHA=4b12681df35878207ac7097dc66184b2ae552e4bf4ddd2af04a0f03ed0b8682a
 SKI_WHEEL="scikit_image-0.26.0-cp311-cp311-manylinux_2_24_x86_64.manylinux_2_28_x86_64.whl"
@@ -36,10 +43,7 @@ SKI_SHA=74aa5518ccea28121f57a95374581d3b979839adc25bb03f289b1bc9b99c58af
 if ! check "$SRC/cup.mp4" 37db9cee98f70b1458985a15ad2e5b0183e90e24c281b534afcf812e5986154f \
   || ! check "$SRC/box.mp4" 62b744b99403f899707c43398a3822441add6160379ab6dd6c12bde9e3075f8d; then
   tmp="$(mktemp -d)"
-  log "downloading $OCV_DEB (96 MB) from Debian"
-  ( cd "$tmp" && apt-get download -q "opencv-doc=4.6.0+dfsg-12" >/dev/null )
-  check "$tmp/$OCV_DEB" "$OCV_SHA" || { log "sha256 mismatch for $OCV_DEB"; exit 1; }
-  dpkg -x "$tmp/$OCV_DEB" "$tmp/x"
+  deb "opencv-doc=4.6.0+dfsg-12" "$OCV_DEB" "$OCV_SHA" "$tmp" # 96 MB
   for c in cup box; do gunzip -c "$tmp/x/usr/share/doc/opencv-doc/opencv4/html/$c.mp4.gz" > "$SRC/$c.mp4.part" && mv "$SRC/$c.mp4.part" "$SRC/$c.mp4"; done
   cp "$tmp/x/usr/share/doc/opencv-doc/copyright" "$SRC/opencv-doc.copyright"
   rm -rf "$tmp"
@@ -59,10 +63,7 @@ KDE_DEB="plasma-workspace-wallpapers_4%3a5.27.5-2_all.deb"
 KDE_SHA=32cd18b71c8c938a18b3b351f217c02ac590e323caa3cf322fbb875ce8892f8b
 if ! check "$SRC/mugs.jpg" 6e0f3a72feb5a4a9fec191b77e34874c3c69e2d93040deb3f07773e73385023d; then
   tmp="$(mktemp -d)"
-  log "downloading plasma-workspace-wallpapers (94 MB) from Debian (its Colorful Cups photograph)"
-  ( cd "$tmp" && apt-get download -q "plasma-workspace-wallpapers=4:5.27.5-2" >/dev/null )
-  check "$tmp/$KDE_DEB" "$KDE_SHA" || { log "sha256 mismatch for $KDE_DEB"; exit 1; }
-  dpkg -x "$tmp/$KDE_DEB" "$tmp/x"
+  deb "plasma-workspace-wallpapers=4:5.27.5-2" "$KDE_DEB" "$KDE_SHA" "$tmp" # 94 MB, for its Colorful Cups photograph
   w="$tmp/x/usr/share/wallpapers/ColorfulCups"
   cp "$w/metadata.json" "$SRC/mugs.metadata.json"
   cp "$tmp/x/usr/share/doc/plasma-workspace-wallpapers/copyright" "$SRC/plasma-workspace-wallpapers.copyright"

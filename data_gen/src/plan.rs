@@ -611,6 +611,18 @@ pub(crate) fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     }
 }
 
+/// The thesis's adaptive rule: a little more specular on very light albedo (mean luminance
+/// `lum`), less on very dark.
+fn adaptive_specular(lum: f64) -> f64 {
+    if lum > 0.7 {
+        1.1
+    } else if lum < 0.1 {
+        0.8
+    } else {
+        1.0
+    }
+}
+
 pub(crate) fn plan_material(rng: &mut Rng, gt: GtMode) -> MaterialPlan {
     // `passes` separates diffuse from glossy light: only dielectrics have a diffuse component.
     let classes: &[MaterialClass] = if gt == GtMode::Passes {
@@ -656,14 +668,7 @@ pub(crate) fn plan_material(rng: &mut Rng, gt: GtMode) -> MaterialPlan {
         image: None,
     };
     let lum = 0.5 * (luminance(a) + luminance(b));
-    // The thesis's adaptive rule: a little more specular on very light albedo, less on very dark.
-    let specular = if lum > 0.7 {
-        1.1
-    } else if lum < 0.1 {
-        0.8
-    } else {
-        1.0
-    };
+    let specular = adaptive_specular(lum);
     let roughness = 0.05;
     let target_bsdf = match gt {
         GtMode::Thesis => BsdfPlan {
@@ -864,7 +869,6 @@ pub(crate) fn render_plan(settings: &Settings, rng: &mut Rng, exposure_ev: Optio
     }
 }
 
-/// The complete plan of sequence `index`, or why it was rejected.
 /// The glazed cup or bowl of sequence `index`, with probability `share`: a vessel or a cup
 /// (with its handle) whose inside, and the rim that faces up, is a white glaze (value 0.82-0.96,
 /// saturation under 0.08, warm or cool), and whose outside is a coloured glaze (any hue,
@@ -908,12 +912,13 @@ pub fn white_glaze(seed: u64, index: usize, share: f64, gt: GtMode) -> Option<(O
     m.albedo_luminance = 0.5 * (luminance(outside) + luminance(inside));
     m.specular_bsdf = BsdfPlan {
         metallic: 0.0,
-        specular: if m.albedo_luminance > 0.7 { 1.1 } else { 1.0 },
+        specular: adaptive_specular(m.albedo_luminance),
         roughness: m.specular_bsdf.roughness,
     };
     Some((object, m))
 }
 
+/// The complete plan of sequence `index`, or why it was rejected.
 pub fn plan(settings: &Settings, index: usize) -> Result<ScenePlan, PlanError> {
     if settings.recipe == Recipe::Spade2 {
         return crate::spade2::plan(settings, index);

@@ -684,8 +684,20 @@ pub fn chain_planes<'a>(
     plane: impl Fn(usize, usize) -> Option<Homography>,
     blind: &[bool],
 ) -> Field {
+    chain_with_plane(t, j, step, composed_plane(t, j, plane), blind)
+}
+
+/// [`chain_planes`] with the plane under `t`'s `blind` pixels given (the composed plane refined:
+/// [`refined_planes`]); `None`: the plain chain everywhere.
+pub fn chain_with_plane<'a>(
+    t: usize,
+    j: usize,
+    step: impl Fn(usize, usize) -> &'a Field,
+    plane: Option<Homography>,
+    blind: &[bool],
+) -> Field {
     let mut f = crate::align::chain_by(t, j, &step);
-    if let Some(h) = composed_plane(t, j, plane) {
+    if let Some(h) = plane {
         let w = f.width;
         for i in (0..f.u.len()).filter(|&i| blind[i]) {
             let fallback = (f.u[i], f.v[i]);
@@ -695,6 +707,195 @@ pub fn chain_planes<'a>(
         }
     }
     f
+}
+
+/// A pixel of a frame's estimate takes part in [`photometric_plane`]'s fit where its highlight map
+/// is under this (a highlight's halo moves with the light, not with the surface) ...
+pub const PHOTO_MAP: f32 = 0.05;
+/// ... and [`refined_planes`] keeps a refined plane where the refined plane back undoes it within
+/// this many pixels on average over the glare it moves (docs/aligned.md, thirty-sixth session).
+pub const PHOTO_ROUND_TRIP: f64 = 1.0;
+
+/// Where a frame's estimate lends itself to [`photometric_plane`]: not `saturated` (the input,
+/// widened: [`saturated`]) and its highlight `map` under [`PHOTO_MAP`].
+pub fn photo_usable(saturated: &[bool], map: &[f32]) -> Vec<bool> {
+    saturated.iter().zip(map).map(|(&s, &m)| !s && m < PHOTO_MAP).collect()
+}
+
+/// The homography taking `a`'s pixels to `b`'s that minimises the Tukey-weighted photometric
+/// residual |b(H x) - a(x)| over the pixels `use_a` of `a` that land where `ok_b` holds in `b`,
+/// started from `h0`: Gauss-Newton on H's 8 entries (in coordinates centred and divided by the
+/// width), up to 10 iterations on both frames box-blurred with radius 8, then 4, then 1 (the
+/// widest first, for the capture range), every 2nd pixel of every 2nd row. A frame's dominant
+/// planes composed over several steps drift with each step's error (TV-L1 is short by about the
+/// same amount every step); fitted directly between the two frames, the plane of the surface
+/// around a glare carries under it. `None` where fewer than 200 pixels take part, the system is
+/// singular or the result is not finite.
+pub fn photometric_plane(a: &Grey, b: &Grey, h0: &Homography, use_a: &[bool], ok_b: &[bool]) -> Option<Homography> {
+    let (w, h) = (a.width, a.height);
+    if w < 2 || h < 2 || b.width != w || b.height != h {
+        return None;
+    }
+    let (cx, cy, sc) = (w as f64 / 2.0, h as f64 / 2.0, w as f64);
+    let to_norm = Homography([1.0 / sc, 0.0, -cx / sc, 0.0, 1.0 / sc, -cy / sc, 0.0, 0.0, 1.0]);
+    let to_pix = Homography([sc, 0.0, cx, 0.0, sc, cy, 0.0, 0.0, 1.0]);
+    let unit = |mut m: Homography| {
+        let d = m.0[8];
+        (d.abs() > 1e-12).then(|| {
+            m.0.iter_mut().for_each(|v| *v /= d);
+            m
+        })
+    };
+    // H in normalised coordinates: from normalised to pixels, H0, back.
+    let mut hn = unit(to_pix.then(h0).then(&to_norm))?;
+    let pts: Vec<(usize, f64, f64)> = (0..h)
+        .step_by(2)
+        .flat_map(|y| (0..w).step_by(2).map(move |x| (y * w + x, x, y)))
+        .filter(|&(i, _, _)| use_a[i])
+        .map(|(i, x, y)| (i, (x as f64 - cx) / sc, (y as f64 - cy) / sc))
+        .collect();
+    let (mut res, mut rows) = (Vec::with_capacity(pts.len()), Vec::with_capacity(pts.len()));
+    for r in [8usize, 4, 1] {
+        let (ba, bb) = (crate::align::box_blur(a, r), crate::align::box_blur(b, r));
+        let (gx, gy) = crate::tvl1::gradient(&bb.data, w, h);
+        let (gx, gy) = (
+            Grey {
+                data: gx,
+                width: w,
+                height: h,
+            },
+            Grey {
+                data: gy,
+                width: w,
+                height: h,
+            },
+        );
+        // The residuals (and with `jac` the Jacobian's rows) of the points `m` keeps in view.
+        let eval = |m: &[f64; 9], jac: bool, res: &mut Vec<f64>, rows: &mut Vec<[f64; 8]>| {
+            res.clear();
+            rows.clear();
+            for &(i, xn, yn) in &pts {
+                let den = m[6] * xn + m[7] * yn + m[8];
+                if den.abs() < 1e-6 {
+                    continue;
+                }
+                let (qx, qy) = ((m[0] * xn + m[1] * yn + m[2]) / den, (m[3] * xn + m[4] * yn + m[5]) / den);
+                let (px, py) = (qx * sc + cx, qy * sc + cy);
+                if !(0.0..=(w - 1) as f64).contains(&px) || !(0.0..=(h - 1) as f64).contains(&py) {
+                    continue;
+                }
+                if !ok_b[py.round() as usize * w + px.round() as usize] {
+                    continue;
+                }
+                let (fx, fy) = (px as f32, py as f32);
+                if jac {
+                    let ix = gx.sample(fx, fy) as f64 * sc;
+                    let iy = gy.sample(fx, fy) as f64 * sc;
+                    let q = -(ix * qx + iy * qy);
+                    rows.push([ix * xn, ix * yn, ix, iy * xn, iy * yn, iy, q * xn, q * yn].map(|v| v / den));
+                }
+                res.push((bb.sample(fx, fy) - ba.data[i]) as f64);
+            }
+        };
+        // Tukey's biweight with scale c, averaged (a point out of view costs as an outlier).
+        let cost = |res: &[f64], c: f64| -> f64 {
+            let sum: f64 = res
+                .iter()
+                .map(|r| {
+                    let q = (r / c).clamp(-1.0, 1.0);
+                    1.0 - (1.0 - q * q).powi(3)
+                })
+                .sum();
+            (sum + (pts.len() - res.len()) as f64) / pts.len() as f64
+        };
+        let level_start = hn;
+        let mut c0 = None;
+        for _ in 0..10 {
+            eval(&hn.0, true, &mut res, &mut rows);
+            if res.len() < 200 {
+                return None;
+            }
+            let mut absr: Vec<f64> = res.iter().map(|r| r.abs()).collect();
+            let mid = absr.len() / 2;
+            let median = *absr.select_nth_unstable_by(mid, f64::total_cmp).1;
+            let c = (4.685 * 1.4826 * median).max(1e-4);
+            c0.get_or_insert(c);
+            let (mut jtj, mut jtr) = ([0.0f64; 64], [0.0f64; 8]);
+            for (r, jr) in res.iter().zip(&rows) {
+                let q = r / c;
+                if q.abs() >= 1.0 {
+                    continue;
+                }
+                let wt = (1.0 - q * q) * (1.0 - q * q);
+                for a in 0..8 {
+                    let wa = wt * jr[a];
+                    for b in a..8 {
+                        jtj[a * 8 + b] += wa * jr[b];
+                    }
+                    jtr[a] += wa * r;
+                }
+            }
+            for a in 0..8 {
+                for b in 0..a {
+                    jtj[a * 8 + b] = jtj[b * 8 + a];
+                }
+            }
+            let d = solve(&mut jtj, &mut jtr, 8)?;
+            for (hk, dk) in hn.0.iter_mut().zip(&d) {
+                *hk -= dk;
+            }
+            if d.iter().map(|v| v.abs()).sum::<f64>() * sc < 1e-3 {
+                break;
+            }
+        }
+        // A level that fits worse than it started (a blur that leaves too little texture to
+        // hold the fit) is undone: scored at the level's first scale, both ways.
+        if let Some(c) = c0 {
+            eval(&level_start.0, false, &mut res, &mut rows);
+            let before = cost(&res, c);
+            eval(&hn.0, false, &mut res, &mut rows);
+            if cost(&res, c) > before {
+                hn = level_start;
+            }
+        }
+    }
+    let out = unit(to_norm.then(&hn).then(&to_pix))?;
+    out.0.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// The planes `ab` (frame a to b) and `ba` (b to a), each [`photometric_plane`]-refined from
+/// itself (`use_a`, `use_b`: [`photo_usable`]), and each refined one kept where the other refined
+/// one takes its `glare` pixels back within [`PHOTO_ROUND_TRIP`] on average: where a fit locks
+/// on to another surface or drifts on a textureless one, the two directions disagree. Otherwise
+/// (or without glare, or without a refinement) the plane given.
+pub fn refined_planes(
+    a: &Grey,
+    b: &Grey,
+    (ab, ba): (Option<Homography>, Option<Homography>),
+    (use_a, use_b): (&[bool], &[bool]),
+    (glare_a, glare_b): (&[bool], &[bool]),
+) -> (Option<Homography>, Option<Homography>) {
+    if !glare_a.contains(&true) && !glare_b.contains(&true) {
+        return (ab, ba);
+    }
+    let fwd = ab.and_then(|h| photometric_plane(a, b, &h, use_a, use_b));
+    let back = ba.and_then(|h| photometric_plane(b, a, &h, use_b, use_a));
+    let (Some(f), Some(k)) = (fwd, back) else { return (ab, ba) };
+    let w = a.width;
+    let round = |there: &Homography, again: &Homography, glare: &[bool]| -> bool {
+        let trip = there.then(again);
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for i in (0..glare.len()).filter(|&i| glare[i]) {
+            let (u, v) = trip.displacement((i % w) as f64, (i / w) as f64, (1e3, 1e3));
+            sum += ((u * u + v * v) as f64).sqrt();
+            n += 1;
+        }
+        n > 0 && sum / n as f64 <= PHOTO_ROUND_TRIP
+    };
+    (
+        if round(&f, &k, glare_a) { Some(f) } else { ab },
+        if round(&k, &f, glare_b) { Some(k) } else { ba },
+    )
 }
 
 /// The pixels of `m` (`w` x `h`) in 4-connected regions that touch none of the frame's edges: a
@@ -1379,6 +1580,104 @@ mod tests {
             height: h,
             data: (0..w * h).map(|i| t((i % w) as f64 - dx, (i / w) as f64 - dy)).collect(),
         }
+    }
+
+    /// The 3x3 inverse of a homography (cofactors), scaled to h33 = 1.
+    fn inverse(m: &Homography) -> Homography {
+        let a = &m.0;
+        let c = [
+            a[4] * a[8] - a[5] * a[7],
+            a[2] * a[7] - a[1] * a[8],
+            a[1] * a[5] - a[2] * a[4],
+            a[5] * a[6] - a[3] * a[8],
+            a[0] * a[8] - a[2] * a[6],
+            a[2] * a[3] - a[0] * a[5],
+            a[3] * a[7] - a[4] * a[6],
+            a[1] * a[6] - a[0] * a[7],
+            a[0] * a[4] - a[1] * a[3],
+        ];
+        Homography(c.map(|v| v / c[8]))
+    }
+
+    /// Frame a: the texture with a saturated disc (glare) at (cx, cy); frame b: the same surface
+    /// moved by `truth` (a(x) = b(truth x)), the glare where it was (it follows the light), and
+    /// where each lends itself to the fit (off the disc, widened).
+    fn glare_pair(w: usize, h: usize, truth: &Homography, (cx, cy, r): (f64, f64, f64)) -> (Grey, Grey, Vec<bool>, Vec<bool>) {
+        // Fine detail and a broad shading (periods of 10-22 px and about 70 px), as a print has.
+        let t = |x: f64, y: f64| {
+            (0.45 + 0.18 * (x * 0.61).sin() * (y * 0.43).cos() + 0.14 * ((x + 1.7 * y) * 0.29).sin() + 0.12 * (x * 0.09 - y * 0.07).sin())
+                as f32
+        };
+        let back = inverse(truth);
+        let sat = disc(w, h, cx, cy, r);
+        let mut a = Grey::new(w, h, 0.0);
+        let mut b = Grey::new(w, h, 0.0);
+        for i in 0..w * h {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            let (sx, sy) = back.apply(x, y).unwrap();
+            a.data[i] = if sat[i] { 1.0 } else { t(x, y) };
+            b.data[i] = if sat[i] { 1.0 } else { t(sx, sy) };
+        }
+        let usable = photo_usable(&dilate(&sat, w, h, UNSURE_WIDEN), &vec![0.0; w * h]);
+        (a, b, usable.clone(), usable)
+    }
+
+    /// The mean distance between two homographies' displacements over `at`'s pixels.
+    fn apart(p: &Homography, q: &Homography, at: &[bool], w: usize) -> f64 {
+        let pts: Vec<usize> = (0..at.len()).filter(|&i| at[i]).collect();
+        pts.iter()
+            .map(|&i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                let (a, b) = (p.displacement(x, y, (0.0, 0.0)), q.displacement(x, y, (0.0, 0.0)));
+                (((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)) as f64).sqrt()
+            })
+            .sum::<f64>()
+            / pts.len() as f64
+    }
+
+    #[test]
+    fn the_plane_fitted_between_two_frames_takes_out_the_composed_steps_drift() {
+        // The surface turns, zooms and moves by several pixels; the plane to refine is 3 px and
+        // 1.5% off (what composing eight steps that are each a little short leaves); a glare disc
+        // stays put in both frames, saturated.
+        let (w, h) = (96, 96);
+        let truth = Homography([1.02, 0.03, 4.0, -0.03, 1.02, -3.0, 1e-5, -2e-5, 1.0]);
+        let (a, b, ua, ub) = glare_pair(w, h, &truth, (50.0, 44.0, 12.0));
+        let off = Homography([1.005, 0.03, 1.0, -0.03, 1.005, -1.5, 1e-5, -2e-5, 1.0]);
+        let under = disc(w, h, 50.0, 44.0, 12.0);
+        assert!(apart(&off, &truth, &under, w) > 2.0, "the start was meant to be off");
+        let fitted = photometric_plane(&a, &b, &off, &ua, &ub).expect("a fit");
+        let e = apart(&fitted, &truth, &under, w);
+        assert!(e < 0.1, "refined plane {e} px off under the glare");
+        // Both ways, each kept: the other undoes it.
+        let (ab, ba) = refined_planes(&a, &b, (Some(off), Some(inverse(&off))), (&ua, &ub), (&under, &under));
+        assert!(apart(&ab.unwrap(), &truth, &under, w) < 0.1);
+        assert!(apart(&ba.unwrap(), &inverse(&truth), &under, w) < 0.1);
+        // No glare in either frame: nothing under it to move, the planes as given.
+        let none = vec![false; w * h];
+        assert_eq!(
+            refined_planes(&a, &b, (Some(off), None), (&ua, &ub), (&none, &none)),
+            (Some(off), None)
+        );
+    }
+
+    #[test]
+    fn a_plane_on_a_surface_without_texture_is_left_as_composed() {
+        // A flat grey frame pins no motion: the fit has nothing to go on (a singular system) and
+        // the composed planes stand; so does a frame whose every pixel is saturated (none usable).
+        let (w, h) = (64, 64);
+        let flat = Grey::new(w, h, 0.4);
+        let start = Homography([1.0, 0.0, 2.0, 0.0, 1.0, -1.0, 0.0, 0.0, 1.0]);
+        let all = vec![true; w * h];
+        assert_eq!(photometric_plane(&flat, &flat, &start, &all, &all), None);
+        let glare = disc(w, h, 32.0, 32.0, 8.0);
+        let planes = (Some(start), Some(inverse(&start)));
+        assert_eq!(refined_planes(&flat, &flat, planes, (&all, &all), (&glare, &glare)), planes);
+        let none = vec![false; w * h];
+        let tex = texture(w, h, 0.0, 0.0);
+        assert_eq!(photometric_plane(&tex, &tex, &start, &none, &all), None);
+        // Frames of another size than the first: no fit.
+        assert_eq!(photometric_plane(&tex, &Grey::new(32, 32, 0.5), &start, &all, &all), None);
     }
 
     #[test]

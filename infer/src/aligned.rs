@@ -104,6 +104,10 @@ pub struct AlignedMethod {
     /// within this many pixels (`motion::explained_blind`), every neighbour is invalid: the plane
     /// moves those pixels to another part of the surface (metadata `plane_check`; absent: none).
     plane_check: Option<f32>,
+    /// `tvl1-plane` only: the composed plane under the centre's glare refined photometrically
+    /// between the two frames' estimates (`motion::refined_planes`; metadata `plane_refine` =
+    /// `photometric`, or `set_plane_refine`; absent: the composed plane as it is).
+    plane_refine: bool,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -294,6 +298,16 @@ impl AlignedMethod {
             Some(v) => return Err(refuse("glare_mask", v, "any or white")),
         };
         let plane_check = pixels("plane_check")?;
+        let plane_refine = match md("plane_refine") {
+            None | Some("none") => false,
+            Some("photometric") if md("flow") == Some("tvl1-plane") => true,
+            Some("photometric") => {
+                return Err(MethodError::Model(format!(
+                    "{id}: the fusion file's `plane_refine` refines tvl1-plane's composed planes, and its flow is not tvl1-plane"
+                )));
+            }
+            Some(v) => return Err(refuse("plane_refine", v, "none or photometric")),
+        };
         if plane_check.is_some() && md("flow") != Some("tvl1-plane") {
             return Err(MethodError::Model(format!(
                 "{id}: the fusion file's `plane_check` tests tvl1-plane's composed planes, and its flow is not tvl1-plane"
@@ -335,6 +349,7 @@ impl AlignedMethod {
             check,
             white_glare,
             plane_check,
+            plane_refine,
             refine: None,
             emit: None,
             est_cache: HashMap::new(),
@@ -410,6 +425,16 @@ impl AlignedMethod {
             }
             None => Err("this fusion stage has no gate (metadata `gate_radius`), so a gate depth has nothing to act on".into()),
         }
+    }
+    /// The composed plane under the centre's glare refined photometrically from now on (on) or
+    /// not (off), whatever the fusion file says (`plane_refine`). Only `tvl1-plane` has composed
+    /// planes: on for another flow is an error.
+    pub fn set_plane_refine(&mut self, on: bool) -> Result<(), String> {
+        if on && self.fusion.metadata.get("flow").map(String::as_str) != Some("tvl1-plane") {
+            return Err("--plane-refine refines tvl1-plane's composed planes, and this fusion stage's flow is not tvl1-plane".into());
+        }
+        self.plane_refine = on;
+        Ok(())
     }
     pub fn window(&self) -> usize {
         self.before + 1 + self.after
@@ -626,6 +651,14 @@ impl Method for AlignedMethod {
         let fill = motion::FillParams::default();
         let mut step_cache = std::mem::take(&mut self.step_cache);
         let keys = &keys;
+        // Where each estimate lends itself to the planes' photometric refinement.
+        let photo_use: Vec<Vec<bool>> = if planar && self.plane_refine {
+            blind.iter().zip(&hls).map(|(b, m)| motion::photo_usable(b, m)).collect()
+        } else {
+            Vec::new()
+        };
+        let plane_refine = self.plane_refine;
+        let mut photo_planes: HashMap<(usize, usize), Option<motion::Homography>> = HashMap::new();
         let mut flow_of = |a: usize,
                            b: usize,
                            fields: &mut HashMap<(usize, usize), Field>,
@@ -685,7 +718,24 @@ impl Method for AlignedMethod {
                         }
                     }
                     let f = if planar {
-                        motion::chain_planes(a, b, |x, y| &steps[&(x, y)], |x, y| planes[&(x, y)], glare_of(a))
+                        let composed = |x: usize, y: usize| motion::composed_plane(x, y, |p, q| planes[&(p, q)]);
+                        let plane = if plane_refine {
+                            if !photo_planes.contains_key(&(a, b)) {
+                                let (ab, ba) = motion::refined_planes(
+                                    &greys[a],
+                                    &greys[b],
+                                    (composed(a, b), composed(b, a)),
+                                    (&photo_use[a], &photo_use[b]),
+                                    (glare_of(a), glare_of(b)),
+                                );
+                                photo_planes.insert((a, b), ab);
+                                photo_planes.insert((b, a), ba);
+                            }
+                            photo_planes[&(a, b)]
+                        } else {
+                            composed(a, b)
+                        };
+                        motion::chain_with_plane(a, b, |x, y| &steps[&(x, y)], plane, glare_of(a))
                     } else {
                         align::chain_by(a, b, |x, y| &steps[&(x, y)])
                     };

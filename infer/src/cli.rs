@@ -54,6 +54,12 @@ pub struct Args {
     /// dB on SPADE-2's held-out renders (docs/realworld.md)
     #[arg(long, value_name = "PX")]
     pub gate_depth: Option<usize>,
+    /// `--method aligned` on a tvl1-plane fusion stage: under the centre's glare, move the
+    /// neighbours by the plane of the surface fitted photometrically between the two frames
+    /// instead of the frames' steps composed (kept where the fit back undoes it; docs/aligned.md,
+    /// thirty-sixth session). Slower; off unless the fusion file asks for it
+    #[arg(long)]
+    pub plane_refine: bool,
     /// Leave the model's output as it is under the highlights: without this, pixels under a
     /// highlight the model dimmed but left pale take the colour of the surface around them
     /// (small regions only, where that surface is more saturated and not far darker: a white rim
@@ -345,6 +351,13 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
     if cli.overlap * 2 > cli.window {
         return Err(anyhow::anyhow!("--overlap {} is more than half of --window {}", cli.overlap, cli.window).into());
     }
+    if cli.plane_refine && kind != MethodKind::Aligned {
+        return Err(anyhow::anyhow!(
+            "--plane-refine is the aligned model's (--temporal or --method aligned); --method {} aligns no frames",
+            cli.method
+        )
+        .into());
+    }
     if cli.gate_depth.is_some() && kind != MethodKind::Aligned {
         return Err(anyhow::anyhow!(
             "--gate-depth is the aligned model's (--temporal or --method aligned); --method {} has no gate",
@@ -448,6 +461,7 @@ pub fn run(cli: Args, interrupted: &AtomicBool) -> Result<RunReport, Failure> {
         sparse,
         fuse_everywhere: false,
         gate_depth: cli.gate_depth,
+        plane_refine: cli.plane_refine,
         recolour: !cli.no_recolour,
     };
     let (mut method, backend) = match open_method_with(kind, &method_opts(backend)) {

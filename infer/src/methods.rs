@@ -188,6 +188,9 @@ pub struct MethodOptions {
     /// resolution) open its gate, instead of the fusion file's `gate_depth` (`align::Gate::depth`):
     /// smaller glints keep the frame model's output. Refused for a fusion stage without a gate.
     pub gate_depth: Option<usize>,
+    /// The aligned model on `tvl1-plane`: refine the composed plane under the centre's glare
+    /// photometrically (`motion::refined_planes`), whatever the fusion file says (`plane_refine`).
+    pub plane_refine: bool,
     /// Give the pixels under the highlights the model dimmed the surface's colour around them
     /// (`crate::recolour`, at working resolution); models only.
     pub recolour: bool,
@@ -273,6 +276,7 @@ fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, 
                 Some(d) => format!("{id}+gate-depth{d}"),
                 None => id,
             };
+            let id = if opts.plane_refine { format!("{id}+plane-refine") } else { id };
             let mut m = crate::aligned::AlignedMethod::new(frame, fusion, window, id).map_err(|e| match e {
                 MethodError::Model(m) => MethodError::Model(format!("{}: {m}", fusion_path.display())),
                 other => other,
@@ -281,6 +285,10 @@ fn open_bare(kind: MethodKind, opts: &MethodOptions) -> Result<Box<dyn Method>, 
             m.fuse_everywhere = opts.fuse_everywhere;
             if let Some(d) = opts.gate_depth {
                 m.set_gate_depth(d)
+                    .map_err(|e| MethodError::Model(format!("{}: {e}", fusion_path.display())))?;
+            }
+            if opts.plane_refine {
+                m.set_plane_refine(true)
                     .map_err(|e| MethodError::Model(format!("{}: {e}", fusion_path.display())))?;
             }
             // The learned flow goes only to a fusion stage trained on it (others align by

@@ -341,6 +341,10 @@ struct EvalArgs {
     /// fusion file's depth (spade-infer --gate-depth); results are filed under LABEL-gate-depth-PX.
     #[arg(long, value_name = "PX")]
     gate_depth: Option<usize>,
+    /// Aligned methods on tvl1-plane: the composed plane under the glare refined photometrically
+    /// (spade-infer --plane-refine); results are filed under LABEL-plane-refine.
+    #[arg(long)]
+    plane_refine: bool,
     /// Models: the pixels under the highlights the model dimmed take the surrounding surface's
     /// colour (spade-infer's default, `--no-recolour` there); results are filed under
     /// LABEL-recolour.
@@ -517,6 +521,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         scale: scale_arg,
         sparse: sparse_arg,
         gate_depth: gate_depth_arg,
+        plane_refine: plane_refine_arg,
         recolour,
         frames_out,
     } = a;
@@ -551,6 +556,10 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         if let Some(d) = gate_depth {
             file_label = format!("{file_label}-gate-depth-{d}");
         }
+        let plane_refine = plane_refine_arg && kind == MethodKind::Aligned;
+        if plane_refine {
+            file_label = format!("{file_label}-plane-refine");
+        }
         let recolour = recolour && is_model;
         if recolour {
             file_label = format!("{file_label}-recolour");
@@ -572,6 +581,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             // Frames the aligned model's gate is shut on are its estimate either way.
             fuse_everywhere: false,
             gate_depth,
+            plane_refine,
             recolour,
         };
         let mut m = open_method_with(kind, &opts)?;

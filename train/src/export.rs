@@ -417,6 +417,9 @@ pub struct CandidateRecipe<'a> {
     /// composed plane does not explain within this many pixels (metadata `plane_check`; set at
     /// export, a rule after the trained stage; None: no such check).
     pub plane_check: Option<f32>,
+    /// `tvl1-plane`: the composed plane under the centre's glare refined photometrically
+    /// (`FuseConfig::plane_refine`; metadata `plane_refine` = `photometric`; absent: none).
+    pub plane_refine: bool,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -436,6 +439,7 @@ impl<'a> CandidateRecipe<'a> {
             texture_check: None,
             white_glare: false,
             plane_check: None,
+            plane_refine: false,
         }
     }
     /// A run's recipe.
@@ -454,6 +458,7 @@ impl<'a> CandidateRecipe<'a> {
             texture_check: cfg.texture_check(),
             white_glare: cfg.white_glare,
             plane_check: None,
+            plane_refine: cfg.plane_refine,
         }
     }
 }
@@ -548,6 +553,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     }
     if let Some(tol) = recipe.plane_check {
         md.push(("plane_check".into(), tol.to_string()));
+    }
+    if recipe.plane_refine {
+        md.push(("plane_refine".into(), "photometric".into()));
     }
     w.g.to_bytes(&md)
 }

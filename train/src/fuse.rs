@@ -185,6 +185,11 @@ pub struct FuseConfig {
     /// (`align::Gate::enclosed`).
     #[serde(default)]
     pub gate_enclosed: bool,
+    /// `tvl1-plane`: the composed plane under the centre's glare refined photometrically between
+    /// the two frames' estimates, kept where the refinement back undoes it
+    /// (`motion::refined_planes`); false (runs from before the field): the composed plane.
+    #[serde(default)]
+    pub plane_refine: bool,
 }
 
 impl FuseConfig {
@@ -230,6 +235,7 @@ impl FuseConfig {
             gate: 0,
             gate_depth: 0,
             gate_enclosed: false,
+            plane_refine: false,
         }
     }
 
@@ -440,9 +446,14 @@ fn compute_links(
     (estimate, highlight): (&[u8], &[u8]),
     radius: usize,
     (flow, chain): (FlowSource, Option<&Path>),
-    (waiver, white): (f32, bool),
+    (waiver, white, plane_refine): (f32, bool, bool),
     (specular, refine): (&[u8], Option<&crate::model::FlowModel>),
 ) -> anyhow::Result<Vec<Vec<Option<Link>>>> {
+    anyhow::ensure!(
+        !plane_refine || flow == FlowSource::Tvl1Plane,
+        "the planes' photometric refinement is tvl1-plane's only, not {}'s",
+        flow.name()
+    );
     anyhow::ensure!(
         chain.is_none() || flow == FlowSource::Tvl1Plane,
         "the second alignment (the plain chain) is tvl1-plane's only, not {}'s",
@@ -546,17 +557,32 @@ fn compute_links(
                 })?;
                 write_links(path, &plain)?;
             }
+            // Where each estimate lends itself to the planes' photometric refinement.
+            let photo: Vec<Vec<bool>> = if plane_refine {
+                (0..frames)
+                    .map(|t| {
+                        let sat = motion::saturated(&to_f32(AlignedSeq::rgb(specular, t, n)), w, h);
+                        motion::photo_usable(&sat, &maps[t].data)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
             link_pairs(frames, radius, |t, j| {
-                let tj = correct(
-                    t,
-                    j,
-                    motion::chain_planes(t, j, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[t]),
-                )?;
-                let jt = correct(
-                    j,
-                    t,
-                    motion::chain_planes(j, t, |a, b| &steps[&(a, b)], |a, b| planes[&(a, b)], &blind[j]),
-                )?;
+                let composed = |a: usize, b: usize| motion::composed_plane(a, b, |x, y| planes[&(x, y)]);
+                let (htj, hjt) = if plane_refine {
+                    motion::refined_planes(
+                        &grey[t],
+                        &grey[j],
+                        (composed(t, j), composed(j, t)),
+                        (&photo[t], &photo[j]),
+                        (&blind[t], &blind[j]),
+                    )
+                } else {
+                    (composed(t, j), composed(j, t))
+                };
+                let tj = correct(t, j, motion::chain_with_plane(t, j, |a, b| &steps[&(a, b)], htj, &blind[t]))?;
+                let jt = correct(j, t, motion::chain_with_plane(j, t, |a, b| &steps[&(a, b)], hjt, &blind[j]))?;
                 let (vt, vj) = (check(t, j, &tj, &jt), check(j, t, &jt, &tj));
                 Ok(((tj, vt), (jt, vj)))
             })
@@ -727,6 +753,12 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                             FlowSource::Tvl1Plane | FlowSource::Tvl1PlaneLearned if cfg.white_glare => format!("{tag}-white"),
                             _ => tag,
                         };
+                        // So do the planes' photometric refinement and its settings.
+                        let tag = if cfg.plane_refine {
+                            format!("{tag}-photo{}r{}", motion::PHOTO_MAP, motion::PHOTO_ROUND_TRIP)
+                        } else {
+                            tag
+                        };
                         let lp = c.join(format!("flow-{}{tag}-r{}{waived}.bin", cfg.flow.name(), cfg.radius));
                         let cp = c.join(format!("flow-{}-chain{tag}-r{}.bin", cfg.flow.name(), cfg.radius));
                         let slots = offsets(cfg.radius).len();
@@ -740,7 +772,7 @@ pub fn load(root: &Path, split: Split, cfg: &FuseConfig, threads: usize) -> anyh
                                     (&estimate, &highlight),
                                     cfg.radius,
                                     (cfg.flow, cfg.alternatives.then_some(cp.as_path())),
-                                    (cfg.highlight_waiver, cfg.white_glare),
+                                    (cfg.highlight_waiver, cfg.white_glare, cfg.plane_refine),
                                     (&specular, refine.as_ref().map(|r| &r.1)),
                                 )?;
                                 write_links(&lp, &l)?;

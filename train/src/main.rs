@@ -255,6 +255,13 @@ enum Cmd {
         /// up to the edge is as often the world behind the scene; `spade_core::align::Gate::enclosed`).
         #[arg(long, requires = "gate")]
         gate_enclosed: bool,
+        /// `--flow tvl1-plane`: under the centre's glare, move the neighbours by the plane of the
+        /// surface fitted photometrically between the two frames' estimates (started from the
+        /// steps' planes composed, kept where the fit back undoes it;
+        /// `spade_core::motion::refined_planes`); the file exported says so (metadata
+        /// `plane_refine`), and spade-infer runs it so
+        #[arg(long)]
+        plane_refine: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -599,6 +606,7 @@ fn main() -> ExitCode {
             gate,
             gate_depth,
             gate_enclosed,
+            plane_refine,
             width,
             radius,
             epochs,
@@ -632,6 +640,10 @@ fn main() -> ExitCode {
             anyhow::ensure!(
                 !alternatives || flow == spade_train::fuse::FlowSource::Tvl1Plane,
                 "--alternatives goes with --flow tvl1-plane (its plain chain is the second alignment)"
+            );
+            anyhow::ensure!(
+                !plane_refine || flow == spade_train::fuse::FlowSource::Tvl1Plane,
+                "--plane-refine goes with --flow tvl1-plane (it refines that flow's composed planes)"
             );
             anyhow::ensure!(radius >= 1, "--radius {radius}: at least one neighbour each side");
             anyhow::ensure!(
@@ -702,6 +714,7 @@ fn main() -> ExitCode {
                 gate,
                 gate_depth,
                 gate_enclosed,
+                plane_refine,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(

@@ -1701,3 +1701,98 @@ fn the_aligned_model_in_windows_gives_what_it_gives_on_the_whole_sequence() {
     assert!(s.max_frames_held <= 4, "{s:?}");
     assert_eq!(largest_difference(&got, &whole), 0.0);
 }
+
+/// `plane_refine` (spade-train fuse --plane-refine, or spade-infer --plane-refine on any
+/// tvl1-plane stage) reaches spade-infer: the fusion file that asks for it and the option give
+/// the same output to the bit, which differs from the composed planes' only within the stage's
+/// reach of the middle frame's glare (the refinement moves only the glare's pixels); the option
+/// marks the method's id (cached results of the other are not reused); a file or an option that
+/// asks for it with another flow than tvl1-plane is refused by name.
+#[test]
+fn the_plane_refinement_reaches_spade_infer_only_under_the_glare() {
+    use spade_infer::methods::{MethodKind, MethodOptions, open_method_with};
+    // A pan over a print at twice the size of `pan_with_disc`'s (the fit wants 200 pixels off
+    // the highlights), a glare disc in the middle frame.
+    let (n, (cx, cy, r)) = (5usize, (64.0f32, 48.0f32, 8.0f32));
+    let mid = n / 2;
+    let (w, h) = (128usize, 96usize);
+    let pan: Vec<spade_core::Frame> = (0..n)
+        .map(|t| {
+            let mut data = Vec::with_capacity(w * h * 3);
+            for y in 0..h {
+                for x in 0..w {
+                    let (xf, yf) = (x as f32 - 2.0 * t as f32, y as f32 - 0.5 * t as f32);
+                    let v = 0.45 + 0.2 * (0.31 * xf).sin() * (0.23 * yf).cos() + 0.12 * (0.17 * xf + 0.29 * yf).sin();
+                    let inside = t == mid && ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r;
+                    data.extend_from_slice(&if inside { [1.0, 1.0, 1.0] } else { [v, 0.9 * v, 0.8 * v] });
+                }
+            }
+            spade_core::Frame::from_vec(w, h, data).unwrap()
+        })
+        .collect();
+    let base = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let refined = spade_train::export::CandidateRecipe {
+        plane_refine: true,
+        ..base
+    };
+    let (plain, by_file) = (aligned_with(&pan, &base, false), aligned_with(&pan, &refined, false));
+    // Every frame the same beyond the stage's reach of where the middle frame's glare lands in
+    // it (its neighbours' validity reads the flow back from the middle frame): the pan moves
+    // 2.1 px a frame, so the disc widened by 5 px holds it in each.
+    for t in 0..n {
+        let (_, far) = disc_diffs(&plain[t], &by_file[t], (cx, cy, r + 5.0));
+        assert_eq!(far, 0.0, "frame {t} changed beyond the stage's reach of the glare");
+    }
+    let (under, _) = disc_diffs(&plain[mid], &by_file[mid], (cx, cy, r));
+    // The pan's steps are short by a little each (TV-L1), the fit between the frames is not.
+    assert!(under > 1e-4, "the refinement changed nothing under the glare ({under})");
+    // The option on the file without the metadata: the same output, another id (the same
+    // stage: the same seed, the lock released before `refusal_with` takes it).
+    let (_vs, m) = {
+        let _rng = seeded(5);
+        random_fusion(8, false)
+    };
+    let d = tempfile::tempdir().unwrap();
+    let file = d.path().join("fusion.onnx");
+    std::fs::write(&file, spade_train::export::export_fusion(&m, &meta(), &base)).unwrap();
+    let opts = |on: bool| MethodOptions {
+        model: Some(file.clone()),
+        frame_model: Some(frame_model()),
+        fusion_window: 5,
+        threads: 1,
+        plane_refine: on,
+        ..Default::default()
+    };
+    let (mut off, mut on) = (
+        open_method_with(MethodKind::Aligned, &opts(false)).unwrap(),
+        open_method_with(MethodKind::Aligned, &opts(true)).unwrap(),
+    );
+    assert!(
+        on.id().ends_with("+plane-refine") && !off.id().contains("plane-refine"),
+        "{} / {}",
+        on.id(),
+        off.id()
+    );
+    let (a, b) = (off.process(&pan).unwrap(), on.process(&pan).unwrap());
+    assert_eq!(largest_difference(&a, &plain), 0.0, "the same stage without the option");
+    assert_eq!(largest_difference(&b, &by_file), 0.0, "the option and the file's metadata differ");
+    // Another flow has no composed planes to refine.
+    let e = refusal_with(&spade_train::export::CandidateRecipe {
+        plane_refine: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1", 0.0, 0.0)
+    });
+    assert!(e.contains("plane_refine") && e.contains("tvl1-plane"), "{e}");
+    std::fs::write(
+        &file,
+        spade_train::export::export_fusion(&m, &meta(), &spade_train::export::CandidateRecipe::new("tvl1", 0.0, 0.0)),
+    )
+    .unwrap();
+    let e = open_method_with(MethodKind::Aligned, &opts(true))
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("--plane-refine") && e.contains("tvl1-plane"), "{e}");
+}

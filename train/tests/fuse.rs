@@ -122,6 +122,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         harm_weight: 0.0,
         gate: 0,
         gate_depth: 0,
+        plane_refine: false,
         gate_enclosed: false,
         white_glare: false,
     }

@@ -204,12 +204,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut runs = [0usize; NAMES.len()];
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let seq = common::Sequence::load(&dir, &cdir)?;
-        let df = ImageFolder::open(dir.join("diffuse"))?;
         let (nf, w, h) = (seq.frames, seq.width, seq.height);
         let (xf, xb) = &seq.exact;
-        let target: Vec<Grey> = (0..nf)
-            .map(|t| df.read(t).map(|f| align::box_blur(&Grey::luma(&f), 1)))
-            .collect::<Result<_, _>>()?;
+        let target = common::blurred_targets(&dir, nf)?;
+        let df = ImageFolder::open(dir.join("diffuse"))?;
         // FAR_SOURCE=input: the flows on the input frames' luma instead of the frame model's
         // estimates (the data term still weighed by 1 - the frame model's map).
         // FAR_SOURCE=target: on the clean targets (what the flow would be without highlights and
@@ -240,12 +238,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let blind = &seq.blind;
         // The confidence with the saturated pixels (widened) silent.
-        let silent: Vec<Grey> = (0..nf)
-            .map(|t| Grey {
-                data: conf[t].data.iter().zip(&blind[t]).map(|(&c, &b)| if b { 0.0 } else { c }).collect(),
-                ..conf[t].clone()
-            })
-            .collect();
+        let silent = common::silent_where(&conf, blind);
         let view = |t: usize| motion::StepFrame {
             grey: &grey[t],
             conf: &conf[t],

@@ -16,9 +16,8 @@
 //! is trusted, and t + k's clean target warped into t there (blurred luma error: what a fusion
 //! stage sees of a misalignment). Needs the frame model's cache (scripts/aligned_cache.sh). Usage:
 //! `cargo run --release -p spade-core --example glare_ring -- DATA [SPLIT] [CACHE] [SEQUENCES]`
-use spade_core::align::{self, Field, Grey};
+use spade_core::align::{self, Field};
 use spade_core::dataset::Manifest;
-use spade_core::folder::ImageFolder;
 use spade_core::motion::{self, Homography, RansacParams, Sample};
 use spade_core::tvl1::{self, TvL1Params};
 
@@ -110,19 +109,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut n = [0usize; OFFSETS.len()];
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let seq = common::Sequence::load(&dir, &cdir)?;
-        let df = ImageFolder::open(dir.join("diffuse"))?;
         let (nf, w, h) = (seq.frames, seq.width, seq.height);
         let (xf, xb) = &seq.exact;
-        let target: Vec<Grey> = (0..nf)
-            .map(|t| df.read(t).map(|f| align::box_blur(&Grey::luma(&f), 1)))
-            .collect::<Result<_, _>>()?;
+        let target = common::blurred_targets(&dir, nf)?;
         let (grey, conf, blind, maps) = (&seq.grey, &seq.conf, &seq.blind, &seq.maps);
-        let silent: Vec<Grey> = (0..nf)
-            .map(|t| Grey {
-                data: conf[t].data.iter().zip(&blind[t]).map(|(&c, &b)| if b { 0.0 } else { c }).collect(),
-                ..conf[t].clone()
-            })
-            .collect();
+        let silent = common::silent_where(conf, blind);
         let usable: Vec<Vec<bool>> = (0..nf).map(|t| motion::photo_usable(&blind[t], &maps[t].data)).collect();
         let steps = seq.plane_steps(&tp);
         let plane = |a: usize, b: usize| if b > a { steps[a].0.1 } else { steps[b].1.1 };

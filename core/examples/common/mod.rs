@@ -157,3 +157,24 @@ pub fn split_args(name: &str) -> Result<(PathBuf, Split, String, usize), Box<dyn
     let max: usize = args.get(4).map_or(Ok(usize::MAX), |s| s.parse())?;
     Ok((root, split, cache, max))
 }
+
+/// The clean targets of a sequence's `frames` frames (`dir`/diffuse) as luma, box-blurred with
+/// radius 1: what the examples warp to score a misalignment as a fusion stage feels it.
+pub fn blurred_targets(dir: &Path, frames: usize) -> Result<Vec<Grey>, spade_core::error::Error> {
+    let df = ImageFolder::open(dir.join("diffuse"))?;
+    (0..frames)
+        .map(|t| df.read(t).map(|f| align::box_blur(&Grey::luma(&f), 1)))
+        .collect()
+}
+
+/// Each frame's confidence `conf` with the pixels `blind` (saturated, widened) silent: a data term
+/// that says nothing where the picture cannot give the flow.
+pub fn silent_where(conf: &[Grey], blind: &[Vec<bool>]) -> Vec<Grey> {
+    conf.iter()
+        .zip(blind)
+        .map(|(c, b)| Grey {
+            data: c.data.iter().zip(b).map(|(&c, &b)| if b { 0.0 } else { c }).collect(),
+            ..c.clone()
+        })
+        .collect()
+}

@@ -838,8 +838,13 @@ fn the_learned_correction_of_the_plane_chain_starts_as_the_chain() {
 /// A pan over a textured surface (2 px right, 0.5 px down per frame), `n` frames of 64 x 48, with
 /// a saturated disc of radius `r` at (`cx`, `cy`) in the middle frame only; and the middle frame
 /// without the disc.
-fn pan_with_disc(n: usize, (cx, cy, r): (f32, f32, f32)) -> (Vec<spade_core::Frame>, spade_core::Frame) {
-    let (w, h, mid) = (64usize, 48usize, n / 2);
+fn pan_with_disc(n: usize, disc: (f32, f32, f32)) -> (Vec<spade_core::Frame>, spade_core::Frame) {
+    pan_with_disc_sized((64, 48), n, disc)
+}
+
+/// [`pan_with_disc`] at `w` x `h`.
+fn pan_with_disc_sized((w, h): (usize, usize), n: usize, (cx, cy, r): (f32, f32, f32)) -> (Vec<spade_core::Frame>, spade_core::Frame) {
+    let mid = n / 2;
     let frame = |t: usize, disc: bool| {
         let mut data = Vec::with_capacity(w * h * 3);
         for y in 0..h {
@@ -1715,21 +1720,7 @@ fn the_plane_refinement_reaches_spade_infer_only_under_the_glare() {
     // the highlights), a glare disc in the middle frame.
     let (n, (cx, cy, r)) = (5usize, (64.0f32, 48.0f32, 8.0f32));
     let mid = n / 2;
-    let (w, h) = (128usize, 96usize);
-    let pan: Vec<spade_core::Frame> = (0..n)
-        .map(|t| {
-            let mut data = Vec::with_capacity(w * h * 3);
-            for y in 0..h {
-                for x in 0..w {
-                    let (xf, yf) = (x as f32 - 2.0 * t as f32, y as f32 - 0.5 * t as f32);
-                    let v = 0.45 + 0.2 * (0.31 * xf).sin() * (0.23 * yf).cos() + 0.12 * (0.17 * xf + 0.29 * yf).sin();
-                    let inside = t == mid && ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r;
-                    data.extend_from_slice(&if inside { [1.0, 1.0, 1.0] } else { [v, 0.9 * v, 0.8 * v] });
-                }
-            }
-            spade_core::Frame::from_vec(w, h, data).unwrap()
-        })
-        .collect();
+    let (pan, _) = pan_with_disc_sized((128, 96), n, (cx, cy, r));
     let base = spade_train::export::CandidateRecipe {
         waive_under_glare: true,
         ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)

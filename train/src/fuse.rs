@@ -190,6 +190,11 @@ pub struct FuseConfig {
     /// (`motion::refined_planes`); false (runs from before the field): the composed plane.
     #[serde(default)]
     pub plane_refine: bool,
+    /// The learning rate falls along a half cosine from `lr` at the run's first step to 0 at its
+    /// last (over `epochs` x `steps_per_epoch` steps, [`cosine_lr`]); false (runs from before
+    /// the field): `lr` throughout.
+    #[serde(default)]
+    pub cosine: bool,
 }
 
 impl FuseConfig {
@@ -236,6 +241,7 @@ impl FuseConfig {
             gate_depth: 0,
             gate_enclosed: false,
             plane_refine: false,
+            cosine: false,
         }
     }
 
@@ -1130,6 +1136,14 @@ fn validate(model: &FusionModel, cfg: &FuseConfig, seqs: &[AlignedSeq]) -> (f64,
     (a, e, n)
 }
 
+/// The learning rate at `step` (0-based, counted over the whole run) of a run of `total` steps
+/// whose rate falls along a half cosine from `base` to 0: `base` at step 0, half of it halfway,
+/// and above 0 at the last step (which is step `total - 1`).
+pub fn cosine_lr(base: f64, step: usize, total: usize) -> f64 {
+    let t = step as f64 / total.max(1) as f64;
+    base * 0.5 * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+}
+
 /// Train (or with `resume`, continue) a fusion run in `dir`.
 pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) -> anyhow::Result<State> {
     anyhow::ensure!(
@@ -1175,6 +1189,13 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
             "{}: --resume needs the same settings (only --epochs may change)",
             cfg_path.display()
         );
+        // The schedule is laid over the run's epochs: more of them would raise the rate again.
+        anyhow::ensure!(
+            !cfg.cosine || saved.epochs == cfg.epochs,
+            "{}: --resume with --cosine needs the same --epochs ({}; the rate's schedule spans them)",
+            cfg_path.display(),
+            saved.epochs
+        );
         state = crate::runfile::read_json(&dir.join("state.json"))?;
         crate::runfile::load_vars(&mut vs, &dir.join("last.safetensors"))?;
     } else {
@@ -1195,6 +1216,10 @@ pub fn fit_fusion(dir: &Path, mut cfg: FuseConfig, resume: bool, quiet: bool) ->
         // A line every sixth of an epoch (full-size epochs run for 20 minutes here).
         let every = (cfg.steps_per_epoch / 6).max(1);
         for step in 0..cfg.steps_per_epoch {
+            if cfg.cosine {
+                let total = cfg.epochs * cfg.steps_per_epoch;
+                opt.set_lr(cosine_lr(cfg.lr, (epoch - 1) * cfg.steps_per_epoch + step, total));
+            }
             let b = sample(&train, &cfg, &mut rng);
             let (l, p) = loss(&model, &cfg, &b);
             let v = l.double_value(&[]);
@@ -1292,6 +1317,24 @@ fn read_run_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The half cosine: the full rate at the first step, half of it halfway, a little above 0 at
+    /// the last step, never below 0 or above the rate (also past the end and for an empty run).
+    #[test]
+    fn the_cosine_rate_falls_from_the_rate_to_zero_over_the_run() {
+        assert_eq!(cosine_lr(5e-4, 0, 1200), 5e-4);
+        assert!((cosine_lr(5e-4, 600, 1200) - 2.5e-4).abs() < 1e-12);
+        let last = cosine_lr(5e-4, 1199, 1200);
+        assert!(last > 0.0 && last < 1e-9, "{last}");
+        let mut prev = f64::INFINITY;
+        for s in 0..1200 {
+            let r = cosine_lr(5e-4, s, 1200);
+            assert!(r <= prev && (0.0..=5e-4).contains(&r), "step {s}: {r}");
+            prev = r;
+        }
+        assert_eq!(cosine_lr(5e-4, 5000, 1200), 0.0);
+        assert_eq!(cosine_lr(5e-4, 0, 0), 5e-4);
+    }
 
     /// A folder that is not a fusion run, or whose config is damaged, is refused naming the file.
     #[test]

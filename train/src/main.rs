@@ -262,6 +262,10 @@ enum Cmd {
         /// `plane_refine`), and spade-infer runs it so
         #[arg(long)]
         plane_refine: bool,
+        /// Lower the learning rate along a half cosine from --lr at the first step to 0 at the
+        /// last, instead of --lr throughout.
+        #[arg(long)]
+        cosine: bool,
         #[arg(long, default_value_t = 16)]
         width: i64,
         #[arg(long, default_value_t = 2)]
@@ -607,6 +611,7 @@ fn main() -> ExitCode {
             gate_depth,
             gate_enclosed,
             plane_refine,
+            cosine,
             width,
             radius,
             epochs,
@@ -715,6 +720,7 @@ fn main() -> ExitCode {
                 gate_depth,
                 gate_enclosed,
                 plane_refine,
+                cosine,
             };
             let s = spade_train::fuse::fit_fusion(&out, cfg, resume, quiet)?;
             eprintln!(

@@ -125,6 +125,7 @@ fn config(data: &Path, mix: &Path, balance: bool) -> FuseConfig {
         plane_refine: false,
         gate_enclosed: false,
         white_glare: false,
+        cosine: false,
     }
 }
 
@@ -164,6 +165,36 @@ fn a_balanced_run_over_two_datasets_trains_validates_and_resumes() {
         .expect_err("another sampling is refused")
         .to_string();
     assert!(e.contains("config.json") && e.contains("--resume"), "{e}");
+}
+
+/// `--cosine` reaches the optimiser (the same seed and data end on other weights than at a
+/// constant rate), and a cosine run cannot be resumed to more epochs than its schedule spans.
+#[test]
+fn a_cosine_run_lowers_the_rate_and_is_not_stretched_on_resume() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("big"), d.path().join("small"));
+    make_dataset(&a, &[Split::Train, Split::Val], [0.7, 0.3, 0.2]);
+    make_dataset(&b, &[Split::Train, Split::Val], [0.2, 0.3, 0.7]);
+    let (flat, cos) = (d.path().join("flat"), d.path().join("cos"));
+    fit_fusion(&flat, config(&a, &b, true), false, true).unwrap();
+    let cosine = FuseConfig {
+        cosine: true,
+        ..config(&a, &b, true)
+    };
+    let s = fit_fusion(&cos, cosine.clone(), false, true).unwrap();
+    assert_eq!(s.epoch, 1);
+    assert!(s.best_val_psnr.is_finite(), "val PSNR {}", s.best_val_psnr);
+    let w = |dir: &Path| std::fs::read(dir.join("last.safetensors")).unwrap();
+    assert_ne!(w(&flat), w(&cos), "the schedule changed nothing");
+    let saved: FuseConfig = serde_json::from_str(&std::fs::read_to_string(cos.join("config.json")).unwrap()).unwrap();
+    assert!(saved.cosine);
+    let e = fit_fusion(&cos, FuseConfig { epochs: 2, ..cosine }, true, true)
+        .expect_err("a longer schedule is refused")
+        .to_string();
+    assert!(
+        e.contains("config.json") && e.contains("--cosine") && e.contains("--epochs (1"),
+        "{e}"
+    );
 }
 
 /// A stage given the candidates' agreement (`--agreement`) trains, records the sigma in its

@@ -1,0 +1,131 @@
+//! Whether the plane `--plane-refine` moves a glare region by also explains the region's ring
+//! photometrically, and whether that tells the neighbours whose content under the region helps
+//! from those whose content hurts (SPADE-mini's white objects, where a stage pastes another part
+//! of a turning object, against SPADE-2's glare over prints).
+//!
+//! Per enclosed white-glare region of frame t (every channel saturated, widened, touching no edge:
+//! what the shipped stage's gate opens on) and neighbour j = t +- 1, 2, 4, 8, with H the plane
+//! `--plane-refine` uses there (the composed plane refined, kept where the fit back undoes it):
+//! - ring residual: mean |e_j(H x) - e_t(x)| over the ring 2-12 px outside the region where both
+//!   estimates are usable for the fit (`motion::photo_usable`), e the frame model's estimates as
+//!   luma, box-blurred with radius 1;
+//! - content error: mean |d_j(H x) - d_t(x)| under the region, d the clean targets (what the
+//!   stage gets if it takes neighbour j there), against the estimate's own error |e_t - d_t|
+//!   there: the neighbour *helps* where its content error is the smaller.
+//!
+//! Prints, over the pairs (region, neighbour) weighted by the region's pixels, the share of the
+//! helping and of the hurting pairs whose ring residual exceeds each threshold. Usage:
+//! `cargo run --release -p spade-core --example ring_residual -- DATA [SPLIT] [CACHE] [SEQUENCES]`
+use spade_core::align::{self, Grey};
+use spade_core::dataset::Manifest;
+use spade_core::motion;
+use spade_core::tvl1::TvL1Params;
+
+mod common;
+
+const OFFSETS: [isize; 8] = [-8, -4, -2, -1, 1, 2, 4, 8];
+const THRESHOLDS: [f64; 6] = [0.005, 0.01, 0.02, 0.03, 0.05, 0.08];
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let (root, split, cache, max_seqs) = common::split_args("ring_residual")?;
+    let m = Manifest::load(&root)?;
+    let tp = TvL1Params::default();
+    // (ring residual, weight, helps)
+    let mut pairs: Vec<(f64, f64, bool)> = Vec::new();
+    for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
+        let seq = common::Sequence::load(&dir, &cdir)?;
+        let (nf, w, h) = (seq.frames, seq.width, seq.height);
+        let target = common::blurred_targets(&dir, nf)?;
+        let est: Vec<Grey> = seq.grey.iter().map(|g| align::box_blur(g, 1)).collect();
+        let usable: Vec<Vec<bool>> = (0..nf).map(|t| motion::photo_usable(&seq.blind[t], &seq.maps[t].data)).collect();
+        let white: Vec<Vec<bool>> = (0..nf).map(|t| motion::glare(seq.inputs[t].data(), w, h)).collect();
+        let steps = seq.plane_steps(&tp);
+        let plane = |a: usize, b: usize| if b > a { steps[a].0.1 } else { steps[b].1.1 };
+        let (mut seq_help, mut seq_hurt) = ((0.0, 0.0), (0.0, 0.0));
+        for t in (0..nf).step_by(4) {
+            let regions = motion::regions(&motion::enclosed(&white[t], w, h), w, h);
+            if regions.is_empty() {
+                continue;
+            }
+            for &k in &OFFSETS {
+                let j = t as isize + k;
+                if j < 0 || j as usize >= nf {
+                    continue;
+                }
+                let j = j as usize;
+                let composed = motion::composed_plane(t, j, plane);
+                let (kept, _) = motion::refined_planes(
+                    &seq.grey[t],
+                    &seq.grey[j],
+                    (composed, motion::composed_plane(j, t, plane)),
+                    (&usable[t], &usable[j]),
+                    (&seq.blind[t], &seq.blind[j]),
+                );
+                let Some(hm) = kept else { continue };
+                let land = |i: usize| -> Option<(f32, f32)> {
+                    let (u, v) = hm.displacement((i % w) as f64, (i / w) as f64, (f32::NAN, f32::NAN));
+                    let (x, y) = ((i % w) as f32 + u, (i / w) as f32 + v);
+                    (x.is_finite() && y.is_finite() && x >= 0.0 && y >= 0.0 && x <= (w - 1) as f32 && y <= (h - 1) as f32).then_some((x, y))
+                };
+                for region in &regions {
+                    let mut mask = vec![false; w * h];
+                    for &i in region {
+                        mask[i] = true;
+                    }
+                    let (inner, outer) = (motion::dilate(&mask, w, h, 2), motion::dilate(&mask, w, h, 12));
+                    let (mut rs, mut rn) = (0.0f64, 0usize);
+                    for i in (0..w * h).filter(|&i| outer[i] && !inner[i] && usable[t][i]) {
+                        if let Some((x, y)) = land(i)
+                            && usable[j][y.round() as usize * w + x.round() as usize]
+                        {
+                            rs += (est[j].sample(x, y) - est[t].data[i]).abs() as f64;
+                            rn += 1;
+                        }
+                    }
+                    let (mut ce, mut ee, mut cn) = (0.0f64, 0.0f64, 0usize);
+                    for &i in region {
+                        if let Some((x, y)) = land(i) {
+                            ce += (target[j].sample(x, y) - target[t].data[i]).abs() as f64;
+                            ee += (est[t].data[i] - target[t].data[i]).abs() as f64;
+                            cn += 1;
+                        }
+                    }
+                    if rn < 20 || cn == 0 {
+                        continue;
+                    }
+                    let (r, helps, wt) = (rs / rn as f64, ce < ee, cn as f64);
+                    pairs.push((r, wt, helps));
+                    let s = if helps { &mut seq_help } else { &mut seq_hurt };
+                    s.0 += r * wt;
+                    s.1 += wt;
+                }
+            }
+        }
+        eprintln!(
+            "{} {}: ring residual helping {:.4} ({:.0} px), hurting {:.4} ({:.0} px)",
+            e.id,
+            e.scene.as_deref().unwrap_or("-"),
+            seq_help.0 / seq_help.1.max(1.0),
+            seq_help.1,
+            seq_hurt.0 / seq_hurt.1.max(1.0),
+            seq_hurt.1
+        );
+    }
+    let total = |helps: bool| pairs.iter().filter(|p| p.2 == helps).map(|p| p.1).sum::<f64>();
+    let (th, tu) = (total(true), total(false));
+    println!(
+        "pairs (region, neighbour): {} ({th:.0} px helping, {tu:.0} px hurting)",
+        pairs.len()
+    );
+    println!("| ring residual above | helping pairs' px | hurting pairs' px |");
+    println!("|---|---|---|");
+    for &c in &THRESHOLDS {
+        let above = |helps: bool| pairs.iter().filter(|p| p.2 == helps && p.0 > c).map(|p| p.1).sum::<f64>();
+        println!(
+            "| {c} | {:.1}% | {:.1}% |",
+            100.0 * above(true) / th.max(1.0),
+            100.0 * above(false) / tu.max(1.0)
+        );
+    }
+    Ok(())
+}

@@ -32,6 +32,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let tp = TvL1Params::default();
     // (ring residual, weight, helps)
     let mut pairs: Vec<(f64, f64, bool)> = Vec::new();
+    // (the ring's contrast: its residual under the plane shifted 3 px, the least of four
+    // shifts, less its residual under the plane; weight, helps)
+    let mut cpairs: Vec<(f64, f64, bool)> = Vec::new();
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let seq = common::Sequence::load(&dir, &cdir)?;
         let (nf, w, h) = (seq.frames, seq.width, seq.height);
@@ -42,6 +45,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let steps = seq.plane_steps(&tp);
         let plane = |a: usize, b: usize| if b > a { steps[a].0.1 } else { steps[b].1.1 };
         let (mut seq_help, mut seq_hurt) = ((0.0, 0.0), (0.0, 0.0));
+        // Under the regions, summed over the pairs: content error, the estimate's error, the
+        // target's luma, and the pixels.
+        let mut under = [0.0f64; 4];
         for t in (0..nf).step_by(4) {
             let regions = motion::regions(&motion::enclosed(&white[t], w, h), w, h);
             if regions.is_empty() {
@@ -73,28 +79,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         mask[i] = true;
                     }
                     let (inner, outer) = (motion::dilate(&mask, w, h, 2), motion::dilate(&mask, w, h, 12));
-                    let (mut rs, mut rn) = (0.0f64, 0usize);
-                    for i in (0..w * h).filter(|&i| outer[i] && !inner[i] && usable[t][i]) {
-                        if let Some((x, y)) = land(i)
-                            && usable[j][y.round() as usize * w + x.round() as usize]
-                        {
-                            rs += (est[j].sample(x, y) - est[t].data[i]).abs() as f64;
-                            rn += 1;
+                    // The ring's residual under the plane, and under the plane shifted 3 px along
+                    // each axis: a ring without texture fits every shift alike.
+                    let ring: Vec<usize> = (0..w * h).filter(|&i| outer[i] && !inner[i] && usable[t][i]).collect();
+                    let resid = |dx: f32, dy: f32| -> Option<f64> {
+                        let (mut rs, mut rn) = (0.0f64, 0usize);
+                        for &i in &ring {
+                            if let Some((x, y)) = land(i) {
+                                let (x, y) = (x + dx, y + dy);
+                                if x < 0.0 || y < 0.0 || x > (w - 1) as f32 || y > (h - 1) as f32 {
+                                    continue;
+                                }
+                                if usable[j][y.round() as usize * w + x.round() as usize] {
+                                    rs += (est[j].sample(x, y) - est[t].data[i]).abs() as f64;
+                                    rn += 1;
+                                }
+                            }
                         }
-                    }
-                    let (mut ce, mut ee, mut cn) = (0.0f64, 0.0f64, 0usize);
+                        (rn >= 20).then(|| rs / rn as f64)
+                    };
+                    let Some(r0) = resid(0.0, 0.0) else { continue };
+                    let shifted = [(3.0, 0.0), (-3.0, 0.0), (0.0, 3.0), (0.0, -3.0)]
+                        .iter()
+                        .filter_map(|&(dx, dy)| resid(dx, dy))
+                        .fold(f64::INFINITY, f64::min);
+                    let contrast = if shifted.is_finite() { shifted - r0 } else { 0.0 };
+                    let (mut ce, mut ee, mut cn, mut lum) = (0.0f64, 0.0f64, 0usize, 0.0f64);
                     for &i in region {
                         if let Some((x, y)) = land(i) {
                             ce += (target[j].sample(x, y) - target[t].data[i]).abs() as f64;
                             ee += (est[t].data[i] - target[t].data[i]).abs() as f64;
+                            lum += target[t].data[i] as f64;
                             cn += 1;
                         }
                     }
-                    if rn < 20 || cn == 0 {
+                    if cn == 0 {
                         continue;
                     }
-                    let (r, helps, wt) = (rs / rn as f64, ce < ee, cn as f64);
+                    let (r, helps, wt) = (r0, ce < ee, cn as f64);
                     pairs.push((r, wt, helps));
+                    cpairs.push((contrast, wt, helps));
+                    for (u, v) in under.iter_mut().zip([ce, ee, lum, wt]) {
+                        *u += v;
+                    }
                     let s = if helps { &mut seq_help } else { &mut seq_hurt };
                     s.0 += r * wt;
                     s.1 += wt;
@@ -102,13 +129,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         eprintln!(
-            "{} {}: ring residual helping {:.4} ({:.0} px), hurting {:.4} ({:.0} px)",
+            "{} {}: ring residual helping {:.4} ({:.0} px), hurting {:.4} ({:.0} px); under the glare: content error {:.4}, estimate's error {:.4}, target luma {:.3}",
             e.id,
             e.scene.as_deref().unwrap_or("-"),
             seq_help.0 / seq_help.1.max(1.0),
             seq_help.1,
             seq_hurt.0 / seq_hurt.1.max(1.0),
-            seq_hurt.1
+            seq_hurt.1,
+            under[0] / under[3].max(1.0),
+            under[1] / under[3].max(1.0),
+            under[2] / under[3].max(1.0)
         );
     }
     let total = |helps: bool| pairs.iter().filter(|p| p.2 == helps).map(|p| p.1).sum::<f64>();
@@ -125,6 +155,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "| {c} | {:.1}% | {:.1}% |",
             100.0 * above(true) / th.max(1.0),
             100.0 * above(false) / tu.max(1.0)
+        );
+    }
+    println!("| ring contrast below | helping pairs' px | hurting pairs' px |");
+    println!("|---|---|---|");
+    for &c in &[0.0, 0.002, 0.005, 0.01, 0.02, 0.04] {
+        let below = |helps: bool| cpairs.iter().filter(|p| p.2 == helps && p.0 < c).map(|p| p.1).sum::<f64>();
+        println!(
+            "| {c} | {:.1}% | {:.1}% |",
+            100.0 * below(true) / th.max(1.0),
+            100.0 * below(false) / tu.max(1.0)
         );
     }
     Ok(())

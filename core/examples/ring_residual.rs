@@ -9,12 +9,15 @@
 //! - ring residual: mean |e_j(H x) - e_t(x)| over the ring 2-12 px outside the region where both
 //!   estimates are usable for the fit (`motion::photo_usable`), e the frame model's estimates as
 //!   luma, box-blurred with radius 1;
+//! - ring contrast: the least ring residual of H shifted 3 px along either axis, less the ring
+//!   residual of H (a ring without texture fits every shift alike);
 //! - content error: mean |d_j(H x) - d_t(x)| under the region, d the clean targets (what the
 //!   stage gets if it takes neighbour j there), against the estimate's own error |e_t - d_t|
 //!   there: the neighbour *helps* where its content error is the smaller.
 //!
 //! Prints, over the pairs (region, neighbour) weighted by the region's pixels, the share of the
-//! helping and of the hurting pairs whose ring residual exceeds each threshold. Usage:
+//! helping and of the hurting pairs whose ring residual exceeds each threshold, and whose ring
+//! contrast falls below each. Usage:
 //! `cargo run --release -p spade-core --example ring_residual -- DATA [SPLIT] [CACHE] [SEQUENCES]`
 use spade_core::align::{self, Grey};
 use spade_core::dataset::Manifest;
@@ -25,16 +28,38 @@ mod common;
 
 const OFFSETS: [isize; 8] = [-8, -4, -2, -1, 1, 2, 4, 8];
 const THRESHOLDS: [f64; 6] = [0.005, 0.01, 0.02, 0.03, 0.05, 0.08];
+const CONTRASTS: [f64; 6] = [0.0, 0.002, 0.005, 0.01, 0.02, 0.04];
+
+/// One (region, neighbour) pair: its ring residual and ring contrast, its region's pixels (the
+/// weight) and whether the neighbour's content helps there.
+struct Pair {
+    residual: f64,
+    contrast: f64,
+    weight: f64,
+    helps: bool,
+}
+
+/// The table of the share of the helping and of the hurting pairs' pixels where `cue` holds at
+/// each threshold.
+fn share_table(pairs: &[Pair], title: &str, thresholds: &[f64], cue: impl Fn(&Pair, f64) -> bool) {
+    let share = |helps: bool, c: f64| {
+        let of = |p: &&Pair| p.helps == helps;
+        let all: f64 = pairs.iter().filter(of).map(|p| p.weight).sum();
+        let hit: f64 = pairs.iter().filter(of).filter(|p| cue(p, c)).map(|p| p.weight).sum();
+        100.0 * hit / all.max(1.0)
+    };
+    println!("| {title} | helping pairs' px | hurting pairs' px |");
+    println!("|---|---|---|");
+    for &c in thresholds {
+        println!("| {c} | {:.1}% | {:.1}% |", share(true, c), share(false, c));
+    }
+}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (root, split, cache, max_seqs) = common::split_args("ring_residual")?;
     let m = Manifest::load(&root)?;
     let tp = TvL1Params::default();
-    // (ring residual, weight, helps)
-    let mut pairs: Vec<(f64, f64, bool)> = Vec::new();
-    // (the ring's contrast: its residual under the plane shifted 3 px, the least of four
-    // shifts, less its residual under the plane; weight, helps)
-    let mut cpairs: Vec<(f64, f64, bool)> = Vec::new();
+    let mut pairs: Vec<Pair> = Vec::new();
     for (e, dir, cdir) in common::cached_sequences(&m, &root, split, &cache, max_seqs) {
         let seq = common::Sequence::load(&dir, &cdir)?;
         let (nf, w, h) = (seq.frames, seq.width, seq.height);
@@ -116,14 +141,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     if cn == 0 {
                         continue;
                     }
-                    let (r, helps, wt) = (r0, ce < ee, cn as f64);
-                    pairs.push((r, wt, helps));
-                    cpairs.push((contrast, wt, helps));
+                    let (helps, wt) = (ce < ee, cn as f64);
+                    pairs.push(Pair {
+                        residual: r0,
+                        contrast,
+                        weight: wt,
+                        helps,
+                    });
                     for (u, v) in under.iter_mut().zip([ce, ee, lum, wt]) {
                         *u += v;
                     }
                     let s = if helps { &mut seq_help } else { &mut seq_hurt };
-                    s.0 += r * wt;
+                    s.0 += r0 * wt;
                     s.1 += wt;
                 }
             }
@@ -141,31 +170,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             under[2] / under[3].max(1.0)
         );
     }
-    let total = |helps: bool| pairs.iter().filter(|p| p.2 == helps).map(|p| p.1).sum::<f64>();
-    let (th, tu) = (total(true), total(false));
+    let total = |helps: bool| pairs.iter().filter(|p| p.helps == helps).map(|p| p.weight).sum::<f64>();
     println!(
-        "pairs (region, neighbour): {} ({th:.0} px helping, {tu:.0} px hurting)",
-        pairs.len()
+        "pairs (region, neighbour): {} ({:.0} px helping, {:.0} px hurting)",
+        pairs.len(),
+        total(true),
+        total(false)
     );
-    println!("| ring residual above | helping pairs' px | hurting pairs' px |");
-    println!("|---|---|---|");
-    for &c in &THRESHOLDS {
-        let above = |helps: bool| pairs.iter().filter(|p| p.2 == helps && p.0 > c).map(|p| p.1).sum::<f64>();
-        println!(
-            "| {c} | {:.1}% | {:.1}% |",
-            100.0 * above(true) / th.max(1.0),
-            100.0 * above(false) / tu.max(1.0)
-        );
-    }
-    println!("| ring contrast below | helping pairs' px | hurting pairs' px |");
-    println!("|---|---|---|");
-    for &c in &[0.0, 0.002, 0.005, 0.01, 0.02, 0.04] {
-        let below = |helps: bool| cpairs.iter().filter(|p| p.2 == helps && p.0 < c).map(|p| p.1).sum::<f64>();
-        println!(
-            "| {c} | {:.1}% | {:.1}% |",
-            100.0 * below(true) / th.max(1.0),
-            100.0 * below(false) / tu.max(1.0)
-        );
-    }
+    share_table(&pairs, "ring residual above", &THRESHOLDS, |p, c| p.residual > c);
+    share_table(&pairs, "ring contrast below", &CONTRASTS, |p, c| p.contrast < c);
     Ok(())
 }

@@ -249,10 +249,21 @@ fn the_product_binary_does_not_link_libtorch() {
         .unwrap();
     assert!(out.status.success());
     let dynamic = String::from_utf8_lossy(&out.stdout);
-    assert!(dynamic.contains("NEEDED"), "readelf printed the dynamic section");
-    assert!(!dynamic.contains("torch") && !dynamic.contains("c10"), "{dynamic}");
-    // ONNX Runtime is loaded at run time, not linked.
-    assert!(!dynamic.contains("onnxruntime"), "{dynamic}");
+    // The libraries it needs and the paths it searches, not the section's addresses (a table at
+    // 0x46c10 would read as c10).
+    let linked: Vec<&str> = dynamic
+        .lines()
+        .filter(|l| l.contains("(NEEDED)") || l.contains("(RUNPATH)") || l.contains("(RPATH)"))
+        .collect();
+    assert!(
+        linked.iter().any(|l| l.contains("libc.so")),
+        "readelf printed the dynamic section: {dynamic}"
+    );
+    for l in &linked {
+        assert!(!l.contains("torch") && !l.contains("libc10"), "{l}");
+        // ONNX Runtime is loaded at run time, not linked.
+        assert!(!l.contains("onnxruntime"), "{l}");
+    }
 }
 
 fn frame_folder(dir: &Path, n: usize, w: usize, h: usize) {

@@ -64,6 +64,15 @@ impl Grey {
     pub fn sample(&self, x: f32, y: f32) -> f32 {
         Taps::at(x, y, self.width, self.height).of(&self.data, 1, 0)
     }
+    /// [`Grey::sample`] of several images of one size at one position, the taps found once: the
+    /// same values as sampling each.
+    #[inline]
+    pub fn sample_each<const N: usize>(greys: [&Grey; N], x: f32, y: f32) -> [f32; N] {
+        let (w, h) = (greys[0].width, greys[0].height);
+        debug_assert!(greys.iter().all(|g| g.width == w && g.height == h), "sample_each: sizes differ");
+        let t = Taps::at(x, y, w, h);
+        greys.map(|g| t.of(&g.data, 1, 0))
+    }
 }
 
 /// The four pixels around a continuous position (clamped to the border) and the bilinear
@@ -81,7 +90,9 @@ impl Taps {
     fn at(x: f32, y: f32, w: usize, h: usize) -> Taps {
         let x = x.clamp(0.0, (w - 1) as f32);
         let y = y.clamp(0.0, (h - 1) as f32);
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        // Clamped to 0 or more, the cast is the floor (and a NaN goes to 0 as floor's would),
+        // without a call to floorf where the target has no rounding instruction.
+        let (x0, y0) = (x as usize, y as usize);
         let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
         Taps {
             i: [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1],
@@ -1908,6 +1919,41 @@ mod tests {
             .collect();
         assert_eq!(shape, ["invalid", "invalid", "centre", "neighbour", "invalid"]);
         assert_eq!(seen, [(1, 2), (2, 3)]);
+    }
+
+    /// Bilinear sampling by hand: inside, on the last row and column, clamped beyond the border
+    /// on every side; `sample_each` gives each image's `sample` to the bit.
+    #[test]
+    fn sampling_is_bilinear_clamped_and_the_same_for_several_images_at_once() {
+        let (w, h) = (4, 3);
+        let a = Grey {
+            data: (0..w * h).map(|i| (i % w) as f32 + 10.0 * (i / w) as f32).collect(),
+            width: w,
+            height: h,
+        };
+        // a(x, y) = x + 10 y is bilinear, so sampling reproduces it inside the frame.
+        assert_eq!(a.sample(1.5, 0.25), 4.0);
+        assert_eq!(a.sample(3.0, 2.0), 23.0);
+        assert_eq!(a.sample(2.75, 1.0), 12.75);
+        // Beyond the border the position is clamped to it.
+        assert_eq!(a.sample(-3.0, -0.5), 0.0);
+        assert_eq!(a.sample(9.0, 1.5), 18.0);
+        assert_eq!(a.sample(0.5, 7.0), 20.5);
+        let mut r = crate::rng::Rng::new(3);
+        let b = Grey {
+            data: (0..w * h).map(|_| r.f64() as f32).collect(),
+            width: w,
+            height: h,
+        };
+        for _ in 0..200 {
+            let (x, y) = ((r.f64() * 7.0 - 1.5) as f32, (r.f64() * 6.0 - 1.5) as f32);
+            let [sa, sb] = Grey::sample_each([&a, &b], x, y);
+            assert_eq!(
+                (sa.to_bits(), sb.to_bits()),
+                (a.sample(x, y).to_bits(), b.sample(x, y).to_bits()),
+                "at {x}, {y}"
+            );
+        }
     }
 
     #[test]

@@ -732,8 +732,48 @@ pub fn photo_usable(saturated: &[bool], map: &[f32]) -> Vec<bool> {
 /// around a glare carries under it. `None` where fewer than 200 pixels take part, the system is
 /// singular or the result is not finite.
 pub fn photometric_plane(a: &Grey, b: &Grey, h0: &Homography, use_a: &[bool], ok_b: &[bool]) -> Option<Homography> {
-    let (w, h) = (a.width, a.height);
-    if w < 2 || h < 2 || b.width != w || b.height != h {
+    if b.width != a.width || b.height != a.height {
+        return None;
+    }
+    photometric_plane_on(&PhotoPyramid::new(a), &PhotoPyramid::new(b), h0, use_a, ok_b)
+}
+
+/// The box-blur radii of [`photometric_plane`]'s levels, the widest first.
+const PHOTO_RADII: [usize; 3] = [8, 4, 1];
+
+/// A frame's estimate as [`photometric_plane`] fits on it: box-blurred with each level's radius,
+/// and each blur's gradient. Made once per frame, it serves every pair the frame is in.
+pub struct PhotoPyramid {
+    width: usize,
+    height: usize,
+    /// Per level (`PHOTO_RADII`): the blurred frame and its gradient along x and y.
+    levels: Vec<(Grey, Grey, Grey)>,
+}
+
+impl PhotoPyramid {
+    pub fn new(g: &Grey) -> PhotoPyramid {
+        let (w, h) = (g.width, g.height);
+        let levels = PHOTO_RADII
+            .iter()
+            .map(|&r| {
+                let blurred = crate::align::box_blur(g, r);
+                let (gx, gy) = crate::tvl1::gradient(&blurred.data, w, h);
+                let grey = |data| Grey { data, width: w, height: h };
+                (blurred, grey(gx), grey(gy))
+            })
+            .collect();
+        PhotoPyramid {
+            width: w,
+            height: h,
+            levels,
+        }
+    }
+}
+
+/// [`photometric_plane`] on the frames' pyramids ([`PhotoPyramid`]): the same fit.
+pub fn photometric_plane_on(pa: &PhotoPyramid, pb: &PhotoPyramid, h0: &Homography, use_a: &[bool], ok_b: &[bool]) -> Option<Homography> {
+    let (w, h) = (pa.width, pa.height);
+    if w < 2 || h < 2 || pb.width != w || pb.height != h {
         return None;
     }
     let (cx, cy, sc) = (w as f64 / 2.0, h as f64 / 2.0, w as f64);
@@ -755,21 +795,8 @@ pub fn photometric_plane(a: &Grey, b: &Grey, h0: &Homography, use_a: &[bool], ok
         .map(|(i, x, y)| (i, (x as f64 - cx) / sc, (y as f64 - cy) / sc))
         .collect();
     let (mut res, mut rows) = (Vec::with_capacity(pts.len()), Vec::with_capacity(pts.len()));
-    for r in [8usize, 4, 1] {
-        let (ba, bb) = (crate::align::box_blur(a, r), crate::align::box_blur(b, r));
-        let (gx, gy) = crate::tvl1::gradient(&bb.data, w, h);
-        let (gx, gy) = (
-            Grey {
-                data: gx,
-                width: w,
-                height: h,
-            },
-            Grey {
-                data: gy,
-                width: w,
-                height: h,
-            },
-        );
+    for (la, lb) in pa.levels.iter().zip(&pb.levels) {
+        let (ba, (bb, gx, gy)) = (&la.0, lb);
         // The residuals (and with `jac` the Jacobian's rows) of the points `m` keeps in view.
         let eval = |m: &[f64; 9], jac: bool, res: &mut Vec<f64>, rows: &mut Vec<[f64; 8]>| {
             res.clear();
@@ -788,13 +815,16 @@ pub fn photometric_plane(a: &Grey, b: &Grey, h0: &Homography, use_a: &[bool], ok
                     continue;
                 }
                 let (fx, fy) = (px as f32, py as f32);
-                if jac {
-                    let ix = gx.sample(fx, fy) as f64 * sc;
-                    let iy = gy.sample(fx, fy) as f64 * sc;
+                let sampled = if jac {
+                    let [sb, sgx, sgy] = Grey::sample_each([bb, gx, gy], fx, fy);
+                    let (ix, iy) = (sgx as f64 * sc, sgy as f64 * sc);
                     let q = -(ix * qx + iy * qy);
                     rows.push([ix * xn, ix * yn, ix, iy * xn, iy * yn, iy, q * xn, q * yn].map(|v| v / den));
-                }
-                res.push((bb.sample(fx, fy) - ba.data[i]) as f64);
+                    sb
+                } else {
+                    bb.sample(fx, fy)
+                };
+                res.push((sampled - ba.data[i]) as f64);
             }
         };
         // Tukey's biweight with scale c, averaged (a point out of view costs as an outlier).
@@ -871,6 +901,20 @@ pub fn photometric_plane(a: &Grey, b: &Grey, h0: &Homography, use_a: &[bool], ok
 pub fn refined_planes(
     a: &Grey,
     b: &Grey,
+    planes: (Option<Homography>, Option<Homography>),
+    usable: (&[bool], &[bool]),
+    glare: (&[bool], &[bool]),
+) -> (Option<Homography>, Option<Homography>) {
+    if !glare.0.contains(&true) && !glare.1.contains(&true) || b.width != a.width || b.height != a.height {
+        return planes;
+    }
+    refined_planes_on(&PhotoPyramid::new(a), &PhotoPyramid::new(b), planes, usable, glare)
+}
+
+/// [`refined_planes`] on the frames' pyramids ([`PhotoPyramid`]): the same planes.
+pub fn refined_planes_on(
+    a: &PhotoPyramid,
+    b: &PhotoPyramid,
     (ab, ba): (Option<Homography>, Option<Homography>),
     (use_a, use_b): (&[bool], &[bool]),
     (glare_a, glare_b): (&[bool], &[bool]),
@@ -878,8 +922,8 @@ pub fn refined_planes(
     if !glare_a.contains(&true) && !glare_b.contains(&true) {
         return (ab, ba);
     }
-    let fwd = ab.and_then(|h| photometric_plane(a, b, &h, use_a, use_b));
-    let back = ba.and_then(|h| photometric_plane(b, a, &h, use_b, use_a));
+    let fwd = ab.and_then(|h| photometric_plane_on(a, b, &h, use_a, use_b));
+    let back = ba.and_then(|h| photometric_plane_on(b, a, &h, use_b, use_a));
     let (Some(f), Some(k)) = (fwd, back) else { return (ab, ba) };
     let w = a.width;
     let round = |there: &Homography, again: &Homography, glare: &[bool]| -> bool {
@@ -1653,6 +1697,18 @@ mod tests {
         let (ab, ba) = refined_planes(&a, &b, (Some(off), Some(inverse(&off))), (&ua, &ub), (&under, &under));
         assert!(apart(&ab.unwrap(), &truth, &under, w) < 0.1);
         assert!(apart(&ba.unwrap(), &inverse(&truth), &under, w) < 0.1);
+        // On the frames' pyramids, made once (as spade-infer shares them between pairs): the
+        // same planes to the bit, whichever way round the pair is taken.
+        let (pa, pb) = (PhotoPyramid::new(&a), PhotoPyramid::new(&b));
+        assert_eq!(photometric_plane_on(&pa, &pb, &off, &ua, &ub), Some(fitted));
+        assert_eq!(
+            refined_planes_on(&pa, &pb, (Some(off), Some(inverse(&off))), (&ua, &ub), (&under, &under)),
+            (ab, ba)
+        );
+        assert_eq!(
+            refined_planes_on(&pb, &pa, (Some(inverse(&off)), Some(off)), (&ub, &ua), (&under, &under)),
+            (ba, ab)
+        );
         // No glare in either frame: nothing under it to move, the planes as given.
         let none = vec![false; w * h];
         assert_eq!(

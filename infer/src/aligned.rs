@@ -663,7 +663,8 @@ impl Method for AlignedMethod {
                            b: usize,
                            fields: &mut HashMap<(usize, usize), Field>,
                            steps: &mut HashMap<(usize, usize), Field>,
-                           planes: &mut HashMap<(usize, usize), Option<motion::Homography>>|
+                           planes: &mut HashMap<(usize, usize), Option<motion::Homography>>,
+                           pyramids: &mut HashMap<usize, motion::PhotoPyramid>|
          -> Result<(), MethodError> {
             if fields.contains_key(&(a, b)) {
                 return Ok(());
@@ -721,13 +722,23 @@ impl Method for AlignedMethod {
                         let composed = |x: usize, y: usize| motion::composed_plane(x, y, |p, q| planes[&(p, q)]);
                         let plane = if plane_refine {
                             if !photo_planes.contains_key(&(a, b)) {
-                                let (ab, ba) = motion::refined_planes(
-                                    &greys[a],
-                                    &greys[b],
-                                    (composed(a, b), composed(b, a)),
-                                    (&photo_use[a], &photo_use[b]),
-                                    (glare_of(a), glare_of(b)),
-                                );
+                                let given = (composed(a, b), composed(b, a));
+                                // Without glare in either frame the refinement keeps the planes
+                                // given (`refined_planes`): no pyramid is made for them.
+                                let (ab, ba) = if glare_of(a).contains(&true) || glare_of(b).contains(&true) {
+                                    for k in [a, b] {
+                                        pyramids.entry(k).or_insert_with(|| motion::PhotoPyramid::new(&greys[k]));
+                                    }
+                                    motion::refined_planes_on(
+                                        &pyramids[&a],
+                                        &pyramids[&b],
+                                        given,
+                                        (&photo_use[a], &photo_use[b]),
+                                        (glare_of(a), glare_of(b)),
+                                    )
+                                } else {
+                                    given
+                                };
                                 photo_planes.insert((a, b), ab);
                                 photo_planes.insert((b, a), ba);
                             }
@@ -752,6 +763,8 @@ impl Method for AlignedMethod {
         // The second alignment (`alternatives`): the plain chain of the same steps (the oracle's
         // exact flow again, where it aligns).
         let mut alt_fields: HashMap<(usize, usize), Field> = HashMap::new();
+        // Each frame's blurred pyramid for the plane refinement, made once and shared by its pairs.
+        let mut pyramids: HashMap<usize, motion::PhotoPyramid> = HashMap::new();
         let mut counts = GateCounts::default();
         let mut out = Vec::with_capacity(n);
         let mut fusion_ms = 0.0;
@@ -762,6 +775,7 @@ impl Method for AlignedMethod {
             steps.retain(|&(a, b), _| a.max(b) + self.before >= t);
             planes.retain(|&(a, b), _| a.max(b) + self.before >= t);
             alt_fields.retain(|&(a, b), _| a.max(b) + self.before >= t);
+            pyramids.retain(|&k, _| k + self.before >= t);
             if !emit.contains(&t) {
                 // Not used (the pipeline takes it from another window): the estimate stands in.
                 out.push(estimates[t].clone());
@@ -783,8 +797,8 @@ impl Method for AlignedMethod {
             let hi = (t + self.after).min(n - 1);
             for j in lo..=hi {
                 if j != t {
-                    flow_of(t, j, &mut fields, &mut steps, &mut planes)?;
-                    flow_of(j, t, &mut fields, &mut steps, &mut planes)?;
+                    flow_of(t, j, &mut fields, &mut steps, &mut planes, &mut pyramids)?;
+                    flow_of(j, t, &mut fields, &mut steps, &mut planes, &mut pyramids)?;
                 }
             }
             // As the fusion stage was trained: exact flow (the oracle) where Blender wrote a

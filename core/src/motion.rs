@@ -942,6 +942,86 @@ pub fn refined_planes_on(
     )
 }
 
+/// [`region_shift`]'s search reaches this many pixels beyond zero and the displacement it is
+/// given, along each axis.
+pub const SHIFT_MARGIN: i64 = 6;
+
+/// The whole-pixel shift (sx, sy) in the box between `lo` and `hi` (inclusive) that best lays
+/// `region` (pixel indices of a `w` x `h` frame) on the mask `white` of another frame: its pixels
+/// landing on white, less the pixels of `ring` (those just outside it) landing on white, so that
+/// a region on a wide white area fits no shift better than another. Ties go to the smaller shift.
+/// `None` where even the best shift scores under half the region's pixels (the region is not
+/// found again: a glare gone in the other frame, or one on a wide white area there).
+pub fn region_shift(
+    region: &[usize],
+    ring: &[usize],
+    white: &[bool],
+    (w, h): (usize, usize),
+    lo: (i64, i64),
+    hi: (i64, i64),
+) -> Option<(i64, i64)> {
+    let hits = |px: &[usize], sx: i64, sy: i64| -> i64 {
+        px.iter()
+            .filter(|&&i| {
+                let (x, y) = ((i % w) as i64 + sx, (i / w) as i64 + sy);
+                x >= 0 && y >= 0 && x < w as i64 && y < h as i64 && white[y as usize * w + x as usize]
+            })
+            .count() as i64
+    };
+    let mut best = ((0, 0), i64::MIN);
+    for sy in lo.1..=hi.1 {
+        for sx in lo.0..=hi.0 {
+            let score = hits(region, sx, sy) - hits(ring, sx, sy);
+            let nearer = sx * sx + sy * sy < best.0.0 * best.0.0 + best.0.1 * best.0.1;
+            if score > best.1 || (score == best.1 && nearer) {
+                best = ((sx, sy), score);
+            }
+        }
+    }
+    (!region.is_empty() && 2 * best.1 >= region.len() as i64).then_some(best.0)
+}
+
+/// The pixels of the centre's glare regions (`regions`, e.g. [`regions`] of [`enclosed`] glare)
+/// whose own motion to a neighbour is more than `limit` pixels off the motion `field` gives them
+/// there (its mean displacement over the region: under the glare, the plane the neighbour is
+/// moved by). A region's own motion is its [`region_shift`] onto the neighbour's glare
+/// `glare_j`, searched within [`SHIFT_MARGIN`] of zero and of the field's displacement, the ring
+/// 2 px outside it left out; a region not found again there is not marked. A white object's saturated face moves with its outline, a turning
+/// object's far from its backdrop's plane; a glare slides over its surface by less (SPADE-2g
+/// held-out's neighbours that help under the glare: 3% of their gain more than 6% of the frame's
+/// side off; SPADE-mini's that hurt: 72%; docs/aligned.md, thirty-eighth session).
+pub fn off_plane_regions(regions: &[Vec<usize>], glare_j: &[bool], field: &Field, limit: f64) -> Vec<bool> {
+    let (w, h) = (field.width, field.height);
+    let mut out = vec![false; w * h];
+    for region in regions.iter().filter(|r| !r.is_empty()) {
+        let n = region.len() as f64;
+        let (su, sv) = region
+            .iter()
+            .fold((0.0, 0.0), |(u, v), &i| (u + field.u[i] as f64, v + field.v[i] as f64));
+        let (du, dv) = (su / n, sv / n);
+        if !du.is_finite() || !dv.is_finite() {
+            continue;
+        }
+        let mut mask = vec![false; w * h];
+        for &i in region {
+            mask[i] = true;
+        }
+        let near = dilate(&mask, w, h, 2);
+        let ring: Vec<usize> = (0..w * h).filter(|&i| near[i] && !mask[i]).collect();
+        let lo = (du.min(0.0).floor() as i64 - SHIFT_MARGIN, dv.min(0.0).floor() as i64 - SHIFT_MARGIN);
+        let hi = (du.max(0.0).ceil() as i64 + SHIFT_MARGIN, dv.max(0.0).ceil() as i64 + SHIFT_MARGIN);
+        let Some((sx, sy)) = region_shift(region, &ring, glare_j, (w, h), lo, hi) else {
+            continue;
+        };
+        if (sx as f64 - du).hypot(sy as f64 - dv) > limit {
+            for &i in region {
+                out[i] = true;
+            }
+        }
+    }
+    out
+}
+
 /// The pixels of `m` (`w` x `h`) in 4-connected regions that touch none of the frame's edges: a
 /// highlight on a surface is bounded by the surface around it; what is saturated up to the frame's
 /// edge is as often the world behind the scene (a sky, a lamp), bright in the clean target too,
@@ -1715,6 +1795,42 @@ mod tests {
             refined_planes(&a, &b, (Some(off), None), (&ua, &ub), (&none, &none)),
             (Some(off), None)
         );
+    }
+
+    #[test]
+    fn a_region_that_moves_off_the_plane_is_marked_one_that_slides_less_or_vanishes_is_not() {
+        // A white disc of radius 6 in the centre frame; the plane moves the surface 3 px right.
+        let (w, h) = (64, 48);
+        let centre = disc(w, h, 30.0, 24.0, 6.0);
+        let regions = regions(&enclosed(&centre, w, h), w, h);
+        assert_eq!(regions.len(), 1);
+        let mut field = Field::zeros(w, h);
+        field.u.iter_mut().for_each(|u| *u = 3.0);
+        let limit = 4.5;
+        // Found again 9 px right, 1 down (a white object carried off by its own motion): 6.1 px off.
+        let moved = disc(w, h, 39.0, 25.0, 6.0);
+        assert_eq!(region_shift(&regions[0], &[], &moved, (w, h), (-10, -10), (20, 10)), Some((9, 1)));
+        assert!(
+            off_plane_regions(&regions, &moved, &field, limit)
+                .iter()
+                .zip(&centre)
+                .all(|(&o, &c)| o == c)
+        );
+        // Found 1 px left (a glare that slides over its surface less than the surface moves): 4 px
+        // off, under the limit.
+        let slid = disc(w, h, 29.0, 24.0, 6.0);
+        assert!(!off_plane_regions(&regions, &slid, &field, limit).contains(&true));
+        // Gone in the neighbour (the glare uncovered there), or the neighbour white all over: not
+        // found again, so not marked.
+        assert_eq!(
+            region_shift(&regions[0], &[], &vec![false; w * h], (w, h), (-10, -10), (20, 10)),
+            None
+        );
+        assert!(!off_plane_regions(&regions, &vec![false; w * h], &field, limit).contains(&true));
+        assert!(!off_plane_regions(&regions, &vec![true; w * h], &field, limit).contains(&true));
+        // Moved farther than the search reaches (6 px beyond 0 and the plane's 3): not found.
+        let far = disc(w, h, 50.0, 24.0, 6.0);
+        assert!(!off_plane_regions(&regions, &far, &field, limit).contains(&true));
     }
 
     #[test]

@@ -108,6 +108,12 @@ pub struct AlignedMethod {
     /// between the two frames' estimates (`motion::refined_planes`; metadata `plane_refine` =
     /// `photometric`, or `set_plane_refine`; absent: the composed plane as it is).
     plane_refine: bool,
+    /// `tvl1-plane` only: in each of the centre's enclosed glare regions a neighbour is invalid
+    /// where the region's own motion to it (its shape found again in the neighbour's glare) is
+    /// more than this share of the frame's short side off the plane the neighbour is moved by
+    /// there (`motion::off_plane_regions`: a white object's face, not a glare; metadata
+    /// `region_check`; absent: none).
+    region_check: Option<f32>,
     /// The learned flow refinement (`pair` -> `flow`, spade-train export-flow): flow is then
     /// Lucas-Kanade on the input frames refined by it, instead of Lucas-Kanade on the frame
     /// model's estimates.
@@ -308,6 +314,20 @@ impl AlignedMethod {
             }
             Some(v) => return Err(refuse("plane_refine", v, "none or photometric")),
         };
+        let region_check = match md("region_check") {
+            None => None,
+            Some(v) if md("flow") != Some("tvl1-plane") => {
+                return Err(MethodError::Model(format!(
+                    "{id}: the fusion file's `region_check` ({v}) tests the planes of tvl1-plane, and its flow is not tvl1-plane"
+                )));
+            }
+            Some(v) => Some(
+                v.parse::<f32>()
+                    .ok()
+                    .filter(|x| *x > 0.0 && *x <= 1.0)
+                    .ok_or_else(|| refuse("region_check", v, "a share of the frame's short side in (0, 1]"))?,
+            ),
+        };
         if plane_check.is_some() && md("flow") != Some("tvl1-plane") {
             return Err(MethodError::Model(format!(
                 "{id}: the fusion file's `plane_check` tests tvl1-plane's composed planes, and its flow is not tvl1-plane"
@@ -350,6 +370,7 @@ impl AlignedMethod {
             white_glare,
             plane_check,
             plane_refine,
+            region_check,
             refine: None,
             emit: None,
             est_cache: HashMap::new(),
@@ -817,6 +838,11 @@ impl Method for AlignedMethod {
                     }
                 }
             }
+            // The centre's enclosed glare regions, for `region_check`.
+            let centre_regions = match self.region_check {
+                Some(_) if planar => motion::regions(&motion::enclosed(glare_of(t), pw, ph), pw, ph),
+                _ => Vec::new(),
+            };
             let validity = |j: usize, fields: &HashMap<(usize, usize), Field>, plane: bool| -> Vec<bool> {
                 let (tj, jt) = (&fields[&(t, j)], &fields[&(j, t)]);
                 let mut v = match exact {
@@ -834,6 +860,18 @@ impl Method for AlignedMethod {
                     }
                     _ if waive => motion::waive_under_glare(&mut v, glare_of(t)),
                     _ => {}
+                }
+                if let Some(share) = self.region_check
+                    && planar
+                    && plane
+                {
+                    let limit = share as f64 * pw.min(ph) as f64;
+                    let off = motion::off_plane_regions(&centre_regions, glare_of(j), &fields[&(t, j)], limit);
+                    for (v, &o) in v.iter_mut().zip(&off) {
+                        if o {
+                            *v = false;
+                        }
+                    }
                 }
                 if let Some(tol) = self.plane_check
                     && planar

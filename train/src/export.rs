@@ -420,6 +420,11 @@ pub struct CandidateRecipe<'a> {
     /// `tvl1-plane`: the composed plane under the centre's glare refined photometrically
     /// (`FuseConfig::plane_refine`; metadata `plane_refine` = `photometric`; absent: none).
     pub plane_refine: bool,
+    /// `tvl1-plane`: a neighbour invalid in each of the centre's enclosed glare regions whose own
+    /// motion to it is more than this share of the frame's short side off the plane
+    /// (`spade_core::motion::off_plane_regions`; metadata `region_check`; set at export, a rule
+    /// after the trained stage; None: no such check).
+    pub region_check: Option<f32>,
 }
 
 impl<'a> CandidateRecipe<'a> {
@@ -440,6 +445,7 @@ impl<'a> CandidateRecipe<'a> {
             white_glare: false,
             plane_check: None,
             plane_refine: false,
+            region_check: None,
         }
     }
     /// A run's recipe.
@@ -459,6 +465,7 @@ impl<'a> CandidateRecipe<'a> {
             white_glare: cfg.white_glare,
             plane_check: None,
             plane_refine: cfg.plane_refine,
+            region_check: None,
         }
     }
 }
@@ -556,6 +563,9 @@ pub fn export_fusion(model: &crate::model::FusionModel, meta: &Metadata, recipe:
     }
     if recipe.plane_refine {
         md.push(("plane_refine".into(), "photometric".into()));
+    }
+    if let Some(share) = recipe.region_check {
+        md.push(("region_check".into(), share.to_string()));
     }
     w.g.to_bytes(&md)
 }

@@ -425,6 +425,13 @@ enum Cmd {
         /// dense flow (`spade_core::motion::explained_blind`; metadata `plane_check`).
         #[arg(long)]
         plane_check: Option<f32>,
+        /// `tvl1-plane`: at inference a neighbour is invalid in each of the centre's enclosed
+        /// glare regions whose own motion to it (its shape found again in the neighbour's glare)
+        /// is more than this share of the frame's short side off the plane the neighbour is moved
+        /// by there (`spade_core::motion::off_plane_regions`; metadata `region_check`): a white
+        /// object's face, not a glare. 0.0625 in the shipped stage (docs/aligned.md).
+        #[arg(long)]
+        region_check: Option<f32>,
         /// Export the last epoch's weights (`last.safetensors`) instead of the best one's; the
         /// file's `training_epochs` says that epoch.
         #[arg(long)]
@@ -816,6 +823,7 @@ fn main() -> ExitCode {
             check_radius,
             white_glare,
             plane_check,
+            region_check,
             last,
         } => (|| {
             anyhow::ensure!(
@@ -891,6 +899,19 @@ fn main() -> ExitCode {
                     recipe.flow
                 );
                 recipe.plane_check = Some(tol);
+            }
+            if let Some(share) = region_check {
+                anyhow::ensure!(
+                    share > 0.0 && share <= 1.0,
+                    "--region-check {share}: a share of the frame's short side, more than 0 and at most 1"
+                );
+                anyhow::ensure!(
+                    recipe.flow == "tvl1-plane",
+                    "--region-check tests tvl1-plane's planes; {} has flow `{}`",
+                    run.display(),
+                    recipe.flow
+                );
+                recipe.region_check = Some(share);
             }
             if let Some(limit) = check_limit {
                 anyhow::ensure!(

@@ -986,6 +986,65 @@ fn the_median_candidate_enters_the_fusion_only_under_the_glare() {
     assert!(far < 1e-6, "beyond the disc's reach the outputs differ by {far}");
 }
 
+/// `region_check` (spade-train export-fusion --region-check) reaches spade-infer: on a pan whose
+/// white disc is in every frame and moves 3 px a frame against the texture's 2 (a white object
+/// carried off by its own motion, not a glare sliding over its surface), the check makes the
+/// neighbours invalid under the middle frame's disc, whose own motion is 5-10 px off the plane
+/// (more than 0.0625 of the 48 px side), so the output differs there from the same weights'
+/// without the check, and nowhere beyond the stage's reach of it; a limit of the whole side
+/// changes nothing, to the bit; a file that asks for it with another flow is refused by name.
+#[test]
+fn the_region_check_drops_the_neighbours_where_the_white_region_moves_off_the_plane() {
+    let (w, h, n) = (64usize, 48usize, 5usize);
+    let mid = n / 2;
+    let disc_at = |t: usize| (32.0 - 3.0 * (t as f32 - mid as f32), 24.0, 7.0);
+    let frames: Vec<spade_core::Frame> = (0..n)
+        .map(|t| {
+            let (cx, cy, r) = disc_at(t);
+            let mut data = Vec::with_capacity(w * h * 3);
+            for y in 0..h {
+                for x in 0..w {
+                    let (xf, yf) = (x as f32 - 2.0 * t as f32, y as f32 - 0.5 * t as f32);
+                    let v = 0.45 + 0.2 * (0.31 * xf).sin() * (0.23 * yf).cos() + 0.12 * (0.17 * xf + 0.29 * yf).sin();
+                    let inside = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt() < r;
+                    data.extend_from_slice(&if inside { [1.0, 1.0, 1.0] } else { [v, 0.9 * v, 0.8 * v] });
+                }
+            }
+            spade_core::Frame::from_vec(w, h, data).unwrap()
+        })
+        .collect();
+    let base = spade_train::export::CandidateRecipe {
+        waive_under_glare: true,
+        white_glare: true,
+        ..spade_train::export::CandidateRecipe::new("tvl1-plane", 0.0, 0.0)
+    };
+    let checked = spade_train::export::CandidateRecipe {
+        region_check: Some(0.0625),
+        ..base
+    };
+    let loose = spade_train::export::CandidateRecipe {
+        region_check: Some(1.0),
+        ..base
+    };
+    let (plain, with) = (aligned_with(&frames, &base, false), aligned_with(&frames, &checked, false));
+    let (under, far) = disc_diffs(&plain[mid], &with[mid], disc_at(mid));
+    assert!(under > 1e-3, "the check changed nothing under the disc ({under})");
+    assert!(far < 1e-6, "beyond the disc's reach the outputs differ by {far}");
+    let same = aligned_with(&frames, &loose, false);
+    for t in 0..n {
+        assert_eq!(
+            same[t].data(),
+            plain[t].data(),
+            "frame {t}: a limit of the whole side marks nothing"
+        );
+    }
+    let e = refusal_with(&spade_train::export::CandidateRecipe {
+        region_check: Some(0.0625),
+        ..spade_train::export::CandidateRecipe::new("tvl1", 0.0, 0.0)
+    });
+    assert!(e.contains("region_check") && e.contains("tvl1-plane"), "{e}");
+}
+
 /// `alternatives` = `chain` (spade-train fuse --alternatives) reaches spade-infer: the fusion
 /// stage gets each neighbour a second time, aligned by tvl1-plane's plain chain, valid only where
 /// the centre is saturated. Without the LSTM (each candidate scored alone) the output then

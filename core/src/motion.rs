@@ -922,8 +922,11 @@ pub fn refined_planes_on(
     if !glare_a.contains(&true) && !glare_b.contains(&true) {
         return (ab, ba);
     }
-    let fwd = ab.and_then(|h| photometric_plane_on(a, b, &h, use_a, use_b));
-    let back = ba.and_then(|h| photometric_plane_on(b, a, &h, use_b, use_a));
+    // The two fits are independent: on two threads where there are two.
+    let (fwd, back) = rayon::join(
+        || ab.and_then(|h| photometric_plane_on(a, b, &h, use_a, use_b)),
+        || ba.and_then(|h| photometric_plane_on(b, a, &h, use_b, use_a)),
+    );
     let (Some(f), Some(k)) = (fwd, back) else { return (ab, ba) };
     let w = a.width;
     let round = |there: &Homography, again: &Homography, glare: &[bool]| -> bool {

@@ -223,17 +223,20 @@ impl TvL1Params {
 /// across glare; then each filled under its frame's glare as `fill` says. Flows to farther
 /// frames chain these steps (`align::chain_by`).
 pub fn step(a: &StepFrame, b: &StepFrame, p: &TvL1Params, fill: &StepFill) -> (Field, Field) {
-    let ab = estimate(a.grey, b.grey, (Some(a.conf), Some(b.conf)), None, p);
-    let ba = estimate(b.grey, a.grey, (Some(b.conf), Some(a.conf)), None, p);
+    // The two directions are independent: on two threads where there are two.
+    let (ab, ba) = rayon::join(
+        || estimate(a.grey, b.grey, (Some(a.conf), Some(b.conf)), None, p),
+        || estimate(b.grey, a.grey, (Some(b.conf), Some(a.conf)), None, p),
+    );
     match fill {
         StepFill::Plain => (ab, ba),
         StepFill::Model(fp) => (
             crate::motion::fill(a.grey, &ab, &ba, a.unsure, fp),
             crate::motion::fill(b.grey, &ba, &ab, b.unsure, fp),
         ),
-        StepFill::Rings(rp) => (
-            crate::motion::fill_rings(&ab, &ba, a.unsure, rp),
-            crate::motion::fill_rings(&ba, &ab, b.unsure, rp),
+        StepFill::Rings(rp) => rayon::join(
+            || crate::motion::fill_rings(&ab, &ba, a.unsure, rp),
+            || crate::motion::fill_rings(&ba, &ab, b.unsure, rp),
         ),
     }
 }
@@ -253,9 +256,9 @@ pub fn plane_step(
     let sa = StepFrame { unsure: blind_a, ..*a };
     let sb = StepFrame { unsure: blind_b, ..*b };
     let (ab, ba) = step(&sa, &sb, p, &StepFill::Rings(RingParams::default()));
-    let (pa, pb) = (
-        crate::motion::dominant_plane(a.grey, &ab, &ba, blind_a),
-        crate::motion::dominant_plane(b.grey, &ba, &ab, blind_b),
+    let (pa, pb) = rayon::join(
+        || crate::motion::dominant_plane(a.grey, &ab, &ba, blind_a),
+        || crate::motion::dominant_plane(b.grey, &ba, &ab, blind_b),
     );
     ((ab, pa), (ba, pb))
 }

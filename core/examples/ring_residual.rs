@@ -167,18 +167,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let (pu, pv) = (pu as f64, pv as f64);
                     let ci = cy.round() as usize * w + cx.round() as usize;
                     let (eu, ev) = (exact_tj.u[ci] as f64, exact_tj.v[ci] as f64);
-                    let edge: Vec<usize> = (0..w * h).filter(|&i| inner[i] && !mask[i]).collect();
-                    let lo = (
-                        (pu.min(0.0).floor() as i64) - motion::SHIFT_MARGIN,
-                        (pv.min(0.0).floor() as i64) - motion::SHIFT_MARGIN,
-                    );
-                    let hi = (
-                        (pu.max(0.0).ceil() as i64) + motion::SHIFT_MARGIN,
-                        (pv.max(0.0).ceil() as i64) + motion::SHIFT_MARGIN,
-                    );
                     // Not found again in frame j (a glare gone there): taken as moving with H.
                     let (sx, sy) =
-                        motion::region_shift(region, &edge, &white[j], (w, h), lo, hi).unwrap_or((pu.round() as i64, pv.round() as i64));
+                        motion::region_motion(region, &white[j], (w, h), (pu, pv)).unwrap_or((pu.round() as i64, pv.round() as i64));
                     let (sx, sy) = (sx as f64, sy as f64);
                     let deviation = ((sx - pu).powi(2) + (sy - pv).powi(2)).sqrt();
                     let p2 = pu * pu + pv * pv;

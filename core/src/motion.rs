@@ -732,9 +732,6 @@ pub fn photo_usable(saturated: &[bool], map: &[f32]) -> Vec<bool> {
 /// around a glare carries under it. `None` where fewer than 200 pixels take part, the system is
 /// singular or the result is not finite.
 pub fn photometric_plane(a: &Grey, b: &Grey, h0: &Homography, use_a: &[bool], ok_b: &[bool]) -> Option<Homography> {
-    if b.width != a.width || b.height != a.height {
-        return None;
-    }
     photometric_plane_on(&PhotoPyramid::new(a), &PhotoPyramid::new(b), h0, use_a, ok_b)
 }
 
@@ -905,7 +902,8 @@ pub fn refined_planes(
     usable: (&[bool], &[bool]),
     glare: (&[bool], &[bool]),
 ) -> (Option<Homography>, Option<Homography>) {
-    if !glare.0.contains(&true) && !glare.1.contains(&true) || b.width != a.width || b.height != a.height {
+    // Without glare nothing is refined: no pyramids made.
+    if !glare.0.contains(&true) && !glare.1.contains(&true) {
         return planes;
     }
     refined_planes_on(&PhotoPyramid::new(a), &PhotoPyramid::new(b), planes, usable, glare)
@@ -984,12 +982,26 @@ pub fn region_shift(
     (!region.is_empty() && 2 * best.1 >= region.len() as i64).then_some(best.0)
 }
 
+/// A region's own motion to another frame (`region`: pixel indices of a `w` x `h` frame): its
+/// [`region_shift`] onto that frame's glare `glare_j`, the ring 2 px outside it left out, searched
+/// within [`SHIFT_MARGIN`] of zero and of the displacement `(du, dv)` it is expected near.
+pub fn region_motion(region: &[usize], glare_j: &[bool], (w, h): (usize, usize), (du, dv): (f64, f64)) -> Option<(i64, i64)> {
+    let mut mask = vec![false; w * h];
+    for &i in region {
+        mask[i] = true;
+    }
+    let near = dilate(&mask, w, h, 2);
+    let ring: Vec<usize> = (0..w * h).filter(|&i| near[i] && !mask[i]).collect();
+    let lo = (du.min(0.0).floor() as i64 - SHIFT_MARGIN, dv.min(0.0).floor() as i64 - SHIFT_MARGIN);
+    let hi = (du.max(0.0).ceil() as i64 + SHIFT_MARGIN, dv.max(0.0).ceil() as i64 + SHIFT_MARGIN);
+    region_shift(region, &ring, glare_j, (w, h), lo, hi)
+}
+
 /// The pixels of the centre's glare regions (`regions`, e.g. [`regions`] of [`enclosed`] glare)
 /// whose own motion to a neighbour is more than `limit` pixels off the motion `field` gives them
 /// there (its mean displacement over the region: under the glare, the plane the neighbour is
-/// moved by). A region's own motion is its [`region_shift`] onto the neighbour's glare
-/// `glare_j`, searched within [`SHIFT_MARGIN`] of zero and of the field's displacement, the ring
-/// 2 px outside it left out; a region not found again there is not marked. A white object's saturated face moves with its outline, a turning
+/// moved by). A region's own motion is its [`region_motion`] onto the neighbour's glare
+/// `glare_j` near the field's displacement; a region not found again there is not marked. A white object's saturated face moves with its outline, a turning
 /// object's far from its backdrop's plane; a glare slides over its surface by less (SPADE-2g
 /// held-out's neighbours that help under the glare: 3% of their gain more than 6% of the frame's
 /// side off; SPADE-mini's that hurt: 72%; docs/aligned.md, thirty-eighth session).
@@ -1005,15 +1017,7 @@ pub fn off_plane_regions(regions: &[Vec<usize>], glare_j: &[bool], field: &Field
         if !du.is_finite() || !dv.is_finite() {
             continue;
         }
-        let mut mask = vec![false; w * h];
-        for &i in region {
-            mask[i] = true;
-        }
-        let near = dilate(&mask, w, h, 2);
-        let ring: Vec<usize> = (0..w * h).filter(|&i| near[i] && !mask[i]).collect();
-        let lo = (du.min(0.0).floor() as i64 - SHIFT_MARGIN, dv.min(0.0).floor() as i64 - SHIFT_MARGIN);
-        let hi = (du.max(0.0).ceil() as i64 + SHIFT_MARGIN, dv.max(0.0).ceil() as i64 + SHIFT_MARGIN);
-        let Some((sx, sy)) = region_shift(region, &ring, glare_j, (w, h), lo, hi) else {
+        let Some((sx, sy)) = region_motion(region, glare_j, (w, h), (du, dv)) else {
             continue;
         };
         if (sx as f64 - du).hypot(sy as f64 - dv) > limit {

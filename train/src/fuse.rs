@@ -574,12 +574,18 @@ fn compute_links(
             } else {
                 Vec::new()
             };
+            // Each frame's blurred pyramid for the refinement, made once for every pair it is in.
+            let pyramids: Vec<motion::PhotoPyramid> = if plane_refine {
+                grey.iter().map(motion::PhotoPyramid::new).collect()
+            } else {
+                Vec::new()
+            };
             link_pairs(frames, radius, |t, j| {
                 let composed = |a: usize, b: usize| motion::composed_plane(a, b, |x, y| planes[&(x, y)]);
                 let (htj, hjt) = if plane_refine {
-                    motion::refined_planes(
-                        &grey[t],
-                        &grey[j],
+                    motion::refined_planes_on(
+                        &pyramids[t],
+                        &pyramids[j],
                         (composed(t, j), composed(j, t)),
                         (&photo[t], &photo[j]),
                         (&blind[t], &blind[j]),

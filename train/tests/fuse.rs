@@ -300,6 +300,19 @@ fn a_run_on_tvl1_flow_trains_and_caches_its_own_links() {
         assert!(cache.is_file(), "{}", cache.display());
     }
     assert!(!a.join("cache/test/seq_00/flow-estimated-r1.bin").exists());
+    // With the planes refined photometrically (each frame's pyramid made once for its pairs): it
+    // trains and caches its links under their own name.
+    let mut cfg = config(&a, &b, false);
+    cfg.flow = FlowSource::Tvl1Plane;
+    cfg.plane_refine = true;
+    let s = fit_fusion(&d.path().join("tvl1-plane-photo"), cfg, false, true).unwrap();
+    assert!(
+        s.best_val_psnr.is_finite() && s.best_val_psnr > 5.0,
+        "plane refine: val PSNR {}",
+        s.best_val_psnr
+    );
+    let photo = format!("-photo{}r{}", spade_core::motion::PHOTO_MAP, spade_core::motion::PHOTO_ROUND_TRIP);
+    assert!(a.join(format!("cache/test/seq_00/flow-tvl1-plane-{tag}{photo}-r1.bin")).is_file());
     // With the masked lower median as one more candidate (K = 2 r + 3) and the waiver: it
     // trains on the cached links, and the run says so.
     let mut cfg = config(&a, &b, false);
